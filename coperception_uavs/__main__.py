@@ -1,0 +1,3 @@
+from coperception_uavs.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,420 @@
+"""Typed, frozen generation configs; presets; YAML round-trip; ``--set a.b=c`` overrides."""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from coperception_uavs import schema
+from coperception_uavs.errors import ConfigError
+
+
+def _require(ok: bool, key: str, message: str) -> None:
+    if not ok:
+        raise ConfigError(key, message)
+
+
+def _choices(values: Iterable[str], allowed: tuple[str, ...], key: str) -> None:
+    values = tuple(values)
+    _require(len(values) > 0, key, f"must not be empty; allowed: {', '.join(allowed)}")
+    for v in values:
+        _require(v in allowed, key, f"unknown value {v!r}; allowed: {', '.join(allowed)}")
+
+
+@dataclass(frozen=True)
+class TownConfig:
+    """Procedural town: square extent (metres) and the ground texture's resolution."""
+
+    extent_m: float = 480.0
+    texture_m_per_px: float = 0.1
+
+    def __post_init__(self) -> None:
+        _require(100.0 <= self.extent_m <= 4000.0, "town.extent_m", "must be in [100, 4000]")
+        _require(0.02 <= self.texture_m_per_px <= 1.0, "town.texture_m_per_px", "must be in [0.02, 1]")
+        _require(
+            self.extent_m / self.texture_m_per_px <= 16384,
+            "town.texture_m_per_px",
+            "extent_m / texture_m_per_px must be <= 16384 (texture size)",
+        )
+
+
+@dataclass(frozen=True)
+class TrafficConfig:
+    """Vehicles: driving density per km of lane, parked density per km of curb, behaviour."""
+
+    vehicles_per_km_lane: float = 14.0
+    parked_per_km_curb: float = 8.0
+    lot_occupancy: float = 0.6
+    stop_probability: float = 0.15
+    speed_mps: tuple[float, float] = (6.0, 12.0)
+    type_weights: dict[str, float] = field(
+        default_factory=lambda: {"car": 0.7, "van": 0.15, "truck": 0.1, "bus": 0.05}
+    )
+
+    def __post_init__(self) -> None:
+        _require(self.vehicles_per_km_lane >= 0, "traffic.vehicles_per_km_lane", "must be >= 0")
+        _require(self.parked_per_km_curb >= 0, "traffic.parked_per_km_curb", "must be >= 0")
+        _require(0 <= self.lot_occupancy <= 1, "traffic.lot_occupancy", "must be in [0, 1]")
+        _require(0 <= self.stop_probability <= 1, "traffic.stop_probability", "must be in [0, 1]")
+        lo, hi = self.speed_mps
+        _require(0 < lo <= hi <= 40, "traffic.speed_mps", "must be [low, high] with 0 < low <= high <= 40")
+        _choices(self.type_weights, tuple(schema.VEHICLE_TYPES), "traffic.type_weights")
+        _require(
+            all(w >= 0 for w in self.type_weights.values()) and sum(self.type_weights.values()) > 0,
+            "traffic.type_weights",
+            "weights must be >= 0 with a positive sum",
+        )
+
+
+@dataclass(frozen=True)
+class SwarmConfig:
+    """The UAV swarm: size, formation geometry, flight speed and attitude jitter."""
+
+    num_uavs: int = 5
+    spacing_m: float = 40.0
+    speed_mps: float = 8.0
+    min_separation_m: float = 15.0
+    attitude_jitter_deg: float = 1.0
+
+    def __post_init__(self) -> None:
+        _require(1 <= self.num_uavs <= 16, "swarm.num_uavs", "must be in [1, 16]")
+        _require(self.spacing_m > 0, "swarm.spacing_m", "must be > 0")
+        _require(0 < self.speed_mps <= 30, "swarm.speed_mps", "must be in (0, 30]")
+        _require(0 <= self.min_separation_m < self.spacing_m, "swarm.min_separation_m", "must be in [0, spacing_m)")
+        _require(0 <= self.attitude_jitter_deg <= 10, "swarm.attitude_jitter_deg", "must be in [0, 10]")
+
+
+@dataclass(frozen=True)
+class RigConfig:
+    """Per-UAV camera rig (DESIGN.md): image size and horizontal field of view."""
+
+    width: int = schema.DEFAULT_WIDTH
+    height: int = schema.DEFAULT_HEIGHT
+    hfov_deg: float = schema.DEFAULT_HFOV_DEG
+
+    def __post_init__(self) -> None:
+        _require(16 <= self.width <= 4096, "rig.width", "must be in [16, 4096]")
+        _require(16 <= self.height <= 4096, "rig.height", "must be in [16, 4096]")
+        _require(10 <= self.hfov_deg <= 150, "rig.hfov_deg", "must be in [10, 150]")
+
+
+@dataclass(frozen=True)
+class RenderConfig:
+    shadows: bool = False
+    jpeg_quality: int = 92
+
+    def __post_init__(self) -> None:
+        _require(50 <= self.jpeg_quality <= 100, "render.jpeg_quality", "must be in [50, 100]")
+
+
+@dataclass(frozen=True)
+class AnnotationConfig:
+    """3D/2D annotation and BEV map settings."""
+
+    range_m: float = 150.0
+    min_visible_pixels: int = 1
+    bev_range_m: float = 96.0
+    bev_m_per_cell: float = 0.25
+
+    def __post_init__(self) -> None:
+        _require(self.range_m > 0, "annotation.range_m", "must be > 0")
+        _require(self.min_visible_pixels >= 1, "annotation.min_visible_pixels", "must be >= 1")
+        _require(self.bev_range_m > 0, "annotation.bev_range_m", "must be > 0")
+        _require(
+            0 < self.bev_m_per_cell <= self.bev_range_m, "annotation.bev_m_per_cell", "must be in (0, bev_range_m]"
+        )
+
+
+@dataclass(frozen=True)
+class DatasetConfig:
+    """Which flights make the dataset and how they are sampled.
+
+    Flights enumerate towns × altitudes × (``discipline_per_cell`` discipline flights then
+    ``dynamic_per_cell`` dynamic flights), in that order, truncated to ``max_flights`` (0 = all).
+    """
+
+    version: str = "v1.0-trainval"
+    towns: tuple[str, ...] = schema.TOWN_STYLES
+    altitudes_m: tuple[float, ...] = (40.0, 60.0, 80.0)
+    shapes: tuple[str, ...] = schema.FORMATION_SHAPES
+    discipline_per_cell: int = 1
+    dynamic_per_cell: int = 1
+    max_flights: int = 0
+    samples_per_flight: int = 10
+    sample_interval_s: float = 0.5
+    split_fractions: tuple[float, float, float] = (0.7, 0.15, 0.15)
+
+    def __post_init__(self) -> None:
+        _require(
+            bool(self.version) and "/" not in self.version and not self.version.startswith("."),
+            "dataset.version",
+            "must be a plain folder name",
+        )
+        _choices(self.towns, schema.TOWN_STYLES, "dataset.towns")
+        _choices(self.shapes, schema.FORMATION_SHAPES, "dataset.shapes")
+        _require(len(self.altitudes_m) > 0, "dataset.altitudes_m", "must not be empty")
+        _require(all(10 <= a <= 300 for a in self.altitudes_m), "dataset.altitudes_m", "must be in [10, 300] m")
+        _require(self.discipline_per_cell >= 0, "dataset.discipline_per_cell", "must be >= 0")
+        _require(self.dynamic_per_cell >= 0, "dataset.dynamic_per_cell", "must be >= 0")
+        _require(
+            self.discipline_per_cell + self.dynamic_per_cell > 0,
+            "dataset.dynamic_per_cell",
+            "discipline_per_cell + dynamic_per_cell must be > 0",
+        )
+        _require(self.max_flights >= 0, "dataset.max_flights", "must be >= 0 (0 = all)")
+        _require(1 <= self.samples_per_flight <= 10000, "dataset.samples_per_flight", "must be in [1, 10000]")
+        _require(0.05 <= self.sample_interval_s <= 60, "dataset.sample_interval_s", "must be in [0.05, 60]")
+        _require(
+            len(self.split_fractions) == 3
+            and all(f >= 0 for f in self.split_fractions)
+            and abs(sum(self.split_fractions) - 1) < 1e-6,
+            "dataset.split_fractions",
+            "must be three non-negative fractions (train, val, test) summing to 1",
+        )
+
+
+@dataclass(frozen=True)
+class GenerationConfig:
+    """Everything that determines a generated dataset (with the seed)."""
+
+    dataset: DatasetConfig = field(default_factory=DatasetConfig)
+    town: TownConfig = field(default_factory=TownConfig)
+    traffic: TrafficConfig = field(default_factory=TrafficConfig)
+    swarm: SwarmConfig = field(default_factory=SwarmConfig)
+    rig: RigConfig = field(default_factory=RigConfig)
+    render: RenderConfig = field(default_factory=RenderConfig)
+    annotation: AnnotationConfig = field(default_factory=AnnotationConfig)
+
+
+# --------------------------------------------------------------------------- presets
+PRESETS: dict[str, dict[str, Any]] = {
+    # 3 flights (discipline + dynamic, two towns) × 4 samples: about a minute on 2 cores.
+    "tiny": {
+        "dataset": {
+            "version": "v1.0-tiny",
+            "towns": ["downtown", "suburb"],
+            "altitudes_m": [40.0],
+            "max_flights": 3,
+            "samples_per_flight": 4,
+        },
+        "town": {"extent_m": 400.0},
+    },
+    # 3 towns × 2 formations × 3 altitudes, 10 samples each (180 samples, 4,500 images).
+    "small": {"dataset": {"version": "v1.0-small", "samples_per_flight": 10}},
+    # CoPerception-UAVs-like: 144 flights, discipline:dynamic 15:1, 37 samples at 4 s = 5,328
+    # samples = 133,200 images.
+    "paper": {
+        "dataset": {
+            "version": "v1.0-trainval",
+            "discipline_per_cell": 15,
+            "dynamic_per_cell": 1,
+            "samples_per_flight": 37,
+            "sample_interval_s": 4.0,
+        },
+        "town": {"extent_m": 800.0, "texture_m_per_px": 0.1},
+    },
+}
+
+
+def preset(name: str) -> GenerationConfig:
+    if name not in PRESETS:
+        raise ConfigError("preset", f"unknown preset {name!r}; allowed: {', '.join(PRESETS)}")
+    return from_dict(PRESETS[name])
+
+
+# --------------------------------------------------------------------------- dict / YAML I/O
+def to_dict(cfg: Any) -> Any:
+    """Plain nested dict/list form of a config (for YAML and generation.json)."""
+    if dataclasses.is_dataclass(cfg):
+        return {f.name: to_dict(getattr(cfg, f.name)) for f in dataclasses.fields(cfg)}
+    if isinstance(cfg, tuple | list):
+        return [to_dict(v) for v in cfg]
+    if isinstance(cfg, dict):
+        return {k: to_dict(v) for k, v in cfg.items()}
+    return cfg
+
+
+def _coerce(value: Any, hint: Any, key: str) -> Any:
+    origin = typing.get_origin(hint)
+    if dataclasses.is_dataclass(hint):
+        if not isinstance(value, Mapping):
+            raise ConfigError(key, f"expected a mapping, got {value!r}")
+        return _build(hint, value, key)
+    if origin is tuple:
+        if not isinstance(value, list | tuple):
+            raise ConfigError(key, f"expected a list, got {value!r}")
+        args = typing.get_args(hint)
+        item = args[0]
+        if len(args) > 1 and args[1] is not Ellipsis:
+            if len(value) != len(args):
+                raise ConfigError(key, f"expected {len(args)} values, got {len(value)}")
+            return tuple(_coerce(v, a, key) for v, a in zip(value, args, strict=True))
+        return tuple(_coerce(v, item, key) for v in value)
+    if origin is dict:
+        if not isinstance(value, Mapping):
+            raise ConfigError(key, f"expected a mapping, got {value!r}")
+        _, vt = typing.get_args(hint)
+        return {str(k): _coerce(v, vt, f"{key}.{k}") for k, v in value.items()}
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(key, f"expected true/false, got {value!r}")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(key, f"expected an integer, got {value!r}")
+        return value
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(key, f"expected a number, got {value!r}")
+        return float(value)
+    if hint is str:
+        if not isinstance(value, str):
+            raise ConfigError(key, f"expected a string, got {value!r}")
+        return value
+    if isinstance(hint, types.UnionType):
+        return value
+    return value
+
+
+def _build(cls: type, data: Mapping[str, Any], prefix: str = "") -> Any:
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    kwargs = {}
+    for key, value in data.items():
+        full = f"{prefix}.{key}" if prefix else str(key)
+        if key not in names:
+            raise ConfigError(full, f"unknown key; allowed: {', '.join(sorted(names))}")
+        kwargs[key] = _coerce(value, hints[key], full)
+    return cls(**kwargs)
+
+
+def from_dict(data: Mapping[str, Any] | None) -> GenerationConfig:
+    """Config from a (partial) nested dict; missing keys take their defaults."""
+    if data is None:
+        data = {}
+    if not isinstance(data, Mapping):
+        raise ConfigError("<root>", "a config must be a mapping of sections")
+    return _build(GenerationConfig, data)
+
+
+def merge_dicts(base: Mapping[str, Any], update: Mapping[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in update.items():
+        out[k] = merge_dicts(out[k], v) if isinstance(v, Mapping) and isinstance(out.get(k), Mapping) else v
+    return out
+
+
+def load_yaml(path: str | Path) -> dict[str, Any]:
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError as e:
+        raise ConfigError("--config", f"cannot read {path}: {e.strerror}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        line = getattr(getattr(e, "problem_mark", None), "line", None)
+        where = f" (line {line + 1})" if line is not None else ""
+        raise ConfigError("--config", f"malformed YAML in {path}{where}") from None
+    if data is None:
+        return {}
+    if not isinstance(data, Mapping):
+        raise ConfigError("--config", f"{path} must hold a mapping of sections")
+    return dict(data)
+
+
+def save_yaml(cfg: GenerationConfig, path: str | Path) -> None:
+    from coperception_uavs.io import write_text
+
+    write_text(path, yaml.safe_dump(to_dict(cfg), sort_keys=False))
+
+
+def parse_override(text: str) -> dict[str, Any]:
+    """``section.key=value`` (value in YAML syntax) as a nested dict."""
+    if "=" not in text:
+        raise ConfigError("--set", f"expected section.key=value, got {text!r}")
+    path, raw = text.split("=", 1)
+    keys = path.strip().split(".")
+    if len(keys) < 2 or not all(keys):
+        raise ConfigError("--set", f"expected section.key=value, got {text!r}")
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else ""
+    except yaml.YAMLError:
+        raise ConfigError(path, f"cannot parse value {raw!r}") from None
+    out: dict[str, Any] = {keys[-1]: value}
+    for k in reversed(keys[:-1]):
+        out = {k: out}
+    return out
+
+
+def resolve(
+    preset_name: str | None = None,
+    config_path: str | Path | None = None,
+    overrides: Iterable[str] = (),
+) -> GenerationConfig:
+    """Preset (default ``tiny``), then the YAML file, then ``--set`` overrides, in that order."""
+    if preset_name is not None and preset_name not in PRESETS:
+        raise ConfigError("--preset", f"unknown preset {preset_name!r}; allowed: {', '.join(PRESETS)}")
+    data: dict[str, Any] = {} if config_path is not None and preset_name is None else dict(
+        PRESETS[preset_name or "tiny"]
+    )
+    if config_path is not None:
+        data = merge_dicts(data, load_yaml(config_path))
+    for text in overrides:
+        data = merge_dicts(data, parse_override(text))
+    return from_dict(data)
+
+
+# --------------------------------------------------------------------------- flight plan and seeds
+@dataclass(frozen=True)
+class FlightSpec:
+    """One flight of the dataset: its global index fixes its seed, tokens and file names."""
+
+    index: int
+    town: str
+    altitude_m: float
+    formation: str  # "discipline" | "dynamic"
+    shape: str  # a FORMATION_SHAPES name, or "none" for dynamic flights
+
+    @property
+    def name(self) -> str:
+        return f"flight-{self.index:04d}"
+
+
+def flight_plan(cfg: GenerationConfig) -> list[FlightSpec]:
+    """All flights of the dataset, in their global order (see :class:`DatasetConfig`)."""
+    ds = cfg.dataset
+    flights: list[FlightSpec] = []
+    n_discipline = 0
+    for town in ds.towns:
+        for altitude in ds.altitudes_m:
+            kinds = ["discipline"] * ds.discipline_per_cell + ["dynamic"] * ds.dynamic_per_cell
+            for kind in kinds:
+                if kind == "discipline":
+                    shape = ds.shapes[n_discipline % len(ds.shapes)]
+                    n_discipline += 1
+                else:
+                    shape = "none"
+                flights.append(FlightSpec(len(flights), town, float(altitude), kind, shape))
+    return flights[: ds.max_flights] if ds.max_flights else flights
+
+
+#: spawn_key roots keeping the town and flight random streams apart.
+_TOWN_STREAM, _FLIGHT_STREAM = 0, 1
+
+
+def town_seed_sequence(seed: int, town: str) -> np.random.SeedSequence:
+    """Seed of a town: every flight over the same style shares one town (one nuScenes map)."""
+    return np.random.SeedSequence(seed, spawn_key=(_TOWN_STREAM, schema.TOWN_STYLES.index(town)))
+
+
+def flight_seed_sequence(seed: int, flight_index: int) -> np.random.SeedSequence:
+    """Seed of a flight, independent of how many flights or shards there are."""
+    return np.random.SeedSequence(seed, spawn_key=(_FLIGHT_STREAM, flight_index))

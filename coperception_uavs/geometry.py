@@ -1,0 +1,201 @@
+"""Pure numpy geometry: quaternions ``[w, x, y, z]``, rigid transforms, cameras and boxes.
+
+Frames (DESIGN.md): global z-up metres; UAV body x forward, y left, z up; camera OpenCV
+(x right, y down, z forward). MuJoCo cameras look along -z with y up; the conversion between
+the two camera conventions lives here only (:data:`MJ_TO_CV`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: Right-multiplying a MuJoCo camera rotation by this gives the OpenCV camera rotation.
+MJ_TO_CV = np.diag([1.0, -1.0, -1.0])
+
+
+# --------------------------------------------------------------------------- quaternions
+def quat_normalize(q: np.ndarray) -> np.ndarray:
+    """Unit quaternion(s) with w >= 0 (the canonical one of q and -q). ``q``: <float: ..., 4>."""
+    q = np.asarray(q, dtype=float)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    return np.where(q[..., :1] < 0, -q, q)
+
+
+def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product ``a ⊗ b`` (rotate by b, then by a). Broadcasts over leading axes."""
+    aw, ax, ay, az = np.moveaxis(np.asarray(a, dtype=float), -1, 0)
+    bw, bx, by, bz = np.moveaxis(np.asarray(b, dtype=float), -1, 0)
+    return np.stack(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ],
+        axis=-1,
+    )
+
+
+def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """Rotation matrix <float: ..., 3, 3> of quaternion(s) <float: ..., 4> (normalised first)."""
+    q = np.asarray(q, dtype=float)
+    w, x, y, z = np.moveaxis(q / np.linalg.norm(q, axis=-1, keepdims=True), -1, 0)
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        axis=-2,
+    )
+
+
+def matrix_to_quat(r: np.ndarray) -> np.ndarray:
+    """Canonical unit quaternion (w >= 0) of a rotation matrix <float: 3, 3> (Shepperd's method)."""
+    r = np.asarray(r, dtype=float)
+    trace = np.trace(r)
+    if trace > 0:
+        s = 2.0 * np.sqrt(1.0 + trace)
+        q = [0.25 * s, (r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s]
+    elif r[0, 0] > r[1, 1] and r[0, 0] > r[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + r[0, 0] - r[1, 1] - r[2, 2])
+        q = [(r[2, 1] - r[1, 2]) / s, 0.25 * s, (r[0, 1] + r[1, 0]) / s, (r[0, 2] + r[2, 0]) / s]
+    elif r[1, 1] > r[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + r[1, 1] - r[0, 0] - r[2, 2])
+        q = [(r[0, 2] - r[2, 0]) / s, (r[0, 1] + r[1, 0]) / s, 0.25 * s, (r[1, 2] + r[2, 1]) / s]
+    else:
+        s = 2.0 * np.sqrt(1.0 + r[2, 2] - r[0, 0] - r[1, 1])
+        q = [(r[1, 0] - r[0, 1]) / s, (r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, 0.25 * s]
+    return quat_normalize(np.array(q))
+
+
+def axis_angle_quat(axis: np.ndarray, angle: float) -> np.ndarray:
+    axis = np.asarray(axis, dtype=float)
+    axis = axis / np.linalg.norm(axis)
+    return np.concatenate([[np.cos(angle / 2)], np.sin(angle / 2) * axis])
+
+
+def yaw_quat(yaw: float) -> np.ndarray:
+    """Quaternion of a rotation by ``yaw`` radians about +z."""
+    return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
+
+
+def quat_yaw(q: np.ndarray) -> float:
+    """Heading (rotation of the body x axis about +z) of quaternion ``q``, in radians."""
+    r = quat_to_matrix(q)
+    return float(np.arctan2(r[1, 0], r[0, 0]))
+
+
+def rpy_to_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """R = Rz(yaw) Ry(pitch) Rx(roll) (intrinsic z-y'-x''), radians."""
+    return rot_z(yaw) @ rot_y(pitch) @ rot_x(roll)
+
+
+def rot_x(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[1.0, 0, 0], [0, c, -s], [0, s, c]])
+
+
+def rot_y(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, 0, s], [0, 1.0, 0], [-s, 0, c]])
+
+
+def rot_z(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+
+
+# --------------------------------------------------------------------------- transforms
+def make_transform(rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
+    """4×4 homogeneous transform from a 3×3 rotation (or a [w,x,y,z] quaternion) and a translation."""
+    rotation = np.asarray(rotation, dtype=float)
+    if rotation.shape == (4,):
+        rotation = quat_to_matrix(rotation)
+    t = np.eye(4)
+    t[:3, :3] = rotation
+    t[:3, 3] = np.asarray(translation, dtype=float)
+    return t
+
+
+def invert_transform(t: np.ndarray) -> np.ndarray:
+    """Inverse of a rigid 4×4 transform (exact, no general matrix inverse)."""
+    inv = np.eye(4)
+    rt = t[:3, :3].T
+    inv[:3, :3] = rt
+    inv[:3, 3] = -rt @ t[:3, 3]
+    return inv
+
+
+def transform_points(t: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Apply a 4×4 transform to points <float: n, 3>."""
+    points = np.asarray(points, dtype=float)
+    return points @ t[:3, :3].T + t[:3, 3]
+
+
+# --------------------------------------------------------------------------- cameras
+def intrinsic_matrix(width: int, height: int, hfov_deg: float) -> np.ndarray:
+    """Pinhole K with square pixels and the principal point at the image centre."""
+    f = (width / 2.0) / np.tan(np.radians(hfov_deg) / 2.0)
+    return np.array([[f, 0.0, width / 2.0], [0.0, f, height / 2.0], [0.0, 0.0, 1.0]])
+
+
+def vertical_fov_deg(width: int, height: int, hfov_deg: float) -> float:
+    """Vertical field of view (MuJoCo's ``fovy``) for square pixels."""
+    f = (width / 2.0) / np.tan(np.radians(hfov_deg) / 2.0)
+    return float(np.degrees(2.0 * np.arctan((height / 2.0) / f)))
+
+
+#: Camera (OpenCV) axes in the body frame for a camera looking along body +x, level.
+_CV_LEVEL_FORWARD = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+
+
+def camera_mount_rotation(yaw_deg: float, pitch_deg: float) -> np.ndarray:
+    """Rotation camera(OpenCV)→body of a camera at ``yaw`` about body z, ``pitch`` (<0 is down)."""
+    return rot_z(np.radians(yaw_deg)) @ rot_y(-np.radians(pitch_deg)) @ _CV_LEVEL_FORWARD
+
+
+def mujoco_to_opencv_rotation(r_mj: np.ndarray) -> np.ndarray:
+    """Camera rotation in OpenCV convention from MuJoCo's (−z forward, y up); self-inverse."""
+    return np.asarray(r_mj, dtype=float) @ MJ_TO_CV
+
+
+def project_points(k: np.ndarray, points_cam: np.ndarray) -> np.ndarray:
+    """Pixel coordinates <float: n, 2> of camera-frame points <float: n, 3> (z must be > 0)."""
+    uvw = np.asarray(points_cam, dtype=float) @ np.asarray(k, dtype=float).T
+    return uvw[:, :2] / uvw[:, 2:3]
+
+
+def scale_intrinsics(k: np.ndarray, sx: float, sy: float) -> np.ndarray:
+    """K of the same camera after resizing the image by (sx, sy)."""
+    out = np.array(k, dtype=float)
+    out[0] *= sx
+    out[1] *= sy
+    return out
+
+
+# --------------------------------------------------------------------------- boxes
+def box_corners(center: np.ndarray, size_wlh: np.ndarray, rotation: np.ndarray) -> np.ndarray:
+    """Corners <float: 8, 3> of a box, in nuscenes-devkit ``Box.corners()`` order.
+
+    ``size_wlh`` = [w, l, h] (l along the box x axis); ``rotation`` a quaternion or 3×3.
+    """
+    w, length, h = np.asarray(size_wlh, dtype=float)
+    x = length / 2 * np.array([1, 1, 1, 1, -1, -1, -1, -1])
+    y = w / 2 * np.array([1, -1, -1, 1, 1, -1, -1, 1])
+    z = h / 2 * np.array([1, 1, -1, -1, 1, 1, -1, -1])
+    rotation = np.asarray(rotation, dtype=float)
+    r = quat_to_matrix(rotation) if rotation.shape == (4,) else rotation
+    return np.stack([x, y, z], axis=1) @ r.T + np.asarray(center, dtype=float)
+
+
+def bev_box_polygon(center_xy: np.ndarray, length: float, width: float, yaw: float) -> np.ndarray:
+    """Footprint <float: 4, 2> (counter-clockwise) of a yawed rectangle."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    local = np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]]) * np.array([length / 2, width / 2])
+    return local @ np.array([[c, s], [-s, c]]) + np.asarray(center_xy, dtype=float)
+
+
+def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
+    """Angle(s) wrapped to [-pi, pi)."""
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi

@@ -1,0 +1,166 @@
+"""Names and ids shared by the writing and reading sides: channels, rig, categories, classes.
+
+Everything here is data; the one place where these conventions are defined.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+# --------------------------------------------------------------------------- camera rig
+#: Camera directions of the CoPerception-UAVs rig, in channel order.
+DIRECTIONS: tuple[str, ...] = ("BOTTOM", "FRONT", "BACK", "LEFT", "RIGHT")
+
+#: Camera mounting per direction: (yaw about body z, pitch) in degrees; pitch < 0 looks down.
+#: Yaw 0 = body +x (forward), +90 = body +y (left).
+RIG_MOUNTS: dict[str, tuple[float, float]] = {
+    "BOTTOM": (0.0, -90.0),
+    "FRONT": (0.0, -45.0),
+    "BACK": (180.0, -45.0),
+    "LEFT": (90.0, -45.0),
+    "RIGHT": (-90.0, -45.0),
+}
+
+DEFAULT_WIDTH, DEFAULT_HEIGHT, DEFAULT_HFOV_DEG = 800, 450, 90.0
+
+
+def channel_name(direction: str, uav: int) -> str:
+    """nuScenes channel of camera ``direction`` on UAV ``uav``: ``CAM_FRONT_id_2``."""
+    return f"CAM_{direction}_id_{uav}"
+
+
+def parse_channel(channel: str) -> tuple[str, int]:
+    """Inverse of :func:`channel_name`: ``CAM_FRONT_id_2`` -> ``("FRONT", 2)``."""
+    prefix, direction, tag, uav = channel.split("_")
+    if prefix != "CAM" or tag != "id" or direction not in DIRECTIONS:
+        raise ValueError(f"not a rig channel: {channel!r}")
+    return direction, int(uav)
+
+
+def bev_channel(uav: int) -> str:
+    return f"BEV_id_{uav}"
+
+
+# --------------------------------------------------------------------------- vehicles
+@dataclass(frozen=True)
+class VehicleType:
+    """A vehicle kind: nuScenes category and nominal size ``[w, l, h]`` in metres."""
+
+    name: str
+    category: str
+    size: tuple[float, float, float]
+    size_jitter: float  # relative, uniform ±
+
+
+VEHICLE_TYPES: dict[str, VehicleType] = {
+    "car": VehicleType("car", "vehicle.car", (1.8, 4.5, 1.5), 0.08),
+    "van": VehicleType("van", "vehicle.car", (2.0, 5.2, 2.1), 0.05),
+    "truck": VehicleType("truck", "vehicle.truck", (2.5, 8.0, 3.4), 0.10),
+    "bus": VehicleType("bus", "vehicle.bus.rigid", (2.5, 12.0, 3.2), 0.04),
+}
+
+#: nuScenes categories used by the dataset, with their descriptions (category.json).
+CATEGORIES: dict[str, str] = {
+    "vehicle.car": "Passenger car, van or SUV.",
+    "vehicle.truck": "Vehicle primarily designed to haul cargo.",
+    "vehicle.bus.rigid": "Rigid bus.",
+}
+
+ATTRIBUTES: dict[str, str] = {
+    "vehicle.moving": "Vehicle is moving.",
+    "vehicle.stopped": "Vehicle, with a driver/rider in/on it, is currently stationary but has an intent to move.",
+    "vehicle.parked": "Vehicle is stationary (usually for longer duration) with no immediate intent to move.",
+}
+
+#: nuScenes visibility bins: token -> (level, description, lower, upper) of the visible fraction.
+VISIBILITY_BINS: dict[str, tuple[str, float, float]] = {
+    "1": ("v0-40", 0.0, 0.4),
+    "2": ("v40-60", 0.4, 0.6),
+    "3": ("v60-80", 0.6, 0.8),
+    "4": ("v80-100", 0.8, 1.0 + 1e-9),
+}
+
+
+def visibility_token(fraction: float) -> str:
+    """nuScenes visibility bin token for a visible fraction in [0, 1]."""
+    for token, (_, lo, hi) in VISIBILITY_BINS.items():
+        if lo <= fraction < hi:
+            return token
+    raise ValueError(f"visible fraction outside [0, 1]: {fraction}")
+
+
+#: Detection classes of the bundled detector, in heatmap channel order.
+DETECTION_CLASSES: tuple[str, ...] = ("vehicle.car", "vehicle.truck", "vehicle.bus.rigid")
+
+
+# --------------------------------------------------------------------------- semantics
+@dataclass(frozen=True)
+class SemanticClass:
+    id: int
+    name: str
+    color: tuple[int, int, int]
+
+
+SEMANTIC_CLASSES: tuple[SemanticClass, ...] = (
+    SemanticClass(0, "unlabeled", (0, 0, 0)),
+    SemanticClass(1, "terrain", (145, 170, 100)),
+    SemanticClass(2, "roadway", (128, 64, 128)),
+    SemanticClass(3, "lane_marking", (157, 234, 50)),
+    SemanticClass(4, "sidewalk", (244, 35, 232)),
+    SemanticClass(5, "parking", (250, 170, 160)),
+    SemanticClass(6, "building", (70, 70, 70)),
+    SemanticClass(7, "vegetation", (107, 142, 35)),
+    SemanticClass(8, "barrier", (190, 153, 153)),
+    SemanticClass(9, "prop", (220, 220, 0)),
+    SemanticClass(10, "vehicle.car", (0, 0, 142)),
+    SemanticClass(11, "vehicle.truck", (0, 0, 70)),
+    SemanticClass(12, "vehicle.bus.rigid", (0, 60, 100)),
+)
+SEM: dict[str, int] = {c.name: c.id for c in SEMANTIC_CLASSES}
+VEHICLE_SEMANTIC_IDS: frozenset[int] = frozenset(SEM[c] for c in CATEGORIES)
+
+
+def semantic_palette() -> list[int]:
+    """Flat 768-entry RGB palette for palette PNGs of semantic class ids."""
+    flat = [0] * 768
+    for c in SEMANTIC_CLASSES:
+        flat[3 * c.id : 3 * c.id + 3] = c.color
+    return flat
+
+
+#: BEV semantic map classes (generator/bev.py) and the semantic classes each one gathers.
+BEV_CLASSES: tuple[SemanticClass, ...] = (
+    SemanticClass(0, "others", (0, 0, 0)),
+    SemanticClass(1, "terrain", (145, 170, 100)),
+    SemanticClass(2, "roadway", (128, 64, 128)),
+    SemanticClass(3, "sidewalk", (244, 35, 232)),
+    SemanticClass(4, "building", (70, 70, 70)),
+    SemanticClass(5, "vegetation", (107, 142, 35)),
+    SemanticClass(6, "vehicle", (0, 0, 142)),
+)
+BEV: dict[str, int] = {c.name: c.id for c in BEV_CLASSES}
+
+SEMANTIC_TO_BEV: dict[int, int] = {
+    SEM["unlabeled"]: BEV["others"],
+    SEM["terrain"]: BEV["terrain"],
+    SEM["roadway"]: BEV["roadway"],
+    SEM["lane_marking"]: BEV["roadway"],
+    SEM["parking"]: BEV["roadway"],
+    SEM["sidewalk"]: BEV["sidewalk"],
+    SEM["building"]: BEV["building"],
+    SEM["vegetation"]: BEV["vegetation"],
+    SEM["barrier"]: BEV["others"],
+    SEM["prop"]: BEV["others"],
+    **{sid: BEV["vehicle"] for sid in VEHICLE_SEMANTIC_IDS},
+}
+
+#: Unit of the ``_depth.png`` sidecars: uint16 value = depth along the optical axis / DEPTH_UNIT_M;
+#: 0 means no surface (sky) or beyond DEPTH_UNIT_M * 65535 m.
+DEPTH_UNIT_M = 0.01
+
+# --------------------------------------------------------------------------- registries' names
+#: Names of the registered town styles (generator/town.py keeps the implementations).
+TOWN_STYLES: tuple[str, ...] = ("downtown", "suburb", "industrial")
+#: Swarm formation modes and discipline-formation shapes (generator/swarm.py).
+FORMATIONS: tuple[str, ...] = ("discipline", "dynamic")
+FORMATION_SHAPES: tuple[str, ...] = ("line_abreast", "column", "wedge", "cross", "circle")

@@ -1,0 +1,1 @@
+"""Reading side, built on the official nuscenes-devkit."""

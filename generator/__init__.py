@@ -1,0 +1,1 @@
+"""Writing side: world description → MuJoCo → pictures → annotations → nuScenes tables."""

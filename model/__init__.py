@@ -1,0 +1,1 @@
+"""Where2comm collaborative detector and the paper's baselines (PyTorch)."""
