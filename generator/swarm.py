@@ -1,0 +1,410 @@
+"""UAV swarm flights: formation shapes and smooth routes over the town (pure numpy + rng).
+
+Every route is a closed, periodic uniform cubic B-spline (C2: smooth position, heading and yaw rate),
+parametrised by arc length. A B-spline stays inside the convex hull of its control points, so
+keeping the control points inside a box keeps the whole route inside it.
+
+- Discipline: one route carries a rigid formation; its yaw follows the route tangent, every UAV keeps
+  its offset in the formation frame, so pairwise distances never change.
+- Dynamic: every UAV flies its own route at its own, slowly varying speed, in a sector of the town
+  that may overlap its neighbours'. Routes are redrawn with shrinking overlap until a dense time check
+  proves the minimum separation; the last try uses disjoint sectors, which proves it by construction.
+
+Attitude jitter (roll/pitch, a few low-frequency sinusoids) changes orientations, never positions.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from coperception_uavs import geometry, schema
+from coperception_uavs.config import FlightSpec, SwarmConfig
+from coperception_uavs.errors import ConfigError
+
+# --------------------------------------------------------------------------- formation shapes
+
+
+def _centred(offsets: np.ndarray) -> np.ndarray:
+    return offsets - offsets.mean(axis=0)
+
+
+def line_abreast(num_uavs: int, spacing_m: float) -> np.ndarray:
+    """Side by side across the direction of flight; UAV 0 on the left. <float: N, 2>."""
+    y = spacing_m * ((num_uavs - 1) / 2 - np.arange(num_uavs))
+    return np.stack([np.zeros(num_uavs), y], axis=1) + 0.0
+
+
+def column(num_uavs: int, spacing_m: float) -> np.ndarray:
+    """One behind the other along the direction of flight; UAV 0 in front. <float: N, 2>."""
+    x = spacing_m * ((num_uavs - 1) / 2 - np.arange(num_uavs))
+    return np.stack([x, np.zeros(num_uavs)], axis=1) + 0.0
+
+
+def wedge(num_uavs: int, spacing_m: float) -> np.ndarray:
+    """A V with UAV 0 at the apex; the others alternate left/right, 45° back. <float: N, 2>."""
+    k = np.arange(num_uavs)
+    rank = (k + 1) // 2
+    side = np.where(k % 2 == 1, 1.0, -1.0)
+    d = spacing_m * math.sqrt(0.5)
+    return _centred(np.stack([-rank * d, side * rank * d], axis=1))
+
+
+def cross(num_uavs: int, spacing_m: float) -> np.ndarray:
+    """UAV 0 in the centre, the others on four arms (front, left, back, right). <float: N, 2>."""
+    k = np.arange(1, num_uavs)
+    arm = (k - 1) % 4
+    rank = (k - 1) // 4 + 1
+    directions = np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
+    arms = spacing_m * rank[:, None] * directions[arm]
+    return _centred(np.concatenate([np.zeros((1, 2)), arms], axis=0))
+
+
+def circle(num_uavs: int, spacing_m: float) -> np.ndarray:
+    """Evenly on a circle whose chord between neighbours is the spacing. <float: N, 2>."""
+    if num_uavs == 1:
+        return np.zeros((1, 2))
+    radius = spacing_m / (2.0 * math.sin(math.pi / num_uavs))
+    angle = 2.0 * np.pi * np.arange(num_uavs) / num_uavs
+    return radius * np.stack([np.cos(angle), np.sin(angle)], axis=1)
+
+
+#: Discipline-formation shapes: (num_uavs, spacing_m) -> offsets <float: N, 2> in the formation frame
+#: (x forward, y left), centred on the reference point, neighbours ``spacing_m`` apart.
+FORMATION_SHAPES: dict[str, Callable[[int, float], np.ndarray]] = {
+    "line_abreast": line_abreast,
+    "column": column,
+    "wedge": wedge,
+    "cross": cross,
+    "circle": circle,
+}
+
+# --------------------------------------------------------------------------- routes
+
+#: Uniform cubic B-spline basis (rows: τ^0..τ^3 coefficients of the four control-point weights).
+_BSPLINE = (
+    np.array(
+        [[1.0, 4.0, 1.0, 0.0], [-3.0, 0.0, 3.0, 0.0], [3.0, -6.0, 3.0, 0.0], [-1.0, 3.0, -3.0, 1.0]]
+    )
+    / 6.0
+)
+_TABLE_PER_SEGMENT = 64
+#: 3-point Gauss–Legendre rule on [0, 1]: arc length of a table interval to ~1e-12 relative.
+_GAUSS_X = 0.5 + 0.5 * np.array([-np.sqrt(0.6), 0.0, np.sqrt(0.6)])
+_GAUSS_W = np.array([5.0, 8.0, 5.0]) / 18.0
+
+
+@dataclass(frozen=True, eq=False)
+class Route:
+    """A closed route: periodic uniform cubic B-spline over ``control`` <float: K, 2>, arc-length table."""
+
+    control: np.ndarray  # <float: K, 2>
+    table_u: np.ndarray  # <float: M> spline parameter samples in [0, K]
+    table_s: np.ndarray  # <float: M> arc length at table_u
+
+    @classmethod
+    def through(cls, control: np.ndarray) -> Route:
+        """Route over control points <float: K, 2> (K >= 4)."""
+        control = np.asarray(control, dtype=float)
+        u = np.linspace(0.0, len(control), len(control) * _TABLE_PER_SEGMENT + 1)
+        route = cls(control, u, np.zeros_like(u))
+        pieces = route._arc(u[:-1], u[1:])
+        return cls(control, u, np.concatenate([[0.0], np.cumsum(pieces)]))
+
+    @property
+    def length(self) -> float:
+        return float(self.table_s[-1])
+
+    def _derivatives(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Position, d/du and d²/du² <float: T, 2> at spline parameters <float: T>."""
+        k = len(self.control)
+        seg = np.floor(u).astype(int)
+        tau = u - seg
+        idx = (seg[:, None] + np.arange(-1, 3)) % k
+        pts = self.control[idx]  # [T, 4, 2]
+        zero, one = np.zeros_like(tau), np.ones_like(tau)
+        powers = np.stack(
+            [
+                np.stack([one, tau, tau**2, tau**3], axis=-1),
+                np.stack([zero, one, 2 * tau, 3 * tau**2], axis=-1),
+                np.stack([zero, zero, 2 * one, 6 * tau], axis=-1),
+            ]
+        )  # [3, T, 4]: d^m/du^m of the monomials
+        p, d1, d2 = np.einsum("mtk,tkd->mtd", powers @ _BSPLINE, pts)
+        return p, d1, d2
+
+    def _arc(self, u0: np.ndarray, u1: np.ndarray) -> np.ndarray:
+        """Arc length <T> from u0 to u1 <T> within one table interval (Gauss–Legendre)."""
+        nodes = u0[:, None] + (u1 - u0)[:, None] * _GAUSS_X  # [T, 3]
+        speed = np.linalg.norm(self._derivatives(nodes.ravel())[1], axis=1).reshape(nodes.shape)
+        return (u1 - u0) * (speed @ _GAUSS_W)
+
+    def _parameter(self, s: np.ndarray) -> np.ndarray:
+        """Spline parameter <T> at arc lengths <T> in [0, length]: table guess + Newton steps."""
+        k = np.clip(np.searchsorted(self.table_s, s, side="right") - 1, 0, len(self.table_s) - 2)
+        u = np.interp(s, self.table_s, self.table_u)
+        for _ in range(2):
+            error = self.table_s[k] + self._arc(self.table_u[k], u) - s
+            u = u - error / np.linalg.norm(self._derivatives(u)[1], axis=1)
+        return u
+
+    def at(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Position <T, 2>, unit tangent <T, 2> and signed curvature <T> at arc lengths <T> (any real)."""
+        p, d1, d2 = self._derivatives(self._parameter(np.mod(s, self.length)))
+        speed = np.linalg.norm(d1, axis=1)
+        curvature = (d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]) / speed**3
+        return p, d1 / speed[:, None], curvature
+
+
+@dataclass(frozen=True, eq=False)
+class Motion:
+    """Progress along a route: s(t) = s0 + v·t + a·sin(ω·t + φ), speed v + a·ω·cos(ω·t + φ) > 0."""
+
+    route: Route
+    s0: float
+    speed_mps: float
+    surge_m: float = 0.0
+    surge_rad_s: float = 0.0
+    surge_phase: float = 0.0
+
+    def state(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Position <T, 2>, unit tangent <T, 2>, curvature <T> and speed <T> at times <T>."""
+        arg = self.surge_rad_s * t + self.surge_phase
+        s = self.s0 + self.speed_mps * t + self.surge_m * np.sin(arg)
+        speed = self.speed_mps + self.surge_m * self.surge_rad_s * np.cos(arg)
+        p, tangent, curvature = self.route.at(s)
+        return p, tangent, curvature, speed
+
+
+@dataclass(frozen=True, eq=False)
+class Jitter:
+    """Roll and pitch (radians) of each UAV: sums of sinusoids. Arrays <float: N, 2, H>."""
+
+    amplitude: np.ndarray
+    rad_s: np.ndarray
+    phase: np.ndarray
+
+    def roll_pitch(self, t: float) -> np.ndarray:
+        """<float: N, 2> roll and pitch at time ``t``."""
+        return (self.amplitude * np.sin(self.rad_s * t + self.phase)).sum(axis=-1)
+
+
+# --------------------------------------------------------------------------- the flight
+
+
+@dataclass(frozen=True, eq=False)
+class SwarmFlight:
+    """Poses of the swarm over one flight, for any t in [0, duration_s] (and a little beyond).
+
+    Discipline: ``motions`` holds the formation's reference route and ``offsets`` <float: N, 2> the
+    formation; dynamic: one motion per UAV and zero offsets.
+    """
+
+    formation: str  # "discipline" | "dynamic"
+    shape: str  # a FORMATION_SHAPES key, "none" for dynamic flights
+    altitude_m: float
+    num_uavs: int
+    duration_s: float
+    motions: tuple[Motion, ...]
+    offsets: np.ndarray  # <float: N, 2>
+    jitter: Jitter
+
+    def _planar(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """xy <T, N, 2>, yaw <T, N> and horizontal velocity <T, N, 2> at times <T>."""
+        states = [m.state(times) for m in self.motions]  # per motion: [T, 2], [T, 2], [T], [T]
+        p, tangent, curvature, speed = (np.stack(x, axis=1) for x in zip(*states, strict=True))
+        yaw = np.arctan2(tangent[..., 1], tangent[..., 0])
+        velocity = speed[..., None] * tangent
+        if self.formation == "dynamic":
+            return p, yaw, velocity
+        c, s = np.cos(yaw), np.sin(yaw)  # [T, 1]: the formation's heading
+        ox, oy = self.offsets[:, 0], self.offsets[:, 1]
+        arm = np.stack([c * ox - s * oy, s * ox + c * oy], axis=-1)  # [T, N, 2] offsets in global
+        yaw_rate = (speed * curvature)[..., None]
+        arm_velocity = yaw_rate * np.stack([-arm[..., 1], arm[..., 0]], axis=-1)
+        yaws = np.broadcast_to(yaw, arm.shape[:2])
+        return p + arm, yaws, velocity + arm_velocity
+
+    def positions_at(self, times: np.ndarray) -> np.ndarray:
+        """UAV positions <float: T, N, 3> at many times <float: T> at once (dense checks, plots)."""
+        xy, _, _ = self._planar(np.asarray(times, dtype=float).reshape(-1))
+        return np.concatenate([xy, np.full((*xy.shape[:2], 1), self.altitude_m)], axis=-1)
+
+    def poses(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """UAV body→global poses: positions <float: N, 3>, quaternions <float: N, 4> [w, x, y, z]."""
+        xy, yaw, _ = (x[0] for x in self._planar(np.array([float(t)])))
+        positions = np.concatenate([xy, np.full((self.num_uavs, 1), self.altitude_m)], axis=1)
+        roll, pitch = self.jitter.roll_pitch(t).T
+        zeros = np.zeros(self.num_uavs)
+        q_yaw = np.stack([np.cos(yaw / 2), zeros, zeros, np.sin(yaw / 2)], axis=1)
+        q_pitch = np.stack([np.cos(pitch / 2), zeros, np.sin(pitch / 2), zeros], axis=1)
+        q_roll = np.stack([np.cos(roll / 2), np.sin(roll / 2), zeros, zeros], axis=1)
+        q = geometry.quat_multiply(geometry.quat_multiply(q_yaw, q_pitch), q_roll)
+        return positions, geometry.quat_normalize(q)
+
+    def velocities(self, t: float) -> np.ndarray:
+        """UAV velocities <float: N, 3> in the global frame (m/s; z = 0, altitude is constant)."""
+        velocity = self._planar(np.array([float(t)]))[2][0]
+        return np.concatenate([velocity, np.zeros((self.num_uavs, 1))], axis=1)
+
+
+# --------------------------------------------------------------------------- planning
+
+_CONTROL_POINTS = 8
+_MIN_ROOM_M = 10.0  # smallest half-size of the box a discipline reference point may roam
+_MIN_CELL_M = 5.0  # smallest free width of a dynamic UAV's sector beyond the separation gap
+_DYNAMIC_TRIES = 8
+_SECTOR_OVERLAP = 0.5  # first try: sectors grow by this fraction of their size on every side
+_SEPARATION_SLACK_M = 0.5  # margin of the dense check that makes it a proof between samples
+_JITTER_HARMONICS = 3
+_JITTER_HZ = (0.05, 0.3)
+
+
+def plan_flight(
+    spec: FlightSpec, town: Any, cfg: SwarmConfig, duration_s: float, rng: np.random.Generator
+) -> SwarmFlight:
+    """The swarm's flight over ``town`` (uses ``town.extent_m``) for ``duration_s`` seconds.
+
+    The UAVs stay inside ``[-extent/2, extent/2]²`` with a margin of about the altitude where the
+    town allows it, so the cameras mostly see the town. Raises ``ConfigError`` if the swarm cannot fit.
+    """
+    if spec.formation not in schema.FORMATIONS:
+        raise ValueError(
+            f"unknown formation {spec.formation!r}; allowed: {', '.join(schema.FORMATIONS)}"
+        )
+    half = float(town.extent_m) / 2.0
+    if spec.formation == "discipline":
+        if spec.shape not in FORMATION_SHAPES:
+            raise ValueError(
+                f"unknown shape {spec.shape!r}; allowed: {', '.join(FORMATION_SHAPES)}"
+            )
+        offsets = FORMATION_SHAPES[spec.shape](cfg.num_uavs, cfg.spacing_m)
+        radius = float(np.linalg.norm(offsets, axis=1).max())
+        box = _roaming_box(half, radius + _MIN_ROOM_M, radius, spec.altitude_m, "swarm.spacing_m")
+        motions = (Motion(_loop(rng, -box, box), 0.0, cfg.speed_mps),)
+        shape = spec.shape
+    else:
+        grid = _sector_grid(cfg.num_uavs)
+        needed = max(grid) * (cfg.min_separation_m + _MIN_CELL_M) / 2.0
+        box = _roaming_box(half, needed, 0.0, spec.altitude_m, "swarm.min_separation_m")
+        motions = _dynamic_motions(rng, cfg, box, grid, duration_s)
+        offsets = np.zeros((cfg.num_uavs, 2))
+        shape = "none"
+    return SwarmFlight(
+        formation=spec.formation,
+        shape=shape,
+        altitude_m=float(spec.altitude_m),
+        num_uavs=cfg.num_uavs,
+        duration_s=float(duration_s),
+        motions=motions,
+        offsets=offsets,
+        jitter=_jitter(rng, cfg.num_uavs, cfg.attitude_jitter_deg),
+    )
+
+
+def _roaming_box(half: float, needed: float, radius: float, margin: float, key: str) -> float:
+    """Half-size of the square the routes' control points may use, inside the town's ``half``."""
+    if half < needed:
+        raise ConfigError(
+            key, f"the swarm needs a town of at least {2 * needed:.0f} m, got {2 * half:.0f} m"
+        )
+    return half - radius - min(margin, half - needed)
+
+
+def _loop(rng: np.random.Generator, lo: np.ndarray | float, hi: np.ndarray | float) -> Route:
+    """A random closed route, a gently perturbed tilted ellipse, inside the box [lo, hi] (per axis)."""
+    lo, hi = np.broadcast_to(lo, 2).astype(float), np.broadcast_to(hi, 2).astype(float)
+    centre = (lo + hi) / 2 + rng.uniform(-0.1, 0.1, 2) * (hi - lo) / 2
+    step = 2 * np.pi / _CONTROL_POINTS
+    angle = step * (np.arange(_CONTROL_POINTS) + rng.uniform(-0.15, 0.15, _CONTROL_POINTS))
+    angle = angle[::-1] if rng.random() < 0.5 else angle
+    radius = rng.uniform(0.85, 1.0, (_CONTROL_POINTS, 1)) * rng.uniform(0.7, 1.0, 2)
+    psi = rng.uniform(0, 2 * np.pi)
+    tilt = np.array([[math.cos(psi), -math.sin(psi)], [math.sin(psi), math.cos(psi)]])
+    ring = (np.stack([np.cos(angle), np.sin(angle)], axis=1) * radius) @ tilt.T
+    # Scale the ring about its centre to touch the box at most: no clipping, so no corners.
+    room = np.where(ring > 0, hi - centre, centre - lo)
+    scale = np.min(room / np.maximum(np.abs(ring), 1e-12))
+    return Route.through(centre + scale * ring)
+
+
+def _sector_grid(num_uavs: int) -> tuple[int, int]:
+    """(columns, rows) of the smallest near-square grid with at least ``num_uavs`` sectors."""
+    cols = math.ceil(math.sqrt(num_uavs))
+    return cols, math.ceil(num_uavs / cols)
+
+
+def _dynamic_motions(
+    rng: np.random.Generator, cfg: SwarmConfig, box: float, grid: tuple[int, int], duration_s: float
+) -> tuple[Motion, ...]:
+    """Independent routes, redrawn with shrinking sector overlap until the separation holds."""
+    cols, rows = grid
+    cell = np.array([2 * box / cols, 2 * box / rows])
+    for attempt in range(_DYNAMIC_TRIES - 1):
+        grow = _SECTOR_OVERLAP * (1 - attempt / (_DYNAMIC_TRIES - 1)) * cell
+        motions = _sector_motions(rng, cfg.num_uavs, cfg.speed_mps, box, grid, grow)
+        if _separated(motions, cfg.min_separation_m, duration_s):
+            return motions
+    # Sectors shrunk by half the separation are disjoint with that gap: separated by construction.
+    return _sector_motions(rng, cfg.num_uavs, cfg.speed_mps, box, grid, -cfg.min_separation_m / 2)
+
+
+def _sector_motions(
+    rng: np.random.Generator,
+    num_uavs: int,
+    speed_mps: float,
+    box: float,
+    grid: tuple[int, int],
+    grow: np.ndarray | float,
+) -> tuple[Motion, ...]:
+    """One motion per UAV on a loop inside a random grid sector of [-box, box]², grown by ``grow``."""
+    cols, rows = grid
+    cell = np.array([2 * box / cols, 2 * box / rows])
+    motions = []
+    for sector in rng.permutation(cols * rows)[:num_uavs]:
+        corner = -box + cell * np.array([sector % cols, sector // cols])
+        lo = np.maximum(corner - grow, -box)
+        hi = np.minimum(corner + cell + grow, box)
+        motions.append(_dynamic_motion(rng, _loop(rng, lo, hi), speed_mps))
+    return tuple(motions)
+
+
+def _dynamic_motion(rng: np.random.Generator, route: Route, speed_mps: float) -> Motion:
+    """Start somewhere on ``route``; mean speed ±25 % of ``speed_mps``, surging ±20 % with a 20-60 s period."""
+    speed = speed_mps * rng.uniform(0.75, 1.25)
+    rad_s = 2 * np.pi / rng.uniform(20.0, 60.0)
+    return Motion(
+        route,
+        rng.uniform(0, route.length),
+        speed,
+        0.2 * speed / rad_s,
+        rad_s,
+        rng.uniform(0, 2 * np.pi),
+    )
+
+
+def _separated(motions: tuple[Motion, ...], min_separation_m: float, duration_s: float) -> bool:
+    """Whether all pairs keep ``min_separation_m`` over [0, duration_s + 1 s].
+
+    Samples are close enough that no pair can close by more than the slack between two of them.
+    """
+    max_speed = max(m.speed_mps + m.surge_m * m.surge_rad_s for m in motions)
+    dt = _SEPARATION_SLACK_M / max_speed
+    t = np.arange(0.0, duration_s + 1.0 + dt, dt)
+    xy = np.stack([m.state(t)[0] for m in motions], axis=1)  # [T, N, 2]
+    gaps = np.linalg.norm(xy[:, :, None] - xy[:, None], axis=-1)
+    gaps[:, np.arange(len(motions)), np.arange(len(motions))] = np.inf
+    return bool(gaps.min() >= min_separation_m + _SEPARATION_SLACK_M)
+
+
+def _jitter(rng: np.random.Generator, num_uavs: int, amplitude_deg: float) -> Jitter:
+    """Smooth roll/pitch wobble whose peak never exceeds ``amplitude_deg``."""
+    shape = (num_uavs, 2, _JITTER_HARMONICS)
+    weights = rng.uniform(0.5, 1.0, shape)
+    amplitude = np.radians(amplitude_deg) * weights / weights.sum(axis=-1, keepdims=True)
+    rad_s = 2 * np.pi * rng.uniform(*_JITTER_HZ, shape)
+    return Jitter(amplitude, rad_s, rng.uniform(0, 2 * np.pi, shape))
