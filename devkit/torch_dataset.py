@@ -1,0 +1,419 @@
+"""PyTorch dataset of collaborative detection samples with CenterNet-style BEV targets.
+
+One item per sample: every agent's camera images, calibration and pose, plus, per agent as ego,
+CenterNet targets in that agent's BEV grid. The BEV frame is the UAV's gravity-aligned yaw frame
+with its origin on z = 0 below the UAV, the convention of the dataset's BEV maps: cell (r, c) has
+its centre at ``x = R/2 − (r + 0.5)·res`` (row 0 = forward edge) and ``y = R/2 − (c + 0.5)·res``
+(column 0 = left edge).
+
+The constructor reads the tables once (through :class:`devkit.dataset.CoUAVs`) into a light index
+of plain numpy arrays and file paths, so the dataset pickles cheaply into DataLoader workers and
+``__getitem__`` only decodes images and rasterises targets.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from coperception_uavs import geometry, schema
+from coperception_uavs.errors import ConfigError, DatasetError
+from devkit.dataset import CoUAVs
+
+log = logging.getLogger(__name__)
+
+#: cv2 decoding flags that shrink a JPEG by 2, 4 or 8 while decoding (DCT scaling).
+_REDUCED_FLAGS = {
+    8: cv2.IMREAD_REDUCED_COLOR_8,
+    4: cv2.IMREAD_REDUCED_COLOR_4,
+    2: cv2.IMREAD_REDUCED_COLOR_2,
+}
+#: Item keys that :func:`collate` stacks into a batch dimension; the others become lists.
+STACKED_KEYS = (
+    "images", "intrinsics", "cam2ego", "ego2global", "ego2global_true", "agent_ids",
+    "heatmap", "offset", "log_size", "rot", "z", "indices", "mask", "classes",
+)  # fmt: skip
+LISTED_KEYS = ("gt_boxes", "gt_classes", "sample_token")
+
+
+# --------------------------------------------------------------------------- configuration
+@dataclass(frozen=True)
+class CollabDatasetConfig:
+    """Options of :class:`CollabDetectionDataset`.
+
+    ``image_size`` is ``(H, W)``; ``None`` = half the native resolution (floored).
+    Localisation noise (std in metres on x, y and degrees on yaw) perturbs only the poses fed
+    to the model (``ego2global``), never the targets. ``min_visibility`` is the lowest nuScenes
+    visibility token kept (``"1"`` keeps every annotation). The Gaussian radius of a box is
+    CenterNet's ``gaussian_radius`` of its footprint in cells, at least ``gaussian_min_radius``.
+    """
+
+    image_size: tuple[int, int] | None = None
+    bev_range_m: float = 96.0
+    bev_m_per_cell: float = 0.5
+    classes: tuple[str, ...] = schema.DETECTION_CLASSES
+    max_objects: int = 128
+    max_agents: int | None = None
+    shuffle_agents: bool = False
+    loc_noise_std_m: float = 0.0
+    loc_noise_std_deg: float = 0.0
+    seed: int = 0
+    min_visibility: str = "1"
+    gaussian_min_overlap: float = 0.7
+    gaussian_min_radius: int = 2
+
+    def __post_init__(self) -> None:
+        checks = {
+            "image_size": self.image_size is None
+            or (len(self.image_size) == 2 and min(self.image_size) > 0),
+            "bev_range_m": self.bev_range_m > 0,
+            "bev_m_per_cell": 0 < self.bev_m_per_cell <= self.bev_range_m,
+            "classes": len(self.classes) > 0 and len(set(self.classes)) == len(self.classes),
+            "max_objects": self.max_objects > 0,
+            "max_agents": self.max_agents is None or self.max_agents > 0,
+            "loc_noise_std_m": self.loc_noise_std_m >= 0,
+            "loc_noise_std_deg": self.loc_noise_std_deg >= 0,
+            "min_visibility": self.min_visibility in schema.VISIBILITY_BINS,
+            "gaussian_min_overlap": 0 < self.gaussian_min_overlap < 1,
+            "gaussian_min_radius": self.gaussian_min_radius >= 0,
+        }
+        for key, ok in checks.items():
+            if not ok:
+                raise ConfigError(key, f"invalid value {getattr(self, key)!r}")
+
+
+# --------------------------------------------------------------------------- BEV geometry
+@dataclass(frozen=True)
+class BevGrid:
+    """A square UAV-aligned BEV grid of side ``range_m`` and ``m_per_cell`` cells."""
+
+    range_m: float
+    m_per_cell: float
+
+    @property
+    def size(self) -> int:
+        """Cells per side (192 for 96 m at 0.5 m)."""
+        return int(round(self.range_m / self.m_per_cell))
+
+    def to_cells(self, xy: np.ndarray) -> np.ndarray:
+        """Continuous (row, col) <float: n, 2> of BEV points <float: n, 2>; cell r spans [r, r+1)."""
+        xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+        return (self.range_m / 2 - xy) / self.m_per_cell
+
+    def to_xy(self, cells: np.ndarray) -> np.ndarray:
+        """Inverse of :meth:`to_cells`: BEV points <float: n, 2> of continuous (row, col)."""
+        return (
+            self.range_m / 2 - np.asarray(cells, dtype=np.float64).reshape(-1, 2) * self.m_per_cell
+        )
+
+
+def bev_to_global(ego_to_global: np.ndarray) -> np.ndarray:
+    """BEV frame -> global <float64: 4, 4> of a UAV body pose: its heading only, origin on z = 0."""
+    yaw = np.arctan2(ego_to_global[1, 0], ego_to_global[0, 0])
+    translation = np.array([ego_to_global[0, 3], ego_to_global[1, 3], 0.0])
+    return geometry.make_transform(geometry.rot_z(yaw), translation)
+
+
+def boxes_to_bev(
+    centers: np.ndarray, wlh: np.ndarray, yaw: np.ndarray, ego_to_global: np.ndarray
+) -> np.ndarray:
+    """Global boxes (centres <n, 3>, sizes <n, 3>, yaw <n>) as <float64: n, 7> (x, y, z, w, l, h, yaw)
+    in the BEV frame of the UAV at ``ego_to_global``; yaw wrapped to [-pi, pi)."""
+    to_bev = geometry.invert_transform(bev_to_global(ego_to_global))
+    local_yaw = np.arctan2(to_bev[1, 0], to_bev[0, 0])
+    xyz = geometry.transform_points(to_bev, np.asarray(centers, dtype=np.float64).reshape(-1, 3))
+    yaw = geometry.wrap_angle(np.asarray(yaw, dtype=np.float64) + local_yaw)
+    return np.concatenate([xyz, np.asarray(wlh, dtype=np.float64).reshape(-1, 3), yaw[:, None]], 1)
+
+
+def perturb_pose(ego_to_global: np.ndarray, dx: float, dy: float, dyaw: float) -> np.ndarray:
+    """A body pose moved by (dx, dy) metres in global x, y and turned by ``dyaw`` rad about z."""
+    out = np.array(ego_to_global, dtype=np.float64)
+    out[:3, :3] = geometry.rot_z(dyaw) @ out[:3, :3]
+    out[:2, 3] += (dx, dy)
+    return out
+
+
+# --------------------------------------------------------------------------- CenterNet targets
+def gaussian_radius(height: float, width: float, min_overlap: float = 0.7) -> float:
+    """CenterNet's radius (in cells) for a ``height`` × ``width`` box, as in CenterNet/CenterPoint."""
+    b1 = height + width
+    c1 = width * height * (1 - min_overlap) / (1 + min_overlap)
+    r1 = (b1 + np.sqrt(b1**2 - 4 * c1)) / 2
+    b2 = 2 * (height + width)
+    c2 = (1 - min_overlap) * width * height
+    r2 = (b2 + np.sqrt(b2**2 - 16 * c2)) / 2
+    a3 = 4 * min_overlap
+    b3 = -2 * min_overlap * (height + width)
+    c3 = (min_overlap - 1) * width * height
+    r3 = (b3 + np.sqrt(b3**2 - 4 * a3 * c3)) / 2
+    return float(min(r1, r2, r3))
+
+
+def draw_gaussian(heatmap: np.ndarray, row: int, col: int, radius: int) -> None:
+    """Splat a Gaussian (sigma = diameter / 6, peak exactly 1) at a cell of <float: H, W>, by max."""
+    diameter = 2 * radius + 1
+    offsets = np.arange(-radius, radius + 1, dtype=np.float64)
+    sigma = diameter / 6
+    gaussian = np.exp(-(offsets[:, None] ** 2 + offsets[None, :] ** 2) / (2 * sigma**2))
+    h, w = heatmap.shape
+    top, bottom = min(row, radius), min(h - row, radius + 1)
+    left, right = min(col, radius), min(w - col, radius + 1)
+    window = heatmap[row - top : row + bottom, col - left : col + right]
+    patch = gaussian[radius - top : radius + bottom, radius - left : radius + right]
+    np.maximum(window, patch.astype(heatmap.dtype), out=window)
+
+
+def inside_grid(boxes: np.ndarray, grid: BevGrid) -> np.ndarray:
+    """<bool: n> whether each BEV box <n, 7>'s centre lies on the grid."""
+    cells = grid.to_cells(boxes[:, :2])
+    return np.all((cells >= 0) & (cells < grid.size), axis=1)
+
+
+def build_targets(
+    boxes: np.ndarray, classes: np.ndarray, grid: BevGrid, cfg: CollabDatasetConfig
+) -> dict[str, np.ndarray]:
+    """CenterNet targets of one ego from its BEV boxes <float: n, 7> (on the grid) and classes <n>.
+
+    Returns ``heatmap`` <float32: C, Hb, Wb>, and for K = ``cfg.max_objects`` slots ``offset``
+    <float32: K, 2> (row, col offset of the centre inside its cell, in [0, 1)), ``log_size``
+    <float32: K, 3> (log w, l, h), ``rot`` <float32: K, 2> (cos, sin yaw), ``z`` <float32: K, 1>,
+    ``indices`` <int64: K> (row · Wb + col), ``mask`` <bool: K>, ``classes`` <int64: K>.
+    Boxes beyond K are left out of the slots (not of the heatmap).
+    """
+    k, size = cfg.max_objects, grid.size
+    heatmap = np.zeros((len(cfg.classes), size, size), dtype=np.float32)  # [C, Hb, Wb]
+    out = {
+        "offset": np.zeros((k, 2), np.float32),
+        "log_size": np.zeros((k, 3), np.float32),
+        "rot": np.zeros((k, 2), np.float32),
+        "z": np.zeros((k, 1), np.float32),
+        "indices": np.zeros(k, np.int64),
+        "mask": np.zeros(k, bool),
+        "classes": np.zeros(k, np.int64),
+    }
+    if len(boxes) > k:
+        log.warning(
+            "%d boxes exceed max_objects=%d; the extra ones get no regression slot", len(boxes), k
+        )
+    cells = grid.to_cells(boxes[:, :2])
+    for i, (box, cls, cell) in enumerate(zip(boxes, classes, cells, strict=True)):
+        row, col = np.floor(cell).astype(np.int64)
+        footprint = box[4] / grid.m_per_cell, box[3] / grid.m_per_cell  # l, w in cells
+        radius = max(
+            cfg.gaussian_min_radius, int(gaussian_radius(*footprint, cfg.gaussian_min_overlap))
+        )
+        draw_gaussian(heatmap[cls], int(row), int(col), radius)
+        if i < k:
+            out["offset"][i] = cell - (row, col)
+            out["log_size"][i] = np.log(box[3:6])
+            out["rot"][i] = np.cos(box[6]), np.sin(box[6])
+            out["z"][i] = box[2]
+            out["indices"][i] = row * size + col
+            out["mask"][i] = True
+            out["classes"][i] = cls
+    out["heatmap"] = heatmap
+    return out
+
+
+# --------------------------------------------------------------------------- index
+@dataclass(frozen=True, eq=False)
+class SampleEntry:
+    """What ``__getitem__`` needs of one sample, as plain arrays (A agents, V cameras, n boxes)."""
+
+    sample_token: str
+    agent_ids: np.ndarray  # <int64: A>
+    image_paths: tuple[tuple[str, ...], ...]  # [A][V]
+    intrinsics: np.ndarray  # <float64: A, V, 3, 3> at native resolution
+    cam2ego: np.ndarray  # <float64: A, V, 4, 4>
+    ego2global: np.ndarray  # <float64: A, 4, 4>
+    box_centers: np.ndarray  # <float64: n, 3> global
+    box_wlh: np.ndarray  # <float64: n, 3>
+    box_yaw: np.ndarray  # <float64: n> global heading
+    box_classes: np.ndarray  # <int64: n> index into config.classes
+
+
+def _sample_entry(db: CoUAVs, token: str, cfg: CollabDatasetConfig) -> SampleEntry:
+    agents = db.agents(token)
+    min_vis = int(cfg.min_visibility)
+    boxes = [
+        b for b in db.boxes(token) if b.name in cfg.classes and int(b.visibility_token) >= min_vis
+    ]
+    views = [list(a.cameras.values()) for a in agents]
+    return SampleEntry(
+        sample_token=token,
+        agent_ids=np.array([a.uav for a in agents], dtype=np.int64),
+        image_paths=tuple(tuple(str(v.image_path) for v in vs) for vs in views),
+        intrinsics=np.array([[v.intrinsic for v in vs] for vs in views]),
+        cam2ego=np.array([[v.cam_to_ego for v in vs] for vs in views]),
+        ego2global=np.array([a.ego_to_global for a in agents]),
+        box_centers=np.array([b.center for b in boxes], dtype=np.float64).reshape(-1, 3),
+        box_wlh=np.array([b.wlh for b in boxes], dtype=np.float64).reshape(-1, 3),
+        box_yaw=np.array(
+            [geometry.quat_yaw(b.orientation.elements) for b in boxes], dtype=np.float64
+        ),
+        box_classes=np.array([cfg.classes.index(b.name) for b in boxes], dtype=np.int64),
+    )
+
+
+def _native_size(db: CoUAVs, tokens: Sequence[str]) -> tuple[int, int]:
+    sizes = {
+        (v.height, v.width) for t in tokens[:1] for a in db.agents(t) for v in a.cameras.values()
+    }
+    if len(sizes) != 1:
+        raise DatasetError(f"{db.table_root}: cameras of different sizes {sorted(sizes)}")
+    return sizes.pop()
+
+
+# --------------------------------------------------------------------------- images
+def decode_flag(native_hw: tuple[int, int], size_hw: tuple[int, int]) -> int:
+    """cv2 imread flag: decode at 1/8, 1/4 or 1/2 when that scale divides the native size exactly
+    and stays no smaller than the target (so K scales exactly), else at full size."""
+    for factor, flag in _REDUCED_FLAGS.items():
+        exact = native_hw[0] % factor == 0 and native_hw[1] % factor == 0
+        if exact and native_hw[0] // factor >= size_hw[0] and native_hw[1] // factor >= size_hw[1]:
+            return flag
+    return cv2.IMREAD_COLOR
+
+
+def read_resized(path: str, flag: int, size_hw: tuple[int, int]) -> np.ndarray:
+    """RGB <uint8: H, W, 3> of a JPEG at ``size_hw`` (cv2.INTER_AREA after the decode)."""
+    image = cv2.imread(path, flag)
+    if image is None:
+        raise DatasetError(f"cannot read image {path}")
+    if image.shape[:2] != tuple(size_hw):
+        image = cv2.resize(image, (size_hw[1], size_hw[0]), interpolation=cv2.INTER_AREA)
+    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+
+
+# --------------------------------------------------------------------------- the dataset
+class CollabDetectionDataset(Dataset):
+    """Collaborative detection samples of one split (``None`` = every scene).
+
+    An item (A agents, V = 5 cameras each, C classes, K = ``max_objects``, Hb = Wb = grid size):
+
+    - ``images`` <float32: A, V, 3, H, W> RGB in [0, 1]; ``intrinsics`` <float32: A, V, 3, 3>
+      (for the resized images); ``cam2ego`` <float32: A, V, 4, 4>;
+    - ``ego2global`` <float32: A, 4, 4> body poses fed to the model (noisy when noise is on),
+      ``ego2global_true`` <float32: A, 4, 4>, ``agent_ids`` <int64: A>;
+    - per agent as ego: ``heatmap`` <float32: A, C, Hb, Wb>, ``offset`` <A, K, 2>, ``log_size``
+      <A, K, 3>, ``rot`` <A, K, 2>, ``z`` <A, K, 1>, ``indices`` <int64: A, K>, ``mask``
+      <bool: A, K>, ``classes`` <int64: A, K> (see :func:`build_targets`);
+    - ``gt_boxes``: list over agents of <float32: n, 7> (x, y, z, w, l, h, yaw) in that agent's
+      BEV frame (every kept annotation with its centre on the grid), ``gt_classes`` list of <int64: n>;
+    - ``sample_token``.
+
+    Agent shuffling and localisation noise are drawn from
+    ``np.random.default_rng(np.random.SeedSequence([seed, index]))`` (independent child streams),
+    so an item is a pure function of (config, index).
+    """
+
+    def __init__(
+        self, dataroot: str | Path, split: str | None, config: CollabDatasetConfig | None = None
+    ):
+        self.config = config if config is not None else CollabDatasetConfig()
+        self.grid = BevGrid(self.config.bev_range_m, self.config.bev_m_per_cell)
+        db = CoUAVs(dataroot)
+        scenes = db.split(split) if split is not None else [s["name"] for s in db.nusc.scene]
+        tokens = [t for scene in scenes for t in db.samples(scene)]
+        if not tokens:
+            raise DatasetError(f"{db.table_root}: split {split!r} has no samples")
+        self.native_size = _native_size(db, tokens)
+        native_h, native_w = self.native_size
+        self.image_size = self.config.image_size or (native_h // 2, native_w // 2)
+        self._decode_flag = decode_flag(self.native_size, self.image_size)
+        self._scale = (self.image_size[1] / native_w, self.image_size[0] / native_h)
+        self.entries = [_sample_entry(db, t, self.config) for t in tokens]
+
+    def __len__(self) -> int:
+        return len(self.entries)
+
+    def _agent_order(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        order = rng.permutation(n) if self.config.shuffle_agents else np.arange(n)
+        return order[: self.config.max_agents]
+
+    def _noisy_poses(self, poses: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """<float64: A, 4, 4> poses with seeded Gaussian x, y, yaw noise."""
+        cfg = self.config
+        std = np.array(
+            [cfg.loc_noise_std_m, cfg.loc_noise_std_m, np.radians(cfg.loc_noise_std_deg)]
+        )
+        noise = rng.normal(size=(len(poses), 3)) * std  # [A, 3]
+        return np.array([perturb_pose(p, *d) for p, d in zip(poses, noise, strict=True)])
+
+    def _images(self, entry: SampleEntry, order: np.ndarray) -> torch.Tensor:
+        """<float32: A, V, 3, H, W> RGB in [0, 1] of the agents in ``order``."""
+        pictures = np.array(
+            [
+                [read_resized(p, self._decode_flag, self.image_size) for p in entry.image_paths[a]]
+                for a in order
+            ]
+        )  # [A, V, H, W, 3] uint8
+        channels_first = torch.from_numpy(pictures).permute(0, 1, 4, 2, 3).contiguous()
+        return channels_first.float().div_(255.0)
+
+    def _targets(self, entry: SampleEntry, poses: np.ndarray) -> dict[str, Any]:
+        """Stacked CenterNet targets and per-agent GT boxes for egos at ``poses`` <A, 4, 4>."""
+        per_agent, gt_boxes, gt_classes = [], [], []
+        for pose in poses:
+            boxes = boxes_to_bev(entry.box_centers, entry.box_wlh, entry.box_yaw, pose)
+            keep = inside_grid(boxes, self.grid)
+            per_agent.append(
+                build_targets(boxes[keep], entry.box_classes[keep], self.grid, self.config)
+            )
+            gt_boxes.append(torch.from_numpy(boxes[keep].astype(np.float32)))
+            gt_classes.append(torch.from_numpy(entry.box_classes[keep]))
+        out: dict[str, Any] = {
+            key: torch.from_numpy(np.stack([t[key] for t in per_agent])) for key in per_agent[0]
+        }
+        out.update(gt_boxes=gt_boxes, gt_classes=gt_classes)
+        return out
+
+    def __getitem__(self, index: int) -> dict[str, Any]:
+        entry = self.entries[index]
+        order_seq, noise_seq = np.random.SeedSequence([self.config.seed, index]).spawn(2)
+        order = self._agent_order(len(entry.agent_ids), np.random.default_rng(order_seq))
+        true_poses = entry.ego2global[order]  # [A, 4, 4]
+        intrinsics = np.array(
+            [
+                [geometry.scale_intrinsics(k, *self._scale) for k in ks]
+                for ks in entry.intrinsics[order]
+            ]
+        )
+        item: dict[str, Any] = {
+            "images": self._images(entry, order),
+            "intrinsics": torch.from_numpy(intrinsics.astype(np.float32)),
+            "cam2ego": torch.from_numpy(entry.cam2ego[order].astype(np.float32)),
+            "ego2global": torch.from_numpy(
+                self._noisy_poses(true_poses, np.random.default_rng(noise_seq)).astype(np.float32)
+            ),
+            "ego2global_true": torch.from_numpy(true_poses.astype(np.float32)),
+            "agent_ids": torch.from_numpy(entry.agent_ids[order]),
+            "sample_token": entry.sample_token,
+        }
+        item.update(self._targets(entry, true_poses))
+        return item
+
+
+def collate(batch: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """Batch items that have the same number of agents A (cap it with ``max_agents`` otherwise).
+
+    Tensors gain a leading batch dimension B (``images`` <B, A, V, 3, H, W>, ...); ``gt_boxes``,
+    ``gt_classes`` and ``sample_token`` become lists of length B.
+    """
+    counts = sorted({len(item["agent_ids"]) for item in batch})
+    if len(counts) > 1:
+        raise ValueError(
+            f"cannot batch samples with different agent counts {counts}; set max_agents"
+        )
+    out: dict[str, Any] = {key: torch.stack([item[key] for item in batch]) for key in STACKED_KEYS}
+    out.update({key: [item[key] for item in batch] for key in LISTED_KEYS})
+    return out

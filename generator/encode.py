@@ -1,0 +1,63 @@
+"""Byte encoders of the dataset's pictures (deterministic; OpenCV and Pillow release the GIL)."""
+
+from __future__ import annotations
+
+import io as _io
+
+import cv2
+import numpy as np
+from PIL import Image
+
+from coperception_uavs import schema
+
+_SEMANTIC_PALETTE = schema.semantic_palette()
+_BEV_PALETTE = [0] * 768
+for _c in schema.BEV_CLASSES:
+    _BEV_PALETTE[3 * _c.id : 3 * _c.id + 3] = _c.color
+_PNG_FAST = [cv2.IMWRITE_PNG_COMPRESSION, 1]
+
+
+def jpeg(rgb: np.ndarray, quality: int) -> bytes:
+    """JPEG of an RGB image <uint8: H, W, 3>."""
+    ok, buf = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, quality])
+    if not ok:
+        raise RuntimeError("JPEG encoding failed")
+    return buf.tobytes()
+
+
+def _palette_png(ids: np.ndarray, palette: list[int]) -> bytes:
+    ids = np.ascontiguousarray(ids, dtype=np.uint8)
+    image = Image.frombytes("P", (ids.shape[1], ids.shape[0]), ids.tobytes())
+    image.putpalette(palette)
+    out = _io.BytesIO()
+    image.save(out, format="PNG", compress_level=1)
+    return out.getvalue()
+
+
+def semantic_png(ids: np.ndarray) -> bytes:
+    """Palette PNG of semantic class ids <uint8: H, W> (the value of a pixel is its class id)."""
+    return _palette_png(ids, _SEMANTIC_PALETTE)
+
+
+def bev_png(ids: np.ndarray) -> bytes:
+    """Palette PNG of BEV class ids <uint8: H, W>."""
+    return _palette_png(ids, _BEV_PALETTE)
+
+
+def uint16_png(values: np.ndarray) -> bytes:
+    """16-bit greyscale PNG <uint16: H, W> (instance ids)."""
+    ok, buf = cv2.imencode(".png", np.ascontiguousarray(values, dtype=np.uint16), _PNG_FAST)
+    if not ok:
+        raise RuntimeError("PNG encoding failed")
+    return buf.tobytes()
+
+
+def depth_png(depth_m: np.ndarray) -> bytes:
+    """Depth <float32: H, W> in metres as 16-bit PNG in units of schema.DEPTH_UNIT_M (0 = none)."""
+    scaled = np.rint(np.asarray(depth_m, dtype=np.float64) / schema.DEPTH_UNIT_M)
+    return uint16_png(np.clip(scaled, 0, 65535).astype(np.uint16))
+
+
+def decode_depth(data: np.ndarray) -> np.ndarray:
+    """Metres <float32: H, W> from a decoded ``_depth.png`` array <uint16: H, W>."""
+    return data.astype(np.float32) * np.float32(schema.DEPTH_UNIT_M)

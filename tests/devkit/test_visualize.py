@@ -1,0 +1,142 @@
+"""devkit.visualize: the projections by hand; rendered PNGs, a readable MP4, predictions drawn."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from coperception_uavs import geometry
+from coperception_uavs.errors import DatasetError
+from devkit import visualize as vis
+from devkit.dataset import CoUAVs
+
+K = np.array([[200.0, 0.0, 200.0], [0.0, 200.0, 112.5], [0.0, 0.0, 1.0]])
+
+
+# --------------------------------------------------------------------------- pure projections
+def test_project_box_edges_in_front_of_the_camera():
+    corners = geometry.box_corners([0.0, 0.0, 10.0], [2.0, 2.0, 2.0], np.eye(3)).T  # [3, 8]
+    segments = vis.project_box_edges(corners, K)
+    assert len(segments) == 12
+    ends = np.concatenate(segments)
+    expected = geometry.project_points(K, corners.T)
+    for point in ends:
+        assert np.min(np.linalg.norm(expected - point, axis=1)) < 1e-9
+
+
+def test_project_box_edges_clips_at_the_near_plane():
+    behind = geometry.box_corners([0.0, 0.0, -10.0], [2.0, 2.0, 2.0], np.eye(3)).T
+    assert vis.project_box_edges(behind, K) == []
+    straddling = geometry.box_corners([0.0, 0.0, 0.0], [2.0, 2.0, 2.0], np.eye(3)).T
+    segments = vis.project_box_edges(straddling, K)
+    assert 0 < len(segments) <= 12
+    assert all(np.isfinite(s).all() for s in segments)
+
+
+def test_camera_footprint_of_a_camera_looking_down():
+    # OpenCV camera 20 m above the origin, looking straight down (z_cam = -z_global).
+    cam_to_global = geometry.make_transform(np.diag([1.0, -1.0, -1.0]), [0.0, 0.0, 20.0])
+    fp = vis.camera_footprint(K, 400, 225, cam_to_global)
+    # K gives half-widths 20·200/200 = 20 m and 20·112.5/200 = 11.25 m on the ground.
+    assert fp[:, 0].min() == pytest.approx(-20.0) and fp[:, 0].max() == pytest.approx(20.0)
+    assert np.abs(fp[:, 1]).max() == pytest.approx(11.25)
+
+
+def test_bev_and_map_pixels():
+    res, rng = 0.5, 10.0
+    centre_of_first_cell = np.array([[rng / 2 - res / 2, rng / 2 - res / 2, 0.0]])
+    assert vis.bev_pixels(centre_of_first_cell, np.eye(4), rng, res) == pytest.approx(
+        np.array([[0.5, 0.5]])
+    )
+    shifted = geometry.make_transform(np.eye(3), [-3.0, 0.0, 0.0])  # global -> BEV: x - 3
+    assert vis.bev_pixels(np.array([[3.0, 0.0]]), shifted, rng, res) == pytest.approx(
+        np.array([[10.0, 10.0]])
+    )
+    # Map raster: column 0 = west edge, row 0 = north edge.
+    assert vis.map_pixels(np.array([[-50.0, 50.0], [0.0, 0.0]]), 100.0, 0.5) == pytest.approx(
+        np.array([[0.0, 0.0], [100.0, 100.0]])
+    )
+
+
+def test_bad_predictions_file(tmp_path: Path):
+    path = tmp_path / "p.json"
+    path.write_text('{"nope": 1}')
+    with pytest.raises(DatasetError, match="detection results"):
+        vis.load_predictions(path)
+
+
+# --------------------------------------------------------------------------- on the tiny dataset
+@pytest.fixture(scope="module")
+def rendered(
+    tiny_dataset: Path, tmp_path_factory: pytest.TempPathFactory
+) -> tuple[str, list[Path], float]:
+    scene = vis.first_scene(tiny_dataset)
+    out = tmp_path_factory.mktemp("render")
+    start = time.perf_counter()
+    paths = vis.render_scene(tiny_dataset, scene, out)
+    return scene, paths, time.perf_counter() - start
+
+
+def test_render_writes_pngs_and_video(tiny_dataset: Path, rendered):
+    scene, paths, took = rendered
+    n = CoUAVs(tiny_dataset).flight(scene).nbr_samples
+    pngs = [p for p in paths if p.suffix == ".png"]
+    assert len(pngs) == 2 * n + 1
+    for p in pngs:
+        image = cv2.imread(str(p))
+        assert image is not None and image.shape[0] > 100 and image.shape[1] > 100
+    (video,) = [p for p in paths if p.suffix == ".mp4"]
+    capture = cv2.VideoCapture(str(video))
+    frames = 0
+    while capture.read()[0]:
+        frames += 1
+    assert frames == n
+    assert not list(video.parent.glob("*.partial*"))
+    assert took < 30.0
+
+
+def test_render_draws_ground_truth_on_the_mosaic(rendered):
+    _, paths, _ = rendered
+    mosaic = cv2.cvtColor(cv2.imread(str(paths[0])), cv2.COLOR_BGR2RGB)
+    green = np.all(mosaic == vis.GT_RGB, axis=-1)
+    assert green.sum() > 50
+
+
+def test_render_with_predictions_draws_them(tiny_dataset: Path, rendered, tmp_path: Path):
+    scene, paths, _ = rendered
+    ds = CoUAVs(tiny_dataset)
+    token = ds.samples(scene)[0]
+    results = {
+        token: [
+            {"sample_token": token, "translation": list(b.center + [1.5, 0.0, 0.0]), "size": list(b.wlh),
+             "rotation": list(b.orientation.elements), "detection_name": b.name, "detection_score": 0.9}
+            for b in ds.boxes(token)
+        ]
+    }  # fmt: skip
+    pred_file = tmp_path / "pred.json"
+    pred_file.write_text(json.dumps({"meta": {}, "results": results}))
+    with_preds = vis.render_scene(tiny_dataset, scene, tmp_path / "out", predictions=pred_file)
+    before, after = cv2.imread(str(paths[0])), cv2.imread(str(with_preds[0]))
+    assert before.shape == after.shape and not np.array_equal(before, after)
+    red = np.all(cv2.cvtColor(after, cv2.COLOR_BGR2RGB) == vis.PRED_RGB, axis=-1)
+    assert red.sum() > 50
+    bev_before, bev_after = cv2.imread(str(paths[1])), cv2.imread(str(with_preds[1]))
+    assert not np.array_equal(bev_before, bev_after)
+
+
+def test_unknown_scene_lists_the_available_ones(tiny_dataset: Path, tmp_path: Path):
+    with pytest.raises(DatasetError, match="available: flight-0000"):
+        vis.render_scene(tiny_dataset, "no-such-flight", tmp_path)
+
+
+def test_preview_dataset(tiny_dataset: Path, tmp_path: Path):
+    paths = vis.preview_dataset(tiny_dataset, tmp_path)
+    assert [p.name for p in paths] == ["rgb_mosaic.png", "semantic_mosaic.png", "bev_maps.png"]
+    rgb, sem = (cv2.imread(str(p)) for p in paths[:2])
+    assert rgb.shape == sem.shape
+    assert cv2.imread(str(paths[2])) is not None
