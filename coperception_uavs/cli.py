@@ -213,3 +213,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # e.g. `cpuav stats DATAROOT | head`
+        sys.stderr.close()
+        return 141

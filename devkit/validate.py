@@ -19,6 +19,8 @@ from pathlib import Path, PurePosixPath
 from typing import Any
 
 import numpy as np
+from nuscenes.nuscenes import NuScenes
+from nuscenes.utils.geometry_utils import view_points
 from PIL import Image, UnidentifiedImageError
 from tqdm import tqdm
 
@@ -70,6 +72,41 @@ REFERENCES: tuple[tuple[str, str, str], ...] = (
     ("image_annotations", "sample_annotation_token", "sample_annotation"),
     ("bev_map", "sample_token", "sample"),
 )
+
+
+_S, _I, _L, _N = str, int, list, float  # JSON types of the fields below (_N accepts integers)
+#: Fields every record must carry, with their JSON type (the nuScenes schema plus our extensions).
+FIELDS: dict[str, dict[str, type]] = {
+    "category": {"token": _S, "name": _S, "description": _S},
+    "attribute": {"token": _S, "name": _S, "description": _S},
+    "visibility": {"token": _S, "level": _S, "description": _S},
+    "instance": {"token": _S, "category_token": _S, "nbr_annotations": _I,
+                 "first_annotation_token": _S, "last_annotation_token": _S},
+    "sensor": {"token": _S, "channel": _S, "modality": _S},
+    "calibrated_sensor": {"token": _S, "sensor_token": _S, "translation": _L, "rotation": _L,
+                          "camera_intrinsic": _L},
+    "ego_pose": {"token": _S, "timestamp": _I, "rotation": _L, "translation": _L},
+    "log": {"token": _S, "logfile": _S, "vehicle": _S, "date_captured": _S, "location": _S},
+    "scene": {"token": _S, "log_token": _S, "nbr_samples": _I, "first_sample_token": _S,
+              "last_sample_token": _S, "name": _S, "description": _S},
+    "sample": {"token": _S, "timestamp": _I, "prev": _S, "next": _S, "scene_token": _S},
+    "sample_data": {"token": _S, "sample_token": _S, "ego_pose_token": _S,
+                    "calibrated_sensor_token": _S, "timestamp": _I, "fileformat": _S,
+                    "is_key_frame": bool, "height": _I, "width": _I, "filename": _S, "prev": _S,
+                    "next": _S},
+    "sample_annotation": {"token": _S, "sample_token": _S, "instance_token": _S,
+                          "visibility_token": _S, "attribute_tokens": _L, "translation": _L,
+                          "size": _L, "rotation": _L, "prev": _S, "next": _S,
+                          "num_lidar_pts": _I, "num_radar_pts": _I},
+    "map": {"token": _S, "log_tokens": _L, "category": _S, "filename": _S},
+    "image_annotations": {"sample_annotation_token": _S, "sample_data_token": _S,
+                          "instance_token": _S, "category_name": _S, "attribute_tokens": _L,
+                          "visibility_token": _S, "bbox_corners": _L, "filename": _S,
+                          "visible_pixels": _I, "silhouette_pixels": _I,
+                          "visible_fraction": _N, "instance_id": _I},
+    "bev_map": {"token": _S, "sample_token": _S, "uav": _I, "filename": _S, "translation": _L,
+                "rotation": _L},
+}  # fmt: skip
 
 
 # --------------------------------------------------------------------------- locating and loading
@@ -278,6 +315,29 @@ def _walk(start: str, by_token: dict[str, dict[str, Any]]) -> list[str]:
 
 
 # --------------------------------------------------------------------------- table checks
+def field_problem(value: Any, kind: type) -> str | None:
+    """Why ``value`` is not of JSON type ``kind`` (bool is no integer; integers are numbers)."""
+    if kind is float:
+        ok = isinstance(value, int | float) and not isinstance(value, bool)
+    elif kind is int:
+        ok = isinstance(value, int) and not isinstance(value, bool)
+    else:
+        ok = isinstance(value, kind)
+    return None if ok else f"is {type(value).__name__}, expected {kind.__name__}"
+
+
+def check_fields(t: Tables) -> list[str]:
+    """Every record carries the fields of its table (:data:`FIELDS`) with the right JSON type."""
+    problems = []
+    for table, fields in FIELDS.items():
+        for i, rec in enumerate(t.records[table]):
+            for key, kind in fields.items():
+                why = "missing" if key not in rec else field_problem(rec[key], kind)
+                if why:
+                    problems.append(f"{table}.json: {_label(rec, i)}: field {key!r} {why}")
+    return problems
+
+
 def check_unique_tokens(t: Tables) -> list[str]:
     problems = []
     for name, recs in t.records.items():
@@ -366,7 +426,8 @@ def _group(
 
 def _scene_channel(t: Tables, sd: dict[str, Any]) -> tuple[str | None, str | None]:
     sample = t.get("sample", sd.get("sample_token"))
-    return (sample or {}).get("scene_token"), _channel(t, sd)
+    scene = t.get("scene", (sample or {}).get("scene_token"))
+    return (scene or {}).get("name"), _channel(t, sd)
 
 
 def _channel(t: Tables, sd: dict[str, Any]) -> str | None:
@@ -389,10 +450,16 @@ def check_sample_contents(t: Tables) -> list[str]:
             problems.append(
                 f"sample.json: {sample['token']}: channels missing {missing}, repeated {doubled}"
             )
-        late = [r["token"] for r in recs if r.get("timestamp") != sample.get("timestamp")]
+        late = [
+            r["token"]
+            for r in recs
+            if r.get("timestamp") != sample.get("timestamp")
+            or (t.get("ego_pose", r.get("ego_pose_token")) or {}).get("timestamp")
+            != r.get("timestamp")
+        ]
         if late:
             problems.append(
-                f"sample_data.json: {late[0]}: timestamp differs from its sample {sample['token']} ({len(late)} such)"
+                f"sample_data.json: {late[0]}: timestamp or its ego_pose's differs from sample {sample['token']} ({len(late)} such)"
             )
     return problems
 
@@ -451,6 +518,10 @@ def check_image_annotations(t: Tables) -> list[str]:
                 f"image_annotations.json: {label}: filename {rec.get('filename')!r} is not {sd.get('filename')!r}"
             )
         ann = t.get("sample_annotation", rec.get("sample_annotation_token"))
+        if ann is not None and rec.get("instance_token") != ann.get("instance_token"):
+            problems.append(
+                f"image_annotations.json: {label}: instance_token {rec.get('instance_token')!r} is not its annotation's"
+            )
         inst = t.get("instance", (ann or {}).get("instance_token"))
         cat = t.get("category", (inst or {}).get("category_token"))
         if cat is not None and rec.get("category_name") != cat.get("name"):
@@ -583,8 +654,6 @@ def check_files(t: Tables) -> list[str]:
 # --------------------------------------------------------------------------- projection
 def frustum_hits(points: np.ndarray, k: np.ndarray, width: int, height: int) -> np.ndarray:
     """Which camera-frame points <float: 3, n> lie inside the image frustum: <bool: n>."""
-    from nuscenes.utils.geometry_utils import view_points
-
     in_front = points[2] > _NEAR_M
     uv = view_points(points, k, normalize=True)
     return in_front & (uv[0] >= 0) & (uv[0] < width) & (uv[1] >= 0) & (uv[1] < height)
@@ -604,15 +673,7 @@ def check_projection(t: Tables) -> list[str]:
     for sample_token, anns in _group(
         t.records["sample_annotation"], lambda r: r.get("sample_token")
     ).items():
-        anns = [
-            a
-            for a in anns
-            if not (
-                size_problem(a.get("size"))
-                or quaternion_problem(a.get("rotation"))
-                or translation_problem(a.get("translation"))
-            )
-        ]
+        anns = [a for a in anns if _pose_ok(a) and not size_problem(a.get("size"))]
         if not anns or sample_token not in cameras:
             continue
         pts = np.concatenate([_box_points(a) for a in anns])  # [9 * m, 3] global
@@ -627,6 +688,12 @@ def check_projection(t: Tables) -> list[str]:
     return problems
 
 
+def _pose_ok(rec: dict[str, Any]) -> bool:
+    return not (
+        quaternion_problem(rec.get("rotation")) or translation_problem(rec.get("translation"))
+    )
+
+
 def _box_points(ann: dict[str, Any]) -> np.ndarray:
     """Centre and 8 corners <float: 9, 3> of an annotation's box."""
     corners = geometry.box_corners(ann["translation"], ann["size"], ann["rotation"])
@@ -639,23 +706,15 @@ def _sample_cameras(t: Tables) -> dict[str, list[tuple[np.ndarray, np.ndarray, i
     for sd in t.records["sample_data"]:
         ego = t.get("ego_pose", sd.get("ego_pose_token"))
         cs = t.get("calibrated_sensor", sd.get("calibrated_sensor_token"))
+        sized = isinstance(sd.get("width"), int) and isinstance(sd.get("height"), int)
         if (
-            ego is None
-            or cs is None
-            or not isinstance(sd.get("width"), int)
-            or not isinstance(sd.get("height"), int)
+            ego
+            and cs
+            and sized
+            and _pose_ok(ego)
+            and _pose_ok(cs)
+            and not intrinsic_problem(cs.get("camera_intrinsic"))
         ):
-            continue
-        valid = not any(
-            (
-                quaternion_problem(ego.get("rotation")),
-                quaternion_problem(cs.get("rotation")),
-                translation_problem(ego.get("translation")),
-                translation_problem(cs.get("translation")),
-                intrinsic_problem(cs.get("camera_intrinsic")),
-            )
-        )
-        if valid:
             k = np.asarray(cs["camera_intrinsic"], dtype=float)
             cameras[sd.get("sample_token")].append(
                 (global_to_camera(ego, cs), k, sd["width"], sd["height"])
@@ -666,8 +725,6 @@ def _sample_cameras(t: Tables) -> dict[str, list[tuple[np.ndarray, np.ndarray, i
 # --------------------------------------------------------------------------- devkit and report
 def check_devkit_load(t: Tables) -> list[str]:
     """The official devkit must open the dataset (it asserts on, e.g., missing map files)."""
-    from nuscenes.nuscenes import NuScenes
-
     try:
         with contextlib.redirect_stdout(io.StringIO()):
             NuScenes(version=t.version_dir.name, dataroot=str(t.dataroot), verbose=False)
@@ -680,6 +737,7 @@ def check_devkit_load(t: Tables) -> list[str]:
 
 #: Every check, in report order.
 CHECKS: tuple[Callable[[Tables], list[str]], ...] = (
+    check_fields,
     check_unique_tokens,
     check_references,
     check_chains,

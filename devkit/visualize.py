@@ -126,7 +126,7 @@ def load_predictions(path: str | os.PathLike) -> dict[str, list[Box]]:
                     score=float(p.get("detection_score", np.nan)),
                 )
                 for p in preds
-            ]  # fmt: skip
+            ]
             for token, preds in results.items()
         }
     except (OSError, ValueError, KeyError, TypeError, AttributeError) as e:
@@ -169,7 +169,7 @@ def _camera_tile(
 
 
 def mosaic(tiles: dict[tuple[int, str], np.ndarray], uavs: Sequence[int]) -> np.ndarray:
-    """Grid <uint8: H, W, 3>: one row per UAV, one column per direction, labelled, white gaps."""
+    """Grid <uint8: H, W, 3> of ``tiles[(uav, direction)]``: a row per UAV, a column per direction."""
     first = next(iter(tiles.values()))
     tile_w = min(TILE_W, first.shape[1])
     tile_h = round(tile_w * first.shape[0] / first.shape[1])
@@ -303,6 +303,13 @@ def write_video(path: Path, frames: Sequence[np.ndarray], fps: float = VIDEO_FPS
     return path
 
 
+def _out_dir(out_dir: str | os.PathLike) -> Path:
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise DatasetError(f"output folder {out} exists and is not a folder")
+    return out
+
+
 def first_scene(dataroot: str | os.PathLike) -> str:
     """Name of the first scene (flight) of the dataset."""
     return _first_scene(CoUAVs(dataroot))
@@ -332,7 +339,7 @@ def render_scene(
             f"no scene {scene_name!r} in {ds.table_root}; available: {', '.join(names)}"
         )
     preds = load_predictions(predictions) if predictions is not None else {}
-    out = Path(out_dir)
+    out = _out_dir(out_dir)
     paths, frames = [], []
     for i, token in enumerate(ds.samples(scene_name)):
         frames.append(sample_mosaic(ds, token, preds.get(token, ())))
@@ -364,7 +371,7 @@ def preview_dataset(dataroot: str | os.PathLike, out_dir: str | os.PathLike) -> 
     bevs = [bev_lut[ds.bev_map(token, uav).classes] for uav in uavs]
     gap = np.full((bevs[0].shape[0], 8, 3), 255, np.uint8)
     bev_row = np.concatenate([x for b in bevs for x in (b, gap)][:-1], axis=1)
-    out = Path(out_dir)
+    out = _out_dir(out_dir)
     return [
         write_png(out / "rgb_mosaic.png", mosaic(rgb, uavs)),
         write_png(out / "semantic_mosaic.png", mosaic(sem, uavs)),

@@ -278,7 +278,8 @@ def _build_lanes(
             nodes += [tuple(_xy(axis, s * extent / 2, road.pos)) for s in (-1, 1)]
             stations = [(edge_ids[0], -extent / 2, -extent / 2 + EDGE_TURN_M)]
             stations += [
-                (n, c.pos - c.square_hw, c.pos + c.square_hw) for n, c in zip(crossing_ids, cross, strict=True)
+                (n, c.pos - c.square_hw, c.pos + c.square_hw)
+                for n, c in zip(crossing_ids, cross, strict=True)
             ]
             stations.append((edge_ids[1], extent / 2 - EDGE_TURN_M, extent / 2))
             for (na, _, a_hi), (nb, b_lo, _) in zip(stations[:-1], stations[1:], strict=False):
@@ -471,7 +472,9 @@ def _smooth_noise(size: int, cell: int, amplitude: float, rng: np.random.Generat
     return interp @ coarse @ interp.T
 
 
-def _texture(classes: np.ndarray, joints: np.ndarray, style: TownStyle, rng: np.random.Generator) -> np.ndarray:
+def _texture(
+    classes: np.ndarray, joints: np.ndarray, style: TownStyle, rng: np.random.Generator
+) -> np.ndarray:
     """Ground texture <uint8: P, P, 3>: per-class colours, coarse and fine noise, paving joints."""
     size = classes.shape[0]
     palette = np.zeros((256, 3), dtype=np.int16)

@@ -376,8 +376,9 @@ def _spawn_driving(
 ) -> tuple[list[Vehicle], np.ndarray, np.ndarray]:
     """Driving vehicles spread over the lanes, behind their waiting setbacks <float: L>:
     vehicles, lane ids <int: D>, centre arc lengths <float: D>."""
-    lengths = np.maximum(np.array([lane.length for lane in town.lanes]) - setback, 0.0)
-    count = round(cfg.vehicles_per_km_lane * lengths.sum() / 1000.0)
+    full = np.array([lane.length for lane in town.lanes])
+    count = round(cfg.vehicles_per_km_lane * full.sum() / 1000.0)
+    lengths = np.maximum(full - setback, 0.0)
     names, weights = _type_weights(cfg)
     types = [str(t) for t in rng.choice(names, size=count, p=weights)] if count else []
     drafted = _draw_vehicles(types, False, 0, rng)

@@ -65,6 +65,8 @@ def test_bad_input_is_one_line_and_exit_2(case: str, tmp_path: Path):
 
 
 def test_validate_stats_render_on_the_tiny_dataset(tiny_dataset: Path, tmp_path: Path):
+    a_file = tmp_path / "a_file"
+    a_file.write_text("")
     result = run("validate", str(tiny_dataset))
     assert result.returncode == 0, result.stdout + result.stderr
     assert "OK" in result.stdout
@@ -74,8 +76,14 @@ def test_validate_stats_render_on_the_tiny_dataset(tiny_dataset: Path, tmp_path:
     result = run("render", str(tiny_dataset), "--scene", "flight-0000", "--out", str(tmp_path))
     assert result.returncode == 0, result.stderr
     assert any(line.endswith(".mp4") for line in result.stdout.splitlines())
-    result = run("render", str(tiny_dataset), "--scene", "nope", "--out", str(tmp_path))
-    assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1
+    for bad in (
+        ["--scene", "nope", "--out", str(tmp_path)],
+        ["--scene", "flight-0000", "--out", str(a_file)],
+    ):
+        result = run("render", str(tiny_dataset), *bad)
+        assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1, (
+            result.stderr
+        )
 
 
 def test_validate_a_corrupted_dataset_exits_1(tiny_copy: Path):

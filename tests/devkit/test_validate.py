@@ -26,6 +26,13 @@ def test_quaternion_problem():
     assert v.quaternion_problem(None) is not None
 
 
+def test_field_problem():
+    assert v.field_problem(3, int) is None and v.field_problem(3, float) is None
+    assert v.field_problem(True, int) == "is bool, expected int"
+    assert v.field_problem(None, str) == "is NoneType, expected str"
+    assert v.field_problem([1], list) is None
+
+
 def test_intrinsic_and_size_problems():
     assert v.intrinsic_problem([[400, 0, 400], [0, 400, 225], [0, 0, 1]]) is None
     assert "focal" in v.intrinsic_problem([[-400, 0, 400], [0, 400, 225], [0, 0, 1]])
@@ -243,6 +250,22 @@ def _bad_intrinsic(root: Path) -> str:
     return records[0]["token"]
 
 
+def _missing_field(root: Path) -> str:
+    records = _load(root, "log")
+    del records[0]["location"]
+    _save(root, "log", records)
+    return f"{records[0]['token']}: field 'location' missing"
+
+
+def _ego_timestamp(root: Path) -> str:
+    records = _load(root, "sample_data")
+    poses = _load(root, "ego_pose")
+    (pose,) = [p for p in poses if p["token"] == records[0]["ego_pose_token"]]
+    pose["timestamp"] += 1
+    _save(root, "ego_pose", poses)
+    return records[0]["token"]
+
+
 def _box_out_of_view(root: Path) -> str:
     records = _load(root, "sample_annotation")
     records[0]["translation"] = [1e5, 1e5, 0.0]
@@ -267,6 +290,8 @@ CORRUPTIONS: dict[str, Callable[[Path], str]] = {
     "wrong nbr_samples": _wrong_nbr_samples,
     "zero focal length": _bad_intrinsic,
     "box outside every camera": _box_out_of_view,
+    "missing field": _missing_field,
+    "ego_pose timestamp": _ego_timestamp,
 }
 
 
