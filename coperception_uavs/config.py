@@ -83,6 +83,9 @@ class SwarmConfig:
     speed_mps: float = 8.0
     min_separation_m: float = 15.0
     attitude_jitter_deg: float = 1.0
+    #: UAVs keep this much room to every solid: no solid within clearance_m horizontally may
+    #: reach higher than altitude − clearance_m (no drone flies into or grazes a tower).
+    clearance_m: float = 8.0
 
     def __post_init__(self) -> None:
         _require(1 <= self.num_uavs <= 16, "swarm.num_uavs", "must be in [1, 16]")
@@ -90,6 +93,7 @@ class SwarmConfig:
         _require(0 < self.speed_mps <= 30, "swarm.speed_mps", "must be in (0, 30]")
         _require(0 <= self.min_separation_m < self.spacing_m, "swarm.min_separation_m", "must be in [0, spacing_m)")
         _require(0 <= self.attitude_jitter_deg <= 10, "swarm.attitude_jitter_deg", "must be in [0, 10]")
+        _require(0 <= self.clearance_m <= 50, "swarm.clearance_m", "must be in [0, 50]")
 
 
 @dataclass(frozen=True)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import json
 from pathlib import Path
 
@@ -60,7 +61,12 @@ def test_projection_of_fully_visible_vehicles_overlaps_their_tight_box(nusc, ima
         _, boxes, k = nusc.get_sample_data(rec["sample_data_token"], selected_anntokens=[rec["sample_annotation_token"]])
         (box,) = boxes
         corners = view_points(box.corners(), k, normalize=True)[:2]
-        projected = [corners[0].min(), corners[1].min(), corners[0].max(), corners[1].max()]
+        sd = nusc.get("sample_data", rec["sample_data_token"])
+        width, height = sd["width"], sd["height"]
+        projected = [
+            max(corners[0].min(), 0.0), max(corners[1].min(), 0.0),
+            min(corners[0].max(), width), min(corners[1].max(), height),
+        ]  # fmt: skip
         assert _iou(projected, rec["tight_bbox"]) >= 0.5, rec
         checked += 1
     assert checked >= 5
@@ -76,26 +82,34 @@ def test_render_sample_data_writes_every_channel(nusc: NuScenes, tmp_path: Path)
 
 
 def test_box_velocity_matches_the_true_velocity(nusc: NuScenes) -> None:
+    """The devkit's central difference over ±1 sample equals the true velocity wherever finite
+    differencing is meaningful, i.e. where the velocity barely changes across the window."""
     cfg = tiny_config()
+    dt = cfg.dataset.sample_interval_s
     errors = []
     for spec in pipeline.config.flight_plan(cfg):
         scene = pipeline.prepare_flight(cfg, TINY_SEED, spec)
         for s_index, t in enumerate(scene.times_s[1:-1], start=1):
-            states = scene.traffic.state(t)
+            before, now, after = (scene.traffic.state(t + d) for d in (-dt, 0.0, dt))
             for i, vehicle in enumerate(scene.traffic.vehicles):
                 token = make_token(TINY_SEED, "sample_annotation", spec.index, s_index, vehicle.instance)
                 if token not in nusc._token2ind["sample_annotation"]:
                     continue
                 ann = nusc.get("sample_annotation", token)
-                if not ann["prev"] or not ann["next"]:
+                steady = np.linalg.norm(after.velocity[i] - before.velocity[i]) < 0.2
+                if not ann["prev"] or not ann["next"] or not steady:
                     continue
-                errors.append(np.linalg.norm(nusc.box_velocity(token)[:2] - states.velocity[i, :2]))
+                errors.append(np.linalg.norm(nusc.box_velocity(token)[:2] - now.velocity[i, :2]))
     assert len(errors) >= 10
-    assert np.quantile(errors, 0.9) < 0.1, np.sort(errors)[-10:]
+    assert max(errors) < 0.1, np.sort(errors)[-5:]
 
 
-def test_devkit_2d_export_matches_our_projected_boxes(nusc: NuScenes, image_annotations) -> None:
-    export2d.nusc = nusc  # the script's functions read a module-level `nusc`
+def test_devkit_2d_export_matches_our_projected_boxes(nusc, image_annotations, monkeypatch) -> None:
+    cfg = tiny_config()
+    monkeypatch.setattr(export2d, "nusc", nusc, raising=False)  # the script reads a module global
+    # get_2d_boxes clips to nuScenes' 1600×900 by default; ours are rig-sized
+    clip = functools.partial(export2d.post_process_coords, imsize=(cfg.rig.width, cfg.rig.height))
+    monkeypatch.setattr(export2d, "post_process_coords", clip)
     ours = {(r["sample_data_token"], r["sample_annotation_token"]): r for r in image_annotations}
     compared = 0
     for sd_token in {r["sample_data_token"] for r in image_annotations}:
