@@ -57,6 +57,11 @@ class CameraFrame:
 class SceneRenderer:
     """Renders the rig cameras of a world; reuse one instance for all cameras and timestamps.
 
+    It drives MuJoCo's public low-level API (``GLContext``, ``MjrContext``, ``mjv_updateScene``,
+    ``mjr_render``, ``mjr_readPixels``) instead of ``mujoco.Renderer``: per camera one
+    segmentation render yields semantic ids, instance ids *and* depth from the same frame (one
+    ``mjr_readPixels`` of colour and depth), and one render gives RGB — two renders where
+    ``mujoco.Renderer`` needs three, and no Python loop over the scene's geoms per frame.
     ``max_geom`` bounds the geoms of one scene (default: every geom of the model fits).
     """
 
@@ -67,23 +72,45 @@ class SceneRenderer:
         self.width = max(cam.width for cam in world.rig)
         if any((cam.height, cam.width) != (self.height, self.width) for cam in world.rig):
             raise ValueError("all rig cameras must share one image size")
-        max_geom = model.ngeom + 16 if max_geom is None else max_geom
-        self._renderer = mujoco.Renderer(model, self.height, self.width, max_geom=max_geom)
+        if self.width > model.vis.global_.offwidth or self.height > model.vis.global_.offheight:
+            raise ValueError(
+                "the model's offscreen buffer (offwidth/offheight) is smaller than the rig"
+            )
+        self._gl = mujoco.GLContext(self.width, self.height)
+        self._gl.make_current()
+        self._context = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150)
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._context)
+        self._context.readDepthMap = mujoco.mjtDepthMap.mjDEPTH_ZEROFAR
+        self._scene = mujoco.MjvScene(
+            model, maxgeom=model.ngeom + 16 if max_geom is None else max_geom
+        )
+        self._camera = mujoco.MjvCamera()
+        self._camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
+        self._rect = mujoco.MjrRect(0, 0, self.width, self.height)
         self._world_option = _scene_option(visible=(STATIC_GROUP, VEHICLE_GROUP))
         self._vehicle_option = _scene_option(visible=(VEHICLE_GROUP,))
-        # Index with objid + 1 so that "no object" (-1) maps to 0.
-        self._semantic_lut = np.concatenate([[0], world.geom_semantic]).astype(np.uint8)
-        self._instance_lut = np.concatenate([[0], world.geom_instance]).astype(np.uint16)
-        self._segment = np.empty((self.height, self.width, 2), dtype=np.int32)
-        self._depth = np.empty((self.height, self.width), dtype=np.float32)
-        self._far = float(model.vis.map.zfar * model.stat.extent)
+        self._tables: dict[int, _SegmentTable] = {}
+        self._colour = np.empty((self.height, self.width, 3), dtype=np.uint8)
+        self._zbuffer = np.empty((self.height, self.width), dtype=np.float32)
+        near = np.float32(model.vis.map.znear * model.stat.extent)
+        far = np.float32(model.vis.map.zfar * model.stat.extent)
+        # Reversed-Z (mjDEPTH_ZEROFAR) to metres, in float32 like glFrustum: z = d / (b + c)
+        c_coef = -(far + near) / (far - near)
+        d_coef = -(np.float32(2) * far * near) / (far - near)
+        self._c = float(np.float32(-0.5) * c_coef - np.float32(0.5))
+        self._d = float(np.float32(-0.5) * d_coef)
+        self._far = float(far)
         self._rays = {
             cam.direction: _pixel_rays(cam.intrinsic, self.width, self.height) for cam in world.rig
         }
+        self._closed = False
 
     # ------------------------------------------------------------------ lifecycle
     def close(self) -> None:
-        self._renderer.close()
+        if not self._closed:
+            self._closed = True
+            self._context.free()
+            self._gl.free()
 
     def __enter__(self) -> SceneRenderer:
         return self
@@ -108,19 +135,20 @@ class SceneRenderer:
         self._update(channel, self._world_option)
         rgb = self._pass_rgb() if "rgb" in passes else None
         depth = semantic = instance = None
-        if "depth" in passes or "segmentation" in passes:
-            depth = self._pass_depth(out=None if "depth" in passes else self._depth)
-        if "segmentation" in passes:
-            objid = self._pass_segment()
-            semantic = self._semantic_lut[objid + 1]
-            instance = self._instance_lut[objid + 1]
-            self._label_ground(channel, objid, depth, semantic)
+        if passes & {"depth", "segmentation"}:
+            segid, depth = self._pass_segment(with_depth=True)
+            if "segmentation" in passes:
+                table = self._table(self._world_option)
+                semantic = table.semantic[segid]
+                instance = table.instance[segid]
+                self._label_ground(channel, segid == table.ground, depth, semantic)
         return CameraFrame(rgb, semantic, instance, depth if "depth" in passes else None)
 
     def geom_ids(self, channel: str) -> np.ndarray:
         """Geom id per pixel <int32: H, W> of the full scene, -1 where nothing was hit."""
         self._update(channel, self._world_option)
-        return self._pass_segment().copy()
+        segid, _ = self._pass_segment(with_depth=False)
+        return self._table(self._world_option).geom[segid]
 
     def silhouettes(self, channel: str) -> np.ndarray:
         """Vehicle instance ids <uint16: H, W> with the static world hidden (no occluders).
@@ -128,7 +156,8 @@ class SceneRenderer:
         Only buildings, trees, props and the ground are hidden: vehicles still occlude each other.
         """
         self._update(channel, self._vehicle_option)
-        return self._instance_lut[self._pass_segment() + 1]
+        segid, _ = self._pass_segment(with_depth=False)
+        return self._table(self._vehicle_option).instance[segid]
 
     def camera_pose(self, channel: str) -> tuple[np.ndarray, np.ndarray]:
         """Current camera→global pose of ``channel`` in OpenCV axes: (R <3, 3>, t <3>)."""
@@ -138,35 +167,58 @@ class SceneRenderer:
 
     # ------------------------------------------------------------------ internals
     def _update(self, channel: str, option: mujoco.MjvOption) -> None:
-        self._renderer.update_scene(self.world.data, camera=channel, scene_option=option)
-        scene = self._renderer.scene
-        if scene.ngeom >= scene.maxgeom:
+        if self._closed:
+            raise RuntimeError("render called after close")
+        self._camera.fixedcamid = self.world.model.camera(channel).id
+        mujoco.mjv_updateScene(
+            self.world.model, self.world.data, option, None, self._camera,
+            mujoco.mjtCatBit.mjCAT_ALL, self._scene,
+        )  # fmt: skip
+        if self._scene.ngeom >= self._scene.maxgeom:
             raise GeomBudgetError(
-                f"{channel}: the scene needs more than max_geom={scene.maxgeom} geoms; "
+                f"{channel}: the scene needs more than max_geom={self._scene.maxgeom} geoms; "
                 f"build SceneRenderer with a larger max_geom (model has {self.world.model.ngeom})"
             )
 
     def _pass_rgb(self) -> np.ndarray:
-        self._renderer.disable_depth_rendering()
-        self._renderer.disable_segmentation_rendering()
-        return self._renderer.render()
+        self._scene.flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = False
+        self._scene.flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = False
+        self._gl.make_current()
+        mujoco.mjr_render(self._rect, self._scene, self._context)
+        mujoco.mjr_readPixels(self._colour, None, self._rect, self._context)
+        return self._colour[::-1].copy()  # OpenGL rows run bottom-up
 
-    def _pass_depth(self, out: np.ndarray | None) -> np.ndarray:
-        self._renderer.enable_depth_rendering()
-        depth = self._renderer.render(out=out)
-        depth[depth >= _FAR_FRACTION * self._far] = 0.0
-        return depth
+    def _pass_segment(self, with_depth: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        """Segment id + 1 per pixel <int32: H, W> (0 = nothing hit) and, if asked, depth in metres."""
+        self._scene.flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = True
+        self._scene.flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = True
+        self._gl.make_current()
+        mujoco.mjr_render(self._rect, self._scene, self._context)
+        mujoco.mjr_readPixels(
+            self._colour, self._zbuffer if with_depth else None, self._rect, self._context
+        )
+        colour = self._colour[::-1].astype(np.int32)
+        segid = colour[..., 0] | (colour[..., 1] << 8) | (colour[..., 2] << 16)
+        if not with_depth:
+            return segid, None
+        depth = (self._d / (self._zbuffer[::-1].astype(np.float64) + self._c)).astype(np.float32)
+        depth[(segid == 0) | (depth >= _FAR_FRACTION * self._far)] = 0.0
+        return segid, depth
 
-    def _pass_segment(self) -> np.ndarray:
-        """Geom id per pixel <int32: H, W>, -1 where no geom was hit (a view into a reused buffer)."""
-        self._renderer.enable_segmentation_rendering()
-        return self._renderer.render(out=self._segment)[..., 0]
+    def _table(self, option: mujoco.MjvOption) -> _SegmentTable:
+        """Lookup tables of the scene just updated; rebuilt only when the scene's geoms change."""
+        key = id(option)
+        table = self._tables.get(key)
+        if table is None or table.ngeom != self._scene.ngeom:
+            table = _SegmentTable.of(self._scene, self.world)
+            self._tables[key] = table
+        return table
 
     def _label_ground(
-        self, channel: str, objid: np.ndarray, depth: np.ndarray, semantic: np.ndarray
+        self, channel: str, ground: np.ndarray, depth: np.ndarray, semantic: np.ndarray
     ) -> None:
         """Write ``town.ground_classes`` at the ground point of every ground-plane pixel."""
-        flat = np.flatnonzero(objid == self.world.ground_geom)
+        flat = np.flatnonzero(ground)
         if flat.size == 0:
             return
         r_cv, t = self.camera_pose(channel)
@@ -175,6 +227,35 @@ class SceneRenderer:
         directions = self._rays[direction][flat] @ r_cv[:2].T.astype(np.float32)  # [n, 2]
         xy = directions * depth.ravel()[flat, None] + t[:2].astype(np.float32)
         semantic.ravel()[flat] = ground_class_at(self.world.town, xy)
+
+
+@dataclass(frozen=True)
+class _SegmentTable:
+    """Per scene geom (indexed by segment id + 1; 0 = background): geom id, semantic, instance.
+
+    ``mjv_updateScene`` gives scene geom i the segment id i and adds the model's geoms in order,
+    so for a fixed set of visible groups the table is the same every frame.
+    """
+
+    ngeom: int
+    geom: np.ndarray  # <int32: ngeom + 1>
+    semantic: np.ndarray  # <uint8: ngeom + 1>
+    instance: np.ndarray  # <uint16: ngeom + 1>
+    ground: int  # segment id + 1 of the ground plane (-1 when it is hidden)
+
+    @classmethod
+    def of(cls, scene: mujoco.MjvScene, world: World) -> _SegmentTable:
+        geom = np.full(scene.ngeom + 1, -1, dtype=np.int32)
+        for g in scene.geoms[: scene.ngeom]:
+            if g.objtype == mujoco.mjtObj.mjOBJ_GEOM and g.segid >= 0:
+                geom[g.segid + 1] = g.objid
+        known = geom >= 0
+        semantic = np.zeros(geom.shape, dtype=np.uint8)
+        instance = np.zeros(geom.shape, dtype=np.uint16)
+        semantic[known] = world.geom_semantic[geom[known]]
+        instance[known] = world.geom_instance[geom[known]]
+        hits = np.flatnonzero(geom == world.ground_geom)
+        return cls(scene.ngeom, geom, semantic, instance, int(hits[0]) if hits.size else -1)
 
 
 def ground_class_at(town: Town, xy: np.ndarray) -> np.ndarray:

@@ -188,6 +188,7 @@ def _set_visual(
     spec.visual.headlight.diffuse = [0.22, 0.22, 0.22]
     spec.visual.headlight.specular = [0.0, 0.0, 0.0]
     spec.visual.quality.shadowsize = 8192 if render_cfg.shadows else 0
+    spec.visual.quality.offsamples = render_cfg.msaa_samples
     spec.add_texture(
         name="sky",
         type=mujoco.mjtTexture.mjTEXTURE_SKYBOX,
