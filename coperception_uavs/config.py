@@ -112,10 +112,17 @@ class RigConfig:
 
 @dataclass(frozen=True)
 class RenderConfig:
+    """Rendering quality: shadows, anti-aliasing of the RGB pass, JPEG quality."""
+
     shadows: bool = False
+    #: Multisample anti-aliasing of the RGB pass (0 = off: about 40 % faster RGB on llvmpipe).
+    msaa_samples: int = 4
     jpeg_quality: int = 92
 
     def __post_init__(self) -> None:
+        _require(
+            self.msaa_samples in (0, 1, 2, 4, 8), "render.msaa_samples", "must be one of 0, 1, 2, 4, 8"
+        )
         _require(50 <= self.jpeg_quality <= 100, "render.jpeg_quality", "must be in [50, 100]")
 
 
