@@ -51,7 +51,9 @@ def _shard(text: str) -> tuple[int, int]:
 def _add_config_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--preset", help="tiny | small | paper (default tiny, unless --config is given)")
     p.add_argument("--config", type=Path, help="YAML file of config sections")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE")
+    p.add_argument(
+        "--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE"
+    )
     p.add_argument("--seed", type=_non_negative_int, default=0)
 
 
@@ -112,7 +114,9 @@ def cmd_preview(args: argparse.Namespace) -> int:
 def cmd_render(args: argparse.Namespace) -> int:
     from devkit import visualize
 
-    paths = visualize.render_scene(args.dataroot, args.scene, args.out, predictions=args.predictions)
+    paths = visualize.render_scene(
+        args.dataroot, args.scene, args.out, predictions=args.predictions
+    )
     for path in paths:
         print(path)
     return 0
@@ -158,7 +162,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true", help="continue an interrupted run")
     p.add_argument("--shard", type=_shard, default=None, metavar="I/N", help="flights I, I+N, ...")
     p.add_argument("--backend", choices=("local", "ray"), default="local")
-    p.add_argument("--address", default=None, help="Ray cluster address (default: start a local one)")
+    p.add_argument(
+        "--address", default=None, help="Ray cluster address (default: start a local one)"
+    )
     p.set_defaults(func=cmd_generate)
 
     p = sub.add_parser("merge", help="join shards into the single-run dataset")

@@ -38,7 +38,9 @@ class TownConfig:
 
     def __post_init__(self) -> None:
         _require(100.0 <= self.extent_m <= 4000.0, "town.extent_m", "must be in [100, 4000]")
-        _require(0.02 <= self.texture_m_per_px <= 1.0, "town.texture_m_per_px", "must be in [0.02, 1]")
+        _require(
+            0.02 <= self.texture_m_per_px <= 1.0, "town.texture_m_per_px", "must be in [0.02, 1]"
+        )
         _require(
             self.extent_m / self.texture_m_per_px <= 16384,
             "town.texture_m_per_px",
@@ -51,7 +53,7 @@ class TrafficConfig:
     """Vehicles: driving density per km of lane, parked density per km of curb, behaviour."""
 
     vehicles_per_km_lane: float = 14.0
-    parked_per_km_curb: float = 8.0
+    parked_per_km_curb: float = 50.0
     lot_occupancy: float = 0.6
     stop_probability: float = 0.15
     speed_mps: tuple[float, float] = (6.0, 12.0)
@@ -65,7 +67,11 @@ class TrafficConfig:
         _require(0 <= self.lot_occupancy <= 1, "traffic.lot_occupancy", "must be in [0, 1]")
         _require(0 <= self.stop_probability <= 1, "traffic.stop_probability", "must be in [0, 1]")
         lo, hi = self.speed_mps
-        _require(0 < lo <= hi <= 40, "traffic.speed_mps", "must be [low, high] with 0 < low <= high <= 40")
+        _require(
+            0 < lo <= hi <= 40,
+            "traffic.speed_mps",
+            "must be [low, high] with 0 < low <= high <= 40",
+        )
         _choices(self.type_weights, tuple(schema.VEHICLE_TYPES), "traffic.type_weights")
         _require(
             all(w >= 0 for w in self.type_weights.values()) and sum(self.type_weights.values()) > 0,
@@ -91,8 +97,14 @@ class SwarmConfig:
         _require(1 <= self.num_uavs <= 16, "swarm.num_uavs", "must be in [1, 16]")
         _require(self.spacing_m > 0, "swarm.spacing_m", "must be > 0")
         _require(0 < self.speed_mps <= 30, "swarm.speed_mps", "must be in (0, 30]")
-        _require(0 <= self.min_separation_m < self.spacing_m, "swarm.min_separation_m", "must be in [0, spacing_m)")
-        _require(0 <= self.attitude_jitter_deg <= 10, "swarm.attitude_jitter_deg", "must be in [0, 10]")
+        _require(
+            0 <= self.min_separation_m < self.spacing_m,
+            "swarm.min_separation_m",
+            "must be in [0, spacing_m)",
+        )
+        _require(
+            0 <= self.attitude_jitter_deg <= 10, "swarm.attitude_jitter_deg", "must be in [0, 10]"
+        )
         _require(0 <= self.clearance_m <= 50, "swarm.clearance_m", "must be in [0, 50]")
 
 
@@ -121,7 +133,9 @@ class RenderConfig:
 
     def __post_init__(self) -> None:
         _require(
-            self.msaa_samples in (0, 1, 2, 4, 8), "render.msaa_samples", "must be one of 0, 1, 2, 4, 8"
+            self.msaa_samples in (0, 1, 2, 4, 8),
+            "render.msaa_samples",
+            "must be one of 0, 1, 2, 4, 8",
         )
         _require(50 <= self.jpeg_quality <= 100, "render.jpeg_quality", "must be in [50, 100]")
 
@@ -140,7 +154,9 @@ class AnnotationConfig:
         _require(self.min_visible_pixels >= 1, "annotation.min_visible_pixels", "must be >= 1")
         _require(self.bev_range_m > 0, "annotation.bev_range_m", "must be > 0")
         _require(
-            0 < self.bev_m_per_cell <= self.bev_range_m, "annotation.bev_m_per_cell", "must be in (0, bev_range_m]"
+            0 < self.bev_m_per_cell <= self.bev_range_m,
+            "annotation.bev_m_per_cell",
+            "must be in (0, bev_range_m]",
         )
 
 
@@ -172,7 +188,11 @@ class DatasetConfig:
         _choices(self.towns, schema.TOWN_STYLES, "dataset.towns")
         _choices(self.shapes, schema.FORMATION_SHAPES, "dataset.shapes")
         _require(len(self.altitudes_m) > 0, "dataset.altitudes_m", "must not be empty")
-        _require(all(10 <= a <= 300 for a in self.altitudes_m), "dataset.altitudes_m", "must be in [10, 300] m")
+        _require(
+            all(10 <= a <= 300 for a in self.altitudes_m),
+            "dataset.altitudes_m",
+            "must be in [10, 300] m",
+        )
         _require(self.discipline_per_cell >= 0, "dataset.discipline_per_cell", "must be >= 0")
         _require(self.dynamic_per_cell >= 0, "dataset.dynamic_per_cell", "must be >= 0")
         _require(
@@ -181,8 +201,16 @@ class DatasetConfig:
             "discipline_per_cell + dynamic_per_cell must be > 0",
         )
         _require(self.max_flights >= 0, "dataset.max_flights", "must be >= 0 (0 = all)")
-        _require(1 <= self.samples_per_flight <= 10000, "dataset.samples_per_flight", "must be in [1, 10000]")
-        _require(0.05 <= self.sample_interval_s <= 60, "dataset.sample_interval_s", "must be in [0.05, 60]")
+        _require(
+            1 <= self.samples_per_flight <= 10000,
+            "dataset.samples_per_flight",
+            "must be in [1, 10000]",
+        )
+        _require(
+            0.05 <= self.sample_interval_s <= 60,
+            "dataset.sample_interval_s",
+            "must be in [0.05, 60]",
+        )
         _require(
             len(self.split_fractions) == 3
             and all(f >= 0 for f in self.split_fractions)
@@ -319,7 +347,11 @@ def from_dict(data: Mapping[str, Any] | None) -> GenerationConfig:
 def merge_dicts(base: Mapping[str, Any], update: Mapping[str, Any]) -> dict[str, Any]:
     out = dict(base)
     for k, v in update.items():
-        out[k] = merge_dicts(out[k], v) if isinstance(v, Mapping) and isinstance(out.get(k), Mapping) else v
+        out[k] = (
+            merge_dicts(out[k], v)
+            if isinstance(v, Mapping) and isinstance(out.get(k), Mapping)
+            else v
+        )
     return out
 
 
@@ -372,9 +404,13 @@ def resolve(
 ) -> GenerationConfig:
     """Preset (default ``tiny``), then the YAML file, then ``--set`` overrides, in that order."""
     if preset_name is not None and preset_name not in PRESETS:
-        raise ConfigError("--preset", f"unknown preset {preset_name!r}; allowed: {', '.join(PRESETS)}")
-    data: dict[str, Any] = {} if config_path is not None and preset_name is None else dict(
-        PRESETS[preset_name or "tiny"]
+        raise ConfigError(
+            "--preset", f"unknown preset {preset_name!r}; allowed: {', '.join(PRESETS)}"
+        )
+    data: dict[str, Any] = (
+        {}
+        if config_path is not None and preset_name is None
+        else dict(PRESETS[preset_name or "tiny"])
     )
     if config_path is not None:
         data = merge_dicts(data, load_yaml(config_path))

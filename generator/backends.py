@@ -27,7 +27,9 @@ def _progress_bar(cfg: GenerationConfig, flights: Sequence[FlightSpec]) -> tqdm:
     return tqdm(total=total, unit="img", desc="generate", smoothing=0.05, dynamic_ncols=True)
 
 
-def run_local(cfg: GenerationConfig, seed: int, flights: Sequence[FlightSpec], out: Path, workers: int) -> None:
+def run_local(
+    cfg: GenerationConfig, seed: int, flights: Sequence[FlightSpec], out: Path, workers: int
+) -> None:
     from generator.pipeline import capture_flight
 
     with _progress_bar(cfg, flights) as bar:
@@ -37,8 +39,13 @@ def run_local(cfg: GenerationConfig, seed: int, flights: Sequence[FlightSpec], o
             return
         ctx = mp.get_context("spawn")  # a fresh process per worker: no inherited GL state
         progress = ctx.Queue()
-        with ProcessPoolExecutor(min(workers, len(flights)), ctx, _init_worker, (progress,)) as pool:
-            futures = {pool.submit(_worker_flight, config.to_dict(cfg), seed, spec, out) for spec in flights}
+        with ProcessPoolExecutor(
+            min(workers, len(flights)), ctx, _init_worker, (progress,)
+        ) as pool:
+            futures = {
+                pool.submit(_worker_flight, config.to_dict(cfg), seed, spec, out)
+                for spec in flights
+            }
             while futures:
                 done, futures = wait(futures, timeout=0.2, return_when=FIRST_COMPLETED)
                 _drain(progress, bar.update)
@@ -68,7 +75,12 @@ def _drain(progress: mp.Queue, update: Callable[[int], object]) -> None:
 
 
 def run_ray(
-    cfg: GenerationConfig, seed: int, flights: Sequence[FlightSpec], out: Path, workers: int, address: str | None
+    cfg: GenerationConfig,
+    seed: int,
+    flights: Sequence[FlightSpec],
+    out: Path,
+    workers: int,
+    address: str | None,
 ) -> None:
     try:
         import ray
@@ -76,7 +88,9 @@ def run_ray(
         raise UserError("--backend ray needs Ray: pip install 'coperception-uavs[ray]'") from None
     started = not ray.is_initialized()
     if started:
-        kwargs = {"address": address} if address else {"num_cpus": workers, "include_dashboard": False}
+        kwargs = (
+            {"address": address} if address else {"num_cpus": workers, "include_dashboard": False}
+        )
         ray.init(log_to_driver=False, configure_logging=False, **kwargs)
     try:
         task = ray.remote(num_cpus=1, max_retries=3, retry_exceptions=True)(_ray_flight)
@@ -117,7 +131,12 @@ BACKENDS: dict[str, Callable[..., None]] = {"local": run_local, "ray": run_ray}
 
 
 def run(
-    backend: str, cfg: GenerationConfig, seed: int, flights: Sequence[FlightSpec], out: Path, workers: int,
+    backend: str,
+    cfg: GenerationConfig,
+    seed: int,
+    flights: Sequence[FlightSpec],
+    out: Path,
+    workers: int,
     address: str | None,
 ) -> None:
     if backend not in BACKENDS:

@@ -19,7 +19,9 @@ _PNG_FAST = [cv2.IMWRITE_PNG_COMPRESSION, 1]
 
 def jpeg(rgb: np.ndarray, quality: int) -> bytes:
     """JPEG of an RGB image <uint8: H, W, 3>."""
-    ok, buf = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, quality])
+    ok, buf = cv2.imencode(
+        ".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, quality]
+    )
     if not ok:
         raise RuntimeError("JPEG encoding failed")
     return buf.tobytes()

@@ -334,7 +334,9 @@ def static_tables(cfg: GenerationConfig, seed: int) -> dict[str, list[dict[str, 
     }  # fmt: skip
 
 
-def map_records(cfg: GenerationConfig, seed: int, flights: Sequence[FlightSpec]) -> list[dict[str, Any]]:
+def map_records(
+    cfg: GenerationConfig, seed: int, flights: Sequence[FlightSpec]
+) -> list[dict[str, Any]]:
     towns = [t for t in cfg.dataset.towns if any(f.town == t for f in flights)]
     return [
         {
@@ -402,7 +404,9 @@ def bev_header(cfg: GenerationConfig) -> dict[str, Any]:
         "size_px": round(ann.bev_range_m / ann.bev_m_per_cell),
         "frame": "UAV gravity-aligned (body yaw only), origin on z=0 below the UAV; "
         "row 0 = forward edge, column 0 = left edge",
-        "classes": [{"id": c.id, "name": c.name, "color": list(c.color)} for c in schema.BEV_CLASSES],
+        "classes": [
+            {"id": c.id, "name": c.name, "color": list(c.color)} for c in schema.BEV_CLASSES
+        ],
     }
 
 
@@ -420,7 +424,9 @@ def package_versions() -> dict[str, str]:
 class _TableStream:
     """A JSON array written record by record into an atomic temporary file."""
 
-    def __init__(self, stack: contextlib.ExitStack, path: Path, header: dict[str, Any] | None = None):
+    def __init__(
+        self, stack: contextlib.ExitStack, path: Path, header: dict[str, Any] | None = None
+    ):
         self._file = open(stack.enter_context(atomic_path(path)), "w", encoding="utf-8")  # noqa: SIM115
         stack.callback(self._file.close)
         # An object with a streamed array as its last member, or a plain array.
@@ -443,7 +449,11 @@ class _TableStream:
 
 
 def write_tables(
-    dataroot: Path, cfg: GenerationConfig, seed: int, flights: Sequence[FlightSpec], rig: Sequence[Camera]
+    dataroot: Path,
+    cfg: GenerationConfig,
+    seed: int,
+    flights: Sequence[FlightSpec],
+    rig: Sequence[Camera],
 ) -> Path:
     """Write every table of ``flights`` (their fragments must exist) under DATAROOT/<version>/.
 
@@ -482,7 +492,9 @@ def write_tables(
     return version_dir
 
 
-def write_fragment(dataroot: Path, spec: FlightSpec, records: dict[str, list[dict[str, Any]]]) -> None:
+def write_fragment(
+    dataroot: Path, spec: FlightSpec, records: dict[str, list[dict[str, Any]]]
+) -> None:
     from coperception_uavs.io import write_text
 
     write_text(fragment_path(dataroot, spec), dumps_json(records))

@@ -81,7 +81,9 @@ class _Writes:
         self._pending: list[Future] = []
 
     def submit(self, relpath: str, make_bytes: Callable[[], bytes]) -> None:
-        self._pending.append(self._pool.submit(lambda: io.write_bytes(self._root / relpath, make_bytes())))
+        self._pending.append(
+            self._pool.submit(lambda: io.write_bytes(self._root / relpath, make_bytes()))
+        )
 
     def drain(self) -> None:
         pending, self._pending = self._pending, []
@@ -106,7 +108,9 @@ def capture_flight(
 
     scene = prepare_flight(cfg, seed, spec)
     _write_map(cfg, scene.town, dataroot)
-    world = build_world(scene.town, scene.traffic.vehicles, cfg.swarm.num_uavs, scene.rig, cfg.render)
+    world = build_world(
+        scene.town, scene.traffic.vehicles, cfg.swarm.num_uavs, scene.rig, cfg.render
+    )
     writes = _Writes(dataroot)
     bev_index = bev.TownBevIndex(scene.town)
     samples = []
@@ -114,7 +118,9 @@ def capture_flight(
         with SceneRenderer(world) as renderer:
             for index, t in enumerate(scene.times_s):
                 writes.drain()  # bounded memory: at most one sample of pictures in flight
-                samples.append(_capture_sample(cfg, scene, world, renderer, bev_index, index, t, writes))
+                samples.append(
+                    _capture_sample(cfg, scene, world, renderer, bev_index, index, t, writes)
+                )
                 on_sample(len(world.camera_names))
         writes.drain()
     finally:
@@ -123,7 +129,9 @@ def capture_flight(
     writer.write_fragment(dataroot, spec, writer.flight_records(cfg, seed, capture, scene.rig))
 
 
-def _capture_sample(cfg, scene: FlightScene, world, renderer, bev_index, index: int, t: float, writes):
+def _capture_sample(
+    cfg, scene: FlightScene, world, renderer, bev_index, index: int, t: float, writes
+):
     spec, vehicles = scene.spec, scene.traffic.vehicles
     states = scene.traffic.state(t)
     positions, quaternions = scene.swarm.poses(t)
@@ -141,10 +149,14 @@ def _capture_sample(cfg, scene: FlightScene, world, renderer, bev_index, index: 
             cam.intrinsic, cam.width, cam.height, corners,
         )  # fmt: skip
         _submit_camera_files(writes, writer.image_filename(spec, channel, timestamp), frame, cfg)
-    sample_ann = annotate.annotate_sample(camera_boxes, states.xy, positions[:, :2], vehicles, cfg.annotation)
+    sample_ann = annotate.annotate_sample(
+        camera_boxes, states.xy, positions[:, :2], vehicles, cfg.annotation
+    )
     bev_t, bev_q = [], []
     for k in range(cfg.swarm.num_uavs):
-        grid = bev.render_bev(bev_index, vehicles, states, positions[k], quaternions[k], cfg.annotation)
+        grid = bev.render_bev(
+            bev_index, vehicles, states, positions[k], quaternions[k], cfg.annotation
+        )
         writes.submit(writer.bev_filename(spec, k, timestamp), lambda g=grid: encode.bev_png(g))
         translation, rotation = bev.bev_pose(positions[k], quaternions[k])
         bev_t.append(translation)
@@ -169,7 +181,9 @@ def _transform(rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
 def _submit_camera_files(writes: _Writes, image: str, frame, cfg: GenerationConfig) -> None:
     quality = cfg.render.jpeg_quality
     writes.submit(image, lambda: encode.jpeg(frame.rgb, quality))
-    writes.submit(writer.sidecar_filename(image, "seg"), lambda: encode.semantic_png(frame.semantic))
+    writes.submit(
+        writer.sidecar_filename(image, "seg"), lambda: encode.semantic_png(frame.semantic)
+    )
     writes.submit(writer.sidecar_filename(image, "inst"), lambda: encode.uint16_png(frame.instance))
     writes.submit(writer.sidecar_filename(image, "depth"), lambda: encode.depth_png(frame.depth))
 
@@ -220,11 +234,17 @@ def _prepare_root(out: Path, cfg: GenerationConfig, seed: int, resume: bool, sha
         raise DatasetError(f"{out} exists and is not a directory")
     if out.exists() and any(out.iterdir()):
         if not run_file.exists():
-            raise DatasetError(f"{out} is not empty and holds no cpuav dataset; choose an empty --out")
+            raise DatasetError(
+                f"{out} is not empty and holds no cpuav dataset; choose an empty --out"
+            )
         if io.read_json(run_file) != identity:
-            raise DatasetError(f"{out} holds a dataset of another config or seed; choose another --out")
+            raise DatasetError(
+                f"{out} holds a dataset of another config or seed; choose another --out"
+            )
         if not resume:
-            raise DatasetError(f"{out} already holds (part of) this dataset; pass --resume to continue")
+            raise DatasetError(
+                f"{out} already holds (part of) this dataset; pass --resume to continue"
+            )
         _check_shard(out, shard)
         io.remove_partials(out)
         return
@@ -258,7 +278,9 @@ def generate(
     plan = config.flight_plan(cfg)
     flights = plan[shard[0] :: shard[1]] if shard else plan
     if not flights:
-        raise DatasetError(f"shard {shard[0]}/{shard[1]} holds no flight (the plan has {len(plan)})")
+        raise DatasetError(
+            f"shard {shard[0]}/{shard[1]} holds no flight (the plan has {len(plan)})"
+        )
     _prepare_root(out, cfg, seed, resume, shard)
     todo = _todo(out, flights)
     start = time.perf_counter()
@@ -283,7 +305,9 @@ def merge(parts: Sequence[Path], out: Path) -> str:
     for part in parts:
         run_file = part / writer.WORK_DIR / RUN_FILE
         if not run_file.is_file():
-            raise DatasetError(f"{part} is not a cpuav dataset part (no {writer.WORK_DIR}/{RUN_FILE})")
+            raise DatasetError(
+                f"{part} is not a cpuav dataset part (no {writer.WORK_DIR}/{RUN_FILE})"
+            )
         identities.append(io.read_json(run_file))
     if any(i != identities[0] for i in identities[1:]):
         raise DatasetError("parts come from different configs or seeds; refusing to merge")
@@ -292,7 +316,9 @@ def merge(parts: Sequence[Path], out: Path) -> str:
     owner = _fragment_owners(parts, plan)
     missing = [f.name for f in plan if f.index not in owner]
     if missing:
-        raise DatasetError(f"parts lack {len(missing)} flights (first: {missing[0]}); merge needs all")
+        raise DatasetError(
+            f"parts lack {len(missing)} flights (first: {missing[0]}); merge needs all"
+        )
     out = Path(out)
     if out.exists() and any(out.iterdir()):
         raise DatasetError(f"{out} is not empty; merge writes into a new directory")
@@ -319,4 +345,3 @@ def _copy_files(part: Path, out: Path) -> None:
         src = part / sub
         if src.is_dir():
             shutil.copytree(src, out / sub, dirs_exist_ok=True)
-

@@ -47,7 +47,9 @@ def build_rig(cfg: RigConfig) -> tuple[Camera, ...]:
         yaw, pitch = schema.RIG_MOUNTS[direction]
         rotation = geometry.camera_mount_rotation(yaw, pitch)
         optical_axis = rotation[:, 2]
-        translation = np.array([0.0, 0.0, -0.05]) + _LENS_OFFSET_M * np.array([*optical_axis[:2], 0.0])
+        translation = np.array([0.0, 0.0, -0.05]) + _LENS_OFFSET_M * np.array(
+            [*optical_axis[:2], 0.0]
+        )
         translation = np.round(translation, 9) + 0.0  # drop float dust such as 7e-18
         cameras.append(Camera(direction, cfg.width, cfg.height, k, rotation, translation))
     return tuple(cameras)

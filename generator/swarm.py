@@ -10,17 +10,25 @@ keeping the control points inside a box keeps the whole route inside it.
   that may overlap its neighbours'. Routes are redrawn with shrinking overlap until a dense time check
   proves the minimum separation; the last try uses disjoint sectors, which proves it by construction.
 
+Clearance: no solid of the town within ``clearance_m`` (horizontally) of a UAV reaches above
+``altitude - clearance_m``. Routes are checked against the town's obstacle raster at samples at most
+1 m of flight apart (so the check holds between them); a discipline flight takes the first clear
+one of 64 random reference loops, and when none is clear (or a dynamic UAV's loop is not) the loop
+moves into the largest square that is clear by construction.
+
 Attitude jitter (roll/pitch, a few low-frequency sinusoids) changes orientations, never positions.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from scipy import ndimage
 
 from coperception_uavs import geometry, schema
 from coperception_uavs.config import FlightSpec, SwarmConfig
@@ -119,6 +127,13 @@ class Route:
     def length(self) -> float:
         return float(self.table_s[-1])
 
+    @functools.cached_property
+    def max_curvature(self) -> float:
+        """Largest |curvature| at the table's samples (64 per segment: within a few % of the true one)."""
+        _, d1, d2 = self._derivatives(self.table_u)
+        cross = np.abs(d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0])
+        return float(np.max(cross / np.linalg.norm(d1, axis=1) ** 3))
+
     def _derivatives(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Position, d/du and d²/du² <float: T, 2> at spline parameters <float: T>."""
         k = len(self.control)
@@ -214,20 +229,7 @@ class SwarmFlight:
     jitter: Jitter
 
     def _planar(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """xy <T, N, 2>, yaw <T, N> and horizontal velocity <T, N, 2> at times <T>."""
-        states = [m.state(times) for m in self.motions]  # per motion: [T, 2], [T, 2], [T], [T]
-        p, tangent, curvature, speed = (np.stack(x, axis=1) for x in zip(*states, strict=True))
-        yaw = np.arctan2(tangent[..., 1], tangent[..., 0])
-        velocity = speed[..., None] * tangent
-        if self.formation == "dynamic":
-            return p, yaw, velocity
-        c, s = np.cos(yaw), np.sin(yaw)  # [T, 1]: the formation's heading
-        ox, oy = self.offsets[:, 0], self.offsets[:, 1]
-        arm = np.stack([c * ox - s * oy, s * ox + c * oy], axis=-1)  # [T, N, 2] offsets in global
-        yaw_rate = (speed * curvature)[..., None]
-        arm_velocity = yaw_rate * np.stack([-arm[..., 1], arm[..., 0]], axis=-1)
-        yaws = np.broadcast_to(yaw, arm.shape[:2])
-        return p + arm, yaws, velocity + arm_velocity
+        return _planar(self.formation, self.motions, self.offsets, times)
 
     def positions_at(self, times: np.ndarray) -> np.ndarray:
         """UAV positions <float: T, N, 3> at many times <float: T> at once (dense checks, plots)."""
@@ -252,12 +254,34 @@ class SwarmFlight:
         return np.concatenate([velocity, np.zeros((self.num_uavs, 1))], axis=1)
 
 
+def _planar(
+    formation: str, motions: tuple[Motion, ...], offsets: np.ndarray, times: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """xy <T, N, 2>, yaw <T, N> and horizontal velocity <T, N, 2> at times <T>."""
+    states = [m.state(times) for m in motions]  # per motion: [T, 2], [T, 2], [T], [T]
+    p, tangent, curvature, speed = (np.stack(x, axis=1) for x in zip(*states, strict=True))
+    yaw = np.arctan2(tangent[..., 1], tangent[..., 0])
+    velocity = speed[..., None] * tangent
+    if formation == "dynamic":
+        return p, yaw, velocity
+    c, s = np.cos(yaw), np.sin(yaw)  # [T, 1]: the formation's heading
+    ox, oy = offsets[:, 0], offsets[:, 1]
+    arm = np.stack([c * ox - s * oy, s * ox + c * oy], axis=-1)  # [T, N, 2] offsets in global
+    yaw_rate = (speed * curvature)[..., None]
+    arm_velocity = yaw_rate * np.stack([-arm[..., 1], arm[..., 0]], axis=-1)
+    yaws = np.broadcast_to(yaw, arm.shape[:2])
+    return p + arm, yaws, velocity + arm_velocity
+
+
 # --------------------------------------------------------------------------- planning
 
 _CONTROL_POINTS = 8
 _MIN_ROOM_M = 10.0  # smallest half-size of the box a discipline reference point may roam
 _MIN_CELL_M = 5.0  # smallest free width of a dynamic UAV's sector beyond the separation gap
 _DYNAMIC_TRIES = 8
+_CANDIDATES = 64  # random reference loops a discipline flight tries before its clear square
+_CLEAR_SLACK_M = 1.0  # the most a UAV flies between two samples of the clearance check
+_OBSTACLE_M_PER_PX = 2.0  # raster of the town's solids used by the clearance check
 _SECTOR_OVERLAP = 0.5  # first try: sectors grow by this fraction of their size on every side
 _SEPARATION_SLACK_M = 0.5  # margin of the dense check that makes it a proof between samples
 _JITTER_HARMONICS = 3
@@ -270,13 +294,16 @@ def plan_flight(
     """The swarm's flight over ``town`` (uses ``town.extent_m``) for ``duration_s`` seconds.
 
     The UAVs stay inside ``[-extent/2, extent/2]²`` with a margin of about the altitude where the
-    town allows it, so the cameras mostly see the town. Raises ``ConfigError`` if the swarm cannot fit.
+    town allows it, so the cameras mostly see the town, and keep clear of the town's solids: no
+    solid within ``cfg.clearance_m`` horizontally reaches above ``altitude - cfg.clearance_m``
+    (a town without ``solids`` has no obstacles). Raises ``ConfigError`` if the swarm cannot fit.
     """
     if spec.formation not in schema.FORMATIONS:
         raise ValueError(
             f"unknown formation {spec.formation!r}; allowed: {', '.join(schema.FORMATIONS)}"
         )
     half = float(town.extent_m) / 2.0
+    clearance = _Clearance(town, float(spec.altitude_m), cfg.clearance_m)
     if spec.formation == "discipline":
         if spec.shape not in FORMATION_SHAPES:
             raise ValueError(
@@ -285,13 +312,13 @@ def plan_flight(
         offsets = FORMATION_SHAPES[spec.shape](cfg.num_uavs, cfg.spacing_m)
         radius = float(np.linalg.norm(offsets, axis=1).max())
         box = _roaming_box(half, radius + _MIN_ROOM_M, radius, spec.altitude_m, "swarm.spacing_m")
-        motions = (Motion(_loop(rng, -box, box), 0.0, cfg.speed_mps),)
+        motions = (_reference_motion(rng, cfg.speed_mps, box, offsets, clearance, duration_s),)
         shape = spec.shape
     else:
         grid = _sector_grid(cfg.num_uavs)
         needed = max(grid) * (cfg.min_separation_m + _MIN_CELL_M) / 2.0
         box = _roaming_box(half, needed, 0.0, spec.altitude_m, "swarm.min_separation_m")
-        motions = _dynamic_motions(rng, cfg, box, grid, duration_s)
+        motions = _dynamic_motions(rng, cfg, box, grid, duration_s, clearance)
         offsets = np.zeros((cfg.num_uavs, 2))
         shape = "none"
     return SwarmFlight(
@@ -304,6 +331,66 @@ def plan_flight(
         offsets=offsets,
         jitter=_jitter(rng, cfg.num_uavs, cfg.attitude_jitter_deg),
     )
+
+
+class _Clearance:
+    """The clearance rule of one flight: no solid within ``clearance_m`` (horizontally) of a UAV
+    may reach ``ceiling = altitude - clearance_m``. Inactive over a town without solids."""
+
+    def __init__(self, town: Any, altitude_m: float, clearance_m: float) -> None:
+        self.town, self.clearance_m = town, clearance_m
+        self.ceiling = altitude_m - clearance_m
+        self.active = bool(getattr(town, "solids", ()))
+
+    def keeps(
+        self, formation: str, motions: tuple[Motion, ...], offsets: np.ndarray, duration_s: float
+    ) -> bool:
+        """Whether every UAV stays clear over [0, duration_s + 1 s]: a dense check whose samples
+        are at most ``_CLEAR_SLACK_M`` of flight apart, so that it holds between them too."""
+        if not self.active:
+            return True
+        reach = float(np.linalg.norm(offsets, axis=1).max())
+        # A UAV's speed is at most the motion's peak speed plus the yaw rate times its arm.
+        top_speed = max(
+            (m.speed_mps + m.surge_m * m.surge_rad_s) * (1.0 + 1.05 * m.route.max_curvature * reach)
+            for m in motions
+        )
+        dt = _CLEAR_SLACK_M / top_speed
+        times = np.arange(0.0, duration_s + 1.0 + dt, dt)
+        xy = _planar(formation, motions, offsets, times)[0]
+        radius = self.clearance_m + _CLEAR_SLACK_M / 2
+        heights = self.town.max_obstacle_height(xy.reshape(-1, 2), radius, _OBSTACLE_M_PER_PX)
+        return bool(np.all(heights < self.ceiling))
+
+    def square(
+        self, lo: np.ndarray, hi: np.ndarray, reach: float
+    ) -> tuple[np.ndarray, np.ndarray] | None:
+        """The largest square in the box [lo, hi] where every point is clear of the solids by
+        ``clearance_m + reach`` (a loop there keeps a formation of that radius clear by
+        construction), as (lo, hi); None if its half-size is below ``_MIN_ROOM_M``."""
+        res = _OBSTACLE_M_PER_PX
+        size, half = self._free_m.shape[0], float(self.town.extent_m) / 2
+        centres = -half + (np.arange(size) + 0.5) * res  # x of columns; y of rows is its reverse
+        # From a cell centre to the nearest solid, both within half a cell diagonal of theirs.
+        ok = self._free_m > self.clearance_m + reach + math.sqrt(2.0) * res
+        inside_x = (centres - res / 2 >= lo[0]) & (centres + res / 2 <= hi[0])
+        inside_y = (centres[::-1] - res / 2 >= lo[1]) & (centres[::-1] + res / 2 <= hi[1])
+        ok &= np.outer(inside_y, inside_x)
+        rings = ndimage.distance_transform_cdt(np.pad(ok, 1), metric="chessboard")[1:-1, 1:-1]
+        row, col = np.unravel_index(np.argmax(rings), rings.shape)
+        half_size = (rings[row, col] - 0.5) * res
+        if half_size < _MIN_ROOM_M:
+            return None
+        centre = np.array([centres[col], centres[::-1][row]])
+        return centre - half_size, centre + half_size
+
+    @functools.cached_property
+    def _free_m(self) -> np.ndarray:
+        """<float: P, P> distance from each cell centre to the nearest cell a too tall solid touches."""
+        blocked = self.town.obstacle_heights(_OBSTACLE_M_PER_PX) >= self.ceiling
+        if not blocked.any():
+            return np.full(blocked.shape, np.inf)
+        return ndimage.distance_transform_edt(~blocked) * _OBSTACLE_M_PER_PX
 
 
 def _roaming_box(half: float, needed: float, radius: float, margin: float, key: str) -> float:
@@ -332,6 +419,40 @@ def _loop(rng: np.random.Generator, lo: np.ndarray | float, hi: np.ndarray | flo
     return Route.through(centre + scale * ring)
 
 
+def _reference_motion(
+    rng: np.random.Generator,
+    speed_mps: float,
+    box: float,
+    offsets: np.ndarray,
+    clearance: _Clearance,
+    duration_s: float,
+) -> Motion:
+    """The formation's reference motion: the first of ``_CANDIDATES`` random loops (the first over
+    the whole roaming box ``[-box, box]²``, the others over random sub-boxes of it) that keeps every
+    UAV clear, else a loop in the largest square that is clear by construction."""
+    for k in range(_CANDIDATES):
+        lo, hi = (np.full(2, -box), np.full(2, box)) if k == 0 else _sub_box(rng, box)
+        motion = Motion(_loop(rng, lo, hi), 0.0, speed_mps)
+        if clearance.keeps("discipline", (motion,), offsets, duration_s):
+            return motion
+    reach = float(np.linalg.norm(offsets, axis=1).max())
+    square = clearance.square(np.full(2, -box), np.full(2, box), reach)
+    if square is None:
+        raise ConfigError(
+            "swarm.clearance_m",
+            f"no route keeps the formation {clearance.clearance_m:g} m clear of the solids at "
+            f"{clearance.ceiling + clearance.clearance_m:g} m: lower the clearance or fly higher",
+        )
+    return Motion(_loop(rng, *square), 0.0, speed_mps)
+
+
+def _sub_box(rng: np.random.Generator, box: float) -> tuple[np.ndarray, np.ndarray]:
+    """A random square inside [-box, box]² with a half-size of 25-100 % of ``box`` (>= _MIN_ROOM_M)."""
+    half = max(box * rng.uniform(0.25, 1.0), min(box, _MIN_ROOM_M))
+    centre = rng.uniform(-(box - half), box - half, 2)
+    return centre - half, centre + half
+
+
 def _sector_grid(num_uavs: int) -> tuple[int, int]:
     """(columns, rows) of the smallest near-square grid with at least ``num_uavs`` sectors."""
     cols = math.ceil(math.sqrt(num_uavs))
@@ -339,18 +460,37 @@ def _sector_grid(num_uavs: int) -> tuple[int, int]:
 
 
 def _dynamic_motions(
-    rng: np.random.Generator, cfg: SwarmConfig, box: float, grid: tuple[int, int], duration_s: float
+    rng: np.random.Generator,
+    cfg: SwarmConfig,
+    box: float,
+    grid: tuple[int, int],
+    duration_s: float,
+    clearance: _Clearance,
 ) -> tuple[Motion, ...]:
-    """Independent routes, redrawn with shrinking sector overlap until the separation holds."""
+    """Independent routes, redrawn with shrinking sector overlap until the separation and the
+    clearance hold."""
     cols, rows = grid
     cell = np.array([2 * box / cols, 2 * box / rows])
     for attempt in range(_DYNAMIC_TRIES - 1):
         grow = _SECTOR_OVERLAP * (1 - attempt / (_DYNAMIC_TRIES - 1)) * cell
         motions = _sector_motions(rng, cfg.num_uavs, cfg.speed_mps, box, grid, grow)
-        if _separated(motions, cfg.min_separation_m, duration_s):
+        if _separated(motions, cfg.min_separation_m, duration_s) and all(
+            clearance.keeps("dynamic", (m,), np.zeros((1, 2)), duration_s) for m in motions
+        ):
             return motions
-    # Sectors shrunk by half the separation are disjoint with that gap: separated by construction.
-    return _sector_motions(rng, cfg.num_uavs, cfg.speed_mps, box, grid, -cfg.min_separation_m / 2)
+    # Sectors shrunk by half the separation are disjoint with that gap: separated by construction;
+    # a loop that is not clear moves into its sector's largest clear square.
+    gap = -cfg.min_separation_m / 2
+    motions = _sector_motions(
+        rng, cfg.num_uavs, cfg.speed_mps, box, grid, gap, clearance, duration_s
+    )
+    if len(motions) < cfg.num_uavs:
+        raise ConfigError(
+            "swarm.clearance_m",
+            f"only {len(motions)} of {cfg.num_uavs} UAVs find a sector clear of the solids at "
+            f"{clearance.ceiling + clearance.clearance_m:g} m: lower the clearance or fly higher",
+        )
+    return motions
 
 
 def _sector_motions(
@@ -360,16 +500,32 @@ def _sector_motions(
     box: float,
     grid: tuple[int, int],
     grow: np.ndarray | float,
+    clearance: _Clearance | None = None,
+    duration_s: float = 0.0,
 ) -> tuple[Motion, ...]:
-    """One motion per UAV on a loop inside a random grid sector of [-box, box]², grown by ``grow``."""
+    """Motions on loops inside random grid sectors of [-box, box]² grown by ``grow``, one per UAV.
+
+    With ``clearance``, a loop that is not clear over ``duration_s`` is redrawn in its sector's
+    largest clear square, and a sector without one is skipped (fewer motions if too many are).
+    """
     cols, rows = grid
     cell = np.array([2 * box / cols, 2 * box / rows])
-    motions = []
-    for sector in rng.permutation(cols * rows)[:num_uavs]:
+    motions: list[Motion] = []
+    for sector in rng.permutation(cols * rows):
+        if len(motions) == num_uavs:
+            break
         corner = -box + cell * np.array([sector % cols, sector // cols])
         lo = np.maximum(corner - grow, -box)
         hi = np.minimum(corner + cell + grow, box)
-        motions.append(_dynamic_motion(rng, _loop(rng, lo, hi), speed_mps))
+        motion = _dynamic_motion(rng, _loop(rng, lo, hi), speed_mps)
+        if clearance is not None and not clearance.keeps(
+            "dynamic", (motion,), np.zeros((1, 2)), duration_s
+        ):
+            square = clearance.square(lo, hi, 0.0)
+            if square is None:
+                continue
+            motion = _dynamic_motion(rng, _loop(rng, *square), speed_mps)
+        motions.append(motion)
     return tuple(motions)
 
 

@@ -53,12 +53,16 @@ def test_devkit_loads_every_table(nusc: NuScenes) -> None:
     }  # fmt: skip
 
 
-def test_projection_of_fully_visible_vehicles_overlaps_their_tight_box(nusc, image_annotations) -> None:
+def test_projection_of_fully_visible_vehicles_overlaps_their_tight_box(
+    nusc, image_annotations
+) -> None:
     checked = 0
     for rec in image_annotations:
         if rec["visible_fraction"] < 0.95 or rec["visible_pixels"] < 200:
             continue
-        _, boxes, k = nusc.get_sample_data(rec["sample_data_token"], selected_anntokens=[rec["sample_annotation_token"]])
+        _, boxes, k = nusc.get_sample_data(
+            rec["sample_data_token"], selected_anntokens=[rec["sample_annotation_token"]]
+        )
         (box,) = boxes
         corners = view_points(box.corners(), k, normalize=True)[:2]
         sd = nusc.get("sample_data", rec["sample_data_token"])
@@ -92,7 +96,9 @@ def test_box_velocity_matches_the_true_velocity(nusc: NuScenes) -> None:
         for s_index, t in enumerate(scene.times_s[1:-1], start=1):
             before, now, after = (scene.traffic.state(t + d) for d in (-dt, 0.0, dt))
             for i, vehicle in enumerate(scene.traffic.vehicles):
-                token = make_token(TINY_SEED, "sample_annotation", spec.index, s_index, vehicle.instance)
+                token = make_token(
+                    TINY_SEED, "sample_annotation", spec.index, s_index, vehicle.instance
+                )
                 if token not in nusc._token2ind["sample_annotation"]:
                     continue
                 ann = nusc.get("sample_annotation", token)

@@ -29,13 +29,31 @@ def tree_digest(root: Path) -> dict[str, str]:
 
 def _cli(*args: str) -> list[str]:
     sets = [x for o in TINY_OVERRIDES for x in ("--set", o)]
-    return [sys.executable, "-m", "coperception_uavs", *args, "--preset", "tiny", *sets, "--seed", str(TINY_SEED)]
+    return [
+        sys.executable,
+        "-m",
+        "coperception_uavs",
+        *args,
+        "--preset",
+        "tiny",
+        *sets,
+        "--seed",
+        str(TINY_SEED),
+    ]
 
 
 def test_dataset_layout(tiny_dataset: Path) -> None:
     cfg = tiny_config()
     version = tiny_dataset / cfg.dataset.version
-    for table in (*writer.NUSCENES_TABLES, "image_annotations", "bev_map", "splits", "semantic", "uav", "generation"):
+    for table in (
+        *writer.NUSCENES_TABLES,
+        "image_annotations",
+        "bev_map",
+        "splits",
+        "semantic",
+        "uav",
+        "generation",
+    ):
         assert (version / f"{table}.json").is_file(), table
     n_images = 3 * 3 * 2 * 5
     assert len(list((tiny_dataset / "samples").rglob("*.jpg"))) == n_images
@@ -64,9 +82,13 @@ def test_kill_and_resume_equals_uninterrupted_run(tiny_dataset: Path, tmp_path: 
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     assert not (out / tiny_config().dataset.version / "scene.json").exists()  # tables come last
-    refused = subprocess.run(_cli("generate", "--out", str(out)), env=env, capture_output=True, text=True)
+    refused = subprocess.run(
+        _cli("generate", "--out", str(out)), env=env, capture_output=True, text=True
+    )
     assert refused.returncode == 2 and "--resume" in refused.stderr
-    done = subprocess.run(_cli("generate", "--out", str(out), "--resume"), env=env, capture_output=True)
+    done = subprocess.run(
+        _cli("generate", "--out", str(out), "--resume"), env=env, capture_output=True
+    )
     assert done.returncode == 0, done.stderr
     assert tree_digest(out) == tree_digest(tiny_dataset)
 
@@ -89,7 +111,9 @@ def test_merge_refuses_parts_of_different_seeds(tmp_path: Path) -> None:
     cfg = tiny_config()
     for seed, name in ((1, "a"), (2, "b")):
         (tmp_path / name / writer.WORK_DIR).mkdir(parents=True)
-        pipeline.io.write_json(tmp_path / name / writer.WORK_DIR / pipeline.RUN_FILE, pipeline._run_identity(cfg, seed))
+        pipeline.io.write_json(
+            tmp_path / name / writer.WORK_DIR / pipeline.RUN_FILE, pipeline._run_identity(cfg, seed)
+        )
     with pytest.raises(DatasetError, match="different configs or seeds"):
         pipeline.merge([tmp_path / "a", tmp_path / "b"], tmp_path / "out")
 

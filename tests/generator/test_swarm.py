@@ -1,18 +1,21 @@
-"""Swarm flights: formation registry, rigid discipline flights, separated dynamic flights."""
+"""Swarm flights: formation registry, rigid discipline flights, separated dynamic flights, and
+clearance of the town's solids (checked against their geometry, not the planner's raster)."""
 
 from __future__ import annotations
 
 import functools
 import pickle
+import time
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
 from coperception_uavs import geometry, schema
-from coperception_uavs.config import FlightSpec, SwarmConfig
+from coperception_uavs.config import FlightSpec, SwarmConfig, TownConfig
 from coperception_uavs.errors import ConfigError
 from generator.swarm import FORMATION_SHAPES, SwarmFlight, plan_flight
+from generator.town import Solid, Town, build_town
 
 EXTENT_M = 400.0
 ALTITUDE_M = 40.0
@@ -179,3 +182,122 @@ def test_swarm_too_big_for_town():
     big = SwarmConfig(num_uavs=16, spacing_m=60.0)
     with pytest.raises(ConfigError, match="swarm.spacing_m"):
         _flight("discipline", "line_abreast", cfg=big)
+
+
+# --------------------------------------------------------------------------- clearance of the town's solids
+CLEAR_TOWN_CFG = TownConfig(extent_m=EXTENT_M, texture_m_per_px=0.5)
+
+
+@functools.cache
+def _real_town(style: str) -> Town:
+    return build_town(style, CLEAR_TOWN_CFG, np.random.default_rng(21))
+
+
+def _footprint_distance(solid: Solid, xy: np.ndarray) -> np.ndarray:
+    """Horizontal distance <n> from points <n, 2> to a solid's footprint: a yawed rectangle for
+    boxes, a disc of the largest semi-axis otherwise (0 inside)."""
+    d = xy - solid.center[:2]
+    if solid.shape != "box":
+        return np.maximum(np.hypot(d[:, 0], d[:, 1]) - solid.half_size[:2].max(), 0.0)
+    c, s = np.cos(solid.yaw), np.sin(solid.yaw)
+    lx = np.abs(c * d[:, 0] + s * d[:, 1]) - solid.half_size[0]
+    ly = np.abs(-s * d[:, 0] + c * d[:, 1]) - solid.half_size[1]
+    return np.hypot(np.maximum(lx, 0.0), np.maximum(ly, 0.0))
+
+
+def _assert_clear(town: Town, flight: SwarmFlight, cfg: SwarmConfig = CFG) -> None:
+    """No solid within clearance_m of a UAV reaches altitude - clearance_m, at dense timestamps."""
+    xy = flight.positions_at(np.arange(0.0, DURATION_S, 0.05))[..., :2].reshape(-1, 2)
+    ceiling = flight.altitude_m - cfg.clearance_m
+    for solid in town.solids:
+        if solid.top >= ceiling:
+            gap = _footprint_distance(solid, xy).min()
+            assert gap > cfg.clearance_m, f"a {solid.top:.0f} m solid {gap:.1f} m from a UAV"
+
+
+CLEARANCE_CASES = [
+    (style, altitude, formation, shape)
+    for style in schema.TOWN_STYLES
+    for altitude in (40.0, 60.0, 80.0)
+    for formation, shape in [("dynamic", "none"), ("discipline", "line_abreast")]
+] + [
+    (style, 40.0, "discipline", shape)
+    for style in schema.TOWN_STYLES
+    for shape in schema.FORMATION_SHAPES
+    if shape != "line_abreast"
+]
+
+
+@pytest.mark.parametrize(("style", "altitude", "formation", "shape"), CLEARANCE_CASES)
+def test_uavs_keep_clear_of_solids(style, altitude, formation, shape):
+    town = _real_town(style)
+    spec = FlightSpec(0, style, altitude, formation, shape)
+    flight = plan_flight(spec, town, CFG, DURATION_S, np.random.default_rng(3))
+    _assert_clear(town, flight)
+    if formation == "discipline":  # still a rigid formation at the configured speed
+        d = _pair_distances(flight.positions_at(TIMES))
+        assert (d.max(axis=0) - d.min(axis=0)).max() < 0.01
+
+
+def _walled_town(clear: tuple[float, float, float, float] | None) -> Town:
+    """A 400 m town of 80 m slabs, except for the open rectangle ``clear`` (x0, x1, y0, y1)."""
+    h = EXTENT_M / 2
+    x0, x1, y0, y1 = clear or (0.0, 0.0, 0.0, 0.0)
+    rects = [(-h, x0, -h, h), (x1, h, -h, h), (x0, x1, -h, y0), (x0, x1, y1, h)]
+    solids = tuple(
+        Solid(
+            schema.SEM["building"],
+            "box",
+            np.array([(a + b) / 2, (c + d) / 2, 40.0]),
+            np.array([(b - a) / 2, (d - c) / 2, 40.0]),
+            0.0,
+            (0.5, 0.5, 0.5, 1.0),
+        )
+        for a, b, c, d in rects
+        if b > a and d > c
+    )
+    size = 100
+    ground = np.zeros((size, size), dtype=np.uint8)
+    empty = np.zeros((0, 2))
+    return Town("downtown", EXTENT_M, EXTENT_M / size, ground, np.zeros((size, size, 3), np.uint8),
+                solids, empty, (), (), ())  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("formation", "shape", "clear"),
+    [
+        ("discipline", "circle", (-20.0, 100.0, -90.0, 30.0)),  # room for a circle, no random loop
+        ("dynamic", "none", (-100.0, 100.0, -60.0, 60.0)),  # room in the middle of both sectors
+    ],
+)
+def test_without_a_clear_candidate_the_route_keeps_to_a_clear_square(formation, shape, clear):
+    town = _walled_town(clear)
+    cfg = SwarmConfig(num_uavs=5 if formation == "discipline" else 2)
+    spec = FlightSpec(0, "downtown", ALTITUDE_M, formation, shape)
+    flight = plan_flight(spec, town, cfg, DURATION_S, np.random.default_rng(0))
+    _assert_clear(town, flight, cfg)
+    assert np.linalg.norm(flight.velocities(1.0), axis=1).min() > 1.0  # flying, not hovering
+
+
+@pytest.mark.parametrize(
+    ("formation", "shape"), [("discipline", "line_abreast"), ("dynamic", "none")]
+)
+def test_no_room_to_keep_clear_raises(formation, shape):
+    town = _walled_town(None)
+    with pytest.raises(ConfigError, match="swarm.clearance_m"):
+        plan_flight(
+            FlightSpec(0, "downtown", ALTITUDE_M, formation, shape),
+            town,
+            CFG,
+            DURATION_S,
+            np.random.default_rng(0),
+        )
+
+
+def test_planning_is_fast():
+    town = _real_town("downtown")
+    for formation, shape in [("discipline", "line_abreast"), ("dynamic", "none")]:
+        spec = FlightSpec(0, "downtown", ALTITUDE_M, formation, shape)
+        start = time.perf_counter()
+        plan_flight(spec, town, CFG, DURATION_S, np.random.default_rng(1))
+        assert time.perf_counter() - start < 2.0

@@ -1,4 +1,5 @@
-"""Procedural towns: registry, rasters, road graph, solids, parking and determinism."""
+"""Procedural towns: registry, rasters, road graph, solids, towers, obstacle heights, parking and
+determinism."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import pytest
 
 from coperception_uavs import schema
 from coperception_uavs.config import TownConfig
+from generator.blocks import TOWER_FREE_RADIUS
 from generator.town import TOWN_STYLES, Town, build_town
 
 GROUND = {schema.SEM[n] for n in ("terrain", "roadway", "lane_marking", "sidewalk", "parking")}
@@ -79,11 +81,64 @@ def test_solids_stay_off_roads(towns: dict[str, Town], style: str) -> None:
 
 
 @pytest.mark.parametrize(
-    ("style", "lo", "hi"), [("downtown", 20, 80), ("suburb", 4, 10), ("industrial", 8, 30)]
+    ("style", "lo", "hi"), [("downtown", 15, 80), ("suburb", 4, 10), ("industrial", 8, 30)]
 )
 def test_building_heights(towns: dict[str, Town], style: str, lo: float, hi: float) -> None:
     tops = [s.top for s in towns[style].solids if s.semantic == schema.SEM["building"]]
     assert lo <= min(tops) and max(tops) <= hi
+
+
+def test_downtown_towers_are_a_minority_in_outer_tower_blocks() -> None:
+    cfg = TownConfig(extent_m=480.0, texture_m_per_px=1.0)
+    buildings = [
+        s
+        for seed in range(3)
+        for s in build_town("downtown", cfg, np.random.default_rng(seed)).solids
+        if s.semantic == schema.SEM["building"]
+    ]
+    towers = [s for s in buildings if s.top > TOWN_STYLES["downtown"].height_m[1]]
+    assert 0 < len(towers) < 0.2 * len(buildings)
+    assert np.median([s.top for s in buildings]) < 30.0  # mostly mid-rise
+    half = cfg.extent_m / 2
+    for s in towers:  # outside the central flight zone, which stays mid-rise
+        near = np.maximum(np.abs(s.center[:2]) - s.half_size[:2], 0.0)
+        assert np.hypot(*near) >= TOWER_FREE_RADIUS * half - 1e-6
+
+
+def _exact_max_top(town: Town, xy: np.ndarray, radius: float) -> np.ndarray:
+    """<n> highest top of the solids whose footprint (rectangle / disc) is within ``radius``."""
+    out = np.zeros(len(xy))
+    for s in town.solids:
+        d = xy - s.center[:2]
+        if s.shape == "box":
+            c, sn = np.cos(s.yaw), np.sin(s.yaw)
+            lx = np.abs(c * d[:, 0] + sn * d[:, 1]) - s.half_size[0]
+            ly = np.abs(-sn * d[:, 0] + c * d[:, 1]) - s.half_size[1]
+            dist = np.hypot(np.maximum(lx, 0.0), np.maximum(ly, 0.0))
+        else:
+            dist = np.hypot(d[:, 0], d[:, 1]) - s.half_size[:2].max()
+        out = np.where(dist <= radius, np.maximum(out, s.top), out)
+    return out
+
+
+@pytest.mark.parametrize("style", schema.TOWN_STYLES)
+def test_obstacle_heights_bound_the_solids(towns: dict[str, Town], style: str) -> None:
+    town = towns[style]
+    heights = town.obstacle_heights()
+    assert heights.shape == (150, 150) and heights.dtype == np.float32
+    assert town.obstacle_heights() is heights and not heights.flags.writeable  # cached
+    tops = max(s.top for s in town.solids)
+    assert heights.max() == pytest.approx(tops)
+    rng = np.random.default_rng(0)
+    xy = rng.uniform(-CFG.extent_m / 2 - 20, CFG.extent_m / 2 + 20, (3000, 2))
+    for radius in (0.0, 8.5):
+        bound = town.max_obstacle_height(xy, radius)
+        assert bound.shape == (3000,)
+        assert np.all(bound >= _exact_max_top(town, xy, radius) - 1e-4)  # never below the truth
+        # Inside the town, never above what lies two cell diagonals (2 m cells) farther.
+        inside = np.all(np.abs(xy) < CFG.extent_m / 2, axis=1)
+        farther = _exact_max_top(town, xy[inside], radius + 2 * np.sqrt(2) * 2.0)
+        assert np.all(bound[inside] <= farther + 1e-4)
 
 
 @pytest.mark.parametrize("style", schema.TOWN_STYLES)

@@ -253,11 +253,18 @@ def test_ground_texture_and_semantics_match_the_town(
     """Rendered ground colours follow town.ground_rgb at back-projected points, not a flipped copy."""
     scene: RenderedScene = request.getfixturevalue(scene_name)
     cam = scene.world.rig[schema.DIRECTIONS.index("BOTTOM")]
-    frame = scene.renderer.render(schema.channel_name("BOTTOM", 0), passes=("rgb", "segmentation"))
-    geom = scene.renderer.geom_ids(schema.channel_name("BOTTOM", 0))
-    rows, cols = np.nonzero(geom == scene.world.ground_geom)
-    assert rows.size > 0.3 * geom.size
-    xy = ground_points(scene, 0, cam, rows, cols)
+    # the BOTTOM view that shows the most ground (a UAV may hover over a roof)
+    views = [
+        scene.renderer.geom_ids(schema.channel_name("BOTTOM", k))
+        for k in range(scene.world.num_uavs)
+    ]
+    uav = int(np.argmax([(g == scene.world.ground_geom).mean() for g in views]))
+    frame = scene.renderer.render(
+        schema.channel_name("BOTTOM", uav), passes=("rgb", "segmentation")
+    )
+    rows, cols = np.nonzero(views[uav] == scene.world.ground_geom)
+    assert rows.size > 0.3 * views[uav].size
+    xy = ground_points(scene, uav, cam, rows, cols)
     town_ = scene.world.town
     expected_classes = raster_lookup(town_, town_.ground_classes, xy)
     # Only float rounding at class borders may differ (depth is float32).

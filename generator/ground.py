@@ -1,0 +1,219 @@
+"""Road cross-sections and the ground they paint: class raster and texture (vectorised numpy).
+
+Every road is straight and two-way: lanes on both sides of the centre line, an optional
+curb-parking strip on each side, then a sidewalk. The ground raster follows the town's raster
+convention (docs/contracts.md: row 0 = north edge, column 0 = west edge).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from coperception_uavs import schema
+
+LANE_WIDTH_M = 3.5
+PARKING_STRIP_M = 2.5
+#: Between the crossing carriageway and the stop line: zebra crossings live here.
+CROSSING_MARGIN_M = 4.0
+#: No curb parking or street furniture this close to the town edge (U-turn area).
+EDGE_CLEAR_M = 25.0
+_LINE_M = 0.2
+
+Rect = tuple[float, float, float, float]  # (x0, x1, y0, y1)
+
+
+@dataclass(frozen=True)
+class Road:
+    """One straight road; ``pos`` = x of a N–S road or y of an E–W road."""
+
+    pos: float
+    lanes: int
+    parking: bool
+    sidewalk: float
+
+    @property
+    def lanes_hw(self) -> float:
+        return self.lanes * LANE_WIDTH_M
+
+    @property
+    def carriage_hw(self) -> float:
+        return self.lanes_hw + PARKING_STRIP_M * self.parking
+
+    @property
+    def outer_hw(self) -> float:
+        return self.carriage_hw + self.sidewalk
+
+    @property
+    def square_hw(self) -> float:
+        """Half-width of the intersection area this road makes on a crossing road (to the stop line)."""
+        return self.carriage_hw + CROSSING_MARGIN_M
+
+
+def road_point(axis: int, along: float, across: float) -> np.ndarray:
+    """Point of a road frame: axis 0 = N–S road (along = y, across = x), 1 = E–W road."""
+    return np.array([across, along]) if axis == 0 else np.array([along, across])
+
+
+# --------------------------------------------------------------------------- ground raster
+@dataclass(frozen=True)
+class _Profile:
+    """Per raster column (N–S roads) or row (E–W roads): offset from the nearest road and its widths."""
+
+    u: np.ndarray  # signed offset from the road centre line
+    lanes_hw: np.ndarray
+    carriage_hw: np.ndarray
+    outer_hw: np.ndarray
+    square_hw: np.ndarray
+    parking: np.ndarray  # bool
+
+
+def _profile(coord: np.ndarray, roads: list[Road]) -> _Profile:
+    pos = np.array([r.pos for r in roads])
+    idx = np.argmin(np.abs(coord[:, None] - pos[None, :]), axis=1)
+
+    def per(attr: str) -> np.ndarray:
+        return np.array([getattr(r, attr) for r in roads], dtype=float)[idx]
+
+    return _Profile(
+        coord - pos[idx],
+        per("lanes_hw"),
+        per("carriage_hw"),
+        per("outer_hw"),
+        per("square_hw"),
+        per("parking") > 0,
+    )
+
+
+def _road_masks(
+    cols: _Profile, rows: _Profile, x: np.ndarray, y: np.ndarray, extent: float
+) -> dict[str, np.ndarray]:
+    """Boolean <P, P> masks (rows × cols) of sidewalk, roadway, parking strip and markings."""
+    outer, land = np.logical_or.outer, np.logical_and.outer
+    side = outer(np.abs(rows.u) < rows.outer_hw, np.abs(cols.u) < cols.outer_hw)
+    road = outer(np.abs(rows.u) < rows.carriage_hw, np.abs(cols.u) < cols.carriage_hw)
+    edge_zone_r, edge_zone_c = (
+        np.abs(y) > extent / 2 - EDGE_CLEAR_M,
+        np.abs(x) > extent / 2 - EDGE_CLEAR_M,
+    )
+    strip_c = cols.parking & (np.abs(cols.u) >= cols.lanes_hw) & (np.abs(cols.u) < cols.carriage_hw)
+    strip_r = rows.parking & (np.abs(rows.u) >= rows.lanes_hw) & (np.abs(rows.u) < rows.carriage_hw)
+    free_r = (np.abs(rows.u) >= rows.square_hw + 1.0) & ~edge_zone_r
+    free_c = (np.abs(cols.u) >= cols.square_hw + 1.0) & ~edge_zone_c
+    parking = land(free_r, strip_c) | land(strip_r, free_c)
+    marks = _markings(cols, rows, y, 1.0) | _markings(rows, cols, x, -1.0).T
+    return {"sidewalk": side, "roadway": road, "parking": parking & ~marks, "lane_marking": marks}
+
+
+def _markings(
+    across: _Profile, along: _Profile, along_coord: np.ndarray, right_sign: float
+) -> np.ndarray:
+    """Markings <bool: len(along), len(across)> of the roads described by ``across``.
+
+    ``across`` is the profile perpendicular to these roads, ``along`` the one of the crossing
+    roads (giving the intersections), ``along_coord`` the coordinate along these roads and
+    ``right_sign`` the sign of the offset of the lanes heading +along (right-hand traffic).
+    """
+    land, a, v = np.logical_and.outer, np.abs(across.u), along.u
+    half = _LINE_M / 2
+    dividers = (a < half) | ((across.lanes_hw > LANE_WIDTH_M) & (np.abs(a - LANE_WIDTH_M) < half))
+    edge = np.abs(a - (across.lanes_hw - 0.3)) < half
+    open_road = np.abs(v) >= along.square_hw
+    dash = (np.mod(along_coord, 8.0) < 3.0) & open_road
+    marks = land(dash, dividers) | land(open_road, edge)
+    # Stop lines across the incoming lanes; the sign of the offset tells the direction of travel.
+    lanes = a < across.lanes_hw
+    stop_lo = (v >= -along.square_hw) & (v < -along.square_hw + 0.4)
+    stop_hi = (v <= along.square_hw) & (v > along.square_hw - 0.4)
+    right_side = across.u * right_sign > 0
+    marks |= land(stop_lo, lanes & right_side) | land(stop_hi, lanes & ~right_side)
+    zebra_rows = (np.abs(v) > along.carriage_hw + 0.5) & (np.abs(v) < along.square_hw - 0.5)
+    zebra_cols = (a < across.carriage_hw) & (np.mod(across.u, 1.0) < 0.5)
+    return marks | land(zebra_rows, zebra_cols)
+
+
+_GROUND_RGB = {
+    "roadway": (70, 70, 74),
+    "lane_marking": (232, 232, 226),
+    "sidewalk": (178, 175, 168),
+    "parking": (88, 87, 90),
+}
+
+
+def _rect_index(rect: Rect, extent: float, res: float, size: int) -> tuple[slice, slice]:
+    """(row, column) slices of the pixels whose centres lie in an axis-aligned rectangle."""
+    x0, x1, y0, y1 = rect
+    c0, c1 = (
+        int(np.ceil((x0 + extent / 2) / res - 0.5)),
+        int(np.floor((x1 + extent / 2) / res - 0.5)) + 1,
+    )
+    r0, r1 = (
+        int(np.ceil((extent / 2 - y1) / res - 0.5)),
+        int(np.floor((extent / 2 - y0) / res - 0.5)) + 1,
+    )
+    return slice(max(r0, 0), min(r1, size)), slice(max(c0, 0), min(c1, size))
+
+
+def paint_ground(
+    roads: tuple[list[Road], list[Road]],
+    extent: float,
+    size: int,
+    paved: bool,
+    terrain_rgb: tuple[int, int, int],
+    rects: list[tuple[Rect, int]],
+    rng: np.random.Generator,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Ground classes <uint8: P, P> and texture <uint8: P, P, 3> (vectorised over the raster)."""
+    res = extent / size
+    x = -extent / 2 + (np.arange(size) + 0.5) * res
+    y = extent / 2 - (np.arange(size) + 0.5) * res
+    masks = _road_masks(_profile(x, roads[0]), _profile(y, roads[1]), x, y, extent)
+    base = "sidewalk" if paved else "terrain"
+    classes = np.full((size, size), schema.SEM[base], dtype=np.uint8)
+    for name in ("sidewalk", "roadway", "parking", "lane_marking"):
+        classes[masks[name]] = schema.SEM[name]
+    for rect, sem in rects:
+        classes[_rect_index(rect, extent, res, size)] = sem
+    joints = np.logical_or.outer(np.mod(y, 1.5) < 0.08, np.mod(x, 1.5) < 0.08)
+    return classes, _texture(classes, joints, terrain_rgb, rng)
+
+
+def _smooth_noise(size: int, cell: int, amplitude: float, rng: np.random.Generator) -> np.ndarray:
+    """Bilinearly upsampled uniform noise <float32: size, size> with features ``cell`` pixels wide."""
+    knots = -(-size // cell) + 1
+    coarse = rng.uniform(-amplitude, amplitude, size=(knots, knots)).astype(np.float32)
+    pos = (np.arange(size) + 0.5) / cell
+    i0 = np.minimum(pos.astype(int), knots - 2)
+    w = (pos - i0).astype(np.float32)
+    interp = np.zeros((size, knots), dtype=np.float32)  # row r blends knots i0[r], i0[r] + 1
+    interp[np.arange(size), i0] = 1 - w
+    interp[np.arange(size), i0 + 1] = w
+    return interp @ coarse @ interp.T
+
+
+def _texture(
+    classes: np.ndarray,
+    joints: np.ndarray,
+    terrain_rgb: tuple[int, int, int],
+    rng: np.random.Generator,
+) -> np.ndarray:
+    """Ground texture <uint8: P, P, 3>: per-class colours, coarse and fine noise, paving joints."""
+    size = classes.shape[0]
+    palette = np.zeros((256, 3), dtype=np.int16)
+    palette[schema.SEM["terrain"]] = terrain_rgb
+    for name, rgb in _GROUND_RGB.items():
+        palette[schema.SEM[name]] = rgb
+    amplitude = np.ones(256, dtype=np.int16)
+    amplitude[schema.SEM["terrain"]] = 2  # grass is patchier than asphalt
+    noise = _smooth_noise(size, 24, 9.0, rng).astype(np.int16)
+    noise += rng.integers(-5, 6, size=(size, size), dtype=np.int8)
+    noise *= np.take(amplitude, classes)
+    np.subtract(noise, 16, out=noise, where=joints & (classes == schema.SEM["sidewalk"]))
+    out = np.empty((size, size, 3), dtype=np.uint8)
+    for ch in range(3):
+        channel = np.take(palette[:, ch], classes)
+        channel += noise
+        np.clip(channel, 0, 255, out=channel)
+        out[..., ch] = channel
+    return out
