@@ -10,67 +10,10 @@ from __future__ import annotations
 
 import argparse
 import os
-import subprocess
-import sys
-import tempfile
-import time
-from pathlib import Path
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+from _common import pipeline_seconds, render_only_seconds, run_generate
 
-from coperception_uavs import config  # noqa: E402
-
-
-def run_generate(preset: str, overrides: list[str], workers: int) -> tuple[float, float]:
-    """(wall seconds, peak RSS MiB of the largest process) of one ``cpuav generate`` run."""
-    with tempfile.TemporaryDirectory() as tmp:
-        sets = [x for o in overrides for x in ("--set", o)]
-        cmd = [sys.executable, "-m", "coperception_uavs", "generate", "--preset", preset, *sets,
-               "--workers", str(workers), "--out", str(Path(tmp) / "data")]  # fmt: skip
-        code = (
-            "import resource, subprocess, sys, time; t = time.perf_counter(); "
-            "subprocess.run(sys.argv[1:], check=True, stderr=subprocess.DEVNULL, stdout=subprocess.DEVNULL); "
-            "print(time.perf_counter() - t, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)"
-        )
-        out = subprocess.run(
-            [sys.executable, "-c", code, *cmd], check=True, capture_output=True, text=True
-        )
-        wall, rss_kib = out.stdout.split()
-        return float(wall), float(rss_kib) / 1024
-
-
-def render_only_seconds(cfg: config.GenerationConfig, seed: int = 0) -> tuple[float, int]:
-    """Seconds to render the dataset's RGB, segmentation and depth of every camera of the
-    first flight (world prepared beforehand, nothing annotated or written), and the image count."""
-    from generator.pipeline import prepare_flight
-    from generator.render import SceneRenderer
-    from generator.world import build_world
-
-    scene = prepare_flight(cfg, seed, config.flight_plan(cfg)[0])
-    world = build_world(
-        scene.town, scene.traffic.vehicles, cfg.swarm.num_uavs, scene.rig, cfg.render
-    )
-    n = 0
-    with SceneRenderer(world) as renderer:
-        start = time.perf_counter()
-        for t in scene.times_s:
-            world.set_state(scene.traffic.state(t), *scene.swarm.poses(t))
-            for channel in world.camera_names:
-                renderer.render(channel)
-                n += 1
-        return time.perf_counter() - start, n
-
-
-def pipeline_seconds(cfg: config.GenerationConfig, seed: int = 0) -> float:
-    """Seconds of the full pipeline (prepare, render, annotate, BEV, encode, write) of flight 0."""
-    from generator import pipeline
-
-    with tempfile.TemporaryDirectory() as tmp:
-        out = Path(tmp)
-        pipeline._prepare_root(out, cfg, seed, resume=False, shard=None)
-        start = time.perf_counter()
-        pipeline.capture_flight(cfg, seed, config.flight_plan(cfg)[0], out)
-        return time.perf_counter() - start
+from coperception_uavs import config
 
 
 def main() -> None:
@@ -110,7 +53,7 @@ def main() -> None:
             f"| {preset} | {cfg.dataset.samples_per_flight} | {render_s:.1f} | {full_s:.1f} | {full_s / render_s:.2f} |"
         )
 
-    print("\n## Peak RSS: 2 vs 8 flights (`tiny`, 2 samples per flight)\n")
+    print("\n## Peak RSS: 2 vs 8 flights (`tiny` downtown flights, 2 samples each, 1 worker)\n")
     print("| flights | peak RSS MiB |")
     print("|---:|---:|")
     rss = {}
@@ -118,7 +61,9 @@ def main() -> None:
         overrides = [
             f"dataset.max_flights={n}",
             "dataset.samples_per_flight=2",
+            "dataset.towns=[downtown]",
             "dataset.altitudes_m=[40,60,80]",
+            "dataset.discipline_per_cell=3",
         ]
         _, rss[n] = run_generate("tiny", overrides, 1)
         print(f"| {n} | {rss[n]:.0f} |")

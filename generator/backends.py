@@ -21,6 +21,11 @@ from coperception_uavs.errors import UserError
 
 _progress: mp.Queue | None = None
 
+#: A worker process renders at most this many flights, then a fresh one takes over: Mesa keeps
+#: about 12 MiB per compiled world (texture and shader state) until the process ends, so
+#: recycling keeps peak memory flat however many flights the dataset has.
+FLIGHTS_PER_PROCESS = 4
+
 
 def _progress_bar(cfg: GenerationConfig, flights: Sequence[FlightSpec]) -> tqdm:
     total = len(flights) * cfg.dataset.samples_per_flight * cfg.swarm.num_uavs * 5
@@ -93,7 +98,9 @@ def run_ray(
         )
         ray.init(log_to_driver=False, configure_logging=False, **kwargs)
     try:
-        task = ray.remote(num_cpus=1, max_retries=3, retry_exceptions=True)(_ray_flight)
+        task = ray.remote(
+            num_cpus=1, max_retries=3, retry_exceptions=True, max_calls=FLIGHTS_PER_PROCESS
+        )(_ray_flight)
         cfg_dict = config.to_dict(cfg)
         per_flight = cfg.dataset.samples_per_flight * cfg.swarm.num_uavs * 5
         pending = [task.remote(cfg_dict, seed, spec, str(Path(out).resolve())) for spec in flights]
@@ -127,7 +134,14 @@ def _crash_once(marker_dir: Path, spec: FlightSpec) -> None:
         os._exit(1)
 
 
-BACKENDS: dict[str, Callable[..., None]] = {"local": run_local, "ray": run_ray}
+def _run_local(cfg, seed, flights, out, workers, address) -> None:
+    if address:
+        raise UserError("--address is for --backend ray")
+    run_local(cfg, seed, flights, out, workers)
+
+
+#: Backends by name (`cpuav generate --backend NAME`).
+BACKENDS: dict[str, Callable[..., None]] = {"local": _run_local, "ray": run_ray}
 
 
 def run(
@@ -139,11 +153,7 @@ def run(
     workers: int,
     address: str | None,
 ) -> None:
+    """Render ``flights`` into ``out`` with the named backend."""
     if backend not in BACKENDS:
         raise UserError(f"unknown backend {backend!r}; allowed: {', '.join(BACKENDS)}")
-    if backend == "ray":
-        run_ray(cfg, seed, flights, out, workers, address)
-    else:
-        if address:
-            raise UserError("--address is for --backend ray")
-        run_local(cfg, seed, flights, out, workers)
+    BACKENDS[backend](cfg, seed, flights, out, workers, address)

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import io as _io
+import struct
+import zlib
 
 import cv2
 import numpy as np
@@ -14,7 +16,8 @@ _SEMANTIC_PALETTE = schema.semantic_palette()
 _BEV_PALETTE = [0] * 768
 for _c in schema.BEV_CLASSES:
     _BEV_PALETTE[3 * _c.id : 3 * _c.id + 3] = _c.color
-_PNG_FAST = [cv2.IMWRITE_PNG_COMPRESSION, 1]
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_FILTER_NONE, _FILTER_UP = 0, 2
 
 
 def jpeg(rgb: np.ndarray, quality: int) -> bytes:
@@ -46,18 +49,37 @@ def bev_png(ids: np.ndarray) -> bytes:
     return _palette_png(ids, _BEV_PALETTE)
 
 
-def uint16_png(values: np.ndarray) -> bytes:
-    """16-bit greyscale PNG <uint16: H, W> (instance ids)."""
-    ok, buf = cv2.imencode(".png", np.ascontiguousarray(values, dtype=np.uint16), _PNG_FAST)
-    if not ok:
-        raise RuntimeError("PNG encoding failed")
-    return buf.tobytes()
+def uint16_png(values: np.ndarray, predict_up: bool = False) -> bytes:
+    """16-bit greyscale PNG of <uint16: H, W> (instance ids; depth via :func:`depth_png`).
+
+    Written directly (zlib level 1, one fixed row filter) because libpng's adaptive filter
+    search makes OpenCV's 16-bit encoder 3–5× slower; any PNG decoder reads the result.
+    ``predict_up`` selects the PNG "Up" filter, which suits smooth images such as depth.
+    """
+    height, width = values.shape
+    raw = np.ascontiguousarray(values, dtype=">u2").view(np.uint8).reshape(height, 2 * width)
+    rows = np.empty((height, 2 * width + 1), dtype=np.uint8)
+    rows[:, 0] = _FILTER_UP if predict_up else _FILTER_NONE
+    rows[:, 1:] = raw
+    if predict_up:
+        np.subtract(raw[1:], raw[:-1], out=rows[1:, 1:])  # uint8 arithmetic wraps, as PNG wants
+    header = struct.pack(">IIBBBBB", width, height, 16, 0, 0, 0, 0)  # 16-bit greyscale
+    return (
+        _PNG_SIGNATURE
+        + _png_chunk(b"IHDR", header)
+        + _png_chunk(b"IDAT", zlib.compress(rows.tobytes(), 1))
+        + _png_chunk(b"IEND", b"")
+    )
+
+
+def _png_chunk(tag: bytes, body: bytes) -> bytes:
+    return struct.pack(">I", len(body)) + tag + body + struct.pack(">I", zlib.crc32(tag + body))
 
 
 def depth_png(depth_m: np.ndarray) -> bytes:
     """Depth <float32: H, W> in metres as 16-bit PNG in units of schema.DEPTH_UNIT_M (0 = none)."""
     scaled = np.rint(np.asarray(depth_m, dtype=np.float64) / schema.DEPTH_UNIT_M)
-    return uint16_png(np.clip(scaled, 0, 65535).astype(np.uint16))
+    return uint16_png(np.clip(scaled, 0, 65535).astype(np.uint16), predict_up=True)
 
 
 def decode_depth(data: np.ndarray) -> np.ndarray:

@@ -76,7 +76,7 @@ class SceneRenderer:
             raise ValueError(
                 "the model's offscreen buffer (offwidth/offheight) is smaller than the rig"
             )
-        self._gl = mujoco.GLContext(self.width, self.height)
+        self._gl = _gl_context(self.width, self.height)
         self._gl.make_current()
         self._context = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150)
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._context)
@@ -110,7 +110,6 @@ class SceneRenderer:
         if not self._closed:
             self._closed = True
             self._context.free()
-            self._gl.free()
 
     def __enter__(self) -> SceneRenderer:
         return self
@@ -180,10 +179,15 @@ class SceneRenderer:
                 f"build SceneRenderer with a larger max_geom (model has {self.world.model.ngeom})"
             )
 
+    def _bind(self) -> None:
+        """Make this renderer's framebuffer current (renderers share the process's GL context)."""
+        self._gl.make_current()
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._context)
+
     def _pass_rgb(self) -> np.ndarray:
         self._scene.flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = False
         self._scene.flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = False
-        self._gl.make_current()
+        self._bind()
         mujoco.mjr_render(self._rect, self._scene, self._context)
         mujoco.mjr_readPixels(self._colour, None, self._rect, self._context)
         return self._colour[::-1].copy()  # OpenGL rows run bottom-up
@@ -192,7 +196,7 @@ class SceneRenderer:
         """Segment id + 1 per pixel <int32: H, W> (0 = nothing hit) and, if asked, depth in metres."""
         self._scene.flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = True
         self._scene.flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = True
-        self._gl.make_current()
+        self._bind()
         mujoco.mjr_render(self._rect, self._scene, self._context)
         mujoco.mjr_readPixels(
             self._colour, self._zbuffer if with_depth else None, self._rect, self._context
@@ -227,6 +231,17 @@ class SceneRenderer:
         directions = self._rays[direction][flat] @ r_cv[:2].T.astype(np.float32)  # [n, 2]
         xy = directions * depth.ravel()[flat, None] + t[:2].astype(np.float32)
         semantic.ravel()[flat] = ground_class_at(self.world.town, xy)
+
+
+_GL_CONTEXTS: dict[tuple[int, int], mujoco.GLContext] = {}
+
+
+def _gl_context(width: int, height: int) -> mujoco.GLContext:
+    """The process's OpenGL context for this image size, created once and reused by every
+    renderer (creating and freeing one per flight leaks a few MiB each time in Mesa)."""
+    if (width, height) not in _GL_CONTEXTS:
+        _GL_CONTEXTS[width, height] = mujoco.GLContext(width, height)
+    return _GL_CONTEXTS[width, height]
 
 
 @dataclass(frozen=True)

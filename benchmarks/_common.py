@@ -1,0 +1,68 @@
+"""Measurement helpers shared by the generation and scaling benchmarks (public tools only)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from coperception_uavs import config  # noqa: E402
+
+
+def run_generate(
+    preset: str, overrides: list[str], workers: int, extra: tuple[str, ...] | list[str] = ()
+) -> tuple[float, float]:
+    """(wall seconds, peak RSS MiB of the largest process) of one ``cpuav generate`` run."""
+    with tempfile.TemporaryDirectory() as tmp:
+        sets = [x for o in overrides for x in ("--set", o)]
+        cmd = [sys.executable, "-m", "coperception_uavs", "generate", "--preset", preset, *sets,
+               "--workers", str(workers), *extra, "--out", str(Path(tmp) / "data")]  # fmt: skip
+        code = (
+            "import resource, subprocess, sys, time; t = time.perf_counter(); "
+            "subprocess.run(sys.argv[1:], check=True, stderr=subprocess.DEVNULL, stdout=subprocess.DEVNULL); "
+            "print(time.perf_counter() - t, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)"
+        )
+        out = subprocess.run(
+            [sys.executable, "-c", code, *cmd], check=True, capture_output=True, text=True
+        )
+        wall, rss_kib = out.stdout.split()
+        return float(wall), float(rss_kib) / 1024
+
+
+def render_only_seconds(cfg: config.GenerationConfig, seed: int = 0) -> tuple[float, int]:
+    """Seconds to render the dataset's RGB, segmentation and depth of every camera of the
+    first flight (world prepared beforehand, nothing annotated or written), and the image count."""
+    from generator.pipeline import prepare_flight
+    from generator.render import SceneRenderer
+    from generator.world import build_world
+
+    scene = prepare_flight(cfg, seed, config.flight_plan(cfg)[0])
+    world = build_world(
+        scene.town, scene.traffic.vehicles, cfg.swarm.num_uavs, scene.rig, cfg.render
+    )
+    n = 0
+    with SceneRenderer(world) as renderer:
+        start = time.perf_counter()
+        for t in scene.times_s:
+            world.set_state(scene.traffic.state(t), *scene.swarm.poses(t))
+            for channel in world.camera_names:
+                renderer.render(channel)
+                n += 1
+        return time.perf_counter() - start, n
+
+
+def pipeline_seconds(cfg: config.GenerationConfig, seed: int = 0) -> float:
+    """Seconds of the full pipeline (prepare, render, annotate, BEV, encode, write) of flight 0."""
+    from generator import pipeline
+
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp)
+        pipeline._prepare_root(out, cfg, seed, resume=False, shard=None)
+        start = time.perf_counter()
+        pipeline.capture_flight(cfg, seed, config.flight_plan(cfg)[0], out)
+        return time.perf_counter() - start
