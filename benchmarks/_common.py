@@ -34,9 +34,10 @@ def run_generate(
         return float(wall), float(rss_kib) / 1024
 
 
-def render_only_seconds(cfg: config.GenerationConfig, seed: int = 0) -> tuple[float, int]:
-    """Seconds to render the dataset's RGB, segmentation and depth of every camera of the
-    first flight (world prepared beforehand, nothing annotated or written), and the image count."""
+def render_only_seconds(cfg: config.GenerationConfig, seed: int = 0) -> tuple[float, float, int]:
+    """Render-only cost of the first flight's cameras, world prepared beforehand, nothing
+    annotated or written: (seconds of the RGB, segmentation and depth passes, seconds of the
+    silhouette passes the pipeline also needs — cameras with a vehicle in view —, images)."""
     from generator.pipeline import prepare_flight
     from generator.render import SceneRenderer
     from generator.world import build_world
@@ -45,15 +46,21 @@ def render_only_seconds(cfg: config.GenerationConfig, seed: int = 0) -> tuple[fl
     world = build_world(
         scene.town, scene.traffic.vehicles, cfg.swarm.num_uavs, scene.rig, cfg.render
     )
+    passes_s = silhouettes_s = 0.0
     n = 0
     with SceneRenderer(world) as renderer:
-        start = time.perf_counter()
         for t in scene.times_s:
             world.set_state(scene.traffic.state(t), *scene.swarm.poses(t))
             for channel in world.camera_names:
-                renderer.render(channel)
+                start = time.perf_counter()
+                frame = renderer.render(channel)
+                middle = time.perf_counter()
+                if frame.instance.any():
+                    renderer.silhouettes(channel)
+                passes_s += middle - start
+                silhouettes_s += time.perf_counter() - middle
                 n += 1
-        return time.perf_counter() - start, n
+    return passes_s, silhouettes_s, n
 
 
 def pipeline_seconds(cfg: config.GenerationConfig, seed: int = 0) -> float:

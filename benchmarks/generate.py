@@ -43,14 +43,17 @@ def main() -> None:
               f"{images / wall:.2f} | {rss:.0f} |")  # fmt: skip
 
     print("\n## Full pipeline / render-only, first flight, same cameras\n")
-    print("| preset | samples | render-only s | pipeline s | ratio |")
-    print("|---|---:|---:|---:|---:|")
+    print(
+        "| preset | samples | passes s | + silhouettes s | pipeline s | ratio to passes | ratio to all renders |"
+    )
+    print("|---|---:|---:|---:|---:|---:|---:|")
     for preset in args.presets:
         cfg = config.preset(preset)
-        render_s, _ = render_only_seconds(cfg)
+        passes_s, silhouettes_s, _ = render_only_seconds(cfg)
         full_s = pipeline_seconds(cfg)
         print(
-            f"| {preset} | {cfg.dataset.samples_per_flight} | {render_s:.1f} | {full_s:.1f} | {full_s / render_s:.2f} |"
+            f"| {preset} | {cfg.dataset.samples_per_flight} | {passes_s:.1f} | {silhouettes_s:.1f} | {full_s:.1f} | "
+            f"{full_s / passes_s:.2f} | {full_s / (passes_s + silhouettes_s):.2f} |"
         )
 
     print("\n## Peak RSS: 2 vs 8 flights (`tiny` downtown flights, 2 samples each, 1 worker)\n")

@@ -53,10 +53,13 @@ def main() -> None:
         rates[backend, workers] = images / wall
         print(f"| {backend} | {workers} | {wall:.1f} | {images / wall:.2f} | {rss:.0f} |")
 
-    render_s, n = render_only_seconds(cfg)
+    passes_s, silhouettes_s, n = render_only_seconds(cfg)
+    render_s = passes_s + silhouettes_s
     full_s = pipeline_seconds(cfg)
-    print(f"\npipeline / render-only (first `small` flight, {n} images): {full_s:.1f} s / {render_s:.1f} s "
-          f"= {full_s / render_s:.2f}")  # fmt: skip
+    print(
+        f"\npipeline / render-only (first `small` flight, {n} images, every render pass the pipeline "
+        f"makes): {full_s:.1f} s / {render_s:.1f} s = {full_s / render_s:.2f}"
+    )
 
     prepare_s, per_sample = paper_flight_costs()
     paper = config.preset("paper")

@@ -90,6 +90,8 @@ class SceneRenderer:
         self._world_option = _scene_option(visible=(STATIC_GROUP, VEHICLE_GROUP))
         self._vehicle_option = _scene_option(visible=(VEHICLE_GROUP,))
         self._tables: dict[int, _SegmentTable] = {}
+        self._culler = _FrustumCuller(world, self.width, self.height)
+        self._in_scene: np.ndarray | None = None
         self._colour = np.empty((self.height, self.width, 3), dtype=np.uint8)
         self._zbuffer = np.empty((self.height, self.width), dtype=np.float32)
         near = np.float32(model.vis.map.znear * model.stat.extent)
@@ -109,6 +111,7 @@ class SceneRenderer:
     def close(self) -> None:
         if not self._closed:
             self._closed = True
+            self._culler.restore()
             self._context.free()
 
     def __enter__(self) -> SceneRenderer:
@@ -169,6 +172,7 @@ class SceneRenderer:
         if self._closed:
             raise RuntimeError("render called after close")
         self._camera.fixedcamid = self.world.model.camera(channel).id
+        self._in_scene = self._culler.cull(*self.camera_pose(channel), option)
         mujoco.mjv_updateScene(
             self.world.model, self.world.data, option, None, self._camera,
             mujoco.mjtCatBit.mjCAT_ALL, self._scene,
@@ -210,8 +214,10 @@ class SceneRenderer:
         return segid, depth
 
     def _table(self, option: mujoco.MjvOption) -> _SegmentTable:
-        """Lookup tables of the scene just updated; rebuilt only when the scene's geoms change."""
-        key = id(option)
+        """Lookup tables of the scene just updated (segment id i = i-th geom in the scene)."""
+        if self._in_scene is not None and self._in_scene.size == self._scene.ngeom:
+            return _SegmentTable.from_geoms(self._in_scene, self.world)
+        key = id(option)  # culling off (shadows): the scene holds the same geoms every frame
         table = self._tables.get(key)
         if table is None or table.ngeom != self._scene.ngeom:
             table = _SegmentTable.of(self._scene, self.world)
@@ -260,17 +266,60 @@ class _SegmentTable:
 
     @classmethod
     def of(cls, scene: mujoco.MjvScene, world: World) -> _SegmentTable:
-        geom = np.full(scene.ngeom + 1, -1, dtype=np.int32)
-        for g in scene.geoms[: scene.ngeom]:
+        """From the scene's own geom records (a Python loop over the scene: the slow path)."""
+        geom = np.full(scene.ngeom, -1, dtype=np.int32)
+        for i, g in enumerate(scene.geoms[: scene.ngeom]):
             if g.objtype == mujoco.mjtObj.mjOBJ_GEOM and g.segid >= 0:
-                geom[g.segid + 1] = g.objid
+                geom[i] = g.objid
+        return cls.from_geoms(geom, world)
+
+    @classmethod
+    def from_geoms(cls, scene_geoms: np.ndarray, world: World) -> _SegmentTable:
+        """From the model geom id of each scene geom, in scene order (-1: not a model geom)."""
+        geom = np.concatenate([[-1], scene_geoms]).astype(np.int32)
         known = geom >= 0
         semantic = np.zeros(geom.shape, dtype=np.uint8)
         instance = np.zeros(geom.shape, dtype=np.uint16)
         semantic[known] = world.geom_semantic[geom[known]]
         instance[known] = world.geom_instance[geom[known]]
         hits = np.flatnonzero(geom == world.ground_geom)
-        return cls(scene.ngeom, geom, semantic, instance, int(hits[0]) if hits.size else -1)
+        return cls(geom.size - 1, geom, semantic, instance, int(hits[0]) if hits.size else -1)
+
+
+class _FrustumCuller:
+    """Hides the geoms outside a camera's view before the scene is built (alpha 0 makes
+    ``mjv_updateScene`` skip a geom): llvmpipe's cost grows with the geoms drawn, and a camera
+    sees a small part of a town. The test is conservative (bounding spheres), so every geom that
+    can touch a pixel is kept. Disabled when a light casts shadows (off-screen geoms cast them).
+    """
+
+    def __init__(self, world: World, width: int, height: int) -> None:
+        model = world.model
+        self._model, self._data = model, world.data
+        self._alpha = model.geom_rgba[:, 3].copy()
+        self._radius = model.geom_rbound.copy()
+        self._always = (model.geom_type == mujoco.mjtGeom.mjGEOM_PLANE) | (self._radius <= 0)
+        k = world.rig[0].intrinsic
+        self._tan = np.array([width / 2 / k[0, 0], height / 2 / k[1, 1]])  # half-FoV tangents
+        self._sec = np.sqrt(1.0 + self._tan**2)
+        self.enabled = not bool(np.any(model.light_castshadow))
+
+    def cull(self, r_cv: np.ndarray, t: np.ndarray, option: mujoco.MjvOption) -> np.ndarray | None:
+        """Set the alphas for this camera; return the model ids of the geoms the scene will hold."""
+        if not self.enabled:
+            return None
+        p = (self._data.geom_xpos - t) @ r_cv  # [G, 3] camera frame (OpenCV)
+        r = self._radius
+        ahead = p[:, 2] > -r
+        inside_x = np.abs(p[:, 0]) - self._tan[0] * p[:, 2] <= r * self._sec[0]
+        inside_y = np.abs(p[:, 1]) - self._tan[1] * p[:, 2] <= r * self._sec[1]
+        keep = (ahead & inside_x & inside_y) | self._always
+        self._model.geom_rgba[:, 3] = np.where(keep, self._alpha, 0.0)
+        groups = np.asarray(option.geomgroup, dtype=bool)[np.clip(self._model.geom_group, 0, 5)]
+        return np.flatnonzero(keep & groups & (self._alpha > 0)).astype(np.int32)
+
+    def restore(self) -> None:
+        self._model.geom_rgba[:, 3] = self._alpha
 
 
 def ground_class_at(town: Town, xy: np.ndarray) -> np.ndarray:

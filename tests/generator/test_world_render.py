@@ -435,3 +435,24 @@ def test_write_preview_writes_three_wide_pngs(tmp_path: Path) -> None:
         image = cv2.imread(str(path))
         assert image is not None and image.shape[1] >= 800, path
     assert not list(tmp_path.glob("*.partial"))
+
+
+def test_frustum_culling_changes_no_label_and_no_depth(real_scene: RenderedScene) -> None:
+    """Culling only drops geoms that cannot reach a pixel: labels, depth and silhouettes are
+    those of the full scene, and far fewer geoms are drawn."""
+    renderer = real_scene.renderer
+    for channel in real_scene.world.camera_names[:10]:
+        renderer._culler.enabled = True
+        culled = renderer.render(channel)
+        drawn = renderer._scene.ngeom
+        culled_sil = renderer.silhouettes(channel)
+        renderer._culler.enabled = False
+        renderer._culler.restore()
+        full = renderer.render(channel)
+        assert renderer._scene.ngeom > drawn
+        np.testing.assert_array_equal(culled.semantic, full.semantic)
+        np.testing.assert_array_equal(culled.instance, full.instance)
+        np.testing.assert_array_equal(culled.depth, full.depth)
+        np.testing.assert_array_equal(culled_sil, renderer.silhouettes(channel))
+        assert np.abs(culled.rgb.astype(int) - full.rgb).mean() < 0.5
+    renderer._culler.enabled = True
