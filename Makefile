@@ -29,6 +29,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/render.py
 	$(BIN)/python benchmarks/generate.py
 	$(BIN)/python benchmarks/scale.py
+	$(BIN)/python benchmarks/profile_flight.py --preset small --top 15
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -20,7 +20,7 @@ import numpy as np
 
 from coperception_uavs import config, schema
 from coperception_uavs.config import FlightSpec, GenerationConfig
-from coperception_uavs.io import atomic_path, dumps_json, write_json
+from coperception_uavs.io import atomic_path, write_json
 from coperception_uavs.tokens import make_token
 from generator.rig import Camera
 
@@ -495,6 +495,8 @@ def write_tables(
 def write_fragment(
     dataroot: Path, spec: FlightSpec, records: dict[str, list[dict[str, Any]]]
 ) -> None:
+    """Save a flight's records (compact JSON: fragments are the pipeline's own intermediate)."""
     from coperception_uavs.io import write_text
 
-    write_text(fragment_path(dataroot, spec), dumps_json(records))
+    text = json.dumps(records, ensure_ascii=False, allow_nan=False, separators=(",", ":"))
+    write_text(fragment_path(dataroot, spec), text + "\n")
