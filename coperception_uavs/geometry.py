@@ -199,3 +199,31 @@ def bev_box_polygon(center_xy: np.ndarray, length: float, width: float, yaw: flo
 def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
     """Angle(s) wrapped to [-pi, pi)."""
     return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+def ground_footprint(
+    k: np.ndarray,
+    width: int,
+    height: int,
+    cam_to_global: np.ndarray,
+    per_edge: int = 8,
+    max_distance_m: float = 250.0,
+) -> np.ndarray:
+    """Where the rays through the image border meet the ground z = 0: polygon <float: 4·e, 2>.
+
+    Rays that miss the ground (above the horizon), or meet it farther than ``max_distance_m``
+    horizontally, stop at that distance along their heading.
+    """
+    t = np.linspace(0.0, 1.0, per_edge, endpoint=False)
+    border = np.concatenate(
+        [np.stack([t * width, 0 * t], 1), np.stack([width + 0 * t, t * height], 1),
+         np.stack([width - t * width, height + 0 * t], 1), np.stack([0 * t, height - t * height], 1)]
+    )  # fmt: skip
+    rays = np.concatenate([border, np.ones((len(border), 1))], axis=1) @ np.linalg.inv(k).T
+    rays = rays @ np.asarray(cam_to_global)[:3, :3].T  # [n, 3] global directions
+    origin = np.asarray(cam_to_global)[:3, 3]
+    horizontal = np.linalg.norm(rays[:, :2], axis=1) + 1e-12
+    with np.errstate(divide="ignore"):
+        reach = np.where(rays[:, 2] < 0, -origin[2] / rays[:, 2], np.inf) * horizontal
+    reach = np.minimum(reach, max_distance_m)
+    return origin[:2] + rays[:, :2] / horizontal[:, None] * reach[:, None]

@@ -64,23 +64,8 @@ def project_box_edges(corners_cam: np.ndarray, k: np.ndarray) -> list[np.ndarray
 def camera_footprint(
     k: np.ndarray, width: int, height: int, cam_to_global: np.ndarray, per_edge: int = 8
 ) -> np.ndarray:
-    """Where the rays through the image border meet the ground z = 0: polygon <float: 4·e, 2>.
-
-    Rays that miss the ground, or meet it beyond :data:`FOOTPRINT_MAX_M`, stop at that distance.
-    """
-    t = np.linspace(0.0, 1.0, per_edge, endpoint=False)
-    border = np.concatenate(
-        [np.stack([t * width, 0 * t], 1), np.stack([width + 0 * t, t * height], 1),
-         np.stack([width - t * width, height + 0 * t], 1), np.stack([0 * t, height - t * height], 1)]
-    )  # fmt: skip
-    rays = np.concatenate([border, np.ones((len(border), 1))], axis=1) @ np.linalg.inv(k).T
-    rays = rays @ cam_to_global[:3, :3].T  # [n, 3] global directions
-    origin = cam_to_global[:3, 3]
-    horizontal = np.linalg.norm(rays[:, :2], axis=1) + 1e-12
-    with np.errstate(divide="ignore"):
-        reach = np.where(rays[:, 2] < 0, -origin[2] / rays[:, 2], np.inf) * horizontal
-    reach = np.minimum(reach, FOOTPRINT_MAX_M)
-    return origin[:2] + rays[:, :2] / horizontal[:, None] * reach[:, None]
+    """Ground polygon <float: 4·e, 2> seen by a camera (:func:`geometry.ground_footprint`)."""
+    return geometry.ground_footprint(k, width, height, cam_to_global, per_edge, FOOTPRINT_MAX_M)
 
 
 def bev_pixels(

@@ -80,8 +80,3 @@ def depth_png(depth_m: np.ndarray) -> bytes:
     """Depth <float32: H, W> in metres as 16-bit PNG in units of schema.DEPTH_UNIT_M (0 = none)."""
     scaled = np.rint(np.asarray(depth_m, dtype=np.float64) / schema.DEPTH_UNIT_M)
     return uint16_png(np.clip(scaled, 0, 65535).astype(np.uint16), predict_up=True)
-
-
-def decode_depth(data: np.ndarray) -> np.ndarray:
-    """Metres <float32: H, W> from a decoded ``_depth.png`` array <uint16: H, W>."""
-    return data.astype(np.float32) * np.float32(schema.DEPTH_UNIT_M)

@@ -22,6 +22,7 @@ from coperception_uavs import config, schema
 from coperception_uavs.config import FlightSpec, GenerationConfig
 from coperception_uavs.io import atomic_path, write_json
 from coperception_uavs.tokens import make_token
+from generator.annotate import CameraBox
 from generator.rig import Camera
 
 #: Table names of nuScenes, in the devkit's loading order.
@@ -56,18 +57,6 @@ class VehicleAnnotation:
 
 
 @dataclass(frozen=True)
-class CameraBoxRecord:
-    """A vehicle's 2D annotation in one camera (see generator.annotate.CameraBox)."""
-
-    instance: int
-    projected: tuple[float, float, float, float] | None
-    tight: tuple[int, int, int, int] | None
-    visible_pixels: int
-    silhouette_pixels: int
-    visible_fraction: float
-
-
-@dataclass(frozen=True)
 class SampleCapture:
     """What the pipeline knows of one keyframe of a flight."""
 
@@ -77,7 +66,7 @@ class SampleCapture:
     bev_translations: np.ndarray  # <float: N, 3> BEV frame -> global
     bev_rotations: np.ndarray  # <float: N, 4>
     annotations: tuple[VehicleAnnotation, ...]
-    camera_boxes: dict[str, tuple[CameraBoxRecord, ...]] = field(default_factory=dict)
+    camera_boxes: dict[str, tuple[CameraBox, ...]] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)

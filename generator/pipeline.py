@@ -22,6 +22,7 @@ import numpy as np
 from coperception_uavs import config, io
 from coperception_uavs.config import FlightSpec, GenerationConfig
 from coperception_uavs.errors import DatasetError
+from coperception_uavs.geometry import make_transform
 from generator import annotate, bev, encode
 from generator import nuscenes_writer as writer
 from generator.rig import Camera, build_rig
@@ -145,7 +146,7 @@ def _capture_sample(
         rotation, translation = renderer.camera_pose(channel)
         cam = world.camera(channel)
         camera_boxes[channel] = annotate.annotate_camera(
-            frame.instance, silhouette, _transform(rotation, translation),
+            frame.instance, silhouette, make_transform(rotation, translation),
             cam.intrinsic, cam.width, cam.height, corners,
         )  # fmt: skip
         _submit_camera_files(writes, writer.image_filename(spec, channel, timestamp), frame, cfg)
@@ -168,14 +169,8 @@ def _capture_sample(
         bev_translations=np.array(bev_t),
         bev_rotations=np.array(bev_q),
         annotations=_vehicle_annotations(sample_ann, states, vehicles),
-        camera_boxes=_box_records(sample_ann),
+        camera_boxes=sample_ann.camera_boxes,
     )
-
-
-def _transform(rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
-    from coperception_uavs.geometry import make_transform
-
-    return make_transform(rotation, translation)
 
 
 def _submit_camera_files(writes: _Writes, image: str, frame, cfg: GenerationConfig) -> None:
@@ -202,17 +197,6 @@ def _vehicle_annotations(sample_ann, states, vehicles) -> tuple[writer.VehicleAn
             visibility=visibility,
         ))  # fmt: skip
     return tuple(out)
-
-
-def _box_records(sample_ann) -> dict[str, tuple[writer.CameraBoxRecord, ...]]:
-    return {
-        channel: tuple(
-            writer.CameraBoxRecord(b.instance, b.projected, b.tight, b.visible_pixels,
-                                   b.silhouette_pixels, b.visible_fraction)
-            for b in boxes
-        )
-        for channel, boxes in sample_ann.camera_boxes.items()
-    }  # fmt: skip
 
 
 def _write_map(cfg: GenerationConfig, town: Town, dataroot: Path) -> None:

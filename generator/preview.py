@@ -158,28 +158,15 @@ def _map_projector(extent_m: float, res: float) -> Callable[[np.ndarray], np.nda
 def camera_footprint(
     camera: Camera, cam_to_global: np.ndarray, samples_per_edge: int = 8
 ) -> np.ndarray:
-    """Where the rays of the image border meet the ground z = 0: polygon <float: 4·s, 2>.
-
-    Rays that miss the ground (above the horizon) or meet it beyond ``_FOOTPRINT_MAX_M`` are clipped
-    to that horizontal distance along their heading.
-    """
-    w, h, s = camera.width, camera.height, samples_per_edge
-    t = np.linspace(0.0, 1.0, s, endpoint=False)
-    border = np.concatenate(
-        [np.stack([t * w, 0 * t], 1), np.stack([w + 0 * t, t * h], 1),
-         np.stack([w - t * w, h + 0 * t], 1), np.stack([0 * t, h - t * h], 1)]
-    )  # fmt: skip
-    rays_cam = (
-        np.concatenate([border, np.ones((len(border), 1))], axis=1)
-        @ np.linalg.inv(camera.intrinsic).T
+    """Ground polygon <float: 4·s, 2> seen by a rig camera (:func:`geometry.ground_footprint`)."""
+    return geometry.ground_footprint(
+        camera.intrinsic,
+        camera.width,
+        camera.height,
+        cam_to_global,
+        samples_per_edge,
+        _FOOTPRINT_MAX_M,
     )
-    rays = rays_cam @ cam_to_global[:3, :3].T  # [n, 3] global directions
-    origin = cam_to_global[:3, 3]
-    horizontal = np.linalg.norm(rays[:, :2], axis=1) + 1e-12
-    with np.errstate(divide="ignore"):
-        reach = np.where(rays[:, 2] < 0, -origin[2] / rays[:, 2], np.inf) * horizontal  # metres
-    reach = np.minimum(reach, _FOOTPRINT_MAX_M)
-    return origin[:2] + rays[:, :2] / horizontal[:, None] * reach[:, None]
 
 
 def _write_png(path: Path, rgb: np.ndarray) -> None:

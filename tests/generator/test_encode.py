@@ -32,7 +32,9 @@ def test_uint16_and_depth_pngs_round_trip() -> None:
     depth[0, 0] = 0.0
     raw = cv2.imdecode(np.frombuffer(encode.depth_png(depth), np.uint8), cv2.IMREAD_UNCHANGED)
     assert raw.dtype == np.uint16 and raw[0, 0] == 0
-    np.testing.assert_allclose(encode.decode_depth(raw), depth, atol=schema.DEPTH_UNIT_M / 2 + 1e-4)
+    np.testing.assert_allclose(
+        raw.astype(np.float32) * schema.DEPTH_UNIT_M, depth, atol=schema.DEPTH_UNIT_M / 2 + 1e-4
+    )
 
 
 def test_jpeg_is_deterministic_and_decodes_to_the_image() -> None:
