@@ -7,6 +7,8 @@ the two camera conventions lives here only (:data:`MJ_TO_CV`).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 #: Right-multiplying a MuJoCo camera rotation by this gives the OpenCV camera rotation.
@@ -227,3 +229,111 @@ def ground_footprint(
         reach = np.where(rays[:, 2] < 0, -origin[2] / rays[:, 2], np.inf) * horizontal
     reach = np.minimum(reach, max_distance_m)
     return origin[:2] + rays[:, :2] / horizontal[:, None] * reach[:, None]
+
+
+# --------------------------------------------------------------------------- grids
+#: Grid layouts: how (row, col) of a square raster map to the metric axes of its plane.
+#: ``"forward_left"``: the UAV-aligned BEV frame — row 0 is the +x (forward) edge, column 0 the
+#: +y (left) edge. ``"north_up"``: a map of the global plane — row 0 is the +y (north) edge,
+#: column 0 the −x (west) edge.
+GRID_LAYOUTS = ("forward_left", "north_up")
+
+
+@dataclass(frozen=True)
+class Grid:
+    """A square raster of ``size`` × ``size`` cells over ``[-range_m/2, range_m/2]²`` of a plane.
+
+    The one home of raster ↔ metric arithmetic (town rasters, BEV maps, BEV feature grids).
+    Continuous cell coordinates: cell (r, c) spans ``[r, r+1) × [c, c+1)`` and has its centre at
+    ``(r + 0.5, c + 0.5)``. With ``layout="forward_left"`` the centre of cell (r, c) is
+    ``x = R/2 − (r + 0.5)·res``, ``y = R/2 − (c + 0.5)·res``; with ``"north_up"`` it is
+    ``x = −R/2 + (c + 0.5)·res``, ``y = R/2 − (r + 0.5)·res``.
+    """
+
+    range_m: float
+    m_per_cell: float
+    layout: str = "forward_left"
+
+    def __post_init__(self) -> None:
+        if self.layout not in GRID_LAYOUTS:
+            raise ValueError(f"unknown grid layout {self.layout!r}; choose from {GRID_LAYOUTS}")
+        if not 0 < self.m_per_cell <= self.range_m:
+            raise ValueError(f"grid needs 0 < m_per_cell <= range_m, got {self}")
+
+    @property
+    def size(self) -> int:
+        """Cells per side (192 for 96 m at 0.5 m)."""
+        return int(round(self.range_m / self.m_per_cell))
+
+    @property
+    def half(self) -> float:
+        return self.range_m / 2
+
+    def to_cells(self, xy: np.ndarray) -> np.ndarray:
+        """Continuous (row, col) <float: n, 2> of plane points <float: n, 2>."""
+        xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+        half, res = self.half, self.m_per_cell
+        if self.layout == "forward_left":
+            return (half - xy) / res
+        return np.stack([(half - xy[:, 1]) / res, (xy[:, 0] + half) / res], axis=1)
+
+    def to_xy(self, cells: np.ndarray) -> np.ndarray:
+        """Plane points <float: n, 2> of continuous (row, col) <float: n, 2>; inverse of ``to_cells``."""
+        cells = np.asarray(cells, dtype=np.float64).reshape(-1, 2)
+        half, res = self.half, self.m_per_cell
+        if self.layout == "forward_left":
+            return half - cells * res
+        return np.stack([cells[:, 1] * res - half, half - cells[:, 0] * res], axis=1)
+
+    def cell_of(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Integer ``(rows <int64: n>, cols <int64: n>)`` holding points; off-grid = outside [0, size)."""
+        cells = np.floor(self.to_cells(xy)).astype(np.int64)
+        return cells[:, 0], cells[:, 1]
+
+    def contains(self, xy: np.ndarray) -> np.ndarray:
+        """<bool: n> whether each point lies on the grid."""
+        cells = self.to_cells(xy)
+        return np.all((cells >= 0) & (cells < self.size), axis=1)
+
+    def centre_coordinates(self) -> np.ndarray:
+        """<float: size> the metric coordinate of the cell centres along the row axis
+        (x for ``forward_left``, y for ``north_up``), in row order."""
+        return self.half - (np.arange(self.size) + 0.5) * self.m_per_cell
+
+    def cell_centres(self) -> np.ndarray:
+        """<float: size, size, 2> plane coordinates (x, y) of every cell centre."""
+        rows, cols = np.meshgrid(np.arange(self.size), np.arange(self.size), indexing="ij")
+        centres = self.to_xy(np.stack([rows.ravel(), cols.ravel()], axis=1) + 0.5)
+        return centres.reshape(self.size, self.size, 2)
+
+
+def bev_to_global(ego_to_global: np.ndarray) -> np.ndarray:
+    """BEV frame → global <float64: 4, 4> of a UAV body pose <4, 4>.
+
+    The UAV-aligned BEV frame is gravity-aligned: the body's heading only (roll and pitch
+    dropped), with its origin on the ground z = 0 below the UAV.
+    """
+    ego_to_global = np.asarray(ego_to_global, dtype=np.float64)
+    yaw = np.arctan2(ego_to_global[1, 0], ego_to_global[0, 0])
+    translation = np.array([ego_to_global[0, 3], ego_to_global[1, 3], 0.0])
+    return make_transform(rot_z(yaw), translation)
+
+
+def global_to_bev_points(ego_to_global: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Global points <float: n, 3> (or n, 2 on the ground) in the BEV frame of a UAV pose."""
+    points = np.asarray(points, dtype=np.float64)
+    flat = points.shape[-1] == 2
+    if flat:
+        points = np.concatenate([points, np.zeros((len(points), 1))], axis=1)
+    out = transform_points(invert_transform(bev_to_global(ego_to_global)), points)
+    return out[:, :2] if flat else out
+
+
+def bev_points_to_global(ego_to_global: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """BEV-frame points <float: n, 3> (or n, 2) of a UAV pose in the global frame."""
+    points = np.asarray(points, dtype=np.float64)
+    flat = points.shape[-1] == 2
+    if flat:
+        points = np.concatenate([points, np.zeros((len(points), 1))], axis=1)
+    out = transform_points(bev_to_global(ego_to_global), points)
+    return out[:, :2] if flat else out

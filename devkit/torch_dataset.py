@@ -27,6 +27,7 @@ from torch.utils.data import Dataset
 from coperception_uavs import geometry, schema
 from coperception_uavs.errors import ConfigError, DatasetError
 from devkit.dataset import CoUAVs
+from devkit.targets import TargetConfig, boxes_to_bev, build_targets
 
 log = logging.getLogger(__name__)
 
@@ -90,137 +91,12 @@ class CollabDatasetConfig:
                 raise ConfigError(key, f"invalid value {getattr(self, key)!r}")
 
 
-# --------------------------------------------------------------------------- BEV geometry
-@dataclass(frozen=True)
-class BevGrid:
-    """A square UAV-aligned BEV grid of side ``range_m`` and ``m_per_cell`` cells."""
-
-    range_m: float
-    m_per_cell: float
-
-    @property
-    def size(self) -> int:
-        """Cells per side (192 for 96 m at 0.5 m)."""
-        return int(round(self.range_m / self.m_per_cell))
-
-    def to_cells(self, xy: np.ndarray) -> np.ndarray:
-        """Continuous (row, col) <float: n, 2> of BEV points <float: n, 2>; cell r spans [r, r+1)."""
-        xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
-        return (self.range_m / 2 - xy) / self.m_per_cell
-
-    def to_xy(self, cells: np.ndarray) -> np.ndarray:
-        """Inverse of :meth:`to_cells`: BEV points <float: n, 2> of continuous (row, col)."""
-        return (
-            self.range_m / 2 - np.asarray(cells, dtype=np.float64).reshape(-1, 2) * self.m_per_cell
-        )
-
-
-def bev_to_global(ego_to_global: np.ndarray) -> np.ndarray:
-    """BEV frame -> global <float64: 4, 4> of a UAV body pose: its heading only, origin on z = 0."""
-    yaw = np.arctan2(ego_to_global[1, 0], ego_to_global[0, 0])
-    translation = np.array([ego_to_global[0, 3], ego_to_global[1, 3], 0.0])
-    return geometry.make_transform(geometry.rot_z(yaw), translation)
-
-
-def boxes_to_bev(
-    centers: np.ndarray, wlh: np.ndarray, yaw: np.ndarray, ego_to_global: np.ndarray
-) -> np.ndarray:
-    """Global boxes (centres <n, 3>, sizes <n, 3>, yaw <n>) as <float64: n, 7> (x, y, z, w, l, h, yaw)
-    in the BEV frame of the UAV at ``ego_to_global``; yaw wrapped to [-pi, pi)."""
-    to_bev = geometry.invert_transform(bev_to_global(ego_to_global))
-    local_yaw = np.arctan2(to_bev[1, 0], to_bev[0, 0])
-    xyz = geometry.transform_points(to_bev, np.asarray(centers, dtype=np.float64).reshape(-1, 3))
-    yaw = geometry.wrap_angle(np.asarray(yaw, dtype=np.float64) + local_yaw)
-    return np.concatenate([xyz, np.asarray(wlh, dtype=np.float64).reshape(-1, 3), yaw[:, None]], 1)
-
-
+# --------------------------------------------------------------------------- localisation noise
 def perturb_pose(ego_to_global: np.ndarray, dx: float, dy: float, dyaw: float) -> np.ndarray:
     """A body pose moved by (dx, dy) metres in global x, y and turned by ``dyaw`` rad about z."""
     out = np.array(ego_to_global, dtype=np.float64)
     out[:3, :3] = geometry.rot_z(dyaw) @ out[:3, :3]
     out[:2, 3] += (dx, dy)
-    return out
-
-
-# --------------------------------------------------------------------------- CenterNet targets
-def gaussian_radius(height: float, width: float, min_overlap: float = 0.7) -> float:
-    """CenterNet's radius (in cells) for a ``height`` × ``width`` box, as in CenterNet/CenterPoint."""
-    b1 = height + width
-    c1 = width * height * (1 - min_overlap) / (1 + min_overlap)
-    r1 = (b1 + np.sqrt(b1**2 - 4 * c1)) / 2
-    b2 = 2 * (height + width)
-    c2 = (1 - min_overlap) * width * height
-    r2 = (b2 + np.sqrt(b2**2 - 16 * c2)) / 2
-    a3 = 4 * min_overlap
-    b3 = -2 * min_overlap * (height + width)
-    c3 = (min_overlap - 1) * width * height
-    r3 = (b3 + np.sqrt(b3**2 - 4 * a3 * c3)) / 2
-    return float(min(r1, r2, r3))
-
-
-def draw_gaussian(heatmap: np.ndarray, row: int, col: int, radius: int) -> None:
-    """Splat a Gaussian (sigma = diameter / 6, peak exactly 1) at a cell of <float: H, W>, by max."""
-    diameter = 2 * radius + 1
-    offsets = np.arange(-radius, radius + 1, dtype=np.float64)
-    sigma = diameter / 6
-    gaussian = np.exp(-(offsets[:, None] ** 2 + offsets[None, :] ** 2) / (2 * sigma**2))
-    h, w = heatmap.shape
-    top, bottom = min(row, radius), min(h - row, radius + 1)
-    left, right = min(col, radius), min(w - col, radius + 1)
-    window = heatmap[row - top : row + bottom, col - left : col + right]
-    patch = gaussian[radius - top : radius + bottom, radius - left : radius + right]
-    np.maximum(window, patch.astype(heatmap.dtype), out=window)
-
-
-def inside_grid(boxes: np.ndarray, grid: BevGrid) -> np.ndarray:
-    """<bool: n> whether each BEV box <n, 7>'s centre lies on the grid."""
-    cells = grid.to_cells(boxes[:, :2])
-    return np.all((cells >= 0) & (cells < grid.size), axis=1)
-
-
-def build_targets(
-    boxes: np.ndarray, classes: np.ndarray, grid: BevGrid, cfg: CollabDatasetConfig
-) -> dict[str, np.ndarray]:
-    """CenterNet targets of one ego from its BEV boxes <float: n, 7> (on the grid) and classes <n>.
-
-    Returns ``heatmap`` <float32: C, Hb, Wb>, and for K = ``cfg.max_objects`` slots ``offset``
-    <float32: K, 2> (row, col offset of the centre inside its cell, in [0, 1)), ``log_size``
-    <float32: K, 3> (log w, l, h), ``rot`` <float32: K, 2> (cos, sin yaw), ``z`` <float32: K, 1>,
-    ``indices`` <int64: K> (row · Wb + col), ``mask`` <bool: K>, ``classes`` <int64: K>.
-    Boxes beyond K are left out of the slots (not of the heatmap).
-    """
-    k, size = cfg.max_objects, grid.size
-    heatmap = np.zeros((len(cfg.classes), size, size), dtype=np.float32)  # [C, Hb, Wb]
-    out = {
-        "offset": np.zeros((k, 2), np.float32),
-        "log_size": np.zeros((k, 3), np.float32),
-        "rot": np.zeros((k, 2), np.float32),
-        "z": np.zeros((k, 1), np.float32),
-        "indices": np.zeros(k, np.int64),
-        "mask": np.zeros(k, bool),
-        "classes": np.zeros(k, np.int64),
-    }
-    if len(boxes) > k:
-        log.warning(
-            "%d boxes exceed max_objects=%d; the extra ones get no regression slot", len(boxes), k
-        )
-    cells = grid.to_cells(boxes[:, :2])
-    for i, (box, cls, cell) in enumerate(zip(boxes, classes, cells, strict=True)):
-        row, col = np.floor(cell).astype(np.int64)
-        footprint = box[4] / grid.m_per_cell, box[3] / grid.m_per_cell  # l, w in cells
-        radius = max(
-            cfg.gaussian_min_radius, int(gaussian_radius(*footprint, cfg.gaussian_min_overlap))
-        )
-        draw_gaussian(heatmap[cls], int(row), int(col), radius)
-        if i < k:
-            out["offset"][i] = cell - (row, col)
-            out["log_size"][i] = np.log(box[3:6])
-            out["rot"][i] = np.cos(box[6]), np.sin(box[6])
-            out["z"][i] = box[2]
-            out["indices"][i] = row * size + col
-            out["mask"][i] = True
-            out["classes"][i] = cls
-    out["heatmap"] = heatmap
     return out
 
 
@@ -320,7 +196,7 @@ class CollabDetectionDataset(Dataset):
         self, dataroot: str | Path, split: str | None, config: CollabDatasetConfig | None = None
     ):
         self.config = config if config is not None else CollabDatasetConfig()
-        self.grid = BevGrid(self.config.bev_range_m, self.config.bev_m_per_cell)
+        self.grid = geometry.Grid(self.config.bev_range_m, self.config.bev_m_per_cell)
         db = CoUAVs(dataroot)
         scenes = db.split(split) if split is not None else [s["name"] for s in db.nusc.scene]
         tokens = [t for scene in scenes for t in db.samples(scene)]
@@ -332,6 +208,12 @@ class CollabDetectionDataset(Dataset):
         self._decode_flag = decode_flag(self.native_size, self.image_size)
         self._scale = (self.image_size[1] / native_w, self.image_size[0] / native_h)
         self.entries = [_sample_entry(db, t, self.config) for t in tokens]
+        self._target_cfg = TargetConfig(
+            num_classes=len(self.config.classes),
+            max_objects=self.config.max_objects,
+            gaussian_min_overlap=self.config.gaussian_min_overlap,
+            gaussian_min_radius=self.config.gaussian_min_radius,
+        )
 
     def __len__(self) -> int:
         return len(self.entries)
@@ -365,9 +247,9 @@ class CollabDetectionDataset(Dataset):
         per_agent, gt_boxes, gt_classes = [], [], []
         for pose in poses:
             boxes = boxes_to_bev(entry.box_centers, entry.box_wlh, entry.box_yaw, pose)
-            keep = inside_grid(boxes, self.grid)
+            keep = self.grid.contains(boxes[:, :2])
             per_agent.append(
-                build_targets(boxes[keep], entry.box_classes[keep], self.grid, self.config)
+                build_targets(boxes[keep], entry.box_classes[keep], self.grid, self._target_cfg)
             )
             gt_boxes.append(torch.from_numpy(boxes[keep].astype(np.float32)))
             gt_classes.append(torch.from_numpy(entry.box_classes[keep]))

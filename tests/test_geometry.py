@@ -246,3 +246,47 @@ def test_mujoco_render_matches_projection():
     k = geometry.intrinsic_matrix(width, height, hfov)
     u, v = geometry.project_points(k, (r_cv.T @ (target - c))[None])[0]
     assert abs(cols.mean() + 0.5 - u) < 1.0 and abs(rows.mean() + 0.5 - v) < 1.0
+
+
+# --------------------------------------------------------------------------- grids
+def test_forward_left_grid_convention() -> None:
+    grid = geometry.Grid(96.0, 0.5)
+    assert grid.size == 192
+    # row 0 = forward edge, column 0 = left edge; cell centres at R/2 - (i + 0.5) res
+    np.testing.assert_allclose(grid.to_xy([[0.5, 0.5]]), [[47.75, 47.75]])
+    np.testing.assert_allclose(grid.to_cells([[47.75, -47.75]]), [[0.5, 191.5]])
+
+
+def test_north_up_grid_convention() -> None:
+    grid = geometry.Grid(200.0, 0.1, "north_up")
+    # row 0 = north edge (y = +R/2), column 0 = west edge (x = -R/2)
+    np.testing.assert_allclose(grid.to_xy([[0.5, 0.5]]), [[-99.95, 99.95]])
+    rows, cols = grid.cell_of(np.array([[-99.99, 99.99], [99.99, -99.99], [100.0, 0.0]]))
+    assert rows.tolist() == [0, 1999, 1000] and cols.tolist() == [0, 1999, 2000]
+    assert grid.contains(np.array([[100.0, 0.0], [0.0, 0.0]])).tolist() == [False, True]
+
+
+@pytest.mark.parametrize("layout", geometry.GRID_LAYOUTS)
+def test_grid_round_trips_points_and_cell_centres(layout: str) -> None:
+    rng = np.random.default_rng(7)
+    res = float(rng.uniform(0.1, 2.0))
+    grid = geometry.Grid(res * int(rng.integers(20, 400)), res, layout)
+    xy = rng.uniform(-grid.half, grid.half, size=(1000, 2)) * (1 - 1e-9)
+    np.testing.assert_allclose(grid.to_xy(grid.to_cells(xy)), xy, atol=1e-9)
+    rows, cols = grid.cell_of(xy)
+    centres = grid.cell_centres()[rows, cols]
+    assert np.all(np.abs(centres - xy) <= grid.m_per_cell / 2 + 1e-9)
+
+
+def test_bev_frame_round_trips_through_global() -> None:
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        q = geometry.quat_normalize(rng.normal(size=4) * [1, 0.05, 0.05, 1])
+        pose = geometry.make_transform(q, rng.uniform(-300, 300, 3) + [0, 0, 60])
+        points = rng.uniform(-200, 200, size=(20, 3))
+        bev = geometry.global_to_bev_points(pose, points)
+        np.testing.assert_allclose(geometry.bev_points_to_global(pose, bev), points, atol=1e-9)
+        # gravity-aligned: heights are kept, the origin is on the ground below the UAV
+        np.testing.assert_allclose(bev[:, 2], points[:, 2], atol=1e-9)
+        below = geometry.global_to_bev_points(pose, pose[None, :2, 3])
+        np.testing.assert_allclose(below, [[0.0, 0.0]], atol=1e-9)

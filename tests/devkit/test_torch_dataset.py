@@ -14,15 +14,7 @@ from torch.utils.data import DataLoader
 from coperception_uavs import schema
 from coperception_uavs.errors import ConfigError
 from devkit.dataset import CoUAVs
-from devkit.torch_dataset import (
-    BevGrid,
-    CollabDatasetConfig,
-    CollabDetectionDataset,
-    collate,
-    decode_flag,
-    draw_gaussian,
-    gaussian_radius,
-)
+from devkit.torch_dataset import CollabDatasetConfig, CollabDetectionDataset, collate, decode_flag
 
 CFG = CollabDatasetConfig()
 HALF = CFG.bev_range_m / 2
@@ -210,23 +202,6 @@ def test_explicit_image_size(tiny_dataset: Path) -> None:
 
 
 # --------------------------------------------------------------------------- pure helpers
-def test_gaussian_peak_is_one_even_at_the_border() -> None:
-    heatmap = np.zeros((10, 12), np.float32)
-    for row, col in [(0, 0), (9, 11), (4, 5)]:
-        draw_gaussian(heatmap, row, col, radius=3)
-        assert heatmap[row, col] == 1.0
-    assert int((heatmap == 1).sum()) == 3 and heatmap.max() == 1.0
-    assert gaussian_radius(9.0, 3.6, 0.7) > 0
-
-
-def test_bev_grid_convention() -> None:
-    grid = BevGrid(96.0, 0.5)
-    assert grid.size == 192
-    # row 0 = forward edge, column 0 = left edge; cell centres at R/2 - (i + 0.5) res
-    np.testing.assert_allclose(grid.to_xy([[0.5, 0.5]]), [[47.75, 47.75]])
-    np.testing.assert_allclose(grid.to_cells([[47.75, -47.75]]), [[0.5, 191.5]])
-
-
 def test_decode_flag_only_when_exact() -> None:
     import cv2
 
