@@ -38,9 +38,9 @@ def render_only_seconds(cfg: config.GenerationConfig, seed: int = 0) -> tuple[fl
     """Render-only cost of the first flight's cameras, world prepared beforehand, nothing
     annotated or written: (seconds of the RGB, segmentation and depth passes, seconds of the
     silhouette passes the pipeline also needs — cameras with a vehicle in view —, images)."""
-    from generator.pipeline import prepare_flight
-    from generator.render import SceneRenderer
-    from generator.world import build_world
+    from generator.render.renderer import SceneRenderer
+    from generator.render.world import build_world
+    from generator.scene.flight import prepare_flight
 
     scene = prepare_flight(cfg, seed, config.flight_plan(cfg)[0])
     world = build_world(
@@ -65,11 +65,11 @@ def render_only_seconds(cfg: config.GenerationConfig, seed: int = 0) -> tuple[fl
 
 def pipeline_seconds(cfg: config.GenerationConfig, seed: int = 0) -> float:
     """Seconds of the full pipeline (prepare, render, annotate, BEV, encode, write) of flight 0."""
-    from generator import pipeline
+    from generator.run import capture, pipeline
 
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp)
         pipeline._prepare_root(out, cfg, seed, resume=False, shard=None)
         start = time.perf_counter()
-        pipeline.capture_flight(cfg, seed, config.flight_plan(cfg)[0], out)
+        capture.capture_flight(cfg, seed, config.flight_plan(cfg)[0], out)
         return time.perf_counter() - start

@@ -17,7 +17,7 @@ from pathlib import Path
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 from coperception_uavs import config  # noqa: E402
-from generator import pipeline  # noqa: E402
+from generator.run import capture, pipeline  # noqa: E402
 
 
 def main() -> None:
@@ -35,7 +35,7 @@ def main() -> None:
         out = Path(tmp) / "data"
         pipeline._prepare_root(out, cfg, 0, resume=False, shard=None)
         profiler = cProfile.Profile()
-        profiler.runcall(pipeline.capture_flight, cfg, 0, spec, out)
+        profiler.runcall(capture.capture_flight, cfg, 0, spec, out)
     stats = pstats.Stats(profiler)
     stats.sort_stats("tottime").print_stats(args.top)
     stats.sort_stats("cumulative").print_stats(args.top)

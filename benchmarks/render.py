@@ -18,9 +18,9 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np  # noqa: E402
 
 from coperception_uavs import config  # noqa: E402
-from generator.pipeline import prepare_flight  # noqa: E402
-from generator.render import SceneRenderer  # noqa: E402
-from generator.world import build_world  # noqa: E402
+from generator.render.renderer import SceneRenderer  # noqa: E402
+from generator.render.world import build_world  # noqa: E402
+from generator.scene.flight import prepare_flight  # noqa: E402
 
 
 def _time_ms(fn: Callable[[str], object], channels: list[str], repeats: int) -> np.ndarray:

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
-import types
+import math
+import re
 import typing
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
@@ -62,7 +63,11 @@ class TrafficConfig:
     )
 
     def __post_init__(self) -> None:
-        _require(self.vehicles_per_km_lane >= 0, "traffic.vehicles_per_km_lane", "must be >= 0")
+        _require(
+            0 <= self.vehicles_per_km_lane <= 200,
+            "traffic.vehicles_per_km_lane",
+            "must be in [0, 200] (200 = one vehicle every 5 m)",
+        )
         _require(self.parked_per_km_curb >= 0, "traffic.parked_per_km_curb", "must be >= 0")
         _require(0 <= self.lot_occupancy <= 1, "traffic.lot_occupancy", "must be in [0, 1]")
         _require(0 <= self.stop_probability <= 1, "traffic.stop_probability", "must be in [0, 1]")
@@ -158,6 +163,15 @@ class AnnotationConfig:
             "annotation.bev_m_per_cell",
             "must be in (0, bev_range_m]",
         )
+        _require(
+            self.bev_range_m / self.bev_m_per_cell <= 4096,
+            "annotation.bev_m_per_cell",
+            "bev_range_m / bev_m_per_cell must be <= 4096 (BEV map size)",
+        )
+
+
+#: A dataset version: a folder name that is the same on every file system.
+_VERSION_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9._-]{0,99}")
 
 
 @dataclass(frozen=True)
@@ -181,9 +195,10 @@ class DatasetConfig:
 
     def __post_init__(self) -> None:
         _require(
-            bool(self.version) and "/" not in self.version and not self.version.startswith("."),
+            _VERSION_NAME.fullmatch(self.version) is not None,
             "dataset.version",
-            "must be a plain folder name",
+            "must be a plain folder name: up to 100 letters, digits, '.', '_' or '-', "
+            "not starting with '.' or '-'",
         )
         _choices(self.towns, schema.TOWN_STYLES, "dataset.towns")
         _choices(self.shapes, schema.FORMATION_SHAPES, "dataset.shapes")
@@ -193,8 +208,20 @@ class DatasetConfig:
             "dataset.altitudes_m",
             "must be in [10, 300] m",
         )
-        _require(self.discipline_per_cell >= 0, "dataset.discipline_per_cell", "must be >= 0")
-        _require(self.dynamic_per_cell >= 0, "dataset.dynamic_per_cell", "must be >= 0")
+        _require(
+            0 <= self.discipline_per_cell <= 10000,
+            "dataset.discipline_per_cell",
+            "must be in [0, 10000]",
+        )
+        _require(
+            0 <= self.dynamic_per_cell <= 10000, "dataset.dynamic_per_cell", "must be in [0, 10000]"
+        )
+        cells = len(self.towns) * len(self.altitudes_m)
+        _require(
+            cells * (self.discipline_per_cell + self.dynamic_per_cell) <= 1_000_000,
+            "dataset.discipline_per_cell",
+            "the flight plan (towns × altitudes × flights per cell) must hold <= 1000000 flights",
+        )
         _require(
             self.discipline_per_cell + self.dynamic_per_cell > 0,
             "dataset.dynamic_per_cell",
@@ -286,7 +313,7 @@ def _coerce(value: Any, hint: Any, key: str) -> Any:
     if dataclasses.is_dataclass(hint):
         if not isinstance(value, Mapping):
             raise ConfigError(key, f"expected a mapping, got {value!r}")
-        return _build(hint, value, key)
+        return build_dataclass(hint, value, key)
     if origin is tuple:
         if not isinstance(value, list | tuple):
             raise ConfigError(key, f"expected a list, got {value!r}")
@@ -301,7 +328,7 @@ def _coerce(value: Any, hint: Any, key: str) -> Any:
         if not isinstance(value, Mapping):
             raise ConfigError(key, f"expected a mapping, got {value!r}")
         _, vt = typing.get_args(hint)
-        return {str(k): _coerce(v, vt, f"{key}.{k}") for k, v in value.items()}
+        return {str(k): _coerce(v, vt, f"{key}.{_key_label(k)}") for k, v in value.items()}
     if hint is bool:
         if not isinstance(value, bool):
             raise ConfigError(key, f"expected true/false, got {value!r}")
@@ -309,26 +336,41 @@ def _coerce(value: Any, hint: Any, key: str) -> Any:
     if hint is int:
         if isinstance(value, bool) or not isinstance(value, int):
             raise ConfigError(key, f"expected an integer, got {value!r}")
+        if not -_INT_LIMIT < value < _INT_LIMIT:  # every consumer (numpy, torch) takes int64
+            raise ConfigError(key, f"expected an integer within ±2**63, got {value}")
         return value
     if hint is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ConfigError(key, f"expected a number, got {value!r}")
+        if isinstance(value, int) and not -_INT_LIMIT < value < _INT_LIMIT:
+            raise ConfigError(key, f"expected a number within ±2**63, got {value}")
+        if not math.isfinite(value):
+            raise ConfigError(key, f"expected a finite number, got {value!r}")
         return float(value)
     if hint is str:
         if not isinstance(value, str):
             raise ConfigError(key, f"expected a string, got {value!r}")
         return value
-    if isinstance(hint, types.UnionType):
-        return value
     return value
 
 
-def _build(cls: type, data: Mapping[str, Any], prefix: str = "") -> Any:
+#: Integers of a config stay below 2**63 in magnitude: 64-bit signed in numpy and torch.
+_INT_LIMIT = 2**63
+
+
+def _key_label(key: Any) -> str:
+    """A key as an error names it: itself when it is a plain name, else its repr (one line)."""
+    return key if isinstance(key, str) and key.replace("_", "a").isalnum() else repr(key)
+
+
+def build_dataclass(cls: type, data: Mapping[str, Any], prefix: str = "") -> Any:
+    """An instance of the (nested) config dataclass ``cls`` from a partial mapping; every error
+    is a :class:`ConfigError` naming the key (``prefix.key``)."""
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}
     kwargs = {}
     for key, value in data.items():
-        full = f"{prefix}.{key}" if prefix else str(key)
+        full = f"{prefix}.{_key_label(key)}" if prefix else _key_label(key)
         if key not in names:
             raise ConfigError(full, f"unknown key; allowed: {', '.join(sorted(names))}")
         kwargs[key] = _coerce(value, hints[key], full)
@@ -341,7 +383,7 @@ def from_dict(data: Mapping[str, Any] | None) -> GenerationConfig:
         data = {}
     if not isinstance(data, Mapping):
         raise ConfigError("<root>", "a config must be a mapping of sections")
-    return _build(GenerationConfig, data)
+    return build_dataclass(GenerationConfig, data)
 
 
 def merge_dicts(base: Mapping[str, Any], update: Mapping[str, Any]) -> dict[str, Any]:
@@ -360,12 +402,16 @@ def load_yaml(path: str | Path) -> dict[str, Any]:
         text = Path(path).read_text(encoding="utf-8")
     except OSError as e:
         raise ConfigError("--config", f"cannot read {path}: {e.strerror}") from None
+    except UnicodeDecodeError as e:
+        raise ConfigError("--config", f"{path} is not UTF-8 text (byte {e.start})") from None
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as e:
         line = getattr(getattr(e, "problem_mark", None), "line", None)
         where = f" (line {line + 1})" if line is not None else ""
         raise ConfigError("--config", f"malformed YAML in {path}{where}") from None
+    except RecursionError:
+        raise ConfigError("--config", f"{path} nests too deeply to read") from None
     if data is None:
         return {}
     if not isinstance(data, Mapping):
@@ -387,10 +433,14 @@ def parse_override(text: str) -> dict[str, Any]:
     keys = path.strip().split(".")
     if len(keys) < 2 or not all(keys):
         raise ConfigError("--set", f"expected section.key=value, got {text!r}")
+    key = ".".join(_key_label(k) for k in keys)
+    shown = repr(raw) if len(raw) <= 60 else f"{raw[:40]!r}... ({len(raw)} characters)"
     try:
         value = yaml.safe_load(raw) if raw.strip() else ""
     except yaml.YAMLError:
-        raise ConfigError(path, f"cannot parse value {raw!r}") from None
+        raise ConfigError(key, f"cannot parse value {shown}") from None
+    except RecursionError:
+        raise ConfigError(key, f"value {shown} nests too deeply to read") from None
     out: dict[str, Any] = {keys[-1]: value}
     for k in reversed(keys[:-1]):
         out = {k: out}

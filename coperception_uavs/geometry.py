@@ -142,12 +142,6 @@ def intrinsic_matrix(width: int, height: int, hfov_deg: float) -> np.ndarray:
     return np.array([[f, 0.0, width / 2.0], [0.0, f, height / 2.0], [0.0, 0.0, 1.0]])
 
 
-def vertical_fov_deg(width: int, height: int, hfov_deg: float) -> float:
-    """Vertical field of view (MuJoCo's ``fovy``) for square pixels."""
-    f = (width / 2.0) / np.tan(np.radians(hfov_deg) / 2.0)
-    return float(np.degrees(2.0 * np.arctan((height / 2.0) / f)))
-
-
 #: Camera (OpenCV) axes in the body frame for a camera looking along body +x, level.
 _CV_LEVEL_FORWARD = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 
@@ -269,9 +263,10 @@ class Grid:
     def half(self) -> float:
         return self.range_m / 2
 
-    def to_cells(self, xy: np.ndarray) -> np.ndarray:
-        """Continuous (row, col) <float: n, 2> of plane points <float: n, 2>."""
-        xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+    def to_cells(self, xy: np.ndarray, dtype: type = np.float64) -> np.ndarray:
+        """Continuous (row, col) <float: n, 2> of plane points <float: n, 2>, computed in
+        ``dtype`` (``np.float32`` keeps a float32 sweep in float32, rounding included)."""
+        xy = np.asarray(xy, dtype=dtype).reshape(-1, 2)
         half, res = self.half, self.m_per_cell
         if self.layout == "forward_left":
             return (half - xy) / res
@@ -285,9 +280,9 @@ class Grid:
             return half - cells * res
         return np.stack([cells[:, 1] * res - half, half - cells[:, 0] * res], axis=1)
 
-    def cell_of(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def cell_of(self, xy: np.ndarray, dtype: type = np.float64) -> tuple[np.ndarray, np.ndarray]:
         """Integer ``(rows <int64: n>, cols <int64: n>)`` holding points; off-grid = outside [0, size)."""
-        cells = np.floor(self.to_cells(xy)).astype(np.int64)
+        cells = np.floor(self.to_cells(xy, dtype)).astype(np.int64)
         return cells[:, 0], cells[:, 1]
 
     def contains(self, xy: np.ndarray) -> np.ndarray:

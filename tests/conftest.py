@@ -30,7 +30,7 @@ def tiny_config():
 @pytest.fixture(scope="session")
 def tiny_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """DATAROOT of a freshly generated reduced-tiny dataset (read-only for tests!)."""
-    from generator import pipeline
+    from generator.run import pipeline
 
     root = tmp_path_factory.mktemp("tiny") / "dataroot"
     pipeline.generate(tiny_config(), seed=TINY_SEED, out=root, workers=1)

@@ -127,10 +127,6 @@ def test_intrinsics_default_rig():
     hfov = np.degrees(2 * np.arctan(k[0, 2] / k[0, 0]))
     np.testing.assert_allclose(hfov, 90.0)
     np.testing.assert_allclose(
-        geometry.vertical_fov_deg(800, 450, 90.0), np.degrees(2 * np.arctan(225 / 400))
-    )
-    np.testing.assert_allclose(geometry.vertical_fov_deg(500, 500, 70.0), 70.0)
-    np.testing.assert_allclose(
         geometry.scale_intrinsics(k, 0.5, 0.5), geometry.intrinsic_matrix(400, 225, 90)
     )
 
@@ -222,7 +218,8 @@ def test_mujoco_camera_to_opencv():
 def test_mujoco_render_matches_projection():
     """A red ball rendered by MuJoCo lands where the OpenCV projection (K from fovy) puts it."""
     width, height, hfov = 160, 90, 90.0
-    fovy = geometry.vertical_fov_deg(width, height, hfov)
+    k = geometry.intrinsic_matrix(width, height, hfov)
+    fovy = np.degrees(2 * np.arctan(height / 2 / k[1, 1]))  # MuJoCo's vertical field of view
     cam_to_body = geometry.camera_mount_rotation(*schema.RIG_MOUNTS["FRONT"])
     cam_quat = geometry.matrix_to_quat(cam_to_body @ geometry.MJ_TO_CV)  # MuJoCo camera frame
     model = _camera_model(cam_quat, np.zeros(3), fovy)
@@ -243,7 +240,6 @@ def test_mujoco_render_matches_projection():
     red = rgb[..., 0] > rgb[..., 1] + 60  # lit by MuJoCo's headlight
     assert red.sum() > 10
     rows, cols = np.nonzero(red)
-    k = geometry.intrinsic_matrix(width, height, hfov)
     u, v = geometry.project_points(k, (r_cv.T @ (target - c))[None])[0]
     assert abs(cols.mean() + 0.5 - u) < 1.0 and abs(rows.mean() + 0.5 - v) < 1.0
 

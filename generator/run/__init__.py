@@ -1,0 +1,1 @@
+"""Orchestration: flight capture, the generation run (resume, shards, merge), backends, preview."""

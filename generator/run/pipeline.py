@@ -1,0 +1,186 @@
+"""Scenes → files: the generation run, resume, shards and merge.
+
+Unit of work is the flight (:mod:`generator.run.capture`), run by a backend
+(:mod:`generator.run.backends`); each flight leaves a fragment of records. Tables are written
+last, from the fragments, so a killed run resumes by redoing only the flights without a fragment.
+"""
+
+from __future__ import annotations
+
+import shutil
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from coperception_uavs import config, io
+from coperception_uavs.config import FlightSpec, GenerationConfig
+from coperception_uavs.errors import ConfigError, DatasetError
+from generator.export import layout
+from generator.export import nuscenes_writer as writer
+from generator.run import backends
+from generator.scene import flight
+from generator.scene.rig import build_rig
+
+RUN_FILE = "run.json"
+SHARD_FILE = "shard.json"
+
+
+# --------------------------------------------------------------------------- the run
+def _run_identity(cfg: GenerationConfig, seed: int) -> dict[str, Any]:
+    return {"seed": seed, "config": config.to_dict(cfg)}
+
+
+def _prepare_root(out: Path, cfg: GenerationConfig, seed: int, resume: bool, shard) -> None:
+    """Create DATAROOT or check that it holds this very dataset; refuse anything else."""
+    run_file = out / layout.WORK_DIR / RUN_FILE
+    identity = _run_identity(cfg, seed)
+    if out.exists() and not out.is_dir():
+        raise DatasetError(f"{out} exists and is not a directory")
+    if out.exists() and any(out.iterdir()):
+        if not run_file.exists():
+            raise DatasetError(
+                f"{out} is not empty and holds no cpuav dataset; choose an empty --out"
+            )
+        if io.read_json(run_file) != identity:
+            raise DatasetError(
+                f"{out} holds a dataset of another config or seed; choose another --out"
+            )
+        if not resume:
+            raise DatasetError(
+                f"{out} already holds (part of) this dataset; pass --resume to continue"
+            )
+        _check_shard(out, shard)
+        io.remove_partials(out)
+        return
+    io.write_json(run_file, identity)
+    io.write_json(out / layout.WORK_DIR / SHARD_FILE, {"shard": list(shard) if shard else None})
+
+
+def _check_shard(out: Path, shard) -> None:
+    path = out / layout.WORK_DIR / SHARD_FILE
+    recorded = io.read_json(path)["shard"] if path.exists() else None
+    if recorded != (list(shard) if shard else None):
+        raise DatasetError(f"{out} was started with --shard {recorded}, not {shard}")
+
+
+def check_flights(cfg: GenerationConfig, seed: int, flights: Sequence[FlightSpec]) -> None:
+    """Plan every flight's swarm in this process before anything is written or dispatched
+    (towns and swarms only: no traffic, nothing rendered).
+
+    :raises ConfigError: naming the first flight whose swarm the town has no room for.
+    """
+    for spec in flights:
+        try:
+            flight.plan_swarm(cfg, seed, spec)
+        except ConfigError as e:
+            raise ConfigError(e.key, f"{e.message} ({spec.name})") from None
+
+
+def _todo(out: Path, flights: Sequence[FlightSpec]) -> list[FlightSpec]:
+    return [f for f in flights if not layout.fragment_path(out, f).exists()]
+
+
+def generate(
+    cfg: GenerationConfig,
+    seed: int,
+    out: Path,
+    workers: int = 1,
+    resume: bool = False,
+    shard: tuple[int, int] | None = None,
+    backend: str = "local",
+    address: str | None = None,
+    on_progress: Callable[[int, int], object] | None = None,
+) -> str:
+    """Generate the dataset (or one shard of it) under ``out``; return a one-line summary.
+
+    ``on_progress(done, total)`` is called as images of the flights still to do are written.
+    """
+    out = Path(out)
+    plan = config.flight_plan(cfg)
+    flights = plan[shard[0] :: shard[1]] if shard else plan
+    if not flights:
+        raise DatasetError(
+            f"shard {shard[0]}/{shard[1]} holds no flight (the plan has {len(plan)})"
+        )
+    check_flights(cfg, seed, flights)
+    _prepare_root(out, cfg, seed, resume, shard)
+    todo = _todo(out, flights)
+    start = time.perf_counter()
+    if todo:
+        backends.run(
+            backend, cfg, seed, todo, out, workers, address,
+            _cumulative(on_progress, len(todo) * backends.images_per_flight(cfg)),
+        )  # fmt: skip
+    rig = build_rig(cfg.rig)
+    version_dir = writer.write_tables(out, cfg, seed, flights, rig)
+    n_images = len(flights) * cfg.dataset.samples_per_flight * cfg.swarm.num_uavs * len(rig)
+    took = time.perf_counter() - start
+    return (
+        f"wrote {len(flights)} flights, {len(flights) * cfg.dataset.samples_per_flight} samples, "
+        f"{n_images} images to {version_dir} ({len(todo)} flights rendered in {took:.1f} s)"
+    )
+
+
+def _cumulative(
+    on_progress: Callable[[int, int], object] | None, total: int
+) -> Callable[[int], None]:
+    """A backend's per-batch progress (images just written) as ``on_progress(done, total)``."""
+    done = 0
+
+    def advance(n: int) -> None:
+        nonlocal done
+        done += n
+        if on_progress is not None:
+            on_progress(done, total)
+
+    return advance
+
+
+def merge(parts: Sequence[Path], out: Path) -> str:
+    """Join shard parts into the dataset a single run of the same config and seed writes."""
+    parts = [Path(p) for p in parts]
+    identities = []
+    for part in parts:
+        run_file = part / layout.WORK_DIR / RUN_FILE
+        if not run_file.is_file():
+            raise DatasetError(
+                f"{part} is not a cpuav dataset part (no {layout.WORK_DIR}/{RUN_FILE})"
+            )
+        identities.append(io.read_json(run_file))
+    if any(i != identities[0] for i in identities[1:]):
+        raise DatasetError("parts come from different configs or seeds; refusing to merge")
+    cfg, seed = config.from_dict(identities[0]["config"]), identities[0]["seed"]
+    plan = config.flight_plan(cfg)
+    owner = _fragment_owners(parts, plan)
+    missing = [f.name for f in plan if f.index not in owner]
+    if missing:
+        raise DatasetError(
+            f"parts lack {len(missing)} flights (first: {missing[0]}); merge needs all"
+        )
+    out = Path(out)
+    if out.exists() and any(out.iterdir()):
+        raise DatasetError(f"{out} is not empty; merge writes into a new directory")
+    for part in sorted(set(owner.values()), key=parts.index):
+        _copy_files(part, out)
+    io.write_json(out / layout.WORK_DIR / RUN_FILE, identities[0])
+    io.write_json(out / layout.WORK_DIR / SHARD_FILE, {"shard": None})
+    version_dir = writer.write_tables(out, cfg, seed, plan, build_rig(cfg.rig))
+    return f"merged {len(parts)} parts ({len(plan)} flights) into {version_dir}"
+
+
+def _fragment_owners(parts: Sequence[Path], plan: Sequence[FlightSpec]) -> dict[int, Path]:
+    owner: dict[int, Path] = {}
+    for spec in plan:
+        for part in parts:
+            if layout.fragment_path(part, spec).exists():
+                owner.setdefault(spec.index, part)
+    return owner
+
+
+def _copy_files(part: Path, out: Path) -> None:
+    """Copy pictures, maps and fragments (not the tables, which merge writes anew)."""
+    for sub in ("samples", "bev", "maps", f"{layout.WORK_DIR}/flights"):
+        src = part / sub
+        if src.is_dir():
+            shutil.copytree(src, out / sub, dirs_exist_ok=True)

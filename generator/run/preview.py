@@ -1,0 +1,177 @@
+"""Preview of one generated sample: RGB and semantic mosaics of all rig cameras and a town map.
+
+``write_preview`` renders sample 0 (t = 0) of the first flight of a config and writes
+``rgb_mosaic.png``, ``semantic_mosaic.png`` and ``town_map.png``.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from collections.abc import Callable
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from coperception_uavs import config, geometry, schema
+from coperception_uavs.config import GenerationConfig
+from coperception_uavs.io import atomic_path
+from generator.render.renderer import CameraFrame, SceneRenderer
+from generator.render.world import World, build_world
+from generator.scene.flight import FlightScene, prepare_flight
+from generator.scene.rig import Camera
+
+log = logging.getLogger(__name__)
+
+_TILE_W = 320  # mosaic tile width in pixels (tiles keep the camera's aspect ratio)
+_LABEL_W, _HEADER_H, _LEGEND_H = 70, 28, 34
+_MAP_PX = 1000  # town map size in pixels
+_FOOTPRINT_MAX_M = 250.0  # rays above the horizon (or reaching farther) are clipped here
+_FONT = cv2.FONT_HERSHEY_SIMPLEX
+_UAV_COLOURS = ((255, 60, 60), (255, 200, 0), (0, 220, 255), (60, 255, 60), (255, 80, 255))
+
+
+def build_scene_world(cfg: GenerationConfig, scene: FlightScene, t: float = 0.0) -> World:
+    """Compile the flight's world and put it in its state at time ``t``."""
+    world = build_world(
+        scene.town, scene.traffic.vehicles, cfg.swarm.num_uavs, scene.rig, cfg.render
+    )
+    world.set_state(scene.traffic.state(t), *scene.swarm.poses(t))
+    return world
+
+
+def write_preview(
+    cfg: GenerationConfig,
+    seed: int,
+    out_dir: str | os.PathLike,
+    on_progress: Callable[[int, int], object] | None = None,
+) -> list[Path]:
+    """Render sample 0 of the first flight of ``cfg``; return the written PNG paths.
+
+    ``on_progress(done, total)`` is called after each camera is rendered.
+    """
+    scene = prepare_flight(cfg, seed, config.flight_plan(cfg)[0])
+    world = build_scene_world(cfg, scene, scene.times_s[0])
+    frames: dict[str, CameraFrame] = {}
+    with SceneRenderer(world) as renderer:
+        for channel in world.camera_names:
+            frames[channel] = renderer.render(channel, passes=("rgb", "segmentation"))
+            if on_progress is not None:
+                on_progress(len(frames), len(world.camera_names))
+    out = Path(out_dir)
+    palette = _palette()
+    images = {
+        "rgb_mosaic.png": _mosaic(world, {c: f.rgb for c, f in frames.items()}),
+        "semantic_mosaic.png": _with_legend(
+            _mosaic(world, {c: palette[f.semantic] for c, f in frames.items()})
+        ),
+        "town_map.png": _town_map(world, scene, palette),
+    }
+    paths = []
+    for name, image in images.items():
+        paths.append(out / name)
+        _write_png(paths[-1], image)
+    log.info("preview of %s (seed %d) written to %s", scene.spec.name, seed, out)
+    return paths
+
+
+# --------------------------------------------------------------------------- mosaics
+def _palette() -> np.ndarray:
+    """Semantic id → RGB <uint8: 256, 3>."""
+    return np.array(schema.semantic_palette(), dtype=np.uint8).reshape(256, 3)
+
+
+def _mosaic(world: World, images: dict[str, np.ndarray]) -> np.ndarray:
+    """Grid <uint8: H, W, 3> RGB: one row per UAV, one column per direction, labelled."""
+    cam = world.rig[0]
+    tile_h = round(_TILE_W * cam.height / cam.width)
+    rows, cols = world.num_uavs, len(world.rig)
+    canvas = np.full((_HEADER_H + rows * tile_h, _LABEL_W + cols * _TILE_W, 3), 255, dtype=np.uint8)
+    for j, camera in enumerate(world.rig):
+        _text(canvas, camera.direction, (_LABEL_W + j * _TILE_W + 8, _HEADER_H - 8))
+        for k in range(rows):
+            tile = cv2.resize(
+                images[schema.channel_name(camera.direction, k)],
+                (_TILE_W, tile_h),
+                interpolation=cv2.INTER_AREA,
+            )
+            y0, x0 = _HEADER_H + k * tile_h, _LABEL_W + j * _TILE_W
+            canvas[y0 : y0 + tile_h, x0 : x0 + _TILE_W] = tile
+    for k in range(rows):
+        _text(canvas, f"UAV {k}", (6, _HEADER_H + k * tile_h + tile_h // 2))
+    return canvas
+
+
+def _with_legend(mosaic: np.ndarray) -> np.ndarray:
+    """Append a strip naming every semantic class with its colour."""
+    strip = np.full((_LEGEND_H * 2, mosaic.shape[1], 3), 255, dtype=np.uint8)
+    per_row = (len(schema.SEMANTIC_CLASSES) + 1) // 2
+    step = mosaic.shape[1] // per_row
+    for i, c in enumerate(schema.SEMANTIC_CLASSES):
+        x, y = (i % per_row) * step + 8, (i // per_row) * _LEGEND_H + 8
+        cv2.rectangle(strip, (x, y), (x + 18, y + 18), tuple(int(v) for v in c.color), thickness=-1)
+        cv2.rectangle(strip, (x, y), (x + 18, y + 18), (0, 0, 0), thickness=1)
+        _text(strip, c.name, (x + 24, y + 15), scale=0.45)
+    return np.concatenate([mosaic, strip], axis=0)
+
+
+def _text(image: np.ndarray, text: str, origin: tuple[int, int], scale: float = 0.55) -> None:
+    cv2.putText(image, text, origin, _FONT, scale, (0, 0, 0), 1, cv2.LINE_AA)
+
+
+# --------------------------------------------------------------------------- town map
+def _town_map(world: World, scene: FlightScene, palette: np.ndarray) -> np.ndarray:
+    """Top-down semantic map <uint8: P, P, 3> RGB with vehicles, UAVs and camera footprints."""
+    town = scene.town
+    grid = geometry.Grid(town.extent_m, town.extent_m / _MAP_PX, "north_up")
+    canvas = np.ascontiguousarray(palette[town.semantic_raster(grid.m_per_cell)])
+    to_px = _map_projector(grid)
+    states = scene.traffic.state(scene.times_s[0])
+    for vehicle, xy, yaw in zip(scene.traffic.vehicles, states.xy, states.yaw, strict=True):
+        polygon = geometry.bev_box_polygon(xy, vehicle.size[1], vehicle.size[0], float(yaw))
+        colour = tuple(int(255 * v) for v in vehicle.rgba[:3])
+        cv2.fillPoly(canvas, [to_px(polygon)], colour, cv2.LINE_AA)
+        cv2.polylines(canvas, [to_px(polygon)], True, (0, 0, 0), 1, cv2.LINE_AA)
+    positions, quaternions = scene.swarm.poses(scene.times_s[0])
+    for k, (position, quaternion) in enumerate(zip(positions, quaternions, strict=True)):
+        colour = _UAV_COLOURS[k % len(_UAV_COLOURS)]
+        body_to_global = geometry.make_transform(quaternion, position)
+        for camera in world.rig:
+            footprint = camera_footprint(camera, body_to_global @ camera.cam_to_body)
+            cv2.polylines(canvas, [to_px(footprint)], True, colour, 2, cv2.LINE_AA)
+        centre = tuple(int(v) for v in to_px(position[None, :2])[0])
+        cv2.circle(canvas, centre, 7, colour, -1, cv2.LINE_AA)
+        cv2.circle(canvas, centre, 7, (0, 0, 0), 1, cv2.LINE_AA)
+        _text(canvas, f"UAV {k}", (centre[0] + 9, centre[1] - 9))
+    return canvas
+
+
+def _map_projector(grid: geometry.Grid) -> Callable[[np.ndarray], np.ndarray]:
+    def to_px(xy: np.ndarray) -> np.ndarray:
+        """Global xy <float: n, 2> → map pixels <int32: n, 2> (x = column, y = row)."""
+        return grid.to_cells(xy)[:, ::-1].round().astype(np.int32)
+
+    return to_px
+
+
+def camera_footprint(
+    camera: Camera, cam_to_global: np.ndarray, samples_per_edge: int = 8
+) -> np.ndarray:
+    """Ground polygon <float: 4·s, 2> seen by a rig camera (:func:`geometry.ground_footprint`)."""
+    return geometry.ground_footprint(
+        camera.intrinsic,
+        camera.width,
+        camera.height,
+        cam_to_global,
+        samples_per_edge,
+        _FOOTPRINT_MAX_M,
+    )
+
+
+def _write_png(path: Path, rgb: np.ndarray) -> None:
+    ok, encoded = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+    if not ok:
+        raise RuntimeError(f"PNG encoding failed for {path}")
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(encoded.tobytes())

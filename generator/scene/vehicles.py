@@ -1,0 +1,153 @@
+"""The vehicles of a town: their records, and where they start (driving on lanes, parked on spots)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from coperception_uavs import schema
+from coperception_uavs.config import TrafficConfig
+from generator.scene.town import Town
+
+_SPAWN_GAP_M = 6.0
+
+_COLOURS = {
+    "car": ((0.92, 0.92, 0.92), (0.08, 0.08, 0.09), (0.65, 0.66, 0.68), (0.40, 0.41, 0.43),
+            (0.10, 0.16, 0.40), (0.62, 0.08, 0.08), (0.10, 0.28, 0.16), (0.78, 0.72, 0.58),
+            (0.95, 0.80, 0.10)),
+    "van": ((0.95, 0.95, 0.95), (0.65, 0.66, 0.68), (0.10, 0.16, 0.40), (0.15, 0.15, 0.16)),
+    "truck": ((0.95, 0.95, 0.95), (0.70, 0.12, 0.10), (0.12, 0.25, 0.55), (0.90, 0.45, 0.08),
+              (0.20, 0.40, 0.20)),
+    "bus": ((0.95, 0.78, 0.10), (0.92, 0.92, 0.92), (0.70, 0.10, 0.10), (0.10, 0.30, 0.60)),
+}  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Vehicle:
+    """One vehicle of a flight; ``instance`` is 1-based, ``size`` = ``[w, l, h]`` metres."""
+
+    instance: int
+    type: str
+    category: str
+    size: tuple[float, float, float]
+    rgba: tuple[float, float, float, float]
+    parked: bool
+
+
+@dataclass(frozen=True, eq=False)
+class Driving:
+    """Driving vehicles where they start: ``lane`` <int: D> ids and centre arc lengths ``s``
+    <float: D> along them."""
+
+    vehicles: list[Vehicle]
+    lane: np.ndarray
+    s: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class Parked:
+    """Parked vehicles: centres ``xy`` <float: n, 2>, headings ``yaw`` <float: n> and ``half``
+    <float: n, 2> half-sizes (along, across)."""
+
+    vehicles: list[Vehicle]
+    xy: np.ndarray
+    yaw: np.ndarray
+    half: np.ndarray
+
+
+# --------------------------------------------------------------------------- spawning
+def _draw_vehicles(
+    types: list[str], parked: bool, first_instance: int, rng: np.random.Generator
+) -> list[Vehicle]:
+    out = []
+    for k, name in enumerate(types):
+        vt = schema.VEHICLE_TYPES[name]
+        size = np.asarray(vt.size) * (1 + vt.size_jitter * rng.uniform(-1.0, 1.0, 3))
+        palette = _COLOURS[name]
+        rgb = np.clip(
+            np.asarray(palette[rng.integers(len(palette))]) + rng.uniform(-0.03, 0.03, 3), 0, 1
+        )
+        out.append(
+            Vehicle(
+                first_instance + k, name, vt.category, tuple(float(v) for v in size),
+                (float(rgb[0]), float(rgb[1]), float(rgb[2]), 1.0), parked,
+            )
+        )  # fmt: skip
+    return out
+
+
+def _type_weights(
+    cfg: TrafficConfig, fits: tuple[float, float] | None = None
+) -> tuple[list[str], np.ndarray]:
+    """Vehicle types and normalised weights; with ``fits`` = (length, width) only the types whose
+    largest jittered size fits in such a spot (empty if none does)."""
+    names = []
+    for name, weight in cfg.type_weights.items():
+        vt = schema.VEHICLE_TYPES[name]
+        w, length = (d * (1 + vt.size_jitter) for d in vt.size[:2])
+        if weight > 0 and (fits is None or (length <= fits[0] - 0.4 and w <= fits[1] - 0.2)):
+            names.append(name)
+    weights = np.array([cfg.type_weights[n] for n in names], dtype=float)
+    return names, weights / weights.sum() if len(names) else weights
+
+
+def spawn_driving(
+    town: Town,
+    cfg: TrafficConfig,
+    setback: np.ndarray,
+    first_instance: int,
+    rng: np.random.Generator,
+) -> Driving:
+    """Driving vehicles spread over the lanes, behind their waiting setbacks <float: L>."""
+    full = np.array([lane.length for lane in town.lanes])
+    count = round(cfg.vehicles_per_km_lane * full.sum() / 1000.0)
+    lengths = np.maximum(full - setback, 0.0)
+    names, weights = _type_weights(cfg)
+    types = [str(t) for t in rng.choice(names, size=count, p=weights)] if count else []
+    drafted = _draw_vehicles(types, False, 0, rng)
+    per_lane = rng.choice(len(lengths), size=count, p=lengths / lengths.sum()) if count else []
+    kept, lane_ids, s = [], [], []
+    for lane in range(len(lengths)):
+        group = [drafted[k] for k in np.flatnonzero(np.asarray(per_lane) == lane)]
+        while (
+            group
+            and sum(v.size[1] for v in group) + (len(group) + 1) * _SPAWN_GAP_M > lengths[lane]
+        ):
+            group.pop()
+        free = lengths[lane] - sum(v.size[1] for v in group) - (len(group) + 1) * _SPAWN_GAP_M
+        offsets = np.sort(rng.uniform(0.0, max(free, 0.0), len(group)))  # free < 0: no group
+        rear = 0.0
+        for v, u in zip(group, offsets, strict=True):
+            kept.append(v), lane_ids.append(lane), s.append(u + rear + v.size[1] / 2)
+            rear += v.size[1] + _SPAWN_GAP_M
+    vehicles = [
+        Vehicle(first_instance + k, v.type, v.category, v.size, v.rgba, False)
+        for k, v in enumerate(kept)
+    ]
+    return Driving(vehicles, np.array(lane_ids, dtype=int), np.array(s, dtype=float))
+
+
+def spawn_parked(
+    town: Town, cfg: TrafficConfig, first_instance: int, rng: np.random.Generator
+) -> Parked:
+    """Parked vehicles on curb and lot spots."""
+    curb = [p for p in town.parking if p.kind == "curb"]
+    lot = [p for p in town.parking if p.kind == "lot"]
+    curb_km = sum(p.length for p in curb) / 1000.0
+    n_curb = min(len(curb), round(cfg.parked_per_km_curb * curb_km))
+    n_lot = round(cfg.lot_occupancy * len(lot))
+    spots = (
+        [curb[k] for k in np.sort(rng.choice(len(curb), n_curb, replace=False))] if n_curb else []
+    )
+    spots += [lot[k] for k in np.sort(rng.choice(len(lot), n_lot, replace=False))] if n_lot else []
+    types, used = [], []
+    for spot in spots:
+        names, weights = _type_weights(cfg, (spot.length, spot.width))
+        if names:
+            types.append(str(rng.choice(names, p=weights)))
+            used.append(spot)
+    vehicles = _draw_vehicles(types, True, first_instance, rng)
+    xy = np.array([[p.x, p.y] for p in used], dtype=float).reshape(-1, 2)
+    half = np.array([[v.size[1] / 2, v.size[0] / 2] for v in vehicles], dtype=float).reshape(-1, 2)
+    return Parked(vehicles, xy, np.array([p.yaw for p in used], dtype=float), half)

@@ -1,0 +1,60 @@
+"""Picture encoders round-trip exactly through the decoders users have (OpenCV, Pillow)."""
+
+from __future__ import annotations
+
+import io as _io
+
+import cv2
+import numpy as np
+from PIL import Image
+
+from coperception_uavs import schema
+from generator.export import encode
+
+
+def test_semantic_png_holds_class_ids_with_the_palette() -> None:
+    ids = np.random.default_rng(0).integers(
+        0, len(schema.SEMANTIC_CLASSES), (45, 80), dtype=np.uint8
+    )
+    image = Image.open(_io.BytesIO(encode.semantic_png(ids)))
+    assert image.mode == "P"
+    np.testing.assert_array_equal(np.asarray(image), ids)
+    palette = image.getpalette()[: 3 * len(schema.SEMANTIC_CLASSES)]
+    assert palette == [v for c in schema.SEMANTIC_CLASSES for v in c.color]
+
+
+def test_uint16_and_depth_pngs_round_trip() -> None:
+    rng = np.random.default_rng(1)
+    inst = rng.integers(0, 65535, (45, 80), dtype=np.uint16)
+    back = cv2.imdecode(np.frombuffer(encode.uint16_png(inst), np.uint8), cv2.IMREAD_UNCHANGED)
+    np.testing.assert_array_equal(back, inst)
+    depth = rng.uniform(0, 600, (45, 80)).astype(np.float32)
+    depth[0, 0] = 0.0
+    raw = cv2.imdecode(np.frombuffer(encode.depth_png(depth), np.uint8), cv2.IMREAD_UNCHANGED)
+    assert raw.dtype == np.uint16 and raw[0, 0] == 0
+    np.testing.assert_allclose(
+        raw.astype(np.float32) * schema.DEPTH_UNIT_M, depth, atol=schema.DEPTH_UNIT_M / 2 + 1e-4
+    )
+
+
+def test_jpeg_is_deterministic_and_decodes_to_the_image() -> None:
+    rgb = np.zeros((45, 80, 3), np.uint8)
+    rgb[:, :40] = (200, 30, 30)
+    data = encode.jpeg(rgb, 92)
+    assert data == encode.jpeg(rgb, 92)
+    back = cv2.cvtColor(
+        cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB
+    )
+    assert np.abs(back.astype(int) - rgb).mean() < 3
+
+
+def test_uint16_png_decodes_identically_in_pillow_and_opencv() -> None:
+    values = np.random.default_rng(2).integers(0, 65535, (7, 13), dtype=np.uint16)
+    for predict_up in (False, True):
+        data = encode.uint16_png(values, predict_up=predict_up)
+        np.testing.assert_array_equal(
+            cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED), values
+        )
+        np.testing.assert_array_equal(
+            np.asarray(Image.open(_io.BytesIO(data))).astype(np.uint16), values
+        )

@@ -1,0 +1,129 @@
+"""The generated tiny dataset against the official nuscenes-devkit."""
+
+from __future__ import annotations
+
+import functools
+import json
+from pathlib import Path
+
+import matplotlib
+import numpy as np
+import pytest
+from conftest import TINY_SEED, tiny_config
+
+matplotlib.use("Agg")
+
+from nuscenes.nuscenes import NuScenes  # noqa: E402
+from nuscenes.scripts import export_2d_annotations_as_json as export2d  # noqa: E402
+from nuscenes.utils.geometry_utils import view_points  # noqa: E402
+
+from coperception_uavs import config  # noqa: E402
+from coperception_uavs.tokens import make_token  # noqa: E402
+from generator.scene.flight import prepare_flight  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def nusc(tiny_dataset: Path) -> NuScenes:
+    return NuScenes(tiny_config().dataset.version, str(tiny_dataset), verbose=False)
+
+
+@pytest.fixture(scope="module")
+def image_annotations(tiny_dataset: Path) -> list[dict]:
+    path = tiny_dataset / tiny_config().dataset.version / "image_annotations.json"
+    return json.loads(path.read_text())
+
+
+def _iou(a, b) -> float:
+    ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
+    iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
+    inter = ix * iy
+    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
+    return inter / union
+
+
+def test_devkit_loads_every_table(nusc: NuScenes) -> None:
+    cfg = tiny_config()
+    assert len(nusc.scene) == 3
+    assert len(nusc.sample) == 3 * cfg.dataset.samples_per_flight
+    assert len(nusc.sample_data) == len(nusc.sample) * cfg.swarm.num_uavs * 5
+    assert len(nusc.sample_annotation) > 0
+    sample = nusc.sample[0]
+    assert len(sample["data"]) == cfg.swarm.num_uavs * 5
+    assert {nusc.get("category", i["category_token"])["name"] for i in nusc.instance} <= {
+        "vehicle.car", "vehicle.truck", "vehicle.bus.rigid"
+    }  # fmt: skip
+
+
+def test_projection_of_fully_visible_vehicles_overlaps_their_tight_box(
+    nusc, image_annotations
+) -> None:
+    checked = 0
+    for rec in image_annotations:
+        if rec["visible_fraction"] < 0.95 or rec["visible_pixels"] < 200:
+            continue
+        _, boxes, k = nusc.get_sample_data(
+            rec["sample_data_token"], selected_anntokens=[rec["sample_annotation_token"]]
+        )
+        (box,) = boxes
+        corners = view_points(box.corners(), k, normalize=True)[:2]
+        sd = nusc.get("sample_data", rec["sample_data_token"])
+        width, height = sd["width"], sd["height"]
+        projected = [
+            max(corners[0].min(), 0.0), max(corners[1].min(), 0.0),
+            min(corners[0].max(), width), min(corners[1].max(), height),
+        ]  # fmt: skip
+        assert _iou(projected, rec["tight_bbox"]) >= 0.5, rec
+        checked += 1
+    assert checked >= 5
+
+
+def test_render_sample_data_writes_every_channel(nusc: NuScenes, tmp_path: Path) -> None:
+    sample = nusc.sample[0]
+    for channel, token in sample["data"].items():
+        out = tmp_path / f"{channel}.png"
+        nusc.render_sample_data(token, out_path=str(out), verbose=False)
+        assert out.stat().st_size > 0
+    matplotlib.pyplot.close("all")
+
+
+def test_box_velocity_matches_the_true_velocity(nusc: NuScenes) -> None:
+    """The devkit's central difference over ±1 sample equals the true velocity wherever finite
+    differencing is meaningful, i.e. where the velocity barely changes across the window."""
+    cfg = tiny_config()
+    dt = cfg.dataset.sample_interval_s
+    errors = []
+    for spec in config.flight_plan(cfg):
+        scene = prepare_flight(cfg, TINY_SEED, spec)
+        for s_index, t in enumerate(scene.times_s[1:-1], start=1):
+            before, now, after = (scene.traffic.state(t + d) for d in (-dt, 0.0, dt))
+            for i, vehicle in enumerate(scene.traffic.vehicles):
+                token = make_token(
+                    TINY_SEED, "sample_annotation", spec.index, s_index, vehicle.instance
+                )
+                if token not in nusc._token2ind["sample_annotation"]:
+                    continue
+                ann = nusc.get("sample_annotation", token)
+                steady = np.linalg.norm(after.velocity[i] - before.velocity[i]) < 0.2
+                if not ann["prev"] or not ann["next"] or not steady:
+                    continue
+                errors.append(np.linalg.norm(nusc.box_velocity(token)[:2] - now.velocity[i, :2]))
+    assert len(errors) >= 10
+    assert max(errors) < 0.1, np.sort(errors)[-5:]
+
+
+def test_devkit_2d_export_matches_our_projected_boxes(nusc, image_annotations, monkeypatch) -> None:
+    cfg = tiny_config()
+    monkeypatch.setattr(export2d, "nusc", nusc, raising=False)  # the script reads a module global
+    # get_2d_boxes clips to nuScenes' 1600×900 by default; ours are rig-sized
+    clip = functools.partial(export2d.post_process_coords, imsize=(cfg.rig.width, cfg.rig.height))
+    monkeypatch.setattr(export2d, "post_process_coords", clip)
+    ours = {(r["sample_data_token"], r["sample_annotation_token"]): r for r in image_annotations}
+    compared = 0
+    for sd_token in {r["sample_data_token"] for r in image_annotations}:
+        for rec in export2d.get_2d_boxes(sd_token, visibilities=["", "1", "2", "3", "4"]):
+            mine = ours.get((sd_token, rec["sample_annotation_token"]))
+            if mine is not None:
+                np.testing.assert_allclose(mine["bbox_corners"], rec["bbox_corners"], atol=1e-6)
+                assert mine["category_name"] == rec["category_name"]
+                compared += 1
+    assert compared == len(image_annotations)
