@@ -1,9 +1,10 @@
 """Data API of a generated CoPerception-UAVs dataset, on top of the official nuscenes-devkit.
 
-:class:`CoUAVs` opens ``DATAROOT/<version>`` with ``nuscenes.nuscenes.NuScenes`` (exposed as
-``.nusc``; its table loading is never re-implemented) and adds what the devkit does not know:
-flights and their parameters, our splits, the swarm's agents with exact 4×4 poses, boxes in any
-agent's frame, BEV semantic maps and the picture sidecars (docs/dataset_format.md).
+:class:`CoUAVs` opens ``DATAROOT/<version>`` through :class:`devkit.index.DatasetIndex` (the
+devkit's ``NuScenes`` as ``.nusc``, our extension tables, path checks) and answers what the devkit
+does not know: flights and their parameters, our splits, the swarm's agents with exact 4×4 poses,
+boxes in any agent's frame, the boxes one camera actually sees, BEV semantic maps and the picture
+sidecars (docs/dataset_format.md, docs/devkit.md).
 
 Frames: global (z up, metres); UAV body "ego" (x forward, y left, z up); camera (OpenCV);
 BEV (the UAV's gravity-aligned yaw frame, origin on z = 0 below the UAV).
@@ -11,31 +12,22 @@ BEV (the UAV's gravity-aligned yaw frame, origin on z = 0 below the UAV).
 
 from __future__ import annotations
 
-import json
-import logging
-import os
 from collections.abc import Iterator
 from dataclasses import dataclass
-from functools import cached_property
 from pathlib import Path
 from typing import Any, Literal, NamedTuple
 
 import cv2
 import numpy as np
-from nuscenes.nuscenes import NuScenes
-from nuscenes.utils.color_map import get_colormap
 from nuscenes.utils.data_classes import Box
 from PIL import Image
 from pyquaternion import Quaternion
 
 from coperception_uavs import geometry, schema
 from coperception_uavs.errors import DatasetError
-
-log = logging.getLogger(__name__)
+from devkit.index import SPLITS_FILE, DatasetIndex
 
 Frame = Literal["global", "ego", "camera"]
-SPLITS_FILE, UAV_FILE, BEV_FILE = "splits.json", "uav.json", "bev_map.json"
-SEMANTIC_FILE, GENERATION_FILE = "semantic.json", "generation.json"
 _DESCRIPTION_KEYS = ("town", "formation", "shape", "altitude")
 
 
@@ -56,7 +48,7 @@ class Flight:
 
 @dataclass(frozen=True, eq=False)
 class CameraView:
-    """One camera of one UAV at one sample. Paths are absolute and inside DATAROOT."""
+    """One camera of one UAV at one sample. Paths are absolute, resolved and inside DATAROOT."""
 
     direction: str
     channel: str
@@ -103,100 +95,12 @@ def pose_matrix(record: dict[str, Any]) -> np.ndarray:
     return geometry.make_transform(np.asarray(record["rotation"]), record["translation"])
 
 
-def devkit_colormap() -> dict[str, tuple[int, int, int]]:
-    """The devkit's colormap plus our categories (semantic palette colour) where it lacks them."""
-    colors = {c.name: c.color for c in schema.SEMANTIC_CLASSES}
-    colormap = get_colormap()
-    for category in schema.CATEGORIES:
-        colormap.setdefault(category, colors.get(category, (128, 128, 128)))
-    return colormap
-
-
-def find_version(dataroot: Path) -> str:
-    """The one sub-folder of ``dataroot`` holding ``scene.json``."""
-    found = (
-        sorted(p.parent.name for p in dataroot.glob("*/scene.json")) if dataroot.is_dir() else []
-    )
-    if not found:
-        raise DatasetError(
-            f"{dataroot} is not a CoPerception-UAVs dataset (no <version>/scene.json)"
-        )
-    if len(found) > 1:
-        raise DatasetError(f"{dataroot} holds several versions ({', '.join(found)}); pass version=")
-    return found[0]
-
-
 # --------------------------------------------------------------------------- the dataset
-class CoUAVs:
-    """A generated dataset: ``CoUAVs(dataroot)`` finds the version, opens the devkit on it."""
+class CoUAVs(DatasetIndex):
+    """A generated dataset: ``CoUAVs(dataroot, version=None)`` finds the version, opens the devkit.
 
-    def __init__(self, dataroot: str | Path, version: str | None = None, verbose: bool = False):
-        self.dataroot = Path(dataroot).resolve()
-        self.version = version if version is not None else find_version(self.dataroot)
-        self.table_root = self.dataroot / self.version
-        if not (self.table_root / "scene.json").is_file():
-            raise DatasetError(f"{self.table_root} is not a dataset version (no scene.json)")
-        try:
-            self.nusc = NuScenes(
-                self.version, str(self.dataroot), verbose=False, colormap=devkit_colormap()
-            )
-        except (OSError, ValueError, KeyError, AssertionError) as e:
-            raise DatasetError(f"{self.table_root}: the nuScenes tables do not load: {e}") from e
-        self._scenes = {s["name"]: s for s in self.nusc.scene}
-        if verbose:
-            log.info(
-                "%s: %d flights, %d samples",
-                self.table_root,
-                len(self._scenes),
-                len(self.nusc.sample),
-            )
-
-    # ----------------------------------------------------------------- extension tables
-    def _read_extension(self, name: str) -> Any:
-        path = self.table_root / name
-        try:
-            return json.loads(path.read_text(encoding="utf-8"))
-        except (OSError, ValueError) as e:
-            raise DatasetError(f"{path}: cannot read extension table: {e}") from e
-
-    @cached_property
-    def splits(self) -> dict[str, list[str]]:
-        """``{"train": [scene names], "val": [...], "test": [...]}`` (splits.json)."""
-        return self._read_extension(SPLITS_FILE)
-
-    @cached_property
-    def uav_table(self) -> dict[str, Any]:
-        """uav.json: ``{uavs: [{id, channels, bev_channel}], rig: [{direction, ...}]}``."""
-        return self._read_extension(UAV_FILE)
-
-    @cached_property
-    def bev_table(self) -> dict[str, Any]:
-        """bev_map.json: ``{resolution_m, range_m, size_px, classes, frame, maps: [...]}``."""
-        return self._read_extension(BEV_FILE)
-
-    @cached_property
-    def semantic_classes(self) -> list[dict[str, Any]]:
-        """semantic.json: ``[{id, name, color}]`` of the ``_seg.png`` class ids."""
-        return self._read_extension(SEMANTIC_FILE)
-
-    @cached_property
-    def generation(self) -> dict[str, Any]:
-        """generation.json: the config, seed, package versions and flight plan."""
-        return self._read_extension(GENERATION_FILE)
-
-    @cached_property
-    def _bev_index(self) -> dict[tuple[str, int], dict[str, Any]]:
-        return {(m["sample_token"], int(m["uav"])): m for m in self.bev_table["maps"]}
-
-    @cached_property
-    def _image_annotation_index(self) -> dict[str, list[dict[str, Any]]]:
-        records = getattr(self.nusc, "image_annotations", None)
-        if records is None:
-            raise DatasetError(f"{self.table_root} has no image_annotations.json")
-        index: dict[str, list[dict[str, Any]]] = {}
-        for rec in records:
-            index.setdefault(rec["sample_data_token"], []).append(rec)
-        return index
+    :raises DatasetError: not a dataset, several versions and none named, tables that do not load.
+    """
 
     # ----------------------------------------------------------------- flights and splits
     @property
@@ -220,12 +124,6 @@ class CoUAVs:
             shape=fields["shape"],
             altitude_m=float(fields["altitude"]),
         )
-
-    def _scene(self, scene_name: str) -> dict[str, Any]:
-        try:
-            return self._scenes[scene_name]
-        except KeyError:
-            raise DatasetError(f"no scene {scene_name!r} in {self.table_root}") from None
 
     def split(self, name: str) -> list[str]:
         """Scene names of split ``name`` (``train``, ``val`` or ``test``)."""
@@ -253,24 +151,7 @@ class CoUAVs:
             yield token
             token = self._get("sample", token)["next"]
 
-    def _get(self, table: str, token: str) -> dict[str, Any]:
-        try:
-            return self.nusc.get(table, token)
-        except KeyError:
-            raise DatasetError(f"no {table} record {token!r} in {self.table_root}") from None
-
     # ----------------------------------------------------------------- agents and cameras
-    def resolve(self, filename: str) -> Path:
-        """Absolute path of a record's ``filename``; refuses any path that leaves DATAROOT.
-
-        The check is lexical (``..`` and absolute names), so symlinks inside DATAROOT, e.g. to
-        pictures on another disk, keep working.
-        """
-        path = Path(os.path.normpath(self.dataroot / filename))
-        if not path.is_relative_to(self.dataroot):
-            raise DatasetError(f"file name {filename!r} escapes the dataset root {self.dataroot}")
-        return path
-
     def agents(self, sample_token: str) -> list[Agent]:
         """The swarm at a sample, by UAV id; each with its cameras in rig order."""
         by_uav: dict[int, dict[str, CameraView]] = {}
@@ -297,16 +178,15 @@ class CoUAVs:
         calib = self._get("calibrated_sensor", sd["calibrated_sensor_token"])
         ego = pose_matrix(self._get("ego_pose", sd["ego_pose_token"]))
         cam_to_ego = pose_matrix(calib)
-        image = self.resolve(sd["filename"])
-        stem = image.parent / image.stem
+        stem = str(sd["filename"]).rsplit(".", 1)[0]
         return CameraView(
             direction=direction,
             channel=channel,
             sample_data_token=sd_token,
-            image_path=image,
-            semantic_path=Path(f"{stem}_seg.png"),
-            instance_path=Path(f"{stem}_inst.png"),
-            depth_path=Path(f"{stem}_depth.png"),
+            image_path=self.resolve(sd["filename"]),
+            semantic_path=self.resolve(f"{stem}_seg.png"),
+            instance_path=self.resolve(f"{stem}_inst.png"),
+            depth_path=self.resolve(f"{stem}_depth.png"),
             width=int(sd["width"]),
             height=int(sd["height"]),
             intrinsic=np.asarray(calib["camera_intrinsic"], dtype=np.float64),
@@ -326,11 +206,10 @@ class CoUAVs:
 
         ``frame="ego"`` needs ``agent`` (UAV id); ``frame="camera"`` also needs ``direction``.
         Each box carries ``.token``, ``.name`` (category), ``.visibility_token`` and
-        ``.instance_token``. Boxes are not culled to the camera's view (the devkit's
-        ``box_in_image`` does that).
+        ``.instance_token``. Boxes are not culled to any camera: :meth:`visible_boxes` gives the
+        ones a camera sees.
         """
-        if frame not in ("global", "ego", "camera"):
-            raise ValueError(f"frame must be global, ego or camera, not {frame!r}")
+        _check_frame(frame)
         if frame != "global" and agent is None:
             raise ValueError(f"frame={frame!r} needs agent=")
         if frame == "camera" and direction is None:
@@ -338,9 +217,40 @@ class CoUAVs:
         boxes = [self._box(ann) for ann in self._get("sample", sample_token)["anns"]]
         if frame == "global":
             return boxes
-        view = self._sample_data_of(sample_token, agent, direction)
-        ego_pose = self._get("ego_pose", view["ego_pose_token"])
-        calib = self._get("calibrated_sensor", view["calibrated_sensor_token"])
+        return self._to_frame(boxes, self._sample_data_of(sample_token, agent, direction), frame)
+
+    def visible_boxes(
+        self, sample_data_token: str, min_visible_fraction: float = 0.0, frame: Frame = "camera"
+    ) -> list[Box]:
+        """The boxes of the vehicles one camera image shows, per image_annotations.json.
+
+        The per-camera answer to the devkit's ``get_sample_data``, which keeps every box whose
+        corners project into the image, hidden or not (its visibility token is per annotation).
+        A box is kept when at least one of its pixels is visible in this camera and its visible
+        fraction (visible pixels / silhouette pixels) is at least ``min_visible_fraction``.
+
+        :param frame: ``"camera"`` (as ``get_sample_data``), ``"ego"`` (that camera's UAV) or
+            ``"global"``.
+        :returns: boxes in image_annotations.json order, each also carrying ``.visible_fraction``
+            and ``.visible_pixels`` (in this camera) besides the attributes of :meth:`boxes`.
+        """
+        _check_frame(frame)
+        if not 0.0 <= min_visible_fraction <= 1.0:
+            raise ValueError(f"min_visible_fraction must be in [0, 1], not {min_visible_fraction}")
+        sd = self._get("sample_data", sample_data_token)
+        boxes = []
+        for rec in self.image_annotations(sample_data_token):
+            if rec["visible_fraction"] >= min_visible_fraction:
+                box = self._box(rec["sample_annotation_token"])
+                box.visible_fraction = float(rec["visible_fraction"])
+                box.visible_pixels = int(rec["visible_pixels"])
+                boxes.append(box)
+        return boxes if frame == "global" else self._to_frame(boxes, sd, frame)
+
+    def _to_frame(self, boxes: list[Box], sd: dict[str, Any], frame: Frame) -> list[Box]:
+        """Global ``boxes`` moved, in place, into the ego or camera frame of sample_data ``sd``."""
+        ego_pose = self._get("ego_pose", sd["ego_pose_token"])
+        calib = self._get("calibrated_sensor", sd["calibrated_sensor_token"])
         for box in boxes:
             # The devkit's get_sample_data order: global -> ego, then ego -> camera.
             box.translate(-np.asarray(ego_pose["translation"], dtype=float))
@@ -378,6 +288,11 @@ class CoUAVs:
             raise DatasetError(f"no BEV map of UAV {uav} at sample {sample_token}")
         classes = load_palette_png(self.resolve(record["filename"]))
         return BevMap(classes, pose_matrix(record), float(self.bev_table["resolution_m"]))
+
+
+def _check_frame(frame: str) -> None:
+    if frame not in ("global", "ego", "camera"):
+        raise ValueError(f"frame must be global, ego or camera, not {frame!r}")
 
 
 # --------------------------------------------------------------------------- pictures

@@ -68,24 +68,23 @@ def camera_footprint(
     return geometry.ground_footprint(k, width, height, cam_to_global, per_edge, FOOTPRINT_MAX_M)
 
 
-def bev_pixels(
-    points: np.ndarray, global_to_bev: np.ndarray, range_m: float, res: float
-) -> np.ndarray:
-    """BEV-map pixel coordinates <float: n, 2> (column, row) of global points <float: n, 2|3>.
+def bev_pixels(points: np.ndarray, ego_to_global: np.ndarray, grid: geometry.Grid) -> np.ndarray:
+    """Pixel coordinates <float: n, 2> (column, row) of global points <float: n, 2|3> on a BEV map.
 
-    Row 0 is the forward (+x) edge, column 0 the left (+y) edge (docs/dataset_format.md).
+    The map is ``grid`` (layout ``"forward_left"``) in the BEV frame of the UAV pose
+    ``ego_to_global`` <4, 4> (:func:`geometry.bev_to_global`): row 0 is the forward (+x) edge,
+    column 0 the left (+y) edge (docs/dataset_format.md). Heights do not matter in that frame.
     """
-    pts = np.asarray(points, dtype=float)
-    if pts.shape[1] == 2:
-        pts = np.concatenate([pts, np.zeros((len(pts), 1))], axis=1)
-    local = geometry.transform_points(global_to_bev, pts)
-    return np.stack([(range_m / 2 - local[:, 1]) / res, (range_m / 2 - local[:, 0]) / res], axis=1)
+    local = geometry.global_to_bev_points(ego_to_global, np.asarray(points, dtype=float)[:, :2])
+    return grid.to_cells(local)[:, ::-1]
 
 
-def map_pixels(xy: np.ndarray, extent_m: float, res: float) -> np.ndarray:
-    """Town-map pixel coordinates <float: n, 2> (column, row) of global xy <float: n, 2>."""
-    xy = np.asarray(xy, dtype=float)
-    return np.stack([(xy[:, 0] + extent_m / 2) / res, (extent_m / 2 - xy[:, 1]) / res], axis=1)
+def map_pixels(xy: np.ndarray, grid: geometry.Grid) -> np.ndarray:
+    """Town-map pixel coordinates <float: n, 2> (column, row) of global xy <float: n, 2>.
+
+    ``grid``: the map raster, layout ``"north_up"`` (row 0 north, column 0 west).
+    """
+    return grid.to_cells(xy)[:, ::-1]
 
 
 def palette_lut(classes: Sequence[dict[str, Any]]) -> np.ndarray:
@@ -191,11 +190,11 @@ def bev_panel(ds: CoUAVs, sample_token: str, preds: Sequence[Box] = ()) -> np.nd
     lut = palette_lut(ds.bev_table["classes"])
     scale = max(1, BEV_PANEL_PX // bev.classes.shape[0])
     canvas = np.ascontiguousarray(np.repeat(np.repeat(lut[bev.classes], scale, 0), scale, 1))
-    range_m = bev.classes.shape[0] * bev.resolution_m
-    to_bev = geometry.invert_transform(bev.bev_to_global)
+    grid = geometry.Grid(bev.classes.shape[0] * bev.resolution_m, bev.resolution_m / scale)
+    ego_to_global = agents[0].ego_to_global
 
     def px(points: np.ndarray) -> np.ndarray:
-        return _px(bev_pixels(points, to_bev, range_m, bev.resolution_m / scale))
+        return _px(bev_pixels(points, ego_to_global, grid))
 
     for agent in agents:
         rgb = UAV_RGB[agent.uav % len(UAV_RGB)]
@@ -227,14 +226,14 @@ def flight_overview(ds: CoUAVs, scene_name: str) -> np.ndarray:
         raise DatasetError(f"no map record lists the log of {scene_name}")
     with Image.open(ds.resolve(record["filename"])) as im:
         canvas = np.array(im.convert("RGB"))
-    extent, res = float(record["extent_m"]), float(record["resolution_m"])
+    grid = geometry.Grid(float(record["extent_m"]), float(record["resolution_m"]), "north_up")
     tracks: dict[int, list[np.ndarray]] = {}
     for token in ds.samples(scene_name):
         for agent in ds.agents(token):
             tracks.setdefault(agent.uav, []).append(agent.ego_to_global[:2, 3])
     for uav, xy in tracks.items():
         rgb = UAV_RGB[uav % len(UAV_RGB)]
-        line = _px(map_pixels(np.array(xy), extent, res))
+        line = _px(map_pixels(np.array(xy), grid))
         cv2.polylines(canvas, [line], False, rgb, 2, cv2.LINE_AA)
         cv2.circle(canvas, tuple(line[0]), 6, rgb, -1, cv2.LINE_AA)
         cv2.rectangle(canvas, tuple(line[-1] - 5), tuple(line[-1] + 5), rgb, -1)
@@ -295,9 +294,9 @@ def _out_dir(out_dir: str | os.PathLike) -> Path:
     return out
 
 
-def first_scene(dataroot: str | os.PathLike) -> str:
+def first_scene(dataroot: str | os.PathLike, version: str | None = None) -> str:
     """Name of the first scene (flight) of the dataset."""
-    return _first_scene(CoUAVs(dataroot))
+    return _first_scene(CoUAVs(dataroot, version))
 
 
 def _first_scene(ds: CoUAVs) -> str:
@@ -311,13 +310,15 @@ def render_scene(
     scene_name: str,
     out_dir: str | os.PathLike,
     predictions: str | os.PathLike | None = None,
+    version: str | None = None,
 ) -> list[Path]:
     """Per sample: a view mosaic and a BEV panel; per flight: a map overview and an MP4 video.
 
     :param predictions: optional nuScenes detection-submission JSON; its boxes are drawn in red.
+    :param version: the dataset version folder; needed only when DATAROOT holds several.
     :raises DatasetError: unknown scene (the message lists the available ones), unreadable files.
     """
-    ds = CoUAVs(dataroot)
+    ds = CoUAVs(dataroot, version)
     names = [s["name"] for s in ds.nusc.scene]
     if scene_name not in names:
         raise DatasetError(
@@ -339,9 +340,11 @@ def render_scene(
     return paths
 
 
-def preview_dataset(dataroot: str | os.PathLike, out_dir: str | os.PathLike) -> list[Path]:
+def preview_dataset(
+    dataroot: str | os.PathLike, out_dir: str | os.PathLike, version: str | None = None
+) -> list[Path]:
     """RGB, semantic and BEV mosaics of the first sample of the first flight."""
-    ds = CoUAVs(dataroot)
+    ds = CoUAVs(dataroot, version)
     token = ds.samples(_first_scene(ds))[0]
     agents = ds.agents(token)
     uavs = [a.uav for a in agents]

@@ -35,17 +35,44 @@ def test_finds_the_version(db: CoUAVs, tiny_dataset: Path) -> None:
 
 
 def test_not_a_dataset_raises(tmp_path: Path, tiny_dataset: Path) -> None:
-    with pytest.raises(DatasetError, match="is not a CoPerception-UAVs dataset"):
+    with pytest.raises(DatasetError, match="not a dataset: no version folder"):
         CoUAVs(tmp_path)
-    with pytest.raises(DatasetError, match="is not a CoPerception-UAVs dataset"):
+    with pytest.raises(DatasetError, match="not a dataset: .* is not a directory"):
         CoUAVs(tmp_path / "missing")
-    with pytest.raises(DatasetError, match="no scene.json"):
+    with pytest.raises(DatasetError, match="v9.9-none holds no nuScenes table"):
         CoUAVs(tiny_dataset, version="v9.9-none")
-    for version in ("a", "b"):
-        (tmp_path / version).mkdir()
-        (tmp_path / version / "scene.json").write_text("[]")
-    with pytest.raises(DatasetError, match="several versions"):
+    (tmp_path / "only-samples").mkdir()
+    (tmp_path / "only-samples" / "sample.json").write_text("[]")
+    with pytest.raises(DatasetError, match="no scene.json"):
         CoUAVs(tmp_path)
+
+
+def test_two_versions_need_version_everywhere(tiny_copy: Path) -> None:
+    """Every reader of a dataset takes ``version``; without it the error says how to pass one."""
+    from devkit import stats, validate, visualize
+    from devkit.torch_dataset import CollabDetectionDataset
+
+    (version,) = [p.parent.name for p in tiny_copy.glob("*/scene.json")]
+    second = tiny_copy / "v1.0-second"
+    second.mkdir()
+    for table in (tiny_copy / version).glob("*.json"):
+        (second / table.name).write_bytes(table.read_bytes())
+    db = CoUAVs(tiny_copy, version)
+    readers = {  # reader, what it gives for the second version
+        "CoUAVs": (lambda **kw: CoUAVs(tiny_copy, **kw).version, "v1.0-second"),
+        "CollabDetectionDataset": (
+            lambda **kw: len(CollabDetectionDataset(tiny_copy, None, **kw)),
+            len(db.nusc.sample),
+        ),
+        "stats": (lambda **kw: stats.compute(tiny_copy, **kw)["version"], "v1.0-second"),
+        "validate": (lambda **kw: validate.validate(tiny_copy, **kw).version, "v1.0-second"),
+        "visualize": (lambda **kw: visualize.first_scene(tiny_copy, **kw), db.flights[0].name),
+    }
+    for name, (read, expected) in readers.items():
+        with pytest.raises(DatasetError, match=r"several versions .*--version \(or version=\)"):
+            read()
+        assert read(version="v1.0-second") == expected, name
+    assert CoUAVs(tiny_copy, version="v1.0-second").table_root == second.resolve()
 
 
 def test_flights_parse_their_description(db: CoUAVs) -> None:
@@ -183,7 +210,7 @@ def test_image_annotations(db: CoUAVs) -> None:
         assert all(r["sample_data_token"] == sd_token for r in recs)
 
 
-@pytest.mark.parametrize("bad", ["../outside.jpg", "/etc/hostname"])
+@pytest.mark.parametrize("bad", ["../outside.jpg", "/etc/hostname", "samples/../../x.jpg"])
 def test_filenames_outside_dataroot_rejected(tiny_copy: Path, bad: str) -> None:
     db = CoUAVs(tiny_copy)
     path = db.table_root / "sample_data.json"
@@ -195,12 +222,92 @@ def test_filenames_outside_dataroot_rejected(tiny_copy: Path, bad: str) -> None:
         db.agents(records[0]["sample_token"])
 
 
-def test_symlinked_pictures_are_accepted(tiny_copy: Path, tmp_path: Path) -> None:
-    elsewhere = tmp_path / "other-disk" / "samples"
-    elsewhere.parent.mkdir()
-    (tiny_copy / "samples").rename(elsewhere)
-    (tiny_copy / "samples").symlink_to(elsewhere)
+def test_symlinks_inside_dataroot_are_followed(tiny_copy: Path) -> None:
+    store = tiny_copy / "store"
+    store.mkdir()
+    (tiny_copy / "samples").rename(store / "samples")
+    (tiny_copy / "samples").symlink_to(store / "samples")
     db = CoUAVs(tiny_copy)
     view = db.agents(_first_sample(db))[0].cameras["FRONT"]
-    assert view.image_path.is_relative_to(tiny_copy.resolve())
+    assert view.image_path.is_relative_to(store.resolve())
     assert load_image(view.image_path).shape == (view.height, view.width, 3)
+
+
+@pytest.mark.parametrize("kind", ["image", "depth", "samples folder", "BEV map", "town map"])
+def test_symlinks_out_of_dataroot_are_refused(tiny_copy: Path, tmp_path: Path, kind: str) -> None:
+    db = CoUAVs(tiny_copy)
+    token = _first_sample(db)
+    view = db.agents(token)[0].cameras["FRONT"]
+    links = {
+        "image": view.image_path,
+        "depth": view.depth_path,
+        "samples folder": tiny_copy / "samples",
+        "BEV map": db.resolve(db._bev_index[(token, 0)]["filename"]),
+        "town map": db.resolve(db.nusc.map[0]["filename"]),
+    }
+    link = links[kind]
+    target = tmp_path / "other-disk" / link.name
+    target.parent.mkdir()
+    link.rename(target)
+    link.symlink_to(target)
+    db = CoUAVs(tiny_copy)
+    with pytest.raises(DatasetError, match="escapes the dataset root"):
+        if kind == "BEV map":
+            db.bev_map(token, 0)
+        elif kind == "town map":
+            db.resolve(db.nusc.map[0]["filename"])
+        else:
+            db.agents(token)
+
+
+# --------------------------------------------------------------------------- per-camera boxes
+def _image_records(root: Path) -> list[dict]:
+    (version_dir,) = [p.parent for p in root.glob("*/scene.json")]
+    return json.loads((version_dir / "image_annotations.json").read_text())
+
+
+def test_visible_boxes_are_the_camera_s_image_annotations(db: CoUAVs, tiny_dataset: Path) -> None:
+    records = _image_records(tiny_dataset)
+    token = _first_sample(db)
+    agent = db.agents(token)[0]
+    for view in agent.cameras.values():
+        sd = view.sample_data_token
+        _, devkit_boxes, _ = db.nusc.get_sample_data(sd, box_vis_level=BoxVisibility.NONE)
+        by_token = {b.token: b for b in devkit_boxes}
+        for threshold in (0.0, 0.5):
+            expected = [
+                r["sample_annotation_token"]
+                for r in records
+                if r["sample_data_token"] == sd and r["visible_fraction"] >= threshold
+            ]
+            ours = db.visible_boxes(sd, threshold)
+            assert [b.token for b in ours] == expected
+            for box in ours:  # the same camera-frame box as the devkit's
+                np.testing.assert_allclose(box.center, by_token[box.token].center, atol=1e-6)
+                assert box.visible_fraction >= threshold and box.visible_pixels >= 1
+    front = agent.cameras["FRONT"].sample_data_token
+    world = {b.token: b for b in db.boxes(token)}
+    for box in db.visible_boxes(front, frame="global"):
+        np.testing.assert_allclose(box.center, world[box.token].center, atol=1e-9)
+    ego = {b.token: b for b in db.boxes(token, frame="ego", agent=agent.uav)}
+    for box in db.visible_boxes(front, frame="ego"):
+        np.testing.assert_allclose(box.center, ego[box.token].center, atol=1e-9)
+    with pytest.raises(ValueError, match="min_visible_fraction"):
+        db.visible_boxes(front, 1.5)
+    with pytest.raises(DatasetError, match="no sample_data"):
+        db.visible_boxes("0" * 32)
+
+
+def test_get_sample_data_draws_boxes_the_camera_does_not_see(db: CoUAVs) -> None:
+    """The reason for :meth:`CoUAVs.visible_boxes`: the devkit keeps boxes by projection only."""
+    drawn = hidden = 0
+    for token in _all_samples(db):
+        for agent in db.agents(token):
+            for view in agent.cameras.values():
+                sd = view.sample_data_token
+                _, boxes, _ = db.nusc.get_sample_data(sd, box_vis_level=BoxVisibility.ANY)
+                seen = {b.token for b in db.visible_boxes(sd)}
+                assert seen <= {b.token for b in db.boxes(token)}
+                drawn += len(boxes)
+                hidden += sum(b.token not in seen for b in boxes)
+    assert drawn > 0 and 0 < hidden < drawn

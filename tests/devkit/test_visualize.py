@@ -49,18 +49,40 @@ def test_camera_footprint_of_a_camera_looking_down():
 
 def test_bev_and_map_pixels():
     res, rng = 0.5, 10.0
+    grid = geometry.Grid(rng, res)
     centre_of_first_cell = np.array([[rng / 2 - res / 2, rng / 2 - res / 2, 0.0]])
-    assert vis.bev_pixels(centre_of_first_cell, np.eye(4), rng, res) == pytest.approx(
+    assert vis.bev_pixels(centre_of_first_cell, np.eye(4), grid) == pytest.approx(
         np.array([[0.5, 0.5]])
     )
-    shifted = geometry.make_transform(np.eye(3), [-3.0, 0.0, 0.0])  # global -> BEV: x - 3
-    assert vis.bev_pixels(np.array([[3.0, 0.0]]), shifted, rng, res) == pytest.approx(
-        np.array([[10.0, 10.0]])
+    # A UAV at (3, 0), 40 m up, heading +90° (forward = global +y) and pitched: the BEV frame
+    # keeps the heading only. The point (4, 2) is 2 m ahead and 1 m to the right (left = -1):
+    # row = (5 - 2) / 0.5 = 6, column = (5 + 1) / 0.5 = 12; its height does not matter.
+    ego = geometry.make_transform(geometry.rot_z(np.pi / 2) @ geometry.rot_y(0.3), [3.0, 0, 40])
+    assert vis.bev_pixels(np.array([[4.0, 2.0, 7.0]]), ego, grid) == pytest.approx(
+        np.array([[12.0, 6.0]])
     )
     # Map raster: column 0 = west edge, row 0 = north edge.
-    assert vis.map_pixels(np.array([[-50.0, 50.0], [0.0, 0.0]]), 100.0, 0.5) == pytest.approx(
+    town = geometry.Grid(100.0, 0.5, "north_up")
+    assert vis.map_pixels(np.array([[-50.0, 50.0], [0.0, 0.0]]), town) == pytest.approx(
         np.array([[0.0, 0.0], [100.0, 100.0]])
     )
+
+
+def test_bev_pixels_agree_with_the_written_bev_maps(tiny_dataset: Path):
+    """The pose-derived BEV frame gives the pixels of each map's own recorded frame (the former
+    hand-written arithmetic: global -> recorded BEV frame -> (R/2 - y, R/2 - x) / res)."""
+    ds = CoUAVs(tiny_dataset)
+    rng = np.random.default_rng(0)
+    for token in ds.samples(vis.first_scene(tiny_dataset)):
+        for agent in ds.agents(token):
+            bev = ds.bev_map(token, agent.uav)
+            range_m = bev.classes.shape[0] * bev.resolution_m
+            points = agent.ego_to_global[:3, 3] + rng.uniform(-60, 60, (200, 3))
+            local = geometry.transform_points(geometry.invert_transform(bev.bev_to_global), points)
+            expected = np.stack([range_m / 2 - local[:, 1], range_m / 2 - local[:, 0]], 1)
+            grid = geometry.Grid(range_m, bev.resolution_m)
+            got = vis.bev_pixels(points, agent.ego_to_global, grid)
+            np.testing.assert_allclose(got, expected / bev.resolution_m, atol=1e-6)
 
 
 def test_bad_predictions_file(tmp_path: Path):

@@ -1,0 +1,141 @@
+"""Opening a dataset version: the devkit's tables, our extension tables, record indexes, paths.
+
+:class:`DatasetIndex` is the loading half of :class:`devkit.dataset.CoUAVs` (the query half builds
+on it). It opens ``DATAROOT/<version>`` with ``nuscenes.nuscenes.NuScenes`` (exposed as ``.nusc``;
+its table loading is never re-implemented), reads the extension tables lazily, and resolves every
+file name a record holds to a path that provably lies inside DATAROOT.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from functools import cached_property
+from pathlib import Path
+from typing import Any
+
+from nuscenes.nuscenes import NuScenes
+from nuscenes.utils.color_map import get_colormap
+
+from coperception_uavs import schema
+from coperception_uavs.errors import DatasetError
+from devkit.validate.tables import find_version_dir
+
+log = logging.getLogger(__name__)
+
+SPLITS_FILE, UAV_FILE, BEV_FILE = "splits.json", "uav.json", "bev_map.json"
+SEMANTIC_FILE, GENERATION_FILE = "semantic.json", "generation.json"
+
+
+def devkit_colormap() -> dict[str, tuple[int, int, int]]:
+    """The devkit's colormap plus our categories (semantic palette colour) where it lacks them."""
+    colors = {c.name: c.color for c in schema.SEMANTIC_CLASSES}
+    colormap = get_colormap()
+    for category in schema.CATEGORIES:
+        colormap.setdefault(category, colors.get(category, (128, 128, 128)))
+    return colormap
+
+
+class DatasetIndex:
+    """``DatasetIndex(dataroot, version=None)``: one dataset version, opened and indexed.
+
+    :param version: the version folder (``v1.0-tiny``); needed only when DATAROOT holds several.
+    :raises DatasetError: not a dataset, several versions and none named, tables that do not load.
+    """
+
+    def __init__(self, dataroot: str | Path, version: str | None = None, verbose: bool = False):
+        self.dataroot = Path(dataroot).resolve()
+        self.table_root = find_version_dir(self.dataroot, version)
+        self.version = self.table_root.name
+        if not (self.table_root / "scene.json").is_file():
+            raise DatasetError(f"{self.table_root} is not a dataset version (no scene.json)")
+        try:
+            self.nusc = NuScenes(
+                self.version, str(self.dataroot), verbose=False, colormap=devkit_colormap()
+            )
+        except (OSError, ValueError, KeyError, AssertionError) as e:
+            raise DatasetError(f"{self.table_root}: the nuScenes tables do not load: {e}") from e
+        self._scenes = {s["name"]: s for s in self.nusc.scene}
+        if verbose:
+            log.info(
+                "%s: %d flights, %d samples",
+                self.table_root,
+                len(self._scenes),
+                len(self.nusc.sample),
+            )
+
+    # ----------------------------------------------------------------- paths
+    def resolve(self, filename: str) -> Path:
+        """Absolute path of a record's ``filename``, refused unless it lies inside DATAROOT.
+
+        Symbolic links and ``..`` are resolved first, so neither an absolute name, nor ``..``, nor
+        a link inside the dataset can make the devkit API open a file elsewhere.
+
+        :raises DatasetError: the resolved path lies outside DATAROOT.
+        """
+        path = (self.dataroot / filename).resolve()
+        if not path.is_relative_to(self.dataroot):
+            raise DatasetError(
+                f"file name {filename!r} escapes the dataset root {self.dataroot} (to {path})"
+            )
+        return path
+
+    # ----------------------------------------------------------------- records
+    def _get(self, table: str, token: str) -> dict[str, Any]:
+        try:
+            return self.nusc.get(table, token)
+        except KeyError:
+            raise DatasetError(f"no {table} record {token!r} in {self.table_root}") from None
+
+    def _scene(self, scene_name: str) -> dict[str, Any]:
+        try:
+            return self._scenes[scene_name]
+        except KeyError:
+            raise DatasetError(f"no scene {scene_name!r} in {self.table_root}") from None
+
+    # ----------------------------------------------------------------- extension tables
+    def _read_extension(self, name: str) -> Any:
+        path = self.table_root / name
+        try:
+            return json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, ValueError) as e:
+            raise DatasetError(f"{path}: cannot read extension table: {e}") from e
+
+    @cached_property
+    def splits(self) -> dict[str, list[str]]:
+        """``{"train": [scene names], "val": [...], "test": [...]}`` (splits.json)."""
+        return self._read_extension(SPLITS_FILE)
+
+    @cached_property
+    def uav_table(self) -> dict[str, Any]:
+        """uav.json: ``{uavs: [{id, channels, bev_channel}], rig: [{direction, ...}]}``."""
+        return self._read_extension(UAV_FILE)
+
+    @cached_property
+    def bev_table(self) -> dict[str, Any]:
+        """bev_map.json: ``{resolution_m, range_m, size_px, classes, frame, maps: [...]}``."""
+        return self._read_extension(BEV_FILE)
+
+    @cached_property
+    def semantic_classes(self) -> list[dict[str, Any]]:
+        """semantic.json: ``[{id, name, color}]`` of the ``_seg.png`` class ids."""
+        return self._read_extension(SEMANTIC_FILE)
+
+    @cached_property
+    def generation(self) -> dict[str, Any]:
+        """generation.json: the config, seed, package versions and flight plan."""
+        return self._read_extension(GENERATION_FILE)
+
+    @cached_property
+    def _bev_index(self) -> dict[tuple[str, int], dict[str, Any]]:
+        return {(m["sample_token"], int(m["uav"])): m for m in self.bev_table["maps"]}
+
+    @cached_property
+    def _image_annotation_index(self) -> dict[str, list[dict[str, Any]]]:
+        records = getattr(self.nusc, "image_annotations", None)
+        if records is None:
+            raise DatasetError(f"{self.table_root} has no image_annotations.json")
+        index: dict[str, list[dict[str, Any]]] = {}
+        for rec in records:
+            index.setdefault(rec["sample_data_token"], []).append(rec)
+        return index

@@ -1,0 +1,68 @@
+"""``cpuav validate | stats | render`` and ``cpuav --version``: versions, help texts, exit codes.
+
+In-process through :func:`coperception_uavs.cli.main`; tests/test_cli.py runs the entry points.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import pytest
+
+import coperception_uavs
+from coperception_uavs import cli
+
+READERS = ("validate", "stats", "render")
+
+
+def test_version_prints_the_package_version(capsys: pytest.CaptureFixture[str]):
+    with pytest.raises(SystemExit) as info:
+        cli.main(["--version"])
+    assert info.value.code == 0
+    assert capsys.readouterr().out == f"cpuav {coperception_uavs.__version__}\n"
+
+
+def _subparser(name: str) -> argparse.ArgumentParser:
+    (sub,) = [a for a in cli.build_parser()._actions if isinstance(a, argparse._SubParsersAction)]
+    return sub.choices[name]
+
+
+@pytest.mark.parametrize("command", READERS)
+def test_readers_take_version_and_document_every_option(command: str):
+    parser = _subparser(command)
+    options = {o for a in parser._actions for o in a.option_strings}
+    assert "--version" in options
+    undocumented = [a.dest for a in parser._actions if not a.help]
+    assert undocumented == []
+
+
+@pytest.fixture()
+def two_versions(tiny_copy: Path) -> tuple[Path, str]:
+    """The tiny dataset holding a second version, ``v1.0-second``, a copy of its tables."""
+    (version,) = [p.parent.name for p in tiny_copy.glob("*/scene.json")]
+    second = tiny_copy / "v1.0-second"
+    second.mkdir()
+    for table in (tiny_copy / version).glob("*.json"):
+        (second / table.name).write_bytes(table.read_bytes())
+    return tiny_copy, version
+
+
+def test_readers_need_version_when_dataroot_holds_several(
+    two_versions: tuple[Path, str], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+):
+    root, version = two_versions
+    render = ["--scene", "flight-0000", "--out", str(tmp_path / "render")]
+    tails = {"validate": [], "stats": ["--json"], "render": render}
+    for command in READERS:
+        capsys.readouterr()
+        assert cli.main([command, str(root), *tails[command]]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "several versions" in err[0] and "--version" in err[0]
+    assert cli.main(["validate", str(root), "--version", "v1.0-second"]) == 0
+    assert "(v1.0-second): OK" in capsys.readouterr().out
+    assert cli.main(["stats", str(root), "--json", "--version", version]) == 0
+    assert json.loads(capsys.readouterr().out)["version"] == version
+    assert cli.main(["render", str(root), *render, "--version", "v1.0-second"]) == 0
+    assert any(line.endswith(".mp4") for line in capsys.readouterr().out.splitlines())
