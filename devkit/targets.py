@@ -10,8 +10,11 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
+import torch
+import torch.nn.functional as F
 
 from coperception_uavs import geometry
 
@@ -113,3 +116,117 @@ def build_targets(
             out["classes"][i] = cls
     out["heatmap"] = heatmap
     return out
+
+
+# --------------------------------------------------------------------------- decoding
+class Detections(NamedTuple):
+    """Decoded boxes of one BEV map, best score first.
+
+    ``boxes`` <float32: n, 7> (x, y, z, w, l, h, yaw) in the map's BEV frame, ``scores``
+    <float32: n>, ``classes`` <int64: n>.
+    """
+
+    boxes: torch.Tensor
+    scores: torch.Tensor
+    classes: torch.Tensor
+
+
+def _cells_to_xy_affine(grid: geometry.Grid, device: torch.device) -> tuple[torch.Tensor, ...]:
+    """``grid.to_xy`` as ``xy = origin + cells @ basis`` (it is affine), <float64> on ``device``."""
+    probe = grid.to_xy(np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]))
+    origin = torch.as_tensor(probe[0], dtype=torch.float64, device=device)  # [2]
+    basis = torch.as_tensor(probe[1:] - probe[0], dtype=torch.float64, device=device)  # [2, 2]
+    return origin, basis
+
+
+def _check_maps(heatmap_probs: torch.Tensor, **regression: tuple[torch.Tensor, int]) -> None:
+    if heatmap_probs.dim() != 4 or heatmap_probs.shape[-1] != heatmap_probs.shape[-2]:
+        raise ValueError(f"heatmap_probs must be [N, C, S, S], got {tuple(heatmap_probs.shape)}")
+    n, _, s, _ = heatmap_probs.shape
+    for name, (tensor, channels) in regression.items():
+        if tuple(tensor.shape) != (n, channels, s, s):
+            raise ValueError(
+                f"{name} must be [{n}, {channels}, {s}, {s}], got {tuple(tensor.shape)}"
+            )
+
+
+def decode_detections(
+    heatmap_probs: torch.Tensor,
+    offset: torch.Tensor,
+    log_size: torch.Tensor,
+    z: torch.Tensor,
+    rot: torch.Tensor,
+    grid: geometry.Grid,
+    max_detections: int = 100,
+    score_threshold: float = 0.1,
+    pool_kernel: int = 3,
+) -> list[Detections]:
+    """Boxes of each map from CenterNet outputs: the exact inverse of :func:`build_targets`.
+
+    Peaks are cells equal to the max of their ``pool_kernel`` neighbourhood (per class); the top
+    ``max_detections`` over all classes and cells that score at least ``score_threshold`` become
+    boxes, centre = the peak cell + its ``offset``, sizes ``exp(log_size)``, yaw
+    ``atan2(sin, cos)``.
+
+    :param heatmap_probs: <float: N, C, S, S> class probabilities (after the sigmoid).
+    :param offset: <float: N, 2, S, S> (row, col) offset of the centre inside its cell.
+    :param log_size: <float: N, 3, S, S> log (w, l, h); ``z``: <N, 1, S, S>; ``rot``: <N, 2, S, S>
+        (cos, sin yaw).
+    :param grid: the BEV grid of the maps (``grid.size`` == S).
+    :return: one :class:`Detections` per map, in the BEV frame.
+    """
+    _check_maps(heatmap_probs, offset=(offset, 2), log_size=(log_size, 3), z=(z, 1), rot=(rot, 2))
+    n, c, s, _ = heatmap_probs.shape
+    if s != grid.size:
+        raise ValueError(f"maps are {s}x{s} cells but the grid has {grid.size}")
+    if pool_kernel < 1 or pool_kernel % 2 == 0:
+        raise ValueError(f"pool_kernel must be a positive odd number, got {pool_kernel}")
+    if max_detections < 1:
+        raise ValueError(f"max_detections must be >= 1, got {max_detections}")
+    probs = heatmap_probs.detach().float()
+    pooled = F.max_pool2d(probs, pool_kernel, stride=1, padding=pool_kernel // 2)
+    peaks = torch.where(probs == pooled, probs, -1.0)  # [N, C, S, S]; non-peaks never pass
+    scores, flat = peaks.reshape(n, -1).topk(min(max_detections, c * s * s), dim=1)  # [N, k]
+    classes, cell_index = flat // (s * s), flat % (s * s)
+
+    def gather(maps: torch.Tensor) -> torch.Tensor:  # [N, Ch, S, S] -> [N, k, Ch]
+        index = cell_index[:, None, :].expand(-1, maps.shape[1], -1)
+        return maps.detach().reshape(n, maps.shape[1], -1).gather(2, index).transpose(1, 2)
+
+    rows_cols = torch.stack([cell_index // s, cell_index % s], dim=-1).double()  # [N, k, 2]
+    origin, basis = _cells_to_xy_affine(grid, probs.device)
+    xy = origin + (rows_cols + gather(offset).double()) @ basis  # [N, k, 2]
+    cos_sin = gather(rot).double()
+    yaw = torch.remainder(torch.atan2(cos_sin[..., 1], cos_sin[..., 0]) + np.pi, 2 * np.pi) - np.pi
+    boxes = torch.cat(
+        [xy, gather(z).double(), gather(log_size).double().exp(), yaw[..., None]], dim=-1
+    ).float()  # [N, k, 7]
+    keep = scores >= score_threshold  # [N, k]
+    return [
+        Detections(boxes[i][keep[i]], scores[i][keep[i]], classes[i][keep[i]]) for i in range(n)
+    ]
+
+
+def bev_boxes_to_global(
+    boxes: np.ndarray | torch.Tensor, ego_to_global: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """BEV boxes <float: n, 7> of the UAV at ``ego_to_global`` <4, 4> in the global frame; the
+    inverse of :func:`boxes_to_bev`.
+
+    :return: centres <float64: n, 3>, sizes ``wlh`` <float64: n, 3>, rotations <float64: n, 4>
+        (canonical ``[w, x, y, z]`` quaternions about +z).
+    """
+    if isinstance(boxes, torch.Tensor):
+        boxes = boxes.detach().cpu().numpy()
+    boxes = np.asarray(boxes, dtype=np.float64)
+    if boxes.ndim != 2 or boxes.shape[1] != 7:
+        raise ValueError(f"boxes must be <n, 7>, got shape {boxes.shape}")
+    to_global = geometry.bev_to_global(ego_to_global)
+    frame_yaw = np.arctan2(to_global[1, 0], to_global[0, 0])
+    centres = geometry.transform_points(to_global, boxes[:, :3])
+    yaw = geometry.wrap_angle(boxes[:, 6] + frame_yaw)
+    zeros = np.zeros_like(yaw)
+    quats = geometry.quat_normalize(
+        np.stack([np.cos(yaw / 2), zeros, zeros, np.sin(yaw / 2)], axis=1)
+    )  # [n, 4], the rotation about +z of :func:`geometry.yaw_quat`
+    return centres, boxes[:, 3:6].copy(), quats

@@ -42,7 +42,7 @@ STACKED_KEYS = (
     "images", "intrinsics", "cam2ego", "ego2global", "ego2global_true", "agent_ids",
     "heatmap", "offset", "log_size", "rot", "z", "indices", "mask", "classes",
 )  # fmt: skip
-LISTED_KEYS = ("gt_boxes", "gt_classes", "sample_token")
+LISTED_KEYS = ("gt_boxes", "gt_classes", "gt_visibility", "gt_tokens", "sample_token")
 
 
 # --------------------------------------------------------------------------- configuration
@@ -115,6 +115,8 @@ class SampleEntry:
     box_wlh: np.ndarray  # <float64: n, 3>
     box_yaw: np.ndarray  # <float64: n> global heading
     box_classes: np.ndarray  # <int64: n> index into config.classes
+    box_visibility: np.ndarray  # <int64: n> nuScenes visibility token (1..4)
+    box_tokens: np.ndarray  # <str: n> sample_annotation tokens
 
 
 def _sample_entry(db: CoUAVs, token: str, cfg: CollabDatasetConfig) -> SampleEntry:
@@ -137,6 +139,8 @@ def _sample_entry(db: CoUAVs, token: str, cfg: CollabDatasetConfig) -> SampleEnt
             [geometry.quat_yaw(b.orientation.elements) for b in boxes], dtype=np.float64
         ),
         box_classes=np.array([cfg.classes.index(b.name) for b in boxes], dtype=np.int64),
+        box_visibility=np.array([int(b.visibility_token) for b in boxes], dtype=np.int64),
+        box_tokens=np.array([b.token for b in boxes], dtype=str),
     )
 
 
@@ -184,20 +188,27 @@ class CollabDetectionDataset(Dataset):
       <A, K, 3>, ``rot`` <A, K, 2>, ``z`` <A, K, 1>, ``indices`` <int64: A, K>, ``mask``
       <bool: A, K>, ``classes`` <int64: A, K> (see :func:`build_targets`);
     - ``gt_boxes``: list over agents of <float32: n, 7> (x, y, z, w, l, h, yaw) in that agent's
-      BEV frame (every kept annotation with its centre on the grid), ``gt_classes`` list of <int64: n>;
+      BEV frame (every kept annotation with its centre on the grid), ``gt_classes`` list of <int64: n>,
+      ``gt_visibility`` list of <int64: n> (nuScenes visibility tokens 1..4), ``gt_tokens``
+      list of lists of their sample_annotation tokens;
     - ``sample_token``.
 
     Agent shuffling and localisation noise are drawn from
     ``np.random.default_rng(np.random.SeedSequence([seed, index]))`` (independent child streams),
-    so an item is a pure function of (config, index).
+    so an item is a pure function of (config, index). ``version`` names the dataset version
+    folder (see :class:`CoUAVs`); it is needed only when DATAROOT holds several.
     """
 
     def __init__(
-        self, dataroot: str | Path, split: str | None, config: CollabDatasetConfig | None = None
+        self,
+        dataroot: str | Path,
+        split: str | None,
+        config: CollabDatasetConfig | None = None,
+        version: str | None = None,
     ):
         self.config = config if config is not None else CollabDatasetConfig()
         self.grid = geometry.Grid(self.config.bev_range_m, self.config.bev_m_per_cell)
-        db = CoUAVs(dataroot)
+        db = CoUAVs(dataroot, version)
         scenes = db.split(split) if split is not None else [s["name"] for s in db.nusc.scene]
         tokens = [t for scene in scenes for t in db.samples(scene)]
         if not tokens:
@@ -244,7 +255,7 @@ class CollabDetectionDataset(Dataset):
 
     def _targets(self, entry: SampleEntry, poses: np.ndarray) -> dict[str, Any]:
         """Stacked CenterNet targets and per-agent GT boxes for egos at ``poses`` <A, 4, 4>."""
-        per_agent, gt_boxes, gt_classes = [], [], []
+        per_agent, gt_boxes, gt_classes, gt_visibility, gt_tokens = [], [], [], [], []
         for pose in poses:
             boxes = boxes_to_bev(entry.box_centers, entry.box_wlh, entry.box_yaw, pose)
             keep = self.grid.contains(boxes[:, :2])
@@ -253,10 +264,15 @@ class CollabDetectionDataset(Dataset):
             )
             gt_boxes.append(torch.from_numpy(boxes[keep].astype(np.float32)))
             gt_classes.append(torch.from_numpy(entry.box_classes[keep]))
+            gt_visibility.append(torch.from_numpy(entry.box_visibility[keep]))
+            gt_tokens.append(entry.box_tokens[keep].tolist())
         out: dict[str, Any] = {
             key: torch.from_numpy(np.stack([t[key] for t in per_agent])) for key in per_agent[0]
         }
-        out.update(gt_boxes=gt_boxes, gt_classes=gt_classes)
+        out.update(
+            gt_boxes=gt_boxes, gt_classes=gt_classes, gt_visibility=gt_visibility,
+            gt_tokens=gt_tokens,
+        )  # fmt: skip
         return out
 
     def __getitem__(self, index: int) -> dict[str, Any]:
@@ -289,7 +305,7 @@ def collate(batch: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """Batch items that have the same number of agents A (cap it with ``max_agents`` otherwise).
 
     Tensors gain a leading batch dimension B (``images`` <B, A, V, 3, H, W>, ...); ``gt_boxes``,
-    ``gt_classes`` and ``sample_token`` become lists of length B.
+    ``gt_classes``, ``gt_visibility``, ``gt_tokens`` and ``sample_token`` become lists of length B.
     """
     counts = sorted({len(item["agent_ids"]) for item in batch})
     if len(counts) > 1:

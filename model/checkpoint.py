@@ -1,0 +1,125 @@
+"""Checkpoints: one format, one loader (:func:`load`) for every command.
+
+A checkpoint is a ``torch.save`` of plain containers and tensors, read back with
+``torch.load(weights_only=True)``, so nothing a file carries is ever executed. :func:`load`
+checks that the file is one of ours (format name and version, a known method, a config that
+validates) and raises :class:`CheckpointError` (a :class:`UserError`: one line, exit 2)
+otherwise. Wherever a checkpoint is asked for, a run directory (its latest checkpoint) or a
+checkpoint file are both accepted.
+"""
+
+from __future__ import annotations
+
+import pickle
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from coperception_uavs import __version__
+from coperception_uavs.errors import ConfigError, UserError
+from coperception_uavs.io import atomic_path
+from model.config import METHODS, RunConfig, run_config_from_dict, run_config_to_dict
+
+FORMAT = "coperception-uavs-checkpoint"
+FORMAT_VERSION = 1
+#: File name of a run directory's latest checkpoint.
+LATEST = "checkpoint.pt"
+
+
+class CheckpointError(UserError):
+    """A path that is not a checkpoint of this project (or not a readable one)."""
+
+
+@dataclass(frozen=True)
+class Checkpoint:
+    """What a checkpoint holds: the run's config, the step it was taken at, the model weights,
+    and (for resuming) the optimiser, scheduler and random states."""
+
+    path: Path
+    config: RunConfig
+    step: int
+    model: dict[str, torch.Tensor]
+    training: dict[str, Any]
+
+    @property
+    def method(self) -> str:
+        return self.config.model.method
+
+
+def resolve_path(path: str | Path) -> Path:
+    """The checkpoint file of ``path``: the file itself, or a run directory's latest."""
+    p = Path(path)
+    if p.is_dir():
+        p = p / LATEST
+        if not p.is_file():
+            raise CheckpointError(f"{path}: run directory has no {LATEST}")
+    elif not p.is_file():
+        raise CheckpointError(f"{path}: no such checkpoint file or run directory")
+    return p
+
+
+def save(
+    path: str | Path,
+    config: RunConfig,
+    step: int,
+    model_state: dict[str, torch.Tensor],
+    training: dict[str, Any],
+) -> None:
+    """Write a checkpoint atomically (a killed save never leaves a half file under ``path``)."""
+    payload = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "package_version": __version__,
+        "method": config.model.method,
+        "config": run_config_to_dict(config),
+        "step": int(step),
+        "model": model_state,
+        "training": training,
+    }
+    with atomic_path(path) as tmp:
+        torch.save(payload, tmp)
+
+
+def _read(path: Path) -> Any:
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError:
+        raise CheckpointError(
+            f"{path}: not a readable checkpoint (it holds objects that a safe load refuses)"
+        ) from None
+    except (zipfile.BadZipFile, EOFError, RuntimeError, ValueError) as e:
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise CheckpointError(f"{path}: not a readable checkpoint ({first[:160]})") from None
+    except OSError as e:
+        raise CheckpointError(f"{path}: cannot read ({e.strerror})") from None
+
+
+def load(path: str | Path) -> Checkpoint:
+    """The checkpoint at ``path`` (file or run directory), checked to be one of ours."""
+    file = resolve_path(path)
+    payload = _read(file)
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+        raise CheckpointError(f"{file}: not a coperception-uavs checkpoint")
+    version = payload.get("format_version")
+    if version != FORMAT_VERSION:
+        raise CheckpointError(
+            f"{file}: checkpoint format version {version!r}, this toolkit reads {FORMAT_VERSION}"
+        )
+    if payload.get("method") not in METHODS:
+        raise CheckpointError(f"{file}: unknown method {payload.get('method')!r}")
+    try:
+        config = run_config_from_dict(payload.get("config"))
+    except ConfigError as e:
+        raise CheckpointError(f"{file}: invalid config in checkpoint ({e})") from None
+    if config.model.method != payload["method"]:
+        raise CheckpointError(f"{file}: method and config disagree")
+    model_state, step = payload.get("model"), payload.get("step")
+    if not isinstance(model_state, dict) or not isinstance(step, int):
+        raise CheckpointError(f"{file}: checkpoint lacks model weights or step")
+    training = payload.get("training")
+    return Checkpoint(
+        file, config, step, model_state, training if isinstance(training, dict) else {}
+    )

@@ -1,0 +1,329 @@
+"""Typed, frozen model and training configs, validated in one place.
+
+They use the generation configs' machinery (:func:`coperception_uavs.config.build_dataclass`): a
+YAML file with the sections ``model`` and ``train``, then ``--set model.comm.rounds=2``
+overrides; every error is a :class:`ConfigError` naming its key. The defaults train on a 2-core
+CPU: 112×200 images, a 96 m BEV square at 1 m per cell and 64 feature channels.
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from coperception_uavs import schema
+from coperception_uavs.config import (
+    build_dataclass,
+    load_yaml,
+    merge_dicts,
+    parse_override,
+    to_dict,
+)
+from coperception_uavs.errors import ConfigError
+from coperception_uavs.geometry import Grid
+from coperception_uavs.io import read_json
+
+#: Every method ``cpuav train --method`` knows (the registry lives in ``model.methods``).
+METHODS = ("where2comm", "no_collab", "late_fusion", "when2com", "v2vnet", "disconet", "v2xvit")
+LIFTINGS = ("ground", "depth")
+SELECTIONS = ("topk", "threshold")
+
+
+def _require(ok: bool, key: str, message: str) -> None:
+    if not ok:
+        raise ConfigError(key, message)
+
+
+@dataclass(frozen=True)
+class GridConfig:
+    """The BEV square every agent detects in (its own UAV-aligned frame), and its cell size."""
+
+    range_m: float = 96.0
+    m_per_cell: float = 1.0
+
+    def __post_init__(self) -> None:
+        _require(8 <= self.range_m <= 400, "model.grid.range_m", "must be in [8, 400]")
+        _require(0.1 <= self.m_per_cell <= 4, "model.grid.m_per_cell", "must be in [0.1, 4]")
+        cells = self.range_m / self.m_per_cell
+        _require(
+            abs(cells - round(cells)) < 1e-6 and round(cells) % 8 == 0,
+            "model.grid.m_per_cell",
+            "range_m / m_per_cell must be a whole multiple of 8 cells",
+        )
+
+    def grid(self) -> Grid:
+        return Grid(self.range_m, self.m_per_cell)
+
+
+@dataclass(frozen=True)
+class EncoderConfig:
+    """Image backbone and camera → BEV lifting (``ground`` plane warp or ``depth`` bins)."""
+
+    image_size: tuple[int, int] = (112, 200)
+    image_channels: tuple[int, ...] = (16, 32, 64)
+    bev_channels: int = 64
+    bev_blocks: int = 2
+    lifting: str = "ground"
+    depth_bins: int = 24
+    depth_range_m: tuple[float, float] = (5.0, 200.0)
+    height_bins_m: tuple[float, ...] = (0.5, 1.5, 2.5)
+
+    def __post_init__(self) -> None:
+        h, w = self.image_size
+        _require(16 <= h <= 900 and 16 <= w <= 1600, "model.encoder.image_size", "(H, W) in 16..")
+        _require(
+            len(self.image_channels) >= 2 and all(c > 0 for c in self.image_channels),
+            "model.encoder.image_channels",
+            "needs >= 2 positive stage widths",
+        )
+        _require(8 <= self.bev_channels <= 512, "model.encoder.bev_channels", "in [8, 512]")
+        _require(self.bev_channels % 2 == 0, "model.encoder.bev_channels", "must be even (SPE)")
+        _require(0 <= self.bev_blocks <= 16, "model.encoder.bev_blocks", "must be in [0, 16]")
+        _require(
+            self.lifting in LIFTINGS,
+            "model.encoder.lifting",
+            f"unknown value {self.lifting!r}; allowed: {', '.join(LIFTINGS)}",
+        )
+        _require(2 <= self.depth_bins <= 128, "model.encoder.depth_bins", "in [2, 128]")
+        lo, hi = self.depth_range_m
+        _require(0 < lo < hi, "model.encoder.depth_range_m", "must be [near, far], 0 < near < far")
+        _require(len(self.height_bins_m) > 0, "model.encoder.height_bins_m", "must not be empty")
+
+
+@dataclass(frozen=True)
+class CommConfig:
+    """Where2comm's communication at inference: total budget (a fraction of the cells, or a
+    byte count per message when ``budget_bytes`` > 0), rounds, smoothing and selection."""
+
+    budget: float = 1.0
+    budget_bytes: int = 0
+    rounds: int = 1
+    smoothing: bool = True
+    kernel_size: int = 5
+    sigma: float = 1.0
+    selection: str = "topk"
+    threshold: float = 0.01
+
+    def __post_init__(self) -> None:
+        _require(0 <= self.budget <= 1, "model.comm.budget", "must be a fraction in [0, 1]")
+        _require(self.budget_bytes >= 0, "model.comm.budget_bytes", "must be >= 0")
+        _require(1 <= self.rounds <= 5, "model.comm.rounds", "must be in [1, 5]")
+        _require(
+            self.kernel_size >= 1 and self.kernel_size % 2 == 1,
+            "model.comm.kernel_size",
+            "must be a positive odd integer",
+        )
+        _require(self.sigma > 0, "model.comm.sigma", "must be > 0")
+        _require(
+            self.selection in SELECTIONS,
+            "model.comm.selection",
+            f"unknown value {self.selection!r}; allowed: {', '.join(SELECTIONS)}",
+        )
+        _require(0 <= self.threshold <= 1, "model.comm.threshold", "must be in [0, 1]")
+
+
+@dataclass(frozen=True)
+class FusionConfig:
+    """Confidence-aware multi-head attention fusion and its ablation switches (paper Table 2)."""
+
+    heads: int = 4
+    ffn_dim: int = 128
+    use_mha: bool = True
+    use_spe: bool = True
+    use_scm: bool = True
+
+    def __post_init__(self) -> None:
+        _require(1 <= self.heads <= 16, "model.fusion.heads", "must be in [1, 16]")
+        _require(self.ffn_dim >= 1, "model.fusion.ffn_dim", "must be >= 1")
+
+
+@dataclass(frozen=True)
+class HeadConfig:
+    """CenterNet head width and post-processing."""
+
+    head_channels: int = 64
+    max_detections: int = 100
+    score_threshold: float = 0.1
+    nms_iou: float = 0.1
+
+    def __post_init__(self) -> None:
+        _require(self.head_channels >= 1, "model.head.head_channels", "must be >= 1")
+        _require(self.max_detections >= 1, "model.head.max_detections", "must be >= 1")
+        _require(0 <= self.score_threshold < 1, "model.head.score_threshold", "in [0, 1)")
+        _require(0 < self.nms_iou <= 1, "model.head.nms_iou", "must be in (0, 1]")
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """The whole detector: method, classes, BEV grid and every part."""
+
+    method: str = "where2comm"
+    classes: tuple[str, ...] = schema.DETECTION_CLASSES
+    grid: GridConfig = field(default_factory=GridConfig)
+    encoder: EncoderConfig = field(default_factory=EncoderConfig)
+    comm: CommConfig = field(default_factory=CommConfig)
+    fusion: FusionConfig = field(default_factory=FusionConfig)
+    head: HeadConfig = field(default_factory=HeadConfig)
+
+    def __post_init__(self) -> None:
+        _require(
+            self.method in METHODS,
+            "model.method",
+            f"unknown value {self.method!r}; allowed: {', '.join(METHODS)}",
+        )
+        _require(
+            len(self.classes) > 0 and len(set(self.classes)) == len(self.classes),
+            "model.classes",
+            "must be a non-empty list of distinct names",
+        )
+        for name in self.classes:
+            _require(
+                name in schema.DETECTION_CLASSES,
+                "model.classes",
+                f"unknown class {name!r}; allowed: {', '.join(schema.DETECTION_CLASSES)}",
+            )
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Optimisation, curriculum, data loading and checkpointing.
+
+    Curriculum (paper Sec. 4.4): for the first ``curriculum_fraction`` of the steps the budget
+    grows linearly from 0 to all cells and the number of rounds from 1 to ``max_rounds``; after
+    that every step draws rounds uniformly from 1..``max_rounds`` and the budget from the
+    random-K proxy K ~ U(0, 1)·H·W, so that one model serves every bandwidth.
+    """
+
+    steps: int = 300
+    batch_size: int = 1
+    lr: float = 2e-3
+    weight_decay: float = 1e-4
+    warmup_steps: int = 20
+    grad_clip: float = 10.0
+    curriculum_fraction: float = 0.3
+    max_rounds: int = 3
+    single_loss_weight: float = 1.0
+    log_every: int = 5
+    checkpoint_every: int = 50
+    workers: int = 0
+    seed: int = 0
+    split: str = "train"
+    loc_noise_std_m: float = 0.0
+    loc_noise_std_deg: float = 0.0
+    max_agents: int = 0
+    shuffle_agents: bool = True
+
+    def __post_init__(self) -> None:
+        _require(self.steps >= 1, "train.steps", "must be >= 1")
+        _require(1 <= self.batch_size <= 64, "train.batch_size", "must be in [1, 64]")
+        _require(0 < self.lr <= 1, "train.lr", "must be in (0, 1]")
+        _require(self.weight_decay >= 0, "train.weight_decay", "must be >= 0")
+        _require(self.warmup_steps >= 0, "train.warmup_steps", "must be >= 0")
+        _require(self.grad_clip > 0, "train.grad_clip", "must be > 0")
+        _require(0 <= self.curriculum_fraction <= 1, "train.curriculum_fraction", "in [0, 1]")
+        _require(1 <= self.max_rounds <= 5, "train.max_rounds", "must be in [1, 5]")
+        _require(self.single_loss_weight >= 0, "train.single_loss_weight", "must be >= 0")
+        _require(self.log_every >= 1, "train.log_every", "must be >= 1")
+        _require(self.checkpoint_every >= 1, "train.checkpoint_every", "must be >= 1")
+        _require(0 <= self.workers <= 64, "train.workers", "must be in [0, 64]")
+        _require(self.seed >= 0, "train.seed", "must be >= 0")
+        _require(self.loc_noise_std_m >= 0, "train.loc_noise_std_m", "must be >= 0")
+        _require(self.loc_noise_std_deg >= 0, "train.loc_noise_std_deg", "must be >= 0")
+        _require(self.max_agents >= 0, "train.max_agents", "must be >= 0 (0 = every agent)")
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """What a training run is: the model and how it is trained (one YAML, two sections)."""
+
+    model: ModelConfig = field(default_factory=ModelConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+
+def run_config_from_dict(data: Mapping[str, Any] | None) -> RunConfig:
+    """A :class:`RunConfig` from a (partial) nested mapping; missing keys take their defaults."""
+    if data is None:
+        data = {}
+    if not isinstance(data, Mapping):
+        raise ConfigError("<root>", "a config must be a mapping of sections")
+    return build_dataclass(RunConfig, data)
+
+
+def resolve_run_config(
+    config_path: str | Path | None = None,
+    overrides: Iterable[str] = (),
+    base: Mapping[str, Any] | None = None,
+) -> RunConfig:
+    """``base`` (e.g. CLI flags), then the YAML file, then ``--set`` overrides, in that order."""
+    data: dict[str, Any] = dict(base or {})
+    if config_path is not None:
+        data = merge_dicts(data, load_yaml(config_path))
+    for text in overrides:
+        data = merge_dicts(data, parse_override(text))
+    return run_config_from_dict(data)
+
+
+def run_config_to_dict(cfg: RunConfig) -> dict[str, Any]:
+    """Plain nested dict form (YAML, checkpoints); :func:`run_config_from_dict` inverts it."""
+    return to_dict(cfg)
+
+
+# --------------------------------------------------------------------------- command line
+def _count(minimum: int):
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"must be >= {minimum}, got {value}")
+        return value
+
+    return parse
+
+
+_positive_int, _non_negative_int = _count(1), _count(0)
+
+
+def add_train_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of ``cpuav train`` (also those of ``python -m model.train``)."""
+    p.add_argument("--data", type=Path, required=True, help="DATAROOT to train on")
+    p.add_argument("--out", type=Path, required=True, help="RUNDIR to write (or resume)")
+    p.add_argument("--version", default=None, help="dataset version when DATAROOT holds several")
+    p.add_argument("--method", default=None, help="where2comm (default), no_collab, or a baseline")
+    p.add_argument("--config", type=Path, default=None, help="YAML with model/train sections")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="override one config value, e.g. model.comm.rounds=2 (repeatable)",
+    )
+    p.add_argument(
+        "--steps", type=_positive_int, default=None, help="total optimisation steps of the run"
+    )
+    p.add_argument("--device", default="auto", help="auto | cpu | cuda")
+    p.add_argument(
+        "--workers", type=_non_negative_int, default=None, help="DataLoader worker processes"
+    )
+    p.add_argument("--resume", action="store_true", help="continue the run in --out")
+
+
+def config_from_args(args: argparse.Namespace) -> RunConfig:
+    base: dict[str, Any] = {}
+    if args.method is not None:
+        base["model"] = {"method": args.method}
+    train_flags = {"steps": args.steps, "workers": args.workers}
+    base["train"] = {k: v for k, v in train_flags.items() if v is not None}
+    cfg = resolve_run_config(args.config, args.overrides, base)
+    if args.resume and args.config is None and not args.overrides and args.method is None:
+        saved = Path(args.out) / "config.json"
+        if saved.exists():  # resume the run as it was configured, with the new step total
+            data = read_json(saved)
+            data["train"].update(base["train"])
+            cfg = resolve_run_config(None, (), data)
+    return cfg

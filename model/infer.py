@@ -1,0 +1,161 @@
+"""Inference: per-ego detections for a split, from a checkpoint, under one communication setting.
+
+Each ego detects in its own BEV frame. Localisation noise perturbs only the poses the model sees,
+so it only corrupts the relative poses used to warp what neighbours send: an agent's own BEV
+frame → body mapping does not depend on the error (its heading and position errors cancel), and
+its detections are compared with the ground truth in its true BEV frame. Global boxes are
+placed with the true pose, so that predictions.json reproduces the same AP.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+from torch.utils.data import DataLoader
+
+from coperception_uavs import geometry
+from devkit.targets import Detections, bev_boxes_to_global
+from devkit.torch_dataset import CollabDetectionDataset, collate
+from model import checkpoint
+from model.communication import CommStats, GaussianSmoothing
+from model.config import HeadConfig, RunConfig
+from model.decoder import postprocess
+from model.detector import CollaborativeDetector
+from model.inputs import CommPlan, batch_inputs
+from model.late_fusion import BoxMessage, LateFusion
+from model.methods import build_detector, plan_for_budget
+from model.train import dataset_config
+
+
+@dataclass(frozen=True)
+class Setting:
+    """One evaluation setting: total budget (fraction of cells), rounds, Gaussian filter on or
+    off, localisation-noise std (metres on x and y; ``loc_noise_deg`` on yaw)."""
+
+    budget: float = 1.0
+    rounds: int = 1
+    smoothing: bool = True
+    loc_noise_m: float = 0.0
+    loc_noise_deg: float = 0.0
+
+
+@dataclass
+class SamplePrediction:
+    """Every ego's detections for one sample, with what evaluation needs beside them."""
+
+    sample_token: str
+    agent_ids: list[int]
+    detections: list[Detections]  # per ego, boxes <n, 7> in its BEV frame
+    gt_boxes: list[np.ndarray]  # per ego <g, 7> in its true BEV frame
+    gt_classes: list[np.ndarray]
+    gt_visibility: list[np.ndarray]  # per ego <int: g> nuScenes visibility tokens
+    ego2global_true: np.ndarray  # <A, 4, 4>
+    comm: list[CommStats | BoxMessage]
+    gt_tokens: list[list[str]] = field(default_factory=list)  # per ego, annotation tokens
+
+
+def load_detector(path: str | Path, device: torch.device) -> tuple[nn.Module, RunConfig]:
+    """The detector of a checkpoint (file or run directory), in eval mode on ``device``."""
+    ckpt = checkpoint.load(path)
+    detector = build_detector(ckpt.config.model)
+    try:
+        detector.load_state_dict(ckpt.model)
+    except RuntimeError as e:
+        first = str(e).splitlines()[0]
+        raise checkpoint.CheckpointError(f"{ckpt.path}: weights do not fit ({first})") from None
+    return detector.to(device).eval(), ckpt.config
+
+
+def predict(
+    detector: nn.Module,
+    cfg: RunConfig,
+    data: str | Path,
+    split: str | None,
+    setting: Setting,
+    *,
+    device: torch.device,
+    version: str | None = None,
+    workers: int = 0,
+    on_sample: Callable[[], None] | None = None,
+) -> Iterator[SamplePrediction]:
+    """Detections of every sample of ``split`` under ``setting`` (in dataset order)."""
+    data_cfg = replace(
+        dataset_config(cfg),
+        shuffle_agents=False,
+        max_agents=None,
+        loc_noise_std_m=setting.loc_noise_m,
+        loc_noise_std_deg=setting.loc_noise_deg,
+    )
+    dataset = CollabDetectionDataset(data, split, data_cfg, version=version)
+    loader = DataLoader(dataset, batch_size=1, collate_fn=collate, num_workers=workers)
+    if isinstance(getattr(detector, "smoothing", None), GaussianSmoothing):
+        detector.smoothing.enabled = setting.smoothing  # weightless: one checkpoint serves both
+    plan = plan_for_budget(detector, setting.budget, setting.rounds)
+    head = cfg.model.head
+    with torch.inference_mode():
+        for batch in loader:
+            inputs = batch_inputs(batch)[0].to(device)
+            features = detector.encode(inputs)
+            detections, comm = detect(detector, features, inputs.ego2global, plan, head)
+            yield SamplePrediction(
+                sample_token=batch["sample_token"][0],
+                agent_ids=batch["agent_ids"][0].tolist(),
+                detections=[Detections(*(t.cpu() for t in d)) for d in detections],
+                gt_boxes=[b.numpy() for b in batch["gt_boxes"][0]],
+                gt_classes=[c.numpy() for c in batch["gt_classes"][0]],
+                gt_visibility=[v.numpy() for v in batch["gt_visibility"][0]],
+                ego2global_true=batch["ego2global_true"][0].double().numpy(),
+                comm=comm,
+                gt_tokens=batch["gt_tokens"][0],
+            )
+            if on_sample is not None:
+                on_sample()
+
+
+def detect(
+    detector: CollaborativeDetector,
+    features: torch.Tensor,
+    ego2global: torch.Tensor,
+    plan: CommPlan,
+    head: HeadConfig,
+) -> tuple[list[Detections], list[CommStats | BoxMessage]]:
+    """Every ego's boxes for one sample from F⁽⁰⁾ [A, D, S, S], and what was sent: late fusion
+    exchanges boxes after decoding; every other method decodes its final fused maps."""
+    if isinstance(detector, LateFusion):
+        return detector.detect(features, ego2global, head)
+    output = detector.collaborate(features, ego2global, plan)
+    boxes = postprocess(
+        output.final, detector.grid, head.max_detections, head.score_threshold, head.nms_iou
+    )
+    return boxes, output.comm
+
+
+def global_boxes(
+    detections: Detections, ego2global: np.ndarray, classes: tuple[str, ...]
+) -> list[dict[str, Any]]:
+    """nuScenes-style result boxes (global frame, size [w, l, h], quaternion wxyz)."""
+    boxes = detections.boxes.double().numpy()
+    centers, wlh, quats = bev_boxes_to_global(boxes, ego2global)
+    return [
+        {
+            "translation": [round(float(v), 4) for v in c],
+            "size": [round(float(v), 4) for v in s],
+            "rotation": [round(float(v), 6) for v in geometry.quat_normalize(q)],
+            "detection_name": classes[int(k)],
+            "detection_score": round(float(score), 5),
+        }
+        for c, s, q, k, score in zip(
+            centers,
+            wlh,
+            quats,
+            detections.classes.tolist(),
+            detections.scores.tolist(),
+            strict=True,
+        )  # fmt: skip
+    ]

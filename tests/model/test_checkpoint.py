@@ -1,0 +1,84 @@
+"""model.checkpoint: one loader that accepts only our files and never runs what a file carries."""
+
+from __future__ import annotations
+
+import os
+import pickle
+from pathlib import Path
+
+import pytest
+import torch
+
+from model import checkpoint
+from model.config import run_config_to_dict
+from tests.model.conftest import small_run_config
+
+
+class _Payload:
+    """A pickled object whose unpickling would run code (touch a file)."""
+
+    def __init__(self, marker: Path):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (os.mknod, (str(self.marker),))
+
+
+def _saved(path: Path, **changes: object) -> Path:
+    cfg = small_run_config()
+    checkpoint.save(path, cfg, 3, {"w": torch.ones(2)}, {"optimizer": {}})
+    if changes:
+        payload = torch.load(path, weights_only=True)
+        payload.update(changes)
+        torch.save(payload, path)
+    return path
+
+
+def test_round_trip_from_a_file_or_a_run_directory(tmp_path: Path) -> None:
+    _saved(tmp_path / checkpoint.LATEST)
+    for where in (tmp_path, tmp_path / checkpoint.LATEST):
+        ckpt = checkpoint.load(where)
+        assert ckpt.step == 3 and ckpt.method == "where2comm"
+        assert run_config_to_dict(ckpt.config) == run_config_to_dict(small_run_config())
+        assert torch.equal(ckpt.model["w"], torch.ones(2))
+    assert not list(tmp_path.glob("*.partial"))
+
+
+@pytest.mark.parametrize(
+    ("changes", "message"),
+    [
+        ({"format": "something-else"}, "not a coperception-uavs checkpoint"),
+        ({"format_version": 99}, "format version 99"),
+        ({"method": "yolo"}, "unknown method"),
+        ({"config": {"model": {"grid": {"range_m": -1}}}}, "invalid config"),
+        ({"method": "no_collab"}, "method and config disagree"),
+        ({"model": None}, "lacks model weights"),
+    ],
+)
+def test_refuses_files_that_are_not_ours(tmp_path: Path, changes: dict, message: str) -> None:
+    path = _saved(tmp_path / "c.pt", **changes)
+    with pytest.raises(checkpoint.CheckpointError, match=message):
+        checkpoint.load(path)
+
+
+def test_never_runs_what_a_file_carries(tmp_path: Path) -> None:
+    marker = tmp_path / "pwned"
+    path = tmp_path / "evil.pt"
+    torch.save({"format": checkpoint.FORMAT, "x": _Payload(marker)}, path)
+    with pytest.raises(checkpoint.CheckpointError, match="not a readable checkpoint"):
+        checkpoint.load(path)
+    assert not marker.exists()
+    (tmp_path / "plain.pkl").write_bytes(pickle.dumps(_Payload(marker)))
+    with pytest.raises(checkpoint.CheckpointError):
+        checkpoint.load(tmp_path / "plain.pkl")
+    assert not marker.exists()
+
+
+def test_missing_and_garbage_paths(tmp_path: Path) -> None:
+    with pytest.raises(checkpoint.CheckpointError, match="no such checkpoint"):
+        checkpoint.load(tmp_path / "nope.pt")
+    with pytest.raises(checkpoint.CheckpointError, match="run directory has no"):
+        checkpoint.load(tmp_path)
+    (tmp_path / "junk.pt").write_bytes(b"not a zip file at all")
+    with pytest.raises(checkpoint.CheckpointError, match="not a readable checkpoint"):
+        checkpoint.load(tmp_path / "junk.pt")

@@ -1,0 +1,264 @@
+"""Confidence, selection, graph, messages and byte counts of Where2comm's communication."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from model.communication import (
+    ByteBudget,
+    CommStats,
+    GaussianSmoothing,
+    budget_to_cells,
+    communication_graph,
+    confidence_map,
+    edge_stats,
+    honest_bytes,
+    pack_message,
+    paper_bytes_log2,
+    paper_log2_total,
+    random_budget_cells,
+    request_map,
+    round_shares,
+    select_cells,
+    select_messages,
+    select_threshold,
+    split_cells,
+    unpack_message,
+)
+
+IDENTITY = GaussianSmoothing(enabled=False)
+
+
+def _ones_count(mask: torch.Tensor) -> list[int]:
+    return mask.reshape(mask.shape[0], -1).sum(dim=1).long().tolist()
+
+
+def test_confidence_is_sigmoid_max_over_classes_and_request_its_complement():
+    logits = torch.tensor([[[[0.0, -2.0]], [[1.0, -3.0]]]])  # [1, 2, 1, 2]
+    conf = confidence_map(logits)
+    expected = torch.tensor([[[[1 / (1 + math.exp(-1.0)), 1 / (1 + math.exp(2.0))]]]])
+    assert conf.shape == (1, 1, 1, 2)
+    torch.testing.assert_close(conf, expected)
+    torch.testing.assert_close(request_map(conf), 1 - expected)
+
+
+def test_gaussian_smoothing_has_no_weights_and_matches_the_kernel():
+    smooth = GaussianSmoothing(kernel_size=3, sigma=1.0)
+    assert len(smooth.state_dict()) == 0
+    assert list(smooth.parameters()) == []
+    impulse = torch.zeros(1, 1, 7, 7)
+    impulse[0, 0, 3, 3] = 1.0
+    out = smooth(impulse)[0, 0]
+    g = [math.exp(-0.5), 1.0, math.exp(-0.5)]
+    norm = sum(g) ** 2
+    expected = torch.tensor([[a * b / norm for b in g] for a in g], dtype=torch.float32)
+    torch.testing.assert_close(out[2:5, 2:5], expected)
+    assert float(out.sum()) == pytest.approx(1.0)
+    constant = torch.full((2, 1, 6, 6), 0.3)
+    torch.testing.assert_close(smooth(constant), constant)  # replicated borders keep the level
+    score = torch.rand(2, 1, 6, 6, generator=torch.Generator().manual_seed(0))
+    assert torch.equal(GaussianSmoothing(3, 1.0, enabled=False)(score), score)
+
+
+@pytest.mark.parametrize(("kernel_size", "sigma"), [(0, 1.0), (4, 1.0), (3, 0.0)])
+def test_gaussian_smoothing_rejects_bad_parameters(kernel_size, sigma):
+    with pytest.raises(ValueError):
+        GaussianSmoothing(kernel_size, sigma)
+
+
+def test_select_cells_returns_exactly_k_top_cells():
+    gen = torch.Generator().manual_seed(1)
+    score = torch.rand(4, 1, 8, 8, generator=gen)
+    for k in (0, 1, 7, 64):
+        mask = select_cells(score, k)
+        assert _ones_count(mask) == [k] * 4
+        assert set(mask.unique().tolist()) <= {0.0, 1.0}
+        for n in range(4):
+            top = torch.argsort(score[n].reshape(-1), descending=True)[:k]
+            assert set(torch.nonzero(mask[n].reshape(-1)).reshape(-1).tolist()) == set(top.tolist())
+    per_map = select_cells(score, torch.tensor([0, 3, 10, 64]))
+    assert _ones_count(per_map) == [0, 3, 10, 64]
+
+
+def test_select_cells_breaks_ties_by_lower_flat_index():
+    score = torch.tensor([3.0, 1.0, 3.0, 3.0, 2.0, 3.0]).reshape(1, 1, 2, 3)
+    mask = select_cells(score, 2).reshape(-1)
+    assert mask.tolist() == [1, 0, 1, 0, 0, 0]
+    flat = select_cells(torch.zeros(1, 1, 4, 4), 5).reshape(-1)
+    assert flat.tolist() == [1.0] * 5 + [0.0] * 11
+
+
+@pytest.mark.parametrize("num_cells", [-1, 17, torch.tensor([1, 2, 3])])
+def test_select_cells_rejects_bad_counts(num_cells):
+    with pytest.raises(ValueError):
+        select_cells(torch.zeros(2, 1, 4, 4), num_cells)
+
+
+def test_select_threshold_is_strict():
+    score = torch.tensor([0.1, 0.5, 0.7]).reshape(1, 1, 1, 3)
+    assert select_threshold(score, 0.5).reshape(-1).tolist() == [0.0, 0.0, 1.0]
+
+
+def test_budget_to_cells_from_fraction_and_bytes():
+    assert budget_to_cells(0.1, 9216, 64) == 921
+    assert budget_to_cells(0.29, 100, 64) == 29  # 0.29 * 100 = 28.999999999999996 in floats
+    assert budget_to_cells(0.0, 100, 64) == 0
+    assert budget_to_cells(1.0, 100, 64) == 100
+    assert budget_to_cells(ByteBudget(10 * 64 * 4 + 255), 100, 64) == 10
+    assert budget_to_cells(ByteBudget(10**9), 100, 64) == 100
+    with pytest.raises(ValueError):
+        budget_to_cells(1.5, 100, 64)
+    with pytest.raises(ValueError):
+        ByteBudget(-1)
+
+
+def test_round_shares_follow_the_paper_and_sum_to_one():
+    assert round_shares(1) == (1.0,)
+    assert round_shares(2) == pytest.approx((0.2, 0.8))
+    assert round_shares(3) == pytest.approx((0.2, 0.6, 0.2))
+    assert round_shares(4) == pytest.approx((0.2, 0.6, 0.2 * 2 / 3, 0.2 / 3))
+    five = round_shares(5)
+    assert sum(five) == pytest.approx(1.0)
+    assert five[2] > five[3] > five[4]
+    assert five[3] == pytest.approx(five[2] / 2)
+    with pytest.raises(ValueError):
+        round_shares(0)
+
+
+def test_split_cells_sums_exactly():
+    assert split_cells(10, (0.2, 0.6, 0.2)) == (2, 6, 2)
+    assert split_cells(7, (0.2, 0.6, 0.2)) == (2, 4, 1)  # 1.4, 4.2, 1.4: the tie goes first
+    assert split_cells(0, (0.2, 0.8)) == (0, 0)
+    for total in range(50):
+        assert sum(split_cells(total, round_shares(4))) == total
+
+
+def test_random_budget_cells_is_floor_of_uniform_times_cells():
+    cells = [random_budget_cells(9216, torch.Generator().manual_seed(s)) for s in range(20)]
+    again = [random_budget_cells(9216, torch.Generator().manual_seed(s)) for s in range(20)]
+    assert cells == again
+    assert all(0 <= k < 9216 for k in cells)
+    u = torch.rand((), generator=torch.Generator().manual_seed(3), dtype=torch.float64).item()
+    assert cells[3] == math.floor(u * 9216)
+    assert len(set(cells)) > 10
+
+
+def test_round_zero_selection_is_top_k_of_smoothed_confidence_for_every_receiver():
+    gen = torch.Generator().manual_seed(2)
+    conf = torch.rand(3, 1, 8, 8, generator=gen)
+    smooth = GaussianSmoothing(3, 1.0)
+    masks = select_messages(conf, None, smooth, num_cells=5)
+    assert masks.shape == (3, 3, 1, 8, 8)
+    expected = select_cells(smooth(conf), 5)
+    for i in range(3):
+        assert torch.equal(masks[i, i], torch.ones(1, 8, 8))  # the ego is never masked
+        for j in range(3):
+            if i != j:
+                assert torch.equal(masks[i, j], expected[i])
+                assert int(masks[i, j].sum()) == 5
+
+
+def test_requested_cell_wins_over_an_equally_confident_unrequested_one():
+    conf = torch.full((3, 1, 4, 4), 0.1)
+    conf[0, 0, 0, 0] = conf[0, 0, 3, 3] = 0.9  # two equally confident cells of sender 0
+    requests = torch.zeros(3, 3, 1, 4, 4)
+    requests[0, 1, 0, 3, 3] = 1.0  # receiver 1 asks for the later cell (loses the index tie)
+    requests[0, 2, 0, 0, 0] = 1.0  # receiver 2 asks for the earlier one
+    masks = select_messages(conf, requests, IDENTITY, num_cells=1)
+    assert torch.nonzero(masks[0, 1].reshape(-1)).reshape(-1).tolist() == [15]
+    assert torch.nonzero(masks[0, 2].reshape(-1)).reshape(-1).tolist() == [0]
+    round_zero = select_messages(conf, None, IDENTITY, num_cells=1)
+    assert torch.nonzero(round_zero[0, 1].reshape(-1)).reshape(-1).tolist() == [0]
+    smoothed = select_messages(conf, requests, GaussianSmoothing(3, 1.0), num_cells=1)
+    assert torch.nonzero(smoothed[0, 1].reshape(-1)).reshape(-1).tolist() == [15]
+
+
+def test_select_messages_per_sender_budgets_and_threshold_mode():
+    gen = torch.Generator().manual_seed(4)
+    conf = torch.rand(3, 1, 6, 6, generator=gen)
+    requests = torch.rand(3, 3, 1, 6, 6, generator=gen)
+    masks = select_messages(conf, requests, IDENTITY, num_cells=torch.tensor([0, 2, 9]))
+    counts = masks.reshape(3, 3, -1).sum(dim=2).long()
+    assert counts.tolist() == [[36, 0, 0], [2, 36, 2], [9, 9, 36]]
+    by_threshold = select_messages(conf, requests, IDENTITY, threshold=0.3)
+    expected = (conf[:, None] * requests > 0.3).float()
+    off_diagonal = ~torch.eye(3, dtype=torch.bool)
+    assert torch.equal(by_threshold[off_diagonal], expected[off_diagonal])
+    assert torch.equal(by_threshold[~off_diagonal], torch.ones(3, 1, 6, 6))
+    with pytest.raises(ValueError):
+        select_messages(conf, None, IDENTITY)
+    with pytest.raises(ValueError):
+        select_messages(conf, None, IDENTITY, num_cells=1, threshold=0.5)
+
+
+def test_graph_is_full_at_round_zero_and_follows_the_masks_after():
+    masks = torch.zeros(3, 3, 1, 4, 4)
+    masks[0, 1, 0, 2, 2] = 1.0
+    masks[2, 0, 0, 0, 1] = 1.0
+    assert communication_graph(masks, 0).all()
+    graph = communication_graph(masks, 1)
+    expected = torch.tensor([[True, True, False], [False, True, False], [True, False, True]])
+    assert torch.equal(graph, expected)
+    random_masks = torch.rand(4, 4, 1, 5, 5, generator=torch.Generator().manual_seed(5)) > 0.97
+    graph = communication_graph(random_masks.float(), 2)
+    for i in range(4):
+        for j in range(4):
+            assert bool(graph[i, j]) == (i == j or bool(random_masks[i, j].any()))
+
+
+def test_pack_unpack_round_trip():
+    gen = torch.Generator().manual_seed(6)
+    features = torch.randn(8, 5, 5, generator=gen)
+    features[:, 1, 1] = 0.0  # a selected cell whose features are all zero still travels
+    mask = torch.zeros(1, 5, 5)
+    for r, c in [(0, 3), (1, 1), (4, 0), (2, 2)]:
+        mask[0, r, c] = 1.0
+    message = pack_message(mask, features, sender=1, receiver=0, round=2)
+    assert message.indices.dtype == torch.int64 and message.values.dtype == torch.float32
+    assert message.indices.tolist() == [3, 6, 12, 20]  # row-major, ascending
+    assert message.values.shape == (4, 8) and message.num_cells == 4
+    torch.testing.assert_close(message.values[0], features[:, 0, 3])
+    dense, received = unpack_message(message, 5)
+    assert torch.equal(received, mask)
+    assert torch.equal(dense, features * mask)
+
+
+def test_paper_bytes_follow_the_formula():
+    assert paper_bytes_log2(1, 64) == 8.0  # 1 * 64 * 32 / 8 = 256 bytes
+    assert paper_bytes_log2(100, 64) == pytest.approx(math.log2(25600))
+    assert paper_bytes_log2(0, 64) == 0.0
+
+
+def test_honest_bytes_by_hand():
+    assert honest_bytes(10, 64, 9216, with_request=False) == 2560 + 40
+    assert honest_bytes(10, 64, 9216, with_request=True) == 2560 + 40 + 36864
+    assert honest_bytes(1000, 64, 9216, with_request=False) == 256000 + 1152  # bitmask cheaper
+    assert honest_bytes(0, 64, 9216, with_request=False) == 0
+    assert honest_bytes(0, 64, 9216, with_request=True) == 36864
+
+
+def test_edge_stats_count_every_directed_edge():
+    masks = torch.ones(3, 3, 1, 4, 4)
+    masks[0, 1] = 0.0
+    masks[0, 1, 0, 0, :3] = 1.0
+    masks[2, 1] = 0.0
+    stats = edge_stats(masks, channels=8, round_index=1)
+    assert [(s.sender, s.receiver) for s in stats] == [
+        (0, 1),
+        (0, 2),
+        (1, 0),
+        (1, 2),
+        (2, 0),
+        (2, 1),
+    ]
+    by_edge = {(s.sender, s.receiver): s for s in stats}
+    assert by_edge[0, 1] == CommStats(1, 0, 1, 3, 8, 16, True)
+    assert by_edge[2, 1].num_cells == 0
+    assert by_edge[0, 1].paper_bytes == 3 * 8 * 4
+    assert by_edge[0, 1].honest_bytes == 3 * 8 * 4 + min(12, 2) + 16 * 4
+    assert not any(s.with_request for s in edge_stats(masks, 8, 0))
+    assert paper_log2_total(stats) == pytest.approx(math.log2((3 + 4 * 16) * 8 * 4))
+    assert paper_log2_total([]) == 0.0

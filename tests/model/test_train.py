@@ -1,0 +1,136 @@
+"""model.train: curriculum, exact resume, divergence, DDP, metrics and the command line."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+from pathlib import Path
+
+import pytest
+import torch
+import torch.multiprocessing as mp
+
+from coperception_uavs import cli
+from model import checkpoint, train
+from model.config import TrainConfig
+from tests.model.conftest import small_run_config
+
+
+class Interrupted(Exception):
+    pass
+
+
+def _train(
+    data: Path, run_dir: Path, steps: int, resume: bool = False, stop_at: int = 0, **options
+):
+    cfg = small_run_config(steps=steps, **options)
+
+    def on_step(report: train.StepReport) -> None:
+        if report.step == stop_at:  # a kill right after the checkpoint of that step
+            raise Interrupted
+
+    return train.train(data, run_dir, cfg, device="cpu", resume=resume, on_step=on_step)
+
+
+def _metrics(run_dir: Path) -> list[dict]:
+    rows = [json.loads(line) for line in (run_dir / train.METRICS).read_text().splitlines()]
+    for row in rows:
+        row.pop("samples_per_s")
+    return rows
+
+
+def test_curriculum_grows_then_samples() -> None:
+    cfg = TrainConfig(steps=100, curriculum_fraction=0.3, max_rounds=3)
+    warm = [train.curriculum(s, cfg) for s in range(30)]
+    budgets = [b for _, b in warm]
+    assert budgets == sorted(budgets) and budgets[-1] == 1.0
+    assert [r for r, _ in warm] == sorted(r for r, _ in warm) and warm[-1][0] == 3
+    later = [train.curriculum(s, cfg) for s in range(30, 100)]
+    assert {r for r, _ in later} == {1, 2, 3}
+    assert len({b for _, b in later}) == len(later)  # random, and a pure function of the step
+    assert later == [train.curriculum(s, cfg) for s in range(30, 100)]
+
+
+def test_lr_warms_up_then_decays() -> None:
+    cfg = TrainConfig(steps=50, warmup_steps=5)
+    factors = [train.lr_factor(s, cfg) for s in range(50)]
+    assert factors[:5] == [0.2, 0.4, 0.6, 0.8, 1.0]
+    assert all(a >= b for a, b in zip(factors[4:], factors[5:], strict=False))
+
+
+def test_resume_equals_an_uninterrupted_run(tiny_dataset: Path, tmp_path: Path) -> None:
+    straight = _train(tiny_dataset, tmp_path / "straight", steps=4)
+    with pytest.raises(Interrupted):
+        _train(tiny_dataset, tmp_path / "resumed", steps=4, stop_at=2)
+    assert checkpoint.load(tmp_path / "resumed").step == 2
+    resumed = _train(tiny_dataset, tmp_path / "resumed", steps=4, resume=True)
+    assert straight.steps == resumed.steps == 4
+    a, b = checkpoint.load(straight.run_dir), checkpoint.load(resumed.run_dir)
+    assert a.step == b.step == 4
+    assert a.model.keys() == b.model.keys()
+    for key in a.model:
+        assert torch.equal(a.model[key], b.model[key]), key
+    assert _metrics(straight.run_dir) == _metrics(resumed.run_dir)
+    assert (resumed.run_dir / train.LOSS_PLOT).stat().st_size > 0
+
+
+def test_refuses_to_overwrite_a_run(tiny_dataset: Path, tmp_path: Path) -> None:
+    _train(tiny_dataset, tmp_path / "run", steps=1)
+    with pytest.raises(train.TrainingError, match="--resume"):
+        _train(tiny_dataset, tmp_path / "run", steps=2)
+
+
+def test_non_finite_loss_stops_and_keeps_the_last_good_checkpoint(
+    tiny_dataset: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    forward = train.TrainingObjective.forward
+    calls = {"n": 0}
+
+    def poisoned(self, batch, plans):
+        loss, parts = forward(self, batch, plans)
+        calls["n"] += 1
+        return (loss * float("nan") if calls["n"] == 3 else loss), parts
+
+    monkeypatch.setattr(train.TrainingObjective, "forward", poisoned)
+    with pytest.raises(train.TrainingError, match="non-finite at step 3"):
+        _train(tiny_dataset, tmp_path / "run", steps=5)
+    assert checkpoint.load(tmp_path / "run").step == 2
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _ddp_worker(rank: int, world: int, port: int, data: str, out: str) -> None:
+    os.environ.update(
+        MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank), WORLD_SIZE=str(world)
+    )
+    torch.set_num_threads(1)
+    summary = _train(Path(data), Path(out) / "run", steps=2, batch_size=1)
+    params = torch.cat([p.detach().flatten() for p in summary.detector.parameters()])
+    torch.save(params, Path(out) / f"rank{rank}.pt")
+
+
+def test_two_ddp_processes_keep_identical_parameters(tiny_dataset: Path, tmp_path: Path) -> None:
+    mp.spawn(_ddp_worker, args=(2, _free_port(), str(tiny_dataset), str(tmp_path)), nprocs=2)
+    first, second = (torch.load(tmp_path / f"rank{r}.pt") for r in range(2))
+    assert torch.equal(first, second)
+    before = checkpoint.load(tmp_path / "run").model
+    assert checkpoint.load(tmp_path / "run").step == 2
+    assert any(v.dtype.is_floating_point for v in before.values())
+
+
+def test_cli_train_reports_bad_input_in_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    code = cli.main(["train", "--data", str(tmp_path), "--out", str(tmp_path / "r")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1
+    code = cli.main(
+        ["train", "--data", str(tmp_path), "--out", str(tmp_path / "r"), "--set", "model.x=1"]
+    )
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "model.x" in err[0]

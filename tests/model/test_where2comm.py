@@ -1,0 +1,96 @@
+"""model.where2comm: Algorithm 1's rounds, budgets, zero-budget equivalence, accounting."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+import torch
+
+from model.communication import round_shares, split_cells
+from model.inputs import AgentInputs, CommPlan
+from model.methods import build_detector, plan_for_budget
+from tests.model.conftest import random_inputs, small_model_config
+
+
+def _pair(seed: int = 0):
+    torch.manual_seed(seed)
+    where2comm = build_detector(small_model_config("where2comm")).eval()
+    no_collab = build_detector(small_model_config("no_collab")).eval()
+    no_collab.load_state_dict(where2comm.state_dict())
+    return where2comm, no_collab
+
+
+def _with_neighbour_images(inputs: AgentInputs, seed: int) -> AgentInputs:
+    images = inputs.images.clone()
+    images[1:] = torch.rand(images[1:].shape, generator=torch.Generator().manual_seed(seed))
+    return dataclasses.replace(inputs, images=images)
+
+
+def test_zero_budget_equals_no_collaboration(inputs: AgentInputs) -> None:
+    where2comm, no_collab = _pair()
+    with torch.no_grad():
+        silent = where2comm(inputs, plan_for_budget(where2comm, 0.0, 2)).final
+        alone = no_collab(inputs, plan_for_budget(no_collab, 1.0, 2)).final
+    for a, b in zip(silent, alone, strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=1e-6)
+
+
+def test_neighbours_matter_only_when_something_is_sent(inputs: AgentInputs) -> None:
+    where2comm, _ = _pair()
+    changed = _with_neighbour_images(inputs, seed=5)
+    with torch.no_grad():
+        for budget, should_differ in ((0.0, False), (1.0, True)):
+            plan = plan_for_budget(where2comm, budget, 1)
+            ego = where2comm(inputs, plan).final.heatmap[0]
+            ego_changed = where2comm(changed, plan).final.heatmap[0]
+            assert (not torch.equal(ego, ego_changed)) == should_differ, budget
+
+
+@pytest.mark.parametrize("rounds", [1, 2, 3])
+def test_rounds_spend_their_share_of_the_budget(inputs: AgentInputs, rounds: int) -> None:
+    where2comm, _ = _pair()
+    budget = 0.25
+    plan = plan_for_budget(where2comm, budget, rounds)
+    total = int(budget * where2comm.num_cells)
+    assert plan.cells_per_round == split_cells(total, round_shares(rounds))
+    assert sum(plan.cells_per_round) == total
+    with torch.no_grad():
+        out = where2comm(inputs, plan)
+    a, d, cells = inputs.num_agents, where2comm.channels, where2comm.num_cells
+    assert len(out.rounds) == rounds
+    for k, (round_out, planned) in enumerate(zip(out.rounds, plan.cells_per_round, strict=True)):
+        assert round_out.masks.shape == (a, a, 1, 16, 16)
+        assert round_out.attention.shape[:3] == (a, 2, a)
+        assert len(round_out.comm) == a * (a - 1)
+        for stat in round_out.comm:
+            assert stat.num_cells == planned and stat.round == k
+            assert stat.paper_bytes == planned * d * 4
+            index_bytes = min(4 * planned, -(-cells // 8)) if planned else 0
+            request = cells * 4 if k > 0 else 0
+            assert stat.honest_bytes == planned * d * 4 + index_bytes + request
+        # the ego's own map is never masked; neighbours get exactly the planned cells
+        eye = torch.eye(a, dtype=torch.bool)
+        assert torch.all(round_out.masks[eye] == 1)
+        assert torch.all(round_out.masks[~eye].flatten(1).sum(1) == planned)
+
+
+def test_threshold_plan_builds_the_graph_from_the_masks(inputs: AgentInputs) -> None:
+    where2comm, _ = _pair()
+    with torch.no_grad():
+        out = where2comm(inputs, CommPlan((0, 0), threshold=1.0))  # nothing beats C = 1
+    assert torch.all(out.rounds[0].graph)  # fully connected at round 0
+    assert torch.equal(out.rounds[1].graph, torch.eye(inputs.num_agents, dtype=torch.bool))
+    assert all(s.num_cells == 0 for s in out.comm)
+
+
+def test_single_agent_and_gradients() -> None:
+    where2comm, _ = _pair()
+    where2comm.train()
+    single = random_inputs(agents=1, seed=3)
+    out = where2comm(single, plan_for_budget(where2comm, 0.5, 2))
+    loss = sum(sum(t.mean() for t in m) for m, _ in out.loss_terms(1.0))
+    loss.backward()
+    grads = [p.grad for p in where2comm.parameters() if p.requires_grad]
+    assert all(g is not None and torch.isfinite(g).all() for g in grads)
+    assert out.comm == []
