@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 OUT ?= demo_out
 export MUJOCO_GL ?= egl
 
-.PHONY: demo test test-all bench lint format clean
+.PHONY: demo test test-all bench bench-paper bench-paper-quick lint format clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -30,6 +30,14 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/generate.py
 	$(BIN)/python benchmarks/scale.py
 	$(BIN)/python benchmarks/profile_flight.py --preset small --top 15
+	$(BIN)/python benchmarks/model.py
+
+# The paper's performance–bandwidth benchmark: about 2 h on 2 cores (--quick: every step, < 15 min).
+bench-paper: $(STAMP)
+	$(BIN)/python benchmarks/paper_benchmark.py --out bench_paper
+
+bench-paper-quick: $(STAMP)
+	$(BIN)/python benchmarks/paper_benchmark.py --out bench_paper_quick --quick
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
@@ -41,4 +49,4 @@ format: $(STAMP)
 	$(BIN)/ruff check --fix .
 
 clean:
-	rm -rf $(VENV) $(OUT) build *.egg-info
+	rm -rf $(VENV) $(OUT) bench_paper bench_paper_quick build *.egg-info

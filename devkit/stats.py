@@ -1,21 +1,31 @@
-"""Dataset statistics: counts per flight parameter, categories, visibility, box sizes.
+"""Dataset statistics: counts per flight parameter and split, categories, visibility, box sizes,
+motion states and the swarm's collaboration potential.
 
 :func:`compute` reads the tables through :class:`devkit.dataset.CoUAVs` and returns plain JSON-able
-data; :func:`summarise` and :func:`count_by` are the pure maths; :func:`format_table` and
-:func:`to_json` render the result.
+data; :func:`summarise`, :func:`count_by`, :func:`motion_shares` and :func:`collaboration_counts`
+are the pure maths; :func:`format_table` and :func:`to_json` render the result.
+
+Collaboration potential (per town, altitude and formation): of the annotated vehicles whose
+centre lies in an ego's BEV square (``square_m`` side, the UAV-aligned frame of
+:func:`geometry.bev_to_global`), the share that only its neighbours see: no camera of the ego
+shows the vehicle with at least ``min_pixels`` visible pixels (image_annotations.json), and some
+neighbour's camera does. Shares are pooled over every (sample, ego) pair of a cell.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
 from collections import Counter
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from typing import Any
 
 import numpy as np
 
-from devkit.dataset import CoUAVs
+from coperception_uavs import geometry, schema
+from coperception_uavs.errors import DatasetError
+from devkit.dataset import CoUAVs, Flight, pose_matrix
 
 #: Flight parameters the counts are broken down by, with the :class:`Flight` field holding each.
 GROUPS: dict[str, str] = {
@@ -24,6 +34,12 @@ GROUPS: dict[str, str] = {
     "by_altitude": "altitude_m",
 }
 SIZE_AXES: tuple[str, ...] = ("w", "l", "h")
+SPLITS: tuple[str, ...] = ("train", "val", "test")
+#: The motion attributes of a vehicle annotation, in table order.
+MOTIONS: tuple[str, ...] = ("vehicle.moving", "vehicle.stopped", "vehicle.parked")
+#: The classes a vehicle in an ego's square falls into (:func:`collaboration_counts`).
+SEEN_BY: tuple[str, ...] = ("ego_sees", "neighbours_only", "nobody")
+DEFAULT_MIN_PIXELS, DEFAULT_SQUARE_M = 20, 96.0
 
 
 # --------------------------------------------------------------------------- pure maths
@@ -61,17 +77,86 @@ def box_size_stats(sizes: Iterable[tuple[str, list[float]]]) -> dict[str, dict[s
     }
 
 
+def motion_shares(boxes: Iterable[tuple[str, str | None]]) -> dict[str, dict[str, float]]:
+    """Per town (sorted, then ``all``): ``{boxes, moving, stopped, parked}``, the shares of the
+    boxes ``(town, motion attribute or None)`` in each :data:`MOTIONS` state."""
+    by_town: dict[str, Counter] = {}
+    for town, motion in boxes:
+        by_town.setdefault(town, Counter())[motion] += 1
+        by_town.setdefault("all", Counter())[motion] += 1
+    order = [*sorted(t for t in by_town if t != "all"), *(["all"] if by_town else [])]
+    out = {}
+    for town in order:
+        counts = by_town[town]
+        total = sum(counts.values())
+        out[town] = {"boxes": total} | {
+            m.removeprefix("vehicle."): counts[m] / total for m in MOTIONS
+        }
+    return out
+
+
+def collaboration_counts(
+    inside: np.ndarray, pixels: np.ndarray, ego: int, min_pixels: int
+) -> dict[str, int]:
+    """How the vehicles in one ego's square are seen: ``{vehicles, ego_sees, neighbours_only,
+    nobody}``.
+
+    :param inside: <bool: V> whether each vehicle's centre lies in the ego's BEV square.
+    :param pixels: <int: V, A> each vehicle's most visible pixels in one camera of each agent.
+    :param ego: the ego's column of ``pixels``.
+    """
+    pixels = np.asarray(pixels).reshape(len(inside), -1)[np.asarray(inside, dtype=bool)]
+    ego_sees = pixels[:, ego] >= min_pixels
+    others = np.delete(pixels, ego, axis=1)
+    neighbour_sees = (others >= min_pixels).any(axis=1)
+    return {
+        "vehicles": int(len(pixels)),
+        "ego_sees": int(ego_sees.sum()),
+        "neighbours_only": int((~ego_sees & neighbour_sees).sum()),
+        "nobody": int((~ego_sees & ~neighbour_sees).sum()),
+    }
+
+
+def potential_row(counts: Mapping[str, int], egos: int) -> dict[str, Any]:
+    """``counts`` (summed :func:`collaboration_counts`) with ``egos`` and the pooled ``share``."""
+    vehicles = counts.get("vehicles", 0)
+    share = counts.get("neighbours_only", 0) / vehicles if vehicles else 0.0
+    return (
+        {"egos": egos, "vehicles": vehicles}
+        | {k: counts.get(k, 0) for k in SEEN_BY}
+        | {"share": share}
+    )
+
+
+def check_options(min_pixels: int, square_m: float) -> None:
+    """:raises ValueError: ``min_pixels`` < 1, or ``square_m`` not a finite positive length."""
+    if isinstance(min_pixels, bool) or not isinstance(min_pixels, int) or min_pixels < 1:
+        raise ValueError(f"min_pixels must be an integer >= 1, not {min_pixels!r}")
+    if not (isinstance(square_m, int | float) and math.isfinite(square_m) and square_m > 0):
+        raise ValueError(f"square_m must be a finite length > 0, not {square_m!r}")
+
+
 # --------------------------------------------------------------------------- from the tables
-def compute(dataroot: str | os.PathLike, version: str | None = None) -> dict[str, Any]:
+def compute(
+    dataroot: str | os.PathLike,
+    version: str | None = None,
+    min_pixels: int = DEFAULT_MIN_PIXELS,
+    square_m: float = DEFAULT_SQUARE_M,
+) -> dict[str, Any]:
     """Statistics of the dataset under ``dataroot`` (JSON-able; see docs/dataset_format.md).
 
+    :param min_pixels: N of the collaboration potential (visible pixels an ego camera needs).
+    :param square_m: side of the ego's BEV square of the collaboration potential.
+    :raises ValueError: bad ``min_pixels`` or ``square_m`` (:func:`check_options`).
     :raises DatasetError: not a dataset, or its tables do not load.
     """
+    check_options(min_pixels, square_m)
     ds = CoUAVs(dataroot, version)
     nusc = ds.nusc
     flight_of_scene = {f.token: f for f in ds.flights}
     flight_of_sample = {s["token"]: flight_of_scene[s["scene_token"]] for s in nusc.sample}
     visibility = {v["token"]: v["level"] for v in nusc.visibility}
+    attribute = {a["token"]: a["name"] for a in nusc.attribute}
     annotations = nusc.sample_annotation
     boxes_per_image = Counter(r["sample_data_token"] for r in ds.nusc.image_annotations)
     result: dict[str, Any] = {
@@ -95,10 +180,16 @@ def compute(dataroot: str | os.PathLike, version: str | None = None) -> dict[str
         ),
         "box_size": box_size_stats((a["category_name"], a["size"]) for a in annotations),
     }
+    tables = (flight_of_scene.values(), flight_of_sample, nusc.sample_data, annotations)
     for group, attr in GROUPS.items():
-        result[group] = _by_flight_param(
-            attr, flight_of_scene.values(), flight_of_sample, nusc.sample_data, annotations
-        )
+        order = sorted({getattr(f, attr) for f in flight_of_scene.values()})
+        result[group] = _by_flight(lambda f, a=attr: getattr(f, a), order, *tables)
+    split_of = {name: split for split in SPLITS for name in ds.split(split)}
+    result["by_split"] = _by_flight(lambda f: split_of.get(f.name, "none"), SPLITS, *tables)
+    result["motion_by_town"] = motion_shares(
+        (flight_of_sample[a["sample_token"]].town, _motion(a, attribute)) for a in annotations
+    )
+    result["collaboration"] = collaboration_potential(ds, flight_of_sample, min_pixels, square_m)
     return result
 
 
@@ -106,31 +197,98 @@ def _drop_n(summary: dict[str, float]) -> dict[str, float]:
     return {k: v for k, v in summary.items() if k in ("mean", "median", "max")}
 
 
-def _by_flight_param(
-    attr: str,
-    flights: Iterable[Any],
-    flight_of_sample: Mapping[str, Any],
+def _by_flight(
+    key: Callable[[Flight], Any],
+    order: Iterable[Any],
+    flights: Iterable[Flight],
+    flight_of_sample: Mapping[str, Flight],
     sample_data: list[dict[str, Any]],
     annotations: list[dict[str, Any]],
 ) -> dict[str, dict[str, int]]:
-    """``{value: {flights, samples, images, boxes}}`` for one flight parameter."""
+    """``{key: {flights, samples, images, boxes}}``: ``order`` first (zeros included), the rest
+    of the flights' keys after it."""
     flights = list(flights)
-    order = sorted({getattr(f, attr) for f in flights})
+    order = list(order)
+    values = [*order, *sorted({key(f) for f in flights} - set(order), key=str)]
     columns = {
-        "flights": count_by((getattr(f, attr) for f in flights), order),
-        "samples": count_by((getattr(f, attr) for f in flight_of_sample.values()), order),
-        "images": count_by(
-            (getattr(flight_of_sample[r["sample_token"]], attr) for r in sample_data), order
-        ),
-        "boxes": count_by(
-            (getattr(flight_of_sample[r["sample_token"]], attr) for r in annotations), order
-        ),
+        "flights": count_by((key(f) for f in flights), values),
+        "samples": count_by((key(f) for f in flight_of_sample.values()), values),
+        "images": count_by((key(flight_of_sample[r["sample_token"]]) for r in sample_data), values),
+        "boxes": count_by((key(flight_of_sample[r["sample_token"]]) for r in annotations), values),
     }
-    return {_key(v): {name: col[str(v)] for name, col in columns.items()} for v in order}
+    return {_key(v): {name: col[str(v)] for name, col in columns.items()} for v in values}
 
 
 def _key(value: Any) -> str:
     return f"{value:g}" if isinstance(value, float) else str(value)
+
+
+def _motion(annotation: Mapping[str, Any], attribute: Mapping[str, str]) -> str | None:
+    """The :data:`MOTIONS` attribute of a sample_annotation record (None if it has none)."""
+    names = [attribute.get(t) for t in annotation["attribute_tokens"]]
+    return next((n for n in names if n in MOTIONS), None)
+
+
+def collaboration_potential(
+    ds: CoUAVs, flight_of_sample: Mapping[str, Flight], min_pixels: int, square_m: float
+) -> dict[str, Any]:
+    """``{min_pixels, square_m, cells: [{town, altitude_m, formation, egos, vehicles, ego_sees,
+    neighbours_only, nobody, share}], all: {...}}``, cells sorted by town, altitude, formation."""
+    grid = geometry.Grid(square_m, square_m)
+    counts: dict[tuple[str, float, str], Counter] = {}
+    egos: Counter = Counter()
+    for sample in ds.nusc.sample:
+        flight = flight_of_sample[sample["token"]]
+        cell = (flight.town, flight.altitude_m, flight.formation)
+        for ego_counts in _sample_potential(ds, sample, grid, min_pixels):
+            counts.setdefault(cell, Counter()).update(ego_counts)
+            egos[cell] += 1
+    cells = [
+        {"town": town, "altitude_m": altitude, "formation": formation}
+        | potential_row(counts[(town, altitude, formation)], egos[(town, altitude, formation)])
+        for town, altitude, formation in sorted(counts)
+    ]
+    return {
+        "min_pixels": min_pixels,
+        "square_m": float(square_m),
+        "cells": cells,
+        "all": potential_row(sum(counts.values(), Counter()), sum(egos.values())),
+    }
+
+
+def _sample_potential(
+    ds: CoUAVs, sample: Mapping[str, Any], grid: geometry.Grid, min_pixels: int
+) -> list[dict[str, int]]:
+    """:func:`collaboration_counts` of every UAV of one sample, in UAV order."""
+    row_of = {token: i for i, token in enumerate(sample["anns"])}
+    cameras: dict[int, dict[str, str]] = {}  # uav -> direction -> sample_data token
+    for channel, sd_token in sample["data"].items():
+        direction, uav = schema.parse_channel(channel)
+        cameras.setdefault(uav, {})[direction] = sd_token
+    uavs = sorted(cameras)
+    pixels = np.zeros((len(row_of), len(uavs)), dtype=np.int64)  # [V, A]
+    for column, uav in enumerate(uavs):
+        for sd_token in cameras[uav].values():
+            for rec in ds.image_annotations(sd_token):
+                row = row_of.get(rec["sample_annotation_token"])
+                if row is None:
+                    raise DatasetError(
+                        f"image annotation of sample_data {sd_token} names annotation "
+                        f"{rec['sample_annotation_token']} that is not in sample {sample['token']}"
+                    )
+                pixels[row, column] = max(pixels[row, column], int(rec["visible_pixels"]))
+    centres = np.array(
+        [ds.nusc.get("sample_annotation", t)["translation"][:2] for t in sample["anns"]],
+        dtype=np.float64,
+    ).reshape(-1, 2)  # [V, 2]
+    out = []
+    for column, uav in enumerate(uavs):
+        first = min(cameras[uav], key=schema.DIRECTIONS.index)  # the pose CoUAVs.agents uses
+        sd = ds.nusc.get("sample_data", cameras[uav][first])
+        ego_to_global = pose_matrix(ds.nusc.get("ego_pose", sd["ego_pose_token"]))
+        inside = grid.contains(geometry.global_to_bev_points(ego_to_global, centres))
+        out.append(collaboration_counts(inside, pixels, column, min_pixels))
+    return out
 
 
 # --------------------------------------------------------------------------- rendering
@@ -145,7 +303,7 @@ def format_table(stats: Mapping[str, Any]) -> str:
         f"dataset {stats['dataroot']} ({stats['version']})",
         _table(("total", "count"), [(k.replace("_", " "), stats[k]) for k in totals]),
     ]
-    for group in GROUPS:
+    for group in (*GROUPS, "by_split"):
         rows = [[value, *counts.values()] for value, counts in stats[group].items()]
         parts.append(
             _table((group.removeprefix("by_"), "flights", "samples", "images", "boxes"), rows)
@@ -165,7 +323,36 @@ def format_table(stats: Mapping[str, Any]) -> str:
         for axis, s in axes.items()
     ]
     parts.append(_table(("box size [m]", "axis", "mean", "std", "min", "max"), size_rows))
+    motion = [m.removeprefix("vehicle.") for m in MOTIONS]
+    motion_rows = [
+        [town, row["boxes"], *(_percent(row[m]) for m in motion)]
+        for town, row in stats["motion_by_town"].items()
+    ]
+    parts.append(_table(("motion", "boxes", *motion), motion_rows))
+    parts.append(_collaboration_table(stats["collaboration"]))
     return "\n\n".join(parts)
+
+
+def _collaboration_table(collab: Mapping[str, Any]) -> str:
+    columns = ("egos", "vehicles", *SEEN_BY)
+    rows = [
+        [c["town"], _key(c["altitude_m"]), c["formation"], *(c[k] for k in columns)]
+        + [_percent(c["share"])]
+        for c in collab["cells"]
+    ]
+    rows.append(
+        ["all", "", "", *(collab["all"][k] for k in columns), _percent(collab["all"]["share"])]
+    )
+    title = (
+        f"collaboration potential: vehicles in an ego's {collab['square_m']:g} m square that no "
+        f"ego camera shows with >= {collab['min_pixels']} px, but a neighbour's does"
+    )
+    headers = ("town", "altitude", "formation", *(k.replace("_", " ") for k in columns), "share")
+    return f"{title}\n{_table(headers, rows)}"
+
+
+def _percent(share: float) -> str:
+    return f"{100 * share:.1f} %"
 
 
 def _table(headers: Iterable[str], rows: Iterable[Iterable[Any]]) -> str:

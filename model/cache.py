@@ -59,7 +59,7 @@ def cache_features(
     detector.eval()
     device = next(detector.parameters()).device
     out = []
-    with torch.inference_mode():
+    with torch.no_grad():  # not inference_mode: the cached targets are used in training
         for index in range(len(dataset)):
             item = dataset[index]
             inputs = AgentInputs(item["images"], item["intrinsics"], item["cam2ego"],
