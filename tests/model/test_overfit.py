@@ -28,7 +28,9 @@ def test_where2comm_overfits_the_tiny_training_split(tiny_dataset: Path, tmp_pat
         ]
     )
     summary = train.train(tiny_dataset, tmp_path / "run", cfg, device="cpu")
-    rows = [json.loads(line) for line in (tmp_path / "run" / train.METRICS).read_text().splitlines()]
+    rows = [
+        json.loads(line) for line in (tmp_path / "run" / train.METRICS).read_text().splitlines()
+    ]
     first = sum(r["loss"] for r in rows[:3]) / 3
     last = sum(r["loss"] for r in rows[-3:]) / 3
     assert first >= 5 * last, (first, last)
