@@ -106,14 +106,14 @@ def function_outcomes(db: CoUAVs, out: Path) -> dict[str, str]:
             log["location"], out_path=str(out / "e.png")
         ),
         "NuScenesMap (map expansion)": lambda: NuScenesMap(str(db.dataroot), log["location"]),
-        "get_scenes_of_split('train')": lambda: _check_split(db),
+        "get_scenes_of_split('couavs_train')": lambda: _check_split(db),
         "DetectionEval (ground truth as results)": lambda: _detection_eval(db, out),
     }
     return {name: _outcome(call) for name, call in calls.items()}
 
 
 def _check_split(db: CoUAVs) -> None:
-    names = get_scenes_of_split("train", db.nusc)
+    names = get_scenes_of_split("couavs_train", db.nusc)
     ours = set(db.split("train"))
     if set(names) != ours:
         raise LookupError(f"returned {len(names)} names, {len(ours & set(names))} of ours")

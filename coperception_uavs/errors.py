@@ -29,3 +29,7 @@ class DatasetError(UserError):
 
 class FlightError(UserError):
     """A flight failed in a generation worker; the one-line message names the flight."""
+
+
+class DiskFullError(DatasetError):
+    """A write refused for lack of space (ENOSPC, EDQUOT); the message names the file."""

@@ -154,9 +154,23 @@ SEMANTIC_TO_BEV: dict[int, int] = {
     **{sid: BEV["vehicle"] for sid in VEHICLE_SEMANTIC_IDS},
 }
 
-#: Unit of the ``_depth.png`` sidecars: uint16 value = depth along the optical axis / DEPTH_UNIT_M;
-#: 0 means no surface (sky) or beyond DEPTH_UNIT_M * 65535 m.
+#: Unit of the ``_depth.png`` sidecars: uint16 value = depth along the optical axis / DEPTH_UNIT_M,
+#: rounded; 0 means no surface (sky) or a depth beyond :data:`DEPTH_MAX_M` (never a saturated
+#: 65535 passed off as a measurement).
 DEPTH_UNIT_M = 0.01
+#: The deepest depth a sidecar holds: 65535 units, 655.35 m.
+DEPTH_MAX_M = 65535 * DEPTH_UNIT_M
+
+# --------------------------------------------------------------------------- splits
+#: The dataset's splits: the project's names -> the names in ``splits.json``. nuscenes-devkit's
+#: ``get_scenes_of_split(name, nusc)`` reads ``DATAROOT/<version>/splits.json`` only for names that
+#: are not its predefined nuScenes splits (``train``, ``val``, ``test``, ``mini_train``, ...), so
+#: the file's names carry a prefix; the project's API takes either.
+SPLIT_FILE_NAMES: dict[str, str] = {
+    "train": "couavs_train",
+    "val": "couavs_val",
+    "test": "couavs_test",
+}
 
 # --------------------------------------------------------------------------- registries' names
 #: Names of the registered town styles (generator/town.py keeps the implementations).

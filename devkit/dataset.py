@@ -25,7 +25,7 @@ from pyquaternion import Quaternion
 
 from coperception_uavs import geometry, schema
 from coperception_uavs.errors import DatasetError
-from devkit.index import SPLITS_FILE, DatasetIndex
+from devkit.index import SPLITS_FILE, DatasetIndex, project_split
 
 Frame = Literal["global", "ego", "camera"]
 _DESCRIPTION_KEYS = ("town", "formation", "shape", "altitude")
@@ -126,15 +126,17 @@ class CoUAVs(DatasetIndex):
         )
 
     def split(self, name: str) -> list[str]:
-        """Scene names of split ``name`` (``train``, ``val`` or ``test``)."""
-        if name not in self.splits:
+        """Scene names of split ``name``: ``train``, ``val`` or ``test``, or its name in
+        splits.json (``couavs_train``, ..., which the devkit's ``get_scenes_of_split`` takes)."""
+        key = project_split(name)
+        if key not in self.splits:
             raise DatasetError(
                 f"no split {name!r} in {self.table_root / SPLITS_FILE} (have: {', '.join(self.splits)})"
             )
-        return list(self.splits[name])
+        return list(self.splits[key])
 
     def split_of(self, scene_name: str) -> str:
-        """The split holding ``scene_name``."""
+        """The split holding ``scene_name`` (``train``, ``val`` or ``test``)."""
         for name, scenes in self.splits.items():
             if scene_name in scenes:
                 return name

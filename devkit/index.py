@@ -25,6 +25,13 @@ log = logging.getLogger(__name__)
 
 SPLITS_FILE, UAV_FILE, BEV_FILE = "splits.json", "uav.json", "bev_map.json"
 SEMANTIC_FILE, GENERATION_FILE = "semantic.json", "generation.json"
+_PROJECT_SPLITS = {file: name for name, file in schema.SPLIT_FILE_NAMES.items()}
+
+
+def project_split(name: str) -> str:
+    """A split's name in splits.json (``couavs_train``) as the project names it (``train``);
+    any other name unchanged."""
+    return _PROJECT_SPLITS.get(name, name)
 
 
 def devkit_colormap() -> dict[str, tuple[int, int, int]]:
@@ -103,8 +110,13 @@ class DatasetIndex:
 
     @cached_property
     def splits(self) -> dict[str, list[str]]:
-        """``{"train": [scene names], "val": [...], "test": [...]}`` (splits.json)."""
-        return self._read_extension(SPLITS_FILE)
+        """``{"train": [scene names], "val": [...], "test": [...]}``: splits.json under the
+        project's split names (the file's ``couavs_train`` is ``train``, ...; see
+        :data:`coperception_uavs.schema.SPLIT_FILE_NAMES`)."""
+        raw = self._read_extension(SPLITS_FILE)
+        if not isinstance(raw, dict):
+            raise DatasetError(f"{self.table_root / SPLITS_FILE}: not an object of split names")
+        return {project_split(k): v for k, v in raw.items()}
 
     @cached_property
     def uav_table(self) -> dict[str, Any]:

@@ -11,6 +11,7 @@ from collections import Counter, defaultdict
 from collections.abc import Callable, Iterable
 from typing import Any
 
+from coperception_uavs import schema
 from devkit.validate.tables import FIELDS, REFERENCES, Tables, label
 from devkit.validate.values import (
     box_inside,
@@ -23,7 +24,9 @@ from devkit.validate.values import (
     translation_problem,
 )
 
-SPLITS: tuple[str, ...] = ("train", "val", "test")
+#: The split names splits.json must hold (``train``, ``val``, ``test`` under names the devkit's
+#: ``get_scenes_of_split`` resolves: see :data:`coperception_uavs.schema.SPLIT_FILE_NAMES`).
+SPLITS: tuple[str, ...] = tuple(schema.SPLIT_FILE_NAMES.values())
 ValueCheck = Callable[[Any], str | None]
 
 #: Per table: (field, check) of the values that must make geometric sense.
@@ -249,7 +252,7 @@ def check_image_annotations(t: Tables) -> list[str]:
 
 
 def check_splits(t: Tables) -> list[str]:
-    """splits.json names every scene exactly once, in non-empty train/val/test splits."""
+    """splits.json names every scene exactly once, in non-empty :data:`SPLITS`."""
     if not t.splits:
         return []
     problems = []

@@ -77,6 +77,11 @@ def _png_chunk(tag: bytes, body: bytes) -> bytes:
 
 
 def depth_png(depth_m: np.ndarray) -> bytes:
-    """Depth <float32: H, W> in metres as 16-bit PNG in units of schema.DEPTH_UNIT_M (0 = none)."""
+    """Depth <float32: H, W> in metres as 16-bit PNG in units of schema.DEPTH_UNIT_M.
+
+    0 = none: no surface (depth 0), or a depth the 16 bits cannot hold (beyond
+    schema.DEPTH_MAX_M, negative, not finite), which is written as 0 rather than saturated.
+    """
     scaled = np.rint(np.asarray(depth_m, dtype=np.float64) / schema.DEPTH_UNIT_M)
-    return uint16_png(np.clip(scaled, 0, 65535).astype(np.uint16), predict_up=True)
+    held = np.isfinite(scaled) & (scaled >= 0) & (scaled <= 65535)
+    return uint16_png(np.where(held, scaled, 0).astype(np.uint16), predict_up=True)

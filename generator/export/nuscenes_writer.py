@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import json
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
@@ -74,7 +74,8 @@ def map_records(
 
 
 def assign_splits(cfg: GenerationConfig, seed: int) -> dict[str, str]:
-    """Flight name -> split over the FULL flight plan (so shards agree); all non-empty if ≥ 3."""
+    """Flight name -> split (``train``, ``val``, ``test``) over the FULL flight plan (so shards
+    agree); all non-empty if ≥ 3."""
     plan = config.flight_plan(cfg)
     n = len(plan)
     rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(2,)))
@@ -169,9 +170,12 @@ def write_tables(
     seed: int,
     flights: Sequence[FlightSpec],
     rig: Sequence[Camera],
+    environment: Mapping[str, Any],
 ) -> Path:
     """Write every table of ``flights`` (their fragments must exist) under DATAROOT/<version>/.
 
+    ``environment``: what made the pictures beyond config and seed (package version, code
+    revision, MuJoCo version, GL renderer), recorded in generation.json.
     Memory stays flat: fragments are streamed one at a time into all table files at once.
     """
     version_dir = Path(dataroot) / cfg.dataset.version
@@ -192,10 +196,10 @@ def write_tables(
         for stream in streams.values():
             stream.close()
     splits = assign_splits(cfg, seed)
-    write_json(
-        version_dir / "splits.json",
-        {s: [f.name for f in flights if splits[f.name] == s] for s in ("train", "val", "test")},
-    )
+    write_json(version_dir / "splits.json", {
+        file_name: [f.name for f in flights if splits[f.name] == split]
+        for split, file_name in schema.SPLIT_FILE_NAMES.items()
+    })  # fmt: skip
     write_json(version_dir / "semantic.json", semantic_table())
     write_json(version_dir / "uav.json", uav_table(cfg, rig))
     write_json(version_dir / "generation.json", {
@@ -203,6 +207,7 @@ def write_tables(
         "config": config.to_dict(cfg),
         "flights": [config.to_dict(f) for f in flights],
         "packages": package_versions(),
+        "environment": dict(environment),
     })  # fmt: skip
     return version_dir
 

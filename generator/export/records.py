@@ -167,8 +167,9 @@ def _annotation_records(seed, capture, samples, out) -> None:
     f = capture.spec.index
     tracks: dict[int, list[dict]] = {}
     categories: dict[int, str] = {}
+    annotations_at: list[dict[int, dict]] = []  # per sample: instance -> its sample_annotation
     for s, sample in zip(capture.samples, samples, strict=True):
-        tokens_here: dict[int, str] = {}
+        annotations_at.append({})
         for a in s.annotations:
             rec = {
                 "token": make_token(seed, "sample_annotation", f, s.index, a.instance),
@@ -186,9 +187,8 @@ def _annotation_records(seed, capture, samples, out) -> None:
             }
             tracks.setdefault(a.instance, []).append(rec)
             categories[a.instance] = a.category
-            tokens_here[a.instance] = rec["token"]
+            annotations_at[-1][a.instance] = rec
             out["sample_annotation"].append(rec)
-        _image_records(seed, s, sample, capture.spec, tokens_here, out)
     for instance in sorted(tracks):
         recs = tracks[instance]
         _chain(recs)
@@ -199,9 +199,13 @@ def _annotation_records(seed, capture, samples, out) -> None:
             "first_annotation_token": recs[0]["token"],
             "last_annotation_token": recs[-1]["token"],
         })  # fmt: skip
+    for s, sample, records_here in zip(capture.samples, samples, annotations_at, strict=True):
+        _image_records(seed, s, sample, capture.spec, records_here, out)
 
 
-def _image_records(seed, s: SampleCapture, sample, spec, tokens_here, out) -> None:
+def _image_records(seed, s: SampleCapture, sample, spec, records_here, out) -> None:
+    """Per (camera, seen vehicle): the devkit's 2D export record (``prev`` and ``next`` of the
+    vehicle's sample_annotation included) plus our per-camera extras."""
     f = spec.index
     by_instance = {a.instance: a for a in s.annotations}
     for channel, boxes in s.camera_boxes.items():
@@ -211,8 +215,9 @@ def _image_records(seed, s: SampleCapture, sample, spec, tokens_here, out) -> No
             a = by_instance.get(box.instance)
             if a is None or box.projected is None:
                 continue
+            ann = records_here[box.instance]
             out["image_annotations"].append({
-                "sample_annotation_token": tokens_here[box.instance],
+                "sample_annotation_token": ann["token"],
                 "sample_data_token": sd_token,
                 "instance_token": make_token(seed, "instance", f, box.instance),
                 "category_name": a.category,
@@ -223,6 +228,8 @@ def _image_records(seed, s: SampleCapture, sample, spec, tokens_here, out) -> No
                 "translation": json_floats(a.translation),
                 "size": json_floats(a.size),
                 "rotation": json_floats(a.rotation),
+                "prev": ann["prev"],
+                "next": ann["next"],
                 "num_lidar_pts": -1,
                 "num_radar_pts": -1,
                 "tight_bbox": [int(v) for v in box.tight] if box.tight is not None else None,

@@ -7,6 +7,7 @@ before any of its modules, so the backend never depends on which module a caller
 
 from __future__ import annotations
 
+import functools
 import logging
 import os
 import sys
@@ -28,3 +29,26 @@ def context(width: int, height: int) -> mujoco.GLContext:
     if (width, height) not in _CONTEXTS:
         _CONTEXTS[width, height] = mujoco.GLContext(width, height)
     return _CONTEXTS[width, height]
+
+
+@functools.cache
+def renderer() -> str | None:
+    """The OpenGL renderer and version strings of this process's GL backend (pixels depend on
+    them), e.g. ``"llvmpipe (LLVM 15.0.6, 256 bits); 4.5 (Compatibility Profile) Mesa 22.3.6"``;
+    ``None`` where no GL context can be made here."""
+    from OpenGL import GL  # PyOpenGL, which mujoco's own GL backends use
+
+    ctx = next(iter(_CONTEXTS.values()), None)  # renderers bind their own context before drawing
+    temporary = None
+    try:
+        if ctx is None:
+            ctx = temporary = mujoco.GLContext(1, 1)
+        ctx.make_current()
+        strings = [GL.glGetString(name) for name in (GL.GL_RENDERER, GL.GL_VERSION)]
+    except Exception as e:  # no display, no EGL device, no driver: each backend fails its own way
+        log.info("no OpenGL renderer string: %s", e)
+        return None
+    finally:
+        if temporary is not None:
+            temporary.free()
+    return "; ".join(s.decode() for s in strings if s)

@@ -3,6 +3,7 @@
 Unit of work is the flight (:mod:`generator.run.capture`), run by a backend
 (:mod:`generator.run.backends`); each flight leaves a fragment of records. Tables are written
 last, from the fragments, so a killed run resumes by redoing only the flights without a fragment.
+A resume, and a merge, must share the run's identity (:mod:`generator.run.identity`).
 """
 
 from __future__ import annotations
@@ -15,10 +16,10 @@ from typing import Any
 
 from coperception_uavs import config, io
 from coperception_uavs.config import FlightSpec, GenerationConfig
-from coperception_uavs.errors import ConfigError, DatasetError
+from coperception_uavs.errors import ConfigError, DatasetError, DiskFullError
 from generator.export import layout
 from generator.export import nuscenes_writer as writer
-from generator.run import backends
+from generator.run import backends, identity
 from generator.scene import flight
 from generator.scene.rig import build_rig
 
@@ -27,24 +28,18 @@ SHARD_FILE = "shard.json"
 
 
 # --------------------------------------------------------------------------- the run
-def _run_identity(cfg: GenerationConfig, seed: int) -> dict[str, Any]:
-    return {"seed": seed, "config": config.to_dict(cfg)}
-
-
-def _prepare_root(out: Path, cfg: GenerationConfig, seed: int, resume: bool, shard) -> None:
-    """Create DATAROOT or check that it holds this very dataset; refuse anything else."""
-    run_file = out / layout.WORK_DIR / RUN_FILE
-    identity = _run_identity(cfg, seed)
+def _prepare_root(out: Path, ident: dict[str, Any], resume: bool, shard) -> None:
+    """Create DATAROOT or check that it holds this very run; refuse anything else."""
+    work = out / layout.WORK_DIR
+    run_file = work / RUN_FILE
     if out.exists() and not out.is_dir():
         raise DatasetError(f"{out} exists and is not a directory")
-    if out.exists() and any(out.iterdir()):
-        if not run_file.exists():
+    if run_file.exists():
+        differs = identity.differences(io.read_json(run_file), ident)
+        if differs:
             raise DatasetError(
-                f"{out} is not empty and holds no cpuav dataset; choose an empty --out"
-            )
-        if io.read_json(run_file) != identity:
-            raise DatasetError(
-                f"{out} holds a dataset of another config or seed; choose another --out"
+                f"{out} holds a run of another identity ({'; '.join(differs)}); "
+                "resume it under the same one, or choose another --out"
             )
         if not resume:
             raise DatasetError(
@@ -53,8 +48,12 @@ def _prepare_root(out: Path, cfg: GenerationConfig, seed: int, resume: bool, sha
         _check_shard(out, shard)
         io.remove_partials(out)
         return
-    io.write_json(run_file, identity)
-    io.write_json(out / layout.WORK_DIR / SHARD_FILE, {"shard": list(shard) if shard else None})
+    if work.is_dir() and not any(p for p in out.iterdir() if p != work):
+        shutil.rmtree(work)  # a run killed before it wrote run.json: only its own leftovers
+    if out.exists() and any(out.iterdir()):
+        raise DatasetError(f"{out} is not empty and holds no cpuav dataset; choose an empty --out")
+    io.write_json(work / SHARD_FILE, {"shard": list(shard) if shard else None})
+    io.write_json(run_file, ident)  # last: run.json marks a started run
 
 
 def _check_shard(out: Path, shard) -> None:
@@ -104,16 +103,22 @@ def generate(
             f"shard {shard[0]}/{shard[1]} holds no flight (the plan has {len(plan)})"
         )
     check_flights(cfg, seed, flights)
-    _prepare_root(out, cfg, seed, resume, shard)
+    ident = identity.run_identity(cfg, seed)
+    _prepare_root(out, ident, resume, shard)
     todo = _todo(out, flights)
     start = time.perf_counter()
-    if todo:
-        backends.run(
-            backend, cfg, seed, todo, out, workers, address,
-            _cumulative(on_progress, len(todo) * backends.images_per_flight(cfg)),
-        )  # fmt: skip
     rig = build_rig(cfg.rig)
-    version_dir = writer.write_tables(out, cfg, seed, flights, rig)
+    try:
+        if todo:
+            backends.run(
+                backend, cfg, seed, todo, out, workers, address,
+                _cumulative(on_progress, len(todo) * backends.images_per_flight(cfg)),
+            )  # fmt: skip
+        version_dir = writer.write_tables(
+            out, cfg, seed, flights, rig, identity.environment_of(ident)
+        )
+    except DiskFullError as e:
+        raise DiskFullError(f"{e}; free some space, then rerun with --resume") from None
     n_images = len(flights) * cfg.dataset.samples_per_flight * cfg.swarm.num_uavs * len(rig)
     took = time.perf_counter() - start
     return (
@@ -138,18 +143,21 @@ def _cumulative(
 
 
 def merge(parts: Sequence[Path], out: Path) -> str:
-    """Join shard parts into the dataset a single run of the same config and seed writes."""
+    """Join shard parts into the dataset a single run of the same config and seed writes.
+
+    The dataset is assembled in ``.<out name>.merging`` beside ``out`` and renamed onto ``out`` at
+    the end, so a killed merge leaves no half dataset under the final name (the next merge into
+    ``out`` removes the leftover folder).
+    """
     parts = [Path(p) for p in parts]
-    identities = []
-    for part in parts:
-        run_file = part / layout.WORK_DIR / RUN_FILE
-        if not run_file.is_file():
+    identities = [_part_identity(part) for part in parts]
+    for part, ident in zip(parts[1:], identities[1:], strict=True):
+        differs = identity.differences(identities[0], ident)
+        if differs:
             raise DatasetError(
-                f"{part} is not a cpuav dataset part (no {layout.WORK_DIR}/{RUN_FILE})"
+                f"{part} and {parts[0]} are parts of runs of different identities "
+                f"({'; '.join(differs)}); refusing to merge"
             )
-        identities.append(io.read_json(run_file))
-    if any(i != identities[0] for i in identities[1:]):
-        raise DatasetError("parts come from different configs or seeds; refusing to merge")
     cfg, seed = config.from_dict(identities[0]["config"]), identities[0]["seed"]
     plan = config.flight_plan(cfg)
     owner = _fragment_owners(parts, plan)
@@ -159,14 +167,30 @@ def merge(parts: Sequence[Path], out: Path) -> str:
             f"parts lack {len(missing)} flights (first: {missing[0]}); merge needs all"
         )
     out = Path(out)
-    if out.exists() and any(out.iterdir()):
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise DatasetError(f"{out} is not empty; merge writes into a new directory")
-    for part in sorted(set(owner.values()), key=parts.index):
-        _copy_files(part, out)
-    io.write_json(out / layout.WORK_DIR / RUN_FILE, identities[0])
-    io.write_json(out / layout.WORK_DIR / SHARD_FILE, {"shard": None})
-    version_dir = writer.write_tables(out, cfg, seed, plan, build_rig(cfg.rig))
-    return f"merged {len(parts)} parts ({len(plan)} flights) into {version_dir}"
+    staging = out.with_name(f".{out.name}.merging")
+    if staging.exists():
+        shutil.rmtree(staging)  # left by a killed merge
+    try:
+        for part in sorted(set(owner.values()), key=parts.index):
+            _copy_files(part, staging)
+        io.write_json(staging / layout.WORK_DIR / SHARD_FILE, {"shard": None})
+        io.write_json(staging / layout.WORK_DIR / RUN_FILE, identities[0])
+        env = identity.environment_of(identities[0])
+        writer.write_tables(staging, cfg, seed, plan, build_rig(cfg.rig), env)
+        staging.replace(out)  # onto a missing or empty directory: atomic on POSIX
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    return f"merged {len(parts)} parts ({len(plan)} flights) into {out / cfg.dataset.version}"
+
+
+def _part_identity(part: Path) -> dict[str, Any]:
+    run_file = part / layout.WORK_DIR / RUN_FILE
+    if not run_file.is_file():
+        raise DatasetError(f"{part} is not a cpuav dataset part (no {layout.WORK_DIR}/{RUN_FILE})")
+    return io.read_json(run_file)
 
 
 def _fragment_owners(parts: Sequence[Path], plan: Sequence[FlightSpec]) -> dict[int, Path]:

@@ -95,6 +95,26 @@ def test_splits_cover_every_scene_once(db: CoUAVs) -> None:
         db.split("nope")
 
 
+def test_the_devkits_get_scenes_of_split_resolves_our_splits(db: CoUAVs) -> None:
+    """nuscenes-devkit reads splits.json for names that are not its predefined nuScenes splits;
+    the file's names are such names, and ``CoUAVs.split`` takes both spellings."""
+    from nuscenes.utils.splits import create_splits_scenes, get_scenes_of_split
+
+    predefined = create_splits_scenes()
+    ours = {s["name"] for s in db.nusc.scene}
+    listed = []
+    for split, file_name in schema.SPLIT_FILE_NAMES.items():
+        assert file_name not in predefined
+        scenes = get_scenes_of_split(file_name, db.nusc)
+        assert scenes == db.split(split) == db.split(file_name)
+        assert scenes, split  # 3 flights: one in each split
+        listed += scenes
+    assert sorted(listed) == sorted(ours)
+    raw = json.loads((db.table_root / "splits.json").read_text())
+    assert list(raw) == list(schema.SPLIT_FILE_NAMES.values())
+    assert not set(get_scenes_of_split("train", db.nusc)) & ours  # the devkit's own 700 scenes
+
+
 def test_samples_in_time_order(db: CoUAVs) -> None:
     for flight in db.flights:
         tokens = db.samples(flight.name)

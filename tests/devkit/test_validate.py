@@ -285,7 +285,7 @@ def _missing_table(root: Path) -> str:
 
 def _scene_missing_from_splits(root: Path) -> str:
     splits = _load(root, "splits")
-    name = splits["train"].pop(0)
+    name = splits["couavs_train"].pop(0)
     _save(root, "splits", splits)
     return name
 

@@ -37,6 +37,24 @@ def test_uint16_and_depth_pngs_round_trip() -> None:
     )
 
 
+def test_depth_beyond_the_16_bit_range_is_written_as_none() -> None:
+    """655.35 m (65535 units) is the deepest depth held; deeper, negative or non-finite depths
+    are 0 ("none", as schema.DEPTH_UNIT_M documents), never a saturated 65535."""
+    depth = np.array(
+        [
+            [0.0, 0.01, 655.0, 655.35, 655.354],  # held (655.354 rounds to 65535)
+            [655.356, 700.0, 1e6, np.inf, np.nan],  # beyond: 65536 units and more
+            [-0.5, -np.inf, 123.456, 1e-3, 654.5],
+        ],
+        dtype=np.float32,
+    )
+    raw = cv2.imdecode(np.frombuffer(encode.depth_png(depth), np.uint8), cv2.IMREAD_UNCHANGED)
+    np.testing.assert_array_equal(
+        raw, [[0, 1, 65500, 65535, 65535], [0, 0, 0, 0, 0], [0, 0, 12346, 0, 65450]]
+    )
+    assert schema.DEPTH_MAX_M == 655.35
+
+
 def test_jpeg_is_deterministic_and_decodes_to_the_image() -> None:
     rgb = np.zeros((45, 80, 3), np.uint8)
     rgb[:, :40] = (200, 30, 30)

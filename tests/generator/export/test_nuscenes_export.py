@@ -111,19 +111,46 @@ def test_box_velocity_matches_the_true_velocity(nusc: NuScenes) -> None:
     assert max(errors) < 0.1, np.sort(errors)[-5:]
 
 
-def test_devkit_2d_export_matches_our_projected_boxes(nusc, image_annotations, monkeypatch) -> None:
+@pytest.fixture(scope="module")
+def devkit_2d_records(nusc: NuScenes, image_annotations) -> list[dict]:
+    """The devkit's export_2d_annotations_as_json records of every camera with one of ours,
+    made by its own ``get_2d_boxes`` (clipped to our image size, not its 1600×900)."""
     cfg = tiny_config()
-    monkeypatch.setattr(export2d, "nusc", nusc, raising=False)  # the script reads a module global
-    # get_2d_boxes clips to nuScenes' 1600×900 by default; ours are rig-sized
-    clip = functools.partial(export2d.post_process_coords, imsize=(cfg.rig.width, cfg.rig.height))
-    monkeypatch.setattr(export2d, "post_process_coords", clip)
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(export2d, "nusc", nusc, raising=False)  # the script reads a module global
+        clip = functools.partial(
+            export2d.post_process_coords, imsize=(cfg.rig.width, cfg.rig.height)
+        )
+        patch.setattr(export2d, "post_process_coords", clip)
+        return [
+            dict(rec)
+            for sd_token in sorted({r["sample_data_token"] for r in image_annotations})
+            for rec in export2d.get_2d_boxes(sd_token, visibilities=["", "1", "2", "3", "4"])
+        ]
+
+
+def test_image_annotations_carry_every_key_of_the_devkit_export_format(
+    image_annotations, devkit_2d_records
+) -> None:
+    devkit_keys = {key for rec in devkit_2d_records for key in rec}
+    assert {"prev", "next", "bbox_corners", "sample_annotation_token"} <= devkit_keys
+    for rec in image_annotations:
+        assert devkit_keys <= set(rec), devkit_keys - set(rec)
+
+
+def test_devkit_2d_export_matches_our_records(image_annotations, devkit_2d_records) -> None:
+    """Every key the devkit writes holds the devkit's value in our record (``prev``/``next``
+    are the vehicle's neighbouring sample_annotations; the box to 1e-6 px)."""
     ours = {(r["sample_data_token"], r["sample_annotation_token"]): r for r in image_annotations}
     compared = 0
-    for sd_token in {r["sample_data_token"] for r in image_annotations}:
-        for rec in export2d.get_2d_boxes(sd_token, visibilities=["", "1", "2", "3", "4"]):
-            mine = ours.get((sd_token, rec["sample_annotation_token"]))
-            if mine is not None:
-                np.testing.assert_allclose(mine["bbox_corners"], rec["bbox_corners"], atol=1e-6)
-                assert mine["category_name"] == rec["category_name"]
-                compared += 1
+    for rec in devkit_2d_records:
+        mine = ours.get((rec["sample_data_token"], rec["sample_annotation_token"]))
+        if mine is None:  # the devkit also keeps vehicles this camera does not see
+            continue
+        np.testing.assert_allclose(mine["bbox_corners"], rec["bbox_corners"], atol=1e-6)
+        assert {k: mine[k] for k in rec if k != "bbox_corners"} == {
+            k: v for k, v in rec.items() if k != "bbox_corners"
+        }
+        compared += 1
     assert compared == len(image_annotations)
+    assert any(r["prev"] for r in image_annotations) and any(r["next"] for r in image_annotations)

@@ -1,9 +1,13 @@
-"""End-to-end generation: determinism, resume after kill -9, shards + merge, refusals."""
+"""End-to-end generation: determinism, resume after kill -9, shards + merge, refusals.
+
+Faults (many kills, a full disk, identities) are in test_faults.py.
+"""
 
 from __future__ import annotations
 
 import hashlib
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -16,7 +20,7 @@ from conftest import TINY_OVERRIDES, TINY_SEED, tiny_config
 from coperception_uavs.errors import DatasetError
 from generator.export import layout
 from generator.export import nuscenes_writer as writer
-from generator.run import pipeline
+from generator.run import identity, pipeline
 
 
 def tree_digest(root: Path) -> dict[str, str]:
@@ -114,15 +118,77 @@ def test_shards_merge_to_the_single_run(tiny_dataset: Path, tmp_path: Path) -> N
         pipeline.merge(parts[:1], tmp_path / "incomplete")
 
 
+def _fake_part(root: Path, ident: dict) -> Path:
+    (root / layout.WORK_DIR).mkdir(parents=True)
+    pipeline.io.write_json(root / layout.WORK_DIR / pipeline.RUN_FILE, ident)
+    return root
+
+
 def test_merge_refuses_parts_of_different_seeds(tmp_path: Path) -> None:
     cfg = tiny_config()
-    for seed, name in ((1, "a"), (2, "b")):
-        (tmp_path / name / layout.WORK_DIR).mkdir(parents=True)
-        pipeline.io.write_json(
-            tmp_path / name / layout.WORK_DIR / pipeline.RUN_FILE, pipeline._run_identity(cfg, seed)
-        )
-    with pytest.raises(DatasetError, match="different configs or seeds"):
-        pipeline.merge([tmp_path / "a", tmp_path / "b"], tmp_path / "out")
+    a = _fake_part(tmp_path / "a", identity.run_identity(cfg, 1))
+    b = _fake_part(tmp_path / "b", identity.run_identity(cfg, 2))
+    with pytest.raises(DatasetError, match="different identities .seed was 1, now 2.; refusing"):
+        pipeline.merge([a, b], tmp_path / "out")
+    assert not (tmp_path / "out").exists()
+
+
+def test_merge_refuses_parts_rendered_by_another_gl_renderer(tmp_path: Path) -> None:
+    ident = identity.run_identity(tiny_config(), TINY_SEED)
+    a = _fake_part(tmp_path / "a", ident)
+    b = _fake_part(tmp_path / "b", {**ident, "gl_renderer": "NVIDIA H100/PCIe/SSE2"})
+    with pytest.raises(DatasetError) as refused:
+        pipeline.merge([a, b], tmp_path / "out")
+    assert f"GL renderer was {ident['gl_renderer']!r}, now 'NVIDIA H100/PCIe/SSE2'" in str(
+        refused.value
+    )
+    assert "seed" not in str(refused.value) and "config" not in str(refused.value)
+
+
+def _parts_of(tiny: Path, tmp_path: Path) -> list[Path]:
+    """The two shard parts of the tiny dataset, cut from a copy of it (flights 0, 2 | 1)."""
+    plan = pipeline.config.flight_plan(tiny_config())
+    parts = []
+    for i in range(2):
+        part = tmp_path / f"part{i}"
+        shutil.copytree(tiny, part)
+        for spec in plan:
+            if spec.index % 2 != i:
+                layout.fragment_path(part, spec).unlink()
+        parts.append(part)
+    return parts
+
+
+def test_a_failed_merge_leaves_nothing_under_the_final_name(
+    tiny_dataset: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    parts, out = _parts_of(tiny_dataset, tmp_path), tmp_path / "merged"
+    real = writer.write_tables
+    written: list[Path] = []
+
+    def write_then_die(root, *args):
+        written.append(real(root, *args))  # every table written, then the merge dies
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(writer, "write_tables", write_then_die)
+    with pytest.raises(KeyboardInterrupt):
+        pipeline.merge(parts, out)
+    assert written and not written[0].is_relative_to(out)  # assembled beside, not under, out
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["part0", "part1"]
+    monkeypatch.undo()
+    pipeline.merge(parts, out)
+    assert tree_digest(out) == tree_digest(tiny_dataset)
+
+
+def test_merge_removes_what_a_killed_merge_left(tiny_dataset: Path, tmp_path: Path) -> None:
+    parts, out = _parts_of(tiny_dataset, tmp_path), tmp_path / "merged"
+    leftover = tmp_path / ".merged.merging"
+    (leftover / "samples").mkdir(parents=True)
+    (leftover / "samples" / "half.jpg").write_bytes(b"half")
+    out.mkdir()  # an empty directory is a fine target
+    pipeline.merge(parts, out)
+    assert not leftover.exists()
+    assert tree_digest(out) == tree_digest(tiny_dataset)
 
 
 def test_refuses_a_foreign_non_empty_directory(tmp_path: Path) -> None:
@@ -132,5 +198,38 @@ def test_refuses_a_foreign_non_empty_directory(tmp_path: Path) -> None:
 
 
 def test_refuses_a_dataset_of_another_seed(tiny_dataset: Path) -> None:
-    with pytest.raises(DatasetError, match="another config or seed"):
+    with pytest.raises(DatasetError, match="another identity .seed was 7, now 8.; resume"):
         pipeline.generate(tiny_config(), seed=TINY_SEED + 1, out=tiny_dataset, resume=True)
+
+
+def test_refuses_to_resume_under_another_code_revision_or_renderer(
+    tiny_dataset: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    recorded = pipeline.io.read_json(tiny_dataset / layout.WORK_DIR / pipeline.RUN_FILE)
+    here = identity.environment()
+    assert {k: recorded[k] for k in here} == here
+    monkeypatch.setattr(
+        identity, "environment", lambda: {**here, "code_revision": "0" * 40, "gl_renderer": "x"}
+    )
+    with pytest.raises(DatasetError) as refused:
+        pipeline.generate(tiny_config(), seed=TINY_SEED, out=tiny_dataset, resume=True)
+    message = str(refused.value)
+    assert f"code revision was {here['code_revision']!r}, now '{'0' * 40}'" in message
+    assert f"GL renderer was {here['gl_renderer']!r}, now 'x'" in message
+    assert "seed" not in message and "MuJoCo" not in message and "\n" not in message
+
+
+def test_a_start_killed_before_run_json_is_taken_for_an_empty_directory(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    (out / layout.WORK_DIR).mkdir(parents=True)
+    (out / layout.WORK_DIR / ".run.json.abc.partial").write_text("{")
+    (out / layout.WORK_DIR / pipeline.SHARD_FILE).write_text('{"shard": null}')
+    ident = identity.run_identity(tiny_config(), TINY_SEED)
+    pipeline._prepare_root(out, ident, resume=True, shard=None)
+    assert pipeline.io.read_json(out / layout.WORK_DIR / pipeline.RUN_FILE) == ident
+    assert sorted(p.name for p in (out / layout.WORK_DIR).iterdir()) == ["run.json", "shard.json"]
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / layout.WORK_DIR).mkdir()
+    (tmp_path / "mine" / "notes.txt").write_text("mine")
+    with pytest.raises(DatasetError, match="not empty"):
+        pipeline._prepare_root(tmp_path / "mine", ident, resume=True, shard=None)
