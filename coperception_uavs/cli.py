@@ -6,6 +6,7 @@ import argparse
 import contextlib
 import logging
 import math
+import shutil
 import sys
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
@@ -293,6 +294,11 @@ def cmd_demo(args: argparse.Namespace) -> int:
     out = Path(args.out)
     dataroot = out / "dataset"
     cfg = config.resolve("tiny")
+    stale = pipeline.identity_differences(dataroot, cfg, args.seed)
+    if stale:  # the demo's own folders, made by another version of the code: start again
+        print(f"{out}: made by another run ({stale[0]}); regenerating")
+        for folder in (dataroot, out / "run-where2comm", out / "eval"):
+            shutil.rmtree(folder, ignore_errors=True)
     with _progress_bar("generate", "img", smoothing=0.05) as on_progress:
         summary = pipeline.generate(
             cfg, seed=args.seed, out=dataroot, workers=args.workers, resume=True,

@@ -28,6 +28,15 @@ SHARD_FILE = "shard.json"
 
 
 # --------------------------------------------------------------------------- the run
+def identity_differences(out: str | Path, cfg: GenerationConfig, seed: int) -> list[str]:
+    """What differs between the run recorded in ``out`` and this one (empty: none recorded, or
+    the same identity); ``--resume`` refuses a run for which this is not empty."""
+    run_file = Path(out) / layout.WORK_DIR / RUN_FILE
+    if not run_file.exists():
+        return []
+    return identity.differences(io.read_json(run_file), identity.run_identity(cfg, seed))
+
+
 def _prepare_root(out: Path, ident: dict[str, Any], resume: bool, shard) -> None:
     """Create DATAROOT or check that it holds this very run; refuse anything else."""
     work = out / layout.WORK_DIR

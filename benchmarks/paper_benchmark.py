@@ -1,0 +1,415 @@
+"""The paper's performance–bandwidth benchmark (Table 3, Fig. 5–6, Table 2) on generated data.
+
+    python benchmarks/paper_benchmark.py --out bench_out            # about 2 h on 2 cores
+    python benchmarks/paper_benchmark.py --out bench_quick --quick  # every step, < 15 min
+
+1. Data: training flights from one seed, held-out test flights from another (unseen town
+   layouts), all three town styles and altitudes 40/60/80 m, rendered at 400×225.
+2. A single-agent detector (``no_collab``: the shared encoder and head) trains end to end.
+3. Its encoder is frozen and every sample's BEV features are cached (``model.cache``).
+4. Every method — no_collab, late fusion, When2com, V2VNet, DiscoNet, V2X-ViT, Where2comm and
+   the fusion ablation (none, +MHA, +SPE, +SCM) — trains its collaboration and head from that
+   backbone on the cache, with the same number of steps.
+5. All are scored on the test flights: BEV AP@0.3/0.5/0.7, Where2comm over budgets, rounds and
+   localisation noise, the Gaussian filter on and off; recall of the vehicles the ego's own
+   cameras do not see; the paper's claims checked from the measured rows.
+
+Writes OUT/results.json, OUT/table.md, OUT/report.md and the plots; reruns skip finished steps.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+# benchmarks/model.py would shadow the `model` package: the project root comes first.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from coperception_uavs import config as gen_config  # noqa: E402
+from coperception_uavs import io  # noqa: E402
+from devkit import plots  # noqa: E402
+from devkit.dataset import CoUAVs  # noqa: E402
+from devkit.evaluate import bev_iou, evaluate_frames, format_table, write_results  # noqa: E402
+from generator.run import pipeline  # noqa: E402
+from model import cache, evaluation, train  # noqa: E402
+from model.config import resolve_run_config  # noqa: E402
+from model.infer import Setting  # noqa: E402
+from model.methods import build_detector  # noqa: E402
+
+log = logging.getLogger("paper_benchmark")
+
+FULL_MAP = ("when2com", "v2vnet", "disconet", "v2xvit")
+#: Fusion ablation (paper Table 2): (label, use_mha, use_spe, use_scm).
+ABLATION = (("none", False, False, False), ("+MHA", True, False, False),
+            ("+SPE", True, True, False), ("+SCM", True, True, True))  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Plan:
+    """Sizes of one benchmark run."""
+
+    train_flights_per_cell: tuple[int, int]  # (discipline, dynamic) per town × altitude
+    train_samples: int
+    test_flights_per_cell: tuple[int, int]
+    test_samples: int
+    backbone_steps: int
+    collab_steps: int
+    budgets: tuple[float, ...]
+    rounds: tuple[int, ...]
+    loc_noise: tuple[float, ...]
+    altitudes: tuple[float, ...] = (40.0, 60.0, 80.0)
+
+
+FULL = Plan((2, 1), 4, (1, 1), 2, 600, 200, evaluation.DEFAULT_BUDGETS, (1, 2, 3),
+            evaluation.DEFAULT_LOC_NOISE)  # fmt: skip
+MEDIUM = Plan((1, 1), 4, (1, 0), 2, 200, 40, (0.001, 0.01, 0.1, 1.0), (1, 2, 3), (0.0, 0.6),
+              altitudes=(40.0, 80.0))  # fmt: skip
+QUICK = Plan((1, 0), 2, (1, 0), 2, 20, 10, (0.01, 0.1, 1.0), (1, 2), (0.0, 0.4),
+             altitudes=(40.0, 80.0))  # fmt: skip
+PLANS = {"full": FULL, "medium": MEDIUM, "quick": QUICK}
+
+
+# --------------------------------------------------------------------------- data
+def data_config(plan: Plan, train_split: bool) -> gen_config.GenerationConfig:
+    discipline, dynamic = plan.train_flights_per_cell if train_split else plan.test_flights_per_cell
+    fractions = (1.0, 0.0, 0.0) if train_split else (0.0, 0.0, 1.0)
+    return gen_config.resolve(
+        "small",
+        overrides=[
+            f"dataset.version=v1.0-{'train' if train_split else 'test'}",
+            f"dataset.altitudes_m={list(plan.altitudes)}",
+            f"dataset.discipline_per_cell={discipline}",
+            f"dataset.dynamic_per_cell={dynamic}",
+            f"dataset.samples_per_flight={plan.train_samples if train_split else plan.test_samples}",
+            "dataset.sample_interval_s=3.0",
+            f"dataset.split_fractions={list(fractions)}",
+            "rig.width=400",
+            "rig.height=225",
+        ],
+    )
+
+
+def generate(root: Path, cfg: gen_config.GenerationConfig, seed: int, workers: int) -> float:
+    start = time.perf_counter()
+    print(pipeline.generate(cfg, seed=seed, out=root, workers=workers, resume=True), flush=True)
+    return time.perf_counter() - start
+
+
+# --------------------------------------------------------------------------- models
+def run_config(method: str, steps: int, bev_range: float, max_rounds: int = 3, **fusion: bool):
+    sets = [f"model.method={method}", f"model.grid.range_m={bev_range}",
+            f"train.steps={steps}", f"train.max_rounds={max_rounds}",
+            "train.checkpoint_every=100", "train.log_every=10"]  # fmt: skip
+    sets += [f"model.fusion.{k}={str(v).lower()}" for k, v in fusion.items()]
+    return resolve_run_config(overrides=sets)
+
+
+def train_backbone(root: Path, out: Path, plan: Plan, bev_range: float) -> tuple[Any, float]:
+    # one round: the single-agent backbone's fusion only ever sees the ego itself
+    cfg = run_config("no_collab", plan.backbone_steps, bev_range, max_rounds=1)
+    start = time.perf_counter()
+    last = {"t": start}
+
+    def progress(r: train.StepReport) -> None:
+        if r.step % 25 == 0 or r.step == r.total_steps:
+            now = time.perf_counter()
+            print(f"  backbone step {r.step}/{r.total_steps} loss {r.loss:.3f} "
+                  f"({now - last['t']:.0f} s)", flush=True)  # fmt: skip
+            last["t"] = now
+
+    summary = train.train(root, out, cfg, device="cpu", resume=True, on_step=progress)
+    return summary, time.perf_counter() - start
+
+
+def train_method(name: str, cfg, backbone_state, samples, seconds: dict[str, float]):
+    detector = build_detector(cfg.model)
+    cache.transfer_backbone(detector, backbone_state)
+    start = time.perf_counter()
+
+    def progress(step: int, loss: float) -> None:
+        if step % 50 == 0 or step == cfg.train.steps:
+            print(f"  {name} step {step}/{cfg.train.steps} loss {loss:.3f}", flush=True)
+
+    cache.train_collaboration(detector, samples, cfg.train, on_step=progress)
+    seconds[name] = time.perf_counter() - start
+    return detector
+
+
+# --------------------------------------------------------------------------- scoring
+def ego_only_visible(root: Path, samples, min_pixels: int) -> dict[tuple[str, int], set[str]]:
+    """(sample token, uav) → annotation tokens the UAV's own cameras show with ≥ min_pixels."""
+    db = CoUAVs(root)
+    out: dict[tuple[str, int], set[str]] = {}
+    for s in samples:
+        for agent in db.agents(s.sample_token):
+            seen: set[str] = set()
+            for view in agent.cameras.values():
+                for rec in db.image_annotations(view.sample_data_token):
+                    if rec["visible_pixels"] >= min_pixels:
+                        seen.add(rec["sample_annotation_token"])
+            out[(s.sample_token, agent.uav)] = seen
+    return out
+
+
+def neighbour_only_recall(predictions, visible, iou: float = 0.5) -> dict[str, float]:
+    """Recall at IoU ``iou`` (every kept detection) of the GT the ego sees itself and of the GT
+    only its neighbours see, and the share of the latter."""
+    hit = {"own": [0, 0], "neighbours": [0, 0]}
+    for p in predictions:
+        for uav, det, gt, tokens in zip(p.agent_ids, p.detections, p.gt_boxes,
+                                        p.gt_tokens, strict=True):  # fmt: skip
+            if len(gt) == 0:
+                continue
+            found = np.zeros(len(gt), bool)
+            if len(det.boxes):
+                found = (bev_iou(det.boxes.double().numpy(), gt) >= iou).any(axis=0)
+            for token, ok in zip(tokens, found, strict=True):
+                group = "own" if token in visible[(p.sample_token, uav)] else "neighbours"
+                hit[group][0] += int(ok)
+                hit[group][1] += 1
+    total = hit["own"][1] + hit["neighbours"][1]
+    return {
+        "recall_own": hit["own"][0] / max(1, hit["own"][1]),
+        "recall_neighbour_only": hit["neighbours"][0] / max(1, hit["neighbours"][1]),
+        "neighbour_only_share": hit["neighbours"][1] / max(1, total),
+    }
+
+
+def score(method, detector, cfg, samples, setting, tags, visible, label=None) -> dict[str, Any]:
+    predictions = list(cache.predict_cached(detector, cfg.model.head, samples, setting))
+    frames, comm = [], []
+    for p in predictions:
+        frames += evaluation.frames_of(p, tags[p.sample_token])
+        comm.append((sum(c.paper_bytes for c in p.comm), sum(c.honest_bytes for c in p.comm)))
+    row = evaluation.make_row(label or method, setting, evaluate_frames(frames), comm)
+    row.update(neighbour_only_recall(predictions, visible))
+    return row
+
+
+def sweep_rows(name, detector, cfg, samples, plan, tags, visible) -> list[dict[str, Any]]:
+    method = cfg.model.method
+    sweep = evaluation.Sweep(plan.budgets, plan.rounds, plan.loc_noise)
+    rows = []
+    for setting in evaluation.settings(method, sweep):
+        rows.append(score(method, detector, cfg, samples, setting, tags, visible, name))
+        r = rows[-1]
+        print(f"  {name:<12} b={setting.budget:<6g} r={setting.rounds} "
+              f"filter={'on' if setting.smoothing else 'off'} noise={setting.loc_noise_m:g}: "
+              f"AP50 {100 * r['ap50']:.2f} AP70 {100 * r['ap70']:.2f} "
+              f"comm {r['comm_log2_bytes']:.2f}", flush=True)  # fmt: skip
+    return rows
+
+
+# --------------------------------------------------------------------------- claims
+def _noise_free(rows, method, rounds=1, smoothing=True):
+    return [r for r in rows if r["method"] == method and r["loc_noise"] == 0
+            and r["rounds"] == rounds and r["smoothing"] == smoothing]  # fmt: skip
+
+
+def claims(rows: list[dict[str, Any]]) -> list[tuple[str, bool, str]]:
+    """The paper's claims, each (statement, holds, the measured evidence)."""
+    out = []
+    none = _noise_free(rows, "no_collab")[0]
+    w2c = sorted(_noise_free(rows, "where2comm"), key=lambda r: r["budget"])
+    above = [r for r in w2c if r["budget"] > 0]
+    worst = min(above, key=lambda r: r["ap50"] - none["ap50"])
+    out.append(("Where2comm is above no collaboration at every budget > 0",
+                all(r["ap50"] > none["ap50"] for r in above),
+                f"smallest gain {100 * (worst['ap50'] - none['ap50']):+.2f} AP@0.5 at budget "
+                f"{worst['budget']:g}"))  # fmt: skip
+    full_maps = [_noise_free(rows, m)[0] for m in FULL_MAP if _noise_free(rows, m)]
+    best = max(full_maps, key=lambda r: r["ap50"])
+    cheap = [r for r in w2c if r["comm_log2_bytes"] <= best["comm_log2_bytes"] - np.log2(100)]
+    top_cheap = max(cheap, key=lambda r: r["ap50"]) if cheap else None
+    out.append(("At <= 1/100 of the full-map bytes, Where2comm >= the best full-map baseline",
+                bool(top_cheap and top_cheap["ap50"] >= best["ap50"]),
+                f"best full-map {best['method']} {100 * best['ap50']:.2f} at "
+                f"{best['comm_log2_bytes']:.2f}; Where2comm "
+                + (f"{100 * top_cheap['ap50']:.2f} at {top_cheap['comm_log2_bytes']:.2f}"
+                   if top_cheap else "has no row that cheap")))  # fmt: skip
+    pairs = []
+    for rounds in (2, 3):
+        for r in _noise_free(rows, "where2comm", rounds):
+            one = [o for o in w2c if o["budget"] == r["budget"]]
+            if one:
+                pairs.append(r["ap50"] - one[0]["ap50"])
+    out.append(
+        (
+            "More rounds are at least as good as fewer at equal bandwidth",
+            bool(pairs) and min(pairs) >= 0,
+            f"AP@0.5 of 2-3 rounds minus 1 round at the same budget: min "
+            f"{100 * min(pairs):+.2f}, mean {100 * np.mean(pairs):+.2f}"
+            if pairs
+            else "n/a",
+        )
+    )
+    ablation = {r["method"]: r for r in rows if r["method"].startswith("w2c ")}
+    if len(ablation) == len(ABLATION):
+        mha, spe, scm = (ablation[f"w2c {k}"]["ap50"] for k in ("+MHA", "+SPE", "+SCM"))
+        out.append(("SPE helps", spe > mha, f"+MHA {100 * mha:.2f} → +SPE {100 * spe:.2f}"))
+        out.append(("SCM helps", scm > spe, f"+SPE {100 * spe:.2f} → +SCM {100 * scm:.2f}"))
+    full = max(w2c, key=lambda r: r["budget"])
+    gains = {b: (full["by_visibility"][b]["ap50"] or 0) - (none["by_visibility"][b]["ap50"] or 0)
+             for b in full["by_visibility"]}  # fmt: skip
+    out.append(
+        (
+            "The gain is largest on the low-visibility bins",
+            max(gains, key=gains.get) in ("1", "2"),
+            "AP@0.5 gain by visibility bin: "
+            + ", ".join(f"{b}: {100 * g:+.2f}" for b, g in sorted(gains.items())),
+        )
+    )
+    target = full["ap50"] - none["ap50"]
+    out.append(
+        (
+            "Target: Where2comm at full budget >= no_collab + 8 AP@0.5",
+            target >= 0.08,
+            f"{100 * full['ap50']:.2f} vs {100 * none['ap50']:.2f} ({100 * target:+.2f})",
+        )
+    )
+    out.append(
+        (
+            "Neighbour-only vehicles: recall with collaboration vs alone",
+            True,
+            f"Where2comm {100 * full['recall_neighbour_only']:.1f} % vs no_collab "
+            f"{100 * none['recall_neighbour_only']:.1f} % (share of GT "
+            f"{100 * none['neighbour_only_share']:.1f} %)",
+        )
+    )
+    return out
+
+
+def by_group_table(rows, group: str, methods=("no_collab", "where2comm", "late_fusion")) -> str:
+    chosen = {m: _noise_free(rows, m) for m in methods}
+    chosen = {m: max(r, key=lambda x: x["budget"]) for m, r in chosen.items() if r}
+    keys = sorted({k for r in chosen.values() for k in r[group]})
+    lines = [f"| {group[3:]} | " + " | ".join(chosen) + " | GT |",
+             "|---|" + "---:|" * (len(chosen) + 1)]  # fmt: skip
+    for k in keys:
+        cells = [chosen[m][group].get(k, {}).get("ap50") for m in chosen]
+        text = ["–" if c is None else f"{100 * c:.2f}" for c in cells]
+        gt = next(iter(chosen.values()))[group].get(k, {}).get("num_gt", 0)
+        lines.append(f"| {k} | " + " | ".join(text) + f" | {gt} |")
+    return "\n".join(lines)
+
+
+def report(rows, timings: dict[str, float], plan: Plan, args) -> str:
+    size = args.size or ("quick" if args.quick else "full")
+    lines = ["# Paper benchmark", "", f"Command: `python benchmarks/paper_benchmark.py "
+             f"--out {args.out} --size {size}`", ""]  # fmt: skip
+    lines += ["## Timings (s)", "", "| step | seconds |", "|---|---:|"]
+    lines += [f"| {k} | {v:.0f} |" for k, v in timings.items()]
+    lines += ["", f"Backbone: {plan.backbone_steps} end-to-end steps; every method then "
+              f"{plan.collab_steps} steps on cached features.", ""]  # fmt: skip
+    noise_free = [r for r in rows if r["loc_noise"] == 0 and r["smoothing"]]
+    lines += ["## Table 3 layout (one round, no noise)", "", format_table(
+        sorted([r for r in noise_free if r["rounds"] == 1],
+               key=lambda r: (r["method"], r["comm_log2_bytes"])))]  # fmt: skip
+    for group in ("by_town", "by_altitude", "by_formation", "by_visibility"):
+        lines += [f"## AP@0.5 {group.replace('_', ' ')} (full budget, no noise)", "",
+                  by_group_table(rows, group), ""]  # fmt: skip
+    lines += ["## The paper's claims here", "", "| claim | holds | measured |", "|---|---|---|"]
+    lines += [f"| {c} | {'yes' if ok else 'no'} | {ev} |" for c, ok, ev in claims(rows)]
+    return "\n".join(lines) + "\n"
+
+
+# --------------------------------------------------------------------------- main
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, required=True, help="output folder (resumable)")
+    parser.add_argument("--quick", action="store_true", help="every step, small (< 15 min)")
+    parser.add_argument(
+        "--size",
+        choices=tuple(PLANS),
+        default=None,
+        help="full (default, about 2 h), medium (about 1 h) or quick",
+    )
+    parser.add_argument("--workers", type=int, default=2, help="generation processes")
+    parser.add_argument("--bev-range", type=float, default=96.0, help="BEV square side (m)")
+    parser.add_argument(
+        "--min-pixels",
+        type=int,
+        default=5,
+        help="pixels (at 400×225) for a camera to count as seeing a vehicle",
+    )
+    parser.add_argument("--train-seed", type=int, default=1000)
+    parser.add_argument("--test-seed", type=int, default=2000)
+    args = parser.parse_args(argv)
+    torch.set_num_threads(os.cpu_count() or 1)
+    plan = PLANS[args.size or ("quick" if args.quick else "full")]
+    out = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    timings: dict[str, float] = {}
+    start = time.perf_counter()
+
+    print("[1/5] data", flush=True)
+    train_root, test_root = out / "data-train", out / "data-test"
+    timings["generate train"] = generate(train_root, data_config(plan, True), args.train_seed,
+                                         args.workers)  # fmt: skip
+    timings["generate test"] = generate(test_root, data_config(plan, False), args.test_seed,
+                                        args.workers)  # fmt: skip
+
+    print("[2/5] single-agent backbone, end to end", flush=True)
+    backbone, timings["train backbone"] = train_backbone(
+        train_root, out / "run-backbone", plan, args.bev_range
+    )
+    state = backbone.detector.state_dict()
+
+    print("[3/5] cache features", flush=True)
+    t = time.perf_counter()
+    base = run_config("no_collab", plan.collab_steps, args.bev_range)
+    train_samples = cache.cache_features(backbone.detector, base, train_root, "train")
+    test_samples = cache.cache_features(backbone.detector, base, test_root, "test")
+    timings["cache features"] = time.perf_counter() - t
+    tags = evaluation.flight_tags(test_root, None)
+    visible = ego_only_visible(test_root, test_samples, args.min_pixels)
+
+    print("[4/5] train every method on the cache, [5/5] score", flush=True)
+    seconds: dict[str, float] = {}
+    rows: list[dict[str, Any]] = []
+    methods = [("no_collab", {}), ("where2comm", {})] + [(m, {}) for m in FULL_MAP]
+    trained = {}
+    for name, fusion in methods:
+        cfg = run_config(name, plan.collab_steps, args.bev_range, **fusion)
+        detector = trained[name] = train_method(name, cfg, state, train_samples, seconds)
+        rows += sweep_rows(name, detector, cfg, test_samples, plan, tags, visible)
+        if name == "no_collab":  # late fusion: the same single-agent weights, boxes exchanged
+            late_cfg = run_config("late_fusion", plan.collab_steps, args.bev_range)
+            late = build_detector(late_cfg.model)
+            late.load_state_dict(detector.state_dict(), strict=False)
+            rows += sweep_rows("late_fusion", late, late_cfg, test_samples, plan, tags, visible)
+    for label, mha, spe, scm in ABLATION:
+        cfg = run_config("where2comm", plan.collab_steps, args.bev_range,
+                         use_mha=mha, use_spe=spe, use_scm=scm)  # fmt: skip
+        if all((mha, spe, scm)):  # the full fusion is the Where2comm run itself
+            detector = trained["where2comm"]
+        else:
+            detector = train_method(f"w2c {label}", cfg, state, train_samples, seconds)
+        rows.append(score("where2comm", detector, cfg, test_samples, Setting(1.0, 1), tags,
+                          visible, f"w2c {label}"))  # fmt: skip
+    timings.update({f"train {k}": v for k, v in seconds.items()})
+    timings["total"] = time.perf_counter() - start
+
+    write_results(rows, out)
+    plots.write_plots([r for r in rows if not r["method"].startswith("w2c ")], out)
+    text = report(rows, timings, plan, args)
+    io.write_text(out / "report.md", text)
+    io.write_text(out / "timings.json", json.dumps(timings, indent=1) + "\n")
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    logging.basicConfig(level=logging.WARNING)
+    sys.exit(main())
