@@ -260,16 +260,17 @@ def claims(rows: list[dict[str, Any]]) -> list[tuple[str, bool, str]]:
         out.append(("SPE helps", spe > mha, f"+MHA {100 * mha:.2f} → +SPE {100 * spe:.2f}"))
         out.append(("SCM helps", scm > spe, f"+SPE {100 * spe:.2f} → +SCM {100 * scm:.2f}"))
     full = max(w2c, key=lambda r: r["budget"])
-    gains = {b: (full["by_visibility"][b]["ap50"] or 0) - (none["by_visibility"][b]["ap50"] or 0)
-             for b in full["by_visibility"]}  # fmt: skip
-    out.append(
-        (
-            "The gain is largest on the low-visibility bins",
-            max(gains, key=gains.get) in ("1", "2"),
-            "AP@0.5 gain by visibility bin: "
-            + ", ".join(f"{b}: {100 * g:+.2f}" for b, g in sorted(gains.items())),
-        )
-    )
+    gains = {
+        b: full["by_visibility"][b]["ap50"] - none["by_visibility"][b]["ap50"]
+        for b in full["by_visibility"]
+        if full["by_visibility"][b]["num_gt"] >= 20  # a bin with a few boxes says nothing
+    }
+    best_bin = max(gains, key=gains.get) if gains else None
+    out.append(("The gain is largest on the low-visibility bins",
+                best_bin in ("1", "2") and gains[best_bin] > 0,
+                "AP@0.5 gain by visibility bin (bins with >= 20 GT): "
+                + (", ".join(f"{b}: {100 * g:+.2f}" for b, g in sorted(gains.items()))
+                   or "none")))  # fmt: skip
     target = full["ap50"] - none["ap50"]
     out.append(
         (
@@ -280,8 +281,8 @@ def claims(rows: list[dict[str, Any]]) -> list[tuple[str, bool, str]]:
     )
     out.append(
         (
-            "Neighbour-only vehicles: recall with collaboration vs alone",
-            True,
+            "Collaboration recovers vehicles only the neighbours see (recall at IoU 0.5)",
+            full["recall_neighbour_only"] > none["recall_neighbour_only"],
             f"Where2comm {100 * full['recall_neighbour_only']:.1f} % vs no_collab "
             f"{100 * none['recall_neighbour_only']:.1f} % (share of GT "
             f"{100 * none['neighbour_only_share']:.1f} %)",
