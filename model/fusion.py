@@ -166,7 +166,8 @@ class ConfidenceAwareFusion(nn.Module):
         """
         n, d, s = features.shape[1], features.shape[2], features.shape[-1]
         h, dh = self.heads, d // self.heads
-        token_cell, j = present.permute(0, 2, 3, 1).reshape(-1, n - 1).nonzero().unbind(1)  # [T]
+        by_cell = present.permute(0, 2, 3, 1).reshape(len(ego), n - 1)  # [L, J]
+        token_cell, j = by_cell.nonzero().unbind(1)  # [T], sorted by cell
         cells, slot = torch.unique_consecutive(token_cell, return_inverse=True)  # [P], [T]
         sample, pixel = token_cell // (s * s), token_cell % (s * s)  # [T]
         source = j + 1  # [T] index into N (0 is the ego)

@@ -100,7 +100,7 @@ def warp_pairs(maps: torch.Tensor, transforms: torch.Tensor, grid: Grid) -> torc
     """
     count, channels, size = maps.shape[0], maps.shape[2], maps.shape[-1]
     device = maps.device
-    out = maps.new_zeros(maps.shape)  # [A, A, D, S, S]
+    out = maps.new_empty(maps.shape)  # [A, A, D, S, S]; every pair is written below
     diag = torch.arange(count, device=device)
     out[diag, diag] = maps[diag, diag]
     if count == 1:

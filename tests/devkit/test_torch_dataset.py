@@ -35,7 +35,7 @@ def _assert_items_equal(a: dict, b: dict) -> None:
     for key in a:
         if isinstance(a[key], torch.Tensor):
             assert torch.equal(a[key], b[key]), key
-        elif key in ("gt_boxes", "gt_classes"):
+        elif key in ("gt_boxes", "gt_classes", "gt_visibility"):
             assert all(torch.equal(x, y) for x, y in zip(a[key], b[key], strict=True)), key
         else:
             assert a[key] == b[key], key
