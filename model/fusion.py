@@ -45,9 +45,10 @@ def ego_first(stacked: Tensor) -> Tensor:
     """Reorder warped maps [A(ego i), A(source j), ...] so that index 0 of every ego's row is
     the ego itself, then the other agents in ascending order: the layout fusion expects."""
     a = stacked.shape[0]
-    order = [[i, *(j for j in range(a) if j != i)] for i in range(a)]
-    index = torch.tensor(order, dtype=torch.int64, device=stacked.device)  # [A, A]
-    return stacked[torch.arange(a, device=stacked.device)[:, None], index]
+    order = [i * a + j for i in range(a) for j in (i, *(j for j in range(a) if j != i))]
+    index = torch.tensor(order, dtype=torch.int64, device=stacked.device)  # [A·A]
+    # index_select on the flat pair axis: its backward is an index_add, not a scatter.
+    return stacked.flatten(0, 1).index_select(0, index).unflatten(0, (a, a))
 
 
 class FusionOutput(NamedTuple):

@@ -100,13 +100,12 @@ def warp_pairs(maps: torch.Tensor, transforms: torch.Tensor, grid: Grid) -> torc
     """
     count, channels, size = maps.shape[0], maps.shape[2], maps.shape[-1]
     device = maps.device
-    out = maps.new_empty(maps.shape)  # [A, A, D, S, S]; every pair is written below
-    diag = torch.arange(count, device=device)
-    out[diag, diag] = maps[diag, diag]
+    flat = maps.flatten(0, 1)  # [A·A, D, S, S], pair (i, j) at i·A + j
     if count == 1:
-        return out
+        return maps.clone()
     off_diagonal = ~torch.eye(count, dtype=torch.bool, device=device)
     ego, other = torch.nonzero(off_diagonal, as_tuple=True)  # [P], P = A(A - 1)
+    pairs = ego * count + other  # [P]
     to_bev = normalised_to_bev(grid).to(device)
     # Output cell of i (normalised) -> i's BEV -> j's BEV -> j's normalised coordinates.
     j_from_i = invert_rigid(transforms.to(device, torch.float64)[ego, other])  # [P, 3, 3]
@@ -116,14 +115,16 @@ def warp_pairs(maps: torch.Tensor, transforms: torch.Tensor, grid: Grid) -> torc
     sample = F.affine_grid(
         theta[:, :2].to(dtype), [len(ego), channels, size, size], align_corners=False
     )  # [P, S, S, 2]
-    out[ego, other] = F.grid_sample(
-        maps[ego, other].to(dtype),
+    warped = F.grid_sample(
+        flat.index_select(0, pairs).to(dtype),
         sample,
         mode="bilinear",
         padding_mode="zeros",
         align_corners=False,
     ).to(maps.dtype)  # [P, D, S, S]
-    return out
+    # Index ops on the flat pair axis (not 2-D advanced indexing): their backward is a cheap
+    # index_select / index_add rather than an accumulating scatter over the whole tensor.
+    return flat.index_copy(0, pairs, warped).unflatten(0, (count, count))
 
 
 # --------------------------------------------------------------------------- distances
