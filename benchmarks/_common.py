@@ -65,11 +65,10 @@ def render_only_seconds(cfg: config.GenerationConfig, seed: int = 0) -> tuple[fl
 
 def pipeline_seconds(cfg: config.GenerationConfig, seed: int = 0) -> float:
     """Seconds of the full pipeline (prepare, render, annotate, BEV, encode, write) of flight 0."""
-    from generator.run import capture, pipeline
+    from generator.run import capture
 
     with tempfile.TemporaryDirectory() as tmp:
-        out = Path(tmp)
-        pipeline._prepare_root(out, cfg, seed, resume=False, shard=None)
+        out = Path(tmp)  # a flight writes its pictures and fragment; no run record needed
         start = time.perf_counter()
         capture.capture_flight(cfg, seed, config.flight_plan(cfg)[0], out)
         return time.perf_counter() - start

@@ -1,16 +1,26 @@
 """Generation throughput: seconds per sample, images/s, pipeline/render-only ratio, peak RSS.
 
     MUJOCO_GL=egl python benchmarks/generate.py [--presets tiny small] [--workers 1]
+    MUJOCO_GL=egl python benchmarks/generate.py --paper-flight [--prefetch-flights 2]
 
 Measurement only (no asserts): prints Markdown tables. Each generation runs as a separate
 ``cpuav generate`` process so that wall time and peak RSS are whole-process figures.
+``--paper-flight`` times the first flight of `paper` instead: its preparation step by step,
+its renders alone and the full pipeline, and what preparing the next flight on a thread while
+one renders saves over a run of ``--prefetch-flights`` flights (1 worker).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
+import tempfile
+import time
+from pathlib import Path
+from unittest import mock
 
+import numpy as np
 from _common import pipeline_seconds, render_only_seconds, run_generate
 
 from coperception_uavs import config
@@ -23,7 +33,15 @@ def main() -> None:
     parser.add_argument(
         "--small-flights", type=int, default=4, help="flights of `small` to time (0 = all)"
     )
+    parser.add_argument("--paper-flight", action="store_true", help="time `paper` flight 0 only")
+    parser.add_argument(
+        "--prefetch-flights", type=int, default=2, help="with --paper-flight (0: skip)"
+    )
+    parser.add_argument("--flight-preset", default="paper", help="with --paper-flight")
     args = parser.parse_args()
+    if args.paper_flight:
+        paper_flight(args.flight_preset, args.prefetch_flights)
+        return
 
     print(f"## Throughput ({args.workers} worker(s), {os.cpu_count()} CPUs)\n")
     print("| preset | flights | samples | images | wall s | s/sample | images/s | peak RSS MiB |")
@@ -71,6 +89,97 @@ def main() -> None:
         _, rss[n] = run_generate("tiny", overrides, 1)
         print(f"| {n} | {rss[n]:.0f} |")
     print(f"\nratio 8/2 flights: {rss[8] / rss[2]:.2f}")
+
+
+def _seconds(fn, *args):
+    start = time.perf_counter()
+    out = fn(*args)
+    return out, time.perf_counter() - start
+
+
+def paper_flight(preset: str, prefetch_flights: int) -> None:
+    """Preparation, render-only and pipeline seconds of flight 0 of ``preset`` (1 worker)."""
+    from generator.render.renderer import SceneRenderer
+    from generator.render.world import build_world
+    from generator.scene import flight
+    from generator.scene.network import RoadNetwork
+    from generator.scene.swarm import plan_flight
+    from generator.scene.traffic import simulate_traffic
+
+    cfg = config.preset(preset)
+    spec = config.flight_plan(cfg)[0]
+    traffic_seed, swarm_seed = flight._seeds(0, spec)
+    _, duration = flight.sample_times(cfg)
+    flight.forget_towns()
+    town, t_town = _seconds(flight.town_for, cfg, 0, spec.town)
+    _, t_network = _seconds(RoadNetwork.of, town)
+    traffic, t_traffic = _seconds(
+        simulate_traffic, town, cfg.traffic, duration, np.random.default_rng(traffic_seed)
+    )
+    _, t_swarm = _seconds(
+        plan_flight, spec, town, cfg.swarm, duration, np.random.default_rng(swarm_seed)
+    )
+    scene = flight.prepare_flight(cfg, 0, spec)
+    world, t_world = _seconds(
+        build_world, scene.town, scene.traffic.vehicles, cfg.swarm.num_uavs, scene.rig, cfg.render
+    )
+    start = time.perf_counter()
+    with SceneRenderer(world):
+        t_renderer = time.perf_counter() - start
+    print(f"## `{preset}` flight 0 ({cfg.dataset.samples_per_flight} samples, "
+          f"{len(traffic.vehicles)} vehicles), 1 worker, {os.cpu_count()} CPUs\n")  # fmt: skip
+    print("| preparation step | s | cached per |")
+    print("|---|---:|---|")
+    for name, sec, per in (
+        (
+            f"town ({cfg.town.extent_m:.0f} m, {cfg.town.texture_m_per_px} m/px ground)",
+            t_town,
+            "town and process",
+        ),
+        ("road network (paths, conflict tables, swept spots)", t_network, "town and process"),
+        ("traffic simulation", t_traffic, "flight (prefetched)"),
+        ("swarm plan", t_swarm, "flight (prefetched)"),
+        ("MuJoCo world", t_world, "flight"),
+        ("renderer start (GL context, texture upload)", t_renderer, "flight"),
+    ):
+        print(f"| {name} | {sec:.2f} | {per} |")
+    passes_s, silhouettes_s, images = render_only_seconds(cfg)
+    full_s = pipeline_seconds(cfg)
+    renders = passes_s + silhouettes_s
+    print(f"\nrender-only {renders:.1f} s ({images} images: passes {passes_s:.1f} s, silhouettes "
+          f"{silhouettes_s:.1f} s); pipeline {full_s:.1f} s (town and network cached, as for every "
+          f"flight of a town but its worker's first); ratio {full_s / renders:.2f}")  # fmt: skip
+    if prefetch_flights < 2:
+        return
+    with_prefetch, without = _run_flights(cfg, prefetch_flights)
+    hidden = (without - with_prefetch) / (prefetch_flights - 1)
+    steady = (full_s - hidden) / renders
+    print(f"\n{prefetch_flights} flights in one process: {without:.1f} s without prefetching, "
+          f"{with_prefetch:.1f} s with it ({hidden:.1f} s saved per flight after the first); "
+          f"steady-state ratio (pipeline - saved) / renders = {steady:.2f}")  # fmt: skip
+
+
+def _run_flights(cfg: config.GenerationConfig, flights: int) -> tuple[float, float]:
+    """Wall seconds of ``flights`` flights, 1 worker, with and without prefetching (the town
+    already built, as in a long run)."""
+    from generator.run import pipeline
+    from generator.scene import flight
+
+    cfg = config.from_dict(
+        config.merge_dicts(config.to_dict(cfg), {"dataset": {"max_flights": flights}})
+    )
+    walls = {}
+    for prefetch in (False, True):
+        patch = (
+            contextlib.nullcontext()
+            if prefetch
+            else mock.patch.object(flight, "prefetching", lambda *a: contextlib.nullcontext())
+        )
+        with tempfile.TemporaryDirectory() as tmp, patch:
+            start = time.perf_counter()
+            pipeline.generate(cfg, seed=0, out=Path(tmp) / "data", workers=1)
+            walls[prefetch] = time.perf_counter() - start
+    return walls[True], walls[False]
 
 
 if __name__ == "__main__":

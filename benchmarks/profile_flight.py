@@ -17,7 +17,7 @@ from pathlib import Path
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 from coperception_uavs import config  # noqa: E402
-from generator.run import capture, pipeline  # noqa: E402
+from generator.run import capture  # noqa: E402
 
 
 def main() -> None:
@@ -32,8 +32,7 @@ def main() -> None:
     cfg = config.resolve(args.preset, overrides=overrides)
     spec = config.flight_plan(cfg)[0]
     with tempfile.TemporaryDirectory() as tmp:
-        out = Path(tmp) / "data"
-        pipeline._prepare_root(out, cfg, 0, resume=False, shard=None)
+        out = Path(tmp) / "data"  # a flight writes its pictures and fragment; no run record needed
         profiler = cProfile.Profile()
         profiler.runcall(capture.capture_flight, cfg, 0, spec, out)
     stats = pstats.Stats(profiler)

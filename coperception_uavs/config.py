@@ -51,12 +51,14 @@ class TownConfig:
 
 @dataclass(frozen=True)
 class TrafficConfig:
-    """Vehicles: driving density per km of lane, parked density per km of curb, behaviour."""
+    """Vehicles: driving density per km of lane (times the town style's ``traffic_scale``),
+    parked density per km of curb, behaviour. The defaults keep most vehicles moving: about 10
+    per km of lane is what the intersections carry before a quarter of them stand (issue 11)."""
 
-    vehicles_per_km_lane: float = 14.0
-    parked_per_km_curb: float = 50.0
-    lot_occupancy: float = 0.6
-    stop_probability: float = 0.15
+    vehicles_per_km_lane: float = 8.0
+    parked_per_km_curb: float = 10.0
+    lot_occupancy: float = 0.1
+    stop_probability: float = 0.05
     speed_mps: tuple[float, float] = (6.0, 12.0)
     type_weights: dict[str, float] = field(
         default_factory=lambda: {"car": 0.7, "van": 0.15, "truck": 0.1, "bus": 0.05}

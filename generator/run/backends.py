@@ -69,9 +69,12 @@ def run_local(
     """Flights in this process (``workers == 1``) or in ``workers`` fresh processes, each of
     which renders at most :data:`FLIGHTS_PER_PROCESS` flights before a new one replaces it."""
     if workers == 1:
-        for spec in flights:
-            capture(cfg, seed, spec, out, progress)
+        # While a flight renders, a thread prepares the next (docs/benchmark.md, "Prefetch").
+        with flight.prefetching(cfg, seed, flights):
+            for spec in flights:
+                capture(cfg, seed, spec, out, progress)
         return
+    flight.forget_towns()  # the workers build their own; the check's town need not stay here
     ctx = mp.get_context("spawn")  # fresh processes: no inherited GL state
     channel = ctx.Queue()
     slots = [_Slot(ctx, channel) for _ in range(min(workers, len(flights)))]

@@ -1,17 +1,23 @@
 """One flight's scene: its town, traffic, swarm and rig, each from its own child of the seed.
 
 Shared by the capture (``generator.run.capture``), the preview and the parent's feasibility check
-before flights are dispatched to workers.
+before flights are dispatched to workers. Within :func:`prefetching`, preparing one flight starts
+preparing the next on a background thread, so that it is ready when the current one has rendered.
 """
 
 from __future__ import annotations
 
+import threading
+from collections.abc import Iterator, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
 
 from coperception_uavs import config
 from coperception_uavs.config import FlightSpec, GenerationConfig, TownConfig
+from generator.scene.network import RoadNetwork
 from generator.scene.rig import Camera, build_rig
 from generator.scene.swarm import SwarmFlight, plan_flight
 from generator.scene.town import Town, build_town
@@ -31,21 +37,26 @@ class FlightScene:
 
 
 _TOWNS: dict[tuple[int, str, TownConfig], Town] = {}
+_TOWNS_LOCK = threading.Lock()  # the prefetching thread builds towns too
 
 
 def town_for(cfg: GenerationConfig, seed: int, style: str) -> Town:
     """The town of ``style`` for this seed (cached per process: towns are shared by flights)."""
     key = (seed, style, cfg.town)
-    if key not in _TOWNS:
-        _TOWNS.clear()  # one town at a time keeps worker memory flat
-        rng = np.random.default_rng(config.town_seed_sequence(seed, style))
-        _TOWNS[key] = build_town(style, cfg.town, rng)
-    return _TOWNS[key]
+    with _TOWNS_LOCK:
+        if key not in _TOWNS:
+            _TOWNS.clear()  # one town at a time keeps worker memory flat
+            rng = np.random.default_rng(config.town_seed_sequence(seed, style))
+            _TOWNS[key] = build_town(style, cfg.town, rng)
+        return _TOWNS[key]
 
 
 def forget_towns() -> None:
-    """Drop the cached town (a process that dispatched its flights elsewhere needs none)."""
-    _TOWNS.clear()
+    """Drop the cached town and road network (a process that dispatched its flights elsewhere
+    needs neither)."""
+    with _TOWNS_LOCK:
+        _TOWNS.clear()
+        RoadNetwork.forget()
 
 
 def sample_times(cfg: GenerationConfig) -> tuple[tuple[float, ...], float]:
@@ -73,10 +84,68 @@ def plan_swarm(cfg: GenerationConfig, seed: int, spec: FlightSpec) -> SwarmFligh
 
 
 def prepare_flight(cfg: GenerationConfig, seed: int, spec: FlightSpec) -> FlightScene:
-    """Town, traffic and swarm of a flight, each from its own child of the flight's seed."""
+    """Town, traffic and swarm of a flight, each from its own child of the flight's seed.
+
+    Within :func:`prefetching`, the scene may come from the background thread, and the next
+    flight's preparation starts before this returns.
+    """
+    prefetch = _PREFETCH
+    if prefetch is None or not prefetch.serves(cfg, seed):
+        return _prepare(cfg, seed, spec)
+    return prefetch.take(spec)
+
+
+def _prepare(cfg: GenerationConfig, seed: int, spec: FlightSpec) -> FlightScene:
     town = town_for(cfg, seed, spec.town)
     traffic_seed, swarm_seed = _seeds(seed, spec)
     times, duration = sample_times(cfg)
     traffic = simulate_traffic(town, cfg.traffic, duration, np.random.default_rng(traffic_seed))
     swarm = plan_flight(spec, town, cfg.swarm, duration, np.random.default_rng(swarm_seed))
     return FlightScene(spec, town, traffic, swarm, build_rig(cfg.rig), times)
+
+
+class _Prefetch:
+    """Prepares, on one background thread, the flight that follows each one taken."""
+
+    def __init__(self, cfg: GenerationConfig, seed: int, flights: Sequence[FlightSpec]) -> None:
+        self._cfg, self._seed = cfg, seed
+        self._after = {a.index: b for a, b in zip(flights[:-1], flights[1:], strict=True)}
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="cpuav-prefetch")
+        self._ready: dict[int, Future[FlightScene]] = {}
+
+    def serves(self, cfg: GenerationConfig, seed: int) -> bool:
+        return seed == self._seed and cfg == self._cfg
+
+    def take(self, spec: FlightSpec) -> FlightScene:
+        """The scene of ``spec`` (prefetched, or prepared now), once the next one is under way."""
+        pending = self._ready.pop(spec.index, None)
+        scene = pending.result() if pending is not None else _prepare(self._cfg, self._seed, spec)
+        nxt = self._after.get(spec.index)
+        if nxt is not None and nxt.index not in self._ready:
+            self._ready[nxt.index] = self._pool.submit(_prepare, self._cfg, self._seed, nxt)
+        return scene
+
+    def close(self) -> None:
+        for pending in self._ready.values():
+            pending.cancel()
+        self._pool.shutdown(wait=True)
+        self._ready.clear()
+
+
+_PREFETCH: _Prefetch | None = None
+
+
+@contextmanager
+def prefetching(cfg: GenerationConfig, seed: int, flights: Sequence[FlightSpec]) -> Iterator[None]:
+    """While the block runs, :func:`prepare_flight` of one of ``flights`` (in this order) starts
+    preparing the next on a background thread: for a process that renders its flights one after
+    another and has a core to spare while it renders. Scenes are the same either way."""
+    global _PREFETCH
+    if _PREFETCH is not None:
+        raise RuntimeError("prefetching() does not nest")
+    _PREFETCH = _Prefetch(cfg, seed, flights)
+    try:
+        yield
+    finally:
+        prefetch, _PREFETCH = _PREFETCH, None
+        prefetch.close()

@@ -7,7 +7,7 @@ convention (docs/contracts.md: row 0 = north edge, column 0 = west edge).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -67,6 +67,10 @@ class _Profile:
     outer_hw: np.ndarray
     square_hw: np.ndarray
     parking: np.ndarray  # bool
+
+    def part(self, index: slice) -> _Profile:
+        """The profile of a slice of the raster's columns or rows."""
+        return _Profile(*(getattr(self, f.name)[index] for f in fields(self)))
 
 
 def _profile(coord: np.ndarray, roads: list[Road]) -> _Profile:
@@ -164,23 +168,40 @@ def paint_ground(
     rects: list[tuple[Rect, int]],
     rng: np.random.Generator,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Ground classes <uint8: P, P> and texture <uint8: P, P, 3> (vectorised over the raster)."""
+    """Ground classes <uint8: P, P> and texture <uint8: P, P, 3> (vectorised, painted in blocks
+    of :data:`_BLOCK_ROWS` rows so that every temporary stays small)."""
     res = extent / size
     x = -extent / 2 + (np.arange(size) + 0.5) * res
     y = extent / 2 - (np.arange(size) + 0.5) * res
-    masks = _road_masks(_profile(x, roads[0]), _profile(y, roads[1]), x, y, extent)
+    cols, rows = _profile(x, roads[0]), _profile(y, roads[1])
     base = "sidewalk" if paved else "terrain"
     classes = np.full((size, size), schema.SEM[base], dtype=np.uint8)
-    for name in ("sidewalk", "roadway", "parking", "lane_marking"):
-        classes[masks[name]] = schema.SEM[name]
+    for block in _blocks(size):
+        masks = _road_masks(cols, rows.part(block), x, y[block], extent)
+        painted = classes[block]
+        for name in ("sidewalk", "roadway", "parking", "lane_marking"):
+            painted[masks[name]] = schema.SEM[name]
     for rect, sem in rects:
         classes[_rect_index(rect, extent, res, size)] = sem
-    joints = np.logical_or.outer(np.mod(y, 1.5) < 0.08, np.mod(x, 1.5) < 0.08)
-    return classes, _texture(classes, joints, terrain_rgb, rng)
+    return classes, _texture(classes, x, y, terrain_rgb, rng)
 
 
-def _smooth_noise(size: int, cell: int, amplitude: float, rng: np.random.Generator) -> np.ndarray:
-    """Bilinearly upsampled uniform noise <float32: size, size> with features ``cell`` pixels wide."""
+#: Rows of the ground raster painted at a time.
+_BLOCK_ROWS = 256
+#: Per-pixel noise values the texture table covers: ``[-_NOISE_SPAN / 2, _NOISE_SPAN / 2)``.
+_NOISE_SPAN = 32
+
+
+def _blocks(size: int) -> list[slice]:
+    return [slice(r, min(r + _BLOCK_ROWS, size)) for r in range(0, size, _BLOCK_ROWS)]
+
+
+def _smooth_noise(
+    size: int, cell: int, amplitude: float, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """Bilinearly upsampled uniform noise with features ``cell`` pixels wide, as two factors
+    ``left`` <float32: size, K> and ``interp`` <float32: size, K> of ``left @ interp.T``
+    (rows of the product can then be computed a block at a time)."""
     knots = -(-size // cell) + 1
     coarse = rng.uniform(-amplitude, amplitude, size=(knots, knots)).astype(np.float32)
     pos = (np.arange(size) + 0.5) / cell
@@ -189,31 +210,50 @@ def _smooth_noise(size: int, cell: int, amplitude: float, rng: np.random.Generat
     interp = np.zeros((size, knots), dtype=np.float32)  # row r blends knots i0[r], i0[r] + 1
     interp[np.arange(size), i0] = 1 - w
     interp[np.arange(size), i0 + 1] = w
-    return interp @ coarse @ interp.T
+    return interp @ coarse, interp
 
 
-def _texture(
-    classes: np.ndarray,
-    joints: np.ndarray,
-    terrain_rgb: tuple[int, int, int],
-    rng: np.random.Generator,
-) -> np.ndarray:
-    """Ground texture <uint8: P, P, 3>: per-class colours, coarse and fine noise, paving joints."""
-    size = classes.shape[0]
+def _texture_table(terrain_rgb: tuple[int, int, int]) -> np.ndarray:
+    """Colours <uint8: 256 * 2 * S, 3> by ``(class * 2 + joint) * S + noise + S / 2``
+    (S = :data:`_NOISE_SPAN`): the class colour plus the noise scaled by the class's amplitude,
+    darker on paving joints, clipped to [0, 255]."""
     palette = np.zeros((256, 3), dtype=np.int16)
     palette[schema.SEM["terrain"]] = terrain_rgb
     for name, rgb in _GROUND_RGB.items():
         palette[schema.SEM[name]] = rgb
     amplitude = np.ones(256, dtype=np.int16)
     amplitude[schema.SEM["terrain"]] = 2  # grass is patchier than asphalt
-    noise = _smooth_noise(size, 24, 9.0, rng).astype(np.int16)
-    noise += rng.integers(-5, 6, size=(size, size), dtype=np.int8)
-    noise *= np.take(amplitude, classes)
-    np.subtract(noise, 16, out=noise, where=joints & (classes == schema.SEM["sidewalk"]))
+    noise = np.arange(_NOISE_SPAN, dtype=np.int16) - _NOISE_SPAN // 2
+    joint = np.array([0, 16], dtype=np.int16)
+    table = (
+        palette[:, None, None, :]
+        + (amplitude[:, None, None] * noise[None, None, :])[..., None]
+        - joint[None, :, None, None]
+    )  # [256, 2, S, 3]
+    return np.clip(table, 0, 255).astype(np.uint8).reshape(-1, 3)
+
+
+def _texture(
+    classes: np.ndarray,
+    x: np.ndarray,
+    y: np.ndarray,
+    terrain_rgb: tuple[int, int, int],
+    rng: np.random.Generator,
+) -> np.ndarray:
+    """Ground texture <uint8: P, P, 3>: per-class colours, coarse and fine noise, paving joints
+    on sidewalks, looked up in :func:`_texture_table` a block of rows at a time."""
+    size = classes.shape[0]
+    table = _texture_table(terrain_rgb)
+    left, interp = _smooth_noise(size, 24, 9.0, rng)
+    fine = rng.integers(-5, 6, size=(size, size), dtype=np.int8)
+    joint_rows, joint_cols = np.mod(y, 1.5) < 0.08, np.mod(x, 1.5) < 0.08
     out = np.empty((size, size, 3), dtype=np.uint8)
-    for ch in range(3):
-        channel = np.take(palette[:, ch], classes)
-        channel += noise
-        np.clip(channel, 0, 255, out=channel)
-        out[..., ch] = channel
+    for block in _blocks(size):
+        index = (left[block] @ interp.T).astype(np.int16)  # in [-9, 9]
+        index += fine[block]
+        index += _NOISE_SPAN // 2
+        sidewalk = classes[block] == schema.SEM["sidewalk"]
+        joint = np.logical_or.outer(joint_rows[block], joint_cols) & sidewalk
+        index += (classes[block].astype(np.int16) * 2 + joint) * _NOISE_SPAN
+        np.take(table, index, axis=0, out=out[block], mode="clip")  # indices are in range
     return out

@@ -1,9 +1,11 @@
 """Movement paths of a town and what governs its intersections (pure numpy).
 
 Paths are the lanes (ids ``0..num_lanes-1``) and the intersection connectors (cubic Bézier curves
-from a lane's end to each successor's start), resampled uniformly by arc length. Conflict tables say
-which movements of a node may share it at once, by vehicle size class, and how far before a lane's
-end its waiting vehicles stop so that crossing vehicles do not sweep them.
+from a lane's end to each successor's start), resampled uniformly by arc length. The conflict
+tables say, by vehicle size class, when a vehicle on one movement of a node is out of the way of
+another (:class:`Conflicts`), and how far before a lane's end its waiting vehicles stop so that
+crossing vehicles do not sweep them; :func:`swept_spots` finds the parking spots turning vehicles
+would touch.
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from coperception_uavs import geometry
 from generator.scene.town import Town
@@ -100,6 +103,16 @@ def build_paths(town: Town) -> Paths:
 SIZE_CLASSES = ((5.6, 2.2), (12.5, 2.6))
 
 
+def _segment_distance(q: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distances <..., M, S> from points ``q`` <..., M, 2> to segments ``a``-``b`` <..., S, 2>."""
+    ax, ay = a[..., None, :, 0], a[..., None, :, 1]
+    abx, aby = b[..., None, :, 0] - ax, b[..., None, :, 1] - ay
+    qx, qy = q[..., :, None, 0] - ax, q[..., :, None, 1] - ay
+    t = np.clip((qx * abx + qy * aby) / np.maximum(abx * abx + aby * aby, 1e-12), 0.0, 1.0)
+    dx, dy = qx - t * abx, qy - t * aby
+    return np.sqrt(dx * dx + dy * dy)
+
+
 def _swept_centreline(paths: Paths, c: int, length: float, back: float = 0.0) -> np.ndarray:
     """Centre line <float: M, 2> a vehicle of ``length`` sweeps on connector ``c``, with the
     stubs still on the incoming (half-length + ``back``) and already on the outgoing lane."""
@@ -128,71 +141,222 @@ def _offtracking(paths: Paths, c: int, length: float, width: float, line: np.nda
         ],
         axis=-1,
     )
-    dist = np.min(np.linalg.norm(corners.reshape(-1, 1, 2) - line[None], axis=-1), axis=1)
+    dist = _segment_distance(corners.reshape(-1, 2), line[:-1], line[1:]).min(axis=1)
     return float(max(0.0, dist.max() - width / 2))
 
 
-def _setbacks(paths: Paths, lines: np.ndarray, reach: np.ndarray) -> np.ndarray:
-    """<float: L> how far before its end a lane's waiting vehicles stop, so that no vehicle of the
-    large class crossing the intersection (centre ``lines`` <C, M, 2>, ``reach`` <C>) sweeps them."""
+def _footprint_edges(paths: Paths, c: int, length: float, width: float) -> np.ndarray:
+    """Points <float: n, 2> every ~0.25 m along the outline of a vehicle's footprint on
+    connector ``c``, its centre every :data:`_STEP_M` from half its length before the connector
+    to its release, half a length and 0.5 m beyond."""
+    u = np.arange(-length / 2, paths.length[c] + length / 2 + 0.5 + 1e-9, _STEP_M)
+    p0, d0, p1, d1 = _ends(paths, c)
+    on = np.clip(u, 0.0, paths.length[c])
+    xy, yaw = pose_on(paths, np.full(len(u), c), on)
+    xy = xy + np.minimum(u, 0.0)[:, None] * d0 + np.maximum(u - paths.length[c], 0.0)[:, None] * d1
+    along = np.linspace(-length / 2, length / 2, round(length / 0.25) + 1)
+    across = np.linspace(-width / 2, width / 2, round(width / 0.25) + 1)
+    outline = np.concatenate(
+        [np.column_stack([along, np.full_like(along, s * width / 2)]) for s in (-1, 1)]
+        + [np.column_stack([np.full_like(across, s * length / 2), across]) for s in (-1, 1)]
+    )  # [E, 2] in the vehicle's frame
+    cos, sin = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+    x = xy[:, :1] + cos * outline[:, 0] - sin * outline[:, 1]
+    y = xy[:, 1:] + sin * outline[:, 0] + cos * outline[:, 1]
+    return np.stack([x.ravel(), y.ravel()], axis=1)
+
+
+def _setbacks(paths: Paths) -> np.ndarray:
+    """<float: L> how far before its end a lane's waiting vehicles stop (their front), so that
+    no vehicle of the large class crossing the intersection from another lane comes within
+    0.6 m of a large one waiting there or anywhere behind it (rear swing included)."""
     ids = np.arange(paths.num_lanes, len(paths.length))
-    back = np.arange(0.0, 30.0, 0.5)
+    length, width = SIZE_CLASSES[1]
+    margin = 0.6
+    edges = {int(c): _footprint_edges(paths, c, length, width) for c in ids}
     out = np.zeros(paths.num_lanes)
     for lane in range(paths.num_lanes):
-        others = np.flatnonzero(
-            (paths.end_node[ids] == paths.end_node[lane]) & (paths.from_lane[ids] != lane)
-        )
+        others = ids[(paths.end_node[ids] == paths.end_node[lane]) & (paths.from_lane[ids] != lane)]
         if len(others) == 0:
             continue
         end, before = paths.points[lane, -1], paths.points[lane, -2]
         d = (end - before) / np.linalg.norm(end - before)
-        pts = end - back[:, None] * d
-        dist = np.min(
-            np.linalg.norm(pts[:, None, None] - lines[others][None], axis=-1), axis=2
-        )  # <B, O>
-        blocked = np.any(dist < reach[others][None] + SIZE_CLASSES[1][1] / 2 + 0.6, axis=1)
-        out[lane] = back[blocked].max() + 0.5 if blocked.any() else 0.0
-    return np.minimum(out, 15.0)
+        rel = np.concatenate([edges[int(c)] for c in others]) - end
+        ahead, side = rel @ d, rel @ np.array([-d[1], d[0]])  # lane frame, 0 at the lane's end
+        beside = np.abs(side) < width / 2 + margin
+        out[lane] = max(0.0, float(np.max(margin - ahead[beside], initial=0.0)))
+    return np.minimum(np.ceil(out / 0.5) * 0.5, 15.0)
 
 
-def intersection_tables(paths: Paths) -> tuple[np.ndarray, np.ndarray]:
-    """Conflicts <bool: 2, 2, C, C> — may a vehicle of size class a on connector i share its
-    intersection with one of class b on connector j? Not when they share a lane or their swept
-    areas come close — and the lanes' waiting setbacks <float: L> (see :func:`_setbacks`)."""
-    n_conn = len(paths.length) - paths.num_lanes
+#: Clearance (m) between the footprints of movements granted together: the collision guard's
+#: padding of both (2 x 0.2), the error of sampling the holder's centre line every
+#: :data:`_STEP_M` (0.25) and a margin.
+_CLEARANCE_M = 0.8
+_STEP_M = 0.5
+_CONNECTOR_SEGMENTS = 16
+
+
+@dataclass(frozen=True, eq=False)
+class Conflicts:
+    """Which movements of a node may share it, and when.
+
+    For a vehicle of size class ``a`` about to take connector ``k`` of node ``n`` and one of
+    class ``b`` on (or heading for) the node's connector ``m``, with positions measured as the
+    centre's arc length from the start of its connector (negative before it):
+
+    - ``clear[n, a, b, k, m]``: once the second is this far, no footprint it has from there on
+      comes within :data:`_CLEARANCE_M` of any the first has on its way from its lane's waiting
+      point to its next lane;
+    - ``enter[n, a, b, k, m]``: until the second is this far, its footprint stays that far away;
+      ``enter_on`` the same once the first is on its connector (its footprints from then on
+      start half its length before the connector's start).
+
+    ``clear`` is ``-inf`` and ``enter`` ``inf`` where the two never come that close, and for
+    ``k == m`` (on one connector car following keeps vehicles apart). Connectors are numbered
+    per node by ``local``.
+    """
+
+    local: np.ndarray  # <int: P> index of a connector among its node's (-1 for lanes)
+    clear: np.ndarray  # <float32: N, 2, 2, K, K>
+    enter: np.ndarray  # <float32: N, 2, 2, K, K>
+    enter_on: np.ndarray  # <float32: N, 2, 2, K, K>
+    setback: np.ndarray  # <float: L> how far before its end a lane's waiting vehicles stop
+
+
+def _ends(paths: Paths, c: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Start, unit start heading, end and unit end heading <float: 2> of connector ``c``."""
+    pts = paths.points[c]
+    d0, d1 = pts[1] - pts[0], pts[-1] - pts[-2]
+    return pts[0], d0 / np.linalg.norm(d0), pts[-1], d1 / np.linalg.norm(d1)
+
+
+def _centre_samples(paths: Paths, c: int, back: float, ahead: float) -> tuple[np.ndarray, ...]:
+    """Points <float: M, 2> every :data:`_STEP_M` along connector ``c`` extended ``back`` metres
+    onto its incoming and ``ahead`` onto its outgoing lane, and their arc lengths <float: M>
+    (0 at the connector's start)."""
+    length = paths.length[c]
+    u = np.arange(-back, length + ahead + _STEP_M / 2, _STEP_M)
+    p0, d0, p1, d1 = _ends(paths, c)
+    along = np.clip(u, 0.0, length) / length * (PATH_SAMPLES - 1)
+    i = np.minimum(along.astype(int), PATH_SAMPLES - 2)
+    w = (along - i)[:, None]
+    on = paths.points[c, i] * (1 - w) + paths.points[c, i + 1] * w
+    pts = np.where(
+        (u < 0)[:, None],
+        p0 + u[:, None] * d0,
+        np.where((u > length)[:, None], p1 + (u - length)[:, None] * d1, on),
+    )
+    return pts, u
+
+
+def _stub_distance(q: np.ndarray, start: np.ndarray, step: np.ndarray) -> np.ndarray:
+    """Distances <K, K, M> from points ``q`` <K, M, 2> to the straight stubs from ``start`` to
+    ``start + step`` <K, 2> (first axis: the stub's connector)."""
+    return _segment_distance(q[None], start[:, None, None], (start + step)[:, None, None])[..., 0]
+
+
+def _node_tables(
+    paths: Paths, conns: np.ndarray, setback: np.ndarray, reach: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:attr:`Conflicts.clear`, ``enter`` and ``enter_on`` <float32: 2, 2, K, K> of one node's
+    connectors ``conns`` <K> (``reach`` <2, K>: half-width plus off-tracking of each class on
+    each connector). Each connector's sweep is its centre line with stubs back onto its lane and
+    ahead onto the next, widened by ``reach``; the other's centre is sampled every ``_STEP_M``."""
+    lengths = np.array([cl[0] for cl in SIZE_CLASSES])
+    k = len(conns)
+    back = setback[paths.from_lane[conns]]
+    samples = [
+        _centre_samples(paths, c, b + lengths[1], lengths[1] + 0.5)
+        for c, b in zip(conns, back, strict=True)
+    ]
+    m = max(len(u) for _, u in samples)
+    q = np.full((k, m, 2), 1e6)
+    u = np.full((k, m), np.nan)
+    for j, (pts, uj) in enumerate(samples):
+        q[j, : len(uj)], u[j, : len(uj)] = pts, uj
+    idx = np.linspace(0, PATH_SAMPLES - 1, _CONNECTOR_SEGMENTS + 1).round().astype(int)
+    line = paths.points[conns][:, idx]  # [K, S + 1, 2]
+    dist = np.min(
+        _segment_distance(q[None], line[:, None, :-1], line[:, None, 1:]), -1
+    )  # [K, K, M]
+    ends = [_ends(paths, c) for c in conns]
+    p0, d0, p1, d1 = (np.array([e[n] for e in ends]) for n in range(4))
+    clear = np.full((2, 2, k, k), -np.inf, dtype=np.float32)
+    enter = np.full((2, 2, 2, k, k), np.inf, dtype=np.float32)  # [waiting / on connector, ...]
+    length = paths.length[conns][:, None]
+    for a, length_a in enumerate(lengths):
+        ahead = _stub_distance(q, p1, (length_a + 0.5) * d1)
+        for on, stub in enumerate((back + length_a, np.full(k, length_a / 2))):
+            near = np.minimum(dist, np.minimum(_stub_distance(q, p0, -stub[:, None] * d0), ahead))
+            for b, length_b in enumerate(lengths):
+                span = (u >= -(back[:, None] + length_b)) & (u <= length + length_b + 0.5)
+                limit = reach[a][:, None] + reach[b][None] + _CLEARANCE_M  # [K (sweeper), K]
+                close = (near < limit[..., None]) & span[None]  # [K (sweeper), K, M]
+                first = np.min(np.where(close, u[None], np.inf), axis=-1)
+                enter[on, a, b] = first - length_b / 2 - _STEP_M
+                if not on:
+                    last = np.max(np.where(close, u[None], -np.inf), axis=-1)
+                    clear[a, b] = last + length_b / 2 + _STEP_M
+    clear[:, :, np.arange(k), np.arange(k)] = -np.inf
+    enter[:, :, :, np.arange(k), np.arange(k)] = np.inf
+    return clear, enter[0], enter[1]
+
+
+def intersection_tables(paths: Paths) -> Conflicts:
+    """The :class:`Conflicts` of a town's paths, and the lanes' waiting setbacks (see
+    :func:`_setbacks`)."""
     ids = np.arange(paths.num_lanes, len(paths.length))
-    big_length, big_width = SIZE_CLASSES[1]
-    big = np.array([_swept_centreline(paths, c, big_length) for c in ids])
-    big_reach = np.array(
-        [
-            big_width / 2 + _offtracking(paths, c, big_length, big_width, big[k])
-            for k, c in enumerate(ids)
-        ]
-    )
-    setback = _setbacks(paths, big, big_reach)
+    setback = _setbacks(paths)
     back = setback[paths.from_lane[ids]]
-    lines = np.array(
-        [
-            [_swept_centreline(paths, c, cl[0], b) for c, b in zip(ids, back, strict=True)]
-            for cl in SIZE_CLASSES
-        ]
-    )
-    reach = np.array([[cl[1] / 2 + _offtracking(paths, c, *cl, lines[k, j]) for j, c in enumerate(ids)]
-                      for k, cl in enumerate(SIZE_CLASSES)])  # fmt: skip
-    out = np.ones((2, 2, n_conn, n_conn), dtype=bool)
-    lines = lines.astype(np.float32)
-    for node in np.unique(paths.end_node[ids]):
-        local = np.flatnonzero(paths.end_node[ids] == node)
-        src, dst = paths.from_lane[ids[local]], paths.to_lane[ids[local]]
-        shared = (src[:, None] == src[None]) | (dst[:, None] == dst[None])
-        for a, b in ((0, 0), (0, 1), (1, 1)):
-            diff = lines[a, local][:, None, :, None] - lines[b, local][None, :, None, :]
-            d = np.sqrt(np.min(np.sum(diff**2, axis=-1), axis=(2, 3)))
-            # 0.5 m clearance plus the error of sampling the lines every ~1.8 m.
-            conflict = shared | (d < reach[a, local][:, None] + reach[b, local][None] + 1.4)
-            out[a, b, local[:, None], local[None]] = conflict
-            out[b, a, local[:, None], local[None]] = conflict.T
-    return out, setback
+    reach = np.array(
+        [[cl[1] / 2 + _offtracking(paths, c, *cl, _swept_centreline(paths, c, cl[0], b))
+          for c, b in zip(ids, back, strict=True)] for cl in SIZE_CLASSES]
+    )  # fmt: skip
+    local = np.full(len(paths.length), -1)
+    nodes = paths.end_node[ids]
+    by_node = [np.flatnonzero(nodes == n) for n in range(int(paths.end_node.max()) + 1)]
+    width = max(len(g) for g in by_node)
+    clear = np.full((len(by_node), 2, 2, width, width), -np.inf, dtype=np.float32)
+    enter = np.full((2, len(by_node), 2, 2, width, width), np.inf, dtype=np.float32)
+    for n, group in enumerate(by_node):
+        if len(group) == 0:
+            continue
+        local[ids[group]] = np.arange(len(group))
+        size = slice(0, len(group))
+        clear[n, :, :, size, size], enter[0, n, :, :, size, size], enter[1, n, :, :, size, size] = (
+            _node_tables(paths, ids[group], setback, reach[:, group])
+        )
+    return Conflicts(local, clear, enter[0], enter[1], setback)
+
+
+def swept_spots(paths: Paths, xy: np.ndarray, yaw: np.ndarray, half: np.ndarray) -> np.ndarray:
+    """<bool: n> parking spots (centres ``xy`` <n, 2>, headings ``yaw`` <n>, half sizes (along,
+    across) ``half`` <n, 2>) that a vehicle of the large size class would touch (both footprints
+    padded as the collision guard pads them) on its way through an intersection, onto its next
+    lane: no parking there, as at a real corner."""
+    out = np.zeros(len(xy), dtype=bool)
+    if len(xy) == 0:
+        return out
+    length, width = SIZE_CLASSES[1]
+    pad = 0.2
+    big = np.array([length / 2 + pad, width / 2 + pad])
+    centres, headings = [], []
+    for c in range(paths.num_lanes, len(paths.length)):
+        pts, u = _centre_samples(paths, c, 0.0, length / 2 + 0.5)
+        along = np.linspace(0.0, paths.length[c], PATH_SAMPLES)
+        centres.append(pts)
+        headings.append(np.interp(np.minimum(u, paths.length[c]), along, np.unwrap(paths.yaw[c])))
+    centres, headings = np.concatenate(centres), np.concatenate(headings)
+    reach = np.hypot(*big) + np.hypot(half[:, 0], half[:, 1]).max() + pad
+    pairs = cKDTree(xy).query_ball_point(centres, reach)
+    pose = np.repeat(np.arange(len(centres)), [len(p) for p in pairs])
+    spot = np.fromiter((j for p in pairs for j in p), dtype=int, count=len(pose))
+    hit = overlapping(
+        centres[pose], headings[pose], np.broadcast_to(big, (len(pose), 2)),
+        xy[spot], yaw[spot], half[spot] + pad,
+    )  # fmt: skip
+    out[spot[hit]] = True
+    return out
 
 
 def pose_on(paths: Paths, path: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

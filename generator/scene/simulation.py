@@ -1,26 +1,32 @@
 """The driving vehicles' simulation, one fixed step at a time (pure numpy + rng).
 
-IDM car following along lanes and intersection connectors, intersections granted to
-non-conflicting movements only (longest-waiting first), random stops, and a collision guard that
-holds back any vehicle near an intersection whose next pose would touch another one.
+IDM car following along lanes and intersection connectors (a lane's front vehicle follows the
+rearmost one on the connectors leaving it, or the lane beyond), intersections shared movement
+by movement, random stops, and a collision guard that holds back any vehicle near an
+intersection whose next pose would touch another one (a backstop: the rules below keep
+footprints apart on their own).
+
+A lane's front vehicle joins its intersection's queue :data:`_REQUEST_M` before its waiting
+point, once the lane beyond has room for it. Queued vehicles pass in a fixed order: first those
+that can no longer stop comfortably before their waiting point, in the order they got there,
+then the others by when they would. Each gives way only where it matters: it may drive on until
+its footprint would come near the path of one before it that has not yet gone past its own
+(:class:`~generator.scene.intersections.Conflicts`). So platoons follow their leader through,
+compatible movements (opposite straights, right turns beside them) flow together, and a
+crossing vehicle moves up to the path it must cross and goes the moment the last vehicle before
+it has passed (gap acceptance), rather than waiting for the whole intersection to empty.
 """
 
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from coperception_uavs.config import TrafficConfig
-from generator.scene.intersections import (
-    SIZE_CLASSES,
-    Paths,
-    build_paths,
-    intersection_tables,
-    overlapping,
-    pose_on,
-)
+from generator.scene.intersections import SIZE_CLASSES, overlapping, pose_on
+from generator.scene.network import RoadNetwork
 from generator.scene.town import Town
 from generator.scene.vehicles import Driving, Parked
 
@@ -31,25 +37,9 @@ MIN_GAP_M = 2.0  # bumper to bumper, never less between consecutive vehicles of 
 STOPPED_MPS = 0.3
 _IDM_S0, _IDM_T, _IDM_A, _IDM_B = 2.5, 1.2, 1.5, 2.5
 _MAX_BRAKE = 8.0
-_REQUEST_M = 25.0  # a vehicle asks for the intersection when its front is this close
+_REQUEST_M = 30.0  # a front vehicle asks for its intersection this far from its waiting point
+_ROOM_M = 4.0  # free lane beyond the intersection a vehicle needs, besides its length
 _GUARD_PAD_M = 0.2  # inflation of every footprint in the collision guard
-
-
-@dataclass(frozen=True, eq=False)
-class RoadNetwork:
-    """What a simulation of a town never changes: its lane graph, movement paths and
-    intersection tables (``conflicts`` and the lanes' waiting ``setback``)."""
-
-    town: Town
-    paths: Paths
-    conflicts: np.ndarray
-    setback: np.ndarray
-
-    @classmethod
-    def of(cls, town: Town) -> RoadNetwork:
-        paths = build_paths(town)
-        conflicts, setback = intersection_tables(paths)
-        return cls(town, paths, conflicts, setback)
 
 
 class Simulation:
@@ -65,6 +55,7 @@ class Simulation:
         rng: np.random.Generator,
     ) -> None:
         self.town, self.paths, self.cfg, self.rng = network.town, network.paths, cfg, rng
+        self.tables, self.setback, self.turns = network.conflicts, network.setback, network.turns
         vehicles, lane, s = driving.vehicles, driving.lane, driving.s
         n = len(vehicles)
         self.length = np.array([v.size[1] for v in vehicles], dtype=float).reshape(n)
@@ -75,17 +66,17 @@ class Simulation:
         self.v0 = rng.uniform(*cfg.speed_mps, n) * np.where(heavy, 0.85, 1.0)
         self.v = 0.5 * self.v0
         self.path, self.s = lane.copy(), s.copy()
-        self.conn = np.zeros(n, dtype=int)
-        self.held = np.full(n, -1)
-        self.passed = np.zeros(n, dtype=bool)
+        self.conn = np.zeros(n, dtype=int)  # connector chosen at the end of the current lane
+        self.held = np.full(n, -1)  # node whose intersection the vehicle holds
+        self.passed = np.zeros(n, dtype=bool)  # a holder already on the lane beyond
         self.stop_front = np.full(n, np.nan)
         self.dwell = np.zeros(n)
         self.wait = np.zeros(n)
-        self.reserved = np.full(n, -1)  # connector reserved by a vehicle holding an intersection
-        self.last_from = np.full(self.paths.num_lanes, -1)  # holder that came from each lane
+        self.reserved = np.full(n, -1)  # connector of the held intersection
+        self.rank = np.full(n, -1)  # order in which queued vehicles committed (-1: not yet)
+        self.next_rank = 0
         big = (self.length > SIZE_CLASSES[0][0]) | (2 * self.half[:, 1] > SIZE_CLASSES[0][1])
         self.size_class = big.astype(int)
-        self.conflicts, self.setback = network.conflicts, network.setback
         self.guard = CollisionGuard(self.town, parked, self.half)
         for i in range(n):
             self._enter_lane(i, int(lane[i]))
@@ -93,7 +84,8 @@ class Simulation:
     def _enter_lane(self, i: int, lane: int) -> None:
         """Chooses the next turn and, with ``stop_probability``, a stop on this lane."""
         succ = self.town.successors[lane]
-        self.conn[i] = self.paths.connector[(lane, succ[self.rng.integers(len(succ))])]
+        pick = min(int(np.searchsorted(self.turns[lane], self.rng.random())), len(succ) - 1)
+        self.conn[i] = self.paths.connector[(lane, succ[pick])]
         self.stop_front[i] = np.nan
         if self.rng.random() < self.cfg.stop_probability:
             end = self.paths.length[lane] - self.setback[lane] - 1.0
@@ -123,30 +115,92 @@ class Simulation:
         tail_v[ps[first]] = self.v[order][first]
         return lead, tail_rear, tail_v
 
-    def _grant(self, lead: np.ndarray, tail_rear: np.ndarray) -> None:
-        """Lets front vehicles into their intersection, longest-waiting first, when their movement
-        conflicts with no reserved one and the lane beyond has room for them."""
+    def _progress(self) -> np.ndarray:
+        """<float: D> each vehicle's centre arc length along its (reserved or chosen) connector:
+        negative before it, beyond the connector's length once on the lane after it."""
         p = self.paths
         on_lane = self.path < p.num_lanes
-        to_end = p.length[self.path] - self.s - self.length / 2
-        front = on_lane & (lead < 0) & (to_end < _REQUEST_M)
+        conn = np.where(self.held >= 0, self.reserved, self.conn)
+        return np.where(
+            on_lane,
+            np.where(self.passed, p.length[conn] + self.s, self.s - p.length[self.path]),
+            self.s,
+        )
+
+    def _grant(self, lead: np.ndarray, tail_rear: np.ndarray) -> None:
+        """Queues front vehicles for their intersection (longest-waiting first) when the lane
+        beyond has room for them."""
+        p = self.paths
+        on_lane = self.path < p.num_lanes
+        lane = np.where(on_lane, self.path, 0)
+        to_wait = p.length[lane] - self.setback[lane] - self.s - self.length / 2
+        front = on_lane & (lead < 0) & (self.held < 0) & (to_wait < _REQUEST_M)
         self.wait[front & (self.v < STOPPED_MPS)] += DT_S
-        room = tail_rear[p.to_lane[self.conn]] >= self.length + 4.0
-        cand = np.flatnonzero(front & (self.held < 0) & np.isnan(self.stop_front) & room)
-        node = p.end_node[self.path]
-        active: dict[int, list[int]] = {}
-        for j in np.flatnonzero(self.held >= 0):
-            active.setdefault(int(self.held[j]), []).append(j)
-        for i in cand[np.lexsort((to_end[cand], -self.wait[cand]))]:
-            holders = active.setdefault(int(node[i]), [])
-            if holders:
-                c = self.conn[i] - p.num_lanes
-                table = self.conflicts[self.size_class[i], self.size_class[holders], c]  # <H, C>
-                if table[np.arange(len(holders)), self.reserved[holders] - p.num_lanes].any():
-                    continue
-            self.held[i], self.reserved[i], self.wait[i] = node[i], self.conn[i], 0.0
-            self.last_from[self.path[i]] = i
-            holders.append(i)
+        cand = np.flatnonzero(front & np.isnan(self.stop_front))
+        if len(cand) == 0:
+            return
+        coming = (self.held >= 0) & ~self.passed
+        committed = np.bincount(
+            p.to_lane[self.reserved[coming]],
+            weights=(self.length + _IDM_S0)[coming],
+            minlength=p.num_lanes,
+        )
+        # Free lane beyond: to its rearmost vehicle, or to its waiting point; an empty lane too
+        # short for a vehicle still takes it (it waits there with its rear in the intersection).
+        lanes = slice(0, p.num_lanes)
+        space = np.minimum(tail_rear[lanes], p.length[lanes] - self.setback - 0.5)
+        empty = np.isinf(tail_rear[lanes])
+        for i in cand[np.lexsort((to_wait[cand], -self.wait[cand]))]:
+            target = p.to_lane[self.conn[i]]
+            need = self.length[i] + _ROOM_M
+            if empty[target] and committed[target] == 0:
+                need = min(need, space[target])
+            if space[target] - committed[target] < need:
+                continue
+            self.held[i], self.reserved[i], self.wait[i] = p.end_node[lane[i]], self.conn[i], 0.0
+            committed[target] += self.length[i] + _IDM_S0
+
+    def _priority(self) -> np.ndarray:
+        """<float: D> the order in which queued vehicles pass: first those committed (that could
+        not stop comfortably before their waiting point any more), in the order they committed,
+        then the others by when they would reach their waiting point."""
+        p = self.paths
+        on_lane = self.path < p.num_lanes
+        lane = np.where(on_lane, self.path, 0)
+        to_wait = p.length[lane] - self.setback[lane] - self.s - self.length / 2
+        eta = np.maximum(to_wait, 0.0) / np.maximum(self.v, 1.0)
+        near = to_wait <= self.v**2 / (2 * _IDM_B) + 1.0
+        new = np.flatnonzero((self.held >= 0) & (self.rank < 0) & (~on_lane | self.passed | near))
+        new = new[np.argsort(eta[new], kind="stable")]
+        self.rank[new] = self.next_rank + np.arange(len(new))
+        self.next_rank += len(new)
+        return np.where(self.rank >= 0, self.rank, self.next_rank + eta)
+
+    def _yields(self) -> np.ndarray:
+        """<float: D> how far each vehicle of an intersection's queue may advance before it would
+        come near the path of one before it (:meth:`_priority`) that has not gone past its own
+        (inf: any)."""
+        out = np.full(len(self.s), np.inf)
+        queued = np.flatnonzero(self.held >= 0)
+        key = self._priority()[queued]
+        earlier = (self.held[queued, None] == self.held[None, queued]) & (
+            key[:, None] > key[None]
+        )  # [later, earlier]
+        earlier &= ~self.passed[queued, None]
+        later, first = np.nonzero(earlier)
+        if len(later) == 0:
+            return out
+        i, j = queued[later], queued[first]
+        tables, node, progress = self.tables, self.held[i], self._progress()
+        a, b = self.size_class[i], self.size_class[j]
+        k, m = tables.local[self.reserved[i]], tables.local[self.reserved[j]]
+        in_way = progress[j] < tables.clear[node, a, b, k, m]
+        enter = np.where(
+            progress[j] >= 0, tables.enter_on[node, b, a, m, k], tables.enter[node, b, a, m, k]
+        )
+        room = enter - progress[i]
+        np.minimum.at(out, i[in_way], room[in_way])
+        return out
 
     def _gaps(
         self, lead: np.ndarray, tail_rear: np.ndarray, tail_v: np.ndarray
@@ -161,29 +215,43 @@ class Simulation:
         gap[has] = s[li] - s[has] - (length[li] + length[has]) / 2
         v_lead[has], hard[has] = self.v[li], gap[has] - MIN_GAP_M
         on_lane = self.path < p.num_lanes
+        lane = np.where(on_lane, self.path, 0)
+        exit_rear, exit_v = self._exits()
         granted = on_lane & (self.held == p.end_node[self.path]) & ~self.passed
-        # Beyond the path: the rearmost vehicle of the lane after the connector.
+        # Through the connector (granted, or on it): the rearmost vehicle of the lane beyond.
         out = np.where(on_lane, p.to_lane[self.conn], p.to_lane[self.path])
-        through = ~has & (~on_lane | granted)
-        extra = np.where(on_lane, p.length[self.conn], 0.0)
-        g = left + extra + tail_rear[out] - length / 2
-        gap[through], v_lead[through], hard[through] = (
-            g[through],
-            tail_v[out][through],
-            g[through] - MIN_GAP_M,
-        )
-        # Not granted: stop at the lane's end, behind the holder if it came from this lane.
+        beyond = tail_rear[out] + np.where(on_lane, p.length[self.conn], 0.0)
+        g_out = np.where(~on_lane | granted, left + beyond - length / 2, np.inf)
+        # A lane's front vehicle also follows the rearmost one on the connectors leaving it.
+        g_exit = np.where(on_lane, left + exit_rear[lane] - length / 2, np.inf)
+        by_exit = g_exit < g_out
+        g = np.where(by_exit, g_exit, g_out)
+        follow = ~has & np.isfinite(g)
+        gap[follow], hard[follow] = g[follow], g[follow] - MIN_GAP_M
+        v_lead[follow] = np.where(by_exit, exit_v[lane], tail_v[out])[follow]
+        # Not queued: stop at the waiting point; queued: give way to those queued earlier.
         wait = ~has & on_lane & ~granted
-        h = self.last_from[np.where(on_lane, self.path, 0)]
-        behind = wait & (h >= 0) & (self.path[np.maximum(h, 0)] >= p.num_lanes)
-        hb = h[behind]
-        g_h = left[behind] + s[hb] - length[hb] / 2 - length[behind] / 2
-        gap[behind], hard[behind] = g_h, g_h - MIN_GAP_M
-        setback = self.setback[np.where(on_lane, self.path, 0)]
-        self._virtual(gap, v_lead, hard, wait, left - setback - length / 2 - 0.5)
+        self._virtual(gap, v_lead, hard, wait, left - self.setback[lane] - length / 2 - 0.5)
+        give_way = self._yields()
+        self._virtual(gap, v_lead, hard, np.isfinite(give_way), give_way)
         planned = on_lane & ~np.isnan(self.stop_front)
         self._virtual(gap, v_lead, hard, planned, self.stop_front - s - length / 2)
         return gap, v_lead, hard
+
+    def _exits(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per lane <float: L>: rear arc length and speed of the rearmost vehicle on the
+        connectors leaving it (inf / 0 when none)."""
+        p = self.paths
+        on_conn = np.flatnonzero(self.path >= p.num_lanes)
+        rear, speed = np.full(p.num_lanes, np.inf), np.zeros(p.num_lanes)
+        src = p.from_lane[self.path[on_conn]]
+        order = np.lexsort((self.s[on_conn], src))
+        first = np.ones(len(order), dtype=bool)
+        first[1:] = src[order][1:] != src[order][:-1]
+        pick = on_conn[order][first]
+        rear[src[order][first]] = self.s[pick] - self.length[pick] / 2
+        speed[src[order][first]] = self.v[pick]
+        return rear, speed
 
     @staticmethod
     def _virtual(
@@ -208,7 +276,7 @@ class Simulation:
         return ds
 
     def _tentative(self, ds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Path and arc length after advancing ``ds`` (a vehicle moves onto at most one new path)."""
+        """Path and arc length after advancing ``ds`` (onto at most one new path)."""
         p = self.paths
         s = self.s + ds
         over = s > p.length[self.path]
@@ -254,12 +322,8 @@ class Simulation:
                 self.path[i], self.passed[i] = lane, True
                 self._enter_lane(i, lane)
         on_lane = self.path < p.num_lanes
-        release = (self.held >= 0) & self.passed & on_lane & (self.s - self.length / 2 >= 0.5)
-        gone = np.flatnonzero(release)
-        from_lane = p.from_lane[self.reserved[gone]]
-        mine = self.last_from[from_lane] == gone
-        self.last_from[from_lane[mine]] = -1
-        self.held[gone], self.reserved[gone], self.passed[gone] = -1, -1, False
+        gone = (self.held >= 0) & self.passed & on_lane & (self.s - self.length / 2 >= 0.5)
+        self.held[gone], self.reserved[gone], self.passed[gone], self.rank[gone] = -1, -1, False, -1
         planned = on_lane & ~np.isnan(self.stop_front)
         dist = self.stop_front - self.s - self.length / 2
         arrived = planned & (dist < 1.5) & (self.v < STOPPED_MPS)
@@ -285,6 +349,23 @@ class CollisionGuard:
         self._parked_xy, self._parked_yaw = parked.xy[keep], parked.yaw[keep]
         self._half = np.concatenate([driving_half, parked.half[keep]]) + _GUARD_PAD_M
         self._radius = np.hypot(self._half[:, 0], self._half[:, 1])
+        self._reach = float(self._radius.max(initial=0.0))
+        self._parked_tree = cKDTree(self._parked_xy) if keep.any() else None
+
+    def _close_pairs(self, all_xy: np.ndarray, near: np.ndarray, n: int) -> np.ndarray:
+        """Candidate pairs <int: K, 2> (row in ``near``, index in ``all_xy``): those a k-d tree
+        finds within twice the largest bounding radius (a superset of the pairs that touch)."""
+        query, reach = cKDTree(all_xy[near]), 2 * self._reach + 1e-6
+        found = [
+            (query.sparse_distance_matrix(cKDTree(all_xy[:n]), reach, output_type="ndarray"), 0)
+        ]
+        if self._parked_tree is not None:
+            found.append(
+                (query.sparse_distance_matrix(self._parked_tree, reach, output_type="ndarray"), n)
+            )
+        return np.concatenate(
+            [np.column_stack([f["i"], f["j"] + offset]) for f, offset in found]
+        ).astype(int)
 
     def movers(
         self, xy: np.ndarray, yaw: np.ndarray, near: np.ndarray, moved: np.ndarray
@@ -294,11 +375,12 @@ class CollisionGuard:
         n, half, radius = len(xy), self._half, self._radius
         all_xy = np.concatenate([xy, self._parked_xy])
         all_yaw = np.concatenate([yaw, self._parked_yaw])
-        d2 = np.sum((all_xy[near][:, None] - all_xy[None]) ** 2, axis=-1)
-        close = d2 < (radius[near][:, None] + radius[None]) ** 2
-        close[np.arange(len(near)), near] = False
-        a, j = np.nonzero(close)
+        cand = self._close_pairs(all_xy, near, n)
+        a, j = cand[:, 0], cand[:, 1]
         i = near[a]
+        d2 = np.sum((all_xy[i] - all_xy[j]) ** 2, axis=-1)
+        keep = (d2 < (radius[i] + radius[j]) ** 2) & (i != j)
+        i, j = i[keep], j[keep]
         hit = overlapping(all_xy[i], all_yaw[i], half[i], all_xy[j], all_yaw[j], half[j])
         pair = np.concatenate([i[hit], j[hit]])
         return np.unique(pair[pair < n][moved[pair[pair < n]]])

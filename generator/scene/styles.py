@@ -36,6 +36,9 @@ class TownStyle:
     tower_blocks_per_km2: float = 0.0  # blocks whose parcels hold towers (see blocks.tower_blocks)
     tower_m: tuple[float, float] = (40.0, 80.0)  # tower heights, skewed towards the low end
     tower_prob: float = 0.0  # a building of a tower block is a tower
+    #: Driving vehicles per km of lane, relative to ``traffic.vehicles_per_km_lane``: an
+    #: industrial grid has few, wide crossings, each fed by twice as many lanes.
+    traffic_scale: float = 1.0
 
 
 TOWN_STYLES: dict[str, TownStyle] = {
@@ -60,13 +63,13 @@ TOWN_STYLES: dict[str, TownStyle] = {
         terrain_rgb=(86, 125, 60),
     ),
     "industrial": TownStyle(
-        block_m=(85.0, 140.0), lanes_per_dir=(2,), curb_parking_prob=0.3, sidewalk_m=3.0,
+        block_m=(85.0, 140.0), lanes_per_dir=(2,), curb_parking_prob=0.15, sidewalk_m=3.0,
         parcel_m=(30.0, 60.0), setback_m=(2.0, 5.0), height_m=(8.0, 15.0),
         mid_height_m=(15.0, 30.0), mid_prob=0.2, footprint_fill=(0.7, 0.95), wing_prob=0.15,
-        green_prob=0.04, lot_prob=0.35, park_trees_per_100m2=0.8, yard_trees_per_100m2=0.05,
+        green_prob=0.04, lot_prob=0.03, park_trees_per_100m2=0.8, yard_trees_per_100m2=0.05,
         lamp_spacing_m=30.0, barrier_prob=0.4, paved_blocks=False,
         building_rgb=((0.70, 0.72, 0.74), (0.55, 0.58, 0.60), (0.62, 0.55, 0.45),
                       (0.40, 0.48, 0.55), (0.78, 0.76, 0.70), (0.50, 0.30, 0.25)),
-        terrain_rgb=(140, 138, 96),
+        terrain_rgb=(140, 138, 96), traffic_scale=0.8,
     ),
 }  # fmt: skip

@@ -2,8 +2,9 @@
 the lane graph, their poses recorded every step and interpolated by :meth:`Traffic.state`.
 
 Spawning lives in :mod:`generator.scene.vehicles`, the fixed-step simulation (IDM car following,
-intersection grants, random stops, the collision guard) in :mod:`generator.scene.simulation`, and
-the movement paths and conflict tables in :mod:`generator.scene.intersections`.
+intersection queues and giving way, random stops, the collision guard) in
+:mod:`generator.scene.simulation`, and the movement paths and conflict tables in
+:mod:`generator.scene.intersections`.
 """
 
 from __future__ import annotations
@@ -14,7 +15,8 @@ import numpy as np
 
 from coperception_uavs import geometry
 from coperception_uavs.config import TrafficConfig
-from generator.scene.simulation import DT_S, STOPPED_MPS, RoadNetwork, Simulation
+from generator.scene.network import RoadNetwork
+from generator.scene.simulation import DT_S, STOPPED_MPS, Simulation
 from generator.scene.town import Town
 from generator.scene.vehicles import Vehicle, spawn_driving, spawn_parked
 
@@ -100,7 +102,7 @@ def simulate_traffic(
         raise ValueError(f"duration_s must be >= 0, got {duration_s}")
     network = RoadNetwork.of(town)
     driving = spawn_driving(town, cfg, network.setback, 1, rng)
-    parked = spawn_parked(town, cfg, len(driving.vehicles) + 1, rng)
+    parked = spawn_parked(town, cfg, len(driving.vehicles) + 1, rng, network.swept)
     steps, warm = int(np.ceil(duration_s / DT_S - 1e-9)), round(WARMUP_S / DT_S)
     n = len(driving.vehicles)
     xy = np.empty((steps + 1, n + len(parked.vehicles), 2))

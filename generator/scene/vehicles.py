@@ -8,6 +8,7 @@ import numpy as np
 
 from coperception_uavs import schema
 from coperception_uavs.config import TrafficConfig
+from generator.scene.styles import TOWN_STYLES
 from generator.scene.town import Town
 
 _SPAWN_GAP_M = 6.0
@@ -99,9 +100,11 @@ def spawn_driving(
     first_instance: int,
     rng: np.random.Generator,
 ) -> Driving:
-    """Driving vehicles spread over the lanes, behind their waiting setbacks <float: L>."""
+    """Driving vehicles spread over the lanes, behind their waiting setbacks <float: L>, at the
+    town style's share of ``cfg.vehicles_per_km_lane``."""
     full = np.array([lane.length for lane in town.lanes])
-    count = round(cfg.vehicles_per_km_lane * full.sum() / 1000.0)
+    density = cfg.vehicles_per_km_lane * TOWN_STYLES[town.style].traffic_scale
+    count = round(density * full.sum() / 1000.0)
     lengths = np.maximum(full - setback, 0.0)
     names, weights = _type_weights(cfg)
     types = [str(t) for t in rng.choice(names, size=count, p=weights)] if count else []
@@ -129,11 +132,17 @@ def spawn_driving(
 
 
 def spawn_parked(
-    town: Town, cfg: TrafficConfig, first_instance: int, rng: np.random.Generator
+    town: Town,
+    cfg: TrafficConfig,
+    first_instance: int,
+    rng: np.random.Generator,
+    kept_free: np.ndarray | None = None,
 ) -> Parked:
-    """Parked vehicles on curb and lot spots."""
-    curb = [p for p in town.parking if p.kind == "curb"]
-    lot = [p for p in town.parking if p.kind == "lot"]
+    """Parked vehicles on curb and lot spots, none on the ``kept_free`` ones <bool: spots>."""
+    free = np.zeros(len(town.parking), dtype=bool) if kept_free is None else kept_free
+    usable = [p for p, f in zip(town.parking, free, strict=True) if not f]
+    curb = [p for p in usable if p.kind == "curb"]
+    lot = [p for p in usable if p.kind == "lot"]
     curb_km = sum(p.length for p in curb) / 1000.0
     n_curb = min(len(curb), round(cfg.parked_per_km_curb * curb_km))
     n_lot = round(cfg.lot_occupancy * len(lot))

@@ -95,7 +95,10 @@ def test_box_velocity_matches_the_true_velocity(nusc: NuScenes) -> None:
     for spec in config.flight_plan(cfg):
         scene = prepare_flight(cfg, TINY_SEED, spec)
         for s_index, t in enumerate(scene.times_s[1:-1], start=1):
-            before, now, after = (scene.traffic.state(t + d) for d in (-dt, 0.0, dt))
+            now = scene.traffic.state(t)
+            window = np.stack(
+                [scene.traffic.state(t + d).velocity for d in np.linspace(-dt, dt, 9)]
+            )
             for i, vehicle in enumerate(scene.traffic.vehicles):
                 token = make_token(
                     TINY_SEED, "sample_annotation", spec.index, s_index, vehicle.instance
@@ -103,7 +106,7 @@ def test_box_velocity_matches_the_true_velocity(nusc: NuScenes) -> None:
                 if token not in nusc._token2ind["sample_annotation"]:
                     continue
                 ann = nusc.get("sample_annotation", token)
-                steady = np.linalg.norm(after.velocity[i] - before.velocity[i]) < 0.2
+                steady = np.ptp(window[:, i], axis=0).max() < 0.2  # all through the window
                 if not ann["prev"] or not ann["next"] or not steady:
                     continue
                 errors.append(np.linalg.norm(nusc.box_velocity(token)[:2] - now.velocity[i, :2]))
