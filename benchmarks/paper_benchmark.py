@@ -14,7 +14,8 @@
    localisation noise, the Gaussian filter on and off; recall of the vehicles the ego's own
    cameras do not see; the paper's claims checked from the measured rows.
 
-Writes OUT/results.json, OUT/table.md, OUT/report.md and the plots; reruns skip finished steps.
+Writes OUT/results.json, OUT/table.md, OUT/report.md and the plots; reruns skip finished steps
+(``--report-only`` rewrites the report and the plots from the results).
 """
 
 from __future__ import annotations
@@ -305,6 +306,25 @@ def by_group_table(rows, group: str, methods=("no_collab", "where2comm", "late_f
     return "\n".join(lines)
 
 
+def recall_table(rows) -> str:
+    """Recall at IoU 0.5 of the GT the ego's own cameras see and of the GT only its neighbours
+    see, per method (full budget, one round, no noise): a gain in the first comes from a closer
+    or better view of what the ego sees already (resolution), in the second from what it cannot
+    see (occlusion, or outside its cameras)."""
+    methods = ("no_collab", "late_fusion", "where2comm", *FULL_MAP)
+    lines = ["| method | recall, seen by the ego | recall, only neighbours see | share of GT only "
+             "neighbours see |", "|---|---:|---:|---:|"]  # fmt: skip
+    for method in methods:
+        chosen = _noise_free(rows, method)
+        if not chosen:
+            continue
+        r = max(chosen, key=lambda x: x["budget"])
+        lines.append(f"| {method} | {100 * r['recall_own']:.1f} % | "
+                     f"{100 * r['recall_neighbour_only']:.1f} % | "
+                     f"{100 * r['neighbour_only_share']:.1f} % |")  # fmt: skip
+    return "\n".join(lines)
+
+
 def report(rows, timings: dict[str, float], plan: Plan, args) -> str:
     size = args.size or ("quick" if args.quick else "full")
     lines = ["# Paper benchmark", "", f"Command: `python benchmarks/paper_benchmark.py "
@@ -320,6 +340,8 @@ def report(rows, timings: dict[str, float], plan: Plan, args) -> str:
     for group in ("by_town", "by_altitude", "by_formation", "by_visibility"):
         lines += [f"## AP@0.5 {group.replace('_', ' ')} (full budget, no noise)", "",
                   by_group_table(rows, group), ""]  # fmt: skip
+    lines += ["## Occlusion or resolution: recall of what the ego sees and of what it does not",
+              "", recall_table(rows), ""]  # fmt: skip
     lines += ["## The paper's claims here", "", "| claim | holds | measured |", "|---|---|---|"]
     lines += [f"| {c} | {'yes' if ok else 'no'} | {ev} |" for c, ok, ev in claims(rows)]
     return "\n".join(lines) + "\n"
@@ -346,10 +368,19 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--train-seed", type=int, default=1000)
     parser.add_argument("--test-seed", type=int, default=2000)
+    parser.add_argument(
+        "--report-only",
+        action="store_true",
+        help="rewrite report.md and the plots from OUT/results.json and OUT/timings.json",
+    )
     args = parser.parse_args(argv)
     torch.set_num_threads(os.cpu_count() or 1)
     plan = PLANS[args.size or ("quick" if args.quick else "full")]
     out = args.out
+    if args.report_only:
+        rows = json.loads((out / "results.json").read_text())["rows"]
+        write_report(rows, json.loads((out / "timings.json").read_text()), plan, args)
+        return 0
     out.mkdir(parents=True, exist_ok=True)
     timings: dict[str, float] = {}
     start = time.perf_counter()
@@ -403,12 +434,17 @@ def main(argv: list[str] | None = None) -> int:
     timings["total"] = time.perf_counter() - start
 
     write_results(rows, out)
-    plots.write_plots([r for r in rows if not r["method"].startswith("w2c ")], out)
-    text = report(rows, timings, plan, args)
-    io.write_text(out / "report.md", text)
     io.write_text(out / "timings.json", json.dumps(timings, indent=1) + "\n")
-    print(text)
+    write_report(rows, timings, plan, args)
     return 0
+
+
+def write_report(rows, timings: dict[str, float], plan: Plan, args) -> None:
+    """OUT/report.md and the plots, from the rows and the timings."""
+    plots.write_plots([r for r in rows if not r["method"].startswith("w2c ")], args.out)
+    text = report(rows, timings, plan, args)
+    io.write_text(args.out / "report.md", text)
+    print(text)
 
 
 if __name__ == "__main__":

@@ -91,21 +91,34 @@ def warp_to_ego(features: torch.Tensor, transforms: torch.Tensor, grid: Grid) ->
     return warp_pairs(features[None].expand(count, *features.shape), transforms, grid)
 
 
-def warp_pairs(maps: torch.Tensor, transforms: torch.Tensor, grid: Grid) -> torch.Tensor:
+def warp_pairs(
+    maps: torch.Tensor,
+    transforms: torch.Tensor,
+    grid: Grid,
+    active: torch.Tensor | None = None,
+) -> torch.Tensor:
     """Per-pair maps into the first agent's grid: <A, A, D, S, S> from <A, A, D, S, S>.
 
     ``maps[i, j]`` is a map in agent j's grid (say, what j sent to i); ``out[i, j]`` is that map
     resampled into agent i's grid, as in :func:`warp_to_ego`. The diagonal is copied, not
-    resampled.
+    resampled. ``active`` <bool: A, A>, if given, names the off-diagonal pairs worth resampling
+    (say, those that sent something); the others come out as zeros without being resampled.
     """
     count, channels, size = maps.shape[0], maps.shape[2], maps.shape[-1]
     device = maps.device
     flat = maps.flatten(0, 1)  # [A·A, D, S, S], pair (i, j) at i·A + j
     if count == 1:
         return maps.clone()
+    out = flat  # every entry but the resampled pairs is copied from here
     off_diagonal = ~torch.eye(count, dtype=torch.bool, device=device)
-    ego, other = torch.nonzero(off_diagonal, as_tuple=True)  # [P], P = A(A - 1)
+    if active is not None:  # the skipped pairs are zeros; the diagonal stays as it is
+        diagonal = torch.arange(count, device=device) * (count + 1)
+        out = flat.new_zeros(flat.shape).index_copy(0, diagonal, flat.index_select(0, diagonal))
+        off_diagonal &= active.to(device)
+    ego, other = torch.nonzero(off_diagonal, as_tuple=True)  # [P], P <= A(A - 1)
     pairs = ego * count + other  # [P]
+    if len(pairs) == 0:
+        return out.unflatten(0, (count, count))
     to_bev = normalised_to_bev(grid).to(device)
     # Output cell of i (normalised) -> i's BEV -> j's BEV -> j's normalised coordinates.
     j_from_i = invert_rigid(transforms.to(device, torch.float64)[ego, other])  # [P, 3, 3]
@@ -124,7 +137,7 @@ def warp_pairs(maps: torch.Tensor, transforms: torch.Tensor, grid: Grid) -> torc
     ).to(maps.dtype)  # [P, D, S, S]
     # Index ops on the flat pair axis (not 2-D advanced indexing): their backward is a cheap
     # index_select / index_add rather than an accumulating scatter over the whole tensor.
-    return flat.index_copy(0, pairs, warped).unflatten(0, (count, count))
+    return out.index_copy(0, pairs, warped).unflatten(0, (count, count))
 
 
 # --------------------------------------------------------------------------- distances

@@ -98,7 +98,10 @@ class Where2comm(CollaborativeDetector):
         payload = torch.cat(
             [features[:, None] * sent, sent, confidence[:, None].expand_as(sent)], dim=2
         )  # [A(i), A(j), D + 2, S, S] in sender i's grid
-        arrived = ego_first(warp_pairs(payload.transpose(0, 1), transforms, self.grid))
+        # Only the pairs that sent something are resampled (none at all without collaboration):
+        # a silent pair's payload would arrive as zeros and its confidence is never weighed.
+        active = sent.flatten(2).amax(dim=2).T > 0  # [A(receiver), A(sender)]
+        arrived = ego_first(warp_pairs(payload.transpose(0, 1), transforms, self.grid, active))
         received = (arrived[:, :, d : d + 1] > 0.5).to(features.dtype)  # [A, A, 1, S, S]
         fused = self.fusion(arrived[:, :, :d], received, arrived[:, :, d + 1 :], distance)
         return fused.fused, fused.attention

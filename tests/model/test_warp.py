@@ -147,6 +147,24 @@ def test_warp_pairs_resamples_each_pair_from_the_second_agents_grid() -> None:
     assert not torch.allclose(out[0, 1], maps[0, 1])
 
 
+def test_warp_pairs_resamples_only_the_active_pairs() -> None:
+    rng = np.random.default_rng(6)
+    poses = np.stack([body_pose(*rng.uniform(-10, 10, 2), rng.uniform(-180, 180)) for _ in "abc"])
+    transforms = bev_relative_transforms(torch.from_numpy(poses))
+    maps = torch.rand(3, 3, 2, GRID.size, GRID.size, generator=torch.Generator().manual_seed(1))
+    active = torch.tensor([[False, True, False], [False, False, False], [True, True, False]])
+    every = warp_pairs(maps, transforms, GRID)
+    out = warp_pairs(maps, transforms, GRID, active)
+    for i in range(3):
+        for j in range(3):
+            expected = every[i, j] if i == j or active[i, j] else torch.zeros_like(every[i, j])
+            torch.testing.assert_close(out[i, j], expected, atol=0, rtol=0)
+    none = warp_pairs(maps, transforms, GRID, torch.zeros(3, 3, dtype=torch.bool))
+    diagonal = torch.arange(3)
+    assert torch.equal(none[diagonal, diagonal], maps[diagonal, diagonal])
+    assert none.sum() == maps[diagonal, diagonal].sum()
+
+
 def test_sensor_distances_against_numpy() -> None:
     poses = np.stack(
         [body_pose(0, 0, 10, z=40), body_pose(30, -20, -70, z=80), body_pose(-9, 4, 170)]

@@ -10,6 +10,7 @@ import torch
 from model.communication import round_shares, split_cells
 from model.inputs import AgentInputs, CommPlan
 from model.methods import build_detector, plan_for_budget
+from model.warp import warp_pairs
 from tests.model.conftest import random_inputs, small_model_config
 
 
@@ -45,6 +46,24 @@ def test_neighbours_matter_only_when_something_is_sent(inputs: AgentInputs) -> N
             ego = where2comm(inputs, plan).final.heatmap[0]
             ego_changed = where2comm(changed, plan).final.heatmap[0]
             assert (not torch.equal(ego, ego_changed)) == should_differ, budget
+
+
+@pytest.mark.parametrize("budget", [0.0, 0.05, 1.0])
+def test_skipping_silent_pairs_changes_nothing(
+    inputs: AgentInputs, budget: float, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    where2comm, _ = _pair()
+    plan = plan_for_budget(where2comm, budget, 2)
+    with torch.no_grad():
+        skipped = where2comm(inputs, plan)
+        monkeypatch.setattr(  # resample every pair, as if each had sent something
+            "model.where2comm.warp_pairs", lambda maps, t, grid, active: warp_pairs(maps, t, grid)
+        )
+        every = where2comm(inputs, plan)
+    for a, b in zip(skipped.final, every.final, strict=True):
+        assert torch.equal(a, b)
+    for a, b in zip(skipped.rounds, every.rounds, strict=True):
+        assert torch.equal(a.attention, b.attention)
 
 
 @pytest.mark.parametrize("rounds", [1, 2, 3])
