@@ -72,7 +72,7 @@ class Plan:
     altitudes: tuple[float, ...] = (40.0, 60.0, 80.0)
 
 
-FULL = Plan((2, 1), 4, (1, 1), 2, 600, 200, evaluation.DEFAULT_BUDGETS, (1, 2, 3),
+FULL = Plan((2, 1), 4, (1, 1), 2, 600, 120, evaluation.DEFAULT_BUDGETS, (1, 2, 3),
             evaluation.DEFAULT_LOC_NOISE)  # fmt: skip
 MEDIUM = Plan((1, 1), 4, (1, 0), 2, 200, 40, (0.001, 0.01, 0.1, 1.0), (1, 2, 3), (0.0, 0.6),
               altitudes=(40.0, 80.0))  # fmt: skip
