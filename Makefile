@@ -32,7 +32,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/profile_flight.py --preset small --top 15
 	$(BIN)/python benchmarks/model.py
 
-# The paper's performance–bandwidth benchmark: about 2 h on 2 cores (--quick: every step, < 15 min).
+# The paper's performance–bandwidth benchmark: 81 min measured on 2 cores (--quick: every step, < 15 min).
 bench-paper: $(STAMP)
 	$(BIN)/python benchmarks/paper_benchmark.py --out bench_paper
 

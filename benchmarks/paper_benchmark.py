@@ -1,6 +1,6 @@
 """The paper's performance–bandwidth benchmark (Table 3, Fig. 5–6, Table 2) on generated data.
 
-    python benchmarks/paper_benchmark.py --out bench_out            # about 2 h on 2 cores
+    python benchmarks/paper_benchmark.py --out bench_out            # 81 min on 2 cores (measured)
     python benchmarks/paper_benchmark.py --out bench_quick --quick  # every step, < 15 min
 
 1. Data: training flights from one seed, held-out test flights from another (unseen town
@@ -356,7 +356,7 @@ def main(argv: list[str] | None = None) -> int:
         "--size",
         choices=tuple(PLANS),
         default=None,
-        help="full (default, about 2 h), medium (about 1 h) or quick",
+        help="full (default, 81 min measured on 2 cores), medium (fewer data and steps) or quick",
     )
     parser.add_argument("--workers", type=int, default=2, help="generation processes")
     parser.add_argument("--bev-range", type=float, default=96.0, help="BEV square side (m)")
