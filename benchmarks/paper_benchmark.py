@@ -218,6 +218,12 @@ def _noise_free(rows, method, rounds=1, smoothing=True):
             and r["rounds"] == rounds and r["smoothing"] == smoothing]  # fmt: skip
 
 
+def _at_full_budget(rows, method):
+    """The method's one-round, noise-free row at its largest budget (None if it has none)."""
+    chosen = _noise_free(rows, method)
+    return max(chosen, key=lambda r: r["budget"]) if chosen else None
+
+
 def claims(rows: list[dict[str, Any]]) -> list[tuple[str, bool, str]]:
     """The paper's claims, each (statement, holds, the measured evidence)."""
     out = []
@@ -293,8 +299,8 @@ def claims(rows: list[dict[str, Any]]) -> list[tuple[str, bool, str]]:
 
 
 def by_group_table(rows, group: str, methods=("no_collab", "where2comm", "late_fusion")) -> str:
-    chosen = {m: _noise_free(rows, m) for m in methods}
-    chosen = {m: max(r, key=lambda x: x["budget"]) for m, r in chosen.items() if r}
+    chosen = {m: _at_full_budget(rows, m) for m in methods}
+    chosen = {m: r for m, r in chosen.items() if r is not None}
     keys = sorted({k for r in chosen.values() for k in r[group]})
     lines = [f"| {group[3:]} | " + " | ".join(chosen) + " | GT |",
              "|---|" + "---:|" * (len(chosen) + 1)]  # fmt: skip
@@ -315,10 +321,9 @@ def recall_table(rows) -> str:
     lines = ["| method | recall, seen by the ego | recall, only neighbours see | share of GT only "
              "neighbours see |", "|---|---:|---:|---:|"]  # fmt: skip
     for method in methods:
-        chosen = _noise_free(rows, method)
-        if not chosen:
+        r = _at_full_budget(rows, method)
+        if r is None:
             continue
-        r = max(chosen, key=lambda x: x["budget"])
         lines.append(f"| {method} | {100 * r['recall_own']:.1f} % | "
                      f"{100 * r['recall_neighbour_only']:.1f} % | "
                      f"{100 * r['neighbour_only_share']:.1f} % |")  # fmt: skip

@@ -150,7 +150,7 @@ def _footprint_edges(paths: Paths, c: int, length: float, width: float) -> np.nd
     connector ``c``, its centre every :data:`_STEP_M` from half its length before the connector
     to its release, half a length and 0.5 m beyond."""
     u = np.arange(-length / 2, paths.length[c] + length / 2 + 0.5 + 1e-9, _STEP_M)
-    p0, d0, p1, d1 = _ends(paths, c)
+    _, d0, _, d1 = _ends(paths, c)
     on = np.clip(u, 0.0, paths.length[c])
     xy, yaw = pose_on(paths, np.full(len(u), c), on)
     xy = xy + np.minimum(u, 0.0)[:, None] * d0 + np.maximum(u - paths.length[c], 0.0)[:, None] * d1

@@ -127,13 +127,22 @@ class Simulation:
             self.s,
         )
 
+    def _to_wait(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """<bool: D> on a lane, <int: D> that lane (0 on a connector) and <float: D> how far the
+        front is from the lane's waiting point (meaningless on a connector)."""
+        on_lane = self.path < self.paths.num_lanes
+        lane = np.where(on_lane, self.path, 0)
+        return (
+            on_lane,
+            lane,
+            self.paths.length[lane] - self.setback[lane] - self.s - self.length / 2,
+        )
+
     def _grant(self, lead: np.ndarray, tail_rear: np.ndarray) -> None:
         """Queues front vehicles for their intersection (longest-waiting first) when the lane
         beyond has room for them."""
         p = self.paths
-        on_lane = self.path < p.num_lanes
-        lane = np.where(on_lane, self.path, 0)
-        to_wait = p.length[lane] - self.setback[lane] - self.s - self.length / 2
+        on_lane, lane, to_wait = self._to_wait()
         front = on_lane & (lead < 0) & (self.held < 0) & (to_wait < _REQUEST_M)
         self.wait[front & (self.v < STOPPED_MPS)] += DT_S
         cand = np.flatnonzero(front & np.isnan(self.stop_front))
@@ -164,10 +173,7 @@ class Simulation:
         """<float: D> the order in which queued vehicles pass: first those committed (that could
         not stop comfortably before their waiting point any more), in the order they committed,
         then the others by when they would reach their waiting point."""
-        p = self.paths
-        on_lane = self.path < p.num_lanes
-        lane = np.where(on_lane, self.path, 0)
-        to_wait = p.length[lane] - self.setback[lane] - self.s - self.length / 2
+        on_lane, _, to_wait = self._to_wait()
         eta = np.maximum(to_wait, 0.0) / np.maximum(self.v, 1.0)
         near = to_wait <= self.v**2 / (2 * _IDM_B) + 1.0
         new = np.flatnonzero((self.held >= 0) & (self.rank < 0) & (~on_lane | self.passed | near))
