@@ -1,23 +1,45 @@
-"""Byte encoders of the dataset's pictures (deterministic; OpenCV and Pillow release the GIL)."""
+"""Byte encoders of the dataset's pictures (deterministic; every encoder releases the GIL).
+
+The PNGs are written here chunk by chunk, with one fixed row filter and ISA-L's deflate (the
+``isal`` package: 4–5× faster than zlib at level 1 on these pictures, and as small). libpng's
+adaptive filter search (OpenCV) and Pillow take several times as long over the same pixels, and
+encoding shares the cores with a software renderer. Any PNG decoder reads the result.
+"""
 
 from __future__ import annotations
 
-import io as _io
 import struct
 import zlib
 
 import cv2
+import isal
 import numpy as np
-from PIL import Image
+from isal import isal_zlib
 
 from coperception_uavs import schema
 
-_SEMANTIC_PALETTE = schema.semantic_palette()
-_BEV_PALETTE = [0] * 768
-for _c in schema.BEV_CLASSES:
-    _BEV_PALETTE[3 * _c.id : 3 * _c.id + 3] = _c.color
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _FILTER_NONE, _FILTER_UP = 0, 2
+_GREYSCALE, _PALETTE = 0, 3  # PNG colour types
+_DEFLATE_LEVEL = 1
+_PER_DEPTH_UNIT = np.float32(1 / schema.DEPTH_UNIT_M)
+
+
+def _palette(classes: tuple[schema.SemanticClass, ...]) -> bytes:
+    """A PNG PLTE body: 256 RGB entries, class id -> its colour (black where no class)."""
+    flat = bytearray(768)
+    for c in classes:
+        flat[3 * c.id : 3 * c.id + 3] = bytes(c.color)
+    return bytes(flat)
+
+
+_SEMANTIC_PALETTE = _palette(schema.SEMANTIC_CLASSES)
+_BEV_PALETTE = _palette(schema.BEV_CLASSES)
+
+
+def versions() -> str:
+    """The encoding libraries and their versions, which fix the bytes of the pictures."""
+    return f"opencv {cv2.__version__}, isal {isal.__version__}"
 
 
 def jpeg(rgb: np.ndarray, quality: int) -> bytes:
@@ -28,15 +50,6 @@ def jpeg(rgb: np.ndarray, quality: int) -> bytes:
     if not ok:
         raise RuntimeError("JPEG encoding failed")
     return buf.tobytes()
-
-
-def _palette_png(ids: np.ndarray, palette: list[int]) -> bytes:
-    ids = np.ascontiguousarray(ids, dtype=np.uint8)
-    image = Image.frombytes("P", (ids.shape[1], ids.shape[0]), ids.tobytes())
-    image.putpalette(palette)
-    out = _io.BytesIO()
-    image.save(out, format="PNG", compress_level=1)
-    return out.getvalue()
 
 
 def semantic_png(ids: np.ndarray) -> bytes:
@@ -52,8 +65,6 @@ def bev_png(ids: np.ndarray) -> bytes:
 def uint16_png(values: np.ndarray, predict_up: bool = False) -> bytes:
     """16-bit greyscale PNG of <uint16: H, W> (instance ids; depth via :func:`depth_png`).
 
-    Written directly (zlib level 1, one fixed row filter) because libpng's adaptive filter
-    search makes OpenCV's 16-bit encoder 3–5× slower; any PNG decoder reads the result.
     ``predict_up`` selects the PNG "Up" filter, which suits smooth images such as depth.
     """
     height, width = values.shape
@@ -63,17 +74,7 @@ def uint16_png(values: np.ndarray, predict_up: bool = False) -> bytes:
     rows[:, 1:] = raw
     if predict_up:
         np.subtract(raw[1:], raw[:-1], out=rows[1:, 1:])  # uint8 arithmetic wraps, as PNG wants
-    header = struct.pack(">IIBBBBB", width, height, 16, 0, 0, 0, 0)  # 16-bit greyscale
-    return (
-        _PNG_SIGNATURE
-        + _png_chunk(b"IHDR", header)
-        + _png_chunk(b"IDAT", zlib.compress(rows.tobytes(), 1))
-        + _png_chunk(b"IEND", b"")
-    )
-
-
-def _png_chunk(tag: bytes, body: bytes) -> bytes:
-    return struct.pack(">I", len(body)) + tag + body + struct.pack(">I", zlib.crc32(tag + body))
+    return _png(width, height, 16, _GREYSCALE, rows)
 
 
 def depth_png(depth_m: np.ndarray) -> bytes:
@@ -82,6 +83,35 @@ def depth_png(depth_m: np.ndarray) -> bytes:
     0 = none: no surface (depth 0), or a depth the 16 bits cannot hold (beyond
     schema.DEPTH_MAX_M, negative, not finite), which is written as 0 rather than saturated.
     """
-    scaled = np.rint(np.asarray(depth_m, dtype=np.float64) / schema.DEPTH_UNIT_M)
-    held = np.isfinite(scaled) & (scaled >= 0) & (scaled <= 65535)
-    return uint16_png(np.where(held, scaled, 0).astype(np.uint16), predict_up=True)
+    scaled = np.asarray(depth_m, dtype=np.float32) * _PER_DEPTH_UNIT
+    np.rint(scaled, out=scaled)
+    scaled[~((scaled >= 0) & (scaled <= 65535))] = 0  # NaN fails both tests
+    return uint16_png(scaled.astype(np.uint16), predict_up=True)
+
+
+def _palette_png(ids: np.ndarray, palette: bytes) -> bytes:
+    height, width = ids.shape
+    rows = np.empty((height, width + 1), dtype=np.uint8)
+    rows[:, 0] = _FILTER_NONE
+    rows[:, 1:] = ids
+    return _png(width, height, 8, _PALETTE, rows, palette)
+
+
+def _png(
+    width: int, height: int, bit_depth: int, colour_type: int, rows: np.ndarray,
+    palette: bytes | None = None,
+) -> bytes:  # fmt: skip
+    """A PNG of filtered scanlines ``rows`` <uint8: H, 1 + W * bytes per pixel>."""
+    header = struct.pack(">IIBBBBB", width, height, bit_depth, colour_type, 0, 0, 0)
+    plte = _png_chunk(b"PLTE", palette) if palette is not None else b""
+    return (
+        _PNG_SIGNATURE
+        + _png_chunk(b"IHDR", header)
+        + plte
+        + _png_chunk(b"IDAT", isal_zlib.compress(rows, _DEFLATE_LEVEL))
+        + _png_chunk(b"IEND", b"")
+    )
+
+
+def _png_chunk(tag: bytes, body: bytes) -> bytes:
+    return struct.pack(">I", len(body)) + tag + body + struct.pack(">I", zlib.crc32(tag + body))

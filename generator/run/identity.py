@@ -1,7 +1,7 @@
 """The identity of a generation run: what a resume or a merge must share with the run that began.
 
 Same identity ⇒ the same bytes: the seed and the config fix the scenes, and the code (package
-version, code revision), MuJoCo and the GL renderer fix the pictures. It is kept in
+version, code revision), MuJoCo, the GL renderer and the picture encoders fix the pictures. It is kept in
 ``DATAROOT/.cpuav/run.json``; a resume under another identity, or a merge of parts of different
 identities, is refused with the differences named.
 """
@@ -19,6 +19,7 @@ import mujoco
 import coperception_uavs
 from coperception_uavs import config
 from coperception_uavs.config import GenerationConfig
+from generator.export import encode
 from generator.render import gl
 
 log = logging.getLogger(__name__)
@@ -29,6 +30,7 @@ ENVIRONMENT: dict[str, str] = {
     "code_revision": "code revision",
     "mujoco_version": "MuJoCo version",
     "gl_renderer": "GL renderer",
+    "encoders": "picture encoders",
 }
 _SHOWN_CONFIG_KEYS = 3  # a message names at most this many differing config keys
 
@@ -54,12 +56,14 @@ def code_revision() -> str | None:
 
 
 def environment() -> dict[str, Any]:
-    """This process's package version, code revision, MuJoCo version and GL renderer."""
+    """This process's package version, code revision, MuJoCo version, GL renderer and the
+    versions of the libraries that encode the pictures (JPEG: OpenCV; PNG deflate: ISA-L)."""
     return {
         "package_version": coperception_uavs.__version__,
         "code_revision": code_revision(),
         "mujoco_version": mujoco.__version__,
         "gl_renderer": gl.renderer(),
+        "encoders": encode.versions(),
     }
 
 

@@ -23,6 +23,20 @@ def test_semantic_png_holds_class_ids_with_the_palette() -> None:
     assert palette == [v for c in schema.SEMANTIC_CLASSES for v in c.color]
 
 
+def test_palette_pngs_decode_to_their_class_colours_in_opencv() -> None:
+    """OpenCV expands a palette PNG to colours: each pixel must show its class's colour."""
+    rng = np.random.default_rng(3)
+    for encoder, classes in (
+        (encode.semantic_png, schema.SEMANTIC_CLASSES),
+        (encode.bev_png, schema.BEV_CLASSES),
+    ):
+        ids = rng.choice([c.id for c in classes], (33, 50)).astype(np.uint8)
+        colours = {c.id: c.color for c in classes}
+        bgr = cv2.imdecode(np.frombuffer(encoder(ids), np.uint8), cv2.IMREAD_COLOR)
+        expected = np.array([[colours[i] for i in row] for row in ids], dtype=np.uint8)
+        np.testing.assert_array_equal(bgr[..., ::-1], expected)
+
+
 def test_uint16_and_depth_pngs_round_trip() -> None:
     rng = np.random.default_rng(1)
     inst = rng.integers(0, 65535, (45, 80), dtype=np.uint16)
