@@ -1,8 +1,10 @@
 """One flight from scene to files: render every sample, annotate it, write pictures and records.
 
-A worker builds the flight's world once, renders every sample with one renderer, writes the
-pictures through a small thread pool (encoding overlaps rendering) and finally the flight's records
-as a fragment under ``DATAROOT/.cpuav/flights/`` (the flight's 'done' mark).
+A worker builds the flight's world once and renders every sample with one renderer; everything
+else a sample needs — annotating each camera, the BEV maps, encoding and writing the pictures —
+runs on a small thread pool of the lowest priority beside the renderer, at most one sample
+behind it. Last come the flight's records, as a fragment under ``DATAROOT/.cpuav/flights/``
+(the flight's 'done' mark).
 """
 
 from __future__ import annotations
@@ -10,12 +12,14 @@ from __future__ import annotations
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
+from typing import TypeVar
 
 import numpy as np
 
 from coperception_uavs import io
 from coperception_uavs.config import FlightSpec, GenerationConfig
 from coperception_uavs.geometry import make_transform
+from coperception_uavs.threads import lower_priority
 from generator.export import annotate, bev, encode, layout, records
 from generator.export import nuscenes_writer as writer
 from generator.render.renderer import SceneRenderer
@@ -23,19 +27,30 @@ from generator.render.world import build_world
 from generator.scene.flight import FlightScene, prepare_flight
 from generator.scene.town import Town
 
+T = TypeVar("T")
 
-class _Writes:
-    """Encodes and writes files on a thread pool, at most one sample behind the renderer."""
+
+class _Background:
+    """Runs a sample's annotation, encoding and writes on a thread pool beside the renderer, at
+    the lowest priority (:func:`~coperception_uavs.threads.lower_priority`); :meth:`drain` waits
+    for all of it (the capture drains before each sample: bounded memory)."""
 
     def __init__(self, dataroot: Path, threads: int = 2):
         self._root = dataroot
-        self._pool = ThreadPoolExecutor(max_workers=threads, thread_name_prefix="cpuav-write")
+        self._pool = ThreadPoolExecutor(
+            max_workers=threads, thread_name_prefix="cpuav-write", initializer=lower_priority
+        )
         self._pending: list[Future] = []
 
-    def submit(self, relpath: str, make_bytes: Callable[[], bytes]) -> None:
-        self._pending.append(
-            self._pool.submit(lambda: io.write_bytes(self._root / relpath, make_bytes()))
-        )
+    def compute(self, fn: Callable[..., T], *args) -> Future[T]:
+        """``fn(*args)`` on the pool; its result is for the sample being captured."""
+        future = self._pool.submit(fn, *args)
+        self._pending.append(future)
+        return future
+
+    def write(self, relpath: str, make_bytes: Callable[[], bytes]) -> None:
+        """Write the bytes ``make_bytes()`` returns to ``DATAROOT/relpath`` (atomically)."""
+        self.compute(lambda: io.write_bytes(self._root / relpath, make_bytes()))
 
     def drain(self) -> None:
         pending, self._pending = self._pending, []
@@ -63,32 +78,43 @@ def capture_flight(
     world = build_world(
         scene.town, scene.traffic.vehicles, cfg.swarm.num_uavs, scene.rig, cfg.render
     )
-    writes = _Writes(dataroot)
+    background = _Background(dataroot)
     bev_index = bev.TownBevIndex(scene.town)
     samples = []
     try:
         with SceneRenderer(world) as renderer:
             for index, t in enumerate(scene.times_s):
-                writes.drain()  # bounded memory: at most one sample of pictures in flight
+                background.drain()  # bounded memory: at most one sample of pictures in flight
                 samples.append(
-                    _capture_sample(cfg, scene, world, renderer, bev_index, index, t, writes)
+                    _capture_sample(cfg, scene, world, renderer, bev_index, index, t, background)
                 )
                 on_sample(len(world.camera_names))
-        writes.drain()
+        background.drain()
     finally:
-        writes.close()
+        background.close()
     capture = records.FlightCapture(spec, tuple(samples))
     writer.write_fragment(dataroot, spec, records.flight_records(cfg, seed, capture, scene.rig))
 
 
 def _capture_sample(
-    cfg, scene: FlightScene, world, renderer, bev_index, index: int, t: float, writes
+    cfg, scene: FlightScene, world, renderer, bev_index, index: int, t: float, background
 ):
     spec, vehicles = scene.spec, scene.traffic.vehicles
     states = scene.traffic.state(t)
     positions, quaternions = scene.swarm.poses(t)
     world.set_state(states, positions, quaternions)
     timestamp = layout.sample_timestamp(cfg, spec.index, index)
+    bev_t, bev_q = [], []
+    for k in range(cfg.swarm.num_uavs):
+        background.write(
+            layout.bev_filename(spec, k, timestamp),
+            lambda k=k: encode.bev_png(bev.render_bev(
+                bev_index, vehicles, states, positions[k], quaternions[k], cfg.annotation
+            )),
+        )  # fmt: skip
+        translation, rotation = bev.bev_pose(positions[k], quaternions[k])
+        bev_t.append(translation)
+        bev_q.append(rotation)
     corners = annotate.vehicle_box_corners(states, vehicles)
     camera_boxes = {}
     for channel in world.camera_names:
@@ -96,23 +122,15 @@ def _capture_sample(
         silhouette = renderer.silhouettes(channel) if frame.instance.any() else None
         rotation, translation = renderer.camera_pose(channel)
         cam = world.camera(channel)
-        camera_boxes[channel] = annotate.annotate_camera(
-            frame.instance, silhouette, make_transform(rotation, translation),
-            cam.intrinsic, cam.width, cam.height, corners,
+        camera_boxes[channel] = background.compute(
+            annotate.annotate_camera, frame.instance, silhouette,
+            make_transform(rotation, translation), cam.intrinsic, cam.width, cam.height, corners,
         )  # fmt: skip
-        _submit_camera_files(writes, layout.image_filename(spec, channel, timestamp), frame, cfg)
+        _write_camera_files(background, layout.image_filename(spec, channel, timestamp), frame, cfg)
     sample_ann = annotate.annotate_sample(
-        camera_boxes, states.xy, positions[:, :2], vehicles, cfg.annotation
-    )
-    bev_t, bev_q = [], []
-    for k in range(cfg.swarm.num_uavs):
-        grid = bev.render_bev(
-            bev_index, vehicles, states, positions[k], quaternions[k], cfg.annotation
-        )
-        writes.submit(layout.bev_filename(spec, k, timestamp), lambda g=grid: encode.bev_png(g))
-        translation, rotation = bev.bev_pose(positions[k], quaternions[k])
-        bev_t.append(translation)
-        bev_q.append(rotation)
+        {channel: boxes.result() for channel, boxes in camera_boxes.items()},
+        states.xy, positions[:, :2], vehicles, cfg.annotation,
+    )  # fmt: skip
     return records.SampleCapture(
         index=index,
         uav_translations=positions,
@@ -124,14 +142,16 @@ def _capture_sample(
     )
 
 
-def _submit_camera_files(writes: _Writes, image: str, frame, cfg: GenerationConfig) -> None:
+def _write_camera_files(background: _Background, image: str, frame, cfg: GenerationConfig) -> None:
     quality = cfg.render.jpeg_quality
-    writes.submit(image, lambda: encode.jpeg(frame.rgb, quality))
-    writes.submit(
+    background.write(image, lambda: encode.jpeg(frame.rgb, quality))
+    background.write(
         layout.sidecar_filename(image, "seg"), lambda: encode.semantic_png(frame.semantic)
     )
-    writes.submit(layout.sidecar_filename(image, "inst"), lambda: encode.uint16_png(frame.instance))
-    writes.submit(layout.sidecar_filename(image, "depth"), lambda: encode.depth_png(frame.depth))
+    background.write(
+        layout.sidecar_filename(image, "inst"), lambda: encode.uint16_png(frame.instance)
+    )
+    background.write(layout.sidecar_filename(image, "depth"), lambda: encode.depth_png(frame.depth))
 
 
 def _vehicle_annotations(sample_ann, states, vehicles) -> tuple[records.VehicleAnnotation, ...]:

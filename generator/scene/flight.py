@@ -17,6 +17,7 @@ import numpy as np
 
 from coperception_uavs import config
 from coperception_uavs.config import FlightSpec, GenerationConfig, TownConfig
+from coperception_uavs.threads import lower_priority
 from generator.scene.network import RoadNetwork
 from generator.scene.rig import Camera, build_rig
 from generator.scene.swarm import SwarmFlight, plan_flight
@@ -105,12 +106,15 @@ def _prepare(cfg: GenerationConfig, seed: int, spec: FlightSpec) -> FlightScene:
 
 
 class _Prefetch:
-    """Prepares, on one background thread, the flight that follows each one taken."""
+    """Prepares, on one background thread of the lowest priority, the flight that follows each
+    one taken."""
 
     def __init__(self, cfg: GenerationConfig, seed: int, flights: Sequence[FlightSpec]) -> None:
         self._cfg, self._seed = cfg, seed
         self._after = {a.index: b for a, b in zip(flights[:-1], flights[1:], strict=True)}
-        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="cpuav-prefetch")
+        self._pool = ThreadPoolExecutor(
+            max_workers=1, thread_name_prefix="cpuav-prefetch", initializer=lower_priority
+        )
         self._ready: dict[int, Future[FlightScene]] = {}
 
     def serves(self, cfg: GenerationConfig, seed: int) -> bool:

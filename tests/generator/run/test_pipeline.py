@@ -11,16 +11,18 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
 import pytest
 from conftest import TINY_OVERRIDES, TINY_SEED, tiny_config
 
+from coperception_uavs import threads
 from coperception_uavs.errors import DatasetError
 from generator.export import layout
 from generator.export import nuscenes_writer as writer
-from generator.run import identity, pipeline
+from generator.run import capture, identity, pipeline
 
 
 def tree_digest(root: Path) -> dict[str, str]:
@@ -233,3 +235,21 @@ def test_a_start_killed_before_run_json_is_taken_for_an_empty_directory(tmp_path
     (tmp_path / "mine" / "notes.txt").write_text("mine")
     with pytest.raises(DatasetError, match="not empty"):
         pipeline._prepare_root(tmp_path / "mine", ident, resume=True, shard=None)
+
+
+def test_the_capture_helpers_run_at_the_lowest_priority(tmp_path: Path) -> None:
+    """Annotation, encoding and writes must not hold up the renderer's threads (Linux)."""
+    if not sys.platform.startswith("linux"):
+        pytest.skip("per-thread nice values are Linux's")
+    background = capture._Background(tmp_path)
+    try:
+        nice = background.compute(
+            lambda: os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+        ).result()
+        background.write("a/b.bin", lambda: b"bytes")
+        background.drain()
+    finally:
+        background.close()
+    assert nice == threads.HELPER_NICE
+    assert (tmp_path / "a" / "b.bin").read_bytes() == b"bytes"
+    assert os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) != threads.HELPER_NICE

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import os
+import sys
 import threading
 
 import numpy as np
 import pytest
 
-from coperception_uavs import config
+from coperception_uavs import config, threads
 from generator.scene import flight
 
 OVERRIDES = (
@@ -47,11 +49,13 @@ def test_prefetching_prepares_the_next_flight_on_a_thread(
     plan = config.flight_plan(cfg)
     assert [s.town for s in plan] == ["suburb", "suburb", "downtown"]
     plain = [flight.prepare_flight(cfg, 3, spec) for spec in plan]
-    threads: dict[int, str] = {}
+    names: dict[int, str] = {}
+    nice: dict[int, int] = {}
     prepare = flight._prepare
 
     def recording(cfg_, seed, spec):
-        threads[spec.index] = threading.current_thread().name
+        names[spec.index] = threading.current_thread().name
+        nice[spec.index] = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
         return prepare(cfg_, seed, spec)
 
     monkeypatch.setattr(flight, "_prepare", recording)
@@ -59,8 +63,10 @@ def test_prefetching_prepares_the_next_flight_on_a_thread(
         fetched = [flight.prepare_flight(cfg, 3, spec) for spec in plan]
     for a, b in zip(plain, fetched, strict=True):
         _same(a, b)
-    assert threads[0] == threading.current_thread().name
-    assert threads[1].startswith("cpuav-prefetch") and threads[2].startswith("cpuav-prefetch")
+    assert names[0] == threading.current_thread().name
+    assert names[1].startswith("cpuav-prefetch") and names[2].startswith("cpuav-prefetch")
+    if sys.platform.startswith("linux"):  # the helper yields the cores to the renderer
+        assert nice[1] == nice[2] == threads.HELPER_NICE != nice[0]
 
 
 def test_prefetching_serves_only_its_run(
