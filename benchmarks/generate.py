@@ -1,13 +1,15 @@
 """Generation throughput: seconds per sample, images/s, pipeline/render-only ratio, peak RSS.
 
     MUJOCO_GL=egl python benchmarks/generate.py [--presets tiny small] [--workers 1]
-    MUJOCO_GL=egl python benchmarks/generate.py --paper-flight [--prefetch-flights 2]
+    MUJOCO_GL=egl python benchmarks/generate.py --paper-flight [--repeats 3] [--prefetch-flights 2]
 
 Measurement only (no asserts): prints Markdown tables. Each generation runs as a separate
 ``cpuav generate`` process so that wall time and peak RSS are whole-process figures.
 ``--paper-flight`` times the first flight of `paper` instead: its preparation step by step,
-its renders alone and the full pipeline, and what preparing the next flight on a thread while
-one renders saves over a run of ``--prefetch-flights`` flights (1 worker).
+its renders alone and the full pipeline in turn ``--repeats`` times (the ratio is taken pair by
+pair, so a drift of the machine's speed touches both sides of it), and what preparing the next
+flight on a thread while one renders saves over a run of ``--prefetch-flights`` flights
+(1 worker).
 """
 
 from __future__ import annotations
@@ -38,9 +40,12 @@ def main() -> None:
         "--prefetch-flights", type=int, default=2, help="with --paper-flight (0: skip)"
     )
     parser.add_argument("--flight-preset", default="paper", help="with --paper-flight")
+    parser.add_argument(
+        "--repeats", type=int, default=3, help="with --paper-flight: render-only/pipeline pairs"
+    )
     args = parser.parse_args()
     if args.paper_flight:
-        paper_flight(args.flight_preset, args.prefetch_flights)
+        paper_flight(args.flight_preset, args.prefetch_flights, args.repeats)
         return
 
     print(f"## Throughput ({args.workers} worker(s), {os.cpu_count()} CPUs)\n")
@@ -97,7 +102,7 @@ def _seconds(fn, *args):
     return out, time.perf_counter() - start
 
 
-def paper_flight(preset: str, prefetch_flights: int) -> None:
+def paper_flight(preset: str, prefetch_flights: int, repeats: int) -> None:
     """Preparation, render-only and pipeline seconds of flight 0 of ``preset`` (1 worker)."""
     from generator.render.renderer import SceneRenderer
     from generator.render.world import build_world
@@ -143,17 +148,26 @@ def paper_flight(preset: str, prefetch_flights: int) -> None:
         ("renderer start (GL context, texture upload)", t_renderer, "flight"),
     ):
         print(f"| {name} | {sec:.2f} | {per} |")
-    passes_s, silhouettes_s, images = render_only_seconds(cfg)
-    full_s = pipeline_seconds(cfg)
-    renders = passes_s + silhouettes_s
-    print(f"\nrender-only {renders:.1f} s ({images} images: passes {passes_s:.1f} s, silhouettes "
-          f"{silhouettes_s:.1f} s); pipeline {full_s:.1f} s (town and network cached, as for every "
-          f"flight of a town but its worker's first); ratio {full_s / renders:.2f}")  # fmt: skip
+    print("\n| pair | render-only s (passes + silhouettes) | pipeline s | ratio |")
+    print("|---:|---:|---:|---:|")
+    ratios, fulls, renders = [], [], []
+    for pair in range(1, repeats + 1):
+        passes_s, silhouettes_s, images = render_only_seconds(cfg)
+        full_s = pipeline_seconds(cfg)
+        ratios.append(full_s / (passes_s + silhouettes_s))
+        fulls.append(full_s)
+        renders.append(passes_s + silhouettes_s)
+        print(f"| {pair} | {renders[-1]:.1f} ({passes_s:.1f} + {silhouettes_s:.1f}) | {full_s:.1f} | "
+              f"{ratios[-1]:.3f} |")  # fmt: skip
+    full_s, render_s = float(np.median(fulls)), float(np.median(renders))
+    print(f"\n{images} images; pipeline with town and network cached, as for every flight of a "
+          f"town but its worker's first; median ratio {np.median(ratios):.3f} (min "
+          f"{min(ratios):.3f}, max {max(ratios):.3f})")  # fmt: skip
     if prefetch_flights < 2:
         return
     with_prefetch, without = _run_flights(cfg, prefetch_flights)
     hidden = (without - with_prefetch) / (prefetch_flights - 1)
-    steady = (full_s - hidden) / renders
+    steady = (full_s - hidden) / render_s
     print(f"\n{prefetch_flights} flights in one process: {without:.1f} s without prefetching, "
           f"{with_prefetch:.1f} s with it ({hidden:.1f} s saved per flight after the first); "
           f"steady-state ratio (pipeline - saved) / renders = {steady:.2f}")  # fmt: skip
