@@ -171,18 +171,27 @@ def scale_intrinsics(k: np.ndarray, sx: float, sy: float) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- boxes
-def box_corners(center: np.ndarray, size_wlh: np.ndarray, rotation: np.ndarray) -> np.ndarray:
-    """Corners <float: 8, 3> of a box, in nuscenes-devkit ``Box.corners()`` order.
+#: Corner signs along the box's (length, width, height) axes, in devkit ``Box.corners()`` order.
+_CORNER_SIGNS = np.array(
+    [[1, 1, 1], [1, -1, 1], [1, -1, -1], [1, 1, -1],
+     [-1, 1, 1], [-1, -1, 1], [-1, -1, -1], [-1, 1, -1]],
+    dtype=float,
+)  # fmt: skip
 
-    ``size_wlh`` = [w, l, h] (l along the box x axis); ``rotation`` a quaternion or 3×3.
+
+def box_corners(center: np.ndarray, size_wlh: np.ndarray, rotation: np.ndarray) -> np.ndarray:
+    """Corners <float: ..., 8, 3> of box(es), in nuscenes-devkit ``Box.corners()`` order.
+
+    ``center`` <..., 3>; ``size_wlh`` <..., 3> = [w, l, h] (l along the box x axis);
+    ``rotation`` quaternion(s) <..., 4> or matrices <..., 3, 3>. Leading axes broadcast, so one
+    call gives the corners of a whole fleet.
     """
-    w, length, h = np.asarray(size_wlh, dtype=float)
-    x = length / 2 * np.array([1, 1, 1, 1, -1, -1, -1, -1])
-    y = w / 2 * np.array([1, -1, -1, 1, 1, -1, -1, 1])
-    z = h / 2 * np.array([1, 1, -1, -1, 1, 1, -1, -1])
+    w, length, h = np.moveaxis(np.asarray(size_wlh, dtype=float), -1, 0)
+    half_lwh = np.stack([length / 2, w / 2, h / 2], axis=-1)
     rotation = np.asarray(rotation, dtype=float)
-    r = quat_to_matrix(rotation) if rotation.shape == (4,) else rotation
-    return np.stack([x, y, z], axis=1) @ r.T + np.asarray(center, dtype=float)
+    r = quat_to_matrix(rotation) if rotation.shape[-1] == 4 else rotation
+    local = _CORNER_SIGNS * half_lwh[..., None, :]
+    return local @ np.swapaxes(r, -1, -2) + np.asarray(center, dtype=float)[..., None, :]
 
 
 def bev_box_polygon(center_xy: np.ndarray, length: float, width: float, yaw: float) -> np.ndarray:

@@ -100,13 +100,23 @@ def test_transforms_round_trip(quats):
 
 def test_box_corners_match_devkit(quats):
     rng = np.random.default_rng(3)
-    for q in quats[:300]:
-        center, size = rng.normal(size=3) * 50, rng.uniform(0.5, 12, 3)
-        expected = Box(center, size, Quaternion(q)).corners().T  # [8, 3]
-        np.testing.assert_allclose(geometry.box_corners(center, size, q), expected, atol=1e-9)
+    centers, sizes = rng.normal(size=(300, 3)) * 50, rng.uniform(0.5, 12, (300, 3))
+    expected = np.stack(
+        [
+            Box(c, s, Quaternion(q)).corners().T
+            for c, s, q in zip(centers, sizes, quats[:300], strict=True)
+        ]
+    )  # [300, 8, 3]
+    for i in range(0, 300, 7):  # one box at a time
         np.testing.assert_allclose(
-            geometry.box_corners(center, size, geometry.quat_to_matrix(q)), expected, atol=1e-9
+            geometry.box_corners(centers[i], sizes[i], quats[i]), expected[i], atol=1e-9
         )
+    # A whole fleet in one call, by quaternions or by matrices
+    np.testing.assert_allclose(
+        geometry.box_corners(centers, sizes, quats[:300]), expected, atol=1e-9
+    )
+    matrices = geometry.quat_to_matrix(quats[:300])
+    np.testing.assert_allclose(geometry.box_corners(centers, sizes, matrices), expected, atol=1e-9)
 
 
 def test_bev_box_polygon_matches_box_corners():

@@ -403,13 +403,11 @@ def vehicle_box_corners(
     :param states: ``traffic.VehicleStates`` (``xy`` <V, 2>, ``yaw`` <V>), in ``vehicles`` order.
     :param vehicles: ``traffic.Vehicle`` records (``instance``, ``size`` = [w, l, h]).
     """
-    corners = {}
-    for vehicle, xy, yaw in zip(
-        vehicles, np.asarray(states.xy), np.asarray(states.yaw), strict=True
-    ):
-        size = np.asarray(vehicle.size, dtype=float)
-        center = np.array([xy[0], xy[1], size[2] / 2.0])
-        corners[int(vehicle.instance)] = geometry.box_corners(
-            center, size, geometry.yaw_quat(float(yaw))
-        )
+    sizes = np.array([v.size for v in vehicles], dtype=float).reshape(-1, 3)
+    yaw = np.asarray(states.yaw, dtype=float).reshape(-1)
+    centers = np.column_stack([np.asarray(states.xy, dtype=float).reshape(-1, 2), sizes[:, 2] / 2])
+    quats = np.zeros((yaw.size, 4))
+    quats[:, 0], quats[:, 3] = np.cos(yaw / 2), np.sin(yaw / 2)  # geometry.yaw_quat, vectorised
+    boxes = geometry.box_corners(centers, sizes, quats)
+    corners = {int(v.instance): box for v, box in zip(vehicles, boxes, strict=True)}
     return corners

@@ -19,6 +19,7 @@ fixed per town; build it once per town and pass it to :func:`render_bev` for eve
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -158,10 +159,21 @@ class TownBevIndex:
         self.solids: Footprints = solid_footprints(town.solids)
         self._solid_extents = self.solids.extents()
 
+    @classmethod
+    def of(cls, town: TownGround) -> TownBevIndex:
+        """The index of ``town``, built once per town and process (the last town's is kept:
+        flights come town by town)."""
+        return _index_of(town)
+
     def solids_near(self, center_xy: np.ndarray, half_width: float) -> Footprints:
         """Footprints whose bounding boxes meet the square ``center_xy ± half_width`` (in order)."""
         gap = np.abs(self.solids.center - np.asarray(center_xy, dtype=float)) - self._solid_extents
         return self.solids.take(np.flatnonzero(np.all(gap <= half_width, axis=1)))
+
+
+@functools.lru_cache(maxsize=1)
+def _index_of(town: TownGround) -> TownBevIndex:
+    return TownBevIndex(town)
 
 
 def render_bev(

@@ -79,7 +79,7 @@ def capture_flight(
         scene.town, scene.traffic.vehicles, cfg.swarm.num_uavs, scene.rig, cfg.render
     )
     background = _Background(dataroot)
-    bev_index = bev.TownBevIndex(scene.town)
+    bev_index = bev.TownBevIndex.of(scene.town)
     samples = []
     try:
         with SceneRenderer(world) as renderer:

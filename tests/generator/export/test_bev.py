@@ -243,3 +243,11 @@ def test_real_traffic_vehicles_land_where_their_states_say(real_town) -> None:
     on_map = (rows >= 0) & (rows < out.shape[0]) & (cols >= 0) & (cols < out.shape[1])
     assert on_map[0]
     np.testing.assert_array_equal(out[rows[on_map], cols[on_map]], BEV["vehicle"])
+
+
+def test_the_index_is_built_once_per_town() -> None:
+    town, other = _real_town("suburb"), _real_town("downtown")
+    index = bev.TownBevIndex.of(town)
+    assert bev.TownBevIndex.of(town) is index
+    assert bev.TownBevIndex.of(other) is not index
+    np.testing.assert_array_equal(index.ground, bev.TownBevIndex(town).ground)
