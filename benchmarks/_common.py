@@ -50,17 +50,57 @@ def render_only_seconds(cfg: config.GenerationConfig, seed: int = 0) -> tuple[fl
     n = 0
     with SceneRenderer(world) as renderer:
         for t in scene.times_s:
-            world.set_state(scene.traffic.state(t), *scene.swarm.poses(t))
-            for channel in world.camera_names:
-                start = time.perf_counter()
-                frame = renderer.render(channel)
-                middle = time.perf_counter()
-                if frame.instance.any():
-                    renderer.silhouettes(channel)
-                passes_s += middle - start
-                silhouettes_s += time.perf_counter() - middle
-                n += 1
+            p, s, k = _render_sample(scene, world, renderer, t)
+            passes_s, silhouettes_s, n = passes_s + p, silhouettes_s + s, n + k
     return passes_s, silhouettes_s, n
+
+
+def _render_sample(scene, world, renderer, t: float) -> tuple[float, float, int]:
+    """Every render the pipeline makes of the sample at ``t``: (passes s, silhouettes s, images)."""
+    world.set_state(scene.traffic.state(t), *scene.swarm.poses(t))
+    passes_s = silhouettes_s = 0.0
+    for channel in world.camera_names:
+        start = time.perf_counter()
+        frame = renderer.render(channel)
+        middle = time.perf_counter()
+        if frame.instance.any():
+            renderer.silhouettes(channel)
+        passes_s += middle - start
+        silhouettes_s += time.perf_counter() - middle
+    return passes_s, silhouettes_s, len(world.camera_names)
+
+
+def interleaved_seconds(cfg: config.GenerationConfig, seed: int = 0) -> tuple[float, float]:
+    """(pipeline s, render-only s) of flight 0, measured in turn sample by sample in one process.
+
+    Before each sample of the full pipeline, its helpers' work for the previous sample is waited
+    for (counted as pipeline time), then the sample's renders alone are timed with the same
+    renderer (not counted as pipeline time). Both sides thus see the same machine within a few
+    seconds, which the minutes between two whole flights do not give on a shared machine; the
+    price is that a sample's helpers cannot overlap the next sample's renders, so the pipeline's
+    figure is, if anything, high.
+    """
+    from unittest import mock
+
+    from generator.run import capture
+
+    capture_sample = capture._capture_sample
+    renders_s = inserted_s = 0.0
+
+    def timed(cfg_, scene, world, renderer, bev_index, index, t, background):
+        nonlocal renders_s, inserted_s
+        background.drain()
+        start = time.perf_counter()
+        passes_s, silhouettes_s, _ = _render_sample(scene, world, renderer, t)
+        inserted_s += time.perf_counter() - start
+        renders_s += passes_s + silhouettes_s
+        return capture_sample(cfg_, scene, world, renderer, bev_index, index, t, background)
+
+    with tempfile.TemporaryDirectory() as tmp, mock.patch.object(capture, "_capture_sample", timed):
+        start = time.perf_counter()
+        capture.capture_flight(cfg, seed, config.flight_plan(cfg)[0], Path(tmp))
+        total = time.perf_counter() - start
+    return total - inserted_s, renders_s
 
 
 def pipeline_seconds(cfg: config.GenerationConfig, seed: int = 0) -> float:

@@ -6,10 +6,10 @@
 Measurement only (no asserts): prints Markdown tables. Each generation runs as a separate
 ``cpuav generate`` process so that wall time and peak RSS are whole-process figures.
 ``--paper-flight`` times the first flight of `paper` instead: its preparation step by step,
-its renders alone and the full pipeline in turn ``--repeats`` times (the ratio is taken pair by
-pair, so a drift of the machine's speed touches both sides of it), and what preparing the next
-flight on a thread while one renders saves over a run of ``--prefetch-flights`` flights
-(1 worker).
+the full pipeline against its renders alone, the two taken in turn sample by sample in one
+process (``interleaved_seconds``: a drift of the machine's speed touches both sides of the
+ratio), ``--repeats`` times, and what preparing the next flight on a thread while one renders
+saves over a run of ``--prefetch-flights`` flights (1 worker).
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from pathlib import Path
 from unittest import mock
 
 import numpy as np
-from _common import pipeline_seconds, render_only_seconds, run_generate
+from _common import interleaved_seconds, pipeline_seconds, render_only_seconds, run_generate
 
 from coperception_uavs import config
 
@@ -41,7 +41,7 @@ def main() -> None:
     )
     parser.add_argument("--flight-preset", default="paper", help="with --paper-flight")
     parser.add_argument(
-        "--repeats", type=int, default=3, help="with --paper-flight: render-only/pipeline pairs"
+        "--repeats", type=int, default=3, help="with --paper-flight: interleaved measurements"
     )
     args = parser.parse_args()
     if args.paper_flight:
@@ -148,21 +148,19 @@ def paper_flight(preset: str, prefetch_flights: int, repeats: int) -> None:
         ("renderer start (GL context, texture upload)", t_renderer, "flight"),
     ):
         print(f"| {name} | {sec:.2f} | {per} |")
-    print("\n| pair | render-only s (passes + silhouettes) | pipeline s | ratio |")
+    print("\n| run | render-only s | pipeline s | ratio |")
     print("|---:|---:|---:|---:|")
     ratios, fulls, renders = [], [], []
-    for pair in range(1, repeats + 1):
-        passes_s, silhouettes_s, images = render_only_seconds(cfg)
-        full_s = pipeline_seconds(cfg)
-        ratios.append(full_s / (passes_s + silhouettes_s))
+    for run in range(1, repeats + 1):
+        full_s, render_s = interleaved_seconds(cfg)
+        ratios.append(full_s / render_s)
         fulls.append(full_s)
-        renders.append(passes_s + silhouettes_s)
-        print(f"| {pair} | {renders[-1]:.1f} ({passes_s:.1f} + {silhouettes_s:.1f}) | {full_s:.1f} | "
-              f"{ratios[-1]:.3f} |")  # fmt: skip
+        renders.append(render_s)
+        print(f"| {run} | {render_s:.1f} | {full_s:.1f} | {ratios[-1]:.3f} |")
     full_s, render_s = float(np.median(fulls)), float(np.median(renders))
-    print(f"\n{images} images; pipeline with town and network cached, as for every flight of a "
-          f"town but its worker's first; median ratio {np.median(ratios):.3f} (min "
-          f"{min(ratios):.3f}, max {max(ratios):.3f})")  # fmt: skip
+    print(f"\n{len(scene.times_s) * len(world.camera_names)} images; town and network cached, as "
+          f"for every flight of a town but its worker's first; median ratio "
+          f"{np.median(ratios):.3f} (min {min(ratios):.3f}, max {max(ratios):.3f})")  # fmt: skip
     if prefetch_flights < 2:
         return
     with_prefetch, without = _run_flights(cfg, prefetch_flights)
