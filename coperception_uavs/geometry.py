@@ -77,9 +77,11 @@ def axis_angle_quat(axis: np.ndarray, angle: float) -> np.ndarray:
     return np.concatenate([[np.cos(angle / 2)], np.sin(angle / 2) * axis])
 
 
-def yaw_quat(yaw: float) -> np.ndarray:
-    """Quaternion of a rotation by ``yaw`` radians about +z."""
-    return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
+def yaw_quat(yaw: float | np.ndarray) -> np.ndarray:
+    """Quaternion(s) <..., 4> of a rotation by ``yaw`` radians about +z."""
+    half = np.asarray(yaw, dtype=float) / 2
+    zero = np.zeros_like(half)
+    return np.stack([np.cos(half), zero, zero, np.sin(half)], axis=-1)
 
 
 def quat_yaw(q: np.ndarray) -> float:

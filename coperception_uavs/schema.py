@@ -120,10 +120,10 @@ SEM: dict[str, int] = {c.name: c.id for c in SEMANTIC_CLASSES}
 VEHICLE_SEMANTIC_IDS: frozenset[int] = frozenset(SEM[c] for c in CATEGORIES)
 
 
-def semantic_palette() -> list[int]:
-    """Flat 768-entry RGB palette for palette PNGs of semantic class ids."""
+def palette(classes: tuple[SemanticClass, ...]) -> list[int]:
+    """Flat 768-entry RGB palette for palette PNGs of class ids (black where no class)."""
     flat = [0] * 768
-    for c in SEMANTIC_CLASSES:
+    for c in classes:
         flat[3 * c.id : 3 * c.id + 3] = c.color
     return flat
 

@@ -182,6 +182,9 @@ def test_angles(quats):
         np.testing.assert_allclose(geometry.quat_to_matrix(q), geometry.rot_z(yaw), atol=1e-12)
         assert geometry.quat_yaw(q) == pytest.approx(float(yaw), abs=1e-9)
         assert Quaternion(q).yaw_pitch_roll[0] == pytest.approx(float(yaw), abs=1e-9)
+    batch = geometry.yaw_quat(w[:200])  # [200, 4], one call for a whole fleet
+    expected = np.stack([geometry.rot_z(a) for a in w[:200]])
+    np.testing.assert_allclose(geometry.quat_to_matrix(batch), expected, atol=1e-12)
     # Heading of the body x axis survives small roll and pitch.
     for yaw, roll, pitch in np.random.default_rng(7).uniform(
         [-3, -0.1, -0.1], [3, 0.1, 0.1], (200, 3)

@@ -404,10 +404,7 @@ def vehicle_box_corners(
     :param vehicles: ``traffic.Vehicle`` records (``instance``, ``size`` = [w, l, h]).
     """
     sizes = np.array([v.size for v in vehicles], dtype=float).reshape(-1, 3)
-    yaw = np.asarray(states.yaw, dtype=float).reshape(-1)
     centers = np.column_stack([np.asarray(states.xy, dtype=float).reshape(-1, 2), sizes[:, 2] / 2])
-    quats = np.zeros((yaw.size, 4))
-    quats[:, 0], quats[:, 3] = np.cos(yaw / 2), np.sin(yaw / 2)  # geometry.yaw_quat, vectorised
+    quats = geometry.yaw_quat(np.asarray(states.yaw, dtype=float).reshape(-1))
     boxes = geometry.box_corners(centers, sizes, quats)
-    corners = {int(v.instance): box for v, box in zip(vehicles, boxes, strict=True)}
-    return corners
+    return {int(v.instance): box for v, box in zip(vehicles, boxes, strict=True)}

@@ -23,18 +23,8 @@ _FILTER_NONE, _FILTER_UP = 0, 2
 _GREYSCALE, _PALETTE = 0, 3  # PNG colour types
 _DEFLATE_LEVEL = 1
 _PER_DEPTH_UNIT = np.float32(1 / schema.DEPTH_UNIT_M)
-
-
-def _palette(classes: tuple[schema.SemanticClass, ...]) -> bytes:
-    """A PNG PLTE body: 256 RGB entries, class id -> its colour (black where no class)."""
-    flat = bytearray(768)
-    for c in classes:
-        flat[3 * c.id : 3 * c.id + 3] = bytes(c.color)
-    return bytes(flat)
-
-
-_SEMANTIC_PALETTE = _palette(schema.SEMANTIC_CLASSES)
-_BEV_PALETTE = _palette(schema.BEV_CLASSES)
+_SEMANTIC_PALETTE = bytes(schema.palette(schema.SEMANTIC_CLASSES))  # PLTE chunk bodies
+_BEV_PALETTE = bytes(schema.palette(schema.BEV_CLASSES))
 
 
 def versions() -> str:

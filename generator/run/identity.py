@@ -1,9 +1,9 @@
 """The identity of a generation run: what a resume or a merge must share with the run that began.
 
 Same identity ⇒ the same bytes: the seed and the config fix the scenes, and the code (package
-version, code revision), MuJoCo, the GL renderer and the picture encoders fix the pictures. It is kept in
-``DATAROOT/.cpuav/run.json``; a resume under another identity, or a merge of parts of different
-identities, is refused with the differences named.
+version, code revision), MuJoCo, the GL renderer and the picture encoders fix the pictures. It
+is kept in ``DATAROOT/.cpuav/run.json``; a resume under another identity, or a merge of parts of
+different identities, is refused with the differences named.
 """
 
 from __future__ import annotations

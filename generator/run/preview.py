@@ -79,7 +79,7 @@ def write_preview(
 # --------------------------------------------------------------------------- mosaics
 def _palette() -> np.ndarray:
     """Semantic id → RGB <uint8: 256, 3>."""
-    return np.array(schema.semantic_palette(), dtype=np.uint8).reshape(256, 3)
+    return np.array(schema.palette(schema.SEMANTIC_CLASSES), dtype=np.uint8).reshape(256, 3)
 
 
 def _mosaic(world: World, images: dict[str, np.ndarray]) -> np.ndarray:

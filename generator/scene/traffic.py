@@ -47,7 +47,7 @@ class VehicleStates:
 
     def quaternions(self) -> np.ndarray:
         """Yaw rotations <float: V, 4> as ``[w, x, y, z]``."""
-        return np.array([geometry.yaw_quat(float(a)) for a in self.yaw]).reshape(-1, 4)
+        return geometry.yaw_quat(self.yaw).reshape(-1, 4)
 
 
 @dataclass(frozen=True, eq=False)
