@@ -4,7 +4,6 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 OUT ?= demo_out
-export MUJOCO_GL ?= egl
 
 .PHONY: demo test test-all bench bench-paper bench-paper-quick lint format clean
 

@@ -2,16 +2,13 @@
 
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-os.environ.setdefault("MUJOCO_GL", "egl")
-
-from coperception_uavs import config  # noqa: E402
+from coperception_uavs import config
 
 
 def run_generate(

@@ -1,7 +1,7 @@
 """Generation throughput: seconds per sample, images/s, pipeline/render-only ratio, peak RSS.
 
-    MUJOCO_GL=egl python benchmarks/generate.py [--presets tiny small] [--workers 1]
-    MUJOCO_GL=egl python benchmarks/generate.py --paper-flight [--repeats 3] [--prefetch-flights 2]
+    python benchmarks/generate.py [--presets tiny small] [--workers 1]
+    python benchmarks/generate.py --paper-flight [--repeats 3] [--prefetch-flights 2]
 
 Measurement only (no asserts): prints Markdown tables. Each generation runs as a separate
 ``cpuav generate`` process so that wall time and peak RSS are whole-process figures.
@@ -25,7 +25,7 @@ from unittest import mock
 import numpy as np
 from _common import interleaved_seconds, pipeline_seconds, render_only_seconds, run_generate
 
-from coperception_uavs import config
+from coperception_uavs import config, config_io
 
 
 def main() -> None:
@@ -178,7 +178,7 @@ def _run_flights(cfg: config.GenerationConfig, flights: int) -> tuple[float, flo
     from generator.scene import flight
 
     cfg = config.from_dict(
-        config.merge_dicts(config.to_dict(cfg), {"dataset": {"max_flights": flights}})
+        config_io.merge_dicts(config_io.to_dict(cfg), {"dataset": {"max_flights": flights}})
     )
     walls = {}
     for prefetch in (False, True):

@@ -30,7 +30,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-os.environ.setdefault("MUJOCO_GL", "egl")
 # benchmarks/model.py would shadow the `model` package: the project root comes first.
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 

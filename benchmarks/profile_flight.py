@@ -1,6 +1,6 @@
 """Profile the full pipeline on the first flight of a preset with cProfile.
 
-    MUJOCO_GL=egl python benchmarks/profile_flight.py --preset small [--samples 10] [--top 25]
+    python benchmarks/profile_flight.py --preset small [--samples 10] [--top 25]
 
 Prints the functions by internal time; the summary lives in docs/benchmark.md.
 """
@@ -9,15 +9,12 @@ from __future__ import annotations
 
 import argparse
 import cProfile
-import os
 import pstats
 import tempfile
 from pathlib import Path
 
-os.environ.setdefault("MUJOCO_GL", "egl")
-
-from coperception_uavs import config  # noqa: E402
-from generator.run import capture  # noqa: E402
+from coperception_uavs import config
+from generator.run import capture
 
 
 def main() -> None:

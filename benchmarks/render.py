@@ -1,6 +1,6 @@
 """Rendering throughput: milliseconds per image for each pass of the first flight of a preset.
 
-    MUJOCO_GL=egl python benchmarks/render.py --preset tiny --repeats 5
+    python benchmarks/render.py --preset tiny --repeats 5
 
 Measurement only: prints a Markdown table (median / p90 ms per image, images per second).
 """
@@ -13,14 +13,12 @@ import platform
 import time
 from collections.abc import Callable
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+import numpy as np
 
-import numpy as np  # noqa: E402
-
-from coperception_uavs import config  # noqa: E402
-from generator.render.renderer import SceneRenderer  # noqa: E402
-from generator.render.world import build_world  # noqa: E402
-from generator.scene.flight import prepare_flight  # noqa: E402
+from coperception_uavs import config
+from generator.render.renderer import SceneRenderer
+from generator.render.world import build_world
+from generator.scene.flight import prepare_flight
 
 
 def _time_ms(fn: Callable[[str], object], channels: list[str], repeats: int) -> np.ndarray:

@@ -1,6 +1,6 @@
 """Scaling: images/s for 1 and 2 workers, local vs Ray; pipeline/render-only; projected paper time.
 
-    MUJOCO_GL=egl python benchmarks/scale.py [--flights 4]
+    python benchmarks/scale.py [--flights 4]
 
 Measurement only (no asserts); prints Markdown tables for docs/benchmark.md.
 """

@@ -1,11 +1,9 @@
-"""Typed, frozen generation configs; presets; YAML round-trip; ``--set a.b=c`` overrides."""
+"""Typed, frozen generation configs, presets, the flight plan and seeds (the YAML and ``--set``
+machinery they use is :mod:`coperception_uavs.config_io`)."""
 
 from __future__ import annotations
 
-import dataclasses
-import math
 import re
-import typing
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -15,6 +13,13 @@ import numpy as np
 import yaml
 
 from coperception_uavs import schema
+from coperception_uavs.config_io import (
+    build_dataclass,
+    load_yaml,
+    merge_dicts,
+    parse_override,
+    to_dict,
+)
 from coperception_uavs.errors import ConfigError
 
 
@@ -299,86 +304,6 @@ def preset(name: str) -> GenerationConfig:
 
 
 # --------------------------------------------------------------------------- dict / YAML I/O
-def to_dict(cfg: Any) -> Any:
-    """Plain nested dict/list form of a config (for YAML and generation.json)."""
-    if dataclasses.is_dataclass(cfg):
-        return {f.name: to_dict(getattr(cfg, f.name)) for f in dataclasses.fields(cfg)}
-    if isinstance(cfg, tuple | list):
-        return [to_dict(v) for v in cfg]
-    if isinstance(cfg, dict):
-        return {k: to_dict(v) for k, v in cfg.items()}
-    return cfg
-
-
-def _coerce(value: Any, hint: Any, key: str) -> Any:
-    origin = typing.get_origin(hint)
-    if dataclasses.is_dataclass(hint):
-        if not isinstance(value, Mapping):
-            raise ConfigError(key, f"expected a mapping, got {value!r}")
-        return build_dataclass(hint, value, key)
-    if origin is tuple:
-        if not isinstance(value, list | tuple):
-            raise ConfigError(key, f"expected a list, got {value!r}")
-        args = typing.get_args(hint)
-        item = args[0]
-        if len(args) > 1 and args[1] is not Ellipsis:
-            if len(value) != len(args):
-                raise ConfigError(key, f"expected {len(args)} values, got {len(value)}")
-            return tuple(_coerce(v, a, key) for v, a in zip(value, args, strict=True))
-        return tuple(_coerce(v, item, key) for v in value)
-    if origin is dict:
-        if not isinstance(value, Mapping):
-            raise ConfigError(key, f"expected a mapping, got {value!r}")
-        _, vt = typing.get_args(hint)
-        return {str(k): _coerce(v, vt, f"{key}.{_key_label(k)}") for k, v in value.items()}
-    if hint is bool:
-        if not isinstance(value, bool):
-            raise ConfigError(key, f"expected true/false, got {value!r}")
-        return value
-    if hint is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(key, f"expected an integer, got {value!r}")
-        if not -_INT_LIMIT < value < _INT_LIMIT:  # every consumer (numpy, torch) takes int64
-            raise ConfigError(key, f"expected an integer within ±2**63, got {value}")
-        return value
-    if hint is float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(key, f"expected a number, got {value!r}")
-        if isinstance(value, int) and not -_INT_LIMIT < value < _INT_LIMIT:
-            raise ConfigError(key, f"expected a number within ±2**63, got {value}")
-        if not math.isfinite(value):
-            raise ConfigError(key, f"expected a finite number, got {value!r}")
-        return float(value)
-    if hint is str:
-        if not isinstance(value, str):
-            raise ConfigError(key, f"expected a string, got {value!r}")
-        return value
-    return value
-
-
-#: Integers of a config stay below 2**63 in magnitude: 64-bit signed in numpy and torch.
-_INT_LIMIT = 2**63
-
-
-def _key_label(key: Any) -> str:
-    """A key as an error names it: itself when it is a plain name, else its repr (one line)."""
-    return key if isinstance(key, str) and key.replace("_", "a").isalnum() else repr(key)
-
-
-def build_dataclass(cls: type, data: Mapping[str, Any], prefix: str = "") -> Any:
-    """An instance of the (nested) config dataclass ``cls`` from a partial mapping; every error
-    is a :class:`ConfigError` naming the key (``prefix.key``)."""
-    hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls)}
-    kwargs = {}
-    for key, value in data.items():
-        full = f"{prefix}.{_key_label(key)}" if prefix else _key_label(key)
-        if key not in names:
-            raise ConfigError(full, f"unknown key; allowed: {', '.join(sorted(names))}")
-        kwargs[key] = _coerce(value, hints[key], full)
-    return cls(**kwargs)
-
-
 def from_dict(data: Mapping[str, Any] | None) -> GenerationConfig:
     """Config from a (partial) nested dict; missing keys take their defaults."""
     if data is None:
@@ -388,65 +313,10 @@ def from_dict(data: Mapping[str, Any] | None) -> GenerationConfig:
     return build_dataclass(GenerationConfig, data)
 
 
-def merge_dicts(base: Mapping[str, Any], update: Mapping[str, Any]) -> dict[str, Any]:
-    out = dict(base)
-    for k, v in update.items():
-        out[k] = (
-            merge_dicts(out[k], v)
-            if isinstance(v, Mapping) and isinstance(out.get(k), Mapping)
-            else v
-        )
-    return out
-
-
-def load_yaml(path: str | Path) -> dict[str, Any]:
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except OSError as e:
-        raise ConfigError("--config", f"cannot read {path}: {e.strerror}") from None
-    except UnicodeDecodeError as e:
-        raise ConfigError("--config", f"{path} is not UTF-8 text (byte {e.start})") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as e:
-        line = getattr(getattr(e, "problem_mark", None), "line", None)
-        where = f" (line {line + 1})" if line is not None else ""
-        raise ConfigError("--config", f"malformed YAML in {path}{where}") from None
-    except RecursionError:
-        raise ConfigError("--config", f"{path} nests too deeply to read") from None
-    if data is None:
-        return {}
-    if not isinstance(data, Mapping):
-        raise ConfigError("--config", f"{path} must hold a mapping of sections")
-    return dict(data)
-
-
 def save_yaml(cfg: GenerationConfig, path: str | Path) -> None:
     from coperception_uavs.io import write_text
 
     write_text(path, yaml.safe_dump(to_dict(cfg), sort_keys=False))
-
-
-def parse_override(text: str) -> dict[str, Any]:
-    """``section.key=value`` (value in YAML syntax) as a nested dict."""
-    if "=" not in text:
-        raise ConfigError("--set", f"expected section.key=value, got {text!r}")
-    path, raw = text.split("=", 1)
-    keys = path.strip().split(".")
-    if len(keys) < 2 or not all(keys):
-        raise ConfigError("--set", f"expected section.key=value, got {text!r}")
-    key = ".".join(_key_label(k) for k in keys)
-    shown = repr(raw) if len(raw) <= 60 else f"{raw[:40]!r}... ({len(raw)} characters)"
-    try:
-        value = yaml.safe_load(raw) if raw.strip() else ""
-    except yaml.YAMLError:
-        raise ConfigError(key, f"cannot parse value {shown}") from None
-    except RecursionError:
-        raise ConfigError(key, f"value {shown} nests too deeply to read") from None
-    out: dict[str, Any] = {keys[-1]: value}
-    for k in reversed(keys[:-1]):
-        out = {k: out}
-    return out
 
 
 def resolve(

@@ -1,6 +1,6 @@
 """Typed, frozen model and training configs, validated in one place.
 
-They use the generation configs' machinery (:func:`coperception_uavs.config.build_dataclass`): a
+They use the generation configs' machinery (:func:`coperception_uavs.config_io.build_dataclass`): a
 YAML file with the sections ``model`` and ``train``, then ``--set model.comm.rounds=2``
 overrides; every error is a :class:`ConfigError` naming its key. The defaults train on a 2-core
 CPU: 112×200 images, a 96 m BEV square at 1 m per cell and 64 feature channels.
@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from coperception_uavs import schema
-from coperception_uavs.config import (
+from coperception_uavs.config_io import (
     build_dataclass,
     load_yaml,
     merge_dicts,

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import pytest
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+# generator.render.gl decides MUJOCO_GL (EGL unless the caller chose one): imported first, before
+# any test module imports mujoco itself.
+import generator.render.gl  # noqa: F401
 
 #: A reduced tiny preset: 3 flights (discipline + dynamic, two towns), 3 samples, 2 UAVs, 400×225.
 TINY_OVERRIDES = (

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -15,9 +14,8 @@ ENTRY_POINTS = {"module": [sys.executable, "-m", "coperception_uavs"], "script":
 
 
 def run(*args: str, entry: str = "module", timeout: float = 300) -> subprocess.CompletedProcess:
-    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
     return subprocess.run(
-        [*ENTRY_POINTS[entry], *args], capture_output=True, text=True, timeout=timeout, env=env
+        [*ENTRY_POINTS[entry], *args], capture_output=True, text=True, timeout=timeout
     )
 
 

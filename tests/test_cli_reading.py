@@ -14,7 +14,7 @@ import pytest
 import coperception_uavs
 from coperception_uavs import cli
 
-READERS = ("validate", "stats", "render")
+READERS = ("validate", "stats", "render", "preview")
 
 
 def test_version_prints_the_package_version(capsys: pytest.CaptureFixture[str]):
@@ -54,7 +54,8 @@ def test_readers_need_version_when_dataroot_holds_several(
 ):
     root, version = two_versions
     render = ["--scene", "flight-0000", "--out", str(tmp_path / "render")]
-    tails = {"validate": [], "stats": ["--json"], "render": render}
+    preview = ["--out", str(tmp_path / "preview")]
+    tails = {"validate": [], "stats": ["--json"], "render": render, "preview": preview}
     for command in READERS:
         capsys.readouterr()
         assert cli.main([command, str(root), *tails[command]]) == 2
@@ -66,3 +67,12 @@ def test_readers_need_version_when_dataroot_holds_several(
     assert json.loads(capsys.readouterr().out)["version"] == version
     assert cli.main(["render", str(root), *render, "--version", "v1.0-second"]) == 0
     assert any(line.endswith(".mp4") for line in capsys.readouterr().out.splitlines())
+    assert cli.main(["preview", str(root), *preview, "--version", "v1.0-second"]) == 0
+    assert all(Path(line).is_file() for line in capsys.readouterr().out.splitlines())
+
+
+def test_preview_of_a_config_refuses_a_version(capsys: pytest.CaptureFixture[str], tmp_path: Path):
+    assert cli.main(["preview", "--out", str(tmp_path), "--version", "v1.0-tiny"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--version" in err[0] and "DATAROOT" in err[0]
+    assert not any(tmp_path.iterdir())

@@ -7,7 +7,7 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from coperception_uavs import config, schema
+from coperception_uavs import config, config_io, schema
 from coperception_uavs.config import GenerationConfig
 from coperception_uavs.errors import ConfigError, UserError
 
@@ -63,18 +63,18 @@ def test_yaml_round_trip(name, tmp_path):
     cfg = config.preset(name)
     path = tmp_path / "cfg.yaml"
     config.save_yaml(cfg, path)
-    assert config.from_dict(config.load_yaml(path)) == cfg
+    assert config.from_dict(config_io.load_yaml(path)) == cfg
     assert config.resolve(config_path=path) == cfg
     assert not list(tmp_path.glob("*.partial"))
 
 
 def test_parse_override():
-    assert config.parse_override("swarm.num_uavs=3") == {"swarm": {"num_uavs": 3}}
-    assert config.parse_override("dataset.towns=[suburb]") == {"dataset": {"towns": ["suburb"]}}
-    assert config.parse_override("render.shadows=true") == {"render": {"shadows": True}}
+    assert config_io.parse_override("swarm.num_uavs=3") == {"swarm": {"num_uavs": 3}}
+    assert config_io.parse_override("dataset.towns=[suburb]") == {"dataset": {"towns": ["suburb"]}}
+    assert config_io.parse_override("render.shadows=true") == {"render": {"shadows": True}}
     for bad in ("swarm.num_uavs", "num_uavs=3", "swarm..x=1"):
         with pytest.raises(ConfigError, match="--set"):
-            config.parse_override(bad)
+            config_io.parse_override(bad)
 
 
 def test_resolve_order(tmp_path):

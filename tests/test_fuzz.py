@@ -29,7 +29,7 @@ import yaml
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
-from coperception_uavs import cli, config, schema
+from coperception_uavs import cli, config, config_io, schema
 from coperception_uavs.errors import ConfigError, UserError
 from model import config as model_config
 
@@ -245,12 +245,12 @@ def _ints(value: Any) -> list[int]:
 def _check_generation_config(cfg: config.GenerationConfig, workspace: Path) -> None:
     """Round trip through dicts and YAML, and usable: a folder name, a workable flight plan."""
     event("valid")
-    data = config.to_dict(cfg)
+    data = config_io.to_dict(cfg)
     assert config.from_dict(data) == cfg
     path = workspace / "round_trip.yaml"
     config.save_yaml(cfg, path)
-    assert config.from_dict(config.load_yaml(path)) == cfg
-    assert config.to_dict(config.from_dict(config.load_yaml(path))) == data
+    assert config.from_dict(config_io.load_yaml(path)) == cfg
+    assert config_io.to_dict(config.from_dict(config_io.load_yaml(path))) == data
     (workspace / "versions" / cfg.dataset.version).mkdir(parents=True, exist_ok=True)
     ds = cfg.dataset
     planned = len(ds.towns) * len(ds.altitudes_m) * (ds.discipline_per_cell + ds.dynamic_per_cell)

@@ -20,7 +20,8 @@ pytestmark = pytest.mark.skipif(LINT_IMPORTS is None, reason="import-linter is n
 
 #: Every module of the throw-away tree (packages get an ``__init__.py``).
 _TREE = (
-    "coperception_uavs/__init__.py", "coperception_uavs/geometry.py", "coperception_uavs/cli.py",
+    "coperception_uavs/__init__.py", "coperception_uavs/geometry.py", "coperception_uavs/cli/__init__.py",
+    "coperception_uavs/cli/commands.py",
     "generator/__init__.py", "generator/scene/__init__.py", "generator/scene/town.py",
     "generator/scene/blocks.py", "generator/render/__init__.py", "generator/render/world.py",
     "generator/export/__init__.py", "generator/export/bev.py", "generator/run/__init__.py",
@@ -30,7 +31,7 @@ _TREE = (
 
 #: Allowed imports every contract must keep (the composition root and the arrows of the layers).
 _ALLOWED = {
-    "coperception_uavs/cli.py": "import generator.run.pipeline, devkit.dataset, model.train\n",
+    "coperception_uavs/cli/commands.py": "import generator.run.pipeline, devkit.dataset, model.train\n",
     "generator/run/pipeline.py": "import generator.render.world, generator.export.bev\n",
     "generator/export/bev.py": "import generator.scene.town, coperception_uavs.geometry\n",
     "model/train.py": "import devkit.dataset\n",

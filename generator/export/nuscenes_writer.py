@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from coperception_uavs import config, schema
+from coperception_uavs import config, config_io, schema
 from coperception_uavs.config import FlightSpec, GenerationConfig
 from coperception_uavs.io import atomic_path, write_json, write_text
 from coperception_uavs.tokens import make_token
@@ -204,8 +204,8 @@ def write_tables(
     write_json(version_dir / "uav.json", uav_table(cfg, rig))
     write_json(version_dir / "generation.json", {
         "seed": seed,
-        "config": config.to_dict(cfg),
-        "flights": [config.to_dict(f) for f in flights],
+        "config": config_io.to_dict(cfg),
+        "flights": [config_io.to_dict(f) for f in flights],
         "packages": package_versions(),
         "environment": dict(environment),
     })  # fmt: skip

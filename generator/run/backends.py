@@ -16,7 +16,7 @@ from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from pathlib import Path
 
-from coperception_uavs import config, schema
+from coperception_uavs import config, config_io, schema
 from coperception_uavs.config import FlightSpec, GenerationConfig
 from coperception_uavs.errors import FlightError, UserError
 from generator.run.capture import capture_flight
@@ -79,7 +79,7 @@ def run_local(
     channel = ctx.Queue()
     slots = [_Slot(ctx, channel) for _ in range(min(workers, len(flights)))]
     todo = deque(flights)
-    cfg_dict = config.to_dict(cfg)
+    cfg_dict = config_io.to_dict(cfg)
     running: dict[Future, tuple[_Slot, FlightSpec]] = {}
 
     def start(slot: _Slot) -> None:
@@ -179,7 +179,7 @@ def run_ray(
         task = ray.remote(
             num_cpus=1, max_retries=3, retry_exceptions=True, max_calls=FLIGHTS_PER_PROCESS
         )(ray_flight)
-        cfg_dict, root = config.to_dict(cfg), str(Path(out).resolve())
+        cfg_dict, root = config_io.to_dict(cfg), str(Path(out).resolve())
         refs = {task.remote(capture, cfg_dict, seed, spec, root): spec for spec in flights}
         pending = list(refs)
         while pending:

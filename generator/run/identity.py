@@ -14,10 +14,8 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-import mujoco
-
 import coperception_uavs
-from coperception_uavs import config
+from coperception_uavs import config_io
 from coperception_uavs.config import GenerationConfig
 from generator.export import encode
 from generator.render import gl
@@ -61,7 +59,7 @@ def environment() -> dict[str, Any]:
     return {
         "package_version": coperception_uavs.__version__,
         "code_revision": code_revision(),
-        "mujoco_version": mujoco.__version__,
+        "mujoco_version": gl.mujoco.__version__,
         "gl_renderer": gl.renderer(),
         "encoders": encode.versions(),
     }
@@ -69,7 +67,7 @@ def environment() -> dict[str, Any]:
 
 def run_identity(cfg: GenerationConfig, seed: int) -> dict[str, Any]:
     """The identity of generating ``cfg`` with ``seed`` here (JSON-ready)."""
-    return {"seed": seed, "config": config.to_dict(cfg), **environment()}
+    return {"seed": seed, "config": config_io.to_dict(cfg), **environment()}
 
 
 def environment_of(identity: Mapping[str, Any]) -> dict[str, Any]:

@@ -50,11 +50,10 @@ def _run_and_kill(args: list[str], out: Path, work: float, log: Path) -> str | N
     a moment of its own work (rendering, encoding, a fragment, the tables), not of the clock, so
     every phase is reached however fast the machine is. Return how far it got, or ``None`` if it
     finished first."""
-    env = {**os.environ, "MUJOCO_GL": "egl"}
     start = time.time_ns()
     with open(log, "w") as output:
         proc = subprocess.Popen(
-            [sys.executable, "-m", "coperception_uavs", *args], env=env, stdout=output,
+            [sys.executable, "-m", "coperception_uavs", *args], stdout=output,
             stderr=output,
         )  # fmt: skip
         while proc.poll() is None and _files(out, start) < work:

@@ -85,8 +85,7 @@ def test_regeneration_is_byte_identical(tiny_dataset: Path, tmp_path: Path) -> N
 
 def test_kill_and_resume_equals_uninterrupted_run(tiny_dataset: Path, tmp_path: Path) -> None:
     out = tmp_path / "killed"
-    env = {**os.environ, "MUJOCO_GL": "egl"}
-    proc = subprocess.Popen(_cli("generate", "--out", str(out)), env=env, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(_cli("generate", "--out", str(out)), stderr=subprocess.DEVNULL)
     first = layout.fragment_path(out, pipeline.config.flight_plan(tiny_config())[0])
     deadline = time.monotonic() + 120
     while not first.exists() and proc.poll() is None and time.monotonic() < deadline:
@@ -95,13 +94,9 @@ def test_kill_and_resume_equals_uninterrupted_run(tiny_dataset: Path, tmp_path: 
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     assert not (out / tiny_config().dataset.version / "scene.json").exists()  # tables come last
-    refused = subprocess.run(
-        _cli("generate", "--out", str(out)), env=env, capture_output=True, text=True
-    )
+    refused = subprocess.run(_cli("generate", "--out", str(out)), capture_output=True, text=True)
     assert refused.returncode == 2 and "--resume" in refused.stderr
-    done = subprocess.run(
-        _cli("generate", "--out", str(out), "--resume"), env=env, capture_output=True
-    )
+    done = subprocess.run(_cli("generate", "--out", str(out), "--resume"), capture_output=True)
     assert done.returncode == 0, done.stderr
     assert tree_digest(out) == tree_digest(tiny_dataset)
 

@@ -1,0 +1,226 @@
+"""The dataset subcommands: generate, merge, validate, preview, render, stats, export."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from coperception_uavs.cli.args import (
+    add_config_args,
+    add_version_arg,
+    positive_int,
+    positive_length,
+    progress_bar,
+    resolve_config,
+    shard,
+)
+from coperception_uavs.errors import UserError
+
+
+def cmd_generate(args: argparse.Namespace) -> int:
+    cfg = resolve_config(args)
+    from generator.run import pipeline
+
+    with progress_bar("generate", "img", smoothing=0.05) as on_progress:
+        summary = pipeline.generate(
+            cfg,
+            seed=args.seed,
+            out=args.out,
+            workers=args.workers,
+            resume=args.resume,
+            shard=args.shard,
+            backend=args.backend,
+            address=args.address,
+            on_progress=on_progress,
+        )
+    print(summary)
+    return 0
+
+
+def add_generate(sub) -> None:
+    p = sub.add_parser("generate", help="generate a dataset")
+    add_config_args(p)
+    p.add_argument("--out", type=Path, required=True, help="DATAROOT to write")
+    p.add_argument(
+        "--workers", type=positive_int, default=1, help="flights rendered in parallel (default 1)"
+    )
+    p.add_argument("--resume", action="store_true", help="continue an interrupted run")
+    p.add_argument("--shard", type=shard, default=None, metavar="I/N", help="flights I, I+N, ...")
+    p.add_argument(
+        "--backend",
+        choices=("local", "ray"),
+        default="local",
+        help="local processes (default) or a Ray cluster",
+    )
+    p.add_argument(
+        "--address", default=None, help="Ray cluster address (default: start a local one)"
+    )
+    p.set_defaults(func=cmd_generate)
+
+
+def cmd_merge(args: argparse.Namespace) -> int:
+    from generator.run import pipeline
+
+    print(pipeline.merge(args.parts, args.out))
+    return 0
+
+
+def add_merge(sub) -> None:
+    p = sub.add_parser("merge", help="join shards into the single-run dataset")
+    p.add_argument(
+        "parts", nargs="+", type=Path, metavar="PART", help="DATAROOTs written with --shard I/N"
+    )
+    p.add_argument("--out", type=Path, required=True, help="DATAROOT of the merged dataset")
+    p.set_defaults(func=cmd_merge)
+
+
+def cmd_validate(args: argparse.Namespace) -> int:
+    from devkit import validate
+
+    with progress_bar("validate files", "file", delay=1.0, leave=False) as on_progress:
+        report = validate.validate(args.dataroot, version=args.version, progress=on_progress)
+    print(report.format())
+    return 0 if report.ok else 1
+
+
+def add_validate(sub) -> None:
+    p = sub.add_parser("validate", help="check a dataset; exit 0 iff consistent")
+    p.add_argument("dataroot", type=Path, help="DATAROOT of the dataset")
+    add_version_arg(p)
+    p.set_defaults(func=cmd_validate)
+
+
+def cmd_preview(args: argparse.Namespace) -> int:
+    if args.dataroot is not None:
+        from devkit import visualize
+
+        paths = visualize.preview_dataset(args.dataroot, args.out, version=args.version)
+    else:
+        if args.version is not None:
+            raise UserError(
+                "cpuav preview: --version names a version of a DATAROOT; none was given"
+            )
+        from generator.run import preview
+
+        with progress_bar("preview", "cam", delay=1.0) as on_progress:
+            paths = preview.write_preview(resolve_config(args), args.seed, args.out, on_progress)
+    for path in paths:
+        print(path)
+    return 0
+
+
+def add_preview(sub) -> None:
+    p = sub.add_parser("preview", help="mosaics of one sample (25 views, semantics, town map)")
+    p.add_argument(
+        "dataroot",
+        type=Path,
+        nargs="?",
+        default=None,
+        help="DATAROOT to preview (default: render one sample of the config instead)",
+    )
+    add_config_args(p)
+    add_version_arg(p)
+    p.add_argument("--out", type=Path, required=True, help="folder for the mosaics")
+    p.set_defaults(func=cmd_preview)
+
+
+def cmd_render(args: argparse.Namespace) -> int:
+    from devkit import visualize
+
+    paths = visualize.render_scene(
+        args.dataroot, args.scene, args.out, predictions=args.predictions, version=args.version
+    )
+    for path in paths:
+        print(path)
+    return 0
+
+
+def add_render(sub) -> None:
+    p = sub.add_parser("render", help="per-sample figures with boxes and a flight video")
+    p.add_argument("dataroot", type=Path, help="DATAROOT of the dataset")
+    p.add_argument("--scene", required=True, help="scene (flight) name, e.g. flight-0000")
+    p.add_argument("--out", type=Path, required=True, help="folder for the figures and video")
+    p.add_argument(
+        "--predictions",
+        type=Path,
+        default=None,
+        help="nuScenes detection-results JSON whose boxes are drawn in red",
+    )
+    add_version_arg(p)
+    p.set_defaults(func=cmd_render)
+
+
+def cmd_stats(args: argparse.Namespace) -> int:
+    from devkit import stats
+
+    result = stats.compute(
+        args.dataroot, version=args.version, min_pixels=args.min_pixels, square_m=args.square_m
+    )
+    print(stats.to_json(result) if args.json else stats.format_table(result))
+    return 0
+
+
+def add_stats(sub) -> None:
+    p = sub.add_parser(
+        "stats",
+        help="dataset statistics: counts by flight parameter and split, motion states, "
+        "collaboration potential",
+    )
+    p.add_argument("dataroot", type=Path, help="DATAROOT of the dataset")
+    add_version_arg(p)
+    p.add_argument("--json", action="store_true", help="print JSON instead of tables")
+    p.add_argument(
+        "--min-pixels",
+        type=positive_int,
+        default=20,
+        metavar="N",
+        help="collaboration potential: visible pixels an ego camera needs to see a vehicle "
+        "(default 20)",
+    )
+    p.add_argument(
+        "--square-m",
+        type=positive_length,
+        default=96.0,
+        metavar="M",
+        help="collaboration potential: side of the ego's BEV square in metres (default 96)",
+    )
+    p.set_defaults(func=cmd_stats)
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from devkit import export_layout
+
+    print(export_layout.export(args.dataroot, args.out, layout=args.layout, version=args.version))
+    return 0
+
+
+def add_export(sub) -> None:
+    p = sub.add_parser(
+        "export",
+        help="write a copy of a dataset in the layout of other loaders (docs/dataset_format.md)",
+    )
+    p.add_argument("dataroot", type=Path, help="DATAROOT of the dataset to copy")
+    p.add_argument(
+        "--out", type=Path, required=True, help="new DATAROOT to write (empty or absent)"
+    )
+    p.add_argument(
+        "--layout",
+        required=True,
+        metavar="NAME",
+        help="cop-uavs: camera global poses in calibrated_sensor, AirSim NED conventions, as the "
+        "public DVDET / Where2comm-UAV loaders read them",
+    )
+    add_version_arg(p)
+    p.set_defaults(func=cmd_export)
+
+
+#: Parser builders in the order ``cpuav --help`` lists them.
+ADD_PARSERS = (
+    add_generate,
+    add_merge,
+    add_validate,
+    add_preview,
+    add_render,
+    add_stats,
+    add_export,
+)
