@@ -91,6 +91,9 @@ def visibility_token(fraction: float) -> str:
 
 #: Detection classes of the bundled detector, in heatmap channel order.
 DETECTION_CLASSES: tuple[str, ...] = ("vehicle.car", "vehicle.truck", "vehicle.bus.rigid")
+#: The default detection grid of the readers and the model: a UAV-aligned square of this side
+#: (metres) at this many metres per cell (``devkit.torch_dataset``, ``model.config.GridConfig``).
+DETECTION_GRID_RANGE_M, DETECTION_GRID_M_PER_CELL = 96.0, 1.0
 
 
 # --------------------------------------------------------------------------- semantics

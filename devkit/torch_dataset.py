@@ -14,6 +14,7 @@ of plain numpy arrays and file paths, so the dataset pickles cheaply into DataLo
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,12 +38,10 @@ _REDUCED_FLAGS = {
     4: cv2.IMREAD_REDUCED_COLOR_4,
     2: cv2.IMREAD_REDUCED_COLOR_2,
 }
-#: Item keys that :func:`collate` stacks into a batch dimension; the others become lists.
-STACKED_KEYS = (
-    "images", "intrinsics", "cam2ego", "ego2global", "ego2global_true", "agent_ids",
-    "heatmap", "offset", "log_size", "rot", "z", "indices", "mask", "classes",
-)  # fmt: skip
+#: Item keys that :func:`collate` turns into lists; every other key is a tensor it stacks.
 LISTED_KEYS = ("gt_boxes", "gt_classes", "gt_visibility", "gt_tokens", "sample_token")
+#: The two bytes every complete JPEG ends with (its end-of-image marker).
+_JPEG_END = b"\xff\xd9"
 
 
 # --------------------------------------------------------------------------- configuration
@@ -58,8 +57,8 @@ class CollabDatasetConfig:
     """
 
     image_size: tuple[int, int] | None = None
-    bev_range_m: float = 96.0
-    bev_m_per_cell: float = 0.5
+    bev_range_m: float = schema.DETECTION_GRID_RANGE_M  # the model's default grid
+    bev_m_per_cell: float = schema.DETECTION_GRID_M_PER_CELL
     classes: tuple[str, ...] = schema.DETECTION_CLASSES
     max_objects: int = 128
     max_agents: int | None = None
@@ -153,6 +152,20 @@ def _native_size(db: CoUAVs, tokens: Sequence[str]) -> tuple[int, int]:
     return sizes.pop()
 
 
+def _check_annotated_radius(db: CoUAVs, grid: geometry.Grid) -> None:
+    """The dataset annotates vehicles within ``annotation.range_m`` of a UAV: a grid whose
+    corners lie farther would learn unannotated vehicles as background."""
+    config = db.generation.get("config", {}) if isinstance(db.generation, dict) else {}
+    radius = config.get("annotation", {}).get("range_m")
+    reach = grid.range_m / 2 * math.sqrt(2)
+    if radius is not None and reach > float(radius) + 1e-9:
+        raise DatasetError(
+            f"{db.table_root} annotates vehicles within {float(radius):g} m of a UAV, but a "
+            f"{grid.range_m:g} m BEV grid reaches {reach:.1f} m: use a grid of at most "
+            f"{2 * float(radius) / math.sqrt(2):.0f} m or data made with a larger annotation.range_m"
+        )
+
+
 # --------------------------------------------------------------------------- images
 def decode_flag(native_hw: tuple[int, int], size_hw: tuple[int, int]) -> int:
     """cv2 imread flag: decode at 1/8, 1/4 or 1/2 when that scale divides the native size exactly
@@ -165,10 +178,20 @@ def decode_flag(native_hw: tuple[int, int], size_hw: tuple[int, int]) -> int:
 
 
 def read_resized(path: str, flag: int, size_hw: tuple[int, int]) -> np.ndarray:
-    """RGB <uint8: H, W, 3> of a JPEG at ``size_hw`` (cv2.INTER_AREA after the decode)."""
-    image = cv2.imread(path, flag)
+    """RGB <uint8: H, W, 3> of a JPEG at ``size_hw`` (cv2.INTER_AREA after the decode).
+
+    A missing, unreadable or truncated file raises :class:`DatasetError` naming it (libjpeg
+    decodes a truncated JPEG with a warning that names no file, so its end marker is checked).
+    """
+    try:
+        data = np.fromfile(path, dtype=np.uint8)
+    except OSError as e:
+        raise DatasetError(f"cannot read image {path} ({e.strerror or e})") from None
+    if path.lower().endswith((".jpg", ".jpeg")) and data[-2:].tobytes() != _JPEG_END:
+        raise DatasetError(f"image {path} is truncated (no JPEG end-of-image marker)")
+    image = cv2.imdecode(data, flag)
     if image is None:
-        raise DatasetError(f"cannot read image {path}")
+        raise DatasetError(f"cannot decode image {path}")
     if image.shape[:2] != tuple(size_hw):
         image = cv2.resize(image, (size_hw[1], size_hw[0]), interpolation=cv2.INTER_AREA)
     return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
@@ -213,6 +236,7 @@ class CollabDetectionDataset(Dataset):
         tokens = [t for scene in scenes for t in db.samples(scene)]
         if not tokens:
             raise DatasetError(f"{db.table_root}: split {split!r} has no samples")
+        _check_annotated_radius(db, self.grid)
         self.native_size = _native_size(db, tokens)
         native_h, native_w = self.native_size
         self.image_size = self.config.image_size or (native_h // 2, native_w // 2)
@@ -276,6 +300,16 @@ class CollabDetectionDataset(Dataset):
         return out
 
     def __getitem__(self, index: int) -> dict[str, Any]:
+        item, order = self._item(index)
+        return {"images": self._images(self.entries[index], order), **item}
+
+    def without_images(self, index: int) -> dict[str, Any]:
+        """Item ``index`` without its ``images`` (no file is decoded): the same agents, poses,
+        noise and targets, for a reader that has each agent's features already."""
+        return self._item(index)[0]
+
+    def _item(self, index: int) -> tuple[dict[str, Any], np.ndarray]:
+        """Every field of item ``index`` but the images, and the agents' order."""
         entry = self.entries[index]
         order_seq, noise_seq = np.random.SeedSequence([self.config.seed, index]).spawn(2)
         order = self._agent_order(len(entry.agent_ids), np.random.default_rng(order_seq))
@@ -287,7 +321,6 @@ class CollabDetectionDataset(Dataset):
             ]
         )
         item: dict[str, Any] = {
-            "images": self._images(entry, order),
             "intrinsics": torch.from_numpy(intrinsics.astype(np.float32)),
             "cam2ego": torch.from_numpy(entry.cam2ego[order].astype(np.float32)),
             "ego2global": torch.from_numpy(
@@ -298,7 +331,7 @@ class CollabDetectionDataset(Dataset):
             "sample_token": entry.sample_token,
         }
         item.update(self._targets(entry, true_poses))
-        return item
+        return item, order
 
 
 def collate(batch: Sequence[dict[str, Any]]) -> dict[str, Any]:
@@ -306,12 +339,16 @@ def collate(batch: Sequence[dict[str, Any]]) -> dict[str, Any]:
 
     Tensors gain a leading batch dimension B (``images`` <B, A, V, 3, H, W>, ...); ``gt_boxes``,
     ``gt_classes``, ``gt_visibility``, ``gt_tokens`` and ``sample_token`` become lists of length B.
+    Items may carry other tensors (e.g. cached features): they are stacked too.
     """
     counts = sorted({len(item["agent_ids"]) for item in batch})
     if len(counts) > 1:
         raise ValueError(
             f"cannot batch samples with different agent counts {counts}; set max_agents"
         )
-    out: dict[str, Any] = {key: torch.stack([item[key] for item in batch]) for key in STACKED_KEYS}
-    out.update({key: [item[key] for item in batch] for key in LISTED_KEYS})
-    return out
+    return {
+        key: [item[key] for item in batch]
+        if key in LISTED_KEYS
+        else torch.stack([item[key] for item in batch])
+        for key in batch[0]
+    }

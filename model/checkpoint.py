@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from torch import nn
 
 from coperception_uavs import __version__
 from coperception_uavs.errors import ConfigError, UserError
@@ -95,6 +96,10 @@ def _read(path: Path) -> Any:
         raise CheckpointError(f"{path}: not a readable checkpoint ({first[:160]})") from None
     except OSError as e:
         raise CheckpointError(f"{path}: cannot read ({e.strerror})") from None
+    except Exception as e:  # noqa: BLE001 - a foreign file (text, other pickles) fails anyhow
+        raise CheckpointError(
+            f"{path}: not a readable checkpoint ({type(e).__name__} while loading)"
+        ) from None
 
 
 def load(path: str | Path) -> Checkpoint:
@@ -123,3 +128,22 @@ def load(path: str | Path) -> Checkpoint:
     return Checkpoint(
         file, config, step, model_state, training if isinstance(training, dict) else {}
     )
+
+
+#: State-dict prefixes of the part every method shares: the camera encoder and the head.
+BACKBONE_PREFIXES = ("encoder.", "head.")
+
+
+def load_backbone(detector: nn.Module, ckpt: Checkpoint) -> None:
+    """Copy the encoder and head weights of ``ckpt`` into ``detector`` (of any method)."""
+    wanted = [k for k in detector.state_dict() if k.startswith(BACKBONE_PREFIXES)]
+    missing = [k for k in wanted if k not in ckpt.model]
+    if missing:
+        raise CheckpointError(f"{ckpt.path}: no encoder and head weights ({missing[0]} missing)")
+    try:
+        detector.load_state_dict({k: ckpt.model[k] for k in wanted}, strict=False)
+    except RuntimeError as e:
+        first = str(e).strip().splitlines()[-1].strip()
+        raise CheckpointError(
+            f"{ckpt.path}: encoder or head weights do not fit ({first})"
+        ) from None

@@ -41,8 +41,8 @@ def _require(ok: bool, key: str, message: str) -> None:
 class GridConfig:
     """The BEV square every agent detects in (its own UAV-aligned frame), and its cell size."""
 
-    range_m: float = 96.0
-    m_per_cell: float = 1.0
+    range_m: float = schema.DETECTION_GRID_RANGE_M
+    m_per_cell: float = schema.DETECTION_GRID_M_PER_CELL
 
     def __post_init__(self) -> None:
         _require(8 <= self.range_m <= 400, "model.grid.range_m", "must be in [8, 400]")
@@ -195,6 +195,10 @@ class TrainConfig:
     grows linearly from 0 to all cells and the number of rounds from 1 to ``max_rounds``; after
     that every step draws rounds uniformly from 1..``max_rounds`` and the budget from the
     random-K proxy K ~ U(0, 1)·H·W, so that one model serves every bandwidth.
+
+    ``frozen_encoder``: a checkpoint whose encoder and head start the run and whose encoder stays
+    fixed ("" = train end to end); ``cache_features``: compute that encoder's features once per
+    sample instead of at every step (the same losses and gradients, see ``model.runtime``).
     """
 
     steps: int = 300
@@ -215,6 +219,8 @@ class TrainConfig:
     loc_noise_std_deg: float = 0.0
     max_agents: int = 0
     shuffle_agents: bool = True
+    frozen_encoder: str = ""
+    cache_features: bool = False
 
     def __post_init__(self) -> None:
         _require(self.steps >= 1, "train.steps", "must be >= 1")
@@ -233,6 +239,11 @@ class TrainConfig:
         _require(self.loc_noise_std_m >= 0, "train.loc_noise_std_m", "must be >= 0")
         _require(self.loc_noise_std_deg >= 0, "train.loc_noise_std_deg", "must be >= 0")
         _require(self.max_agents >= 0, "train.max_agents", "must be >= 0 (0 = every agent)")
+        _require(
+            bool(self.frozen_encoder) or not self.cache_features,
+            "train.cache_features",
+            "needs train.frozen_encoder (features of a trained encoder can be cached)",
+        )
 
 
 @dataclass(frozen=True)
@@ -289,7 +300,7 @@ _positive_int, _non_negative_int = _count(1), _count(0)
 
 
 def add_train_arguments(p: argparse.ArgumentParser) -> None:
-    """The options of ``cpuav train`` (also those of ``python -m model.train``)."""
+    """The options of ``cpuav train`` (also under ``torchrun -m coperception_uavs train``)."""
     p.add_argument("--data", type=Path, required=True, help="DATAROOT to train on")
     p.add_argument("--out", type=Path, required=True, help="RUNDIR to write (or resume)")
     p.add_argument("--version", default=None, help="dataset version when DATAROOT holds several")

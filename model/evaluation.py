@@ -193,7 +193,7 @@ def evaluate_checkpoints(
 
     ``on_progress(description, samples_done)`` is called after each sample.
     """
-    from model.train import resolve_device
+    from model.runtime import resolve_device
 
     sweep = sweep if sweep is not None else Sweep()
     torch_device = resolve_device(device)

@@ -27,10 +27,10 @@ from model.communication import CommStats, GaussianSmoothing
 from model.config import HeadConfig, RunConfig
 from model.decoder import postprocess
 from model.detector import CollaborativeDetector
-from model.inputs import CommPlan, batch_inputs
+from model.inputs import CommPlan
 from model.late_fusion import BoxMessage, LateFusion
 from model.methods import build_detector, plan_for_budget
-from model.train import dataset_config
+from model.runtime import EncoderFeatures, FeatureSource, dataset_config
 
 
 @dataclass(frozen=True)
@@ -82,9 +82,11 @@ def predict(
     device: torch.device,
     version: str | None = None,
     workers: int = 0,
+    features: FeatureSource | None = None,
     on_sample: Callable[[], None] | None = None,
 ) -> Iterator[SamplePrediction]:
-    """Detections of every sample of ``split`` under ``setting`` (in dataset order)."""
+    """Detections of every sample of ``split`` under ``setting`` (in dataset order); F⁽⁰⁾ from
+    ``features`` (default: the detector's encoder on the images)."""
     data_cfg = replace(
         dataset_config(cfg),
         shuffle_agents=False,
@@ -92,17 +94,20 @@ def predict(
         loc_noise_std_m=setting.loc_noise_m,
         loc_noise_std_deg=setting.loc_noise_deg,
     )
+    source = features if features is not None else EncoderFeatures()
     dataset = CollabDetectionDataset(data, split, data_cfg, version=version)
-    loader = DataLoader(dataset, batch_size=1, collate_fn=collate, num_workers=workers)
+    items = source.dataset(dataset, detector, device)
+    loader = DataLoader(items, batch_size=1, collate_fn=collate, num_workers=workers)
     if isinstance(getattr(detector, "smoothing", None), GaussianSmoothing):
         detector.smoothing.enabled = setting.smoothing  # weightless: one checkpoint serves both
     plan = plan_for_budget(detector, setting.budget, setting.rounds)
     head = cfg.model.head
     with torch.inference_mode():
         for batch in loader:
-            inputs = batch_inputs(batch)[0].to(device)
-            features = detector.encode(inputs)
-            detections, comm = detect(detector, features, inputs.ego2global, plan, head)
+            poses = batch["ego2global"][0].to(device)
+            detections, comm = detect(
+                detector, source.features(detector, batch, 0, device), poses, plan, head
+            )
             yield SamplePrediction(
                 sample_token=batch["sample_token"][0],
                 agent_ids=batch["agent_ids"][0].tolist(),

@@ -1,6 +1,6 @@
 """The CenterNet detection loss: penalty-reduced focal loss on the heatmap plus L1 on the box
 regression at the objects' centre cells. Where2comm sums it over agents and rounds
-(:func:`sum_parts`).
+(``model.objective.TrainingObjective.sample_loss``).
 
 Losses are computed in float32 whatever the maps' dtype (bf16 under autocast).
 """
@@ -94,15 +94,6 @@ class LossParts:
     def as_floats(self) -> dict[str, float]:
         """``{name: value}`` for logging (one device sync per part)."""
         return {f.name: float(getattr(self, f.name).detach()) for f in fields(self)}
-
-
-def sum_parts(parts_list: list[LossParts]) -> LossParts:
-    """Field-wise sum of losses (over agents and rounds, as in the paper)."""
-    if not parts_list:
-        raise ValueError("sum_parts needs at least one LossParts")
-    return LossParts(
-        **{f.name: sum(getattr(p, f.name) for p in parts_list) for f in fields(LossParts)}
-    )
 
 
 class DetectionLoss(nn.Module):

@@ -1,11 +1,16 @@
-"""Training: ``cpuav train`` and ``torchrun --nproc_per_node=N -m model.train``.
+"""Training: ``cpuav train``, or ``torchrun --nproc_per_node=N -m coperception_uavs train ...``.
 
 AdamW, cosine schedule with linear warm-up, gradient clipping, bf16 autocast on CUDA, and the
-paper's curriculum (:func:`curriculum`). A run directory holds ``config.yaml``,
-``metrics.jsonl`` (one JSON object per logged step), ``loss.png`` and ``checkpoint.pt`` (the
-latest, written atomically every ``checkpoint_every`` steps and at the end). ``--resume``
-continues exactly where the run stopped: every random draw is a pure function of (seed, step)
-or is restored from the checkpoint, so a resumed CPU run equals an uninterrupted one bit for bit.
+paper's curriculum (``model.objective``). A run directory holds ``config.json``,
+``metrics.jsonl`` (one JSON object per logged step; mirrored to ``tensorboard/`` on request),
+``loss.png`` and ``checkpoint.pt`` (the latest, written atomically every ``checkpoint_every``
+steps and at the end). ``--resume`` continues exactly where the run stopped, even after a
+``kill -9``: every random draw is a pure function of (seed, step) or is restored from the
+checkpoint, so a resumed CPU run equals an uninterrupted one bit for bit.
+
+With ``train.frozen_encoder`` the run starts from that checkpoint's encoder and head and keeps
+the encoder fixed; ``train.cache_features`` then computes its features once per sample (a
+feature source of ``model.runtime``, the same step function and losses).
 
 Multi-process: under ``torchrun`` each rank takes every WORLD_SIZE-th sample of the epoch's
 permutation (gloo on CPU, NCCL on CUDA); gradients are averaged by DDP, only rank 0 writes.
@@ -13,78 +18,54 @@ permutation (gloo on CPU, NCCL on CUDA); gradients are averaged by DDP, only ran
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 import math
 import os
-import sys
 import time
-from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass, replace
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 import torch.distributed as dist
 from torch import nn
 from torch.utils.data import DataLoader, Dataset, Sampler
 
 from coperception_uavs.errors import UserError
-from coperception_uavs.io import write_text
-from devkit.torch_dataset import CollabDatasetConfig, CollabDetectionDataset, collate
+from coperception_uavs.io import atomic_path, write_text
+from devkit.torch_dataset import CollabDetectionDataset, collate
 from model import checkpoint
-from model.config import (
-    RunConfig,
-    TrainConfig,
-    add_train_arguments,
-    config_from_args,
-    run_config_to_dict,
-)
-from model.detector import CollabOutput
-from model.inputs import CommPlan, batch_inputs, batch_targets
-from model.losses import DetectionLoss
+from model.config import RunConfig, TrainConfig, run_config_to_dict
 from model.methods import build_detector, plan_for_budget
+from model.objective import TrainingObjective, curriculum, epoch_order, lr_factor
+from model.runtime import FeatureSource, dataset_config, feature_source, resolve_device
 
 log = logging.getLogger(__name__)
 
 METRICS = "metrics.jsonl"
 LOSS_PLOT = "loss.png"
+TENSORBOARD = "tensorboard"
+#: Config keys a resumed run may change: they do not change what is computed.
+RESUMABLE_KEYS = ("train.steps", "train.workers", "train.cache_features")
 
 
 class TrainingError(UserError):
-    """Training cannot go on (a non-finite loss, a run directory that does not fit)."""
+    """Training cannot go on (a non-finite loss, a run directory or data that does not fit)."""
 
 
 # --------------------------------------------------------------------------- data
-def dataset_config(cfg: RunConfig) -> CollabDatasetConfig:
-    """The dataset options a model needs: its image size, BEV grid and classes."""
-    m, t = cfg.model, cfg.train
-    return CollabDatasetConfig(
-        image_size=m.encoder.image_size,
-        bev_range_m=m.grid.range_m,
-        bev_m_per_cell=m.grid.m_per_cell,
-        classes=m.classes,
-        max_agents=t.max_agents or None,
-        shuffle_agents=t.shuffle_agents,
-        loc_noise_std_m=t.loc_noise_std_m,
-        loc_noise_std_deg=t.loc_noise_std_deg,
-        seed=t.seed,
-    )
-
-
 class EpochSampler(Sampler[int]):
-    """Deterministic shuffling: epoch e's order is a permutation seeded by (seed, e); rank r
-    of W takes positions r, r+W, ...; ``skip`` drops the first indices (resuming mid-epoch)."""
+    """Deterministic shuffling: epoch e's order is :func:`epoch_order`; rank r of W takes
+    positions r, r+W, ...; ``skip`` drops the first indices (resuming mid-epoch)."""
 
     def __init__(self, size: int, seed: int, epoch: int, rank: int, world: int, skip: int = 0):
         self.size, self.seed, self.epoch = size, seed, epoch
         self.rank, self.world, self.skip = rank, world, skip
 
     def _order(self) -> list[int]:
-        rng = np.random.default_rng(np.random.SeedSequence([self.seed, 7919, self.epoch]))
-        return rng.permutation(self.size)[self.rank :: self.world].tolist()
+        return epoch_order(self.size, self.seed, self.epoch)[self.rank :: self.world].tolist()
 
     def __iter__(self) -> Iterator[int]:
         return iter(self._order()[self.skip :])
@@ -103,84 +84,21 @@ def _batches(
     while True:
         sampler = EpochSampler(len(dataset), cfg.seed, epoch, rank, world, offset * cfg.batch_size)
         loader = DataLoader(
-            dataset,
-            batch_size=cfg.batch_size,
-            sampler=sampler,
-            collate_fn=collate,
-            num_workers=cfg.workers,
-            drop_last=True,
-            persistent_workers=False,
-        )
-        yield from loader
+            dataset, batch_size=cfg.batch_size, sampler=sampler, collate_fn=collate,
+            num_workers=cfg.workers, drop_last=True, persistent_workers=False,
+        )  # fmt: skip
+        try:
+            yield from loader
+        except UserError as e:  # from a worker, its message wrapped in a traceback's text
+            raise TrainingError(_last_line(str(e))) from None
         epoch, offset = epoch + 1, 0
 
 
-# --------------------------------------------------------------------------- curriculum
-def curriculum(step: int, cfg: TrainConfig) -> tuple[int, float]:
-    """(rounds, budget fraction) of a training step.
-
-    Warm phase (the first ``curriculum_fraction`` of the steps): both grow linearly, the budget
-    from 0 to 1 and the rounds from 1 to ``max_rounds``. Then rounds ~ U{1..max_rounds} and the
-    budget is the random-K proxy U(0, 1) of PAPER_NOTES (K = budget · H · W cells), drawn from a
-    generator seeded by (seed, step) so that a resumed run draws the same.
-    """
-    warm = int(cfg.curriculum_fraction * cfg.steps)
-    if step < warm:
-        progress = (step + 1) / warm
-        return 1 + min(cfg.max_rounds - 1, int(progress * cfg.max_rounds)), progress
-    rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 104729, step]))
-    return int(rng.integers(1, cfg.max_rounds + 1)), float(rng.uniform(0.0, 1.0))
-
-
-def lr_factor(step: int, cfg: TrainConfig) -> float:
-    """Linear warm-up to 1, then cosine decay to 0 at ``cfg.steps``."""
-    if step < cfg.warmup_steps:
-        return (step + 1) / cfg.warmup_steps
-    span = max(1, cfg.steps - cfg.warmup_steps)
-    return 0.5 * (1.0 + math.cos(math.pi * min(1.0, (step - cfg.warmup_steps) / span)))
-
-
-# --------------------------------------------------------------------------- objective
-class TrainingObjective(nn.Module):
-    """Detector + loss as one module (what DDP wraps): the loss of a batch, summed over every
-    round's output and every agent as ego, plus the single-agent output weighted by
-    ``single_loss_weight`` (it trains the confidence generator on un-fused features)."""
-
-    def __init__(self, detector: nn.Module, single_loss_weight: float):
-        super().__init__()
-        self.detector = detector
-        self.criterion = DetectionLoss()
-        self.single_loss_weight = single_loss_weight
-
-    def sample_loss(
-        self, output: CollabOutput, target: dict[str, torch.Tensor]
-    ) -> tuple[torch.Tensor, dict[str, float]]:
-        """The loss of one sample's output against its targets (every agent as ego)."""
-        total = torch.zeros((), device=target["heatmap"].device)
-        parts: dict[str, float] = {}
-        for maps, weight in output.loss_terms(self.single_loss_weight):
-            loss = self.criterion(maps, target)
-            total = total + weight * loss.total
-            for name, value in loss.as_floats().items():
-                if name != "total":
-                    parts[name] = parts.get(name, 0.0) + weight * value
-        return total, parts
-
-    def forward(
-        self, batch: dict[str, Any], plans: Sequence[CommPlan]
-    ) -> tuple[torch.Tensor, dict[str, float]]:
-        device = next(self.parameters()).device
-        inputs = [x.to(device) for x in batch_inputs(batch)]
-        targets = batch_targets(batch, device)
-        total = torch.zeros((), device=device)
-        parts: dict[str, float] = {}
-        for sample, target, plan in zip(inputs, targets, plans, strict=True):
-            loss, sample_parts = self.sample_loss(self.detector(sample, plan), target)
-            total = total + loss
-            for name, value in sample_parts.items():
-                parts[name] = parts.get(name, 0.0) + value
-        scale = 1.0 / len(inputs)
-        return total * scale, {k: v * scale for k, v in parts.items()}
+def _last_line(message: str) -> str:
+    """The error itself out of a DataLoader worker's re-raised message."""
+    last = message.strip().splitlines()[-1]
+    head, sep, tail = last.partition(": ")
+    return tail if sep and "Error" in head and " " not in head else last
 
 
 # --------------------------------------------------------------------------- state
@@ -208,13 +126,14 @@ def _set_rng_states(states: dict[str, Any]) -> None:
         torch.cuda.set_rng_state_all(states["cuda"])
 
 
-def _build_state(cfg: RunConfig, device: torch.device) -> TrainState:
+def build_state(cfg: RunConfig, device: torch.device, source: FeatureSource) -> TrainState:
+    """A fresh detector of ``cfg`` with its objective, AdamW (over what trains) and schedule."""
     torch.manual_seed(cfg.train.seed)
-    detector = build_detector(cfg.model)
-    objective = TrainingObjective(detector, cfg.train.single_loss_weight).to(device)
-    optimizer = torch.optim.AdamW(
-        objective.parameters(), lr=cfg.train.lr, weight_decay=cfg.train.weight_decay
-    )
+    objective = TrainingObjective(
+        build_detector(cfg.model), cfg.train.single_loss_weight, source
+    ).to(device)
+    trainable = [p for p in objective.parameters() if p.requires_grad]
+    optimizer = torch.optim.AdamW(trainable, lr=cfg.train.lr, weight_decay=cfg.train.weight_decay)
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: lr_factor(s, cfg.train))
     return TrainState(objective, optimizer, scheduler)
 
@@ -233,11 +152,28 @@ def _save(run_dir: Path, cfg: RunConfig, state: TrainState) -> None:
     )
 
 
+def _flat(data: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in data.items():
+        if isinstance(value, dict):
+            out.update(_flat(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
+
+
+def config_differences(a: RunConfig, b: RunConfig) -> list[str]:
+    """The dotted keys whose values differ between two run configs."""
+    flat_a, flat_b = _flat(run_config_to_dict(a)), _flat(run_config_to_dict(b))
+    return [k for k in sorted(flat_a.keys() | flat_b.keys()) if flat_a.get(k) != flat_b.get(k)]
+
+
 def _restore(run_dir: Path, cfg: RunConfig, state: TrainState) -> None:
     ckpt = checkpoint.load(run_dir)
-    if run_config_to_dict(replace(ckpt.config, train=cfg.train)) != run_config_to_dict(cfg):
+    differ = [k for k in config_differences(ckpt.config, cfg) if k not in RESUMABLE_KEYS]
+    if differ:
         raise TrainingError(
-            f"{run_dir}: --resume with a different model config than the run was started with"
+            f"{run_dir}: --resume with another config than the run's: {', '.join(differ)} differ"
         )
     state.objective.detector.load_state_dict(ckpt.model)
     state.optimizer.load_state_dict(ckpt.training["optimizer"])
@@ -246,12 +182,61 @@ def _restore(run_dir: Path, cfg: RunConfig, state: TrainState) -> None:
     state.step = ckpt.step
 
 
+def _start_from_frozen_encoder(cfg: RunConfig, state: TrainState) -> None:
+    """Load ``train.frozen_encoder``'s encoder and head, which must be of this run's shape."""
+    ckpt = checkpoint.load(cfg.train.frozen_encoder)
+    shared = ("model.classes", "model.grid", "model.encoder", "model.head.head_channels")
+    differ = [k for k in config_differences(ckpt.config, cfg) if k.startswith(shared)]
+    if differ:
+        raise TrainingError(
+            f"--frozen-encoder {ckpt.path}: its model differs from this run's in {', '.join(differ)}"
+        )
+    checkpoint.load_backbone(state.objective.detector, ckpt)
+
+
 # --------------------------------------------------------------------------- metrics
+class MetricsLog:
+    """``metrics.jsonl`` (appended line by line), mirrored to TensorBoard when asked."""
+
+    def __init__(self, run_dir: Path, start_step: int, tensorboard: bool):
+        self.path = run_dir / METRICS
+        _trim_metrics(self.path, start_step)
+        self.writer = None
+        if tensorboard:
+            try:
+                from torch.utils.tensorboard import SummaryWriter
+            except ImportError:
+                raise TrainingError(
+                    "--tensorboard needs the tensorboard package: "
+                    "pip install 'coperception-uavs[tensorboard]'"
+                ) from None
+            self.writer = SummaryWriter(str(run_dir / TENSORBOARD), purge_step=start_step + 1)
+
+    def write(self, row: dict[str, float]) -> None:
+        with open(self.path, "a", encoding="utf-8") as f:
+            f.write(json.dumps(row) + "\n")
+        if self.writer is not None:
+            for key, value in row.items():
+                if key != "step":
+                    self.writer.add_scalar(key, value, row["step"])
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+
+
 def _trim_metrics(path: Path, last_step: int) -> None:
-    """Drop logged lines past the checkpoint a resumed run restarts from."""
+    """Drop logged lines past the checkpoint a resumed run restarts from (and a line torn by a
+    kill)."""
     if not path.exists():
         return
-    kept = [line for line in path.read_text().splitlines() if json.loads(line)["step"] <= last_step]
+    kept = []
+    for line in path.read_text().splitlines():
+        try:
+            if json.loads(line)["step"] <= last_step:
+                kept.append(line)
+        except (ValueError, KeyError, TypeError):
+            continue
     write_text(path, "".join(line + "\n" for line in kept))
 
 
@@ -276,8 +261,6 @@ def plot_losses(metrics_path: Path, out: Path) -> None:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    from coperception_uavs.io import atomic_path
-
     with atomic_path(out) as tmp:
         fig.savefig(tmp, format="png")
     plt.close(fig)
@@ -286,11 +269,12 @@ def plot_losses(metrics_path: Path, out: Path) -> None:
 # --------------------------------------------------------------------------- the loop
 @dataclass(frozen=True)
 class StepReport:
-    """What a progress callback sees after each step."""
+    """What a progress callback sees: once before the first step of this session (``loss`` is
+    None, ``step`` the step it starts from), then after each step."""
 
     step: int
     total_steps: int
-    loss: float
+    loss: float | None
     samples_per_s: float
 
 
@@ -299,7 +283,8 @@ class TrainSummary:
     run_dir: Path
     checkpoint: Path
     loss_plot: Path
-    steps: int
+    steps: int  # trained by this call (a resumed run counts only its own)
+    last_step: int
     first_loss: float | None
     last_loss: float | None
     seconds: float
@@ -310,41 +295,30 @@ class TrainSummary:
         if self.first_loss is not None and self.last_loss is not None:
             losses = f", loss {self.first_loss:.3f} -> {self.last_loss:.3f}"
         return (
-            f"trained {self.steps} steps in {self.seconds:.0f} s{losses}\n"
-            f"checkpoint: {self.checkpoint}\nloss plot: {self.loss_plot}"
+            f"trained {self.steps} steps (now at step {self.last_step}) in {self.seconds:.0f} s"
+            f"{losses}\ncheckpoint: {self.checkpoint}\nloss plot: {self.loss_plot}"
         )
 
 
-def resolve_device(name: str) -> torch.device:
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if name == "cuda" and not torch.cuda.is_available():
-        raise UserError("--device cuda: no CUDA device is available")
-    if name not in ("cpu", "cuda"):
-        raise UserError(f"--device: expected auto, cpu or cuda, got {name!r}")
-    return torch.device(name)
-
-
-def _distributed(device: torch.device) -> tuple[int, int]:
-    """(rank, world size); starts the process group under torchrun."""
+def _distributed(device: torch.device) -> tuple[int, int, bool]:
+    """(rank, world size, whether this call started the process group) under torchrun."""
     world = int(os.environ.get("WORLD_SIZE", "1"))
     if world == 1:
-        return 0, 1
-    if not dist.is_initialized():
+        return 0, 1, False
+    started = not dist.is_initialized()
+    if started:
         dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
-    return dist.get_rank(), world
+    return dist.get_rank(), world, started
 
 
-def _step(
-    state: TrainState,
-    model: nn.Module,
-    batch: dict[str, Any],
-    cfg: RunConfig,
-    device: torch.device,
+def train_step(
+    state: TrainState, model: nn.Module, batch: dict[str, Any], cfg: RunConfig, device: torch.device
 ) -> tuple[float, dict[str, float]]:
+    """One optimisation step at the curriculum's rounds and budget: the loss and its parts.
+    ``model`` is ``state.objective`` or its DDP wrapper."""
     detector = state.objective.detector
     rounds, budget = curriculum(state.step, cfg.train)
-    plans = [plan_for_budget(detector, budget, rounds)] * len(batch["images"])
+    plans = [plan_for_budget(detector, budget, rounds)] * len(batch["sample_token"])
     state.optimizer.zero_grad(set_to_none=True)
     with torch.autocast(device.type, dtype=torch.bfloat16, enabled=device.type == "cuda"):
         loss, parts = model(batch, plans)
@@ -360,6 +334,22 @@ def _step(
     return float(loss.detach()), parts
 
 
+def _check_run_dir(run_dir: Path, resume: bool) -> None:
+    """Refuse a run directory that does not fit before any work: a run to resume that is not
+    there, a finished one not to be overwritten, or a place that cannot be written."""
+    if resume and not run_dir.is_dir():
+        raise TrainingError(f"--resume: {run_dir} does not exist (nothing to resume)")
+    if run_dir.joinpath(checkpoint.LATEST).exists() and not resume:
+        raise TrainingError(f"{run_dir} already holds a run; pass --resume or another --out")
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        with atomic_path(run_dir / ".write-test") as probe:
+            probe.write_bytes(b"")
+        (run_dir / ".write-test").unlink()
+    except OSError as e:
+        raise TrainingError(f"--out {run_dir}: cannot write there ({e.strerror or e})") from None
+
+
 def train(
     data: str | Path,
     run_dir: str | Path,
@@ -368,106 +358,94 @@ def train(
     device: str = "auto",
     version: str | None = None,
     resume: bool = False,
+    features: FeatureSource | None = None,
+    tensorboard: bool = False,
     on_step: Callable[[StepReport], None] | None = None,
 ) -> TrainSummary:
-    """Train ``cfg.model`` on ``data`` up to ``cfg.train.steps`` steps in total."""
+    """Train ``cfg.model`` on ``data`` up to ``cfg.train.steps`` steps in total.
+
+    ``features`` overrides the feature source ``cfg.train`` asks for (e.g. one
+    :class:`~model.runtime.CachedFeatures` shared by several runs on one frozen encoder).
+    """
     run_dir = Path(run_dir)
     torch_device = resolve_device(device)
-    rank, world = _distributed(torch_device)
-    if run_dir.joinpath(checkpoint.LATEST).exists() and not resume:
-        raise TrainingError(f"{run_dir} already holds a run; pass --resume or another --out")
+    rank, world, own_group = _distributed(torch_device)
+    if rank == 0:
+        _check_run_dir(run_dir, resume)
+    source = features if features is not None else feature_source(cfg.train)
+    if source.frozen != bool(cfg.train.frozen_encoder):
+        raise TrainingError("a frozen feature source needs train.frozen_encoder, and only it")
     dataset = CollabDetectionDataset(data, cfg.train.split, dataset_config(cfg), version=version)
     if len(dataset) < cfg.train.batch_size * world:
         raise TrainingError(
             f"split {cfg.train.split!r} has {len(dataset)} samples, fewer than one batch"
         )
-    state = _build_state(cfg, torch_device)
+    state = build_state(cfg, torch_device, source)
     if resume and run_dir.joinpath(checkpoint.LATEST).exists():
         _restore(run_dir, cfg, state)
+    elif cfg.train.frozen_encoder:
+        _start_from_frozen_encoder(cfg, state)
+    items = source.dataset(dataset, state.objective.detector, torch_device)
     model: nn.Module = state.objective
     if world > 1:
         model = nn.parallel.DistributedDataParallel(model, find_unused_parameters=True)
+    metrics = None
     if rank == 0:
-        run_dir.mkdir(parents=True, exist_ok=True)
         write_text(run_dir / "config.json", json.dumps(run_config_to_dict(cfg), indent=1) + "\n")
-        _trim_metrics(run_dir / METRICS, state.step)
-    losses: list[float] = []
-    started, last_time = time.perf_counter(), time.perf_counter()
-    batches = _batches(dataset, cfg.train, state.step, rank, world)
-    model.train()
-    while state.step < cfg.train.steps:
-        loss, parts = _step(state, model, next(batches), cfg, torch_device)
-        losses.append(loss)
-        now = time.perf_counter()
-        rate = cfg.train.batch_size * world / max(now - last_time, 1e-9)
-        last_time = now
-        if rank != 0:
-            continue
-        if state.step % cfg.train.log_every == 0 or state.step == cfg.train.steps:
-            row = {"step": state.step, "loss": loss, **parts}
-            row.update(lr=state.scheduler.get_last_lr()[0], samples_per_s=rate)
-            with open(run_dir / METRICS, "a", encoding="utf-8") as f:
-                f.write(json.dumps(row) + "\n")
-        if state.step % cfg.train.checkpoint_every == 0 or state.step == cfg.train.steps:
-            _save(run_dir, cfg, state)
-        if on_step is not None:
-            on_step(StepReport(state.step, cfg.train.steps, loss, rate))
+        metrics = MetricsLog(run_dir, state.step, tensorboard)
+    try:
+        losses, seconds = _loop(state, model, items, cfg, torch_device, run_dir, metrics, on_step)
+    finally:
+        if metrics is not None:
+            metrics.close()
     if rank == 0:
         if not run_dir.joinpath(checkpoint.LATEST).exists():
             _save(run_dir, cfg, state)
         plot_losses(run_dir / METRICS, run_dir / LOSS_PLOT)
     if world > 1:
         dist.barrier()
-    return TrainSummary(
-        run_dir,
-        run_dir / checkpoint.LATEST,
-        run_dir / LOSS_PLOT,
-        state.step,
-        losses[0] if losses else None,
-        losses[-1] if losses else None,
-        time.perf_counter() - started,
-        state.objective.detector,
-    )
-
-
-# --------------------------------------------------------------------------- command line
-def main(argv: Sequence[str] | None = None) -> int:
-    """``torchrun --nproc_per_node=N -m model.train ARGS`` (the same ARGS as ``cpuav train``)."""
-    parser = argparse.ArgumentParser(prog="python -m model.train")
-    add_train_arguments(parser)
-    args = parser.parse_args(argv)
-    rank = int(os.environ.get("RANK", "0"))
-    bar = None
-
-    def report(r: StepReport) -> None:
-        nonlocal bar
-        if rank != 0:
-            return
-        if bar is None:
-            from tqdm import tqdm
-
-            bar = tqdm(total=r.total_steps, initial=r.step - 1, unit="step")
-        bar.n = r.step
-        bar.set_postfix(loss=f"{r.loss:.3f}", samples_s=f"{r.samples_per_s:.2f}")
-        bar.refresh()
-
-    try:
-        summary = train(
-            args.data, args.out, config_from_args(args), device=args.device,
-            version=args.version, resume=args.resume, on_step=report,
-        )  # fmt: skip
-    except UserError as e:
-        print(str(e), file=sys.stderr)
-        return 2
-    finally:
-        if bar is not None:
-            bar.close()
-    if rank == 0:
-        print(summary)
-    if dist.is_initialized():
+    if own_group:
         dist.destroy_process_group()
-    return 0
+    return TrainSummary(
+        run_dir, run_dir / checkpoint.LATEST, run_dir / LOSS_PLOT, len(losses), state.step,
+        losses[0] if losses else None, losses[-1] if losses else None, seconds,
+        state.objective.detector,
+    )  # fmt: skip
 
 
-if __name__ == "__main__":
-    sys.exit(main())
+def _loop(
+    state: TrainState,
+    model: nn.Module,
+    items: Dataset,
+    cfg: RunConfig,
+    device: torch.device,
+    run_dir: Path,
+    metrics: MetricsLog | None,
+    on_step: Callable[[StepReport], None] | None,
+) -> tuple[list[float], float]:
+    """Steps up to ``cfg.train.steps``; rank 0 (``metrics`` given) logs and checkpoints. The
+    losses of this session's steps and its seconds."""
+    rank, world = (dist.get_rank(), dist.get_world_size()) if dist.is_initialized() else (0, 1)
+    losses: list[float] = []
+    started = last_time = time.perf_counter()
+    batches = _batches(items, cfg.train, state.step, rank, world)
+    if on_step is not None and metrics is not None:
+        on_step(StepReport(state.step, cfg.train.steps, None, 0.0))
+    model.train()
+    while state.step < cfg.train.steps:
+        loss, parts = train_step(state, model, next(batches), cfg, device)
+        losses.append(loss)
+        now = time.perf_counter()
+        rate = cfg.train.batch_size * world / max(now - last_time, 1e-9)
+        last_time = now
+        if metrics is None:
+            continue
+        last = state.step == cfg.train.steps
+        if state.step % cfg.train.log_every == 0 or last:
+            row = {"step": state.step, "loss": loss, **parts}
+            metrics.write(row | {"lr": state.scheduler.get_last_lr()[0], "samples_per_s": rate})
+        if state.step % cfg.train.checkpoint_every == 0 or last:
+            _save(run_dir, cfg, state)
+        if on_step is not None:
+            on_step(StepReport(state.step, cfg.train.steps, loss, rate))
+    return losses, time.perf_counter() - started

@@ -11,7 +11,7 @@ import torch
 from coperception_uavs import geometry
 from devkit.targets import TargetConfig, build_targets
 from model.decoder import CenterNetHead, DetectionMaps
-from model.losses import DetectionLoss, LossParts, focal_loss, regression_loss, sum_parts
+from model.losses import DetectionLoss, focal_loss, regression_loss
 
 GRID = geometry.Grid(range_m=16.0, m_per_cell=0.5)  # 32 x 32 cells
 
@@ -168,19 +168,3 @@ def test_malformed_inputs_raise_value_errors() -> None:
         DetectionLoss()(maps, {**batch, "heatmap": torch.cat([batch["heatmap"]] * 2)})
     with pytest.raises(ValueError, match="weight size"):
         DetectionLoss(size=-1.0)
-
-
-def test_sum_parts_adds_field_by_field() -> None:
-    a = LossParts(*(torch.tensor(float(i)) for i in range(6)))
-    b = LossParts(*(torch.tensor(10.0 * i) for i in range(6)))
-    total = sum_parts([a, b, a])
-    assert total.as_floats() == {
-        "total": 0.0,
-        "heatmap": 12.0,
-        "offset": 24.0,
-        "size": 36.0,
-        "z": 48.0,
-        "rot": 60.0,
-    }
-    with pytest.raises(ValueError):
-        sum_parts([])
