@@ -8,7 +8,6 @@ CPU: 112×200 images, a 96 m BEV square at 1 m per cell and 64 feature channels.
 
 from __future__ import annotations
 
-import argparse
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,7 +23,6 @@ from coperception_uavs.config_io import (
 )
 from coperception_uavs.errors import ConfigError
 from coperception_uavs.geometry import Grid
-from coperception_uavs.io import read_json
 
 #: Every method ``cpuav train --method`` knows (the registry lives in ``model.methods``).
 METHODS = ("where2comm", "no_collab", "late_fusion", "when2com", "v2vnet", "disconet", "v2xvit")
@@ -280,61 +278,3 @@ def resolve_run_config(
 def run_config_to_dict(cfg: RunConfig) -> dict[str, Any]:
     """Plain nested dict form (YAML, checkpoints); :func:`run_config_from_dict` inverts it."""
     return to_dict(cfg)
-
-
-# --------------------------------------------------------------------------- command line
-def _count(minimum: int):
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-        if value < minimum:
-            raise argparse.ArgumentTypeError(f"must be >= {minimum}, got {value}")
-        return value
-
-    return parse
-
-
-_positive_int, _non_negative_int = _count(1), _count(0)
-
-
-def add_train_arguments(p: argparse.ArgumentParser) -> None:
-    """The options of ``cpuav train`` (also under ``torchrun -m coperception_uavs train``)."""
-    p.add_argument("--data", type=Path, required=True, help="DATAROOT to train on")
-    p.add_argument("--out", type=Path, required=True, help="RUNDIR to write (or resume)")
-    p.add_argument("--version", default=None, help="dataset version when DATAROOT holds several")
-    p.add_argument("--method", default=None, help="where2comm (default), no_collab, or a baseline")
-    p.add_argument("--config", type=Path, default=None, help="YAML with model/train sections")
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="SECTION.KEY=VALUE",
-        help="override one config value, e.g. model.comm.rounds=2 (repeatable)",
-    )
-    p.add_argument(
-        "--steps", type=_positive_int, default=None, help="total optimisation steps of the run"
-    )
-    p.add_argument("--device", default="auto", help="auto | cpu | cuda")
-    p.add_argument(
-        "--workers", type=_non_negative_int, default=None, help="DataLoader worker processes"
-    )
-    p.add_argument("--resume", action="store_true", help="continue the run in --out")
-
-
-def config_from_args(args: argparse.Namespace) -> RunConfig:
-    base: dict[str, Any] = {}
-    if args.method is not None:
-        base["model"] = {"method": args.method}
-    train_flags = {"steps": args.steps, "workers": args.workers}
-    base["train"] = {k: v for k, v in train_flags.items() if v is not None}
-    cfg = resolve_run_config(args.config, args.overrides, base)
-    if args.resume and args.config is None and not args.overrides and args.method is None:
-        saved = Path(args.out) / "config.json"
-        if saved.exists():  # resume the run as it was configured, with the new step total
-            data = read_json(saved)
-            data["train"].update(base["train"])
-            cfg = resolve_run_config(None, (), data)
-    return cfg

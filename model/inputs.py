@@ -44,7 +44,7 @@ def batch_inputs(batch: Mapping[str, Any]) -> list[AgentInputs]:
 
 def batch_targets(batch: Mapping[str, Any], device: torch.device | str) -> list[dict[str, Any]]:
     """Per-sample target dicts (every agent as ego) of a collated batch, on ``device``."""
-    size = int(batch["images"].shape[0])
+    size = len(batch["sample_token"])
     return [
         {k: batch[k][b].to(device, non_blocking=True) for k in TARGET_KEYS} for b in range(size)
     ]

@@ -141,14 +141,17 @@ class StepBar:
         self.bar = None
 
     def update(self, report) -> None:
+        """``report``: a ``model.train.StepReport`` (the first, before any step, has no loss)."""
         from tqdm import tqdm
 
-        if self.bar is None:
-            self.bar = tqdm(total=report.total_steps, initial=report.step - 1, unit="step",
+        if self.bar is None:  # opened before the first step, so its rate and ETA count it
+            self.bar = tqdm(total=report.total_steps, initial=report.step, unit="step",
                             desc=self.desc, dynamic_ncols=True)  # fmt: skip
-        self.bar.n = report.step
-        self.bar.set_postfix(loss=f"{report.loss:.3f}", samples_s=f"{report.samples_per_s:.2f}")
-        self.bar.refresh()
+        if report.loss is not None:
+            self.bar.set_postfix(
+                loss=f"{report.loss:.3f}", samples_s=f"{report.samples_per_s:.2f}", refresh=False
+            )
+        self.bar.update(report.step - self.bar.n)
 
     def __enter__(self) -> StepBar:
         return self

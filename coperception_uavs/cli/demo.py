@@ -48,7 +48,9 @@ def _demo_model(dataroot: Path, out: Path, steps: int) -> int:
     run_dir = out / "run-where2comm"
     cfg = resolve_run_config(overrides=[f"train.steps={steps}", "train.checkpoint_every=20"])
     with StepBar("train where2comm") as bar:
-        summary = train.train(dataroot, run_dir, cfg, device="cpu", resume=True, on_step=bar.update)
+        summary = train.train(
+            dataroot, run_dir, cfg, device="cpu", resume=run_dir.is_dir(), on_step=bar.update
+        )
     print(summary)
     sweep = evaluation.Sweep(budgets=(0.01, 0.1, 1.0), rounds=(1, 2), loc_noise=(0.0, 0.4))
     evaluate([run_dir], dataroot, out / "eval", "val", sweep, "cpu", None)

@@ -3,31 +3,86 @@
 from __future__ import annotations
 
 import argparse
+import os
 from pathlib import Path
 
-from coperception_uavs.cli.args import StepBar, add_version_arg, number_list, progress_bar
+from coperception_uavs.cli.args import (
+    StepBar,
+    add_version_arg,
+    non_negative_int,
+    number_list,
+    positive_int,
+    progress_bar,
+)
 
 
 def cmd_train(args: argparse.Namespace) -> int:
     from model import train
-    from model.config import config_from_args
 
-    cfg = config_from_args(args)
+    cfg = train_config(args)
     with StepBar("train") as bar:
         summary = train.train(
             args.data, args.out, cfg, device=args.device, version=args.version,
-            resume=args.resume, on_step=bar.update,
+            resume=args.resume, tensorboard=args.tensorboard, on_step=bar.update,
         )  # fmt: skip
-    print(summary)
+    if int(os.environ.get("RANK", "0")) == 0:  # under torchrun, one summary
+        print(summary)
     return 0
 
 
 def add_train(sub) -> None:
-    from model.config import add_train_arguments
-
-    p = sub.add_parser("train", help="train a collaborative detector (Where2comm or a baseline)")
-    add_train_arguments(p)
+    p = sub.add_parser(
+        "train",
+        help="train a collaborative detector (Where2comm or a baseline); under "
+        "torchrun -m coperception_uavs train, on several processes",
+    )
+    p.add_argument("--data", type=Path, required=True, help="DATAROOT to train on")
+    p.add_argument("--out", type=Path, required=True, help="RUNDIR to write (or resume)")
+    add_version_arg(p)
+    p.add_argument("--method", default=None, help="where2comm (default), no_collab, or a baseline")
+    p.add_argument("--config", type=Path, default=None, help="YAML with model/train sections")
+    p.add_argument(
+        "--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
+        help="override one config value, e.g. train.lr=0.001 (repeatable)",
+    )  # fmt: skip
+    p.add_argument("--steps", type=positive_int, default=None, help="total steps of the run")
+    p.add_argument("--device", default="auto", help="auto | cpu | cuda")
+    p.add_argument("--workers", type=non_negative_int, default=None,
+                   help="DataLoader worker processes (train.workers)")  # fmt: skip
+    p.add_argument("--resume", action="store_true", help="continue the run in --out")
+    p.add_argument(
+        "--frozen-encoder", type=Path, default=None, metavar="RUNDIR|FILE",
+        help="start from this checkpoint's encoder and head and keep the encoder fixed "
+        "(train.frozen_encoder)",
+    )  # fmt: skip
+    p.add_argument(
+        "--cache-features", action="store_true", default=None,
+        help="with --frozen-encoder: compute its features once per sample, not at every step "
+        "(train.cache_features; the same losses, much faster on a CPU)",
+    )  # fmt: skip
+    p.add_argument("--tensorboard", action="store_true",
+                   help="mirror metrics.jsonl to RUNDIR/tensorboard (needs tensorboard)")  # fmt: skip
     p.set_defaults(func=cmd_train)
+
+
+def train_config(args: argparse.Namespace):
+    """The run config of ``cpuav train``: flags, then ``--config``, then ``--set``; a resumed
+    run without them is the run's own config.json with the new step total and workers."""
+    from coperception_uavs.io import read_json
+    from model.config import resolve_run_config
+
+    base: dict = {} if args.method is None else {"model": {"method": args.method}}
+    frozen = None if args.frozen_encoder is None else str(args.frozen_encoder)
+    flags = {"steps": args.steps, "workers": args.workers, "frozen_encoder": frozen,
+             "cache_features": args.cache_features}  # fmt: skip
+    base["train"] = {k: v for k, v in flags.items() if v is not None}
+    saved = Path(args.out) / "config.json"
+    as_it_was = args.config is None and not args.overrides and args.method is None
+    if args.resume and as_it_was and saved.exists():
+        data = read_json(saved)
+        data["train"].update(base["train"])
+        return resolve_run_config(None, (), data)
+    return resolve_run_config(args.config, args.overrides, base)
 
 
 def evaluate(checkpoints, data, out, split, sweep, device, version) -> list[dict]:

@@ -1,4 +1,5 @@
-"""model.train: curriculum, exact resume, divergence, DDP, metrics and the command line."""
+"""model.train and model.objective: curriculum, exact resume, divergence, DDP, metrics, progress
+reports and the command line."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ import torch
 import torch.multiprocessing as mp
 
 from coperception_uavs import cli
-from model import checkpoint, train
+from model import checkpoint, objective, train
 from model.config import TrainConfig
 from tests.model.conftest import small_run_config
 
@@ -22,12 +23,20 @@ class Interrupted(Exception):
 
 
 def _train(
-    data: Path, run_dir: Path, steps: int, resume: bool = False, stop_at: int = 0, **options
+    data: Path,
+    run_dir: Path,
+    steps: int,
+    resume: bool = False,
+    stop_at: int | None = None,
+    reports: list | None = None,
+    **options,
 ):
     cfg = small_run_config(steps=steps, **options)
 
     def on_step(report: train.StepReport) -> None:
-        if report.step == stop_at:  # a kill right after the checkpoint of that step
+        if reports is not None:
+            reports.append(report)
+        if report.step == stop_at and report.loss is not None:  # right after that checkpoint
             raise Interrupted
 
     return train.train(data, run_dir, cfg, device="cpu", resume=resume, on_step=on_step)
@@ -42,19 +51,19 @@ def _metrics(run_dir: Path) -> list[dict]:
 
 def test_curriculum_grows_then_samples() -> None:
     cfg = TrainConfig(steps=100, curriculum_fraction=0.3, max_rounds=3)
-    warm = [train.curriculum(s, cfg) for s in range(30)]
+    warm = [objective.curriculum(s, cfg) for s in range(30)]
     budgets = [b for _, b in warm]
     assert budgets == sorted(budgets) and budgets[-1] == 1.0
     assert [r for r, _ in warm] == sorted(r for r, _ in warm) and warm[-1][0] == 3
-    later = [train.curriculum(s, cfg) for s in range(30, 100)]
+    later = [objective.curriculum(s, cfg) for s in range(30, 100)]
     assert {r for r, _ in later} == {1, 2, 3}
     assert len({b for _, b in later}) == len(later)  # random, and a pure function of the step
-    assert later == [train.curriculum(s, cfg) for s in range(30, 100)]
+    assert later == [objective.curriculum(s, cfg) for s in range(30, 100)]
 
 
 def test_lr_warms_up_then_decays() -> None:
     cfg = TrainConfig(steps=50, warmup_steps=5)
-    factors = [train.lr_factor(s, cfg) for s in range(50)]
+    factors = [objective.lr_factor(s, cfg) for s in range(50)]
     assert factors[:5] == [0.2, 0.4, 0.6, 0.8, 1.0]
     assert all(a >= b for a, b in zip(factors[4:], factors[5:], strict=False))
 
@@ -64,8 +73,12 @@ def test_resume_equals_an_uninterrupted_run(tiny_dataset: Path, tmp_path: Path) 
     with pytest.raises(Interrupted):
         _train(tiny_dataset, tmp_path / "resumed", steps=4, stop_at=2)
     assert checkpoint.load(tmp_path / "resumed").step == 2
-    resumed = _train(tiny_dataset, tmp_path / "resumed", steps=4, resume=True)
-    assert straight.steps == resumed.steps == 4
+    reports: list[train.StepReport] = []
+    resumed = _train(tiny_dataset, tmp_path / "resumed", steps=4, resume=True, reports=reports)
+    assert (straight.steps, resumed.steps, resumed.last_step) == (4, 2, 4)  # steps trained now
+    assert "trained 2 steps (now at step 4)" in str(resumed)
+    # the progress reports: the start (no loss yet) and then every step, each counted once
+    assert [(r.step, r.loss is None) for r in reports] == [(2, True), (3, False), (4, False)]
     a, b = checkpoint.load(straight.run_dir), checkpoint.load(resumed.run_dir)
     assert a.step == b.step == 4
     assert a.model.keys() == b.model.keys()
@@ -84,7 +97,7 @@ def test_refuses_to_overwrite_a_run(tiny_dataset: Path, tmp_path: Path) -> None:
 def test_non_finite_loss_stops_and_keeps_the_last_good_checkpoint(
     tiny_dataset: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    forward = train.TrainingObjective.forward
+    forward = objective.TrainingObjective.forward
     calls = {"n": 0}
 
     def poisoned(self, batch, plans):
@@ -92,7 +105,7 @@ def test_non_finite_loss_stops_and_keeps_the_last_good_checkpoint(
         calls["n"] += 1
         return (loss * float("nan") if calls["n"] == 3 else loss), parts
 
-    monkeypatch.setattr(train.TrainingObjective, "forward", poisoned)
+    monkeypatch.setattr(objective.TrainingObjective, "forward", poisoned)
     with pytest.raises(train.TrainingError, match="non-finite at step 3"):
         _train(tiny_dataset, tmp_path / "run", steps=5)
     assert checkpoint.load(tmp_path / "run").step == 2

@@ -1,0 +1,111 @@
+"""model.runtime's feature sources: cached frozen-encoder features are an option of the one
+trainer and the one predictor, with the same losses, gradients and detections."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+import torch
+
+from devkit.torch_dataset import CollabDetectionDataset, collate
+from model import checkpoint, train
+from model.config import RunConfig
+from model.infer import Setting, predict
+from model.methods import build_detector, plan_for_budget
+from model.runtime import CachedFeatures, EncoderFeatures, dataset_config
+from tests.model.conftest import small_model_config, small_run_config
+
+#: Noise and agent shuffling on, so the cache must serve every draw of them.
+NOISY = {"loc_noise_std_m": 0.5, "loc_noise_std_deg": 3.0, "shuffle_agents": True}
+
+
+@pytest.fixture(scope="module")
+def backbone(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A no_collab checkpoint with random weights (what a frozen encoder comes from)."""
+    path = tmp_path_factory.mktemp("backbone") / checkpoint.LATEST
+    torch.manual_seed(5)
+    detector = build_detector(small_model_config("no_collab"))
+    checkpoint.save(path, small_run_config("no_collab"), 1, detector.state_dict(), {})
+    return path
+
+
+def _frozen_config(backbone: Path, cached: bool, **train_options: object) -> RunConfig:
+    cfg = small_run_config("where2comm", **{**NOISY, **train_options})
+    return replace(
+        cfg, train=replace(cfg.train, frozen_encoder=str(backbone), cache_features=cached)
+    )
+
+
+def _loss_and_gradients(cfg: RunConfig, data: Path, source) -> tuple[float, dict]:
+    state = train.build_state(cfg, torch.device("cpu"), source)
+    train._start_from_frozen_encoder(cfg, state)
+    base = CollabDetectionDataset(data, "train", dataset_config(cfg))
+    items = source.dataset(base, state.objective.detector, torch.device("cpu"))
+    batch = collate([items[0], items[1]])
+    plans = [plan_for_budget(state.objective.detector, 0.3, 2)] * 2
+    state.objective.train()
+    loss, _ = state.objective(batch, plans)
+    names = [n for n, p in state.objective.named_parameters() if p.requires_grad]
+    grads = torch.autograd.grad(loss, [p for p in state.objective.parameters() if p.requires_grad])
+    return float(loss.detach()), dict(zip(names, grads, strict=True))
+
+
+def test_a_cached_step_equals_an_end_to_end_step_on_a_frozen_encoder(
+    tiny_dataset: Path, backbone: Path
+) -> None:
+    end_to_end = _loss_and_gradients(
+        _frozen_config(backbone, cached=False), tiny_dataset, EncoderFeatures(frozen=True)
+    )
+    cached = _loss_and_gradients(
+        _frozen_config(backbone, cached=True), tiny_dataset, CachedFeatures()
+    )
+    assert end_to_end[0] == pytest.approx(cached[0], rel=1e-5)
+    assert end_to_end[1].keys() == cached[1].keys()
+    assert not any(name.startswith("encoder.") for name in cached[1])  # the encoder is frozen
+    for name, grad in end_to_end[1].items():
+        torch.testing.assert_close(cached[1][name], grad, rtol=1e-4, atol=1e-6, msg=name)
+    assert any(g.abs().sum() > 0 for g in cached[1].values())
+
+
+def test_cached_training_equals_end_to_end_training_in_batches_and_workers(
+    tiny_dataset: Path, backbone: Path, tmp_path: Path
+) -> None:
+    runs = {}
+    for cached in (False, True):
+        cfg = _frozen_config(backbone, cached, steps=3, batch_size=2, workers=1)
+        runs[cached] = train.train(tiny_dataset, tmp_path / f"run{cached}", cfg, device="cpu")
+    a, b = (checkpoint.load(runs[c].run_dir) for c in (False, True))
+    assert a.step == b.step == 3
+    frozen = torch.load(backbone, weights_only=True)["model"]
+    for key in a.model:
+        torch.testing.assert_close(b.model[key], a.model[key], rtol=1e-4, atol=1e-5, msg=key)
+        if key.startswith("encoder."):
+            assert torch.equal(b.model[key], frozen[key]), key
+    assert runs[True].last_loss == pytest.approx(runs[False].last_loss, rel=1e-4)
+
+
+def test_a_frozen_source_needs_a_frozen_encoder(tiny_dataset: Path, tmp_path: Path) -> None:
+    with pytest.raises(train.TrainingError, match="frozen"):
+        train.train(tiny_dataset, tmp_path / "r", small_run_config(), features=CachedFeatures())
+
+
+def test_the_predictor_on_cached_features_gives_the_same_detections(
+    tiny_dataset: Path, backbone: Path
+) -> None:
+    cfg = small_run_config("where2comm")
+    detector = build_detector(cfg.model).eval()
+    checkpoint.load_backbone(detector, checkpoint.load(backbone))
+    setting = Setting(budget=0.2, rounds=2, loc_noise_m=0.4)
+    cache = CachedFeatures()
+    common = {"device": torch.device("cpu")}
+    plain = list(predict(detector, cfg, tiny_dataset, "val", setting, **common))
+    for _ in range(2):  # the second pass reuses the cache
+        cached = list(predict(detector, cfg, tiny_dataset, "val", setting, features=cache, **common))
+        assert [p.sample_token for p in cached] == [p.sample_token for p in plain]
+        for p, q in zip(plain, cached, strict=True):
+            assert [s.paper_bytes for s in p.comm] == [s.paper_bytes for s in q.comm]
+            for d, e in zip(p.detections, q.detections, strict=True):
+                torch.testing.assert_close(e.boxes, d.boxes, rtol=1e-4, atol=1e-4)
+                torch.testing.assert_close(e.scores, d.scores, rtol=1e-4, atol=1e-5)
