@@ -29,7 +29,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/generate.py
 	$(BIN)/python benchmarks/scale.py
 	$(BIN)/python benchmarks/profile_flight.py --preset small --top 15
-	$(BIN)/python benchmarks/model.py
+	$(BIN)/python benchmarks/model_speed.py
 
 # The paper's performance–bandwidth benchmark: 81 min measured on 2 cores (--quick: every step, < 15 min).
 bench-paper: $(STAMP)

@@ -6,10 +6,12 @@
 1. Data: training flights from one seed, held-out test flights from another (unseen town
    layouts), all three town styles and altitudes 40/60/80 m, rendered at 400×225.
 2. A single-agent detector (``no_collab``: the shared encoder and head) trains end to end.
-3. Its encoder is frozen and every sample's BEV features are cached (``model.cache``).
+3. Its encoder is frozen and every sample's BEV features are cached
+   (``model.runtime.CachedFeatures``, one cache for every method).
 4. Every method — no_collab, late fusion, When2com, V2VNet, DiscoNet, V2X-ViT, Where2comm and
    the fusion ablation (none, +MHA, +SPE, +SCM) — trains its collaboration and head from that
-   backbone on the cache, with the same number of steps.
+   backbone on the cache (``model.train.train`` with ``train.frozen_encoder``), with the same
+   number of steps.
 5. All are scored on the test flights: BEV AP@0.3/0.5/0.7, Where2comm over budgets, rounds and
    localisation noise, the Gaussian filter on and off; recall of the vehicles the ego's own
    cameras do not see; the paper's claims checked from the measured rows.
@@ -30,22 +32,23 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-# benchmarks/model.py would shadow the `model` package: the project root comes first.
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import numpy as np
+import torch
 
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
+from coperception_uavs import config as gen_config
+from coperception_uavs import io
+from devkit import plots
+from devkit.dataset import CoUAVs
+from devkit.evaluate import bev_iou, evaluate_frames, format_table, write_results
+from devkit.torch_dataset import CollabDetectionDataset
+from generator.run import pipeline
+from model import evaluation, train
+from model.config import resolve_run_config
+from model.infer import Setting, predict
+from model.methods import build_detector
+from model.runtime import CachedFeatures, dataset_config
 
-from coperception_uavs import config as gen_config  # noqa: E402
-from coperception_uavs import io  # noqa: E402
-from devkit import plots  # noqa: E402
-from devkit.dataset import CoUAVs  # noqa: E402
-from devkit.evaluate import bev_iou, evaluate_frames, format_table, write_results  # noqa: E402
-from generator.run import pipeline  # noqa: E402
-from model import cache, evaluation, train  # noqa: E402
-from model.config import resolve_run_config  # noqa: E402
-from model.infer import Setting  # noqa: E402
-from model.methods import build_detector  # noqa: E402
+CPU = torch.device("cpu")
 
 log = logging.getLogger("paper_benchmark")
 
@@ -107,10 +110,13 @@ def generate(root: Path, cfg: gen_config.GenerationConfig, seed: int, workers: i
 
 
 # --------------------------------------------------------------------------- models
-def run_config(method: str, steps: int, bev_range: float, max_rounds: int = 3, **fusion: bool):
+def run_config(method: str, steps: int, bev_range: float, max_rounds: int = 3,
+               backbone: Path | None = None, **fusion: bool):  # fmt: skip
     sets = [f"model.method={method}", f"model.grid.range_m={bev_range}",
             f"train.steps={steps}", f"train.max_rounds={max_rounds}",
             "train.checkpoint_every=100", "train.log_every=10"]  # fmt: skip
+    if backbone is not None:  # the collaboration trains on the backbone's cached features
+        sets += [f"train.frozen_encoder={backbone}", "train.cache_features=true"]
     sets += [f"model.fusion.{k}={str(v).lower()}" for k, v in fusion.items()]
     return resolve_run_config(overrides=sets)
 
@@ -122,43 +128,44 @@ def train_backbone(root: Path, out: Path, plan: Plan, bev_range: float) -> tuple
     last = {"t": start}
 
     def progress(r: train.StepReport) -> None:
-        if r.step % 25 == 0 or r.step == r.total_steps:
+        if r.loss is not None and (r.step % 25 == 0 or r.step == r.total_steps):
             now = time.perf_counter()
             print(f"  backbone step {r.step}/{r.total_steps} loss {r.loss:.3f} "
                   f"({now - last['t']:.0f} s)", flush=True)  # fmt: skip
             last["t"] = now
 
-    summary = train.train(root, out, cfg, device="cpu", resume=True, on_step=progress)
+    summary = train.train(root, out, cfg, device="cpu", resume=out.is_dir(), on_step=progress)
     return summary, time.perf_counter() - start
 
 
-def train_method(name: str, cfg, backbone_state, samples, seconds: dict[str, float]):
-    detector = build_detector(cfg.model)
-    cache.transfer_backbone(detector, backbone_state)
+def train_method(name: str, cfg, root: Path, out: Path, source: CachedFeatures,
+                 seconds: dict[str, float]):  # fmt: skip
+    """``cfg``'s method trained on the frozen backbone's cached features (resumable)."""
     start = time.perf_counter()
 
-    def progress(step: int, loss: float) -> None:
-        if step % 50 == 0 or step == cfg.train.steps:
-            print(f"  {name} step {step}/{cfg.train.steps} loss {loss:.3f}", flush=True)
+    def progress(r: train.StepReport) -> None:
+        if r.loss is not None and (r.step % 50 == 0 or r.step == r.total_steps):
+            print(f"  {name} step {r.step}/{r.total_steps} loss {r.loss:.3f}", flush=True)
 
-    cache.train_collaboration(detector, samples, cfg.train, on_step=progress)
+    summary = train.train(root, out, cfg, device="cpu", resume=out.is_dir(), features=source,
+                          on_step=progress)  # fmt: skip
     seconds[name] = time.perf_counter() - start
-    return detector
+    return summary.detector.eval()
 
 
 # --------------------------------------------------------------------------- scoring
-def ego_only_visible(root: Path, samples, min_pixels: int) -> dict[tuple[str, int], set[str]]:
+def ego_only_visible(root: Path, split: str, min_pixels: int) -> dict[tuple[str, int], set[str]]:
     """(sample token, uav) → annotation tokens the UAV's own cameras show with ≥ min_pixels."""
     db = CoUAVs(root)
     out: dict[tuple[str, int], set[str]] = {}
-    for s in samples:
-        for agent in db.agents(s.sample_token):
+    for token in (t for scene in db.split(split) for t in db.samples(scene)):
+        for agent in db.agents(token):
             seen: set[str] = set()
             for view in agent.cameras.values():
                 for rec in db.image_annotations(view.sample_data_token):
                     if rec["visible_pixels"] >= min_pixels:
                         seen.add(rec["sample_annotation_token"])
-            out[(s.sample_token, agent.uav)] = seen
+            out[(token, agent.uav)] = seen
     return out
 
 
@@ -186,8 +193,10 @@ def neighbour_only_recall(predictions, visible, iou: float = 0.5) -> dict[str, f
     }
 
 
-def score(method, detector, cfg, samples, setting, tags, visible, label=None) -> dict[str, Any]:
-    predictions = list(cache.predict_cached(detector, cfg.model.head, samples, setting))
+def score(method, detector, cfg, test, setting, tags, visible, label=None) -> dict[str, Any]:
+    """``test``: (DATAROOT, split, the feature cache)."""
+    root, split, source = test
+    predictions = list(predict(detector, cfg, root, split, setting, device=CPU, features=source))
     frames, comm = [], []
     for p in predictions:
         frames += evaluation.frames_of(p, tags[p.sample_token])
@@ -197,12 +206,12 @@ def score(method, detector, cfg, samples, setting, tags, visible, label=None) ->
     return row
 
 
-def sweep_rows(name, detector, cfg, samples, plan, tags, visible) -> list[dict[str, Any]]:
+def sweep_rows(name, detector, cfg, test, plan, tags, visible) -> list[dict[str, Any]]:
     method = cfg.model.method
     sweep = evaluation.Sweep(plan.budgets, plan.rounds, plan.loc_noise)
     rows = []
     for setting in evaluation.settings(method, sweep):
-        rows.append(score(method, detector, cfg, samples, setting, tags, visible, name))
+        rows.append(score(method, detector, cfg, test, setting, tags, visible, name))
         r = rows[-1]
         print(f"  {name:<12} b={setting.budget:<6g} r={setting.rounds} "
               f"filter={'on' if setting.smoothing else 'off'} noise={setting.loc_noise_m:g}: "
@@ -400,39 +409,44 @@ def main(argv: list[str] | None = None) -> int:
     backbone, timings["train backbone"] = train_backbone(
         train_root, out / "run-backbone", plan, args.bev_range
     )
-    state = backbone.detector.state_dict()
+    backbone_dir = out / "run-backbone"
 
     print("[3/5] cache features", flush=True)
     t = time.perf_counter()
+    source = CachedFeatures()
     base = run_config("no_collab", plan.collab_steps, args.bev_range)
-    train_samples = cache.cache_features(backbone.detector, base, train_root, "train")
-    test_samples = cache.cache_features(backbone.detector, base, test_root, "test")
+    for root, split in ((train_root, "train"), (test_root, "test")):
+        dataset = CollabDetectionDataset(root, split, dataset_config(base))
+        source.dataset(dataset, backbone.detector.eval(), CPU)
     timings["cache features"] = time.perf_counter() - t
     tags = evaluation.flight_tags(test_root, None)
-    visible = ego_only_visible(test_root, test_samples, args.min_pixels)
+    visible = ego_only_visible(test_root, "test", args.min_pixels)
+    test = (test_root, "test", source)
 
     print("[4/5] train every method on the cache, [5/5] score", flush=True)
     seconds: dict[str, float] = {}
     rows: list[dict[str, Any]] = []
-    methods = [("no_collab", {}), ("where2comm", {})] + [(m, {}) for m in FULL_MAP]
     trained = {}
-    for name, fusion in methods:
-        cfg = run_config(name, plan.collab_steps, args.bev_range, **fusion)
-        detector = trained[name] = train_method(name, cfg, state, train_samples, seconds)
-        rows += sweep_rows(name, detector, cfg, test_samples, plan, tags, visible)
+    for name in ("no_collab", "where2comm", *FULL_MAP):
+        cfg = run_config(name, plan.collab_steps, args.bev_range, backbone=backbone_dir)
+        detector = trained[name] = train_method(
+            name, cfg, train_root, out / f"run-{name}", source, seconds
+        )
+        rows += sweep_rows(name, detector, cfg, test, plan, tags, visible)
         if name == "no_collab":  # late fusion: the same single-agent weights, boxes exchanged
             late_cfg = run_config("late_fusion", plan.collab_steps, args.bev_range)
-            late = build_detector(late_cfg.model)
+            late = build_detector(late_cfg.model).eval()
             late.load_state_dict(detector.state_dict(), strict=False)
-            rows += sweep_rows("late_fusion", late, late_cfg, test_samples, plan, tags, visible)
+            rows += sweep_rows("late_fusion", late, late_cfg, test, plan, tags, visible)
     for label, mha, spe, scm in ABLATION:
-        cfg = run_config("where2comm", plan.collab_steps, args.bev_range,
+        cfg = run_config("where2comm", plan.collab_steps, args.bev_range, backbone=backbone_dir,
                          use_mha=mha, use_spe=spe, use_scm=scm)  # fmt: skip
         if all((mha, spe, scm)):  # the full fusion is the Where2comm run itself
             detector = trained["where2comm"]
         else:
-            detector = train_method(f"w2c {label}", cfg, state, train_samples, seconds)
-        rows.append(score("where2comm", detector, cfg, test_samples, Setting(1.0, 1), tags,
+            run_dir = out / f"run-w2c-{label.strip('+')}"
+            detector = train_method(f"w2c {label}", cfg, train_root, run_dir, source, seconds)
+        rows.append(score("where2comm", detector, cfg, test, Setting(1.0, 1), tags,
                           visible, f"w2c {label}"))  # fmt: skip
     timings.update({f"train {k}": v for k, v in seconds.items()})
     timings["total"] = time.perf_counter() - start

@@ -38,6 +38,7 @@ from coperception_uavs.io import atomic_path, write_text
 from devkit.torch_dataset import CollabDetectionDataset, collate
 from model import checkpoint
 from model.config import RunConfig, TrainConfig, run_config_to_dict
+from model.inputs import CommPlan
 from model.methods import build_detector, plan_for_budget
 from model.objective import TrainingObjective, curriculum, epoch_order, lr_factor
 from model.runtime import FeatureSource, dataset_config, feature_source, resolve_device
@@ -312,13 +313,19 @@ def _distributed(device: torch.device) -> tuple[int, int, bool]:
 
 
 def train_step(
-    state: TrainState, model: nn.Module, batch: dict[str, Any], cfg: RunConfig, device: torch.device
+    state: TrainState,
+    model: nn.Module,
+    batch: dict[str, Any],
+    cfg: RunConfig,
+    device: torch.device,
+    plan: CommPlan | None = None,
 ) -> tuple[float, dict[str, float]]:
-    """One optimisation step at the curriculum's rounds and budget: the loss and its parts.
-    ``model`` is ``state.objective`` or its DDP wrapper."""
-    detector = state.objective.detector
-    rounds, budget = curriculum(state.step, cfg.train)
-    plans = [plan_for_budget(detector, budget, rounds)] * len(batch["sample_token"])
+    """One optimisation step: the loss and its parts. ``model`` is ``state.objective`` or its
+    DDP wrapper; ``plan`` defaults to the curriculum's rounds and budget at this step."""
+    if plan is None:
+        rounds, budget = curriculum(state.step, cfg.train)
+        plan = plan_for_budget(state.objective.detector, budget, rounds)
+    plans = [plan] * len(batch["sample_token"])
     state.optimizer.zero_grad(set_to_none=True)
     with torch.autocast(device.type, dtype=torch.bfloat16, enabled=device.type == "cuda"):
         loss, parts = model(batch, plans)

@@ -26,7 +26,9 @@ _TREE = (
     "generator/scene/blocks.py", "generator/render/__init__.py", "generator/render/world.py",
     "generator/export/__init__.py", "generator/export/bev.py", "generator/run/__init__.py",
     "generator/run/pipeline.py", "devkit/__init__.py", "devkit/dataset.py",
-    "model/__init__.py", "model/train.py", "tqdm/__init__.py",
+    "model/__init__.py", "model/train.py", "model/evaluation.py", "model/infer.py",
+    "model/objective.py", "model/runtime.py", "model/methods.py", "model/where2comm.py",
+    "model/baselines.py", "model/late_fusion.py", "model/detector.py", "tqdm/__init__.py",
 )  # fmt: skip
 
 #: Allowed imports every contract must keep (the composition root and the arrows of the layers).
@@ -34,7 +36,12 @@ _ALLOWED = {
     "coperception_uavs/cli/commands.py": "import generator.run.pipeline, devkit.dataset, model.train\n",
     "generator/run/pipeline.py": "import generator.render.world, generator.export.bev\n",
     "generator/export/bev.py": "import generator.scene.town, coperception_uavs.geometry\n",
-    "model/train.py": "import devkit.dataset\n",
+    "model/train.py": "import devkit.dataset, model.objective, model.runtime, model.methods\n",
+    "model/evaluation.py": "import model.infer\n",
+    "model/infer.py": "import model.runtime, model.methods\n",
+    "model/objective.py": "import model.runtime, model.detector\n",
+    "model/methods.py": "import model.where2comm, model.baselines, model.late_fusion\n",
+    "model/where2comm.py": "import model.detector\n",
     "generator/scene/town.py": "import generator.scene.blocks\n",
 }
 
@@ -46,6 +53,10 @@ VIOLATIONS = {
     "core imports devkit": ("coperception_uavs/geometry.py", "import devkit.dataset"),
     "a cycle inside scene": ("generator/scene/blocks.py", "import generator.scene.town"),
     "a progress bar outside the CLI": ("generator/run/pipeline.py", "import tqdm"),
+    "inference imports training": ("model/infer.py", "import model.train"),
+    "the runtime imports the objective": ("model/runtime.py", "import model.objective"),
+    "training imports evaluation": ("model/train.py", "import model.evaluation"),
+    "a detector imports the registry": ("model/detector.py", "import model.methods"),
 }
 
 

@@ -1,14 +1,15 @@
 """Cost of the collaborative detector: training step, inference, peak memory, data loading.
 
-    python benchmarks/model.py DATAROOT [--steps 4] [--warmup 1] [--passes 2] [--threads 2]
-                               [--device cpu] [--json OUT.json]
+    python benchmarks/model_speed.py DATAROOT [--steps 4] [--warmup 1] [--passes 2] [--threads 2]
+                                     [--device cpu] [--json OUT.json]
 
 For ``no_collab`` and Where2comm at 1, 2 and 3 rounds (the full budget and a 1 % budget), each
 configuration in fresh subprocesses (``--passes`` of them, interleaved with the other
 configurations), so that its peak RSS is its own:
 
-- training step time per collaborative sample: forward + backward + gradient clipping + AdamW
-  on one sample of every agent (batch size 1, the default): median and minimum of the
+- training step time per collaborative sample: ``model.train.train_step`` (forward + backward +
+  gradient clipping + AdamW + schedule) at the configuration's rounds and budget, on one sample
+  of every agent (batch size 1, the default): median and minimum of the
   ``--steps`` steps after ``--warmup`` of every pass; the samples are decoded beforehand, so
   the loader is not timed;
 - inference time per agent: encode + collaborate + post-processing (peaks and rotated NMS) of
@@ -26,34 +27,30 @@ better estimate of the cost itself).
 
 from __future__ import annotations
 
+import argparse
+import itertools
+import json
+import os
+import platform
+import resource
+import statistics
+import subprocess
 import sys
+import time
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
+from typing import Any
 
-# This file is ``benchmarks/model.py``: its own folder must not shadow the ``model`` package.
-_HERE = Path(__file__).resolve().parent
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
+import torch
+from torch.utils.data import DataLoader
 
-import argparse  # noqa: E402
-import itertools  # noqa: E402
-import json  # noqa: E402
-import os  # noqa: E402
-import platform  # noqa: E402
-import resource  # noqa: E402
-import statistics  # noqa: E402
-import subprocess  # noqa: E402
-import time  # noqa: E402
-from dataclasses import asdict, dataclass, replace  # noqa: E402
-from typing import Any  # noqa: E402
-
-import torch  # noqa: E402
-from torch.utils.data import DataLoader  # noqa: E402
-
-from devkit.torch_dataset import CollabDetectionDataset, collate  # noqa: E402
-from model.config import RunConfig  # noqa: E402
-from model.decoder import postprocess  # noqa: E402
-from model.inputs import batch_inputs  # noqa: E402
-from model.methods import build_detector, plan_for_budget  # noqa: E402
-from model.train import TrainingObjective, dataset_config  # noqa: E402
+from devkit.torch_dataset import CollabDetectionDataset, collate
+from model.config import RunConfig
+from model.decoder import postprocess
+from model.inputs import batch_inputs
+from model.methods import build_detector, plan_for_budget
+from model.runtime import EncoderFeatures, dataset_config
+from model.train import build_state, train_step
 
 #: (method, rounds, budget fraction) of every measured configuration.
 CONFIGS = (
@@ -118,22 +115,14 @@ def measure_train(spec: Spec) -> dict[str, Any]:
     """Median wall and CPU seconds of one training step on pre-loaded samples."""
     cfg, dataset, device = _setup(spec)
     batches = [collate([dataset[i % len(dataset)]]) for i in range(PRELOADED)]
-    objective = TrainingObjective(build_detector(cfg.model), cfg.train.single_loss_weight)
-    objective = objective.to(device).train()
-    optimizer = torch.optim.AdamW(
-        objective.parameters(), lr=cfg.train.lr, weight_decay=cfg.train.weight_decay
-    )
-    plan = plan_for_budget(objective.detector, spec.budget, spec.rounds)
+    state = build_state(cfg, device, EncoderFeatures())
+    state.objective.train()
+    plan = plan_for_budget(state.objective.detector, spec.budget, spec.rounds)
     walls, cpus = [], []
     for step, batch in zip(range(spec.warmup + spec.steps), itertools.cycle(batches)):
         _sync(device)
         wall, cpu = time.perf_counter(), time.process_time()
-        optimizer.zero_grad(set_to_none=True)
-        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=device.type == "cuda"):
-            loss, _ = objective(batch, [plan] * len(batch["images"]))
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(objective.parameters(), cfg.train.grad_clip)
-        optimizer.step()
+        train_step(state, state.objective, batch, cfg, device, plan)
         _sync(device)
         if step >= spec.warmup:
             walls.append(time.perf_counter() - wall)
