@@ -102,7 +102,9 @@ def test_the_predictor_on_cached_features_gives_the_same_detections(
     common = {"device": torch.device("cpu")}
     plain = list(predict(detector, cfg, tiny_dataset, "val", setting, **common))
     for _ in range(2):  # the second pass reuses the cache
-        cached = list(predict(detector, cfg, tiny_dataset, "val", setting, features=cache, **common))
+        cached = list(
+            predict(detector, cfg, tiny_dataset, "val", setting, features=cache, **common)
+        )
         assert [p.sample_token for p in cached] == [p.sample_token for p in plain]
         for p, q in zip(plain, cached, strict=True):
             assert [s.paper_bytes for s in p.comm] == [s.paper_bytes for s in q.comm]
