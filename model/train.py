@@ -34,7 +34,7 @@ from torch import nn
 from torch.utils.data import DataLoader, Dataset, Sampler
 
 from coperception_uavs.errors import UserError
-from coperception_uavs.io import atomic_path, write_text
+from coperception_uavs.io import atomic_path, remove_partials, write_text
 from devkit.torch_dataset import CollabDetectionDataset, collate
 from model import checkpoint
 from model.config import RunConfig, TrainConfig, run_config_to_dict
@@ -183,8 +183,8 @@ def _restore(run_dir: Path, cfg: RunConfig, state: TrainState) -> None:
     state.step = ckpt.step
 
 
-def _start_from_frozen_encoder(cfg: RunConfig, state: TrainState) -> None:
-    """Load ``train.frozen_encoder``'s encoder and head, which must be of this run's shape."""
+def frozen_encoder(cfg: RunConfig) -> checkpoint.Checkpoint:
+    """``train.frozen_encoder``'s checkpoint, whose encoder and head must fit this run's model."""
     ckpt = checkpoint.load(cfg.train.frozen_encoder)
     shared = ("model.classes", "model.grid", "model.encoder", "model.head.head_channels")
     differ = [k for k in config_differences(ckpt.config, cfg) if k.startswith(shared)]
@@ -192,7 +192,7 @@ def _start_from_frozen_encoder(cfg: RunConfig, state: TrainState) -> None:
         raise TrainingError(
             f"--frozen-encoder {ckpt.path}: its model differs from this run's in {', '.join(differ)}"
         )
-    checkpoint.load_backbone(state.objective.detector, ckpt)
+    return ckpt
 
 
 # --------------------------------------------------------------------------- metrics
@@ -353,6 +353,7 @@ def _check_run_dir(run_dir: Path, resume: bool) -> None:
         with atomic_path(run_dir / ".write-test") as probe:
             probe.write_bytes(b"")
         (run_dir / ".write-test").unlink()
+        remove_partials(run_dir)  # what a killed run's atomic writes left
     except OSError as e:
         raise TrainingError(f"--out {run_dir}: cannot write there ({e.strerror or e})") from None
 
@@ -382,16 +383,18 @@ def train(
     source = features if features is not None else feature_source(cfg.train)
     if source.frozen != bool(cfg.train.frozen_encoder):
         raise TrainingError("a frozen feature source needs train.frozen_encoder, and only it")
+    resuming = resume and run_dir.joinpath(checkpoint.LATEST).exists()
+    backbone = frozen_encoder(cfg) if cfg.train.frozen_encoder and not resuming else None
     dataset = CollabDetectionDataset(data, cfg.train.split, dataset_config(cfg), version=version)
     if len(dataset) < cfg.train.batch_size * world:
         raise TrainingError(
             f"split {cfg.train.split!r} has {len(dataset)} samples, fewer than one batch"
         )
     state = build_state(cfg, torch_device, source)
-    if resume and run_dir.joinpath(checkpoint.LATEST).exists():
+    if resuming:
         _restore(run_dir, cfg, state)
-    elif cfg.train.frozen_encoder:
-        _start_from_frozen_encoder(cfg, state)
+    elif backbone is not None:
+        checkpoint.load_backbone(state.objective.detector, backbone)
     items = source.dataset(dataset, state.objective.detector, torch_device)
     model: nn.Module = state.objective
     if world > 1:

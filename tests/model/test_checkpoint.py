@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import pickle
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -82,3 +83,35 @@ def test_missing_and_garbage_paths(tmp_path: Path) -> None:
     (tmp_path / "junk.pt").write_bytes(b"not a zip file at all")
     with pytest.raises(checkpoint.CheckpointError, match="not a readable checkpoint"):
         checkpoint.load(tmp_path / "junk.pt")
+
+
+def test_a_text_file_is_not_a_checkpoint(tmp_path: Path) -> None:
+    notes = tmp_path / "notes.txt"
+    for text in ("hello world\n", "]]]\n", ""):
+        notes.write_text(text)
+        with pytest.raises(checkpoint.CheckpointError, match="notes.txt: not a readable"):
+            checkpoint.load(notes)
+
+
+def test_backbone_weights_go_to_any_method_of_the_same_shape(tmp_path: Path) -> None:
+    from model.methods import build_detector
+    from tests.model.conftest import small_model_config
+
+    source = build_detector(small_model_config("no_collab"))
+    path = tmp_path / "c.pt"
+    checkpoint.save(path, small_run_config("no_collab"), 1, source.state_dict(), {})
+    target = build_detector(small_model_config("v2vnet"))
+    checkpoint.load_backbone(target, checkpoint.load(path))
+    for key, value in source.state_dict().items():
+        if key.startswith(checkpoint.BACKBONE_PREFIXES):
+            assert torch.equal(target.state_dict()[key], value), key
+    wider = small_run_config("no_collab")
+    wider_model = build_detector(
+        replace(wider.model, head=replace(wider.model.head, head_channels=8))
+    )
+    checkpoint.save(path, wider, 1, wider_model.state_dict(), {})
+    with pytest.raises(checkpoint.CheckpointError, match="do not fit"):
+        checkpoint.load_backbone(target, checkpoint.load(path))
+    checkpoint.save(path, wider, 1, {"w": torch.ones(1)}, {})
+    with pytest.raises(checkpoint.CheckpointError, match="no encoder and head weights"):
+        checkpoint.load_backbone(target, checkpoint.load(path))

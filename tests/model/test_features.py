@@ -40,7 +40,7 @@ def _frozen_config(backbone: Path, cached: bool, **train_options: object) -> Run
 
 def _loss_and_gradients(cfg: RunConfig, data: Path, source) -> tuple[float, dict]:
     state = train.build_state(cfg, torch.device("cpu"), source)
-    train._start_from_frozen_encoder(cfg, state)
+    checkpoint.load_backbone(state.objective.detector, train.frozen_encoder(cfg))
     base = CollabDetectionDataset(data, "train", dataset_config(cfg))
     items = source.dataset(base, state.objective.detector, torch.device("cpu"))
     batch = collate([items[0], items[1]])
