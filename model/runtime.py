@@ -17,10 +17,10 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable
-from typing import Any, Protocol
+from typing import Any
 
 import torch
-from torch import Tensor
+from torch import Tensor, nn
 from torch.utils.data import DataLoader, Dataset
 
 from coperception_uavs.errors import UserError
@@ -61,45 +61,36 @@ def dataset_config(cfg: RunConfig) -> CollabDatasetConfig:
 
 
 # --------------------------------------------------------------------------- feature sources
-class FeatureSource(Protocol):
-    """Where F⁽⁰⁾ comes from; ``frozen``: the encoder is fixed (its weights never train)."""
+Batch = dict[str, Any]
 
-    frozen: bool
+
+class FeatureSource:
+    """Where F⁽⁰⁾ comes from; ``frozen``: the encoder is fixed (its weights never train).
+    The base reads ``base``'s items as they are; subclasses say how F⁽⁰⁾ is made."""
+
+    frozen: bool = False
 
     def dataset(
         self, base: CollabDetectionDataset, detector: CollaborativeDetector, device: torch.device
     ) -> Dataset:
         """The items to iterate for ``base`` (its own order, noise and targets)."""
-        ...
+        return base
 
     def features(
-        self,
-        detector: CollaborativeDetector,
-        batch: dict[str, Any],
-        index: int,
-        device: torch.device,
+        self, detector: nn.Module, batch: Batch, index: int, device: torch.device
     ) -> Tensor:
         """F⁽⁰⁾ <A, D, S, S> of sample ``index`` of a collated batch, on ``device``."""
-        ...
+        raise NotImplementedError
 
 
-class EncoderFeatures:
+class EncoderFeatures(FeatureSource):
     """F⁽⁰⁾ from the detector's encoder on the images, at every step."""
 
     def __init__(self, frozen: bool = False):
         self.frozen = frozen
 
-    def dataset(
-        self, base: CollabDetectionDataset, detector: CollaborativeDetector, device: torch.device
-    ) -> Dataset:
-        return base
-
     def features(
-        self,
-        detector: CollaborativeDetector,
-        batch: dict[str, Any],
-        index: int,
-        device: torch.device,
+        self, detector: nn.Module, batch: Batch, index: int, device: torch.device
     ) -> Tensor:
         inputs = batch_inputs(batch)[index].to(device)
         if not self.frozen:
@@ -108,7 +99,7 @@ class EncoderFeatures:
             return detector.encode(inputs)
 
 
-class CachedFeatures:
+class CachedFeatures(FeatureSource):
     """A frozen encoder's F⁽⁰⁾ of every sample, computed once (float32, on the CPU) and reused
     by every dataset and every detector that shares that encoder; a detector with other encoder
     weights makes the cache start again. ``workers`` decode the images while caching."""
@@ -159,11 +150,7 @@ class CachedFeatures:
         detector.encoder.train(was_training)
 
     def features(
-        self,
-        detector: CollaborativeDetector,
-        batch: dict[str, Any],
-        index: int,
-        device: torch.device,
+        self, detector: nn.Module, batch: Batch, index: int, device: torch.device
     ) -> Tensor:
         return batch["features"][index].to(device)
 
