@@ -1,7 +1,7 @@
 """What every collaborative detector shares: the camera → BEV encoder, the CenterNet head,
 and the output types. A detector is ``encode`` (each agent's F⁽⁰⁾ from its cameras) followed
 by ``collaborate`` (communication and fusion on those features), so that a frozen encoder's
-features can be cached and only the collaboration trained (``benchmarks/paper_benchmark.py``).
+features can be cached and only the collaboration trained (``model.runtime.CachedFeatures``).
 """
 
 from __future__ import annotations

@@ -32,6 +32,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from coperception_uavs.geometry import Grid
+from model.config import EncoderConfig
 from model.warp import bev_to_global, invert_rigid
 
 #: ImageNet RGB statistics; images arrive in [0, 1].
@@ -264,9 +265,9 @@ class DepthLifting(nn.Module):
         self,
         grid: Grid,
         channels: int,
-        depth_bins: int = 24,
-        depth_range_m: tuple[float, float] = (5.0, 200.0),
-        height_bins_m: tuple[float, ...] = (0.5, 1.5, 2.5),
+        depth_bins: int = EncoderConfig.depth_bins,
+        depth_range_m: tuple[float, float] = EncoderConfig.depth_range_m,
+        height_bins_m: tuple[float, ...] = EncoderConfig.height_bins_m,
     ):
         super().__init__()
         if depth_bins < 2 or not 0 < depth_range_m[0] < depth_range_m[1] or not height_bins_m:
@@ -396,13 +397,13 @@ class CameraBevEncoder(nn.Module):
         self,
         grid: Grid,
         *,
-        image_channels: tuple[int, ...] = (16, 32, 64),
-        bev_channels: int = 64,
-        bev_blocks: int = 2,
-        lifting: str = "ground",
-        depth_bins: int = 24,
-        depth_range_m: tuple[float, float] = (5.0, 200.0),
-        height_bins_m: tuple[float, ...] = (0.5, 1.5, 2.5),
+        image_channels: tuple[int, ...] = EncoderConfig.image_channels,
+        bev_channels: int = EncoderConfig.bev_channels,
+        bev_blocks: int = EncoderConfig.bev_blocks,
+        lifting: str = EncoderConfig.lifting,
+        depth_bins: int = EncoderConfig.depth_bins,
+        depth_range_m: tuple[float, float] = EncoderConfig.depth_range_m,
+        height_bins_m: tuple[float, ...] = EncoderConfig.height_bins_m,
     ):
         super().__init__()
         if lifting not in LIFTINGS:

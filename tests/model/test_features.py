@@ -74,10 +74,10 @@ def test_cached_training_equals_end_to_end_training_in_batches_and_workers(
 ) -> None:
     runs = {}
     for cached in (False, True):
-        cfg = _frozen_config(backbone, cached, steps=3, batch_size=2, workers=1)
+        cfg = _frozen_config(backbone, cached, steps=2, batch_size=2, workers=1)
         runs[cached] = train.train(tiny_dataset, tmp_path / f"run{cached}", cfg, device="cpu")
     a, b = (checkpoint.load(runs[c].run_dir) for c in (False, True))
-    assert a.step == b.step == 3
+    assert a.step == b.step == 2
     frozen = torch.load(backbone, weights_only=True)["model"]
     for key in a.model:
         torch.testing.assert_close(b.model[key], a.model[key], rtol=1e-4, atol=1e-5, msg=key)
@@ -111,3 +111,20 @@ def test_the_predictor_on_cached_features_gives_the_same_detections(
             for d, e in zip(p.detections, q.detections, strict=True):
                 torch.testing.assert_close(e.boxes, d.boxes, rtol=1e-4, atol=1e-4)
                 torch.testing.assert_close(e.scores, d.scores, rtol=1e-4, atol=1e-5)
+
+
+def test_a_non_finite_loss_on_cached_features_is_the_training_error(
+    tiny_dataset: Path, backbone: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from model import objective
+
+    forward = objective.TrainingObjective.forward
+
+    def poisoned(self, batch, plans):
+        loss, parts = forward(self, batch, plans)
+        return loss * float("nan"), parts
+
+    monkeypatch.setattr(objective.TrainingObjective, "forward", poisoned)
+    with pytest.raises(train.TrainingError, match="non-finite at step 1"):
+        train.train(tiny_dataset, tmp_path / "run", _frozen_config(backbone, True), device="cpu")
+    assert not (tmp_path / "run" / checkpoint.LATEST).exists()

@@ -147,3 +147,26 @@ def test_cli_train_reports_bad_input_in_one_line(
     )
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and "model.x" in err[0]
+
+
+def test_the_step_bar_counts_the_first_step_from_the_start(capsys: pytest.CaptureFixture) -> None:
+    from coperception_uavs.cli.args import StepBar
+
+    with StepBar("train") as bar:
+        bar.update(train.StepReport(step=3, total_steps=6, loss=None, samples_per_s=0.0))
+        opened = bar.bar.start_t
+        assert (bar.bar.n, bar.bar.total) == (3, 6)  # open before step 4 is taken
+        for step in (4, 5):
+            bar.update(train.StepReport(step=step, total_steps=6, loss=0.5, samples_per_s=1.0))
+        assert bar.bar.n == 5 and bar.bar.start_t == opened
+        assert bar.bar.format_dict["initial"] == 3  # the rate (hence the ETA) counts 2 steps
+    assert "5/6" in capsys.readouterr().err
+
+
+def test_a_bare_dataset_fits_a_bare_model(tiny_dataset: Path) -> None:
+    from devkit.torch_dataset import CollabDetectionDataset
+    from model.config import ModelConfig
+
+    item = CollabDetectionDataset(tiny_dataset, "train").without_images(0)
+    size = ModelConfig().grid.grid().size
+    assert item["heatmap"].shape[-2:] == (size, size) == (96, 96)

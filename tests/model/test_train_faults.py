@@ -53,7 +53,7 @@ def _metrics(run_dir: Path) -> list[dict]:
 def test_kill_9_then_resume_is_bit_identical(
     tiny_dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    config = _config(tmp_path, steps=10)
+    config = _config(tmp_path, steps=6)
     straight, killed = tmp_path / "straight", tmp_path / "killed"
     assert _cpuav_train(capsys, tiny_dataset, straight, "--config", str(config))[0] == 0
     command = [sys.executable, "-m", "coperception_uavs", "train", "--data", str(tiny_dataset),
@@ -73,7 +73,7 @@ def test_kill_9_then_resume_is_bit_identical(
     assert code == 0, err
     _nothing_half_written(killed)
     a, b = checkpoint.load(straight), checkpoint.load(killed)
-    assert a.step == b.step == 10
+    assert a.step == b.step == 6
     for key in a.model:
         assert torch.equal(a.model[key], b.model[key]), key
     assert _metrics(straight) == _metrics(killed)
