@@ -308,11 +308,19 @@ class CollabDetectionDataset(Dataset):
         noise and targets, for a reader that has each agent's features already."""
         return self._item(index)[0]
 
-    def _item(self, index: int) -> tuple[dict[str, Any], np.ndarray]:
+    def every_agent(self, index: int) -> dict[str, Any]:
+        """Item ``index`` with every agent in the sample's order (``shuffle_agents`` and
+        ``max_agents`` ignored): what a per-agent feature cache encodes."""
+        item, order = self._item(index, every_agent=True)
+        return {"images": self._images(self.entries[index], order), **item}
+
+    def _item(self, index: int, every_agent: bool = False) -> tuple[dict[str, Any], np.ndarray]:
         """Every field of item ``index`` but the images, and the agents' order."""
         entry = self.entries[index]
         order_seq, noise_seq = np.random.SeedSequence([self.config.seed, index]).spawn(2)
         order = self._agent_order(len(entry.agent_ids), np.random.default_rng(order_seq))
+        if every_agent:
+            order = np.arange(len(entry.agent_ids))
         true_poses = entry.ego2global[order]  # [A, 4, 4]
         intrinsics = np.array(
             [

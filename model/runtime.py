@@ -135,9 +135,8 @@ class CachedFeatures(FeatureSource):
     ) -> None:
         log.info("caching the frozen encoder's features of %d samples", len(indices))
         loader = DataLoader(
-            torch.utils.data.Subset(base, indices), batch_size=1, collate_fn=collate,
-            num_workers=self.workers,
-        )  # fmt: skip
+            _EveryAgent(base, indices), batch_size=1, collate_fn=collate, num_workers=self.workers
+        )
         was_training = detector.encoder.training
         detector.encoder.eval()
         with torch.no_grad():
@@ -153,6 +152,19 @@ class CachedFeatures(FeatureSource):
         self, detector: nn.Module, batch: Batch, index: int, device: torch.device
     ) -> Tensor:
         return batch["features"][index].to(device)
+
+
+class _EveryAgent(Dataset):
+    """The samples ``indices`` of ``base`` with every agent (what the cache encodes)."""
+
+    def __init__(self, base: CollabDetectionDataset, indices: list[int]):
+        self.base, self.indices = base, indices
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+    def __getitem__(self, index: int) -> dict[str, Any]:
+        return self.base.every_agent(self.indices[index])
 
 
 class _CachedDataset(Dataset):

@@ -19,6 +19,7 @@ from tests.model.conftest import small_model_config, small_run_config
 
 #: Noise and agent shuffling on, so the cache must serve every draw of them.
 NOISY = {"loc_noise_std_m": 0.5, "loc_noise_std_deg": 3.0, "shuffle_agents": True}
+CPU = torch.device("cpu")
 
 
 @pytest.fixture(scope="module")
@@ -52,15 +53,22 @@ def _loss_and_gradients(cfg: RunConfig, data: Path, source) -> tuple[float, dict
     return float(loss.detach()), dict(zip(names, grads, strict=True))
 
 
+@pytest.mark.parametrize("max_agents", [0, 1])  # 1: the cache holds agents an item leaves out
 def test_a_cached_step_equals_an_end_to_end_step_on_a_frozen_encoder(
-    tiny_dataset: Path, backbone: Path
+    tiny_dataset: Path, backbone: Path, max_agents: int
 ) -> None:
     end_to_end = _loss_and_gradients(
-        _frozen_config(backbone, cached=False), tiny_dataset, EncoderFeatures(frozen=True)
+        _frozen_config(backbone, cached=False, max_agents=max_agents),
+        tiny_dataset,
+        EncoderFeatures(frozen=True),
     )
-    cached = _loss_and_gradients(
-        _frozen_config(backbone, cached=True), tiny_dataset, CachedFeatures()
-    )
+    cfg = _frozen_config(backbone, cached=True, max_agents=max_agents)
+    source = CachedFeatures()  # filled under other draws of noise and agents: it serves them all
+    other = dataset_config(replace(cfg, train=replace(cfg.train, seed=cfg.train.seed + 1)))
+    detector = build_detector(cfg.model)
+    checkpoint.load_backbone(detector, checkpoint.load(backbone))
+    source.dataset(CollabDetectionDataset(tiny_dataset, "train", other), detector, CPU)
+    cached = _loss_and_gradients(cfg, tiny_dataset, source)
     assert end_to_end[0] == pytest.approx(cached[0], rel=1e-5)
     assert end_to_end[1].keys() == cached[1].keys()
     assert not any(name.startswith("encoder.") for name in cached[1])  # the encoder is frozen
