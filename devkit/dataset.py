@@ -25,6 +25,7 @@ from pyquaternion import Quaternion
 
 from coperception_uavs import geometry, schema
 from coperception_uavs.errors import DatasetError
+from devkit import layouts
 from devkit.index import SPLITS_FILE, DatasetIndex, project_split
 
 Frame = Literal["global", "ego", "camera"]
@@ -111,9 +112,16 @@ class CoUAVs(DatasetIndex):
     def flight(self, scene_name: str) -> Flight:
         return self._flight(self._scene(scene_name))
 
-    @staticmethod
-    def _flight(scene: dict[str, Any]) -> Flight:
-        fields = parse_description(scene["description"])
+    def _flight(self, scene: dict[str, Any]) -> Flight:
+        """A scene's :class:`Flight`; scenes of the public releases, whose descriptions are
+        free text, get their log's location as town, ``unknown`` formation and shape, and the
+        swarm's mean height at their first sample as altitude."""
+        try:
+            fields = parse_description(scene["description"])
+        except DatasetError:
+            if self.layout == layouts.OURS:
+                raise
+            fields = self._foreign_description(scene)
         return Flight(
             name=scene["name"],
             token=scene["token"],
@@ -124,6 +132,12 @@ class CoUAVs(DatasetIndex):
             shape=fields["shape"],
             altitude_m=float(fields["altitude"]),
         )
+
+    def _foreign_description(self, scene: dict[str, Any]) -> dict[str, str]:
+        location = self._get("log", scene["log_token"]).get("location") or "unknown"
+        heights = [a.ego_to_global[2, 3] for a in self.agents(scene["first_sample_token"])]
+        altitude = f"{round(float(np.mean(heights))):d}" if heights else "nan"
+        return {"town": location, "formation": "unknown", "shape": "unknown", "altitude": altitude}
 
     def split(self, name: str) -> list[str]:
         """Scene names of split ``name``: ``train``, ``val`` or ``test``, or its name in
@@ -158,7 +172,7 @@ class CoUAVs(DatasetIndex):
         """The swarm at a sample, by UAV id; each with its cameras in rig order."""
         by_uav: dict[int, dict[str, CameraView]] = {}
         for channel, sd_token in self._get("sample", sample_token)["data"].items():
-            direction, uav = schema.parse_channel(channel)
+            direction, uav = layouts.parse_channel(channel)
             by_uav.setdefault(uav, {})[direction] = self._camera_view(direction, channel, sd_token)
         agents = []
         for uav in sorted(by_uav):
@@ -271,11 +285,15 @@ class CoUAVs(DatasetIndex):
 
     def _sample_data_of(self, sample_token: str, uav: int, direction: str | None) -> dict[str, Any]:
         """sample_data of a UAV's camera; ``direction=None``: its first camera in rig order."""
-        data = self._get("sample", sample_token)["data"]
+        cameras = {}
+        for channel, sd_token in self._get("sample", sample_token)["data"].items():
+            d, k = layouts.parse_channel(channel)
+            if k == uav:
+                cameras[d] = sd_token
         directions = schema.DIRECTIONS if direction is None else (direction,)
         for d in directions:
-            if schema.channel_name(d, uav) in data:
-                return self._get("sample_data", data[schema.channel_name(d, uav)])
+            if d in cameras:
+                return self._get("sample_data", cameras[d])
         raise DatasetError(f"sample {sample_token} has no camera {direction or ''} of UAV {uav}")
 
     def image_annotations(self, sample_data_token: str) -> list[dict[str, Any]]:

@@ -44,6 +44,14 @@ from coperception_uavs.errors import DatasetError
 from coperception_uavs.tokens import make_token
 from devkit.dataset import CoUAVs, pose_matrix
 from devkit.index import SPLITS_FILE
+from devkit.layouts import (
+    BOX_FLIP,
+    ENU_TO_LOADER,
+    ENU_TO_NED,
+    EXPORT_FILE,
+    FRD_TO_FLU,
+    FRD_TO_OPENCV,
+)
 
 log = logging.getLogger(__name__)
 
@@ -52,19 +60,7 @@ NUSCENES_TABLES = (
     "attribute", "calibrated_sensor", "category", "ego_pose", "instance", "log", "map",
     "sample", "sample_annotation", "sample_data", "scene", "sensor", "visibility",
 )  # fmt: skip
-EXPORT_FILE = "export.json"
 SPLIT_NAMES = ("train", "val", "test")
-
-#: v_ned = ENU_TO_NED @ v_enu (our global frame is east-north-up; a proper rotation).
-ENU_TO_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
-#: v_flu = FRD_TO_FLU @ v_frd: AirSim body (forward, right, down) -> our body (forward, left, up).
-FRD_TO_FLU = np.diag([1.0, -1.0, -1.0])
-#: v_opencv = FRD_TO_OPENCV @ v_frd: AirSim camera (x optical axis, y right, z down) -> OpenCV.
-FRD_TO_OPENCV = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
-#: v_loader = ENU_TO_LOADER @ v_enu: the loader's global frame (north, east, up), a reflection.
-ENU_TO_LOADER = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
-#: Reflects a box's own y axis; with ENU_TO_LOADER it keeps the box rotation proper.
-_BOX_FLIP = np.diag([1.0, -1.0, 1.0])
 
 #: The intrinsics DVDET hard-codes for every camera (it ignores ``camera_intrinsic``).
 LOADER_INTRINSIC = np.array([[400.0, 0.0, 400.0], [0.0, 400.0, 225.0], [0.0, 0.0, 1.0]])
@@ -95,7 +91,7 @@ def loader_box_record(translation: Any, rotation: Any) -> tuple[list[float], lis
     The frame is a reflection of ours, so the box rotation is reflected on both sides: the box's
     length axis (x) keeps pointing along the vehicle's heading and the rotation stays proper.
     """
-    r = ENU_TO_LOADER @ geometry.quat_to_matrix(np.asarray(rotation, dtype=float)) @ _BOX_FLIP
+    r = ENU_TO_LOADER @ geometry.quat_to_matrix(np.asarray(rotation, dtype=float)) @ BOX_FLIP
     center = ENU_TO_LOADER @ np.asarray(translation, dtype=float)
     return _rounded(center), _rounded(geometry.matrix_to_quat(r))
 

@@ -19,6 +19,7 @@ from nuscenes.utils.color_map import get_colormap
 
 from coperception_uavs import schema
 from coperception_uavs.errors import DatasetError
+from devkit import layouts
 from devkit.validate.tables import find_version_dir
 
 log = logging.getLogger(__name__)
@@ -47,10 +48,18 @@ class DatasetIndex:
     """``DatasetIndex(dataroot, version=None)``: one dataset version, opened and indexed.
 
     :param version: the version folder (``v1.0-tiny``); needed only when DATAROOT holds several.
+    :param layout: one of :data:`devkit.layouts.LAYOUT_NAMES` (ours, the public CoPerception-UAVs
+        release, UAV3D); None = detected. Poses are converted to our frames once, here.
     :raises DatasetError: not a dataset, several versions and none named, tables that do not load.
     """
 
-    def __init__(self, dataroot: str | Path, version: str | None = None, verbose: bool = False):
+    def __init__(
+        self,
+        dataroot: str | Path,
+        version: str | None = None,
+        verbose: bool = False,
+        layout: str | None = None,
+    ):
         self.dataroot = Path(dataroot).resolve()
         self.table_root = find_version_dir(self.dataroot, version)
         self.version = self.table_root.name
@@ -60,8 +69,15 @@ class DatasetIndex:
             self.nusc = NuScenes(
                 self.version, str(self.dataroot), verbose=False, colormap=devkit_colormap()
             )
-        except (OSError, ValueError, KeyError, AssertionError) as e:
+        except (OSError, ValueError, KeyError, IndexError, AssertionError) as e:
             raise DatasetError(f"{self.table_root}: the nuScenes tables do not load: {e}") from e
+        channels = {s["channel"] for s in self.nusc.sensor}
+        self.layout = (
+            layouts.check_layout(layout) if layout else layouts.detect(self.table_root, channels)
+        )
+        layouts.convert_to_ours(self.nusc, self.layout)
+        #: Features whose extension table this version lacks (:data:`devkit.layouts.EXTENSIONS`).
+        self.unavailable = layouts.unavailable(self.table_root)
         self._scenes = {s["name"]: s for s in self.nusc.scene}
         if verbose:
             log.info(
@@ -103,6 +119,8 @@ class DatasetIndex:
     # ----------------------------------------------------------------- extension tables
     def _read_extension(self, name: str) -> Any:
         path = self.table_root / name
+        if not path.is_file():
+            raise DatasetError(f"{path} is missing: this {self.layout} dataset has no {name}")
         try:
             return json.loads(path.read_text(encoding="utf-8"))
         except (OSError, ValueError) as e:
@@ -113,6 +131,8 @@ class DatasetIndex:
         """``{"train": [scene names], "val": [...], "test": [...]}``: splits.json under the
         project's split names (the file's ``couavs_train`` is ``train``, ...; see
         :data:`coperception_uavs.schema.SPLIT_FILE_NAMES`)."""
+        if self.layout == layouts.UAV3D and not (self.table_root / SPLITS_FILE).is_file():
+            return layouts.derived_splits(self._scenes)
         raw = self._read_extension(SPLITS_FILE)
         if not isinstance(raw, dict):
             raise DatasetError(f"{self.table_root / SPLITS_FILE}: not an object of split names")
@@ -146,7 +166,10 @@ class DatasetIndex:
     def _image_annotation_index(self) -> dict[str, list[dict[str, Any]]]:
         records = getattr(self.nusc, "image_annotations", None)
         if records is None:
-            raise DatasetError(f"{self.table_root} has no image_annotations.json")
+            raise DatasetError(
+                f"{self.table_root} has no image_annotations.json (this {self.layout} dataset "
+                "lacks per-camera 2D boxes)"
+            )
         index: dict[str, list[dict[str, Any]]] = {}
         for rec in records:
             index.setdefault(rec["sample_data_token"], []).append(rec)

@@ -25,6 +25,7 @@ import numpy as np
 
 from coperception_uavs import geometry, schema
 from coperception_uavs.errors import DatasetError
+from devkit import layouts
 from devkit.dataset import CoUAVs, Flight, pose_matrix
 
 #: Flight parameters the counts are broken down by, with the :class:`Flight` field holding each.
@@ -142,32 +143,40 @@ def compute(
     version: str | None = None,
     min_pixels: int = DEFAULT_MIN_PIXELS,
     square_m: float = DEFAULT_SQUARE_M,
+    layout: str | None = None,
 ) -> dict[str, Any]:
     """Statistics of the dataset under ``dataroot`` (JSON-able; see docs/dataset_format.md).
 
+    Without image_annotations.json (the public releases), ``image_boxes``, ``boxes_per_image``
+    and ``collaboration`` are None and ``unavailable`` names what is missing.
+
     :param min_pixels: N of the collaboration potential (visible pixels an ego camera needs).
     :param square_m: side of the ego's BEV square of the collaboration potential.
+    :param layout: the dataset's layout (:data:`devkit.layouts.LAYOUT_NAMES`); None = detected.
     :raises ValueError: bad ``min_pixels`` or ``square_m`` (:func:`check_options`).
     :raises DatasetError: not a dataset, or its tables do not load.
     """
     check_options(min_pixels, square_m)
-    ds = CoUAVs(dataroot, version)
+    ds = CoUAVs(dataroot, version, layout=layout)
     nusc = ds.nusc
+    image_records = getattr(nusc, "image_annotations", None)
     flight_of_scene = {f.token: f for f in ds.flights}
     flight_of_sample = {s["token"]: flight_of_scene[s["scene_token"]] for s in nusc.sample}
     visibility = {v["token"]: v["level"] for v in nusc.visibility}
     attribute = {a["token"]: a["name"] for a in nusc.attribute}
     annotations = nusc.sample_annotation
-    boxes_per_image = Counter(r["sample_data_token"] for r in ds.nusc.image_annotations)
+    boxes_per_image = Counter(r["sample_data_token"] for r in image_records or ())
     result: dict[str, Any] = {
         "dataroot": str(ds.dataroot),
         "version": ds.version,
+        "layout": ds.layout,
+        "unavailable": ds.unavailable,
         "flights": len(nusc.scene),
         "samples": len(nusc.sample),
         "images": len(nusc.sample_data),
         "boxes": len(annotations),
         "instances": len(nusc.instance),
-        "image_boxes": len(nusc.image_annotations),
+        "image_boxes": None if image_records is None else len(image_records),
         "boxes_per_category": count_by(
             (a["category_name"] for a in annotations), (c["name"] for c in nusc.category)
         ),
@@ -175,9 +184,9 @@ def compute(
             (visibility.get(a["visibility_token"], "unknown") for a in annotations),
             (v["level"] for v in nusc.visibility),
         ),
-        "boxes_per_image": _drop_n(
-            summarise(boxes_per_image.get(sd["token"], 0) for sd in nusc.sample_data)
-        ),
+        "boxes_per_image": None
+        if image_records is None
+        else _drop_n(summarise(boxes_per_image.get(sd["token"], 0) for sd in nusc.sample_data)),
         "box_size": box_size_stats((a["category_name"], a["size"]) for a in annotations),
     }
     tables = (flight_of_scene.values(), flight_of_sample, nusc.sample_data, annotations)
@@ -189,7 +198,11 @@ def compute(
     result["motion_by_town"] = motion_shares(
         (flight_of_sample[a["sample_token"]].town, _motion(a, attribute)) for a in annotations
     )
-    result["collaboration"] = collaboration_potential(ds, flight_of_sample, min_pixels, square_m)
+    result["collaboration"] = (
+        None
+        if image_records is None
+        else collaboration_potential(ds, flight_of_sample, min_pixels, square_m)
+    )
     return result
 
 
@@ -263,7 +276,7 @@ def _sample_potential(
     row_of = {token: i for i, token in enumerate(sample["anns"])}
     cameras: dict[int, dict[str, str]] = {}  # uav -> direction -> sample_data token
     for channel, sd_token in sample["data"].items():
-        direction, uav = schema.parse_channel(channel)
+        direction, uav = layouts.parse_channel(channel)
         cameras.setdefault(uav, {})[direction] = sd_token
     uavs = sorted(cameras)
     pixels = np.zeros((len(row_of), len(uavs)), dtype=np.int64)  # [V, A]
@@ -300,9 +313,14 @@ def format_table(stats: Mapping[str, Any]) -> str:
     """The statistics as aligned terminal tables."""
     totals = ("flights", "samples", "images", "boxes", "instances", "image_boxes")
     parts = [
-        f"dataset {stats['dataroot']} ({stats['version']})",
-        _table(("total", "count"), [(k.replace("_", " "), stats[k]) for k in totals]),
+        f"dataset {stats['dataroot']} ({stats['version']}, layout {stats['layout']})",
+        _table(
+            ("total", "count"),
+            [(k.replace("_", " "), stats[k]) for k in totals if stats[k] is not None],
+        ),
     ]
+    if stats["unavailable"]:
+        parts[0] += "\nunavailable without our extension tables: " + "; ".join(stats["unavailable"])
     for group in (*GROUPS, "by_split"):
         rows = [[value, *counts.values()] for value, counts in stats[group].items()]
         parts.append(
@@ -311,12 +329,13 @@ def format_table(stats: Mapping[str, Any]) -> str:
     parts.append(_table(("category", "boxes"), list(stats["boxes_per_category"].items())))
     parts.append(_table(("visibility", "boxes"), list(stats["visibility"].items())))
     bpi = stats["boxes_per_image"]
-    parts.append(
-        _table(
-            ("per image", "mean", "median", "max"),
-            [["boxes", bpi["mean"], bpi["median"], bpi["max"]]],
+    if bpi is not None:
+        parts.append(
+            _table(
+                ("per image", "mean", "median", "max"),
+                [["boxes", bpi["mean"], bpi["median"], bpi["max"]]],
+            )
         )
-    )
     size_rows = [
         [category, axis, s["mean"], s["std"], s["min"], s["max"]]
         for category, axes in stats["box_size"].items()
@@ -329,7 +348,8 @@ def format_table(stats: Mapping[str, Any]) -> str:
         for town, row in stats["motion_by_town"].items()
     ]
     parts.append(_table(("motion", "boxes", *motion), motion_rows))
-    parts.append(_collaboration_table(stats["collaboration"]))
+    if stats["collaboration"] is not None:
+        parts.append(_collaboration_table(stats["collaboration"]))
     return "\n\n".join(parts)
 
 

@@ -17,6 +17,17 @@ from coperception_uavs.cli.args import (
 from coperception_uavs.errors import UserError
 
 
+def add_layout_arg(p: argparse.ArgumentParser) -> None:
+    """``--layout L``: the layout of the dataset read (default: detected)."""
+    p.add_argument(
+        "--layout",
+        default=None,
+        metavar="L",
+        help="couavs (ours) | cop-uavs (the public CoPerception-UAVs release) | uav3d "
+        "(default: detected)",
+    )
+
+
 def cmd_generate(args: argparse.Namespace) -> int:
     cfg = resolve_config(args)
     from generator.run import pipeline
@@ -154,8 +165,9 @@ def cmd_stats(args: argparse.Namespace) -> int:
     from devkit import stats
 
     result = stats.compute(
-        args.dataroot, version=args.version, min_pixels=args.min_pixels, square_m=args.square_m
-    )
+        args.dataroot, version=args.version, min_pixels=args.min_pixels, square_m=args.square_m,
+        layout=args.layout,
+    )  # fmt: skip
     print(stats.to_json(result) if args.json else stats.format_table(result))
     return 0
 
@@ -168,6 +180,7 @@ def add_stats(sub) -> None:
     )
     p.add_argument("dataroot", type=Path, help="DATAROOT of the dataset")
     add_version_arg(p)
+    add_layout_arg(p)
     p.add_argument("--json", action="store_true", help="print JSON instead of tables")
     p.add_argument(
         "--min-pixels",
