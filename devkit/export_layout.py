@@ -42,6 +42,7 @@ import numpy as np
 from coperception_uavs import geometry, io, schema
 from coperception_uavs.errors import DatasetError
 from coperception_uavs.tokens import make_token
+from devkit import coco
 from devkit.dataset import CoUAVs, pose_matrix
 from devkit.index import SPLITS_FILE
 from devkit.layouts import (
@@ -116,14 +117,15 @@ class ExportSummary:
     flights: int
     linked: int
     copied: int
-    recoloured: int
-    intrinsics_match_loader: bool
+    recoloured: int = 0
+    intrinsics_match_loader: bool = True
 
     def __str__(self) -> str:
+        recoloured = f", {self.recoloured} _seg.png recoloured" if self.layout == "cop-uavs" else ""
         text = (
             f"exported {self.flights} flights to {self.out} in layout {self.layout} "
             f"(versions: {', '.join(self.versions)}; files: {self.linked} hard-linked, "
-            f"{self.copied} copied, {self.recoloured} _seg.png recoloured)"
+            f"{self.copied} copied{recoloured})"
         )
         if not self.intrinsics_match_loader:
             text += (
@@ -134,8 +136,21 @@ class ExportSummary:
 
 
 # --------------------------------------------------------------------------- export
+@dataclass(frozen=True)
+class ExportOptions:
+    """``coco_box``: the ``bbox`` of layout coco (:data:`devkit.coco.BOX_KINDS`);
+    ``copy_files``: copy the pictures instead of hard-linking them."""
+
+    coco_box: str = "tight"
+    copy_files: bool = False
+
+
 def export(
-    dataroot: str | Path, out: str | Path, layout: str = "cop-uavs", version: str | None = None
+    dataroot: str | Path,
+    out: str | Path,
+    layout: str = "cop-uavs",
+    version: str | None = None,
+    options: ExportOptions | None = None,
 ) -> ExportSummary:
     """Write a copy of dataset ``dataroot`` into the new directory ``out`` in ``layout``.
 
@@ -148,7 +163,7 @@ def export(
     out = Path(out).absolute()
     _check_out(ds.dataroot, out)
     with _staging_dir(out) as staging:
-        summary = LAYOUTS[layout](ds, staging)
+        summary = LAYOUTS[layout](ds, staging, options or ExportOptions())
     return ExportSummary(out=out, layout=layout, **summary)
 
 
@@ -186,7 +201,7 @@ def _staging_dir(out: Path) -> Iterator[Path]:
             shutil.rmtree(staging)
 
 
-def _export_cop_uavs(ds: CoUAVs, staging: Path) -> dict[str, Any]:
+def _export_cop_uavs(ds: CoUAVs, staging: Path, options: ExportOptions) -> dict[str, Any]:
     """Layout ``cop-uavs`` (module docstring); returns the fields of :class:`ExportSummary`."""
     tables = {name: io.read_json(ds.table_root / f"{name}.json") for name in NUSCENES_TABLES}
     cam_to_global = {
@@ -207,7 +222,8 @@ def _export_cop_uavs(ds: CoUAVs, staging: Path) -> dict[str, Any]:
         group["sample_annotation"] = [_loader_annotation(a) for a in group["sample_annotation"]]
         group["scene"] = [{**s, "name": new_names[s["name"]]} for s in group["scene"]]
         _write_version(staging / version, group, ds, new_names, split_of)
-    counts = _write_pictures(ds, tables["sample_data"], tables["map"], staging)
+    place = _copy if options.copy_files else _link_or_copy
+    counts = _write_pictures(ds, tables["sample_data"], tables["map"], staging, place)
     match = _intrinsics_match_loader(tables)
     if not match:
         log.info("cameras differ from the loader's fixed K %s", LOADER_INTRINSIC.tolist())
@@ -307,7 +323,7 @@ def _write_version(
 
 # --------------------------------------------------------------------------- pictures
 def _write_pictures(
-    ds: CoUAVs, sample_data: list[dict], maps: list[dict], staging: Path
+    ds: CoUAVs, sample_data: list[dict], maps: list[dict], staging: Path, place: coco.Place
 ) -> dict[str, int]:
     """Link each camera image, its instance and depth sidecars and the town maps; recolour its
     ``_seg.png``. Returns the counts ``linked``, ``copied`` (links refused), ``recoloured``."""
@@ -319,13 +335,13 @@ def _write_pictures(
         for src in (image_src, seg_src):
             if not src.is_file():
                 raise DatasetError(f"{src} is missing; cannot export")
-        counts["linked" if _link_or_copy(image_src, image_dst) else "copied"] += 1
+        counts["linked" if place(image_src, image_dst) else "copied"] += 1
         _recolour_seg(seg_src, seg_dst)
         counts["recoloured"] += 1
         optional += [_sidecar(image, "inst"), _sidecar(image, "depth")]
     for src, dst in (_paths(ds, name, staging) for name in optional):
         if src.is_file():
-            counts["linked" if _link_or_copy(src, dst) else "copied"] += 1
+            counts["linked" if place(src, dst) else "copied"] += 1
     return counts
 
 
@@ -347,8 +363,14 @@ def _link_or_copy(src: Path, dst: Path) -> bool:
         os.link(src, dst)
         return True
     except OSError:
-        shutil.copy2(src, dst)
-        return False
+        return _copy(src, dst)
+
+
+def _copy(src: Path, dst: Path) -> bool:
+    """Copy ``src`` to ``dst`` (False: not a link)."""
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    shutil.copy2(src, dst)
+    return False
 
 
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -377,4 +399,12 @@ def _recolour_seg(src: Path, dst: Path) -> None:
 
 
 #: Layout name -> writer of its tables and pictures into a staging folder.
-LAYOUTS: dict[str, Callable[[CoUAVs, Path], dict[str, Any]]] = {"cop-uavs": _export_cop_uavs}
+def _export_coco(ds: CoUAVs, staging: Path, options: ExportOptions) -> dict[str, Any]:
+    place = _copy if options.copy_files else _link_or_copy
+    return coco.write_coco(ds, staging, options.coco_box, place)
+
+
+LAYOUTS: dict[str, Callable[[CoUAVs, Path, ExportOptions], dict[str, Any]]] = {
+    "cop-uavs": _export_cop_uavs,
+    "coco": _export_coco,
+}

@@ -203,7 +203,12 @@ def add_stats(sub) -> None:
 def cmd_export(args: argparse.Namespace) -> int:
     from devkit import export_layout
 
-    print(export_layout.export(args.dataroot, args.out, layout=args.layout, version=args.version))
+    options = export_layout.ExportOptions(coco_box=args.coco_box, copy_files=args.copy)
+    print(
+        export_layout.export(
+            args.dataroot, args.out, layout=args.layout, version=args.version, options=options
+        )
+    )
     return 0
 
 
@@ -221,7 +226,17 @@ def add_export(sub) -> None:
         required=True,
         metavar="NAME",
         help="cop-uavs: camera global poses in calibrated_sensor, AirSim NED conventions, as the "
-        "public DVDET / Where2comm-UAV loaders read them",
+        "public DVDET / Where2comm-UAV loaders read them; coco: COCO detection files per split "
+        "for 2D detectors",
+    )
+    p.add_argument(
+        "--coco-box",
+        choices=("tight", "projected"),
+        default="tight",
+        help="coco: bbox = the tight box of the visible pixels (default) or the projected 3D box",
+    )
+    p.add_argument(
+        "--copy", action="store_true", help="copy the pictures instead of hard-linking them"
     )
     add_version_arg(p)
     p.set_defaults(func=cmd_export)
