@@ -242,6 +242,50 @@ def add_export(sub) -> None:
     p.set_defaults(func=cmd_export)
 
 
+def cmd_view(args: argparse.Namespace) -> int:
+    from devkit import rerun_view
+
+    with progress_bar("view", "sample", delay=1.0) as on_progress:
+        out = rerun_view.view(
+            args.dataroot, args.scene, args.predictions, args.out, version=args.version,
+            layout=args.layout, serve=args.serve, on_progress=on_progress,
+        )  # fmt: skip
+    if out is not None:
+        print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB); open it with: rerun {out}")
+    elif args.serve:
+        print("serving the Rerun web viewer (Ctrl-C stops it)")
+        _wait_until_interrupted()
+    return 0
+
+
+def _wait_until_interrupted() -> None:
+    import time
+
+    while True:
+        time.sleep(3600)
+
+
+def add_view(sub) -> None:
+    p = sub.add_parser("view", help="a flight in the Rerun 3D viewer (extra: viewer)")
+    p.add_argument("dataroot", type=Path, help="DATAROOT of the dataset")
+    p.add_argument("--scene", default=None, help="scene (flight) name (default: the first)")
+    p.add_argument(
+        "--predictions", type=Path, default=None,
+        help="nuScenes detection-results JSON with an ego field per box (cpuav evaluate's)",
+    )  # fmt: skip
+    p.add_argument(
+        "--out", type=Path, default=None,
+        help="write a .rrd file instead of spawning the viewer (open it with `rerun F.rrd`)",
+    )  # fmt: skip
+    p.add_argument(
+        "--serve", action="store_true",
+        help="serve Rerun's web viewer instead of spawning the native one",
+    )  # fmt: skip
+    add_version_arg(p)
+    add_layout_arg(p)
+    p.set_defaults(func=cmd_view)
+
+
 #: Parser builders in the order ``cpuav --help`` lists them.
 ADD_PARSERS = (
     add_generate,
@@ -251,4 +295,5 @@ ADD_PARSERS = (
     add_render,
     add_stats,
     add_export,
+    add_view,
 )
