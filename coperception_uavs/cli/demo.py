@@ -1,13 +1,38 @@
-"""``cpuav demo``: the tiny end-to-end run that ``make demo`` makes."""
+"""``cpuav demo``: the tiny end-to-end run that ``make demo`` makes, explaining each stage."""
 
 from __future__ import annotations
 
 import argparse
 import shutil
+import time
 from pathlib import Path
 
 from coperception_uavs.cli.args import StepBar, non_negative_int, positive_int, progress_bar
 from coperception_uavs.cli.model_commands import evaluate
+
+#: The val sweep of the demo: enough rows for the trade-off plot, few enough to stay quick.
+DEMO_BUDGETS, DEMO_ROUNDS, DEMO_NOISE = (0.01, 1.0), (1, 2), (0.0, 0.4)
+
+
+def _size(path: Path) -> str:
+    """``"12.3 MB in 456 files"`` of a folder (or one file)."""
+    files = [p for p in path.rglob("*") if p.is_file()] if path.is_dir() else [path]
+    return f"{sum(p.stat().st_size for p in files) / 1e6:.1f} MB in {len(files)} files"
+
+
+class _Stages:
+    """Numbered stage headings with the time since the demo started."""
+
+    def __init__(self, total: int):
+        self.total, self.done, self.start = total, 0, time.monotonic()
+
+    def __call__(self, title: str) -> None:
+        self.done += 1
+        elapsed = time.monotonic() - self.start
+        print(f"\n== {self.done}/{self.total} {title} (at {elapsed:.0f} s) ==")
+
+    def finish(self) -> None:
+        print(f"\ndemo finished in {time.monotonic() - self.start:.0f} s")
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
@@ -17,44 +42,94 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
     out = Path(args.out)
     dataroot = out / "dataset"
+    stage = _Stages(7)
     cfg = config.resolve("tiny")
     stale = pipeline.identity_differences(dataroot, cfg, args.seed)
     if stale:  # the demo's own folders, made by another version of the code: start again
         print(f"{out}: made by another run ({stale[0]}); regenerating")
-        for folder in (dataroot, out / "run-where2comm", out / "eval"):
+        for folder in (dataroot, out / "run-where2comm", out / "eval", out / "eval-train"):
             shutil.rmtree(folder, ignore_errors=True)
+    stage("generate the tiny dataset")
     with progress_bar("generate", "img", smoothing=0.05) as on_progress:
         summary = pipeline.generate(
             cfg, seed=args.seed, out=dataroot, workers=args.workers, resume=True,
             on_progress=on_progress,
         )  # fmt: skip
     print(summary)
+    print(f"-> {dataroot} ({_size(dataroot)}): nuScenes tables and our extension tables under "
+          "v1.0-tiny/, camera JPEGs with semantic, instance and depth PNG sidecars under samples/, "
+          "per-UAV BEV maps under bev/, town maps under maps/ (docs/dataset_format.md)")  # fmt: skip
+    stage("validate")
     report = validate.validate(dataroot)
     print(report.format())
+    print("-> OK: the official nuscenes-devkit loads the tables and every picture, token chain, "
+          "pose and box passed the checks")  # fmt: skip
     if not report.ok:
         return 1
+    stage("render a flight")
     scene = visualize.first_scene(dataroot)
     paths = visualize.render_scene(dataroot, scene, out / "render")
-    print(f"rendered {scene}: {len(paths)} files under {out / 'render'}")
+    print(f"-> {out / 'render'} ({_size(out / 'render')}): {scene}'s {len(paths)} figures, the "
+          "25 views with their boxes and the BEV panel per sample, the trajectories, a video")  # fmt: skip
+    stage("statistics")
     print(stats.format_table(stats.compute(dataroot)))
-    return _demo_model(dataroot, out, args.steps)
+    print("-> collaboration potential: the share of vehicles in a UAV's square that only its "
+          "neighbours' cameras see, i.e. what collaboration can add")  # fmt: skip
+    return _demo_model(dataroot, out, args.steps, stage)
 
 
-def _demo_model(dataroot: Path, out: Path, steps: int) -> int:
-    """The model half of the demo: a short Where2comm run, then its evaluation on val."""
+def _demo_model(dataroot: Path, out: Path, steps: int, stage: _Stages) -> int:
+    """The model half of the demo: a short Where2comm run, its evaluation on val, and on the
+    training samples, where a few steps already show learning."""
     from model import evaluation, train
     from model.config import resolve_run_config
 
     run_dir = out / "run-where2comm"
-    cfg = resolve_run_config(overrides=[f"train.steps={steps}", "train.checkpoint_every=20"])
+    stage(f"train Where2comm for {steps} steps")
+    cfg = resolve_run_config(
+        overrides=[f"train.steps={steps}", f"train.checkpoint_every={steps}"]
+    )
     with StepBar("train where2comm") as bar:
         summary = train.train(
             dataroot, run_dir, cfg, device="cpu", resume=run_dir.is_dir(), on_step=bar.update
         )
     print(summary)
-    sweep = evaluation.Sweep(budgets=(0.01, 0.1, 1.0), rounds=(1, 2), loc_noise=(0.0, 0.4))
-    evaluate([run_dir], dataroot, out / "eval", "val", sweep, "cpu", None)
+    print(f"-> {run_dir} ({_size(run_dir)}): the checkpoint, metrics.jsonl (loss per step) and "
+          "the loss plot; a falling loss is the first sign of learning")  # fmt: skip
+    stage("evaluate on the val split")
+    sweep = evaluation.Sweep(
+        budgets=DEMO_BUDGETS, rounds=DEMO_ROUNDS, loc_noise=DEMO_NOISE, smoothing_off=False
+    )
+    val = evaluate([run_dir], dataroot, out / "eval", "val", sweep, "cpu", None)
+    stage("evaluate on the training split")
+    full = evaluation.Sweep(budgets=(1.0,), rounds=(1,), loc_noise=(0.0,), smoothing_off=False)
+    with progress_bar("evaluate train", "sample", leave=False) as on_progress:
+        rows = evaluation.evaluate_checkpoints(
+            [run_dir], dataroot, out / "eval-train", split="train", sweep=full, device="cpu",
+            on_progress=lambda _label, done: on_progress(done, 0),
+        )  # fmt: skip
+    _explain_ap(_full_budget_ap(val), rows[0], steps)
+    stage.finish()
     return 0
+
+
+def _full_budget_ap(rows: list[dict]) -> dict:
+    """The val row of the default setting (full budget, 1 round, no noise)."""
+    return next(
+        r for r in rows if r["budget"] == 1.0 and r["rounds"] == 1 and r["loc_noise"] == 0.0
+    )
+
+
+def _explain_ap(val: dict, train_row: dict, steps: int) -> None:
+    print(
+        f"\nAP (BEV, in [0, 1]) at full budget, 1 round: "
+        f"val AP@0.5 {val['ap50']:.3f}, AP@0.3 {val['ap30']:.3f}; "
+        f"training samples AP@0.5 {train_row['ap50']:.3f}, AP@0.3 {train_row['ap30']:.3f}\n"
+        f"-> {steps} steps on the tiny preset's 4 training samples are a smoke test: an AP near "
+        "zero on val is expected (the model has not seen enough to generalise); the training "
+        "samples' AP is the one to watch, as it rises with the steps, showing that the model "
+        "learns. The paper's numbers need `make bench-paper` (docs/benchmark.md)."
+    )
 
 
 def add_demo(sub) -> None:
