@@ -229,12 +229,9 @@ def add_export(sub) -> None:
         "public DVDET / Where2comm-UAV loaders read them; coco: COCO detection files per split "
         "for 2D detectors",
     )
-    p.add_argument(
-        "--coco-box",
-        choices=("tight", "projected"),
-        default="tight",
-        help="coco: bbox = the tight box of the visible pixels (default) or the projected 3D box",
-    )
+    p.add_argument("--coco-box", choices=("tight", "projected"), default="tight",
+                   help="coco: bbox = the tight box of the visible pixels (default) or the "
+                   "projected 3D box")  # fmt: skip
     p.add_argument(
         "--copy", action="store_true", help="copy the pictures instead of hard-linking them"
     )

@@ -86,9 +86,7 @@ def _demo_model(dataroot: Path, out: Path, steps: int, stage: _Stages) -> int:
 
     run_dir = out / "run-where2comm"
     stage(f"train Where2comm for {steps} steps")
-    cfg = resolve_run_config(
-        overrides=[f"train.steps={steps}", f"train.checkpoint_every={steps}"]
-    )
+    cfg = resolve_run_config(overrides=[f"train.steps={steps}", f"train.checkpoint_every={steps}"])
     with StepBar("train where2comm") as bar:
         summary = train.train(
             dataroot, run_dir, cfg, device="cpu", resume=run_dir.is_dir(), on_step=bar.update
