@@ -78,6 +78,9 @@ class DatasetIndex:
         layouts.convert_to_ours(self.nusc, self.layout)
         #: Features whose extension table this version lacks (:data:`devkit.layouts.EXTENSIONS`).
         self.unavailable = layouts.unavailable(self.table_root)
+        log.info(
+            "%s: layout %s (%s)", self.table_root, self.layout, "named" if layout else "detected"
+        )
         self._scenes = {s["name"]: s for s in self.nusc.scene}
         if verbose:
             log.info(
