@@ -120,13 +120,13 @@ def _full_budget_ap(rows: list[dict]) -> dict:
 
 def _explain_ap(val: dict, train_row: dict, steps: int) -> None:
     print(
-        f"\nAP (BEV, in [0, 1]) at full budget, 1 round: "
-        f"val AP@0.5 {val['ap50']:.3f}, AP@0.3 {val['ap30']:.3f}; "
-        f"training samples AP@0.5 {train_row['ap50']:.3f}, AP@0.3 {train_row['ap30']:.3f}\n"
+        f"\nBEV AP in % at full budget, 1 round: val AP@0.5 {100 * val['ap50']:.1f}, "
+        f"AP@0.3 {100 * val['ap30']:.1f}; the training samples AP@0.5 "
+        f"{100 * train_row['ap50']:.1f}, AP@0.3 {100 * train_row['ap30']:.1f}\n"
         f"-> {steps} steps on the tiny preset's 4 training samples are a smoke test: an AP near "
-        "zero on val is expected (the model has not seen enough to generalise); the training "
-        "samples' AP is the one to watch, as it rises with the steps, showing that the model "
-        "learns. The paper's numbers need `make bench-paper` (docs/benchmark.md)."
+        "zero on val is expected (4 samples teach nothing general); the AP on the training "
+        "samples, far above it, shows that the model learns. Results worth comparing with the "
+        "paper come from `make bench-paper` (docs/benchmark.md)."
     )
 
 
