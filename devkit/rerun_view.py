@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import json
 import logging
+import os
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -286,9 +288,31 @@ def view(
     if serve:
         rr.serve_web(open_browser=False, recording=rec)
     else:
-        rec.spawn()
+        _spawn(rec)
     _log(rr, rec, ds, scene, tokens, detections, on_progress)
     return None
+
+
+def _spawn(rec: Any) -> None:
+    """Start the native viewer, found beside this interpreter too (``.venv/bin/rerun``, which an
+    unactivated ``.venv/bin/cpuav`` has not on its PATH)."""
+    headless = not any(os.environ.get(v) for v in ("DISPLAY", "WAYLAND_DISPLAY", "WAYLAND_SOCKET"))
+    if sys.platform.startswith("linux") and headless:
+        raise ViewerMissing(
+            "no display to open the Rerun viewer on; write a file with --out F.rrd or serve the "
+            "web viewer with --serve"
+        )
+    here = str(Path(sys.executable).parent)
+    if here not in os.environ.get("PATH", "").split(os.pathsep):
+        os.environ["PATH"] = os.pathsep.join([here, os.environ.get("PATH", "")])
+    try:
+        rec.spawn()
+    except RuntimeError as e:
+        first = str(e).strip().splitlines()[0]
+        raise ViewerMissing(
+            f"cannot start the Rerun viewer ({first}); write a file with --out F.rrd or serve the "
+            "web viewer with --serve"
+        ) from None
 
 
 def _log(rr, rec, ds, scene, tokens, detections, on_progress) -> None:

@@ -116,3 +116,16 @@ def test_a_bad_predictions_file_is_one_clear_error(tiny_dataset: Path, tmp_path:
     with pytest.raises(rerun_view.DatasetError, match="ego"):
         rerun_view.view(tiny_dataset, None, bad, tmp_path / "x.rrd")
     assert not (tmp_path / "x.rrd").exists()
+
+
+def test_without_a_display_or_out_it_says_what_to_do(
+    tiny_dataset: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture
+) -> None:
+    from coperception_uavs.cli import main
+
+    for name in ("DISPLAY", "WAYLAND_DISPLAY", "WAYLAND_SOCKET"):
+        monkeypatch.delenv(name, raising=False)
+    monkeypatch.setattr(rerun_view.sys, "platform", "linux")
+    assert main(["view", str(tiny_dataset)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--out" in err and "--serve" in err
