@@ -12,7 +12,7 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install -q --upgrade pip
 	# The CPU build of torch first: a looser requirement would pull a multi-GB CUDA build.
 	$(BIN)/python -m pip install -q torch==2.13.0
-	$(BIN)/python -m pip install -q -e '.[dev,ray,viewer]'
+	$(BIN)/python -m pip install -q -e '.[dev,ray,viewer,tensorboard]'
 	touch $(STAMP)
 
 demo: $(STAMP)
