@@ -28,6 +28,7 @@ from torch.utils.data import Dataset
 from coperception_uavs import geometry, schema
 from coperception_uavs.errors import ConfigError, DatasetError
 from devkit.dataset import CoUAVs
+from devkit.index import GENERATION_FILE
 from devkit.targets import TargetConfig, boxes_to_bev, build_targets
 
 log = logging.getLogger(__name__)
@@ -154,7 +155,10 @@ def _native_size(db: CoUAVs, tokens: Sequence[str]) -> tuple[int, int]:
 
 def _check_annotated_radius(db: CoUAVs, grid: geometry.Grid) -> None:
     """The dataset annotates vehicles within ``annotation.range_m`` of a UAV: a grid whose
-    corners lie farther would learn unannotated vehicles as background."""
+    corners lie farther would learn unannotated vehicles as background. A release without our
+    generation.json (the public CoPerception-UAVs and UAV3D layouts) records no radius."""
+    if not (db.table_root / GENERATION_FILE).is_file():
+        return
     config = db.generation.get("config", {}) if isinstance(db.generation, dict) else {}
     radius = config.get("annotation", {}).get("range_m")
     reach = grid.range_m / 2 * math.sqrt(2)
