@@ -152,6 +152,41 @@ class RenderConfig:
         _require(50 <= self.jpeg_quality <= 100, "render.jpeg_quality", "must be in [50, 100]")
 
 
+#: Appearance presets (generator/scene/appearance.py holds their ranges); ``random`` draws one of
+#: the weather presets per flight, ``plain`` is the fixed daylight of earlier versions.
+APPEARANCE_PRESETS: tuple[str, ...] = ("clear", "overcast", "hazy", "dusk", "random", "plain")
+
+
+@dataclass(frozen=True)
+class AppearanceConfig:
+    """Look of a flight: light, sky and weather preset, facades, roof furniture, road wear.
+
+    Presets change no geometry (semantic, instance and depth images stay the same); the sun
+    ranges, when given as ``[low, high]``, replace the preset's.
+    """
+
+    preset: str = "random"
+    facades: bool = True  # window grids and floor bands on building walls (textures)
+    roof_furniture: bool = True  # parapets and plant rooms, inside each building's box
+    road_wear: float = 1.0  # strength of asphalt patches and worn lane markings (0 = none)
+    sun_elevation_deg: tuple[float, ...] = ()
+    sun_azimuth_deg: tuple[float, ...] = ()
+
+    def __post_init__(self) -> None:
+        _choices((self.preset,), APPEARANCE_PRESETS, "appearance.preset")
+        _require(0.0 <= self.road_wear <= 2.0, "appearance.road_wear", "must be in [0, 2]")
+        for key, values, lo, hi in (
+            ("sun_elevation_deg", self.sun_elevation_deg, 1.0, 90.0),
+            ("sun_azimuth_deg", self.sun_azimuth_deg, -360.0, 360.0),
+        ):
+            _require(
+                len(values) in (0, 2) and all(lo <= v <= hi for v in values)
+                and (not values or values[0] <= values[1]),
+                f"appearance.{key}",
+                f"must be empty or [low, high] with {lo:g} <= low <= high <= {hi:g}",
+            )  # fmt: skip
+
+
 @dataclass(frozen=True)
 class AnnotationConfig:
     """3D/2D annotation and BEV map settings."""
@@ -264,6 +299,7 @@ class GenerationConfig:
     swarm: SwarmConfig = field(default_factory=SwarmConfig)
     rig: RigConfig = field(default_factory=RigConfig)
     render: RenderConfig = field(default_factory=RenderConfig)
+    appearance: AppearanceConfig = field(default_factory=AppearanceConfig)
     annotation: AnnotationConfig = field(default_factory=AnnotationConfig)
 
 

@@ -88,17 +88,7 @@ class SceneRenderer:
         self._in_scene: np.ndarray | None = None
         self._colour = np.empty((self.height, self.width, 3), dtype=np.uint8)
         self._zbuffer = np.empty((self.height, self.width), dtype=np.float32)
-        near = np.float32(model.vis.map.znear * model.stat.extent)
-        far = np.float32(model.vis.map.zfar * model.stat.extent)
-        # Reversed-Z (mjDEPTH_ZEROFAR) to metres, in float32 like glFrustum: z = d / (b + c)
-        c_coef = -(far + near) / (far - near)
-        d_coef = -(np.float32(2) * far * near) / (far - near)
-        self._c = float(np.float32(-0.5) * c_coef - np.float32(0.5))
-        self._d = float(np.float32(-0.5) * d_coef)
-        self._far = float(far)
-        self._rays = {
-            cam.direction: _pixel_rays(cam.intrinsic, self.width, self.height) for cam in world.rig
-        }
+        self._decoder = _Decoder.of(world, self.width, self.height)
         self._closed = False
 
     # ------------------------------------------------------------------ lifecycle
@@ -122,6 +112,10 @@ class SceneRenderer:
     # ------------------------------------------------------------------ passes
     def render(self, channel: str, passes: Iterable[str] = PASSES) -> CameraFrame:
         """Render ``channel`` (e.g. ``CAM_FRONT_id_2``) in its UAV's current pose."""
+        return self.render_raw(channel, passes).finish()
+
+    def render_raw(self, channel: str, passes: Iterable[str] = PASSES) -> RawFrame:
+        """The GL work of :meth:`render` only: the readbacks, to be finished on any thread."""
         passes = frozenset(passes)
         unknown = passes - set(PASSES)
         if unknown:
@@ -130,30 +124,32 @@ class SceneRenderer:
             )
         self._update(channel, self._world_option)
         rgb = self._pass_rgb() if "rgb" in passes else None
-        depth = semantic = instance = None
+        colour = zbuffer = table = None
         if passes & {"depth", "segmentation"}:
-            segid, depth = self._pass_segment(with_depth=True)
-            if "segmentation" in passes:
-                table = self._table(self._world_option)
-                semantic = table.semantic[segid]
-                instance = table.instance[segid]
-                self._label_ground(channel, segid == table.ground, depth, semantic)
-        return CameraFrame(rgb, semantic, instance, depth if "depth" in passes else None)
+            colour, zbuffer = self._pass_segment(with_depth=True)
+            table = self._table(self._world_option)
+        direction = self.world.camera(channel).direction
+        pose = self.camera_pose(channel)
+        return RawFrame(passes, rgb, colour, zbuffer, table, pose, direction, self._decoder)
 
     def geom_ids(self, channel: str) -> np.ndarray:
         """Geom id per pixel <int32: H, W> of the full scene, -1 where nothing was hit."""
         self._update(channel, self._world_option)
-        segid, _ = self._pass_segment(with_depth=False)
-        return self._table(self._world_option).geom[segid]
+        colour, _ = self._pass_segment(with_depth=False)
+        return self._table(self._world_option).geom[_segment_ids(colour)]
 
     def silhouettes(self, channel: str) -> np.ndarray:
         """Vehicle instance ids <uint16: H, W> with the static world hidden (no occluders).
 
         Only buildings, trees, props and the ground are hidden: vehicles still occlude each other.
         """
+        return self.silhouettes_raw(channel).finish()
+
+    def silhouettes_raw(self, channel: str) -> RawSilhouette:
+        """The GL work of :meth:`silhouettes` only, to be finished on any thread."""
         self._update(channel, self._vehicle_option)
-        segid, _ = self._pass_segment(with_depth=False)
-        return self._table(self._vehicle_option).instance[segid]
+        colour, _ = self._pass_segment(with_depth=False)
+        return RawSilhouette(colour, self._table(self._vehicle_option))
 
     def camera_pose(self, channel: str) -> tuple[np.ndarray, np.ndarray]:
         """Current camera→global pose of ``channel`` in OpenCV axes: (R <3, 3>, t <3>)."""
@@ -185,27 +181,24 @@ class SceneRenderer:
     def _pass_rgb(self) -> np.ndarray:
         self._scene.flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = False
         self._scene.flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = False
+        self._scene.flags[mujoco.mjtRndFlag.mjRND_FOG] = self.world.fog
         self._bind()
         mujoco.mjr_render(self._rect, self._scene, self._context)
         mujoco.mjr_readPixels(self._colour, None, self._rect, self._context)
         return self._colour[::-1].copy()  # OpenGL rows run bottom-up
 
     def _pass_segment(self, with_depth: bool) -> tuple[np.ndarray, np.ndarray | None]:
-        """Segment id + 1 per pixel <int32: H, W> (0 = nothing hit) and, if asked, depth in metres."""
+        """Copies of the segmentation colours <uint8: H, W, 3> and, if asked, of the depth
+        buffer <float32: H, W>, both in OpenGL row order (bottom row first)."""
         self._scene.flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = True
         self._scene.flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = True
+        self._scene.flags[mujoco.mjtRndFlag.mjRND_FOG] = False
         self._bind()
         mujoco.mjr_render(self._rect, self._scene, self._context)
         mujoco.mjr_readPixels(
             self._colour, self._zbuffer if with_depth else None, self._rect, self._context
         )
-        colour = self._colour[::-1].astype(np.int32)
-        segid = colour[..., 0] | (colour[..., 1] << 8) | (colour[..., 2] << 16)
-        if not with_depth:
-            return segid, None
-        depth = (self._d / (self._zbuffer[::-1].astype(np.float64) + self._c)).astype(np.float32)
-        depth[(segid == 0) | (depth >= _FAR_FRACTION * self._far)] = 0.0
-        return segid, depth
+        return self._colour.copy(), self._zbuffer.copy() if with_depth else None
 
     def _table(self, option: mujoco.MjvOption) -> _SegmentTable:
         """Lookup tables of the scene just updated (segment id i = i-th geom in the scene)."""
@@ -217,20 +210,6 @@ class SceneRenderer:
             table = _SegmentTable.of(self._scene, self.world)
             self._tables[key] = table
         return table
-
-    def _label_ground(
-        self, channel: str, ground: np.ndarray, depth: np.ndarray, semantic: np.ndarray
-    ) -> None:
-        """Write ``town.ground_classes`` at the ground point of every ground-plane pixel."""
-        flat = np.flatnonzero(ground)
-        if flat.size == 0:
-            return
-        r_cv, t = self.camera_pose(channel)
-        direction = self.world.camera(channel).direction
-        # Ground xy = t + R[:2] @ (ray * z); float32 keeps the ~300k-pixel sweep cheap.
-        directions = self._rays[direction][flat] @ r_cv[:2].T.astype(np.float32)  # [n, 2]
-        xy = directions * depth.ravel()[flat, None] + t[:2].astype(np.float32)
-        semantic.ravel()[flat] = ground_class_at(self.world.town, xy)
 
 
 @dataclass(frozen=True)
@@ -267,6 +246,99 @@ class _SegmentTable:
         instance[known] = world.geom_instance[geom[known]]
         hits = np.flatnonzero(geom == world.ground_geom)
         return cls(geom.size - 1, geom, semantic, instance, int(hits[0]) if hits.size else -1)
+
+
+def _segment_ids(colour: np.ndarray) -> np.ndarray:
+    """Segment id + 1 per pixel <int32: H, W> (0 = nothing hit) of segmentation colours in
+    OpenGL row order, flipped to image rows."""
+    colour = colour[::-1].astype(np.int32)
+    return colour[..., 0] | (colour[..., 1] << 8) | (colour[..., 2] << 16)
+
+
+@dataclass(frozen=True, eq=False)
+class _Decoder:
+    """What turning readbacks into labels and metres takes; read-only, shared by threads."""
+
+    c: float  # reversed-Z (mjDEPTH_ZEROFAR) to metres, in float32 like glFrustum: z = d / (b + c)
+    d: float
+    far: float
+    rays: dict[str, np.ndarray]  # per direction, camera-frame pixel rays <float32: H*W, 3>
+    town: Town
+
+    @classmethod
+    def of(cls, world: World, width: int, height: int) -> _Decoder:
+        model = world.model
+        near = np.float32(model.vis.map.znear * model.stat.extent)
+        far = np.float32(model.vis.map.zfar * model.stat.extent)
+        c_coef = -(far + near) / (far - near)
+        d_coef = -(np.float32(2) * far * near) / (far - near)
+        rays = {cam.direction: _pixel_rays(cam.intrinsic, width, height) for cam in world.rig}
+        return cls(
+            float(np.float32(-0.5) * c_coef - np.float32(0.5)),
+            float(np.float32(-0.5) * d_coef), float(far), rays, world.town,
+        )  # fmt: skip
+
+    def depth(self, zbuffer: np.ndarray, segid: np.ndarray) -> np.ndarray:
+        """Metres along the optical axis <float32: H, W>, 0 where nothing was hit."""
+        depth = (self.d / (zbuffer[::-1].astype(np.float64) + self.c)).astype(np.float32)
+        depth[(segid == 0) | (depth >= _FAR_FRACTION * self.far)] = 0.0
+        return depth
+
+    def label_ground(
+        self, frame: RawFrame, ground: np.ndarray, depth: np.ndarray, semantic: np.ndarray
+    ) -> None:
+        """Write ``town.ground_classes`` at the ground point of every ground-plane pixel."""
+        flat = np.flatnonzero(ground)
+        if flat.size == 0:
+            return
+        r_cv, t = frame.pose
+        # Ground xy = t + R[:2] @ (ray * z); float32 keeps the ~300k-pixel sweep cheap.
+        directions = self.rays[frame.direction][flat] @ r_cv[:2].T.astype(np.float32)  # [n, 2]
+        xy = directions * depth.ravel()[flat, None] + t[:2].astype(np.float32)
+        semantic.ravel()[flat] = ground_class_at(self.town, xy)
+
+
+@dataclass(frozen=True, eq=False)
+class RawFrame:
+    """One camera's readbacks, copied off the GL buffers (the render thread's only work);
+    :meth:`finish`, on any thread, does the numpy work that makes the :class:`CameraFrame`."""
+
+    passes: frozenset[str]
+    rgb: np.ndarray | None  # <uint8: H, W, 3> final
+    colour: np.ndarray | None  # <uint8: H, W, 3> segmentation colours, OpenGL row order
+    zbuffer: np.ndarray | None  # <float32: H, W> OpenGL row order
+    table: _SegmentTable | None
+    pose: tuple[np.ndarray, np.ndarray]  # camera -> global (R_cv, t) when rendered
+    direction: str
+    decoder: _Decoder
+
+    @property
+    def may_show_vehicles(self) -> bool:
+        """Whether a vehicle geom was drawn (a vehicle may still be hidden behind buildings)."""
+        return self.table is not None and bool(self.table.instance.any())
+
+    def finish(self) -> CameraFrame:
+        if self.colour is None or self.table is None or self.zbuffer is None:
+            return CameraFrame(self.rgb, None, None, None)
+        segid = _segment_ids(self.colour)
+        depth = self.decoder.depth(self.zbuffer, segid)
+        semantic = instance = None
+        if "segmentation" in self.passes:
+            semantic = self.table.semantic[segid]
+            instance = self.table.instance[segid]
+            self.decoder.label_ground(self, segid == self.table.ground, depth, semantic)
+        return CameraFrame(self.rgb, semantic, instance, depth if "depth" in self.passes else None)
+
+
+@dataclass(frozen=True, eq=False)
+class RawSilhouette:
+    """The readback of a silhouette pass; :meth:`finish` gives its instance ids <uint16: H, W>."""
+
+    colour: np.ndarray
+    table: _SegmentTable
+
+    def finish(self) -> np.ndarray:
+        return self.table.instance[_segment_ids(self.colour)]
 
 
 class _FrustumCuller:

@@ -17,9 +17,12 @@ import numpy as np
 
 from coperception_uavs import geometry, schema
 from coperception_uavs.config import RenderConfig
+from generator.scene import appearance
+from generator.scene.appearance import FACADES, FlightLook, Lighting, Part
 from generator.scene.rig import Camera
 from generator.scene.town import Solid, Town
 from generator.scene.traffic import Vehicle, VehicleStates
+from generator.scene.vehicles import body_parts
 
 STATIC_GROUP, VEHICLE_GROUP, UAV_GROUP = 0, 1, 3
 
@@ -32,38 +35,11 @@ _SHAPES = {
     "ellipsoid": mujoco.mjtGeom.mjGEOM_ELLIPSOID,
 }
 
-_GLASS_RGBA = (0.08, 0.1, 0.13, 1.0)
-_TYRE_RGBA = (0.05, 0.05, 0.05, 1.0)
-_CARGO_RGBA = (0.82, 0.82, 0.8, 1.0)
-_ROOF_RGBA = (0.9, 0.9, 0.88, 1.0)
-
-#: One part of a vehicle, in fractions of its box: (centre x/l, y/w, z/h), (size l, w, h), rgba
-#: (None = the vehicle's colour). The box spans x, y, z in [-0.5, 0.5]; every part stays inside.
-_Part = tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, ...] | None]
-
-_CAR: tuple[_Part, ...] = (
-    ((0.0, 0.0, -0.39), (0.9, 0.96, 0.22), _TYRE_RGBA),  # wheels / underbody
-    ((0.0, 0.0, -0.125), (1.0, 1.0, 0.35), None),  # lower body
-    ((-0.06, 0.0, 0.2), (0.56, 0.9, 0.3), _GLASS_RGBA),  # windows
-    ((-0.06, 0.0, 0.4), (0.46, 0.84, 0.2), None),  # roof
-)
-_TRUCK: tuple[_Part, ...] = (
-    ((0.0, 0.0, -0.42), (0.98, 0.96, 0.16), _TYRE_RGBA),
-    ((0.365, 0.0, -0.05), (0.25, 1.0, 0.58), None),  # cab
-    ((0.37, 0.0, 0.09), (0.26, 0.96, 0.18), _GLASS_RGBA),  # windscreen, proud of the cab front
-    ((-0.13, 0.0, 0.08), (0.74, 1.0, 0.84), _CARGO_RGBA),  # cargo box
-)
-_BUS: tuple[_Part, ...] = (
-    ((0.0, 0.0, -0.42), (0.96, 0.96, 0.16), _TYRE_RGBA),
-    ((0.0, 0.0, 0.0), (1.0, 0.98, 0.68), None),  # body
-    ((0.0, 0.0, 0.12), (0.98, 1.0, 0.26), _GLASS_RGBA),  # window strip, proud of the sides
-    ((0.0, 0.0, 0.42), (0.9, 0.9, 0.16), _ROOF_RGBA),  # roof
-)
-_VEHICLE_PARTS: dict[str, tuple[_Part, ...]] = {
-    "car": _CAR,
-    "van": _CAR,
-    "truck": _TRUCK,
-    "bus": _BUS,
+#: Colours of the vehicle finishes that are not paint (generator.scene.vehicles.BodyPart).
+_FINISH_RGBA = {
+    "glass": (0.08, 0.1, 0.13, 1.0),
+    "tyre": (0.05, 0.05, 0.05, 1.0),
+    "trim": (0.2, 0.2, 0.21, 1.0),
 }
 
 
@@ -89,6 +65,7 @@ class World:
     uav_mocap: np.ndarray  # <int: N> mocap index of each UAV body
     uav_geoms: np.ndarray  # <int: G> geom ids of all UAV airframes
     camera_names: tuple[str, ...]  # every rig channel, UAV-major, schema.DIRECTIONS order
+    fog: bool  # the RGB pass draws the look's fog (never the segmentation pass)
 
     def camera(self, channel: str) -> Camera:
         """The rig camera behind ``channel``."""
@@ -128,20 +105,30 @@ def build_world(
     num_uavs: int,
     rig: Sequence[Camera],
     render_cfg: RenderConfig,
+    look: FlightLook | None = None,
 ) -> World:
-    """Compile the world of one flight: ground, solids, vehicles (mocap), UAVs with their cameras."""
+    """Compile the world of one flight: ground, solids, vehicles (mocap), UAVs with their cameras.
+
+    ``look`` (generator.scene.appearance) gives light, weather, facades, roofs and vehicle bodies;
+    ``None`` is :func:`~generator.scene.appearance.plain_look`.
+    """
     if num_uavs < 1:
         raise ValueError(f"num_uavs must be >= 1, got {num_uavs}")
+    look = appearance.plain_look(town, tuple(vehicles)) if look is None else look
+    if len(look.bodies) != len(vehicles) or len(look.town.parts) != len(town.solids):
+        raise ValueError("the look was made for another town or fleet")
     spec = mujoco.MjSpec()
     spec.modelname = f"town_{town.style}"
-    _set_visual(spec, town, rig, render_cfg)
+    _set_visual(spec, town, rig, render_cfg, look.lighting)
     semantic: dict[str, int] = {"ground": 0}
     instance: dict[str, int] = {}
     _add_ground(spec, town)
-    for i, solid in enumerate(town.solids):
-        semantic[_add_solid(spec, solid, f"solid_{i}")] = solid.semantic
-    for vehicle in vehicles:
-        for name in _add_vehicle(spec, vehicle):
+    _add_facade_materials(spec)
+    for i, (solid, parts) in enumerate(zip(town.solids, look.town.parts, strict=True)):
+        for name in _add_solid(spec, solid, parts, f"solid_{i}"):
+            semantic[name] = solid.semantic
+    for vehicle, body, paint in zip(vehicles, look.bodies, look.paints, strict=True):
+        for name in _add_vehicle(spec, vehicle, body, paint):
             semantic[name] = schema.SEM[vehicle.category]
             instance[name] = vehicle.instance
     uav_geom_names = [name for k in range(num_uavs) for name in _add_uav(spec, k, rig)]
@@ -163,40 +150,50 @@ def build_world(
         camera_names=tuple(
             schema.channel_name(cam.direction, k) for k in range(num_uavs) for cam in rig
         ),
+        fog=look.lighting.fog_end_m > 0,
     )
 
 
 def _set_visual(
-    spec: mujoco.MjSpec, town: Town, rig: Sequence[Camera], render_cfg: RenderConfig
+    spec: mujoco.MjSpec,
+    town: Town,
+    rig: Sequence[Camera],
+    render_cfg: RenderConfig,
+    lighting: Lighting,
 ) -> None:
-    """Offscreen buffer, clipping planes, soft daylight and a sky gradient."""
+    """Offscreen buffer, clipping planes, the look's sun, ambient light, sky gradient and fog."""
     spec.visual.global_.offwidth = max(cam.width for cam in rig)
     spec.visual.global_.offheight = max(cam.height for cam in rig)
-    # Clip planes are relative to stat.extent; fix the extent so they are absolute metres.
+    # Clip planes and fog are relative to stat.extent; fix the extent so they are absolute metres.
     spec.stat.extent = float(town.extent_m)
     spec.visual.map.znear = _ZNEAR_M / town.extent_m
     spec.visual.map.zfar = 3.0
-    spec.visual.headlight.ambient = [0.42, 0.42, 0.44]
-    spec.visual.headlight.diffuse = [0.22, 0.22, 0.22]
+    spec.visual.headlight.ambient = list(lighting.ambient_rgb)
+    spec.visual.headlight.diffuse = list(lighting.headlight_rgb)
     spec.visual.headlight.specular = [0.0, 0.0, 0.0]
     spec.visual.quality.shadowsize = 8192 if render_cfg.shadows else 0
     spec.visual.quality.offsamples = render_cfg.msaa_samples
+    spec.visual.map.fogstart = lighting.fog_start_m / town.extent_m
+    spec.visual.map.fogend = max(lighting.fog_end_m, lighting.fog_start_m + 1.0) / town.extent_m
+    spec.visual.rgba.fog = [*lighting.fog_rgb, 1.0]
+    spec.visual.map.haze = lighting.haze
+    spec.visual.rgba.haze = [*lighting.sky_horizon_rgb, 1.0]
     spec.add_texture(
         name="sky",
         type=mujoco.mjtTexture.mjTEXTURE_SKYBOX,
         builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT,
-        rgb1=[0.52, 0.68, 0.88],
-        rgb2=[0.88, 0.9, 0.93],
+        rgb1=list(lighting.sky_top_rgb),
+        rgb2=list(lighting.sky_horizon_rgb),
         width=256,
         height=256,
     )
-    sun_dir = np.array([-0.35, -0.25, -1.0])
+    sun_dir = np.asarray(lighting.sun_direction)
     spec.worldbody.add_light(
         name="sun",
         type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL,
         pos=-sun_dir * town.extent_m,
-        dir=sun_dir / np.linalg.norm(sun_dir),
-        diffuse=[0.62, 0.6, 0.56],
+        dir=sun_dir,
+        diffuse=list(lighting.sun_rgb),
         specular=[0.05, 0.05, 0.05],
         castshadow=render_cfg.shadows,
     )
@@ -223,36 +220,68 @@ def _add_ground(spec: mujoco.MjSpec, town: Town) -> None:
     )
 
 
-def _add_solid(spec: mujoco.MjSpec, solid: Solid, name: str) -> str:
-    hx, hy, hz = (float(v) for v in solid.half_size)
-    size = [hx, hz, 0.0] if solid.shape == "cylinder" else [hx, hy, hz]
-    spec.worldbody.add_geom(
-        name=name,
-        type=_SHAPES[solid.shape],
-        size=size,
-        pos=[float(v) for v in solid.center],
-        quat=geometry.yaw_quat(float(solid.yaw)),
-        rgba=[float(v) for v in solid.rgba],
-        group=STATIC_GROUP,
-        contype=0,
-        conaffinity=0,
-    )
-    return name
+def _add_facade_materials(spec: mujoco.MjSpec) -> None:
+    """One texture and material per facade kind; ``texuniform`` repeats the tile every bay and
+    floor in metres (MuJoCo repeats a uniform texture ``texrepeat`` times per half size)."""
+    for kind, facade in FACADES.items():
+        tile = appearance.facade_tile(facade)
+        texture = spec.add_texture(
+            name=f"facade_{kind}", type=mujoco.mjtTexture.mjTEXTURE_2D,
+            width=tile.shape[1], height=tile.shape[0], nchannel=3,
+        )  # fmt: skip
+        texture.data = np.ascontiguousarray(tile).tobytes()
+        material = spec.add_material(
+            name=f"facade_{kind}", texrepeat=[2.0 / facade.bay_m, 2.0 / facade.floor_m],
+            texuniform=True, specular=0.1, shininess=0.2, reflectance=0.0,
+        )  # fmt: skip
+        material.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = f"facade_{kind}"
 
 
-def _add_vehicle(spec: mujoco.MjSpec, vehicle: Vehicle) -> list[str]:
+def _add_solid(
+    spec: mujoco.MjSpec, solid: Solid, parts: tuple[Part, ...] | None, name: str
+) -> list[str]:
+    """The solid as one geom, or as its look's parts (``name_0``, ``name_1``, ...)."""
+    common = {"group": STATIC_GROUP, "contype": 0, "conaffinity": 0}
+    if parts is None:
+        hx, hy, hz = (float(v) for v in solid.half_size)
+        spec.worldbody.add_geom(
+            name=name, type=_SHAPES[solid.shape],
+            size=[hx, hz, 0.0] if solid.shape == "cylinder" else [hx, hy, hz],
+            pos=[float(v) for v in solid.center], quat=geometry.yaw_quat(float(solid.yaw)),
+            rgba=[float(v) for v in solid.rgba], **common,
+        )  # fmt: skip
+        return [name]
+    names = []
+    for j, part in enumerate(parts):
+        names.append(f"{name}_{j}")
+        spec.worldbody.add_geom(
+            name=names[-1], type=mujoco.mjtGeom.mjGEOM_BOX,
+            size=[float(v) for v in part.half_size], pos=[float(v) for v in part.center],
+            quat=geometry.yaw_quat(part.yaw), rgba=[float(v) for v in part.rgba],
+            material=f"facade_{part.facade}" if part.facade else "", **common,
+        )  # fmt: skip
+    return names
+
+
+def _add_vehicle(
+    spec: mujoco.MjSpec,
+    vehicle: Vehicle,
+    body: str,
+    paint: tuple[tuple[float, float, float], tuple[float, float, float]],
+) -> list[str]:
     """Mocap body at the box centre (x along the length); parts fully inside the ``[w, l, h]`` box."""
     w, length, h = (float(v) for v in vehicle.size)
-    body = spec.worldbody.add_body(name=f"vehicle_{vehicle.instance}", mocap=True)
+    mocap = spec.worldbody.add_body(name=f"vehicle_{vehicle.instance}", mocap=True)
+    colours = {**_FINISH_RGBA, "paint": (*paint[0], 1.0), "cargo": (*paint[1], 1.0)}
     names = []
-    for j, (center, size, rgba) in enumerate(_VEHICLE_PARTS[vehicle.type]):
+    for j, part in enumerate(body_parts(vehicle.type, body)):
         name = f"vehicle_{vehicle.instance}_{j}"
-        body.add_geom(
+        mocap.add_geom(
             name=name,
             type=mujoco.mjtGeom.mjGEOM_BOX,
-            pos=[center[0] * length, center[1] * w, center[2] * h],
-            size=[size[0] * length / 2, size[1] * w / 2, size[2] * h / 2],
-            rgba=list(rgba if rgba is not None else (float(c) for c in vehicle.rgba)),
+            pos=[part.center[0] * length, part.center[1] * w, part.center[2] * h],
+            size=[part.size[0] * length / 2, part.size[1] * w / 2, part.size[2] * h / 2],
+            rgba=[float(c) for c in colours[part.finish]],
             group=VEHICLE_GROUP,
             contype=0,
             conaffinity=0,

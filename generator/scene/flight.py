@@ -16,8 +16,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from coperception_uavs import config
-from coperception_uavs.config import FlightSpec, GenerationConfig, TownConfig
+from coperception_uavs.config import AppearanceConfig, FlightSpec, GenerationConfig, TownConfig
 from coperception_uavs.threads import lower_priority
+from generator.scene import appearance
+from generator.scene.appearance import FlightLook, TownLook
 from generator.scene.network import RoadNetwork
 from generator.scene.rig import Camera, build_rig
 from generator.scene.swarm import SwarmFlight, plan_flight
@@ -27,7 +29,7 @@ from generator.scene.traffic import Traffic, simulate_traffic
 
 @dataclass(frozen=True)
 class FlightScene:
-    """The pure description of one flight: town, traffic, swarm and rig."""
+    """The pure description of one flight: town, traffic, swarm, rig and look."""
 
     spec: FlightSpec
     town: Town
@@ -35,20 +37,32 @@ class FlightScene:
     swarm: SwarmFlight
     rig: tuple[Camera, ...]
     times_s: tuple[float, ...]
+    look: FlightLook
 
 
-_TOWNS: dict[tuple[int, str, TownConfig], Town] = {}
+_TOWNS: dict[tuple[int, str, TownConfig, AppearanceConfig], tuple[Town, TownLook]] = {}
 _TOWNS_LOCK = threading.Lock()  # the prefetching thread builds towns too
 
 
 def town_for(cfg: GenerationConfig, seed: int, style: str) -> Town:
     """The town of ``style`` for this seed (cached per process: towns are shared by flights)."""
-    key = (seed, style, cfg.town)
+    return _town_and_look(cfg, seed, style)[0]
+
+
+def _town_and_look(cfg: GenerationConfig, seed: int, style: str) -> tuple[Town, TownLook]:
+    """The town and its buildings' look; the look's draws come from a child of the town's seed
+    that the town's own draws do not use."""
+    key = (seed, style, cfg.town, cfg.appearance)
     with _TOWNS_LOCK:
         if key not in _TOWNS:
             _TOWNS.clear()  # one town at a time keeps worker memory flat
-            rng = np.random.default_rng(config.town_seed_sequence(seed, style))
-            _TOWNS[key] = build_town(style, cfg.town, rng)
+            town_seed = config.town_seed_sequence(seed, style)
+            (look_seed,) = config.town_seed_sequence(seed, style).spawn(1)
+            town = build_town(
+                style, cfg.town, np.random.default_rng(town_seed), cfg.appearance.road_wear
+            )
+            look = appearance.town_look(town, cfg.appearance, np.random.default_rng(look_seed))
+            _TOWNS[key] = (town, look)
         return _TOWNS[key]
 
 
@@ -66,10 +80,9 @@ def sample_times(cfg: GenerationConfig) -> tuple[tuple[float, ...], float]:
     return times, max(times[-1], cfg.dataset.sample_interval_s)
 
 
-def _seeds(seed: int, spec: FlightSpec) -> tuple[np.random.SeedSequence, np.random.SeedSequence]:
-    """(traffic, swarm) seed sequences of a flight."""
-    traffic_seed, swarm_seed = config.flight_seed_sequence(seed, spec.index).spawn(2)
-    return traffic_seed, swarm_seed
+def _seeds(seed: int, spec: FlightSpec) -> list[np.random.SeedSequence]:
+    """(traffic, swarm, vehicle bodies, light and paint) seed sequences of a flight."""
+    return config.flight_seed_sequence(seed, spec.index).spawn(4)
 
 
 def plan_swarm(cfg: GenerationConfig, seed: int, spec: FlightSpec) -> SwarmFlight:
@@ -79,7 +92,7 @@ def plan_swarm(cfg: GenerationConfig, seed: int, spec: FlightSpec) -> SwarmFligh
     feasibility check a run makes in its own process before it dispatches flights.
     """
     _, duration = sample_times(cfg)
-    _, swarm_seed = _seeds(seed, spec)
+    _, swarm_seed, *_ = _seeds(seed, spec)
     town = town_for(cfg, seed, spec.town)
     return plan_flight(spec, town, cfg.swarm, duration, np.random.default_rng(swarm_seed))
 
@@ -97,12 +110,16 @@ def prepare_flight(cfg: GenerationConfig, seed: int, spec: FlightSpec) -> Flight
 
 
 def _prepare(cfg: GenerationConfig, seed: int, spec: FlightSpec) -> FlightScene:
-    town = town_for(cfg, seed, spec.town)
-    traffic_seed, swarm_seed = _seeds(seed, spec)
+    town, town_look = _town_and_look(cfg, seed, spec.town)
+    traffic_seed, swarm_seed, bodies_seed, look_seed = _seeds(seed, spec)
     times, duration = sample_times(cfg)
     traffic = simulate_traffic(town, cfg.traffic, duration, np.random.default_rng(traffic_seed))
     swarm = plan_flight(spec, town, cfg.swarm, duration, np.random.default_rng(swarm_seed))
-    return FlightScene(spec, town, traffic, swarm, build_rig(cfg.rig), times)
+    look = appearance.flight_look(
+        cfg.appearance, town_look, tuple(traffic.vehicles),
+        np.random.default_rng(bodies_seed), np.random.default_rng(look_seed),
+    )  # fmt: skip
+    return FlightScene(spec, town, traffic, swarm, build_rig(cfg.rig), times, look)
 
 
 class _Prefetch:

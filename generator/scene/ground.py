@@ -257,3 +257,47 @@ def _texture(
         index += (classes[block].astype(np.int16) * 2 + joint) * _NOISE_SPAN
         np.take(table, index, axis=0, out=out[block], mode="clip")  # indices are in range
     return out
+
+
+# --------------------------------------------------------------------------- wear (appearance)
+def _upsampled(coarse: np.ndarray, rows: np.ndarray, cell: float) -> np.ndarray:
+    """Bilinear upsampling <float32: len(rows), C * cell> of knots ``coarse`` <float32: K, C>
+    spaced ``cell`` pixels apart, at pixel rows ``rows`` (a block at a time: small temporaries)."""
+
+    def weights(pixels: np.ndarray, knots: int) -> tuple[np.ndarray, np.ndarray]:
+        pos = (pixels + 0.5) / cell
+        i0 = np.minimum(pos.astype(int), knots - 2)
+        return i0, (pos - i0).astype(np.float32)
+
+    r0, wr = weights(rows, coarse.shape[0])
+    by_row = coarse[r0] * (1 - wr[:, None]) + coarse[r0 + 1] * wr[:, None]  # [B, C]
+    c0, wc = weights(np.arange(round((coarse.shape[1] - 1) * cell)), coarse.shape[1])
+    return by_row[:, c0] * (1 - wc) + by_row[:, c0 + 1] * wc
+
+
+def wear_roads(
+    classes: np.ndarray, rgb: np.ndarray, m_per_px: float, strength: float, rng: np.random.Generator
+) -> None:
+    """Asphalt patches (a few metres across, ± grey) on roadway and parking, and lane markings
+    worn towards the asphalt in places, painted into ``rgb`` <uint8: P, P, 3> in place; the
+    classes do not change. ``strength`` scales both (0: nothing, and no draw)."""
+    if strength <= 0:
+        return
+    size = classes.shape[0]
+    patch_px, mark_px = 6.0 / m_per_px, 1.2 / m_per_px
+    patches = rng.uniform(-1, 1, (int(size / patch_px) + 2,) * 2).astype(np.float32)
+    marks = rng.uniform(0, 1, (int(size / mark_px) + 2,) * 2).astype(np.float32)
+    fade = float(rng.uniform(0.05, 0.35))  # how worn this town's markings are
+    asphalt = np.array(_GROUND_RGB["roadway"], dtype=np.float32)
+    paved = np.array([schema.SEM["roadway"], schema.SEM["parking"]], dtype=np.uint8)
+    for block in _blocks(size):
+        rows = np.arange(size)[block]
+        cls, out = classes[block], rgb[block]
+        road = np.isin(cls, paved)
+        shift = _upsampled(patches, rows, patch_px)[:, :size] * (12.0 * strength)
+        out[road] = np.clip(out[road] + shift[road][:, None], 0, 255).astype(np.uint8)
+        mark = cls == schema.SEM["lane_marking"]
+        if mark.any():
+            worn = np.clip(fade + _upsampled(marks, rows, mark_px)[:, :size] - 0.55, 0.0, 0.8)
+            a = (worn[mark] * min(strength, 1.0))[:, None]
+            out[mark] = (out[mark] * (1 - a) + asphalt * a).astype(np.uint8)

@@ -39,6 +39,12 @@ class TownStyle:
     #: Driving vehicles per km of lane, relative to ``traffic.vehicles_per_km_lane``: an
     #: industrial grid has few, wide crossings, each fed by twice as many lanes.
     traffic_scale: float = 1.0
+    #: Appearance (generator/scene/appearance.py): facade kinds of ordinary buildings and of
+    #: towers, roof colours, the chance that a roof of at least 12 × 12 m carries plant rooms.
+    facades: tuple[str, ...] = ("office",)
+    tower_facades: tuple[str, ...] = ("curtain",)
+    roof_rgb: tuple[tuple[float, float, float], ...] = ((0.42, 0.42, 0.42),)
+    plant_room_prob: float = 0.5
 
 
 TOWN_STYLES: dict[str, TownStyle] = {
@@ -51,6 +57,8 @@ TOWN_STYLES: dict[str, TownStyle] = {
         building_rgb=((0.45, 0.52, 0.60), (0.62, 0.62, 0.60), (0.55, 0.35, 0.28),
                       (0.75, 0.68, 0.55), (0.30, 0.34, 0.40), (0.82, 0.82, 0.80)),
         terrain_rgb=(92, 128, 64), tower_blocks_per_km2=12.0, tower_prob=0.7,
+        facades=("office", "office", "residential", "curtain"), tower_facades=("curtain", "office"),
+        roof_rgb=((0.40, 0.40, 0.41), (0.52, 0.51, 0.49), (0.30, 0.31, 0.33)), plant_room_prob=0.7,
     ),
     "suburb": TownStyle(
         block_m=(65.0, 100.0), lanes_per_dir=(1,), curb_parking_prob=0.4, sidewalk_m=3.0,
@@ -60,7 +68,9 @@ TOWN_STYLES: dict[str, TownStyle] = {
         lamp_spacing_m=35.0, barrier_prob=0.0, paved_blocks=False,
         building_rgb=((0.92, 0.90, 0.84), (0.80, 0.70, 0.55), (0.70, 0.40, 0.32),
                       (0.62, 0.72, 0.78), (0.85, 0.80, 0.62), (0.60, 0.62, 0.55)),
-        terrain_rgb=(86, 125, 60),
+        terrain_rgb=(86, 125, 60), facades=("residential",),
+        roof_rgb=((0.45, 0.22, 0.18), (0.30, 0.30, 0.32), (0.52, 0.33, 0.25), (0.36, 0.27, 0.22)),
+        plant_room_prob=0.05,
     ),
     "industrial": TownStyle(
         block_m=(85.0, 140.0), lanes_per_dir=(2,), curb_parking_prob=0.15, sidewalk_m=3.0,
@@ -71,5 +81,7 @@ TOWN_STYLES: dict[str, TownStyle] = {
         building_rgb=((0.70, 0.72, 0.74), (0.55, 0.58, 0.60), (0.62, 0.55, 0.45),
                       (0.40, 0.48, 0.55), (0.78, 0.76, 0.70), (0.50, 0.30, 0.25)),
         terrain_rgb=(140, 138, 96), traffic_scale=0.8,
+        facades=("industrial", "industrial", "office"),
+        roof_rgb=((0.55, 0.56, 0.57), (0.45, 0.46, 0.48), (0.62, 0.60, 0.55)), plant_room_prob=0.5,
     ),
 }  # fmt: skip

@@ -34,7 +34,7 @@ from generator.scene.blocks import (
     subdivide,
     tower_blocks,
 )
-from generator.scene.ground import LANE_WIDTH_M, Road, paint_ground, road_point
+from generator.scene.ground import LANE_WIDTH_M, Road, paint_ground, road_point, wear_roads
 from generator.scene.styles import TOWN_STYLES, TownStyle
 
 __all__ = ["Lane", "ParkingSpot", "Solid", "Town", "build_town"]
@@ -333,12 +333,19 @@ def _successors(
 
 
 # --------------------------------------------------------------------------- entry point
-def build_town(style: str, cfg: TownConfig, rng: np.random.Generator) -> Town:
-    """Generates a town of the registered ``style`` covering ``[-cfg.extent_m/2, cfg.extent_m/2]²``."""
+def build_town(
+    style: str, cfg: TownConfig, rng: np.random.Generator, road_wear: float = 0.0
+) -> Town:
+    """Generates a town of the registered ``style`` covering ``[-cfg.extent_m/2, cfg.extent_m/2]²``.
+
+    ``road_wear`` (appearance.road_wear) paints asphalt patches and worn markings into the ground
+    texture, from a child of ``rng`` that leaves every other draw, and the classes, as they are.
+    """
     if style not in TOWN_STYLES:
         raise ValueError(f"unknown town style {style!r}; registered: {', '.join(TOWN_STYLES)}")
     st, extent = TOWN_STYLES[style], float(cfg.extent_m)
     size = round(extent / cfg.texture_m_per_px)
+    (wear_rng,) = rng.spawn(1)  # spawning draws nothing from rng
     roads = (_sample_roads(st, extent, rng), _sample_roads(st, extent, rng))
     nodes, lanes = _build_lanes(roads, extent)
     successors = _successors(lanes, roads, len(roads[0]) * len(roads[1]))
@@ -359,6 +366,7 @@ def build_town(style: str, cfg: TownConfig, rng: np.random.Generator) -> Town:
     classes, rgb = paint_ground(
         roads, extent, size, st.paved_blocks, st.terrain_rgb, fill.ground, rng
     )
+    wear_roads(classes, rgb, extent / size, road_wear, wear_rng)
     return Town(
         style,
         extent,

@@ -36,6 +36,92 @@ class Vehicle:
     parked: bool
 
 
+# --------------------------------------------------------------------------- body types
+@dataclass(frozen=True)
+class BodyPart:
+    """One box of a vehicle body in fractions of its 3D box (centre and size along length, width,
+    height; the box spans ``[-0.5, 0.5]`` on each): every part stays inside the box."""
+
+    center: tuple[float, float, float]
+    size: tuple[float, float, float]
+    finish: str  # "paint" | "glass" | "tyre" | "cargo" (the vehicle's second colour) | "trim"
+
+
+def _wheels(
+    front: float, rear: float, length: float = 0.17, height: float = 0.28
+) -> tuple[BodyPart, ...]:
+    """Two axles of dark wheels at the bottom of the box (seen between the body and the road)."""
+    z = -0.5 + height / 2
+    return tuple(BodyPart((x, 0.0, z), (length, 1.0, height), "tyre") for x in (front, rear))
+
+
+_SEDAN = (
+    *_wheels(0.31, -0.31),
+    BodyPart((0.0, 0.0, -0.14), (1.0, 1.0, 0.4), "paint"),
+    BodyPart((-0.05, 0.0, 0.22), (0.48, 0.9, 0.32), "glass"),
+    BodyPart((-0.06, 0.0, 0.44), (0.4, 0.86, 0.12), "paint"),
+)
+_HATCHBACK = (
+    *_wheels(0.31, -0.31),
+    BodyPart((0.0, 0.0, -0.14), (1.0, 1.0, 0.4), "paint"),
+    BodyPart((-0.12, 0.0, 0.22), (0.58, 0.9, 0.32), "glass"),
+    BodyPart((-0.14, 0.0, 0.44), (0.5, 0.86, 0.12), "paint"),
+)
+_SUV = (
+    *_wheels(0.31, -0.31, height=0.3),
+    BodyPart((0.0, 0.0, -0.1), (1.0, 1.0, 0.48), "paint"),
+    BodyPart((-0.08, 0.0, 0.27), (0.66, 0.92, 0.26), "glass"),
+    BodyPart((-0.09, 0.0, 0.45), (0.62, 0.9, 0.1), "paint"),
+)
+_VAN = (
+    *_wheels(0.33, -0.31, height=0.3),
+    BodyPart((-0.04, 0.0, 0.04), (0.92, 1.0, 0.76), "paint"),
+    BodyPart((0.46, 0.0, -0.14), (0.08, 1.0, 0.4), "paint"),
+    BodyPart((0.45, 0.0, 0.2), (0.1, 0.94, 0.3), "glass"),
+)
+_BOX_TRUCK = (
+    *_wheels(0.36, -0.28, 0.2, 0.2),
+    BodyPart((0.365, 0.0, -0.06), (0.25, 1.0, 0.56), "paint"),
+    BodyPart((0.37, 0.0, 0.1), (0.26, 0.96, 0.18), "glass"),  # proud of the cab front
+    BodyPart((-0.13, 0.0, 0.08), (0.74, 1.0, 0.84), "cargo"),
+)
+_FLATBED = (
+    *_wheels(0.36, -0.28, 0.2, 0.2),
+    BodyPart((0.365, 0.0, -0.06), (0.25, 1.0, 0.56), "paint"),
+    BodyPart((0.37, 0.0, 0.1), (0.26, 0.96, 0.18), "glass"),
+    BodyPart((-0.13, 0.0, -0.24), (0.74, 1.0, 0.12), "trim"),  # the bed
+    BodyPart((-0.15, 0.0, 0.0), (0.5, 0.84, 0.36), "cargo"),
+)  # its load
+_BUS = (*_wheels(0.3, -0.28, 0.1, 0.18), BodyPart((0.0, 0.0, -0.02), (1.0, 0.98, 0.6), "paint"),
+        BodyPart((0.0, 0.0, 0.12), (0.98, 1.0, 0.26), "glass"),  # window strip, proud of the sides
+        BodyPart((0.0, 0.0, 0.39), (1.0, 0.98, 0.22), "paint"))  # fmt: skip
+
+#: Body types per vehicle type, with the chance of each.
+BODY_TYPES: dict[str, dict[str, tuple[float, tuple[BodyPart, ...]]]] = {
+    "car": {"sedan": (0.45, _SEDAN), "hatchback": (0.25, _HATCHBACK), "suv": (0.3, _SUV)},
+    "van": {"van": (1.0, _VAN)},
+    "truck": {"box_truck": (0.7, _BOX_TRUCK), "flatbed": (0.3, _FLATBED)},
+    "bus": {"bus": (1.0, _BUS)},
+}
+
+
+def draw_bodies(
+    vehicles: list[Vehicle] | tuple[Vehicle, ...], rng: np.random.Generator
+) -> tuple[str, ...]:
+    """A body type of :data:`BODY_TYPES` per vehicle, one draw each (in order)."""
+    out = []
+    for vehicle in vehicles:
+        names = list(BODY_TYPES[vehicle.type])
+        p = np.array([BODY_TYPES[vehicle.type][n][0] for n in names])
+        out.append(names[int(rng.choice(len(names), p=p / p.sum()))])
+    return tuple(out)
+
+
+def body_parts(vehicle_type: str, body: str) -> tuple[BodyPart, ...]:
+    return BODY_TYPES[vehicle_type][body][1]
+
+
+# --------------------------------------------------------------------------- placement
 @dataclass(frozen=True, eq=False)
 class Driving:
     """Driving vehicles where they start: ``lane`` <int: D> ids and centre arc lengths ``s``
