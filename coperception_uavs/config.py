@@ -152,11 +152,6 @@ class RenderConfig:
         _require(50 <= self.jpeg_quality <= 100, "render.jpeg_quality", "must be in [50, 100]")
 
 
-#: Appearance presets (generator/scene/appearance.py holds their ranges); ``random`` draws one of
-#: the weather presets per flight, ``plain`` is the fixed daylight of earlier versions.
-APPEARANCE_PRESETS: tuple[str, ...] = ("clear", "overcast", "hazy", "dusk", "random", "plain")
-
-
 @dataclass(frozen=True)
 class AppearanceConfig:
     """Look of a flight: light, sky and weather preset, facades, roof furniture, road wear.
@@ -173,7 +168,7 @@ class AppearanceConfig:
     sun_azimuth_deg: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
-        _choices((self.preset,), APPEARANCE_PRESETS, "appearance.preset")
+        _choices((self.preset,), schema.APPEARANCE_PRESETS, "appearance.preset")
         _require(0.0 <= self.road_wear <= 2.0, "appearance.road_wear", "must be in [0, 2]")
         for key, values, lo, hi in (
             ("sun_elevation_deg", self.sun_elevation_deg, 1.0, 90.0),

@@ -181,3 +181,6 @@ TOWN_STYLES: tuple[str, ...] = ("downtown", "suburb", "industrial")
 #: Swarm formation modes and discipline-formation shapes (generator/swarm.py).
 FORMATIONS: tuple[str, ...] = ("discipline", "dynamic")
 FORMATION_SHAPES: tuple[str, ...] = ("line_abreast", "column", "wedge", "cross", "circle")
+#: Appearance presets (generator/scene/appearance.py holds their ranges): ``random`` draws one of
+#: the four weather presets per flight; ``plain`` is the one fixed daylight of earlier versions.
+APPEARANCE_PRESETS: tuple[str, ...] = ("clear", "overcast", "hazy", "dusk", "random", "plain")

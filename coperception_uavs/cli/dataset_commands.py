@@ -15,6 +15,7 @@ from coperception_uavs.cli.args import (
     shard,
 )
 from coperception_uavs.errors import UserError
+from coperception_uavs.schema import APPEARANCE_PRESETS
 
 
 def add_layout_arg(p: argparse.ArgumentParser) -> None:
@@ -114,7 +115,9 @@ def cmd_preview(args: argparse.Namespace) -> int:
         from generator.run import preview
 
         with progress_bar("preview", "cam", delay=1.0) as on_progress:
-            paths = preview.write_preview(resolve_config(args), args.seed, args.out, on_progress)
+            paths = preview.write_preview(
+                resolve_config(args), args.seed, args.out, on_progress, args.appearance
+            )
     for path in paths:
         print(path)
     return 0
@@ -131,8 +134,28 @@ def add_preview(sub) -> None:
     )
     add_config_args(p)
     add_version_arg(p)
+    p.add_argument(
+        "--appearance",
+        type=appearance_presets,
+        default=(),
+        metavar="PRESET[,PRESET...]",
+        help="appearance preset(s) of the rendered sample: "
+        f"{', '.join(APPEARANCE_PRESETS)}; two or more also write appearance_mosaic.png",
+    )
     p.add_argument("--out", type=Path, required=True, help="folder for the mosaics")
     p.set_defaults(func=cmd_preview)
+
+
+def appearance_presets(text: str) -> tuple[str, ...]:
+    """``clear,dusk`` -> ("clear", "dusk"), each a known appearance preset."""
+    names = tuple(n.strip() for n in text.split(","))
+    unknown = [n for n in names if n not in APPEARANCE_PRESETS]
+    if unknown or not names:
+        raise argparse.ArgumentTypeError(
+            f"unknown appearance preset(s) {', '.join(unknown) or repr(text)}; "
+            f"allowed: {', '.join(APPEARANCE_PRESETS)}"
+        )
+    return names
 
 
 def cmd_render(args: argparse.Namespace) -> int:

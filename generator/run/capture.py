@@ -22,7 +22,7 @@ from coperception_uavs.geometry import make_transform
 from coperception_uavs.threads import lower_priority
 from generator.export import annotate, bev, encode, layout, records
 from generator.export import nuscenes_writer as writer
-from generator.render.renderer import SceneRenderer
+from generator.render.renderer import CameraFrame, RawSilhouette, SceneRenderer
 from generator.render.world import build_world
 from generator.scene.flight import FlightScene, prepare_flight
 from generator.scene.town import Town
@@ -76,7 +76,7 @@ def capture_flight(
     scene = prepare_flight(cfg, seed, spec)
     _write_map(cfg, scene.town, dataroot)
     world = build_world(
-        scene.town, scene.traffic.vehicles, cfg.swarm.num_uavs, scene.rig, cfg.render
+        scene.town, scene.traffic.vehicles, cfg.swarm.num_uavs, scene.rig, cfg.render, scene.look
     )
     background = _Background(dataroot)
     bev_index = bev.TownBevIndex.of(scene.town)
@@ -118,14 +118,14 @@ def _capture_sample(
     corners = annotate.vehicle_box_corners(states, vehicles)
     camera_boxes = {}
     for channel in world.camera_names:
-        frame = renderer.render(channel)
-        silhouette = renderer.silhouettes(channel) if frame.instance.any() else None
-        rotation, translation = renderer.camera_pose(channel)
+        # The render thread does the GL work only; the helpers turn readbacks into images.
+        raw = renderer.render_raw(channel)
+        silhouette = renderer.silhouettes_raw(channel) if raw.may_show_vehicles else None
+        frame = background.compute(raw.finish)
         cam = world.camera(channel)
         camera_boxes[channel] = background.compute(
-            annotate.annotate_camera, frame.instance, silhouette,
-            make_transform(rotation, translation), cam.intrinsic, cam.width, cam.height, corners,
-        )  # fmt: skip
+            _annotate_camera, frame, silhouette, make_transform(*raw.pose), cam, corners
+        )
         _write_camera_files(background, layout.image_filename(spec, channel, timestamp), frame, cfg)
     sample_ann = annotate.annotate_sample(
         {channel: boxes.result() for channel, boxes in camera_boxes.items()},
@@ -142,16 +142,32 @@ def _capture_sample(
     )
 
 
-def _write_camera_files(background: _Background, image: str, frame, cfg: GenerationConfig) -> None:
+def _annotate_camera(
+    frame: Future[CameraFrame], silhouette: RawSilhouette | None, camera_to_global, cam, corners
+) -> list[annotate.CameraBox]:
+    """One camera's boxes, once its frame is finished (a helper task submitted before this one:
+    the pool takes tasks in order, so it is running or done and waiting on it cannot deadlock)."""
+    return annotate.annotate_camera(
+        frame.result().instance, None if silhouette is None else silhouette.finish(),
+        camera_to_global, cam.intrinsic, cam.width, cam.height, corners,
+    )  # fmt: skip
+
+
+def _write_camera_files(
+    background: _Background, image: str, frame: Future[CameraFrame], cfg: GenerationConfig
+) -> None:
+    """The camera's pictures, written by the helpers once its frame is finished (see above)."""
     quality = cfg.render.jpeg_quality
-    background.write(image, lambda: encode.jpeg(frame.rgb, quality))
+    background.write(image, lambda: encode.jpeg(frame.result().rgb, quality))
     background.write(
-        layout.sidecar_filename(image, "seg"), lambda: encode.semantic_png(frame.semantic)
+        layout.sidecar_filename(image, "seg"), lambda: encode.semantic_png(frame.result().semantic)
     )
     background.write(
-        layout.sidecar_filename(image, "inst"), lambda: encode.uint16_png(frame.instance)
+        layout.sidecar_filename(image, "inst"), lambda: encode.uint16_png(frame.result().instance)
     )
-    background.write(layout.sidecar_filename(image, "depth"), lambda: encode.depth_png(frame.depth))
+    background.write(
+        layout.sidecar_filename(image, "depth"), lambda: encode.depth_png(frame.result().depth)
+    )
 
 
 def _vehicle_annotations(sample_ann, states, vehicles) -> tuple[records.VehicleAnnotation, ...]:

@@ -6,9 +6,10 @@
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import cv2
@@ -35,7 +36,7 @@ _UAV_COLOURS = ((255, 60, 60), (255, 200, 0), (0, 220, 255), (60, 255, 60), (255
 def build_scene_world(cfg: GenerationConfig, scene: FlightScene, t: float = 0.0) -> World:
     """Compile the flight's world and put it in its state at time ``t``."""
     world = build_world(
-        scene.town, scene.traffic.vehicles, cfg.swarm.num_uavs, scene.rig, cfg.render
+        scene.town, scene.traffic.vehicles, cfg.swarm.num_uavs, scene.rig, cfg.render, scene.look
     )
     world.set_state(scene.traffic.state(t), *scene.swarm.poses(t))
     return world
@@ -46,11 +47,16 @@ def write_preview(
     seed: int,
     out_dir: str | os.PathLike,
     on_progress: Callable[[int, int], object] | None = None,
+    presets: Sequence[str] = (),
 ) -> list[Path]:
     """Render sample 0 of the first flight of ``cfg``; return the written PNG paths.
 
-    ``on_progress(done, total)`` is called after each camera is rendered.
+    With ``presets`` (appearance presets), the mosaics show the first of them, and with two or
+    more ``appearance_mosaic.png`` shows the same views under each. ``on_progress(done, total)``
+    is called after each camera is rendered.
     """
+    if presets:
+        cfg = _with_preset(cfg, presets[0])
     scene = prepare_flight(cfg, seed, config.flight_plan(cfg)[0])
     world = build_scene_world(cfg, scene, scene.times_s[0])
     frames: dict[str, CameraFrame] = {}
@@ -69,11 +75,43 @@ def write_preview(
         "town_map.png": _town_map(world, scene, palette),
     }
     paths = []
+    if len(presets) > 1:
+        images["appearance_mosaic.png"] = appearance_mosaic(cfg, seed, presets)
     for name, image in images.items():
         paths.append(out / name)
         _write_png(paths[-1], image)
     log.info("preview of %s (seed %d) written to %s", scene.spec.name, seed, out)
     return paths
+
+
+def _with_preset(cfg: GenerationConfig, preset: str) -> GenerationConfig:
+    return dataclasses.replace(cfg, appearance=dataclasses.replace(cfg.appearance, preset=preset))
+
+
+#: The views of :func:`appearance_mosaic`: one oblique and one nadir camera of UAV 0.
+_LOOK_CHANNELS = (schema.channel_name("FRONT", 0), schema.channel_name("BOTTOM", 0))
+
+
+def appearance_mosaic(cfg: GenerationConfig, seed: int, presets: Sequence[str]) -> np.ndarray:
+    """<uint8: H, W, 3> RGB: sample 0 of the first flight under each appearance preset, one
+    column per preset (labelled), one row per view of :data:`_LOOK_CHANNELS`."""
+    columns = []
+    for name in presets:
+        preset_cfg = _with_preset(cfg, name)
+        scene = prepare_flight(preset_cfg, seed, config.flight_plan(preset_cfg)[0])
+        world = build_scene_world(preset_cfg, scene, scene.times_s[0])
+        with SceneRenderer(world) as renderer:
+            tiles = [renderer.render(c, passes=("rgb",)).rgb for c in _LOOK_CHANNELS]
+        cam = world.rig[0]
+        size = (_TILE_W, round(_TILE_W * cam.height / cam.width))
+        column = np.concatenate(
+            [np.full((_HEADER_H, _TILE_W, 3), 255, dtype=np.uint8)]
+            + [cv2.resize(t, size, interpolation=cv2.INTER_AREA) for t in tiles]
+        )
+        label = name if name != "random" else f"random ({scene.look.preset})"
+        _text(column, label, (8, _HEADER_H - 8))
+        columns.append(column)
+    return np.concatenate(columns, axis=1)
 
 
 # --------------------------------------------------------------------------- mosaics

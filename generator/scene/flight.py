@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from coperception_uavs import config
-from coperception_uavs.config import AppearanceConfig, FlightSpec, GenerationConfig, TownConfig
+from coperception_uavs.config import FlightSpec, GenerationConfig
 from coperception_uavs.threads import lower_priority
 from generator.scene import appearance
 from generator.scene.appearance import FlightLook, TownLook
@@ -40,7 +40,7 @@ class FlightScene:
     look: FlightLook
 
 
-_TOWNS: dict[tuple[int, str, TownConfig, AppearanceConfig], tuple[Town, TownLook]] = {}
+_TOWNS: dict[tuple[object, ...], tuple[Town, TownLook]] = {}
 _TOWNS_LOCK = threading.Lock()  # the prefetching thread builds towns too
 
 
@@ -52,12 +52,14 @@ def town_for(cfg: GenerationConfig, seed: int, style: str) -> Town:
 def _town_and_look(cfg: GenerationConfig, seed: int, style: str) -> tuple[Town, TownLook]:
     """The town and its buildings' look; the look's draws come from a child of the town's seed
     that the town's own draws do not use."""
-    key = (seed, style, cfg.town, cfg.appearance)
+    app = cfg.appearance  # its preset and sun ranges change neither the town nor its buildings
+    key = (seed, style, cfg.town, app.road_wear, app.facades, app.roof_furniture)
     with _TOWNS_LOCK:
         if key not in _TOWNS:
             _TOWNS.clear()  # one town at a time keeps worker memory flat
             town_seed = config.town_seed_sequence(seed, style)
-            (look_seed,) = config.town_seed_sequence(seed, style).spawn(1)
+            # Child 0 of the town's seed paints its road wear (build_town); child 1 is the look's.
+            look_seed = config.town_seed_sequence(seed, style).spawn(2)[1]
             town = build_town(
                 style, cfg.town, np.random.default_rng(town_seed), cfg.appearance.road_wear
             )

@@ -75,7 +75,7 @@ _SUV = (
 )
 _VAN = (
     *_wheels(0.33, -0.31, height=0.3),
-    BodyPart((-0.04, 0.0, 0.04), (0.92, 1.0, 0.76), "paint"),
+    BodyPart((-0.04, 0.0, 0.08), (0.92, 1.0, 0.84), "paint"),
     BodyPart((0.46, 0.0, -0.14), (0.08, 1.0, 0.4), "paint"),
     BodyPart((0.45, 0.0, 0.2), (0.1, 0.94, 0.3), "glass"),
 )
@@ -90,8 +90,8 @@ _FLATBED = (
     BodyPart((0.365, 0.0, -0.06), (0.25, 1.0, 0.56), "paint"),
     BodyPart((0.37, 0.0, 0.1), (0.26, 0.96, 0.18), "glass"),
     BodyPart((-0.13, 0.0, -0.24), (0.74, 1.0, 0.12), "trim"),  # the bed
-    BodyPart((-0.15, 0.0, 0.0), (0.5, 0.84, 0.36), "cargo"),
-)  # its load
+    BodyPart((-0.15, 0.0, 0.12), (0.5, 0.84, 0.76), "cargo"),  # its load: a container
+)
 _BUS = (*_wheels(0.3, -0.28, 0.1, 0.18), BodyPart((0.0, 0.0, -0.02), (1.0, 0.98, 0.6), "paint"),
         BodyPart((0.0, 0.0, 0.12), (0.98, 1.0, 0.26), "glass"),  # window strip, proud of the sides
         BodyPart((0.0, 0.0, 0.39), (1.0, 0.98, 0.22), "paint"))  # fmt: skip

@@ -137,13 +137,14 @@ def small_config(**overrides: str) -> config.GenerationConfig:
 
 @pytest.fixture(scope="session")
 def real_scene() -> Iterator[RenderedScene]:
-    """Sample 0 of the first flight of the (shrunk) tiny preset, built by the real generators."""
+    """Sample 0 of the first flight of the (shrunk) tiny preset, built by the real generators
+    with its default look (facades, roofs, vehicle bodies, light and fog)."""
     from generator.scene.flight import prepare_flight
 
     cfg = small_config()
     scene = prepare_flight(cfg, 7, config.flight_plan(cfg)[0])
     world = build_world(
-        scene.town, scene.traffic.vehicles, cfg.swarm.num_uavs, scene.rig, cfg.render
+        scene.town, scene.traffic.vehicles, cfg.swarm.num_uavs, scene.rig, cfg.render, scene.look
     )
     states = scene.traffic.state(0.0)
     positions, quaternions = scene.swarm.poses(0.0)
@@ -435,6 +436,18 @@ def test_write_preview_writes_three_wide_pngs(tmp_path: Path) -> None:
         image = cv2.imread(str(path))
         assert image is not None and image.shape[1] >= 800, path
     assert not list(tmp_path.glob("*.partial"))
+
+
+def test_preview_of_several_appearance_presets_adds_their_mosaic(tmp_path: Path) -> None:
+    presets = ("clear", "dusk", "hazy")
+    paths = write_preview(small_config(), 0, tmp_path, presets=presets)
+    assert "appearance_mosaic.png" in [p.name for p in paths]
+    mosaic = cv2.imread(str(tmp_path / "appearance_mosaic.png"))
+    columns = np.split(mosaic, len(presets), axis=1)  # one column per preset, in order
+    assert len({c.tobytes() for c in columns}) == len(presets)
+    # the dusk column is the warmest (red over blue)
+    warmth = [float(c[..., 2].mean() - c[..., 0].mean()) for c in columns]  # BGR
+    assert int(np.argmax(warmth)) == presets.index("dusk")
 
 
 def test_frustum_culling_changes_no_label_and_no_depth(real_scene: RenderedScene) -> None:
