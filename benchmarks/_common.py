@@ -41,7 +41,7 @@ def render_only_seconds(cfg: config.GenerationConfig, seed: int = 0) -> tuple[fl
 
     scene = prepare_flight(cfg, seed, config.flight_plan(cfg)[0])
     world = build_world(
-        scene.town, scene.traffic.vehicles, cfg.swarm.num_uavs, scene.rig, cfg.render
+        scene.town, scene.traffic.vehicles, cfg.swarm.num_uavs, scene.rig, cfg.render, scene.look
     )
     passes_s = silhouettes_s = 0.0
     n = 0
@@ -53,15 +53,16 @@ def render_only_seconds(cfg: config.GenerationConfig, seed: int = 0) -> tuple[fl
 
 
 def _render_sample(scene, world, renderer, t: float) -> tuple[float, float, int]:
-    """Every render the pipeline makes of the sample at ``t``: (passes s, silhouettes s, images)."""
+    """Every render the pipeline's render thread makes of the sample at ``t`` — the GL work and
+    readbacks; the helpers finish the frames — : (passes s, silhouettes s, images)."""
     world.set_state(scene.traffic.state(t), *scene.swarm.poses(t))
     passes_s = silhouettes_s = 0.0
     for channel in world.camera_names:
         start = time.perf_counter()
-        frame = renderer.render(channel)
+        raw = renderer.render_raw(channel)
         middle = time.perf_counter()
-        if frame.instance.any():
-            renderer.silhouettes(channel)
+        if raw.may_show_vehicles:
+            renderer.silhouettes_raw(channel)
         passes_s += middle - start
         silhouettes_s += time.perf_counter() - middle
     return passes_s, silhouettes_s, len(world.camera_names)

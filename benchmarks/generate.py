@@ -126,7 +126,13 @@ def paper_flight(preset: str, prefetch_flights: int, repeats: int) -> None:
     )
     scene = flight.prepare_flight(cfg, 0, spec)
     world, t_world = _seconds(
-        build_world, scene.town, scene.traffic.vehicles, cfg.swarm.num_uavs, scene.rig, cfg.render
+        build_world,
+        scene.town,
+        scene.traffic.vehicles,
+        cfg.swarm.num_uavs,
+        scene.rig,
+        cfg.render,
+        scene.look,
     )
     start = time.perf_counter()
     with SceneRenderer(world):

@@ -1,8 +1,13 @@
 """Rendering throughput: milliseconds per image for each pass of the first flight of a preset.
 
     python benchmarks/render.py --preset tiny --repeats 5
+    python benchmarks/render.py --preset paper --looks plain defaults shadows --repeats 1
 
 Measurement only: prints a Markdown table (median / p90 ms per image, images per second).
+``--looks`` compares appearance settings (:data:`LOOKS`) on the same flight instead, camera by
+camera in turn (a drift of the shared machine's speed touches every look alike): the render
+thread's work per image (GL passes and readbacks, plus the silhouette pass where a vehicle is in
+view, as the pipeline does) and the helpers' numpy work that finishes the frame.
 """
 
 from __future__ import annotations
@@ -37,13 +42,17 @@ def main() -> None:
     parser.add_argument("--preset", default="tiny", choices=sorted(config.PRESETS))
     parser.add_argument("--repeats", type=int, default=3, help="sweeps over all cameras per pass")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--looks", nargs="+", choices=sorted(LOOKS), help="compare looks")
     args = parser.parse_args()
+    if args.looks:
+        compare_looks(args.preset, args.looks, args.repeats, args.seed)
+        return
 
     cfg = config.preset(args.preset)
     start = time.perf_counter()
     scene = prepare_flight(cfg, args.seed, config.flight_plan(cfg)[0])
     world = build_world(
-        scene.town, scene.traffic.vehicles, cfg.swarm.num_uavs, scene.rig, cfg.render
+        scene.town, scene.traffic.vehicles, cfg.swarm.num_uavs, scene.rig, cfg.render, scene.look
     )
     world.set_state(scene.traffic.state(0.0), *scene.swarm.poses(0.0))
     build_s = time.perf_counter() - start
@@ -73,6 +82,68 @@ def main() -> None:
     for name, ms in results.items():
         median, p90 = np.median(ms), np.percentile(ms, 90)
         print(f"| {name} | {median:.1f} | {p90:.1f} | {1e3 / median:.1f} |")
+
+
+#: Appearance settings --looks compares (``--set`` overrides of the preset).
+LOOKS: dict[str, list[str]] = {
+    "plain": [
+        "appearance.preset=plain", "appearance.facades=false",
+        "appearance.roof_furniture=false", "appearance.road_wear=0",
+    ],
+    "defaults": [],
+    "shadows": ["render.shadows=true"],
+    "no-facades": ["appearance.facades=false"],
+    "no-roof-furniture": ["appearance.roof_furniture=false"],
+    "hazy": ["appearance.preset=hazy"],
+    "clear": ["appearance.preset=clear"],
+}  # fmt: skip
+
+
+def compare_looks(preset: str, looks: list[str], repeats: int, seed: int) -> None:
+    """Per-image ms of each look on flight 0 at t = 0, camera by camera in turn."""
+    worlds, scenes = {}, {}
+    # Looks that share the town's road wear follow each other: the town is built once for them.
+    for name in sorted(looks, key=lambda n: "appearance.road_wear=0" in LOOKS[n]):
+        cfg = config.resolve(preset, overrides=LOOKS[name])
+        scene = prepare_flight(cfg, seed, config.flight_plan(cfg)[0])
+        worlds[name] = build_world(
+            scene.town, scene.traffic.vehicles, cfg.swarm.num_uavs, scene.rig, cfg.render,
+            scene.look,
+        )  # fmt: skip
+        worlds[name].set_state(scene.traffic.state(0.0), *scene.swarm.poses(0.0))
+        scenes[name] = scene
+    renderers = {name: SceneRenderer(world) for name, world in worlds.items()}
+    gl_ms: dict[str, list[float]] = {name: [] for name in looks}
+    finish_ms: dict[str, list[float]] = {name: [] for name in looks}
+    channels = list(worlds[looks[0]].camera_names)
+    try:
+        for sweep in range(repeats + 1):  # sweep 0 warms up (texture upload, shaders)
+            for channel in channels:
+                for name in looks:
+                    start = time.perf_counter()
+                    raw = renderers[name].render_raw(channel)
+                    sil = (
+                        renderers[name].silhouettes_raw(channel) if raw.may_show_vehicles else None
+                    )
+                    middle = time.perf_counter()
+                    raw.finish(), sil.finish() if sil else None
+                    if sweep:
+                        gl_ms[name].append(1e3 * (middle - start))
+                        finish_ms[name].append(1e3 * (time.perf_counter() - middle))
+    finally:
+        for renderer in renderers.values():
+            renderer.close()
+    base = np.median(gl_ms[looks[0]])
+    print(f"preset `{preset}` flight 0 at t = 0, {len(channels)} cameras × {repeats} sweeps\n")
+    print(f"| look | geoms | render thread ms/image (median) | p90 | × {looks[0]} | finish ms |")
+    print("|---|---:|---:|---:|---:|---:|")
+    for name in looks:
+        median = np.median(gl_ms[name])
+        print(
+            f"| {name} (`{' '.join(LOOKS[name]) or 'defaults'}`) | {worlds[name].model.ngeom} | "
+            f"{median:.1f} | {np.percentile(gl_ms[name], 90):.1f} | {median / base:.2f} | "
+            f"{np.median(finish_ms[name]):.1f} |"
+        )
 
 
 if __name__ == "__main__":

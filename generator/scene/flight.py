@@ -40,7 +40,8 @@ class FlightScene:
     look: FlightLook
 
 
-_TOWNS: dict[tuple[object, ...], tuple[Town, TownLook]] = {}
+_TOWNS: dict[tuple[object, ...], Town] = {}
+_LOOKS: dict[tuple[object, ...], TownLook] = {}
 _TOWNS_LOCK = threading.Lock()  # the prefetching thread builds towns too
 
 
@@ -50,22 +51,23 @@ def town_for(cfg: GenerationConfig, seed: int, style: str) -> Town:
 
 
 def _town_and_look(cfg: GenerationConfig, seed: int, style: str) -> tuple[Town, TownLook]:
-    """The town and its buildings' look; the look's draws come from a child of the town's seed
-    that the town's own draws do not use."""
+    """The town and its buildings' look, one of each cached. Child 0 of the town's seed paints
+    its road wear (in build_town), child 1 draws the look; the town's own draws use neither."""
     app = cfg.appearance  # its preset and sun ranges change neither the town nor its buildings
-    key = (seed, style, cfg.town, app.road_wear, app.facades, app.roof_furniture)
+    town_key = (seed, style, cfg.town, app.road_wear)
+    look_key = (*town_key, app.facades, app.roof_furniture)
     with _TOWNS_LOCK:
-        if key not in _TOWNS:
+        if town_key not in _TOWNS:
             _TOWNS.clear()  # one town at a time keeps worker memory flat
-            town_seed = config.town_seed_sequence(seed, style)
-            # Child 0 of the town's seed paints its road wear (build_town); child 1 is the look's.
+            _LOOKS.clear()
+            rng = np.random.default_rng(config.town_seed_sequence(seed, style))
+            _TOWNS[town_key] = build_town(style, cfg.town, rng, app.road_wear)
+        town = _TOWNS[town_key]
+        if look_key not in _LOOKS:
+            _LOOKS.clear()
             look_seed = config.town_seed_sequence(seed, style).spawn(2)[1]
-            town = build_town(
-                style, cfg.town, np.random.default_rng(town_seed), cfg.appearance.road_wear
-            )
-            look = appearance.town_look(town, cfg.appearance, np.random.default_rng(look_seed))
-            _TOWNS[key] = (town, look)
-        return _TOWNS[key]
+            _LOOKS[look_key] = appearance.town_look(town, app, np.random.default_rng(look_seed))
+        return town, _LOOKS[look_key]
 
 
 def forget_towns() -> None:
@@ -73,6 +75,7 @@ def forget_towns() -> None:
     needs neither)."""
     with _TOWNS_LOCK:
         _TOWNS.clear()
+        _LOOKS.clear()
         RoadNetwork.forget()
 
 

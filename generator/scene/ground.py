@@ -260,19 +260,16 @@ def _texture(
 
 
 # --------------------------------------------------------------------------- wear (appearance)
-def _upsampled(coarse: np.ndarray, rows: np.ndarray, cell: float) -> np.ndarray:
-    """Bilinear upsampling <float32: len(rows), C * cell> of knots ``coarse`` <float32: K, C>
-    spaced ``cell`` pixels apart, at pixel rows ``rows`` (a block at a time: small temporaries)."""
-
-    def weights(pixels: np.ndarray, knots: int) -> tuple[np.ndarray, np.ndarray]:
-        pos = (pixels + 0.5) / cell
-        i0 = np.minimum(pos.astype(int), knots - 2)
-        return i0, (pos - i0).astype(np.float32)
-
-    r0, wr = weights(rows, coarse.shape[0])
-    by_row = coarse[r0] * (1 - wr[:, None]) + coarse[r0 + 1] * wr[:, None]  # [B, C]
-    c0, wc = weights(np.arange(round((coarse.shape[1] - 1) * cell)), coarse.shape[1])
-    return by_row[:, c0] * (1 - wc) + by_row[:, c0 + 1] * wc
+def _bilinear_at(coarse: np.ndarray, rows: np.ndarray, cols: np.ndarray, cell: float) -> np.ndarray:
+    """Knots ``coarse`` <float32: K, K> spaced ``cell`` pixels apart, bilinearly interpolated at
+    the centres of pixels (rows, cols) <int: n>."""
+    r, c = (rows + 0.5) / cell, (cols + 0.5) / cell
+    r0 = np.minimum(r.astype(int), coarse.shape[0] - 2)
+    c0 = np.minimum(c.astype(int), coarse.shape[1] - 2)
+    wr, wc = (r - r0).astype(np.float32), (c - c0).astype(np.float32)
+    top = coarse[r0, c0] * (1 - wc) + coarse[r0, c0 + 1] * wc
+    bottom = coarse[r0 + 1, c0] * (1 - wc) + coarse[r0 + 1, c0 + 1] * wc
+    return top * (1 - wr) + bottom * wr
 
 
 def wear_roads(
@@ -284,20 +281,19 @@ def wear_roads(
     if strength <= 0:
         return
     size = classes.shape[0]
-    patch_px, mark_px = 6.0 / m_per_px, 1.2 / m_per_px
-    patches = rng.uniform(-1, 1, (int(size / patch_px) + 2,) * 2).astype(np.float32)
+    left, interp = _smooth_noise(size, max(round(6.0 / m_per_px), 2), 12.0 * strength, rng)
+    mark_px = 1.2 / m_per_px
     marks = rng.uniform(0, 1, (int(size / mark_px) + 2,) * 2).astype(np.float32)
     fade = float(rng.uniform(0.05, 0.35))  # how worn this town's markings are
     asphalt = np.array(_GROUND_RGB["roadway"], dtype=np.float32)
-    paved = np.array([schema.SEM["roadway"], schema.SEM["parking"]], dtype=np.uint8)
+    roadway, parking = schema.SEM["roadway"], schema.SEM["parking"]
     for block in _blocks(size):
-        rows = np.arange(size)[block]
         cls, out = classes[block], rgb[block]
-        road = np.isin(cls, paved)
-        shift = _upsampled(patches, rows, patch_px)[:, :size] * (12.0 * strength)
-        out[road] = np.clip(out[road] + shift[road][:, None], 0, 255).astype(np.uint8)
-        mark = cls == schema.SEM["lane_marking"]
-        if mark.any():
-            worn = np.clip(fade + _upsampled(marks, rows, mark_px)[:, :size] - 0.55, 0.0, 0.8)
-            a = (worn[mark] * min(strength, 1.0))[:, None]
-            out[mark] = (out[mark] * (1 - a) + asphalt * a).astype(np.uint8)
+        road = (cls == roadway) | (cls == parking)
+        shift = np.where(road, (left[block] @ interp.T).astype(np.int16), np.int16(0))
+        out[...] = np.clip(out + shift[..., None], 0, 255)  # uint8 + int16 -> int16, clipped
+        rows, cols = np.nonzero(cls == schema.SEM["lane_marking"])
+        if rows.size:
+            noise = _bilinear_at(marks, rows + block.start, cols, mark_px)
+            a = (np.clip(fade + noise - 0.55, 0.0, 0.8) * min(strength, 1.0))[:, None]
+            out[rows, cols] = (out[rows, cols] * (1 - a) + asphalt * a).astype(np.uint8)

@@ -194,3 +194,14 @@ def test_road_wear_paints_roads_only_and_changes_no_other_draw() -> None:
     assert not (changed & ~worn_classes).any()
     markings = plain.ground_classes == schema.SEM["lane_marking"]
     assert worn.ground_rgb[markings].mean() < plain.ground_rgb[markings].mean()
+
+
+@pytest.mark.parametrize("vehicle_type", sorted(vehicles.BODY_TYPES))
+def test_every_box_centre_lies_inside_a_part(vehicle_type: str) -> None:
+    """So the ray from any camera to a vehicle's 3D-box centre meets the vehicle first when
+    nothing else stands in front: an unoccluded vehicle's projected centre is one of its pixels."""
+    for body, (_, parts) in vehicles.BODY_TYPES[vehicle_type].items():
+        inside = [
+            all(abs(c) < s / 2 for c, s in zip(p.center, p.size, strict=True)) for p in parts
+        ]
+        assert any(inside), body
