@@ -113,7 +113,7 @@ def paper_flight(preset: str, prefetch_flights: int, repeats: int) -> None:
 
     cfg = config.preset(preset)
     spec = config.flight_plan(cfg)[0]
-    traffic_seed, swarm_seed = flight._seeds(0, spec)
+    traffic_seed, swarm_seed, *_ = flight._seeds(0, spec)
     _, duration = flight.sample_times(cfg)
     flight.forget_towns()
     town, t_town = _seconds(flight.town_for, cfg, 0, spec.town)

@@ -1,7 +1,8 @@
 """Preview of one generated sample: RGB and semantic mosaics of all rig cameras and a town map.
 
 ``write_preview`` renders sample 0 (t = 0) of the first flight of a config and writes
-``rgb_mosaic.png``, ``semantic_mosaic.png`` and ``town_map.png``.
+``rgb_mosaic.png``, ``semantic_mosaic.png`` and ``town_map.png``. With two or more appearance presets
+it also writes ``appearance_mosaic.png``: the same two views under each preset.
 """
 
 from __future__ import annotations

@@ -47,7 +47,12 @@ def default_world() -> tuple[FlightScene, World]:
 
 
 @pytest.mark.parametrize(
-    "first, second", [("clear", "dusk"), ("overcast", "hazy"), ("plain", "clear")]
+    "first, second",
+    [
+        ("clear", "dusk"),
+        pytest.param("overcast", "hazy", marks=pytest.mark.slow),
+        pytest.param("plain", "clear", marks=pytest.mark.slow),
+    ],
 )
 def test_presets_change_rgb_but_no_label_and_no_depth(first: str, second: str) -> None:
     a_scene, a = world_of(small_config(**{"appearance.preset": first}))
@@ -137,6 +142,7 @@ def _assert_inside(points: np.ndarray, box: np.ndarray, centre: np.ndarray) -> N
     assert (centre @ hull.equations[:, :3].T + hull.equations[:, 3] < 0).all()
 
 
+@pytest.mark.slow  # the fast suite has tests/generator/run's byte-identical regeneration
 def test_same_seed_same_bytes_with_a_random_look() -> None:
     def render(seed: int) -> list[bytes]:
         flight.forget_towns()
@@ -176,9 +182,9 @@ def test_no_geom_is_cut_in_the_paper_downtown_flight() -> None:
         assert renderer._scene.ngeom == int(visible.sum())
 
 
-def test_fog_is_drawn_in_rgb_only() -> None:
-    _, world = world_of(small_config(**{"appearance.preset": "hazy"}))
-    assert world.fog
+def test_fog_is_drawn_in_rgb_only(default_world) -> None:
+    _, world = default_world
+    assert world.fog  # every weather preset has fog
     with SceneRenderer(world) as renderer:
         renderer.render(CHANNELS[0])
         assert not renderer._scene.flags[mujoco.mjtRndFlag.mjRND_FOG]  # the last pass: labels

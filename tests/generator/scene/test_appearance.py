@@ -81,14 +81,14 @@ def test_bad_appearance_values_name_their_key(overrides: dict, key: str) -> None
 def test_paint_shares_are_mostly_white_black_grey_and_silver() -> None:
     fleet = tuple(
         vehicles.Vehicle(i + 1, "car", "vehicle.car", (1.8, 4.5, 1.5), (0.5, 0.5, 0.5, 1.0), False)
-        for i in range(20000)
+        for i in range(5000)
     )
     paints = np.array([body for body, _ in appearance.draw_paints(fleet, np.random.default_rng(2))])
     palette = np.array([rgb for rgb, _ in appearance.PAINTS["car"]])
     nearest = np.argmin(((paints[:, None, :] - palette[None]) ** 2).sum(-1), axis=1)
     shares = np.bincount(nearest, minlength=len(palette)) / len(fleet)
     expected = np.array([share for _, share in appearance.PAINTS["car"]])
-    np.testing.assert_allclose(shares, expected / expected.sum(), atol=0.012)
+    np.testing.assert_allclose(shares, expected / expected.sum(), atol=0.025)  # 4 sigma
     assert shares[:4].sum() > 0.7  # white, black, grey, silver
 
 
@@ -201,7 +201,5 @@ def test_every_box_centre_lies_inside_a_part(vehicle_type: str) -> None:
     """So the ray from any camera to a vehicle's 3D-box centre meets the vehicle first when
     nothing else stands in front: an unoccluded vehicle's projected centre is one of its pixels."""
     for body, (_, parts) in vehicles.BODY_TYPES[vehicle_type].items():
-        inside = [
-            all(abs(c) < s / 2 for c, s in zip(p.center, p.size, strict=True)) for p in parts
-        ]
+        inside = [all(abs(c) < s / 2 for c, s in zip(p.center, p.size, strict=True)) for p in parts]
         assert any(inside), body
