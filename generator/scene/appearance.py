@@ -303,11 +303,13 @@ def flight_look(
     bodies_rng: np.random.Generator,
     look_rng: np.random.Generator,
 ) -> FlightLook:
-    """A flight's look: bodies from ``bodies_rng`` (geometry: no preset touches it), light and
-    paint from ``look_rng``."""
+    """A flight's look: bodies from ``bodies_rng`` (geometry: no preset touches it), light from
+    ``look_rng`` and paint from its child (spawning draws nothing: the same paint under every
+    preset, whatever the preset draws)."""
+    (paint_rng,) = look_rng.spawn(1)
     preset, lighting = sample_lighting(cfg, look_rng)
     return FlightLook(preset, lighting, town, draw_bodies(vehicles, bodies_rng),
-                      draw_paints(vehicles, look_rng))  # fmt: skip
+                      draw_paints(vehicles, paint_rng))  # fmt: skip
 
 
 def plain_look(town: Town, vehicles: tuple[Vehicle, ...]) -> FlightLook:
