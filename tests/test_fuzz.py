@@ -122,7 +122,9 @@ def _plausible(hint: Any, default: Any) -> st.SearchStrategy:
         return st.integers(default, default + 2)
     if hint is float:
         return st.floats(0.8 * default, 1.2 * default) if default else st.just(0.0)
-    if origin is tuple and typing.get_args(hint)[-1] is Ellipsis and default:
+    if origin is tuple and typing.get_args(hint)[-1] is Ellipsis:
+        if not default:  # an empty default (e.g. "the preset's range"): stay empty
+            return st.just([])
         return st.lists(st.sampled_from(default), min_size=1, max_size=len(default), unique=True)
     if origin is tuple:
         return st.tuples(

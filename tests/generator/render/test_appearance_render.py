@@ -3,6 +3,9 @@ class, vehicle geoms stay in their 3D boxes, the same seed gives the same bytes,
 
 from __future__ import annotations
 
+from pathlib import Path
+
+import cv2
 import mujoco
 import numpy as np
 import pytest
@@ -13,6 +16,7 @@ from coperception_uavs import config, schema
 from generator.export import annotate
 from generator.render.renderer import SceneRenderer
 from generator.render.world import STATIC_GROUP, VEHICLE_GROUP, World, build_world
+from generator.run import preview
 from generator.scene import flight
 from generator.scene.flight import FlightScene
 
@@ -188,3 +192,20 @@ def test_fog_is_drawn_in_rgb_only(default_world) -> None:
     with SceneRenderer(world) as renderer:
         renderer.render(CHANNELS[0])
         assert not renderer._scene.flags[mujoco.mjtRndFlag.mjRND_FOG]  # the last pass: labels
+
+
+# A renderer freed while another lives changes the live one's RGB (one GL context, several MuJoCo
+# render contexts: see docs/contracts.md); this module runs before test_world_render's session
+# renderers exist, so the preview's renderers are made here.
+_HEADER_ROWS = 28  # the label strip above each column of the appearance mosaic
+
+
+def test_preview_of_several_appearance_presets_adds_their_mosaic(tmp_path: Path) -> None:
+    presets = ("clear", "dusk", "hazy")
+    paths = preview.write_preview(small_config(), 0, tmp_path, presets=presets)
+    assert "appearance_mosaic.png" in [p.name for p in paths]
+    mosaic = cv2.imread(str(tmp_path / "appearance_mosaic.png"))
+    columns = np.split(mosaic, len(presets), axis=1)  # one column per preset, in order
+    assert len({c.tobytes() for c in columns}) == len(presets)
+    # the dusk column is the darkest (a low sun and dim ambient light)
+    assert int(np.argmin([c[_HEADER_ROWS:].mean() for c in columns])) == presets.index("dusk")

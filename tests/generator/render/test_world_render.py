@@ -438,20 +438,6 @@ def test_write_preview_writes_three_wide_pngs(tmp_path: Path) -> None:
     assert not list(tmp_path.glob("*.partial"))
 
 
-_HEADER_ROWS = 28  # the label strip above each column of the appearance mosaic
-
-
-def test_preview_of_several_appearance_presets_adds_their_mosaic(tmp_path: Path) -> None:
-    presets = ("clear", "dusk", "hazy")
-    paths = write_preview(small_config(), 0, tmp_path, presets=presets)
-    assert "appearance_mosaic.png" in [p.name for p in paths]
-    mosaic = cv2.imread(str(tmp_path / "appearance_mosaic.png"))
-    columns = np.split(mosaic, len(presets), axis=1)  # one column per preset, in order
-    assert len({c.tobytes() for c in columns}) == len(presets)
-    # the dusk column is the darkest (a low sun and dim ambient light)
-    assert int(np.argmin([c[_HEADER_ROWS:].mean() for c in columns])) == presets.index("dusk")
-
-
 def test_frustum_culling_changes_no_label_and_no_depth(real_scene: RenderedScene) -> None:
     """Culling only drops geoms that cannot reach a pixel: labels, depth and silhouettes are
     those of the full scene, and far fewer geoms are drawn."""
