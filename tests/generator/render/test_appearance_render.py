@@ -209,3 +209,23 @@ def test_preview_of_several_appearance_presets_adds_their_mosaic(tmp_path: Path)
     assert len({c.tobytes() for c in columns}) == len(presets)
     # the dusk column is the darkest (a low sun and dim ambient light)
     assert int(np.argmin([c[_HEADER_ROWS:].mean() for c in columns])) == presets.index("dusk")
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["preview", "--preset", "tiny", "--appearance", "clear,fog"], "unknown appearance preset"),
+        (["generate", "--preset", "tiny", "--set", "appearance.preset=fog"], "appearance.preset"),
+    ],
+)
+def test_cli_refuses_unknown_presets_in_one_line(tmp_path: Path, args, message) -> None:
+    import subprocess
+    import sys
+
+    done = subprocess.run(
+        [sys.executable, "-m", "coperception_uavs", *args, "--out", str(tmp_path / "out")],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert done.returncode == 2
+    assert message in done.stderr and len(done.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "out").exists()
