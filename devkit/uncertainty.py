@@ -1,0 +1,220 @@
+"""Bootstrap confidence intervals over test frames, and the rule that decides a claim.
+
+A frame is one ego in one sample (:class:`devkit.evaluate.FrameDetections`). Frames, not boxes,
+are the resampling unit: the boxes of one frame share its scene, altitude and occlusions, so
+resampling boxes would treat correlated errors as independent and give intervals that are too
+narrow. Every resample draws as many frames as the test set holds, with replacement, and
+recomputes the AP with the project's AP maths (:func:`devkit.evaluate.average_precision` over
+the frames' :func:`devkit.evaluate.greedy_assign` matches), so the estimate of an interval is
+exactly ``evaluate_frames(frames)[ap_key(t)]``. Matches are made within a frame, so they are
+computed once and a resample only re-pools them; a frame drawn twice counts its predictions and
+its ground truth twice, and the pooled predictions keep frame order (the order
+``evaluate_frames`` ranks ties in).
+
+Paired comparisons (two methods, or a method against no collaboration and the ceiling) score
+both on the *same* resampled frames, which removes the frames' shared difficulty from the
+difference. Intervals are percentile intervals; a resample whose AP is undefined (it drew no
+ground truth) is left out and counted in :attr:`Interval.undefined`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from devkit.evaluate import FrameDetections, average_precision, bev_iou, greedy_assign
+
+#: Resamples of an interval unless told otherwise.
+DEFAULT_RESAMPLES = 1000
+#: Coverage of an interval unless told otherwise.
+DEFAULT_LEVEL = 0.95
+#: What :func:`decide` answers.
+HOLDS, DOES_NOT_HOLD, NOT_ESTABLISHED = "holds", "does not hold", "not established"
+#: The directions a claim can take: the statistic is above (``greater``) or below the margin.
+DIRECTIONS = ("greater", "less")
+
+
+@dataclass(frozen=True)
+class Interval:
+    """A bootstrap interval: the ``estimate`` on the frames as given and the percentile
+    interval [``low``, ``high``] at ``level`` over ``resamples`` draws, ``undefined`` of which
+    had no ground truth (left out). Values are AP fractions (or differences, or shares)."""
+
+    estimate: float
+    low: float
+    high: float
+    level: float
+    resamples: int
+    undefined: int = 0
+
+    @property
+    def width(self) -> float:
+        return self.high - self.low
+
+    def as_dict(self) -> dict[str, float | int]:
+        """The fields as plain numbers (for results.json)."""
+        return {
+            "estimate": self.estimate, "low": self.low, "high": self.high,
+            "level": self.level, "resamples": self.resamples, "undefined": self.undefined,
+        }  # fmt: skip
+
+
+@dataclass(frozen=True)
+class ScoredFrames:
+    """Frames matched once at one IoU threshold, ready to be re-pooled by frame counts.
+
+    ``scores`` <float: P> and ``hits`` <bool: P> of every prediction of every frame in frame
+    order; ``frame_of`` <int: P> the frame each prediction belongs to; ``num_gt`` <int: N> the
+    ground truth of each frame; ``gt_key`` a fingerprint of each frame's ground truth, so that
+    paired comparisons can check that both methods were scored on the same frames.
+    """
+
+    scores: np.ndarray
+    hits: np.ndarray
+    frame_of: np.ndarray
+    num_gt: np.ndarray
+    gt_key: tuple[bytes, ...]
+
+    @property
+    def num_frames(self) -> int:
+        return len(self.num_gt)
+
+    def ap(self, counts: np.ndarray | None = None) -> float:
+        """AP of the frames, frame f counted ``counts[f]`` times (default once each)."""
+        if counts is None:
+            return average_precision(self.scores, self.hits, int(self.num_gt.sum()))
+        per_prediction = counts[self.frame_of]
+        return average_precision(
+            np.repeat(self.scores, per_prediction),
+            np.repeat(self.hits, per_prediction),
+            int(counts @ self.num_gt),
+        )
+
+
+def score_frames(frames: Sequence[FrameDetections], iou_threshold: float = 0.5) -> ScoredFrames:
+    """Class-agnostic matches of every frame at ``iou_threshold`` (as ``evaluate_frames``)."""
+    scores, hits, frame_of = [np.zeros(0)], [np.zeros(0, bool)], [np.zeros(0, np.int64)]
+    for index, frame in enumerate(frames):
+        frame_scores = np.asarray(frame.pred_scores, dtype=np.float64)
+        iou = bev_iou(frame.pred_boxes, frame.gt_boxes)  # [p, g]
+        scores.append(frame_scores)
+        hits.append(greedy_assign(iou, frame_scores, iou_threshold) >= 0)
+        frame_of.append(np.full(len(frame_scores), index, dtype=np.int64))
+    return ScoredFrames(
+        np.concatenate(scores),
+        np.concatenate(hits),
+        np.concatenate(frame_of),
+        np.array([len(f.gt_boxes) for f in frames], dtype=np.int64),
+        tuple(np.ascontiguousarray(f.gt_boxes, dtype=np.float64).tobytes() for f in frames),
+    )
+
+
+def resample_counts(num_frames: int, resamples: int, rng: np.random.Generator) -> np.ndarray:
+    """<int64: resamples, num_frames> how often each frame is drawn in each resample (each
+    draws ``num_frames`` frames uniformly with replacement)."""
+    if num_frames < 1 or resamples < 1:
+        raise ValueError(f"need >= 1 frame and >= 1 resample, got {num_frames}, {resamples}")
+    draws = rng.integers(0, num_frames, size=(resamples, num_frames))
+    offsets = np.arange(resamples)[:, None] * num_frames
+    return np.bincount((draws + offsets).ravel(), minlength=resamples * num_frames).reshape(
+        resamples, num_frames
+    )
+
+
+Statistic = Callable[[np.ndarray | None], float]
+
+
+def _bootstrap(
+    statistic: Statistic, num_frames: int, rng: np.random.Generator, resamples: int, level: float
+) -> Interval:
+    """The percentile interval of ``statistic(counts)`` over frame resamples."""
+    if not 0 < level < 1:
+        raise ValueError(f"level must be in (0, 1), got {level}")
+    counts = resample_counts(num_frames, resamples, rng)
+    values = np.array([statistic(c) for c in counts], dtype=np.float64)
+    defined = values[np.isfinite(values)]
+    tail = 100 * (1 - level) / 2
+    low, high = np.percentile(defined, [tail, 100 - tail]) if len(defined) else (math.nan,) * 2
+    return Interval(
+        statistic(None), float(low), float(high), level, resamples, len(values) - len(defined)
+    )
+
+
+def _same_frames(*scored: ScoredFrames) -> None:
+    if any(s.gt_key != scored[0].gt_key for s in scored[1:]):
+        raise ValueError("paired intervals need the same frames (same ground truth, same order)")
+
+
+def bootstrap_ap(
+    frames: Sequence[FrameDetections],
+    rng: np.random.Generator,
+    *,
+    iou_threshold: float = 0.5,
+    resamples: int = DEFAULT_RESAMPLES,
+    level: float = DEFAULT_LEVEL,
+) -> Interval:
+    """Interval of the AP at ``iou_threshold`` of ``frames`` (resampled frame by frame)."""
+    scored = score_frames(frames, iou_threshold)
+    return _bootstrap(scored.ap, scored.num_frames, rng, resamples, level)
+
+
+def bootstrap_difference(
+    frames_a: Sequence[FrameDetections],
+    frames_b: Sequence[FrameDetections],
+    rng: np.random.Generator,
+    *,
+    iou_threshold: float = 0.5,
+    resamples: int = DEFAULT_RESAMPLES,
+    level: float = DEFAULT_LEVEL,
+) -> Interval:
+    """Interval of AP(a) − AP(b) for two methods scored on the same frames (same order): each
+    resample draws one set of frames and scores both methods on it."""
+    a, b = score_frames(frames_a, iou_threshold), score_frames(frames_b, iou_threshold)
+    _same_frames(a, b)
+    return _bootstrap(lambda c: a.ap(c) - b.ap(c), a.num_frames, rng, resamples, level)
+
+
+def bootstrap_gain_share(
+    frames_method: Sequence[FrameDetections],
+    frames_base: Sequence[FrameDetections],
+    frames_ceiling: Sequence[FrameDetections],
+    rng: np.random.Generator,
+    *,
+    iou_threshold: float = 0.5,
+    resamples: int = DEFAULT_RESAMPLES,
+    level: float = DEFAULT_LEVEL,
+) -> Interval:
+    """Interval of (AP(method) − AP(base)) / (AP(ceiling) − AP(base)): the share of the
+    ceiling's gain over the base (say, no collaboration) that a method reaches, all three on
+    the same resampled frames. A resample where the ceiling gains nothing is undefined."""
+    m, b, c = (score_frames(f, iou_threshold) for f in (frames_method, frames_base, frames_ceiling))
+    _same_frames(m, b, c)
+
+    def share(counts: np.ndarray | None) -> float:
+        base = b.ap(counts)
+        gain = c.ap(counts) - base
+        return (m.ap(counts) - base) / gain if gain > 0 else math.nan
+
+    return _bootstrap(share, m.num_frames, rng, resamples, level)
+
+
+def decide(interval: Interval, direction: str, margin: float = 0.0) -> str:
+    """Whether a claim holds: "the statistic is ``direction`` than ``margin``".
+
+    ``holds`` when the whole interval lies beyond the margin in the claimed direction,
+    ``does not hold`` when it lies wholly on the other side, ``not established`` otherwise
+    (the margin inside the interval, or an undefined interval). With ``margin = 0`` and a
+    difference, a claimed gain holds only when its interval excludes zero.
+    """
+    if direction not in DIRECTIONS:
+        raise ValueError(f"direction must be one of {DIRECTIONS}, got {direction!r}")
+    low, high = interval.low, interval.high
+    if not (math.isfinite(low) and math.isfinite(high)):
+        return NOT_ESTABLISHED
+    above, below = low > margin, high < margin
+    if direction == "greater":
+        return HOLDS if above else DOES_NOT_HOLD if below else NOT_ESTABLISHED
+    return HOLDS if below else DOES_NOT_HOLD if above else NOT_ESTABLISHED

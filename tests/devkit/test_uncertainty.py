@@ -1,0 +1,153 @@
+"""Bootstrap intervals over frames (devkit.uncertainty) on hand-made frames whose AP is known."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from devkit.evaluate import FrameDetections, evaluate_frames
+from devkit.uncertainty import (
+    DOES_NOT_HOLD,
+    HOLDS,
+    NOT_ESTABLISHED,
+    Interval,
+    bootstrap_ap,
+    bootstrap_difference,
+    bootstrap_gain_share,
+    decide,
+    resample_counts,
+)
+
+
+def _frame(num_gt: int, found: int, false_positives: int = 0, score: float = 0.8):
+    """A frame of ``num_gt`` cars 10 m apart; ``found`` of them detected exactly at ``score``,
+    plus ``false_positives`` boxes far from every car at score 0.3."""
+    gt = np.array([[10.0 * k, 0, 0, 2, 4, 1.5, 0] for k in range(num_gt)]).reshape(-1, 7)
+    fp = np.array([[10.0 * k, 50, 0, 2, 4, 1.5, 0] for k in range(false_positives)])
+    pred = np.concatenate([gt[:found], fp.reshape(-1, 7)])
+    scores = np.array([score] * found + [0.3] * false_positives)
+    return FrameDetections(
+        pred_boxes=pred, pred_scores=scores, pred_classes=np.zeros(len(pred), int),
+        gt_boxes=gt, gt_classes=np.zeros(num_gt, int), gt_visibility=np.full(num_gt, "4"),
+        altitude_m=40.0, formation="discipline", town="downtown",
+    )  # fmt: skip
+
+
+def _rng(seed: int = 0) -> np.random.Generator:
+    return np.random.default_rng(seed)
+
+
+def test_identical_frames_give_their_known_ap_with_zero_width() -> None:
+    # Every frame: 2 cars, one found at 0.8, one false positive at 0.3. Pooled, the hits come
+    # first, so precision is 1 up to recall 1/2, and nothing is found after: AP = 0.5.
+    frames = [_frame(2, found=1, false_positives=1) for _ in range(30)]
+    interval = bootstrap_ap(frames, _rng(), resamples=200)
+    assert interval.estimate == 0.5 == evaluate_frames(frames)["ap50"]
+    assert interval.low == interval.high == 0.5
+    assert interval.width == 0 and interval.undefined == 0
+
+
+def test_interval_follows_the_binomial_law_of_frames_not_of_boxes() -> None:
+    # 200 frames of 5 cars: half find all five, half find none, no false positive, so
+    # AP = recall = share of the finding frames. Resampling frames makes a resample's AP
+    # Binomial(200, 1/2) / 200; resampling the 1000 boxes would give Binomial(1000, 1/2) / 1000,
+    # an interval sqrt(5) times narrower.
+    frames = [_frame(5, found=5 * (k % 2)) for k in range(200)]
+    interval = bootstrap_ap(frames, _rng(1), resamples=4000)
+    assert interval.estimate == 0.5 == evaluate_frames(frames)["ap50"]
+    low, high = stats.binom.ppf([0.025, 0.975], 200, 0.5) / 200
+    assert interval.low == pytest.approx(low, abs=0.012)
+    assert interval.high == pytest.approx(high, abs=0.012)
+    box_level_width = np.diff(stats.binom.ppf([0.025, 0.975], 1000, 0.5))[0] / 1000
+    assert interval.width > 1.8 * box_level_width
+
+
+def test_resample_counts_draw_every_frame_count_with_replacement() -> None:
+    counts = resample_counts(7, 500, _rng(2))
+    assert counts.shape == (500, 7) and (counts.sum(axis=1) == 7).all()
+    assert counts.max() > 1  # with replacement
+    assert counts.mean(axis=0) == pytest.approx(np.ones(7), abs=0.15)  # uniform over frames
+    with pytest.raises(ValueError, match="frame"):
+        resample_counts(0, 10, _rng())
+
+
+def test_a_method_against_itself_differs_by_exactly_zero() -> None:
+    frames = [_frame(3, found=k % 4, false_positives=k % 3) for k in range(40)]
+    interval = bootstrap_difference(frames, frames, _rng(), resamples=300)
+    assert interval.estimate == interval.low == interval.high == 0.0
+    assert decide(interval, "greater") == NOT_ESTABLISHED
+
+
+def test_a_clearly_better_method_excludes_zero() -> None:
+    truth = [3] * 60
+    better = [_frame(n, found=n) for n in truth]
+    worse = [_frame(n, found=n * (k % 2), false_positives=1) for k, n in enumerate(truth)]
+    gain = bootstrap_difference(better, worse, _rng(), resamples=500)
+    assert gain.estimate == pytest.approx(
+        evaluate_frames(better)["ap50"] - evaluate_frames(worse)["ap50"]
+    )
+    assert 0 < gain.low <= gain.estimate <= gain.high
+    assert decide(gain, "greater") == HOLDS
+    assert decide(gain, "less") == DOES_NOT_HOLD
+    assert decide(gain, "greater", margin=gain.high + 0.01) == DOES_NOT_HOLD
+    assert decide(gain, "greater", margin=gain.estimate) == NOT_ESTABLISHED
+    loss = bootstrap_difference(worse, better, _rng(), resamples=500)
+    assert loss.high < 0 and decide(loss, "greater") == DOES_NOT_HOLD
+
+
+def test_paired_differences_resample_the_same_frames_for_both_methods() -> None:
+    # Frame difficulty varies a lot (0 to 4 cars found of 4) and method b finds one car more
+    # than a wherever a misses one: the pair shares each frame's difficulty, so the paired
+    # difference varies far less than either AP does.
+    a = [_frame(4, found=k % 5) for k in range(100)]
+    b = [_frame(4, found=min(4, k % 5 + 1)) for k in range(100)]
+    paired = bootstrap_difference(b, a, _rng(3), resamples=1000)
+    alone = bootstrap_ap(a, _rng(3), resamples=1000)
+    assert paired.width < 0.5 * alone.width
+    assert decide(paired, "greater") == HOLDS
+    with pytest.raises(ValueError, match="same frames"):
+        bootstrap_difference(a[:-1], b, _rng())
+    with pytest.raises(ValueError, match="same frames"):  # same count, other ground truth
+        bootstrap_difference(a, [_frame(3, found=3)] + b[1:], _rng())
+
+
+def test_gain_share_of_the_ceiling_on_known_frames() -> None:
+    # Every frame has 4 cars: the base finds 1, the method 2, the ceiling 3 (no false
+    # positive): APs 0.25, 0.5, 0.75, so the method reaches exactly half the ceiling's gain.
+    base, method, ceiling = ([_frame(4, found=n) for _ in range(25)] for n in (1, 2, 3))
+    share = bootstrap_gain_share(method, base, ceiling, _rng(), resamples=100)
+    assert share.estimate == share.low == share.high == 0.5
+    assert decide(share, "greater", margin=0.8) == DOES_NOT_HOLD
+    flat = bootstrap_gain_share(method, base, base, _rng(), resamples=20)
+    assert math.isnan(flat.estimate) and flat.undefined == 20
+    assert decide(flat, "greater") == NOT_ESTABLISHED
+
+
+def test_the_same_seed_gives_the_same_interval() -> None:
+    frames = [_frame(3, found=k % 4, false_positives=k % 2) for k in range(50)]
+    first = bootstrap_ap(frames, _rng(11), resamples=300)
+    assert bootstrap_ap(frames, _rng(11), resamples=300) == first
+    other = bootstrap_ap(frames, _rng(12), resamples=300)
+    assert (other.low, other.high) != (first.low, first.high)
+    assert first.estimate == other.estimate
+
+
+def test_resamples_without_ground_truth_are_left_out() -> None:
+    # One frame with a car among nine empty ones: a resample misses it with probability
+    # 0.9^10 ≈ 35 %, and its AP is then undefined.
+    frames = [_frame(1, found=1)] + [_frame(0, found=0, false_positives=1) for _ in range(9)]
+    interval = bootstrap_ap(frames, _rng(), resamples=400)
+    assert 0.25 * 400 < interval.undefined < 0.45 * 400
+    assert np.isfinite([interval.low, interval.high]).all()
+
+
+def test_decide_checks_its_direction_and_undefined_intervals() -> None:
+    inside = Interval(0.02, -0.01, 0.05, 0.95, 100)
+    assert decide(inside, "greater") == decide(inside, "less") == NOT_ESTABLISHED
+    assert decide(inside, "less", margin=0.06) == HOLDS
+    assert decide(Interval(math.nan, math.nan, math.nan, 0.95, 10, 10), "less") == NOT_ESTABLISHED
+    with pytest.raises(ValueError, match="direction"):
+        decide(inside, "above")
