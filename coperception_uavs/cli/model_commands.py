@@ -1,4 +1,4 @@
-"""The model subcommands: train, evaluate."""
+"""The model subcommands: train, evaluate, explain."""
 
 from __future__ import annotations
 
@@ -142,5 +142,51 @@ def add_evaluate(sub) -> None:
     p.set_defaults(func=cmd_evaluate)
 
 
+def _fraction(text: str) -> float:
+    """argparse type: one number in [0, 1]."""
+    (value,) = number_list(float, 0.0, 1.0)(text)
+    return value
+
+
+def cmd_explain(args: argparse.Namespace) -> int:
+    from devkit.explain_figure import draw_explanation, write_arrays
+    from model.explain import explain
+    from model.runtime import resolve_device
+
+    explanation = explain(
+        args.checkpoint, args.data, args.sample, args.ego, neighbour=args.neighbour,
+        budget=args.budget, camera=args.camera, version=args.version,
+        device=resolve_device(args.device),
+    )  # fmt: skip
+    arrays = explanation.arrays()
+    figure = draw_explanation(arrays, args.out / "explain.png")
+    values = write_arrays(arrays, args.out / "explain.npz")
+    print(f"figure: {figure}\narrays: {values}")
+    return 0
+
+
+def add_explain(sub) -> None:
+    from coperception_uavs import schema
+    from model.explain import DEFAULT_BUDGET
+
+    p = sub.add_parser("explain", help="the paper's Figure 5 for one sample and ego (Where2comm)")
+    p.add_argument("--checkpoint", type=Path, required=True, metavar="RUNDIR|FILE",
+                   help="a where2comm checkpoint (a run directory means its latest)")  # fmt: skip
+    p.add_argument("--data", type=Path, required=True, help="DATAROOT holding the sample")
+    p.add_argument("--sample", required=True, metavar="TOKEN", help="sample token")
+    p.add_argument("--ego", type=non_negative_int, required=True, metavar="I",
+                   help="the ego: index of the agent in the sample (0 = first UAV)")  # fmt: skip
+    p.add_argument("--neighbour", type=non_negative_int, default=None, metavar="J",
+                   help="the neighbour to show (default: the one the fusion weighs most)")  # fmt: skip
+    p.add_argument("--budget", type=_fraction, default=DEFAULT_BUDGET,
+                   help=f"message budget, a fraction of the BEV cells (default {DEFAULT_BUDGET})")  # fmt: skip
+    p.add_argument("--camera", default=schema.DIRECTIONS[0], choices=schema.DIRECTIONS,
+                   help="which camera of each UAV to show (default BOTTOM)")  # fmt: skip
+    p.add_argument("--out", type=Path, required=True, help="DIR for explain.png and explain.npz")
+    add_version_arg(p)
+    p.add_argument("--device", default="auto", help="auto | cpu | cuda")
+    p.set_defaults(func=cmd_explain)
+
+
 #: Parser builders in the order ``cpuav --help`` lists them.
-ADD_PARSERS = (add_train, add_evaluate)
+ADD_PARSERS = (add_train, add_evaluate, add_explain)
