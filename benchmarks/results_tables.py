@@ -1,0 +1,261 @@
+"""docs/benchmark.md's result tables, generated from committed results (and checked against them).
+
+A table in a Markdown file is a block between two marker comments naming the table and the
+results directory it comes from (relative to the repository root)::
+
+    <!-- generated:begin table3 from=docs/results/paper -->
+    | Method | ... |
+    <!-- generated:end table3 -->
+
+The directory holds what one benchmark run wrote: ``results.json`` (``{"rows": [...]}``, the
+rows of :func:`devkit.evaluate.write_results`; a row may carry ``ap50_ci`` = [low, high], a
+bootstrap interval from :mod:`devkit.uncertainty`), ``timings.json`` (step → seconds) and
+``env.json`` (:func:`environment`). Tables are pure functions of those files (:data:`TABLES`),
+so a block either equals its regeneration or is stale::
+
+    python benchmarks/results_tables.py docs/benchmark.md           # rewrite every block
+    python benchmarks/results_tables.py docs/benchmark.md --check   # exit 1 naming stale ones
+
+``tests/test_results_tables.py`` runs the check on docs/benchmark.md. :func:`write_env` is what
+the benchmark calls to record the commit, the versions and the machine beside its results.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.metadata
+import json
+import math
+import os
+import platform
+import re
+import subprocess
+import sys
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from coperception_uavs import io
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS, TIMINGS, ENV = "results.json", "timings.json", "env.json"
+#: Distributions whose versions env.json records.
+PACKAGES = ("torch", "numpy", "mujoco", "nuscenes-devkit")
+BLOCK = re.compile(
+    r"<!-- generated:begin (?P<name>[\w-]+) from=(?P<source>\S+) -->\n"
+    r"(?P<body>.*?)<!-- generated:end (?P=name) -->",
+    re.DOTALL,
+)
+MARKER = re.compile(r"<!-- generated:(begin|end) ")
+#: Method order of the paper's Table 3 (methods it does not list come after, by name).
+TABLE3_ORDER = ("no_collab", "late_fusion", "when2com", "v2vnet", "v2xvit", "disconet",
+                "where2comm", "early_fusion")  # fmt: skip
+
+
+class TablesError(ValueError):
+    """A block that cannot be generated (unknown table, missing results, broken markers)."""
+
+
+# --------------------------------------------------------------------------- the machine
+def _git(repo: Path, *args: str) -> str:
+    done = subprocess.run(["git", "-C", str(repo), *args], capture_output=True, text=True)
+    return done.stdout.strip() if done.returncode == 0 else ""
+
+
+def _cpu_model() -> str:
+    cpuinfo = Path("/proc/cpuinfo")
+    if cpuinfo.exists():
+        for line in cpuinfo.read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    return platform.processor() or platform.machine()
+
+
+def _gpu() -> str | None:
+    import torch
+
+    return torch.cuda.get_device_name(0) if torch.cuda.is_available() else None
+
+
+def environment(repo: Path = ROOT) -> dict[str, Any]:
+    """The commit (and whether the work tree had changes), the versions of Python and of
+    :data:`PACKAGES`, and the machine: cores usable and present, memory, CPU model, GPU."""
+    versions = {"python": platform.python_version()}
+    versions.update({name: importlib.metadata.version(name) for name in PACKAGES})
+    memory = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    return {
+        "commit": _git(repo, "rev-parse", "HEAD"),
+        "dirty": bool(_git(repo, "status", "--porcelain", "--untracked-files=no")),
+        "versions": versions,
+        "machine": {
+            "cores": len(os.sched_getaffinity(0)),
+            "cores_present": os.cpu_count(),
+            "memory_gib": round(memory / 2**30, 1),
+            "cpu_model": _cpu_model(),
+            "gpu": _gpu(),
+            "system": f"{platform.system()} {platform.release()} {platform.machine()}",
+        },
+    }
+
+
+def write_env(out_dir: str | Path, repo: Path = ROOT) -> Path:
+    """``out_dir/env.json`` of :func:`environment` (atomically)."""
+    path = Path(out_dir) / ENV
+    io.write_text(path, json.dumps(environment(repo), indent=1) + "\n")
+    return path
+
+
+# --------------------------------------------------------------------------- tables
+@dataclass(frozen=True)
+class Results:
+    """One results directory's files, read once."""
+
+    path: Path
+    rows: list[dict[str, Any]]
+    timings: dict[str, float]
+    env: dict[str, Any]
+
+    @classmethod
+    def read(cls, path: Path) -> Results:
+        missing = [n for n in (RESULTS, TIMINGS, ENV) if not (path / n).is_file()]
+        if missing:
+            raise TablesError(f"{path}: lacks {', '.join(missing)}")
+        rows = json.loads((path / RESULTS).read_text())["rows"]
+        return cls(path, rows, *(json.loads((path / n).read_text()) for n in (TIMINGS, ENV)))
+
+
+def _percent(value: float | None) -> str:
+    return "–" if value is None or not math.isfinite(value) else f"{100 * value:.2f}"
+
+
+def _interval(row: Mapping[str, Any], key: str) -> str:
+    bounds = row.get(f"{key}_ci")
+    return "–" if not bounds else f"[{_percent(bounds[0])}, {_percent(bounds[1])}]"
+
+
+def _log2(num_bytes: float | None) -> str:
+    return "–" if not num_bytes else f"{math.log2(num_bytes):.2f}"
+
+
+def _table(header: Sequence[str], align: str, lines: list[list[str]]) -> str:
+    out = ["| " + " | ".join(header) + " |", "|" + "|".join(align) + "|"]
+    return "\n".join(out + ["| " + " | ".join(cells) + " |" for cells in lines]) + "\n"
+
+
+def _method_rank(method: str) -> tuple[int, str]:
+    return (TABLE3_ORDER.index(method) if method in TABLE3_ORDER else len(TABLE3_ORDER), method)
+
+
+def table3(results: Results) -> str:
+    """The paper's Table 3 setting (one round, no noise, filter on): one line per method,
+    variant and budget, paper bytes (log2), honest bytes (log2), AP@0.5 with its interval."""
+    chosen = [r for r in results.rows if r.get("rounds", 1) == 1 and r.get("loc_noise", 0) == 0
+              and r.get("smoothing", True)]  # fmt: skip
+    chosen.sort(key=lambda r: (_method_rank(r["method"]), r.get("variant") or "",
+                               r.get("comm_log2_bytes", 0)))  # fmt: skip
+    lines = [
+        [r["method"], r.get("variant") or "–", f"{r.get('budget', 1.0):g}",
+         f"{r.get('comm_log2_bytes', 0.0):.2f}", _log2(r.get("comm_total_bytes")),
+         _percent(r.get("ap50")), _interval(r, "ap50"), _percent(r.get("ap70"))]
+        for r in chosen
+    ]  # fmt: skip
+    header = ("method", "variant", "budget", "paper log2 bytes", "honest log2 bytes",
+              "AP@0.5", "95 % CI", "AP@0.7")  # fmt: skip
+    return _table(header, ("---",) * 3 + ("---:",) * 5, lines)
+
+
+def timings(results: Results) -> str:
+    """Seconds per step of the run, in the order it ran them."""
+    lines = [[step, f"{seconds:.0f}"] for step, seconds in results.timings.items()]
+    return _table(("step", "seconds"), ("---", "---:"), lines)
+
+
+def env(results: Results) -> str:
+    """The commit, the versions and the machine of the run."""
+    e = results.env
+    pairs = [("commit", e["commit"] + (" (work tree changed)" if e.get("dirty") else ""))]
+    pairs += list(e["versions"].items()) + [(k, str(v)) for k, v in e["machine"].items()]
+    return _table(("", ""), ("---", "---"), [[k, v] for k, v in pairs])
+
+
+def by_group(group: str) -> Callable[[Results], str]:
+    """AP@0.5 per value of a breakdown (``by_town`` ...) at full budget, one round, no noise."""
+
+    def table(results: Results) -> str:
+        full = [r for r in results.rows if r.get("rounds", 1) == 1 and r.get("loc_noise", 0) == 0
+                and r.get("smoothing", True) and r.get("budget", 1.0) == 1.0
+                and not r.get("variant")]  # fmt: skip
+        full.sort(key=lambda r: _method_rank(r["method"]))
+        keys = sorted({k for r in full for k in r.get(group, {})})
+        lines = [[k] + [_percent(r[group].get(k, {}).get("ap50")) for r in full] for k in keys]
+        return _table((group.removeprefix("by_"), *(r["method"] for r in full)),
+                      ("---",) + ("---:",) * len(full), lines)  # fmt: skip
+
+    return table
+
+
+TABLES: dict[str, Callable[[Results], str]] = {
+    "table3": table3, "timings": timings, "env": env,
+    **{g: by_group(g) for g in ("by_town", "by_altitude", "by_formation", "by_visibility")},
+}  # fmt: skip
+
+
+# --------------------------------------------------------------------------- blocks
+def _blocks(text: str) -> list[re.Match[str]]:
+    blocks = list(BLOCK.finditer(text))
+    if len(MARKER.findall(text)) != 2 * len(blocks):
+        raise TablesError("unbalanced or malformed generated:begin/end markers")
+    return blocks
+
+
+def render_block(name: str, source: str, root: Path) -> str:
+    """The whole block (markers included) of table ``name`` from results ``source``."""
+    if name not in TABLES:
+        raise TablesError(f"unknown table {name!r}; known: {', '.join(TABLES)}")
+    body = TABLES[name](Results.read(root / source))
+    return f"<!-- generated:begin {name} from={source} -->\n{body}<!-- generated:end {name} -->"
+
+
+def regenerate(text: str, root: Path = ROOT) -> str:
+    """``text`` with every generated block rewritten from its results; the rest untouched."""
+    _blocks(text)
+    return BLOCK.sub(lambda m: render_block(m["name"], m["source"], root), text)
+
+
+def stale_blocks(text: str, root: Path = ROOT) -> list[str]:
+    """``NAME from=DIR`` of every block that differs from its regeneration."""
+    return [
+        f"{m['name']} from={m['source']}"
+        for m in _blocks(text)
+        if m[0] != render_block(m["name"], m["source"], root)
+    ]
+
+
+def sources(text: str) -> set[str]:
+    """The results directories the blocks of ``text`` name."""
+    return {m["source"] for m in _blocks(text)}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("markdown", type=Path, help="file with generated blocks")
+    parser.add_argument("--check", action="store_true", help="exit 1 if a block is stale")
+    parser.add_argument("--root", type=Path, default=ROOT, help="where from=DIR is relative to")
+    args = parser.parse_args(argv)
+    text = args.markdown.read_text()
+    try:
+        if args.check:
+            stale = stale_blocks(text, args.root)
+            for block in stale:
+                print(f"{args.markdown}: stale block {block}", file=sys.stderr)
+            return 1 if stale else 0
+        io.write_text(args.markdown, regenerate(text, args.root))
+    except TablesError as e:
+        print(f"{args.markdown}: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
