@@ -7,9 +7,11 @@ results directory it comes from (relative to the repository root)::
     | Method | ... |
     <!-- generated:end table3 -->
 
-The directory holds what one benchmark run wrote: ``results.json`` (``{"rows": [...]}``, the
-rows of :func:`devkit.evaluate.write_results`; a row may carry ``ap50_ci`` = [low, high], a
-bootstrap interval from :mod:`devkit.uncertainty`), ``timings.json`` (step → seconds) and
+The directory holds what one benchmark run wrote: ``results.json`` (``{"rows": [...]}``, typed
+result rows as dicts: ``method``, ``variant``, ``budget``, ``rounds``, ``smoothing``,
+``loc_noise_m``, ``paper_log2_bytes``, ``honest_bytes``, ``ap50``, ``ap70``, ``breakdowns``
+(``by_town`` ...) and ``extras``, where a bootstrap interval of :mod:`devkit.uncertainty` is
+``extras["ap50_low"]``, ``extras["ap50_high"]``), ``timings.json`` (step → seconds) and
 ``env.json`` (:func:`environment`). Tables are pure functions of those files (:data:`TABLES`),
 so a block either equals its regeneration or is stale::
 
@@ -130,8 +132,17 @@ def _percent(value: float | None) -> str:
 
 
 def _interval(row: Mapping[str, Any], key: str) -> str:
-    bounds = row.get(f"{key}_ci")
-    return "–" if not bounds else f"[{_percent(bounds[0])}, {_percent(bounds[1])}]"
+    extras = row.get("extras") or {}
+    if f"{key}_low" not in extras:
+        return "–"
+    return f"[{_percent(extras[f'{key}_low'])}, {_percent(extras[f'{key}_high'])}]"
+
+
+def _table3_setting(row: Mapping[str, Any]) -> bool:
+    """One round, no localisation noise, the Gaussian filter on (the paper's Table 3)."""
+    return (
+        row.get("rounds", 1) == 1 and row.get("loc_noise_m", 0) == 0 and row.get("smoothing", True)
+    )
 
 
 def _log2(num_bytes: float | None) -> str:
@@ -150,13 +161,12 @@ def _method_rank(method: str) -> tuple[int, str]:
 def table3(results: Results) -> str:
     """The paper's Table 3 setting (one round, no noise, filter on): one line per method,
     variant and budget, paper bytes (log2), honest bytes (log2), AP@0.5 with its interval."""
-    chosen = [r for r in results.rows if r.get("rounds", 1) == 1 and r.get("loc_noise", 0) == 0
-              and r.get("smoothing", True)]  # fmt: skip
+    chosen = [r for r in results.rows if _table3_setting(r)]
     chosen.sort(key=lambda r: (_method_rank(r["method"]), r.get("variant") or "",
-                               r.get("comm_log2_bytes", 0)))  # fmt: skip
+                               r.get("paper_log2_bytes", 0)))  # fmt: skip
     lines = [
         [r["method"], r.get("variant") or "–", f"{r.get('budget', 1.0):g}",
-         f"{r.get('comm_log2_bytes', 0.0):.2f}", _log2(r.get("comm_total_bytes")),
+         f"{r.get('paper_log2_bytes', 0.0):.2f}", _log2(r.get("honest_bytes")),
          _percent(r.get("ap50")), _interval(r, "ap50"), _percent(r.get("ap70"))]
         for r in chosen
     ]  # fmt: skip
@@ -183,12 +193,12 @@ def by_group(group: str) -> Callable[[Results], str]:
     """AP@0.5 per value of a breakdown (``by_town`` ...) at full budget, one round, no noise."""
 
     def table(results: Results) -> str:
-        full = [r for r in results.rows if r.get("rounds", 1) == 1 and r.get("loc_noise", 0) == 0
-                and r.get("smoothing", True) and r.get("budget", 1.0) == 1.0
+        full = [r for r in results.rows if _table3_setting(r) and r.get("budget", 1.0) == 1.0
                 and not r.get("variant")]  # fmt: skip
         full.sort(key=lambda r: _method_rank(r["method"]))
-        keys = sorted({k for r in full for k in r.get(group, {})})
-        lines = [[k] + [_percent(r[group].get(k, {}).get("ap50")) for r in full] for k in keys]
+        groups = [(r.get("breakdowns") or {}).get(group, {}) for r in full]
+        keys = sorted({k for g in groups for k in g})
+        lines = [[k] + [_percent(g.get(k, {}).get("ap50")) for g in groups] for k in keys]
         return _table((group.removeprefix("by_"), *(r["method"] for r in full)),
                       ("---",) + ("---:",) * len(full), lines)  # fmt: skip
 

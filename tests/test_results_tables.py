@@ -15,14 +15,17 @@ import pytest
 from benchmarks import results_tables as rt
 
 ROWS = [
-    {"method": "where2comm", "budget": 0.01, "rounds": 1, "smoothing": True, "loc_noise": 0.0,
-     "comm_log2_bytes": 18.85, "comm_total_bytes": 2 ** 19.6, "ap50": 0.3777, "ap70": 0.0951,
-     "ap50_ci": [0.351, 0.4012], "by_town": {"downtown": {"ap50": 0.58}}},
-    {"method": "no_collab", "budget": 1.0, "rounds": 1, "smoothing": True, "loc_noise": 0.0,
-     "comm_log2_bytes": 0.0, "comm_total_bytes": 0.0, "ap50": 0.3627, "ap70": 0.0836,
-     "by_town": {"downtown": {"ap50": 0.5316}, "suburb": {"ap50": 0.6957}}},
-    {"method": "where2comm", "budget": 1.0, "rounds": 2, "smoothing": True, "loc_noise": 0.0,
-     "comm_log2_bytes": 25.0, "comm_total_bytes": 2 ** 25.5, "ap50": 0.99, "ap70": 0.9},
+    {"method": "where2comm", "variant": "", "budget": 0.01, "rounds": 1, "smoothing": True,
+     "loc_noise_m": 0.0, "paper_log2_bytes": 18.85, "honest_bytes": 2 ** 19.6, "ap50": 0.3777,
+     "ap70": 0.0951, "extras": {"ap50_low": 0.351, "ap50_high": 0.4012},
+     "breakdowns": {"by_town": {"downtown": {"ap50": 0.58}}}},
+    {"method": "no_collab", "variant": "", "budget": 1.0, "rounds": 1, "smoothing": True,
+     "loc_noise_m": 0.0, "paper_log2_bytes": 0.0, "honest_bytes": 0.0, "ap50": 0.3627,
+     "ap70": 0.0836, "extras": {},
+     "breakdowns": {"by_town": {"downtown": {"ap50": 0.5316}, "suburb": {"ap50": 0.6957}}}},
+    {"method": "where2comm", "variant": "", "budget": 1.0, "rounds": 2, "smoothing": True,
+     "loc_noise_m": 0.0, "paper_log2_bytes": 25.0, "honest_bytes": 2 ** 25.5, "ap50": 0.99,
+     "ap70": 0.9},
 ]  # fmt: skip
 EXPECTED_TABLE3 = """\
 | method | variant | budget | paper log2 bytes | honest log2 bytes | AP@0.5 | 95 % CI | AP@0.7 |
