@@ -148,33 +148,56 @@ def _same_frames(*scored: ScoredFrames) -> None:
         raise ValueError("paired intervals need the same frames (same ground truth, same order)")
 
 
+@dataclass(frozen=True)
+class Resampling:
+    """How an interval is drawn: the IoU threshold of the AP, the resamples, the coverage."""
+
+    iou_threshold: float = 0.5
+    resamples: int = DEFAULT_RESAMPLES
+    level: float = DEFAULT_LEVEL
+
+
+def bootstrap(
+    methods: Sequence[Sequence[FrameDetections]],
+    combine: Callable[[list[float]], float],
+    rng: np.random.Generator,
+    resampling: Resampling = Resampling(),
+) -> Interval:
+    """Interval of ``combine([AP of each method])`` with every method scored on the same
+    resampled frames (each method's frames in the same order, with the same ground truth)."""
+    scored = [score_frames(frames, resampling.iou_threshold) for frames in methods]
+    _same_frames(*scored)
+
+    def statistic(counts: np.ndarray | None) -> float:
+        return combine([s.ap(counts) for s in scored])
+
+    return _bootstrap(statistic, scored[0].num_frames, rng, resampling.resamples, resampling.level)
+
+
 def bootstrap_ap(
     frames: Sequence[FrameDetections],
     rng: np.random.Generator,
-    *,
-    iou_threshold: float = 0.5,
-    resamples: int = DEFAULT_RESAMPLES,
-    level: float = DEFAULT_LEVEL,
+    resampling: Resampling = Resampling(),
 ) -> Interval:
-    """Interval of the AP at ``iou_threshold`` of ``frames`` (resampled frame by frame)."""
-    scored = score_frames(frames, iou_threshold)
-    return _bootstrap(scored.ap, scored.num_frames, rng, resamples, level)
+    """Interval of the AP of ``frames`` (resampled frame by frame)."""
+    return bootstrap([frames], lambda ap: ap[0], rng, resampling)
 
 
 def bootstrap_difference(
     frames_a: Sequence[FrameDetections],
     frames_b: Sequence[FrameDetections],
     rng: np.random.Generator,
-    *,
-    iou_threshold: float = 0.5,
-    resamples: int = DEFAULT_RESAMPLES,
-    level: float = DEFAULT_LEVEL,
+    resampling: Resampling = Resampling(),
 ) -> Interval:
-    """Interval of AP(a) − AP(b) for two methods scored on the same frames (same order): each
-    resample draws one set of frames and scores both methods on it."""
-    a, b = score_frames(frames_a, iou_threshold), score_frames(frames_b, iou_threshold)
-    _same_frames(a, b)
-    return _bootstrap(lambda c: a.ap(c) - b.ap(c), a.num_frames, rng, resamples, level)
+    """Interval of AP(a) − AP(b) for two methods scored on the same frames: each resample
+    draws one set of frames and scores both methods on it."""
+    return bootstrap([frames_a, frames_b], lambda ap: ap[0] - ap[1], rng, resampling)
+
+
+def gain_share(ap_method: float, ap_base: float, ap_ceiling: float) -> float:
+    """(AP_method − AP_base) / (AP_ceiling − AP_base); NaN where the ceiling gains nothing."""
+    gain = ap_ceiling - ap_base
+    return (ap_method - ap_base) / gain if gain > 0 else math.nan
 
 
 def bootstrap_gain_share(
@@ -182,23 +205,12 @@ def bootstrap_gain_share(
     frames_base: Sequence[FrameDetections],
     frames_ceiling: Sequence[FrameDetections],
     rng: np.random.Generator,
-    *,
-    iou_threshold: float = 0.5,
-    resamples: int = DEFAULT_RESAMPLES,
-    level: float = DEFAULT_LEVEL,
+    resampling: Resampling = Resampling(),
 ) -> Interval:
-    """Interval of (AP(method) − AP(base)) / (AP(ceiling) − AP(base)): the share of the
-    ceiling's gain over the base (say, no collaboration) that a method reaches, all three on
-    the same resampled frames. A resample where the ceiling gains nothing is undefined."""
-    m, b, c = (score_frames(f, iou_threshold) for f in (frames_method, frames_base, frames_ceiling))
-    _same_frames(m, b, c)
-
-    def share(counts: np.ndarray | None) -> float:
-        base = b.ap(counts)
-        gain = c.ap(counts) - base
-        return (m.ap(counts) - base) / gain if gain > 0 else math.nan
-
-    return _bootstrap(share, m.num_frames, rng, resamples, level)
+    """Interval of the share of the ceiling's gain over the base (say, no collaboration) that a
+    method reaches (:func:`gain_share`), all three on the same resampled frames."""
+    methods = [frames_method, frames_base, frames_ceiling]
+    return bootstrap(methods, lambda ap: gain_share(*ap), rng, resampling)
 
 
 def decide(interval: Interval, direction: str, margin: float = 0.0) -> str:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -14,6 +15,7 @@ from devkit.uncertainty import (
     HOLDS,
     NOT_ESTABLISHED,
     Interval,
+    Resampling,
     bootstrap_ap,
     bootstrap_difference,
     bootstrap_gain_share,
@@ -44,7 +46,7 @@ def test_identical_frames_give_their_known_ap_with_zero_width() -> None:
     # Every frame: 2 cars, one found at 0.8, one false positive at 0.3. Pooled, the hits come
     # first, so precision is 1 up to recall 1/2, and nothing is found after: AP = 0.5.
     frames = [_frame(2, found=1, false_positives=1) for _ in range(30)]
-    interval = bootstrap_ap(frames, _rng(), resamples=200)
+    interval = bootstrap_ap(frames, _rng(), Resampling(resamples=200))
     assert interval.estimate == 0.5 == evaluate_frames(frames)["ap50"]
     assert interval.low == interval.high == 0.5
     assert interval.width == 0 and interval.undefined == 0
@@ -56,7 +58,7 @@ def test_interval_follows_the_binomial_law_of_frames_not_of_boxes() -> None:
     # Binomial(200, 1/2) / 200; resampling the 1000 boxes would give Binomial(1000, 1/2) / 1000,
     # an interval sqrt(5) times narrower.
     frames = [_frame(5, found=5 * (k % 2)) for k in range(200)]
-    interval = bootstrap_ap(frames, _rng(1), resamples=4000)
+    interval = bootstrap_ap(frames, _rng(1), Resampling(resamples=4000))
     assert interval.estimate == 0.5 == evaluate_frames(frames)["ap50"]
     low, high = stats.binom.ppf([0.025, 0.975], 200, 0.5) / 200
     assert interval.low == pytest.approx(low, abs=0.012)
@@ -76,7 +78,7 @@ def test_resample_counts_draw_every_frame_count_with_replacement() -> None:
 
 def test_a_method_against_itself_differs_by_exactly_zero() -> None:
     frames = [_frame(3, found=k % 4, false_positives=k % 3) for k in range(40)]
-    interval = bootstrap_difference(frames, frames, _rng(), resamples=300)
+    interval = bootstrap_difference(frames, frames, _rng(), Resampling(resamples=300))
     assert interval.estimate == interval.low == interval.high == 0.0
     assert decide(interval, "greater") == NOT_ESTABLISHED
 
@@ -85,7 +87,7 @@ def test_a_clearly_better_method_excludes_zero() -> None:
     truth = [3] * 60
     better = [_frame(n, found=n) for n in truth]
     worse = [_frame(n, found=n * (k % 2), false_positives=1) for k, n in enumerate(truth)]
-    gain = bootstrap_difference(better, worse, _rng(), resamples=500)
+    gain = bootstrap_difference(better, worse, _rng(), Resampling(resamples=500))
     assert gain.estimate == pytest.approx(
         evaluate_frames(better)["ap50"] - evaluate_frames(worse)["ap50"]
     )
@@ -94,7 +96,7 @@ def test_a_clearly_better_method_excludes_zero() -> None:
     assert decide(gain, "less") == DOES_NOT_HOLD
     assert decide(gain, "greater", margin=gain.high + 0.01) == DOES_NOT_HOLD
     assert decide(gain, "greater", margin=gain.estimate) == NOT_ESTABLISHED
-    loss = bootstrap_difference(worse, better, _rng(), resamples=500)
+    loss = bootstrap_difference(worse, better, _rng(), Resampling(resamples=500))
     assert loss.high < 0 and decide(loss, "greater") == DOES_NOT_HOLD
 
 
@@ -104,8 +106,8 @@ def test_paired_differences_resample_the_same_frames_for_both_methods() -> None:
     # difference varies far less than either AP does.
     a = [_frame(4, found=k % 5) for k in range(100)]
     b = [_frame(4, found=min(4, k % 5 + 1)) for k in range(100)]
-    paired = bootstrap_difference(b, a, _rng(3), resamples=1000)
-    alone = bootstrap_ap(a, _rng(3), resamples=1000)
+    paired = bootstrap_difference(b, a, _rng(3), Resampling(resamples=1000))
+    alone = bootstrap_ap(a, _rng(3), Resampling(resamples=1000))
     assert paired.width < 0.5 * alone.width
     assert decide(paired, "greater") == HOLDS
     with pytest.raises(ValueError, match="same frames"):
@@ -118,19 +120,19 @@ def test_gain_share_of_the_ceiling_on_known_frames() -> None:
     # Every frame has 4 cars: the base finds 1, the method 2, the ceiling 3 (no false
     # positive): APs 0.25, 0.5, 0.75, so the method reaches exactly half the ceiling's gain.
     base, method, ceiling = ([_frame(4, found=n) for _ in range(25)] for n in (1, 2, 3))
-    share = bootstrap_gain_share(method, base, ceiling, _rng(), resamples=100)
+    share = bootstrap_gain_share(method, base, ceiling, _rng(), Resampling(resamples=100))
     assert share.estimate == share.low == share.high == 0.5
     assert decide(share, "greater", margin=0.8) == DOES_NOT_HOLD
-    flat = bootstrap_gain_share(method, base, base, _rng(), resamples=20)
+    flat = bootstrap_gain_share(method, base, base, _rng(), Resampling(resamples=20))
     assert math.isnan(flat.estimate) and flat.undefined == 20
     assert decide(flat, "greater") == NOT_ESTABLISHED
 
 
 def test_the_same_seed_gives_the_same_interval() -> None:
     frames = [_frame(3, found=k % 4, false_positives=k % 2) for k in range(50)]
-    first = bootstrap_ap(frames, _rng(11), resamples=300)
-    assert bootstrap_ap(frames, _rng(11), resamples=300) == first
-    other = bootstrap_ap(frames, _rng(12), resamples=300)
+    first = bootstrap_ap(frames, _rng(11), Resampling(resamples=300))
+    assert bootstrap_ap(frames, _rng(11), Resampling(resamples=300)) == first
+    other = bootstrap_ap(frames, _rng(12), Resampling(resamples=300))
     assert (other.low, other.high) != (first.low, first.high)
     assert first.estimate == other.estimate
 
@@ -139,7 +141,7 @@ def test_resamples_without_ground_truth_are_left_out() -> None:
     # One frame with a car among nine empty ones: a resample misses it with probability
     # 0.9^10 ≈ 35 %, and its AP is then undefined.
     frames = [_frame(1, found=1)] + [_frame(0, found=0, false_positives=1) for _ in range(9)]
-    interval = bootstrap_ap(frames, _rng(), resamples=400)
+    interval = bootstrap_ap(frames, _rng(), Resampling(resamples=400))
     assert 0.25 * 400 < interval.undefined < 0.45 * 400
     assert np.isfinite([interval.low, interval.high]).all()
 
@@ -151,3 +153,21 @@ def test_decide_checks_its_direction_and_undefined_intervals() -> None:
     assert decide(Interval(math.nan, math.nan, math.nan, 0.95, 10, 10), "less") == NOT_ESTABLISHED
     with pytest.raises(ValueError, match="direction"):
         decide(inside, "above")
+
+
+def test_the_iou_threshold_is_the_one_asked_for() -> None:
+    # Every prediction sits 0.8 m behind its car (4 m long): IoU 3.2 / 4.8 = 2/3, a hit at 0.5
+    # and a miss at 0.7.
+    shifted = []
+    for _ in range(20):
+        frame = _frame(2, found=2)
+        boxes = frame.pred_boxes.copy()
+        boxes[:, 1] += 0.8
+        boxes[:, 6] = np.pi / 2  # length along y
+        gt = frame.gt_boxes.copy()
+        gt[:, 6] = np.pi / 2
+        shifted.append(replace(frame, pred_boxes=boxes, gt_boxes=gt))
+    at_50 = bootstrap_ap(shifted, _rng(), Resampling(iou_threshold=0.5, resamples=50))
+    at_70 = bootstrap_ap(shifted, _rng(), Resampling(iou_threshold=0.7, resamples=50))
+    assert (at_50.estimate, at_70.estimate) == (1.0, 0.0)
+    assert evaluate_frames(shifted)["ap70"] == 0.0
