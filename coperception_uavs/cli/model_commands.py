@@ -172,17 +172,19 @@ def add_explain(sub) -> None:
     p = sub.add_parser("explain", help="the paper's Figure 5 for one sample and ego (Where2comm)")
     p.add_argument("--checkpoint", type=Path, required=True, metavar="RUNDIR|FILE",
                    help="a where2comm checkpoint (a run directory means its latest)")  # fmt: skip
-    p.add_argument("--data", type=Path, required=True, help="DATAROOT holding the sample")
+    p.add_argument("--data", type=Path, required=True, metavar="DATAROOT",
+                   help="the dataset holding the sample")  # fmt: skip
     p.add_argument("--sample", required=True, metavar="TOKEN", help="sample token")
     p.add_argument("--ego", type=non_negative_int, required=True, metavar="I",
                    help="the ego: index of the agent in the sample (0 = first UAV)")  # fmt: skip
     p.add_argument("--neighbour", type=non_negative_int, default=None, metavar="J",
                    help="the neighbour to show (default: the one the fusion weighs most)")  # fmt: skip
-    p.add_argument("--budget", type=_fraction, default=DEFAULT_BUDGET,
+    p.add_argument("--budget", type=_fraction, default=DEFAULT_BUDGET, metavar="FRACTION",
                    help=f"message budget, a fraction of the BEV cells (default {DEFAULT_BUDGET})")  # fmt: skip
     p.add_argument("--camera", default=schema.DIRECTIONS[0], choices=schema.DIRECTIONS,
                    help="which camera of each UAV to show (default BOTTOM)")  # fmt: skip
-    p.add_argument("--out", type=Path, required=True, help="DIR for explain.png and explain.npz")
+    p.add_argument("--out", type=Path, required=True, metavar="DIR",
+                   help="where explain.png and explain.npz go")  # fmt: skip
     add_version_arg(p)
     p.add_argument("--device", default="auto", help="auto | cpu | cuda")
     p.set_defaults(func=cmd_explain)
