@@ -11,6 +11,7 @@ import pytest
 import torch
 
 from coperception_uavs import cli
+from devkit.explain_figure import draw_explanation
 from devkit.torch_dataset import CollabDetectionDataset
 from model import checkpoint, train
 from model.config import GridConfig
@@ -110,3 +111,9 @@ def test_bad_input_is_one_line_and_exit_2(
         capsys, "needs where2comm",
     )  # fmt: skip
     assert not out.exists()
+
+
+def test_the_figure_names_the_arrays_it_lacks(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="mask_in_ego"):
+        draw_explanation({"mask": np.zeros((4, 4))}, tmp_path / "explain.png")
+    assert not (tmp_path / "explain.png").exists()
