@@ -187,6 +187,5 @@ class EarlyFusion(CollaborativeDetector):
     def collaborate(self, features: Tensor, ego2global: Tensor, plan: CommPlan) -> CollabOutput:
         """Detections of the fused F⁽⁰⁾ [A, D, S, S]; every agent's images counted as sent to
         every other agent (``ego2global`` and ``plan`` are not needed after the encoder)."""
-        image_hw = tuple(self.cfg.encoder.image_size)
-        messages = image_messages(int(features.shape[0]), VIEWS, image_hw)  # type: ignore[arg-type]
+        messages = image_messages(int(features.shape[0]), VIEWS, self.cfg.encoder.image_size)
         return EarlyFusionOutput(self.head(features), images=messages)
