@@ -11,6 +11,8 @@ A feature source is an option of the one trainer (``model.train``) and the one p
   cancel in an agent's own BEV frame (``model.encoder.project_cells``), and an agent's F⁽⁰⁾ does
   not depend on the other agents (the frozen encoder runs in eval mode), so one cache serves
   every noise level and agent order: items keep the dataset's own noise, order and targets.
+  Early fusion's F⁽⁰⁾ does depend on them (every agent's images in each ego's grid): it
+  refuses a cache.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from coperception_uavs.errors import UserError
 from devkit.torch_dataset import CollabDatasetConfig, CollabDetectionDataset, collate
 from model.config import RunConfig, TrainConfig
 from model.detector import CollaborativeDetector
+from model.early_fusion import EarlyFusion
 from model.inputs import batch_inputs
 
 log = logging.getLogger(__name__)
@@ -115,6 +118,12 @@ class CachedFeatures(FeatureSource):
     def dataset(
         self, base: CollabDetectionDataset, detector: CollaborativeDetector, device: torch.device
     ) -> Dataset:
+        if isinstance(detector, EarlyFusion):
+            raise UserError(
+                "early_fusion lifts every agent's images into each ego's grid, so its features "
+                "depend on the other agents and their poses and cannot be cached: train it end "
+                "to end (without --cache-features)"
+            )
         state = detector.encoder.state_dict()
         if self._encoder.keys() != state.keys() or not all(
             torch.equal(self._encoder[k], v.cpu()) for k, v in state.items()

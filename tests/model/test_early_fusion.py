@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
 
 from coperception_uavs import geometry
+from coperception_uavs.errors import UserError
+from devkit.torch_dataset import CollabDetectionDataset
 from model.early_fusion import (
     VIEWS,
     EarlyFusion,
@@ -18,8 +22,9 @@ from model.early_fusion import (
 from model.encoder import GroundPlaneLifting
 from model.infer import detect
 from model.inputs import AgentInputs, CommPlan
+from model.runtime import CachedFeatures, dataset_config
 from model.where2comm import Where2comm
-from tests.model.conftest import random_inputs, small_model_config
+from tests.model.conftest import random_inputs, small_model_config, small_run_config
 
 #: A 48 m square at 2 m per cell, 40 × 80 images, two cameras per agent (BOTTOM, FRONT).
 GRID = geometry.Grid(48.0, 2.0)
@@ -192,3 +197,11 @@ def test_gradients_reach_the_image_backbone_through_the_neighbour_cameras() -> N
                                                   ("intrinsics", "cam2ego", "ego2global"))))  # fmt: skip
     features[0].square().sum().backward()  # ego 0's fused features only
     assert images.grad[1].abs().sum() > 0  # the neighbour's pixels shaped them
+
+
+def test_a_feature_cache_is_refused(tiny_dataset: Path) -> None:
+    # F⁽⁰⁾ of early fusion depends on the other agents and their poses: no cache may stand in.
+    cfg = small_run_config("where2comm")
+    base = CollabDetectionDataset(tiny_dataset, "train", dataset_config(cfg))
+    with pytest.raises(UserError, match="cannot be cached"):
+        CachedFeatures().dataset(base, EarlyFusion(cfg.model), torch.device("cpu"))
