@@ -25,7 +25,10 @@ from coperception_uavs.errors import ConfigError
 from coperception_uavs.geometry import Grid
 
 #: Every method ``cpuav train --method`` knows (the registry lives in ``model.methods``).
-METHODS = ("where2comm", "no_collab", "late_fusion", "when2com", "v2vnet", "disconet", "v2xvit")
+METHODS = (
+    "where2comm", "no_collab", "late_fusion", "when2com", "v2vnet", "disconet", "v2xvit",
+    "early_fusion",
+)  # fmt: skip
 LIFTINGS = ("ground", "depth")
 SELECTIONS = ("topk", "threshold")
 

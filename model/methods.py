@@ -12,17 +12,19 @@ from coperception_uavs.errors import ConfigError
 from model.baselines import FULL_MAP_BASELINES
 from model.communication import round_shares, split_cells
 from model.config import ModelConfig
+from model.early_fusion import EarlyFusion
 from model.inputs import CommPlan
 from model.late_fusion import LateFusion
 from model.where2comm import Where2comm
 
 #: method name → constructor from the model config (baselines: ``model.baselines``,
-#: ``model.late_fusion``).
+#: ``model.late_fusion``; the early-fusion ceiling: ``model.early_fusion``).
 DETECTORS: dict[str, Callable[[ModelConfig], nn.Module]] = {
     "where2comm": lambda cfg: Where2comm(cfg, collaborative=True),
     "no_collab": lambda cfg: Where2comm(cfg, collaborative=False),
     "late_fusion": LateFusion,
     **FULL_MAP_BASELINES,
+    "early_fusion": EarlyFusion,
 }
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -11,6 +12,7 @@ import torch
 from coperception_uavs import geometry
 from coperception_uavs.errors import UserError
 from devkit.torch_dataset import CollabDetectionDataset
+from model import train
 from model.early_fusion import (
     VIEWS,
     EarlyFusion,
@@ -20,7 +22,7 @@ from model.early_fusion import (
     lift_all_cameras,
 )
 from model.encoder import GroundPlaneLifting
-from model.infer import detect
+from model.infer import Setting, detect, load_detector, predict
 from model.inputs import AgentInputs, CommPlan
 from model.runtime import CachedFeatures, dataset_config
 from model.where2comm import Where2comm
@@ -197,6 +199,27 @@ def test_gradients_reach_the_image_backbone_through_the_neighbour_cameras() -> N
                                                   ("intrinsics", "cam2ego", "ego2global"))))  # fmt: skip
     features[0].square().sum().backward()  # ego 0's fused features only
     assert images.grad[1].abs().sum() > 0  # the neighbour's pixels shaped them
+
+
+def test_two_training_steps_on_the_tiny_set_then_the_predictor(
+    tiny_dataset: Path, tmp_path: Path
+) -> None:
+    cfg = small_run_config("early_fusion", steps=2)
+    summary = train.train(tiny_dataset, tmp_path / "run", cfg, device="cpu")
+    assert summary.steps == 2 and math.isfinite(summary.first_loss + summary.last_loss)
+    detector, loaded = load_detector(tmp_path / "run", torch.device("cpu"))
+    assert isinstance(detector, EarlyFusion)
+    torch.manual_seed(cfg.train.seed)  # as the trainer seeds the weights
+    start = EarlyFusion(cfg.model)
+    moved = [
+        k for k, v in start.state_dict().items() if not torch.equal(v, detector.state_dict()[k])
+    ]
+    assert any(k.startswith("encoder.image_backbone.") for k in moved)
+    (prediction, *_) = predict(detector, loaded, tiny_dataset, None, Setting(), device="cpu")
+    agents = len(prediction.agent_ids)
+    assert len(prediction.comm) == agents * (agents - 1)
+    pixels = 3 * cfg.model.encoder.image_size[0] * cfg.model.encoder.image_size[1]
+    assert {m.paper_bytes for m in prediction.comm} == {VIEWS * pixels * 4}
 
 
 def test_a_feature_cache_is_refused(tiny_dataset: Path) -> None:
