@@ -1,4 +1,4 @@
-"""BEV detection metrics and communication accounting: pure functions, plus a thin result writer.
+"""BEV detection metrics: pure functions, plus a thin JSON writer.
 
 Boxes are <float: n, 7> rows ``(x, y, z, w, l, h, yaw)`` in an ego's BEV frame (x forward, y left,
 ``l`` along the heading ``yaw``); only ``x, y, w, l, yaw`` enter the BEV IoU.
@@ -13,12 +13,11 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from coperception_uavs import geometry, io, schema
+from coperception_uavs import schema
 
 BOX_COLUMNS = 7
 # Pairs per vectorised block of the intersection kernel: bounds memory at ~100 MB.
@@ -190,20 +189,6 @@ def greedy_assign(iou: np.ndarray, scores: np.ndarray, iou_threshold: float) -> 
     return matched
 
 
-def match_frame(
-    pred_boxes: np.ndarray, pred_scores: np.ndarray, gt_boxes: np.ndarray, iou_threshold: float
-) -> np.ndarray:
-    """True-positive flags of one frame's predictions (see :func:`greedy_assign`).
-
-    :param pred_boxes: <float: p, 7> predicted boxes.
-    :param pred_scores: <float: p> their scores.
-    :param gt_boxes: <float: g, 7> ground-truth boxes of the same frame.
-    :param iou_threshold: BEV IoU needed for a match, in (0, 1].
-    :return: <bool: p> whether each prediction matched a GT.
-    """
-    return greedy_assign(bev_iou(pred_boxes, gt_boxes), pred_scores, iou_threshold) >= 0
-
-
 def average_precision(scores: np.ndarray, tp: np.ndarray, num_gt: int) -> float:
     """All-point interpolated AP of predictions pooled over every frame.
 
@@ -212,7 +197,7 @@ def average_precision(scores: np.ndarray, tp: np.ndarray, num_gt: int) -> float:
     higher recall (VOC 2010+).
 
     :param scores: <float: n> scores of all predictions of all frames.
-    :param tp: <bool: n> whether each matched a GT (from :func:`match_frame`, frame by frame).
+    :param tp: <bool: n> whether each matched a GT (from :func:`greedy_assign`, frame by frame).
     :param num_gt: number of GT objects over all frames.
     :return: AP in [0, 1]; ``nan`` when ``num_gt == 0`` (recall, hence AP, is undefined), 0.0 when
         there are GT objects but no predictions.
@@ -382,119 +367,18 @@ def evaluate_frames(
     return out
 
 
-def gt_in_range(gt_boxes_bev: np.ndarray, bev_range_m: float) -> np.ndarray:
-    """Per-ego ground truth: <bool: n> whether each box centre lies in the ego's square BEV range
-    ``bev_range_m`` (side, centred on the ego), with the boundary convention of the dataset's grid
-    (:meth:`geometry.Grid.contains`), so it keeps exactly the GT the training targets hold.
-
-    :param gt_boxes_bev: <float: n, 7> boxes in the ego's BEV frame.
-    """
-    boxes = _check_boxes(gt_boxes_bev, "gt_boxes_bev")
-    return geometry.Grid(bev_range_m, bev_range_m).contains(boxes[:, :2])
+# --------------------------------------------------------------------------- writing
 
 
-# --------------------------------------------------------------------------- communication
-
-BYTES_PER_FLOAT = 4  # the paper's 32-bit floats
-#: Late fusion sends per box (x, y, z, w, l, h, yaw), its score and its class.
-LATE_FUSION_FLOATS_PER_BOX = 9
-
-
-def log2_bytes(num_bytes: float) -> float:
-    """log2 of a byte count, with 0 bytes (nothing sent) reported as 0.0, as the paper's
-    no-collaboration row does; ValueError for negative counts."""
-    if num_bytes < 0:
-        raise ValueError(f"byte count must be >= 0, got {num_bytes}")
-    return math.log2(num_bytes) if num_bytes > 0 else 0.0
-
-
-def paper_comm_log2_bytes(num_cells_per_message: Sequence[int], channels: int) -> float:
-    """The paper's communication volume of one frame, log2(sum over messages of |M| x D x 32/8).
-
-    :param num_cells_per_message: |M| (BEV cells sent) of every message actually sent: every
-        round, every directed edge of the communication graph.
-    :param channels: D, the feature channels per cell.
-    :return: log2 bytes; 0.0 when nothing is sent (no message or no cell), see :func:`log2_bytes`.
-    """
-    cells = np.asarray(num_cells_per_message, dtype=np.int64)
-    if np.any(cells < 0) or channels < 0:
-        raise ValueError("cell counts and channels must be >= 0")
-    return log2_bytes(float(cells.sum()) * channels * BYTES_PER_FLOAT)
-
-
-def late_fusion_bytes(
-    num_boxes: Sequence[int], floats_per_box: int = LATE_FUSION_FLOATS_PER_BOX
-) -> int:
-    """Bytes late fusion sends in one frame: every box of every message, as 32-bit floats.
-
-    :param num_boxes: boxes in each message sent (every directed edge).
-    :param floats_per_box: values per box (default: 7 box parameters, score, class).
-    """
-    boxes = np.asarray(num_boxes, dtype=np.int64)
-    if np.any(boxes < 0) or floats_per_box < 0:
-        raise ValueError("box counts and floats_per_box must be >= 0")
-    return int(boxes.sum()) * floats_per_box * BYTES_PER_FLOAT
-
-
-# --------------------------------------------------------------------------- result files
-
-#: Display names in the row order of the paper's Table 3.
-METHOD_NAMES: dict[str, str] = {
-    "no_collab": "No Collaboration",
-    "late_fusion": "Late Fusion",
-    "when2com": "When2com",
-    "v2vnet": "V2VNet",
-    "v2xvit": "V2X-ViT",
-    "disconet": "DiscoNet",
-    "where2comm": "Where2comm",
-}
-
-
-def _json_safe(value: Any) -> Any:
-    """``value`` with every non-finite float replaced by None (JSON null), numpy scalars as Python."""
+def json_safe(value: Any) -> Any:
+    """``value`` with every non-finite float replaced by None (JSON null), numpy scalars as
+    Python, mappings' keys as strings: what ``results.json`` and the metrics files hold."""
     if isinstance(value, Mapping):
-        return {str(k): _json_safe(v) for k, v in value.items()}
+        return {str(k): json_safe(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_json_safe(v) for v in value]
+        return [json_safe(v) for v in value]
     if isinstance(value, np.generic):
         value = value.item()
     if isinstance(value, float) and not math.isfinite(value):
         return None
     return value
-
-
-def table3_rows(rows: Sequence[Mapping[str, Any]]) -> list[Mapping[str, Any]]:
-    """The rows of the paper's Table 3 setting (no localisation noise, one round; a row without
-    the key counts as that setting), ordered as the paper: by method, then by bandwidth."""
-    chosen = [r for r in rows if r.get("loc_noise", 0) == 0 and r.get("rounds", 1) == 1]
-    rank = {m: i for i, m in enumerate(METHOD_NAMES)}
-    return sorted(
-        chosen,
-        key=lambda r: (rank.get(r["method"], len(rank)), r["method"], r.get("comm_log2_bytes", 0)),
-    )
-
-
-def _percent(value: Any) -> str:
-    return "–" if value is None or not math.isfinite(value) else f"{100 * value:.2f}"
-
-
-def format_table(rows: Sequence[Mapping[str, Any]]) -> str:
-    """Markdown table in the layout of the paper's Table 3: Method | Comm | AP@0.50 | AP@0.70,
-    with Comm in log2 bytes and AP in percent (results.json keeps fractions)."""
-    lines = ["| Method | Comm (log2 bytes) | AP@0.50 | AP@0.70 |", "|---|---:|---:|---:|"]
-    for row in rows:
-        name = METHOD_NAMES.get(row["method"], row["method"])
-        comm = row.get("comm_log2_bytes")
-        comm_text = "–" if comm is None else f"{comm:.2f}"
-        lines.append(
-            f"| {name} | {comm_text} | {_percent(row.get('ap50'))} | {_percent(row.get('ap70'))} |"
-        )
-    return "\n".join(lines) + "\n"
-
-
-def write_results(rows: Sequence[Mapping[str, Any]], out_dir: str | Path) -> None:
-    """Write ``out_dir/results.json`` (``{"rows": rows}``, non-finite values as null) and
-    ``out_dir/table.md`` (:func:`format_table` of :func:`table3_rows`), each atomically."""
-    safe = _json_safe(list(rows))
-    io.write_json(Path(out_dir) / "results.json", {"rows": safe})
-    io.write_text(Path(out_dir) / "table.md", format_table(table3_rows(safe)))

@@ -1,17 +1,42 @@
-"""Plots of evaluation rows (``results.json``): the performance–bandwidth trade-off, the
-multi-round comparison and the robustness to localisation noise. Matplotlib (Agg), PNG, each
-written atomically."""
+"""Plots of evaluation rows: the performance–bandwidth trade-off, the multi-round comparison
+and the robustness to localisation noise. Matplotlib (Agg), PNG, each written atomically.
+
+The rows are :class:`model.results.ResultRow` (the devkit sits below the model, so it reads
+them through the :class:`PlotRow` protocol). Every AP axis starts at 0, so that the height of
+a point is its AP and gaps between methods are not magnified.
+"""
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Protocol
+
+import numpy as np
 
 from coperception_uavs.io import atomic_path
-from devkit.evaluate import METHOD_NAMES
 
-Row = Mapping[str, Any]
+
+class PlotRow(Protocol):
+    """What a plot reads of a result row."""
+
+    @property
+    def title(self) -> str: ...
+    @property
+    def budgeted(self) -> bool: ...
+
+    method: str
+    variant: str
+    budget: float
+    rounds: int
+    smoothing: bool
+    loc_noise_m: float
+    paper_log2_bytes: float
+    ap50: float
+
+
+COMM_LABEL = "communication volume per frame (log2 bytes)"
+AP_LABEL = "AP@0.5 (%)"
 
 
 def _figure():
@@ -25,92 +50,89 @@ def _figure():
     return plt, fig, ax
 
 
-def _save(plt, fig, path: Path) -> None:
+def _save(plt, fig, ax, path: Path, xlabel: str) -> None:
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(AP_LABEL)
+    heights = [np.asarray(line.get_ydata(), float) for line in ax.lines]
+    heights += [np.asarray(points.get_offsets(), float)[:, 1] for points in ax.collections]
+    values = np.concatenate([np.zeros(1), *heights])
+    top = float(np.nanmax(values)) if np.isfinite(values).any() else 0.0
+    ax.set_ylim(0, max(1.0, 1.1 * top))  # an empty plot still reads 0 to 1
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=8)
     fig.tight_layout()
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png")
     plt.close(fig)
 
 
-def _name(method: str) -> str:
-    return METHOD_NAMES.get(method, method)
+def _ap(row: PlotRow) -> float:
+    return 100.0 * float(row.ap50)
 
 
-def _ap(row: Row, key: str = "ap50") -> float:
-    value = row.get(key)
-    return float("nan") if value is None else 100.0 * float(value)
-
-
-def _curve(rows: Sequence[Row], rounds: int = 1, smoothing: bool = True) -> list[Row]:
-    """Where2comm's noise-free rows of one round count, sorted by communication."""
+def _curve(rows: Sequence[PlotRow], rounds: int = 1, smoothing: bool = True) -> list[PlotRow]:
+    """The budgeted methods' noise-free rows (no ablation variant) of one round count and
+    filter setting, sorted by communication."""
     chosen = [
         r for r in rows
-        if r["method"] == "where2comm" and r.get("loc_noise", 0) == 0
-        and r.get("rounds", 1) == rounds and r.get("smoothing", True) == smoothing
+        if r.budgeted and not r.variant and r.loc_noise_m == 0 and r.rounds == rounds
+        and r.smoothing == smoothing
     ]  # fmt: skip
-    return sorted(chosen, key=lambda r: r["comm_log2_bytes"])
+    return sorted(chosen, key=lambda r: r.paper_log2_bytes)
 
 
-def tradeoff(rows: Sequence[Row], path: Path) -> None:
-    """AP@0.5 against log2 communication: Where2comm's curve from one model, baselines as
-    points (noise-free, one round)."""
+def _line(ax, rows: Sequence[PlotRow], style: str, **kwargs) -> None:
+    for title in sorted({r.title for r in rows}):
+        own = [r for r in rows if r.title == title]
+        label = kwargs.pop("label", title)
+        ax.plot([r.paper_log2_bytes for r in own], [_ap(r) for r in own], style, label=label,
+                **kwargs)  # fmt: skip
+
+
+def tradeoff(rows: Sequence[PlotRow], path: Path) -> None:
+    """AP@0.5 against log2 communication: the budgeted method's curve from one model (filter on
+    and off), the others as points (noise-free, one round, no ablation variants)."""
     plt, fig, ax = _figure()
-    curve = _curve(rows)
-    if curve:
-        ax.plot([r["comm_log2_bytes"] for r in curve], [_ap(r) for r in curve], "o-",
-                color="tab:red", label="Where2comm", zorder=3)  # fmt: skip
-    unfiltered = _curve(rows, smoothing=False)
-    if unfiltered:
-        ax.plot([r["comm_log2_bytes"] for r in unfiltered], [_ap(r) for r in unfiltered], "x--",
-                color="tab:red", alpha=0.6, label="Where2comm, no Gaussian filter")  # fmt: skip
-    for method in sorted({r["method"] for r in rows} - {"where2comm"}):
-        points = [r for r in rows if r["method"] == method and r.get("loc_noise", 0) == 0]
-        if points:
-            ax.scatter([r["comm_log2_bytes"] for r in points], [_ap(r) for r in points],
-                       s=50, marker="s", label=_name(method), zorder=4)  # fmt: skip
-    ax.set_xlabel("communication volume per frame (log2 bytes)")
-    ax.set_ylabel("AP@0.5 (%)")
-    ax.legend(fontsize=8)
-    _save(plt, fig, path)
+    _line(ax, _curve(rows), "o-", color="tab:red", zorder=3)
+    off = _curve(rows, smoothing=False)
+    if off:
+        _line(ax, off, "x--", color="tab:red", alpha=0.6, label=f"{off[0].title}, no filter")
+    points = [r for r in rows if not r.budgeted and not r.variant and r.loc_noise_m == 0]
+    for title in sorted({r.title for r in points}):
+        own = [r for r in points if r.title == title]
+        ax.scatter([r.paper_log2_bytes for r in own], [_ap(r) for r in own], s=50, marker="s",
+                   label=title, zorder=4)  # fmt: skip
+    _save(plt, fig, ax, path, COMM_LABEL)
 
 
-def multiround(rows: Sequence[Row], path: Path) -> None:
-    """Where2comm's AP@0.5 against communication for each number of rounds."""
+def multiround(rows: Sequence[PlotRow], path: Path) -> None:
+    """The budgeted method's AP@0.5 against communication for each number of rounds."""
     plt, fig, ax = _figure()
-    for rounds in sorted({r.get("rounds", 1) for r in rows if r["method"] == "where2comm"}):
+    for rounds in sorted({r.rounds for r in rows if r.budgeted}):
         curve = _curve(rows, rounds)
-        ax.plot([r["comm_log2_bytes"] for r in curve], [_ap(r) for r in curve], "o-",
-                label=f"{rounds} round{'s' if rounds > 1 else ''}")  # fmt: skip
-    ax.set_xlabel("communication volume per frame (log2 bytes)")
-    ax.set_ylabel("AP@0.5 (%)")
-    ax.legend(fontsize=8)
-    _save(plt, fig, path)
+        if curve:
+            plural = "s" if rounds > 1 else ""
+            _line(ax, curve, "o-", label=f"{curve[0].title}, {rounds} round{plural}")
+    _save(plt, fig, ax, path, COMM_LABEL)
 
 
-def locnoise(rows: Sequence[Row], path: Path) -> None:
-    """AP@0.5 against the localisation-noise std, per method (one round, full budget)."""
+def locnoise(rows: Sequence[PlotRow], path: Path) -> None:
+    """AP@0.5 against the localisation-noise std, per method (one round, filter on, its
+    largest budget)."""
     plt, fig, ax = _figure()
-    for method in sorted({r["method"] for r in rows}):
-        points = [
-            r for r in rows
-            if r["method"] == method and r.get("rounds", 1) == 1 and r.get("smoothing", True)
-        ]  # fmt: skip
-        budget = max((r.get("budget", 1.0) for r in points), default=1.0)
-        points = sorted((r for r in points if r.get("budget", 1.0) == budget),
-                        key=lambda r: r.get("loc_noise", 0))  # fmt: skip
-        if len(points) > 1:
-            ax.plot([r["loc_noise"] for r in points], [_ap(r) for r in points], "o-",
-                    label=_name(method))  # fmt: skip
-    ax.set_xlabel("localisation noise std (m)")
-    ax.set_ylabel("AP@0.5 (%)")
-    ax.legend(fontsize=8)
-    _save(plt, fig, path)
+    for title in sorted({r.title for r in rows if not r.variant}):
+        own = [r for r in rows if r.title == title and r.rounds == 1 and r.smoothing]
+        budget = max((r.budget for r in own), default=1.0)
+        own = sorted((r for r in own if r.budget == budget), key=lambda r: r.loc_noise_m)
+        if len(own) > 1:
+            ax.plot([r.loc_noise_m for r in own], [_ap(r) for r in own], "o-", label=title)
+    _save(plt, fig, ax, path, "localisation noise std (m)")
 
 
 PLOTS = {"tradeoff.png": tradeoff, "multiround.png": multiround, "locnoise.png": locnoise}
 
 
-def write_plots(rows: Sequence[Row], out_dir: str | Path) -> list[Path]:
+def write_plots(rows: Sequence[PlotRow], out_dir: str | Path) -> list[Path]:
     """Every plot of :data:`PLOTS` into ``out_dir``; returns their paths."""
     out = Path(out_dir)
     for name, draw in PLOTS.items():

@@ -22,14 +22,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import replace
 from typing import NamedTuple
 
 import torch
 from torch import Tensor, nn
 
 from coperception_uavs.geometry import Grid
-from model.communication import confidence_map, edge_stats
+from model.communication import confidence_map, full_map_stats
 from model.config import ModelConfig
 from model.detector import CollaborativeDetector, CollabOutput, RoundOutput
 from model.encoder import conv_bn_relu
@@ -90,10 +89,7 @@ class FullMapDetector(CollaborativeDetector):
         fused = self.fusion(features, bev_relative_transforms(ego2global))
         a, s = features.shape[0], self.grid.size
         masks = fused.graph.to(features.dtype)[:, :, None, None, None].expand(a, a, 1, s, s)
-        comm = [
-            replace(stats, control_floats=fused.control_floats)
-            for stats in edge_stats(masks, self.channels, 0)
-        ]
+        comm = full_map_stats(fused.graph, self.channels, s * s, fused.control_floats)
         confidence = confidence_map(output.single.heatmap.detach())  # [A, 1, S, S]
         output.rounds.append(
             RoundOutput(
@@ -287,8 +283,9 @@ class V2XViTFusion(nn.Module):
         self,
         channels: int,
         grid: Grid,
-        heads: int = 4,
-        ffn_dim: int = 128,
+        *,
+        heads: int,
+        ffn_dim: int,
         layers: int = V2XVIT_LAYERS,
     ):
         super().__init__()
@@ -330,7 +327,10 @@ def _disconet(cfg: ModelConfig) -> FullMapDetector:
 
 def _v2xvit(cfg: ModelConfig) -> FullMapDetector:
     fusion = V2XViTFusion(
-        cfg.encoder.bev_channels, cfg.grid.grid(), cfg.fusion.heads, cfg.fusion.ffn_dim
+        cfg.encoder.bev_channels,
+        cfg.grid.grid(),
+        heads=cfg.fusion.heads,
+        ffn_dim=cfg.fusion.ffn_dim,
     )
     return FullMapDetector(cfg, fusion)
 

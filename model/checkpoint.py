@@ -22,7 +22,8 @@ from torch import nn
 from coperception_uavs import __version__
 from coperception_uavs.errors import ConfigError, UserError
 from coperception_uavs.io import atomic_path
-from model.config import METHODS, RunConfig, run_config_from_dict, run_config_to_dict
+from model.config import RunConfig, run_config_from_dict, run_config_to_dict
+from model.methods import METHODS
 
 FORMAT = "coperception-uavs-checkpoint"
 FORMAT_VERSION = 1

@@ -15,10 +15,12 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-#: Bytes of one float32 number: the paper's "× 32 / 8".
+#: Bytes of one float32 number: the paper's "× 32 / 8" (the one such constant of the project).
 FLOAT32_BYTES = 4
 #: Bytes of one int32 cell index (flat row-major index into the S × S grid).
 INDEX_BYTES = 4
+#: Late fusion sends per box (x, y, z, w, l, h, yaw), its score and its class.
+LATE_FUSION_FLOATS_PER_BOX = 9
 #: Share of the budget for the first (broadcast) and second (request-driven) rounds.
 FIRST_ROUND_SHARE = 0.2
 SECOND_ROUND_SHARE = 0.6
@@ -48,7 +50,7 @@ class GaussianSmoothing(nn.Module):
     penalised by zeros from outside the grid. ``enabled=False`` makes the module the identity.
     """
 
-    def __init__(self, kernel_size: int = 5, sigma: float = 1.0, enabled: bool = True):
+    def __init__(self, kernel_size: int, sigma: float, enabled: bool = True):
         super().__init__()
         if kernel_size < 1 or kernel_size % 2 == 0:
             raise ValueError(f"kernel_size must be a positive odd integer, got {kernel_size}")
@@ -109,26 +111,10 @@ def select_threshold(score: Tensor, threshold: float) -> Tensor:
     return (score.detach() > threshold).to(score.dtype)
 
 
-@dataclass(frozen=True)
-class ByteBudget:
-    """A per-message budget in bytes of float32 feature values (the paper's count)."""
-
-    num_bytes: int
-
-    def __post_init__(self) -> None:
-        if self.num_bytes < 0:
-            raise ValueError(f"num_bytes must be >= 0, got {self.num_bytes}")
-
-
-def budget_to_cells(budget: float | ByteBudget, num_cells_total: int, channels: int) -> int:
-    """Cells one message may carry.
-
-    A float is a fraction in [0, 1] of the ``num_cells_total`` cells: floor(fraction × total)
-    (with 1e-9 slack so that 0.29 × 100 gives 29, not 28). A :class:`ByteBudget` pays
-    ``channels`` float32 values per cell: floor(bytes / (D × 4)), capped at the whole map.
-    """
-    if isinstance(budget, ByteBudget):
-        return min(budget.num_bytes // (channels * FLOAT32_BYTES), num_cells_total)
+def budget_to_cells(budget: float, num_cells_total: int) -> int:
+    """Cells one message may carry for a ``budget`` fraction in [0, 1] of the
+    ``num_cells_total`` cells: floor(fraction × total), with 1e-9 slack so that 0.29 × 100
+    gives 29, not 28."""
     if not 0.0 <= budget <= 1.0:
         raise ValueError(f"a budget fraction must lie in [0, 1], got {budget}")
     return min(math.floor(budget * num_cells_total + 1e-9), num_cells_total)
@@ -174,7 +160,7 @@ def select_messages(
     conf_sender: Tensor,
     requests_in_sender_frame: Tensor | None,
     smoothing: nn.Module,
-    num_cells: int | Tensor | None = None,
+    num_cells: int | Tensor,
     threshold: float | None = None,
 ) -> Tensor:
     """Selection matrices M_i→j (Eq. 2) of one collaborative sample.
@@ -182,12 +168,11 @@ def select_messages(
     ``conf_sender`` [A, 1, S, S]: each sender's C_i in its own grid. ``requests_in_sender_frame``
     [A(i), A(j), 1, S, S]: receiver j's request R_j^(k−1) already warped into sender i's grid, or
     None at round 0. The score is smooth(C_i) at round 0 (the same for every j) and
-    smooth(C_i ⊙ R_j) after. Give exactly one of ``num_cells`` (top-k; an int, or int [A] per
-    sender) or ``threshold``. Returns a float {0, 1} mask [A(i), A(j), 1, S, S] whose diagonal is
-    all ones: the ego's own features are never masked. No gradient flows through the mask.
+    smooth(C_i ⊙ R_j) after. Top-k: the ``num_cells`` best cells (an int, or int [A] per
+    sender); with a ``threshold``, only those of them whose score exceeds it (threshold
+    selection, capped by the budget). Returns a float {0, 1} mask [A(i), A(j), 1, S, S] whose
+    diagonal is all ones: the ego's own features are never masked. No gradient flows through it.
     """
-    if (num_cells is None) == (threshold is None):
-        raise ValueError("give exactly one of num_cells and threshold")
     a, _, s, _ = conf_sender.shape
     with torch.no_grad():
         if requests_in_sender_frame is None:
@@ -197,13 +182,12 @@ def select_messages(
             joint = conf_sender[:, None] * requests_in_sender_frame  # [A, A, 1, S, S]
             score = smoothing(joint.reshape(a * a, 1, s, s)).reshape(a, a, 1, s, s)
         receivers = score.shape[1]
+        cells = torch.as_tensor(num_cells, dtype=torch.int64, device=conf_sender.device)
+        per_pair = cells.repeat_interleave(receivers) if cells.dim() else cells  # [A·R]
+        flat = score.reshape(a * receivers, 1, s, s)
+        masks = select_cells(flat, per_pair).reshape(a, receivers, 1, s, s)
         if threshold is not None:
-            masks = select_threshold(score, threshold)
-        else:
-            cells = torch.as_tensor(num_cells, dtype=torch.int64, device=conf_sender.device)
-            per_pair = cells.repeat_interleave(receivers) if cells.dim() else cells  # [A·R]
-            flat = score.reshape(a * receivers, 1, s, s)
-            masks = select_cells(flat, per_pair).reshape(a, receivers, 1, s, s)
+            masks = masks * select_threshold(score, threshold)
         eye = torch.eye(a, dtype=torch.bool, device=conf_sender.device)
         return masks.expand(a, a, 1, s, s).masked_fill(eye[:, :, None, None, None], 1.0)
 
@@ -218,111 +202,153 @@ def communication_graph(masks: Tensor, round_index: int) -> Tensor:
     return (masks.reshape(a, a, -1).amax(dim=2) > 0) | eye
 
 
+# --------------------------------------------------------------------------- messages
 @dataclass(frozen=True)
 class Message:
-    """Z_i→j as it travels: flat row-major cell ``indices`` int64 [K] (ascending) and the
-    float32 feature ``values`` [K, D] at those cells."""
+    """P_i→j as it travels at one round: the flat row-major cell ``indices`` int64 [K]
+    (ascending) with the float32 feature ``values`` [K, D] at those cells (Z_i→j = M_i→j ⊙ F_i),
+    and the sender's confidence map ``confidence`` float32 [S·S] (the paper's R_i = 1 − C_i: the
+    receiver weighs the sender's features by it in the fusion, Eq. 3, and selects what to send
+    back next round with it). K = 0 is a request alone. Its bytes are counted from these tensors.
+    """
 
     sender: int
     receiver: int
     round: int
     indices: Tensor
     values: Tensor
+    confidence: Tensor
 
     @property
     def num_cells(self) -> int:
         return int(self.indices.numel())
 
+    def stats(self) -> CommStats:
+        """What this message costs (:class:`CommStats`), from its own tensors."""
+        values = self.values.numel() * self.values.element_size()
+        confidence = self.confidence.numel() * self.confidence.element_size()
+        index = index_bytes(self.num_cells, self.confidence.numel())
+        honest = values + index + confidence
+        return CommStats(self.round, self.sender, self.receiver, self.num_cells, values, honest)
 
-def pack_message(mask: Tensor, features: Tensor, sender: int, receiver: int, round: int) -> Message:
-    """Only the selected cells of ``features`` [D, S, S] under ``mask`` [1, S, S] (Z = M ⊙ F).
 
-    A selected cell whose features happen to be zero is still sent: the mask decides, not the
-    values.
+def pack_messages(
+    sent: Tensor, features: Tensor, confidence: Tensor, round_index: int, pairs: Tensor
+) -> list[Message]:
+    """One :class:`Message` per directed edge of ``pairs`` bool [A(i), A(j)] (diagonal False):
+    the cells of ``sent`` [A(i), A(j), 1, S, S] > 0 of sender i's ``features`` [A, D, S, S] and
+    its ``confidence`` [A, 1, S, S]. A selected cell whose features happen to be zero is still
+    sent: the mask decides, not the values. Gradients flow to the features and the confidence.
     """
-    indices = torch.nonzero(mask.reshape(-1) > 0).reshape(-1)  # [K]
-    values = features.reshape(features.shape[0], -1)[:, indices].T  # [K, D]
-    return Message(sender, receiver, round, indices, values.to(torch.float32).contiguous())
+    flat = features.flatten(2).transpose(1, 2).to(torch.float32)  # [A, S·S, D]
+    conf = confidence.flatten(1).to(torch.float32)  # [A, S·S]
+    selected = (sent[:, :, 0].flatten(2) > 0) & pairs[:, :, None]  # [A, A, S·S]
+    sender, receiver, cell = torch.nonzero(selected, as_tuple=True)  # [T], sender-major
+    values = flat[sender, cell]  # [T, D]
+    counts = selected.sum(dim=2)[pairs].tolist()  # per edge, sender-major
+    edges = torch.nonzero(pairs).tolist()
+    return [
+        Message(i, j, round_index, idx, val, conf[i])
+        for (i, j), idx, val in zip(
+            edges, cell.split(counts), values.split(counts), strict=True
+        )  # fmt: skip
+    ]
 
 
-def unpack_message(message: Message, size: int) -> tuple[Tensor, Tensor]:
-    """Dense (features [D, S, S], mask [1, S, S]) from a message, zeros where nothing came."""
-    channels = message.values.shape[1]
-    dense = message.values.new_zeros(channels, size * size)
-    dense[:, message.indices] = message.values.T
-    mask = message.values.new_zeros(size * size)
-    mask[message.indices] = 1.0
-    return dense.reshape(channels, size, size), mask.reshape(1, size, size)
+def _slots(messages: list[Message], agents: int, device: torch.device) -> Tensor:
+    """int64 [M]: receiver-major pair index j·A + i of every message i → j."""
+    return torch.tensor([m.receiver * agents + m.sender for m in messages], device=device)
 
 
-def paper_bytes_log2(num_cells: int, channels: int) -> float:
-    """The paper's communication volume log2(|M| × D × 32 / 8) (appendix); 0 cells → 0 (no
-    message; the log of zero bytes is undefined, and the paper's no-collaboration row reads 0)."""
-    if num_cells <= 0:
-        return 0.0
-    return math.log2(num_cells * channels * FLOAT32_BYTES)
+def unpack_messages(messages: list[Message], features: Tensor, confidence: Tensor) -> Tensor:
+    """What every receiver holds after a round, receiver-major [A(j), A(i), D + 2, S, S] in
+    ``features``' dtype: channels :D the features that arrived from i (zeros at the cells that
+    did not), channel D the received mask, channel D+1 i's confidence map; the diagonal holds
+    j's own ``features`` [A, D, S, S], ones and its ``confidence`` [A, 1, S, S]; pairs without
+    a message are zeros."""
+    a, d, s = features.shape[0], features.shape[1], features.shape[-1]
+    held = features.new_zeros(a * a, s * s, d + 2)  # cells-last: one row per (pair, cell)
+    own = torch.cat([features, torch.ones_like(confidence), confidence], dim=1)
+    diagonal = torch.arange(a, device=features.device) * (a + 1)
+    held[diagonal] = own.flatten(2).transpose(1, 2).to(held.dtype)
+    if messages:
+        slot = _slots(messages, a, features.device)
+        counts = torch.tensor([m.num_cells for m in messages], device=features.device)
+        held[slot, :, d + 1] = torch.stack([m.confidence for m in messages]).to(held.dtype)
+        rows = held.view(-1, d + 2)
+        where = torch.repeat_interleave(slot * s * s, counts) + torch.cat(
+            [m.indices for m in messages]
+        )
+        rows[where, :d] = torch.cat([m.values for m in messages]).to(held.dtype)
+        rows[where, d] = 1.0
+    return held.transpose(1, 2).reshape(a, a, d + 2, s, s)
 
 
-def honest_bytes(num_cells: int, channels: int, total_cells: int, with_request: bool) -> int:
-    """Everything a message really costs, in bytes.
+def received_confidence(messages: list[Message], confidence: Tensor) -> Tensor:
+    """Receiver-major [A(j), A(i), 1, S, S]: the confidence map each sender i attached to its
+    message to j (zeros where none came), j's own ``confidence`` [A, 1, S, S] on the diagonal."""
+    a, s = confidence.shape[0], confidence.shape[-1]
+    held = confidence.new_zeros(a * a, s * s)
+    held[torch.arange(a, device=confidence.device) * (a + 1)] = confidence.flatten(1)
+    if messages:
+        stacked = torch.stack([m.confidence for m in messages]).to(held.dtype)
+        held[_slots(messages, a, confidence.device)] = stacked
+    return held.reshape(a, a, 1, s, s)
 
-    Values: num_cells × D float32. Indices: the cheaper of one int32 per cell and a bitmask of the
-    whole grid (ceil(total_cells / 8)); nothing when no cell is sent. Request: at rounds > 0 the
-    sender could only select because the receiver had sent it its dense request map R_j, counted
-    as float32 (total_cells × 4) on each directed edge (point-to-point links; a shared broadcast
-    medium would pay it once per receiver, and float16 would halve it).
-    """
-    values = num_cells * channels * FLOAT32_BYTES
-    index = min(INDEX_BYTES * num_cells, math.ceil(total_cells / 8))
-    request = total_cells * FLOAT32_BYTES if with_request else 0
-    return values + index + request
+
+# --------------------------------------------------------------------------- accounting
+def log2_bytes(num_bytes: float) -> float:
+    """log2 of a byte count, the paper's unit (log2(|M| × D × 32 / 8) for one map); 0 bytes
+    (nothing sent) reads 0.0, as the paper's no-collaboration row does."""
+    if num_bytes < 0:
+        raise ValueError(f"byte count must be >= 0, got {num_bytes}")
+    return math.log2(num_bytes) if num_bytes > 0 else 0.0
+
+
+def index_bytes(num_cells: int, total_cells: int) -> int:
+    """Bytes of the cell indices of a message: the cheaper of one int32 per cell and a bitmask
+    of the whole grid (ceil(total / 8)); nothing when no cell is sent."""
+    return min(INDEX_BYTES * num_cells, math.ceil(total_cells / 8)) if num_cells else 0
+
+
+def late_fusion_bytes(num_boxes: int) -> int:
+    """Bytes of a late-fusion message of ``num_boxes`` boxes, each its 7 parameters, score and
+    class as float32 (boxes are the whole message: paper and honest counts agree)."""
+    if num_boxes < 0:
+        raise ValueError(f"num_boxes must be >= 0, got {num_boxes}")
+    return num_boxes * LATE_FUSION_FLOATS_PER_BOX * FLOAT32_BYTES
 
 
 @dataclass(frozen=True)
 class CommStats:
     """Communication on one directed edge sender → receiver at one round, in bytes.
 
-    ``control_floats``: float32 values of control traffic on the edge besides the feature cells
-    (When2com's handshake query and matching score); counted in the honest bytes only.
+    ``paper_bytes``: the feature values, |M| × D × 4, whose per-frame sum the paper reports as
+    log2 (:func:`log2_bytes`). ``honest_bytes``: everything that travelled — values, indices
+    (:func:`index_bytes`), the sender's confidence map and any control traffic.
     """
 
     round: int
     sender: int
     receiver: int
     num_cells: int
-    channels: int
-    total_cells: int
-    with_request: bool
-    control_floats: int = 0
-
-    @property
-    def paper_bytes(self) -> int:
-        """|M| × D × 4: the quantity whose log2 the paper reports (sum these, then log2)."""
-        return self.num_cells * self.channels * FLOAT32_BYTES
-
-    @property
-    def honest_bytes(self) -> int:
-        features = honest_bytes(self.num_cells, self.channels, self.total_cells, self.with_request)
-        return features + self.control_floats * FLOAT32_BYTES
+    paper_bytes: int
+    honest_bytes: int
 
 
-def edge_stats(masks: Tensor, channels: int, round_index: int) -> list[CommStats]:
-    """:class:`CommStats` for every ordered pair i ≠ j from masks [A(i), A(j), 1, S, S].
-
-    Pairs with no selected cell are kept (at rounds > 0 their request map was still sent).
-    """
-    a = masks.shape[0]
-    total = masks[0, 0].numel()
-    counts = (masks.reshape(a, a, -1) > 0).sum(dim=2).tolist()  # [A][A]
-    return [
-        CommStats(round_index, i, j, counts[i][j], channels, total, round_index > 0)
-        for i in range(a)
-        for j in range(a)
-        if i != j
-    ]
-
-
-def paper_log2_total(stats: list[CommStats]) -> float:
-    """log2 of the paper bytes summed over ``stats`` (0 when nothing was sent)."""
-    total = sum(s.paper_bytes for s in stats)
-    return math.log2(total) if total > 0 else 0.0
+def full_map_stats(graph: Tensor, channels: int, total_cells: int, control_floats: int = 0):
+    """:class:`CommStats` of a full-map baseline's one round: every directed edge i ≠ j, the
+    whole map [D, S, S] where ``graph`` bool [A(i), A(j)] is set, and ``control_floats`` float32
+    values of handshake on every edge (When2com's query and score; honest bytes only)."""
+    a = graph.shape[0]
+    used = graph.tolist()
+    out = []
+    for i in range(a):
+        for j in range(a):
+            if i == j:
+                continue
+            cells = total_cells if used[i][j] else 0
+            paper = cells * channels * FLOAT32_BYTES
+            honest = paper + index_bytes(cells, total_cells) + control_floats * FLOAT32_BYTES
+            out.append(CommStats(0, i, j, cells, paper, honest))
+    return out

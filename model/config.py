@@ -1,7 +1,7 @@
 """Typed, frozen model and training configs, validated in one place.
 
 They use the generation configs' machinery (:func:`coperception_uavs.config_io.build_dataclass`): a
-YAML file with the sections ``model`` and ``train``, then ``--set model.comm.rounds=2``
+YAML file with the sections ``model`` and ``train``, then ``--set train.max_rounds=2``
 overrides; every error is a :class:`ConfigError` naming its key. The defaults train on a 2-core
 CPU: 112×200 images, a 96 m BEV square at 1 m per cell and 64 feature channels.
 """
@@ -24,11 +24,6 @@ from coperception_uavs.config_io import (
 from coperception_uavs.errors import ConfigError
 from coperception_uavs.geometry import Grid
 
-#: Every method ``cpuav train --method`` knows (the registry lives in ``model.methods``).
-METHODS = (
-    "where2comm", "no_collab", "late_fusion", "when2com", "v2vnet", "disconet", "v2xvit",
-    "early_fusion",
-)  # fmt: skip
 LIFTINGS = ("ground", "depth")
 SELECTIONS = ("topk", "threshold")
 
@@ -96,12 +91,16 @@ class EncoderConfig:
 
 @dataclass(frozen=True)
 class CommConfig:
-    """Where2comm's communication at inference: total budget (a fraction of the cells, or a
-    byte count per message when ``budget_bytes`` > 0), rounds, smoothing and selection."""
+    """How Where2comm selects what it sends: the Gaussian filter on the score map before
+    selection, and the selection rule, ``topk`` (the budget's best cells) or ``threshold``
+    (cells whose score exceeds ``threshold``, capped by the budget's cells). Training and
+    evaluation both select by it (``cpuav evaluate --selection/--threshold`` override it).
 
-    budget: float = 1.0
-    budget_bytes: int = 0
-    rounds: int = 1
+    Budgets and rounds are not model settings: training draws them from its curriculum
+    (``train.max_rounds``, ``train.curriculum_fraction``), evaluation sweeps them
+    (``cpuav evaluate --budgets/--rounds``).
+    """
+
     smoothing: bool = True
     kernel_size: int = 5
     sigma: float = 1.0
@@ -109,9 +108,6 @@ class CommConfig:
     threshold: float = 0.01
 
     def __post_init__(self) -> None:
-        _require(0 <= self.budget <= 1, "model.comm.budget", "must be a fraction in [0, 1]")
-        _require(self.budget_bytes >= 0, "model.comm.budget_bytes", "must be >= 0")
-        _require(1 <= self.rounds <= 5, "model.comm.rounds", "must be in [1, 5]")
         _require(
             self.kernel_size >= 1 and self.kernel_size % 2 == 1,
             "model.comm.kernel_size",
@@ -170,11 +166,7 @@ class ModelConfig:
     head: HeadConfig = field(default_factory=HeadConfig)
 
     def __post_init__(self) -> None:
-        _require(
-            self.method in METHODS,
-            "model.method",
-            f"unknown value {self.method!r}; allowed: {', '.join(METHODS)}",
-        )
+        # model.method is checked against the registry, model.methods, which builds it.
         _require(
             len(self.classes) > 0 and len(set(self.classes)) == len(self.classes),
             "model.classes",

@@ -140,17 +140,20 @@ def rotated_nms(
 def postprocess(
     maps: DetectionMaps,
     grid: geometry.Grid,
-    max_detections: int = 100,
-    score_threshold: float = 0.1,
-    nms_iou: float | None = 0.5,
+    max_detections: int,
+    score_threshold: float,
+    nms_iou: float | None,
     class_agnostic: bool = False,
 ) -> list[Detections]:
     """Boxes per map in the BEV frame: sigmoid, peak decoding
     (:func:`devkit.targets.decode_detections`), then rotated NMS.
 
-    NMS is class-aware by default (boxes of different classes never suppress each other, as the
-    evaluation is per class); ``class_agnostic=True`` lets any two boxes compete. ``nms_iou=None``
-    skips NMS (the max-pool peak extraction alone, plain CenterNet).
+    ``max_detections``, ``score_threshold`` and ``nms_iou`` come from ``model.head``
+    (:class:`model.config.HeadConfig`, their one default). NMS is class-aware by default (boxes
+    of different classes never suppress each other); the evaluation is class-agnostic
+    (:func:`devkit.evaluate.evaluate_frames`), so a car box and a truck box on one vehicle count
+    one true and one false positive there: ``class_agnostic=True`` lets any two boxes compete.
+    ``nms_iou=None`` skips NMS (the max-pool peak extraction alone, plain CenterNet).
     """
     probs = maps.heatmap.detach().float().sigmoid()  # [N, C, S, S]
     decoded = decode_detections(

@@ -85,8 +85,9 @@ class ConfidenceAwareFusion(nn.Module):
     def __init__(
         self,
         channels: int,
-        heads: int = 4,
-        ffn_dim: int = 128,
+        *,
+        heads: int,
+        ffn_dim: int,
         use_mha: bool = True,
         use_spe: bool = True,
         use_scm: bool = True,

@@ -19,8 +19,8 @@ import torch
 from torch import Tensor
 
 from coperception_uavs.geometry import Grid
-from devkit.evaluate import late_fusion_bytes
 from devkit.targets import Detections
+from model.communication import late_fusion_bytes
 from model.config import HeadConfig
 from model.decoder import postprocess, rotated_nms
 from model.detector import CollaborativeDetector, CollabOutput
@@ -31,7 +31,7 @@ from model.warp import bev_relative_transforms
 @dataclass(frozen=True)
 class BoxMessage:
     """Late fusion's communication on one directed edge sender → receiver: ``num_boxes`` boxes,
-    each its 7 parameters, score and class as float32 (:func:`devkit.evaluate.late_fusion_bytes`).
+    each its 7 parameters, score and class as float32 (:func:`model.communication.late_fusion_bytes`).
     Boxes are the whole message, so the paper's and the honest byte counts agree."""
 
     round: int
@@ -41,7 +41,7 @@ class BoxMessage:
 
     @property
     def paper_bytes(self) -> int:
-        return late_fusion_bytes([self.num_boxes])
+        return late_fusion_bytes(self.num_boxes)
 
     @property
     def honest_bytes(self) -> int:
@@ -123,25 +123,24 @@ class LateFusion(CollaborativeDetector):
         return CollabOutput(self.head(features))
 
     def fuse_detections(
-        self, detections: Sequence[Detections], ego2global: Tensor, nms_iou: float | None = None
-    ) -> list[Detections]:
+        self, detections: Sequence[Detections], ego2global: Tensor, nms_iou: float
+    ) -> tuple[list[Detections], list[BoxMessage]]:
         """Per ego, its own boxes merged with what the others send it (:func:`exchange_boxes`,
-        :func:`merge_detections`; ``nms_iou`` defaults to the config's)."""
-        iou = self.cfg.head.nms_iou if nms_iou is None else nms_iou
-        received, _ = exchange_boxes(detections, ego2global, self.grid)
-        return [merge_detections(o, r, iou) for o, r in zip(detections, received, strict=True)]
+        :func:`merge_detections`), and the boxes sent on every directed edge."""
+        received, comm = exchange_boxes(detections, ego2global, self.grid)
+        merged = [
+            merge_detections(o, r, nms_iou) for o, r in zip(detections, received, strict=True)
+        ]
+        return merged, comm
 
     def detect(
-        self, features: Tensor, ego2global: Tensor, head: HeadConfig | None = None
+        self, features: Tensor, ego2global: Tensor, head: HeadConfig
     ) -> tuple[list[Detections], list[BoxMessage]]:
         """Late-fusion inference for one sample: every agent's boxes (:func:`postprocess` with
-        ``head``, default the config's), exchanged and merged per ego; and the boxes sent on
-        every directed edge. Call it under ``torch.inference_mode()``."""
-        head = self.cfg.head if head is None else head
+        ``head``), exchanged and merged per ego; and the boxes sent on every directed edge.
+        Call it under ``torch.inference_mode()``."""
         own = postprocess(
             self.head(features), self.grid, head.max_detections, head.score_threshold,
             head.nms_iou,
         )  # fmt: skip
-        received, comm = exchange_boxes(own, ego2global, self.grid)
-        merged = [merge_detections(o, r, head.nms_iou) for o, r in zip(own, received, strict=True)]
-        return merged, comm
+        return self.fuse_detections(own, ego2global, head.nms_iou)

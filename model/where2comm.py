@@ -17,17 +17,20 @@ from torch import Tensor
 
 from model.communication import (
     GaussianSmoothing,
+    Message,
     communication_graph,
     confidence_map,
-    edge_stats,
+    pack_messages,
+    received_confidence,
     request_map,
     select_messages,
+    unpack_messages,
 )
 from model.config import ModelConfig
 from model.detector import CollaborativeDetector, CollabOutput, RoundOutput
 from model.fusion import ConfidenceAwareFusion, ego_first
 from model.inputs import CommPlan
-from model.warp import bev_relative_transforms, sensor_distances, warp_pairs, warp_to_ego
+from model.warp import bev_relative_transforms, sensor_distances, warp_pairs
 
 
 class Where2comm(CollaborativeDetector):
@@ -56,52 +59,61 @@ class Where2comm(CollaborativeDetector):
         output = CollabOutput(self.head(features))
         transforms = bev_relative_transforms(ego2global)  # [A, A, 3, 3] j's BEV → i's
         distance = ego_first(sensor_distances(ego2global, self.grid)).to(features.dtype)
-        request = None  # R⁽ᵏ⁻¹⁾ [A, 1, S, S]
+        off_diagonal = ~torch.eye(len(features), dtype=torch.bool, device=features.device)
+        requests = None  # R_j⁽ᵏ⁻¹⁾ warped into each sender i's grid [A(i), A(j), 1, S, S]
         for k, cells in enumerate(plan.cells_per_round):
             logits = output.single.heatmap if k == 0 else self.head.heatmap_logits(features)
             confidence = confidence_map(logits)  # [A, 1, S, S]
-            requests = None if request is None else warp_to_ego(request, transforms, self.grid)
-            budget = {"threshold": plan.threshold} if plan.threshold is not None else {}
             masks = select_messages(
-                confidence.detach(), requests, self.smoothing,
-                num_cells=None if budget else cells, **budget,
-            )  # fmt: skip
+                confidence.detach(), requests, self.smoothing, cells, plan.threshold
+            )  # [A(i), A(j), 1, S, S]
             graph = communication_graph(masks, k)
-            features, attention = self._exchange(
-                features, confidence, masks, graph, transforms, distance
-            )
+            sent = masks * graph[:, :, None, None, None].to(masks.dtype)
+            edges = off_diagonal & (sent.flatten(2).amax(dim=2) > 0)  # [A(i), A(j)]
+            messages = pack_messages(sent, features, confidence, k, edges)
+            fused, attention = self._fuse(features, confidence, messages, transforms, distance)
+            if k + 1 < plan.rounds and plan.cells_per_round[k + 1] > 0:
+                # Next round every sender selects by its receivers' requests: a receiver that
+                # sent it no message this round sends its confidence map alone.
+                missing = off_diagonal & ~edges  # j → i carried nothing
+                silent = torch.zeros_like(sent)
+                messages += pack_messages(silent, features, confidence.detach(), k, missing)
+                requests = self._requests(messages, confidence.detach(), transforms)
             output.rounds.append(
                 RoundOutput(
-                    self.head(features),
+                    self.head(fused),
                     confidence,
                     masks,
                     graph,
                     attention,
-                    edge_stats(masks * graph[:, :, None, None, None], self.channels, k),
+                    [m.stats() for m in messages],
                 )  # fmt: skip
             )
-            request = request_map(confidence.detach())
+            features = fused
         return output
 
-    def _exchange(
+    def _requests(self, messages: list[Message], own: Tensor, transforms: Tensor) -> Tensor:
+        """[A(i), A(j), 1, S, S]: R_j = 1 − C_j from the confidence map receiver j attached to
+        its message to sender i, warped into i's grid (the diagonal: i's own)."""
+        held = received_confidence(messages, own).detach()  # [A(i), A(j), 1, S, S]
+        return warp_pairs(request_map(held), transforms, self.grid)
+
+    def _fuse(
         self,
         features: Tensor,
         confidence: Tensor,
-        masks: Tensor,
-        graph: Tensor,
+        messages: list[Message],
         transforms: Tensor,
         distance: Tensor,
     ) -> tuple[Tensor, Tensor]:
-        """Send, warp and fuse one round: F⁽ᵏ⁺¹⁾ [A, D, S, S] and the attention weights."""
+        """Unpack, warp and fuse one round: F⁽ᵏ⁺¹⁾ [A, D, S, S] and the attention weights."""
         d = self.channels
-        sent = masks * graph[:, :, None, None, None].to(masks.dtype)  # [A(i), A(j), 1, S, S]
-        payload = torch.cat(
-            [features[:, None] * sent, sent, confidence[:, None].expand_as(sent)], dim=2
-        )  # [A(i), A(j), D + 2, S, S] in sender i's grid
-        # Only the pairs that sent something are resampled (none at all without collaboration):
-        # a silent pair's payload would arrive as zeros and its confidence is never weighed.
-        active = sent.flatten(2).amax(dim=2).T > 0  # [A(receiver), A(sender)]
-        arrived = ego_first(warp_pairs(payload.transpose(0, 1), transforms, self.grid, active))
-        received = (arrived[:, :, d : d + 1] > 0.5).to(features.dtype)  # [A, A, 1, S, S]
-        fused = self.fusion(arrived[:, :, :d], received, arrived[:, :, d + 1 :], distance)
+        arrived = [m for m in messages if m.num_cells > 0]
+        payload = unpack_messages(arrived, features, confidence)  # [A(j), A(i), D + 2, S, S]
+        # Only the pairs that sent something are resampled (none at all without collaboration).
+        active = torch.zeros(len(features), len(features), dtype=torch.bool, device=features.device)
+        active[[m.receiver for m in arrived], [m.sender for m in arrived]] = True
+        warped = ego_first(warp_pairs(payload, transforms, self.grid, active))
+        received = (warped[:, :, d : d + 1] > 0.5).to(features.dtype)  # [A, A, 1, S, S]
+        fused = self.fusion(warped[:, :, :d], received, warped[:, :, d + 1 :], distance)
         return fused.fused, fused.attention

@@ -17,7 +17,7 @@ from model.config import EncoderConfig, FusionConfig, GridConfig, HeadConfig, Mo
 from model.decoder import postprocess
 from model.inputs import AgentInputs, CommPlan
 from model.late_fusion import BoxMessage, LateFusion, exchange_boxes, transform_boxes
-from model.methods import DETECTORS, build_detector, plan_for_budget
+from model.methods import METHODS, build_detector, plan_for_budget
 from model.warp import bev_relative_transforms
 
 HW = (32, 64)
@@ -73,7 +73,7 @@ def build(method: str, train: bool = False):
 
 
 # --------------------------------------------------------------------------- every method
-@pytest.mark.parametrize("method", sorted(DETECTORS))
+@pytest.mark.parametrize("method", sorted(METHODS))
 def test_every_registered_method_builds_runs_and_has_finite_gradients(method: str) -> None:
     detector = build(method, train=True)
     assert detector.grid.size == S and detector.num_cells == S * S and detector.channels == D
@@ -298,7 +298,7 @@ def test_late_fusion_keeps_the_ego_box_and_drops_a_duplicate(neighbour_score: fl
     )
     fusion = LateFusion(tiny_config("late_fusion"))
     ego2global = torch.from_numpy(poses).float()
-    merged = fusion.fuse_detections([ego, neighbour], ego2global)
+    merged, _ = fusion.fuse_detections([ego, neighbour], ego2global, fusion.cfg.head.nms_iou)
     mine = merged[0]
     assert len(mine.scores) == 2
     torch.testing.assert_close(mine.boxes[0], ego.boxes[0])  # the ego's own box, untouched

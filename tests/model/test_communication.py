@@ -8,28 +8,29 @@ import pytest
 import torch
 
 from model.communication import (
-    ByteBudget,
     CommStats,
     GaussianSmoothing,
+    Message,
     budget_to_cells,
     communication_graph,
     confidence_map,
-    edge_stats,
-    honest_bytes,
-    pack_message,
-    paper_bytes_log2,
-    paper_log2_total,
+    full_map_stats,
+    index_bytes,
+    late_fusion_bytes,
+    log2_bytes,
+    pack_messages,
     random_budget_cells,
+    received_confidence,
     request_map,
     round_shares,
     select_cells,
     select_messages,
     select_threshold,
     split_cells,
-    unpack_message,
+    unpack_messages,
 )
 
-IDENTITY = GaussianSmoothing(enabled=False)
+IDENTITY = GaussianSmoothing(3, 1.0, enabled=False)
 
 
 def _ones_count(mask: torch.Tensor) -> list[int]:
@@ -102,17 +103,13 @@ def test_select_threshold_is_strict():
     assert select_threshold(score, 0.5).reshape(-1).tolist() == [0.0, 0.0, 1.0]
 
 
-def test_budget_to_cells_from_fraction_and_bytes():
-    assert budget_to_cells(0.1, 9216, 64) == 921
-    assert budget_to_cells(0.29, 100, 64) == 29  # 0.29 * 100 = 28.999999999999996 in floats
-    assert budget_to_cells(0.0, 100, 64) == 0
-    assert budget_to_cells(1.0, 100, 64) == 100
-    assert budget_to_cells(ByteBudget(10 * 64 * 4 + 255), 100, 64) == 10
-    assert budget_to_cells(ByteBudget(10**9), 100, 64) == 100
+def test_budget_to_cells_from_a_fraction():
+    assert budget_to_cells(0.1, 9216) == 921
+    assert budget_to_cells(0.29, 100) == 29  # 0.29 * 100 = 28.999999999999996 in floats
+    assert budget_to_cells(0.0, 100) == 0
+    assert budget_to_cells(1.0, 100) == 100
     with pytest.raises(ValueError):
-        budget_to_cells(1.5, 100, 64)
-    with pytest.raises(ValueError):
-        ByteBudget(-1)
+        budget_to_cells(1.5, 100)
 
 
 def test_round_shares_follow_the_paper_and_sum_to_one():
@@ -183,15 +180,25 @@ def test_select_messages_per_sender_budgets_and_threshold_mode():
     masks = select_messages(conf, requests, IDENTITY, num_cells=torch.tensor([0, 2, 9]))
     counts = masks.reshape(3, 3, -1).sum(dim=2).long()
     assert counts.tolist() == [[36, 0, 0], [2, 36, 2], [9, 9, 36]]
-    by_threshold = select_messages(conf, requests, IDENTITY, threshold=0.3)
+    by_threshold = select_messages(conf, requests, IDENTITY, 36, threshold=0.3)
     expected = (conf[:, None] * requests > 0.3).float()
     off_diagonal = ~torch.eye(3, dtype=torch.bool)
     assert torch.equal(by_threshold[off_diagonal], expected[off_diagonal])
     assert torch.equal(by_threshold[~off_diagonal], torch.ones(3, 1, 6, 6))
-    with pytest.raises(ValueError):
-        select_messages(conf, None, IDENTITY)
-    with pytest.raises(ValueError):
-        select_messages(conf, None, IDENTITY, num_cells=1, threshold=0.5)
+
+
+def test_threshold_selection_is_capped_by_the_budget():
+    gen = torch.Generator().manual_seed(7)
+    conf = torch.rand(2, 1, 6, 6, generator=gen)
+    above = int((conf[0] > 0.5).sum())
+    assert above > 4
+    capped = select_messages(conf, None, IDENTITY, 4, threshold=0.5)
+    assert int(capped[0, 1].sum()) == 4  # the 4 best of the cells above the threshold
+    assert torch.equal(capped[0, 1], select_cells(conf, 4)[0])
+    loose = select_messages(conf, None, IDENTITY, 36, threshold=0.5)
+    assert int(loose[0, 1].sum()) == above
+    high = select_messages(conf, None, IDENTITY, 36, threshold=float(conf[0].max()))
+    assert int(high[0, 1].sum()) == 0  # strictly above: the maximum itself is not sent
 
 
 def test_graph_is_full_at_round_zero_and_follows_the_masks_after():
@@ -211,41 +218,58 @@ def test_graph_is_full_at_round_zero_and_follows_the_masks_after():
 
 def test_pack_unpack_round_trip():
     gen = torch.Generator().manual_seed(6)
-    features = torch.randn(8, 5, 5, generator=gen)
-    features[:, 1, 1] = 0.0  # a selected cell whose features are all zero still travels
-    mask = torch.zeros(1, 5, 5)
+    features = torch.randn(2, 8, 5, 5, generator=gen)
+    features[1, :, 1, 1] = 0.0  # a selected cell whose features are all zero still travels
+    confidence = torch.rand(2, 1, 5, 5, generator=gen)
+    sent = torch.zeros(2, 2, 1, 5, 5)
     for r, c in [(0, 3), (1, 1), (4, 0), (2, 2)]:
-        mask[0, r, c] = 1.0
-    message = pack_message(mask, features, sender=1, receiver=0, round=2)
+        sent[1, 0, 0, r, c] = 1.0
+    pairs = torch.tensor([[False, False], [True, False]])
+    (message,) = pack_messages(sent, features, confidence, 2, pairs)
+    assert (message.sender, message.receiver, message.round) == (1, 0, 2)
     assert message.indices.dtype == torch.int64 and message.values.dtype == torch.float32
     assert message.indices.tolist() == [3, 6, 12, 20]  # row-major, ascending
     assert message.values.shape == (4, 8) and message.num_cells == 4
-    torch.testing.assert_close(message.values[0], features[:, 0, 3])
-    dense, received = unpack_message(message, 5)
-    assert torch.equal(received, mask)
-    assert torch.equal(dense, features * mask)
+    assert torch.equal(message.values[0], features[1, :, 0, 3])
+    assert torch.equal(message.confidence, confidence[1].flatten())
+    held = unpack_messages([message], features, confidence)  # [A(receiver), A(sender), D + 2]
+    assert torch.equal(held[0, 1, :8], features[1] * sent[1, 0])
+    assert torch.equal(held[0, 1, 8:9], sent[1, 0])
+    assert torch.equal(held[0, 1, 9:], confidence[1])
+    assert torch.equal(held[1, 0], torch.zeros(10, 5, 5))  # nothing went 0 -> 1
+    for i in range(2):
+        assert torch.equal(held[i, i], torch.cat([features[i], torch.ones(1, 5, 5), confidence[i]]))
+    conf = received_confidence([message], confidence)
+    assert torch.equal(conf[0, 1], confidence[1]) and torch.equal(conf[1, 0], torch.zeros(1, 5, 5))
 
 
-def test_paper_bytes_follow_the_formula():
-    assert paper_bytes_log2(1, 64) == 8.0  # 1 * 64 * 32 / 8 = 256 bytes
-    assert paper_bytes_log2(100, 64) == pytest.approx(math.log2(25600))
-    assert paper_bytes_log2(0, 64) == 0.0
+def test_message_bytes_by_hand():
+    def message(cells: int, channels: int = 64, size: int = 96) -> Message:
+        return Message(
+            0, 1, 0, torch.arange(cells), torch.zeros(cells, channels), torch.zeros(size * size)
+        )
+
+    confidence = 9216 * 4
+    assert message(10).stats() == CommStats(0, 0, 1, 10, 2560, 2560 + 40 + confidence)
+    assert message(1000).stats().honest_bytes == 256000 + 1152 + confidence  # bitmask cheaper
+    assert message(0).stats() == CommStats(0, 0, 1, 0, 0, confidence)  # a request alone
+    assert index_bytes(0, 9216) == 0 and index_bytes(3, 16) == 2
 
 
-def test_honest_bytes_by_hand():
-    assert honest_bytes(10, 64, 9216, with_request=False) == 2560 + 40
-    assert honest_bytes(10, 64, 9216, with_request=True) == 2560 + 40 + 36864
-    assert honest_bytes(1000, 64, 9216, with_request=False) == 256000 + 1152  # bitmask cheaper
-    assert honest_bytes(0, 64, 9216, with_request=False) == 0
-    assert honest_bytes(0, 64, 9216, with_request=True) == 36864
+def test_log2_bytes_and_late_fusion_bytes():
+    assert log2_bytes(256) == 8.0  # 1 cell × 64 channels × 32 / 8
+    assert log2_bytes(100 * 64 * 4) == pytest.approx(math.log2(25600))
+    assert log2_bytes(0) == 0.0
+    with pytest.raises(ValueError):
+        log2_bytes(-1)
+    assert late_fusion_bytes(5) == 5 * 9 * 4 and late_fusion_bytes(0) == 0
+    # the paper's late-fusion volume: 20 edges x 100 boxes x 7 floats x 4 bytes = 15.77 log2
+    assert log2_bytes(20 * 100 * 7 * 4) == pytest.approx(15.77, abs=0.01)
 
 
-def test_edge_stats_count_every_directed_edge():
-    masks = torch.ones(3, 3, 1, 4, 4)
-    masks[0, 1] = 0.0
-    masks[0, 1, 0, 0, :3] = 1.0
-    masks[2, 1] = 0.0
-    stats = edge_stats(masks, channels=8, round_index=1)
+def test_full_map_stats_count_every_directed_edge():
+    graph = torch.tensor([[True, False, True], [True, True, True], [False, True, True]])
+    stats = full_map_stats(graph, channels=8, total_cells=16, control_floats=3)
     assert [(s.sender, s.receiver) for s in stats] == [
         (0, 1),
         (0, 2),
@@ -255,10 +279,5 @@ def test_edge_stats_count_every_directed_edge():
         (2, 1),
     ]
     by_edge = {(s.sender, s.receiver): s for s in stats}
-    assert by_edge[0, 1] == CommStats(1, 0, 1, 3, 8, 16, True)
-    assert by_edge[2, 1].num_cells == 0
-    assert by_edge[0, 1].paper_bytes == 3 * 8 * 4
-    assert by_edge[0, 1].honest_bytes == 3 * 8 * 4 + min(12, 2) + 16 * 4
-    assert not any(s.with_request for s in edge_stats(masks, 8, 0))
-    assert paper_log2_total(stats) == pytest.approx(math.log2((3 + 4 * 16) * 8 * 4))
-    assert paper_log2_total([]) == 0.0
+    assert by_edge[0, 2] == CommStats(0, 0, 2, 16, 16 * 8 * 4, 16 * 8 * 4 + 2 + 12)
+    assert by_edge[0, 1] == CommStats(0, 0, 1, 0, 0, 12)  # no map, the handshake still travels

@@ -121,13 +121,13 @@ def _two_peak_maps(second_class: int) -> DetectionMaps:
 
 
 def test_postprocess_suppresses_overlaps_within_a_class_only() -> None:
-    (same,) = postprocess(_two_peak_maps(0), GRID, nms_iou=0.5)
+    (same,) = postprocess(_two_peak_maps(0), GRID, 100, 0.1, nms_iou=0.5)
     np.testing.assert_allclose(same.scores.numpy(), [torch.tensor(3.0).sigmoid().item()])
     np.testing.assert_allclose(same.boxes[0, :2].numpy(), GRID.to_xy([[10.5, 10.5]])[0])
-    (other,) = postprocess(_two_peak_maps(1), GRID, nms_iou=0.5)
+    (other,) = postprocess(_two_peak_maps(1), GRID, 100, 0.1, nms_iou=0.5)
     assert other.classes.tolist() == [0, 1]
-    (agnostic,) = postprocess(_two_peak_maps(1), GRID, nms_iou=0.5, class_agnostic=True)
+    (agnostic,) = postprocess(_two_peak_maps(1), GRID, 100, 0.1, nms_iou=0.5, class_agnostic=True)
     assert agnostic.classes.tolist() == [0]
-    (loose,) = postprocess(_two_peak_maps(0), GRID, nms_iou=0.7)
-    (none,) = postprocess(_two_peak_maps(0), GRID, nms_iou=None)
+    (loose,) = postprocess(_two_peak_maps(0), GRID, 100, 0.1, nms_iou=0.7)
+    (none,) = postprocess(_two_peak_maps(0), GRID, 100, 0.1, nms_iou=None)
     assert len(loose.boxes) == len(none.boxes) == 2

@@ -170,7 +170,7 @@ def test_spe_changes_the_output():
 
 def test_rejects_heads_that_do_not_divide_channels():
     with pytest.raises(ValueError):
-        ConfidenceAwareFusion(8, heads=3)
-    assert ConfidenceAwareFusion(8, heads=3, use_mha=False).heads == 1
+        ConfidenceAwareFusion(8, heads=3, ffn_dim=8)
+    assert ConfidenceAwareFusion(8, heads=3, ffn_dim=8, use_mha=False).heads == 1
     with pytest.raises(ValueError):
-        ConfidenceAwareFusion(7, heads=1, use_spe=True)
+        ConfidenceAwareFusion(7, heads=1, ffn_dim=8, use_spe=True)

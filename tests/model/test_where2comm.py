@@ -57,7 +57,8 @@ def test_skipping_silent_pairs_changes_nothing(
     with torch.no_grad():
         skipped = where2comm(inputs, plan)
         monkeypatch.setattr(  # resample every pair, as if each had sent something
-            "model.where2comm.warp_pairs", lambda maps, t, grid, active: warp_pairs(maps, t, grid)
+            "model.where2comm.warp_pairs",
+            lambda maps, t, grid, active=None: warp_pairs(maps, t, grid),
         )
         every = where2comm(inputs, plan)
     for a, b in zip(skipped.final, every.final, strict=True):
@@ -81,13 +82,13 @@ def test_rounds_spend_their_share_of_the_budget(inputs: AgentInputs, rounds: int
     for k, (round_out, planned) in enumerate(zip(out.rounds, plan.cells_per_round, strict=True)):
         assert round_out.masks.shape == (a, a, 1, 16, 16)
         assert round_out.attention.shape[:3] == (a, 2, a)
-        assert len(round_out.comm) == a * (a - 1)
+        assert len(round_out.comm) == a * (a - 1)  # every edge sends: no request travels alone
         for stat in round_out.comm:
             assert stat.num_cells == planned and stat.round == k
             assert stat.paper_bytes == planned * d * 4
-            index_bytes = min(4 * planned, -(-cells // 8)) if planned else 0
-            request = cells * 4 if k > 0 else 0
-            assert stat.honest_bytes == planned * d * 4 + index_bytes + request
+            index_bytes = min(4 * planned, -(-cells // 8))
+            confidence = cells * 4  # the sender's dense confidence map (its request R = 1 - C)
+            assert stat.honest_bytes == planned * d * 4 + index_bytes + confidence
         # the ego's own map is never masked; neighbours get exactly the planned cells
         eye = torch.eye(a, dtype=torch.bool)
         assert torch.all(round_out.masks[eye] == 1)
@@ -100,7 +101,7 @@ def test_threshold_plan_builds_the_graph_from_the_masks(inputs: AgentInputs) -> 
         out = where2comm(inputs, CommPlan((0, 0), threshold=1.0))  # nothing beats C = 1
     assert torch.all(out.rounds[0].graph)  # fully connected at round 0
     assert torch.equal(out.rounds[1].graph, torch.eye(inputs.num_agents, dtype=torch.bool))
-    assert all(s.num_cells == 0 for s in out.comm)
+    assert out.comm == []  # nothing selected, nothing sent, no request needed
 
 
 def test_single_agent_and_gradients() -> None:
