@@ -15,6 +15,8 @@ from typing import Any
 
 import cv2
 import numpy as np
+from nuscenes.eval.common.data_classes import EvalBoxes
+from nuscenes.eval.detection.data_classes import DetectionBox
 from nuscenes.utils.data_classes import Box
 from nuscenes.utils.geometry_utils import view_points
 from PIL import Image
@@ -97,24 +99,25 @@ def palette_lut(classes: Sequence[dict[str, Any]]) -> np.ndarray:
 
 # --------------------------------------------------------------------------- predictions
 def load_predictions(path: str | os.PathLike) -> dict[str, list[Box]]:
-    """Global boxes per sample token of a nuScenes detection-submission JSON file."""
+    """Global boxes per sample token of a nuScenes detection-results file (``{"meta": ...,
+    "results": {sample_token: [box, ...]}}``, what ``cpuav evaluate`` writes), read with
+    nuscenes-devkit's own ``EvalBoxes.deserialize(..., DetectionBox)``: every box needs
+    ``sample_token``, ``translation``, ``size``, ``rotation``, ``velocity``, a nuScenes
+    ``detection_name`` (``car``, ...), ``detection_score`` and ``attribute_name``."""
     try:
         results = json.loads(Path(path).read_text(encoding="utf-8"))["results"]
-        return {
-            token: [
-                Box(
-                    p["translation"],
-                    p["size"],
-                    Quaternion(p["rotation"]),
-                    name=p.get("detection_name"),
-                    score=float(p.get("detection_score", np.nan)),
-                )
-                for p in preds
-            ]
-            for token, preds in results.items()
-        }
-    except (OSError, ValueError, KeyError, TypeError, AttributeError) as e:
-        raise DatasetError(f"{path}: not a nuScenes detection results file: {e}") from e
+        boxes = EvalBoxes.deserialize(results, DetectionBox)
+    except (OSError, ValueError, KeyError, TypeError, AttributeError, AssertionError) as e:
+        reason = str(e) or type(e).__name__
+        raise DatasetError(f"{path}: not a nuScenes detection results file: {reason}") from e
+    return {
+        token: [
+            Box(b.translation, b.size, Quaternion(b.rotation), name=b.detection_name,
+                score=b.detection_score)
+            for b in boxes[token]
+        ]
+        for token in boxes.sample_tokens
+    }  # fmt: skip
 
 
 # --------------------------------------------------------------------------- drawing

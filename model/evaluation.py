@@ -1,75 +1,87 @@
-"""``cpuav evaluate``: a checkpoint swept over communication settings, scored by
-:mod:`devkit.evaluate`, written as results.json, predictions.json, table.md and plots.
+"""``cpuav evaluate``: checkpoints swept over communication settings, scored by
+:mod:`devkit.evaluate`, written as results.json, table.md, plots and predictions files.
 
-Sweeps (one row per setting):
+Sweeps (one row per setting, :func:`settings`):
 
-- Where2comm: every budget at 1, 2 and 3 rounds (Gaussian filter on), every budget at 1 round
-  with the filter off, and the localisation-noise sweep at the full budget;
-- no_collab: one row per noise level (its budget is zero by construction);
-- any baseline: one row per noise level (full maps, or boxes for late fusion).
+- a method that sends selected cells (Where2comm, :data:`model.methods.METHODS`): every budget
+  at every round count, with the Gaussian filter as the checkpoint was trained; every budget at
+  1 round with the filter off (when it is on); the localisation-noise sweep at the full budget;
+- any other method: one row per noise level (no budget: nothing, boxes or full maps).
 
-A row's communication is per frame (one sample, every ego): the paper's bytes summed over all
-messages sent in every round and on every edge of the graph, as ``comm_log2_bytes`` = log2 of
-their mean over frames, and ``comm_total_bytes``, the mean honest total (indices and request
-maps included).
+Budgets and rounds of an evaluation come from the :class:`Sweep` alone (``cpuav evaluate
+--budgets/--rounds``); the selection rule from ``--selection/--threshold``, else the
+checkpoint's ``model.comm``. A row's communication is per frame (one sample, every ego): the
+paper's bytes summed over all messages sent in every round on every edge, as
+``paper_log2_bytes`` = log2 of their mean over frames, and ``honest_bytes``, the mean of
+everything that travelled (:mod:`model.communication`).
 """
 
 from __future__ import annotations
 
-import math
-from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from torch import nn
+from nuscenes.eval.detection.utils import category_to_detection_name
 
-from coperception_uavs import io
+from coperception_uavs import geometry, io
 from devkit import plots
 from devkit.dataset import CoUAVs
-from devkit.evaluate import FrameDetections, evaluate_frames, log2_bytes, write_results
-from model.config import RunConfig
-from model.infer import SamplePrediction, Setting, global_boxes, load_detector, predict
+from devkit.evaluate import FrameDetections, evaluate_frames
+from devkit.targets import Detections, bev_boxes_to_global
+from model.communication import log2_bytes
+from model.config import CommConfig, RunConfig
+from model.infer import SamplePrediction, Setting, load_detector, predict
+from model.methods import Method, method
+from model.results import BREAKDOWNS, ResultRow, format_table, table3_rows, write_results
 
 #: Budgets (fractions of the H·W cells per message) of the default sweep: 0.1 % to all.
 DEFAULT_BUDGETS = (0.001, 0.003, 0.01, 0.03, 0.1, 0.2, 0.5, 1.0)
 DEFAULT_ROUNDS = (1, 2, 3)
 DEFAULT_LOC_NOISE = (0.0, 0.2, 0.4, 0.6)
-#: Methods whose rows vary with the budget and the rounds.
-BUDGETED = ("where2comm",)
+#: Which settings get a predictions file: the default setting of each checkpoint, all, none.
+PREDICTIONS = ("default", "all", "none")
 
 
 @dataclass(frozen=True)
 class Sweep:
-    """What to sweep; the first budget·rounds·noise of each list is not special — the
-    default setting (for predictions.json) is the full budget, one round, no noise."""
+    """What to sweep. ``selection``/``threshold`` None: each checkpoint's ``model.comm``. The
+    default setting (the one predictions file by default) is the largest budget, one round,
+    no noise."""
 
     budgets: tuple[float, ...] = DEFAULT_BUDGETS
     rounds: tuple[int, ...] = DEFAULT_ROUNDS
     loc_noise: tuple[float, ...] = DEFAULT_LOC_NOISE
     smoothing_off: bool = True
+    selection: str | None = None
+    threshold: float | None = None
+    predictions: str = "default"
 
 
-def settings(method: str, sweep: Sweep) -> list[Setting]:
-    """Every setting a checkpoint of ``method`` is evaluated at, without repeats, in order."""
+def _base_setting(spec: Method, sweep: Sweep, comm: CommConfig) -> Setting:
+    """The default setting of a method whose checkpoint selects by ``comm``."""
+    if not spec.budgeted:
+        return Setting(1.0, 1)
+    selection = sweep.selection or comm.selection
+    threshold = None
+    if selection == "threshold":
+        threshold = comm.threshold if sweep.threshold is None else sweep.threshold
+    return Setting(max(sweep.budgets), 1, comm.smoothing, selection=selection, threshold=threshold)
+
+
+def settings(spec: Method, sweep: Sweep, comm: CommConfig) -> list[Setting]:
+    """Every setting a checkpoint of ``spec`` selecting by ``comm`` is evaluated at, without
+    repeats, in order."""
+    base = _base_setting(spec, sweep, comm)
     out: list[Setting] = []
-    if method in BUDGETED:
-        out += [Setting(b, r) for r in sweep.rounds for b in sweep.budgets]
-        if sweep.smoothing_off:
-            out += [Setting(b, 1, smoothing=False) for b in sweep.budgets]
-        out += [Setting(max(sweep.budgets), 1, loc_noise_m=n) for n in sweep.loc_noise]
-    else:
-        out += [Setting(1.0, 1, loc_noise_m=n) for n in sweep.loc_noise]
-    unique: list[Setting] = []
-    for s in out:
-        if s not in unique:
-            unique.append(s)
-    return unique
-
-
-def default_setting(method: str, sweep: Sweep) -> Setting:
-    return Setting(max(sweep.budgets) if method in BUDGETED else 1.0, 1)
+    if spec.budgeted:
+        out += [replace(base, budget=b, rounds=r) for r in sweep.rounds for b in sweep.budgets]
+        if sweep.smoothing_off and comm.smoothing:
+            out += [replace(base, budget=b, smoothing=False) for b in sweep.budgets]
+    out += [replace(base, loc_noise_m=n) for n in sweep.loc_noise]
+    return list(dict.fromkeys(out))
 
 
 @dataclass(frozen=True)
@@ -87,6 +99,12 @@ def flight_tags(data: str | Path, version: str | None) -> dict[str, FlightTags]:
         tags = FlightTags(flight.altitude_m, flight.formation, flight.town)
         out.update({token: tags for token in db.samples(flight.name)})
     return out
+
+
+def split_size(data: str | Path, split: str, version: str | None) -> int:
+    """Samples of ``split`` (what one setting's evaluation goes through)."""
+    db = CoUAVs(data, version=version)
+    return sum(len(db.samples(scene)) for scene in db.split(split))
 
 
 def frames_of(prediction: SamplePrediction, tags: FlightTags) -> list[FrameDetections]:
@@ -113,68 +131,127 @@ def frames_of(prediction: SamplePrediction, tags: FlightTags) -> list[FrameDetec
     ]
 
 
-def make_row(method: str, setting: Setting, metrics: dict, comm: Sequence[tuple[int, int]]) -> dict:
-    paper = [p for p, _ in comm]
-    honest = [h for _, h in comm]
-    mean_paper = float(np.mean(paper)) if paper else 0.0
-    row = {
-        "method": method,
-        "budget": setting.budget,
-        "rounds": setting.rounds,
-        "smoothing": setting.smoothing,
-        "loc_noise": setting.loc_noise_m,
-        "comm_log2_bytes": log2_bytes(mean_paper),
-        "comm_total_bytes": float(np.mean(honest)) if honest else 0.0,
-        "ap30": metrics["ap30"],
-        "ap50": metrics["ap50"],
-        "ap70": metrics["ap70"],
-        "num_frames": metrics["num_frames"],
-        "num_gt": metrics["num_gt"],
-    }
-    for group in ("by_visibility", "by_altitude", "by_formation", "by_town"):
-        row[group] = {k: {m: v.get(m) for m in ("ap50", "ap70", "num_gt")}
-                      for k, v in metrics[group].items()}  # fmt: skip
-    return row
+def frame_bytes(prediction: SamplePrediction) -> tuple[int, int]:
+    """(paper bytes, honest bytes) of one sample: every message of every round and edge."""
+    return sum(c.paper_bytes for c in prediction.comm), sum(c.honest_bytes for c in prediction.comm)
 
 
-def _predictions_json(
-    method: str, setting: Setting, cfg: RunConfig, predictions: Iterable[SamplePrediction]
-) -> dict[str, Any]:
-    half = cfg.model.grid.range_m / 2
-    results = {
-        p.sample_token: {
-            str(uav): global_boxes(det, pose, cfg.model.classes)
-            for uav, det, pose in zip(p.agent_ids, p.detections, p.ego2global_true, strict=True)
+def make_row(
+    method_name: str,
+    setting: Setting,
+    metrics: Mapping[str, Any],
+    comm: Sequence[tuple[int, int]],
+    *,
+    variant: str = "",
+    run: str = "",
+    extras: Mapping[str, float] | None = None,
+) -> ResultRow:
+    """The row of one setting from its metrics (:func:`devkit.evaluate.evaluate_frames`) and
+    the (paper, honest) bytes of each frame (:func:`frame_bytes`)."""
+    paper = float(np.mean([p for p, _ in comm])) if comm else 0.0
+    honest = float(np.mean([h for _, h in comm])) if comm else 0.0
+    breakdowns = {
+        group: {k: {m: v.get(m) for m in ("ap50", "ap70", "num_gt")}
+                for k, v in metrics[group].items()}
+        for group in BREAKDOWNS
+    }  # fmt: skip
+    return ResultRow(
+        method=method_name, budget=setting.budget, rounds=setting.rounds,
+        smoothing=setting.smoothing, selection=setting.selection, threshold=setting.threshold,
+        loc_noise_m=setting.loc_noise_m, paper_log2_bytes=log2_bytes(paper), honest_bytes=honest,
+        ap30=metrics["ap30"], ap50=metrics["ap50"], ap70=metrics["ap70"],
+        num_frames=metrics["num_frames"], num_gt=metrics["num_gt"], variant=variant, run=run,
+        breakdowns=breakdowns, extras=dict(extras or {}),
+    )  # fmt: skip
+
+
+def score(
+    predictions: Iterable[SamplePrediction],
+    tags: Mapping[str, FlightTags],
+    method_name: str,
+    setting: Setting,
+    *,
+    variant: str = "",
+    run: str = "",
+    on_sample: Callable[[], None] | None = None,
+) -> tuple[ResultRow, list[SamplePrediction]]:
+    """The one scorer: the row of a stream of predictions made at ``setting``, and the
+    predictions themselves (for the predictions file and further measurements)."""
+    frames: list[FrameDetections] = []
+    comm: list[tuple[int, int]] = []
+    kept: list[SamplePrediction] = []
+    for prediction in predictions:
+        frames += frames_of(prediction, tags[prediction.sample_token])
+        comm.append(frame_bytes(prediction))
+        kept.append(prediction)
+        if on_sample is not None:
+            on_sample()
+    row = make_row(method_name, setting, evaluate_frames(frames), comm, variant=variant, run=run)
+    return row, kept
+
+
+# --------------------------------------------------------------------------- predictions file
+def detection_boxes(
+    detections: Detections,
+    ego2global: np.ndarray,
+    classes: Sequence[str],
+    sample_token: str,
+    ego: int,
+) -> list[dict[str, Any]]:
+    """One ego's boxes as nuScenes detection results (``DetectionBox`` fields, global frame,
+    size [w, l, h], quaternion wxyz) plus the ``ego`` (UAV index) that detected them. Velocity
+    is not estimated: (0, 0). Full float precision, so the boxes map back exactly."""
+    centers, wlh, quats = bev_boxes_to_global(detections.boxes.double().numpy(), ego2global)
+    return [
+        {
+            "sample_token": sample_token,
+            "translation": [float(v) for v in c],
+            "size": [float(v) for v in s],
+            "rotation": [float(v) for v in geometry.quat_normalize(q)],
+            "velocity": [0.0, 0.0],
+            "detection_name": category_to_detection_name(classes[int(k)]),
+            "detection_score": float(score),
+            "attribute_name": "",
+            "ego": ego,
         }
-        for p in predictions
-    }
-    meta = {"method": method, "budget": setting.budget, "rounds": setting.rounds,
-            "bev_range_m": [-half, half, -half, half]}  # fmt: skip
+        for c, s, q, k, score in zip(
+            centers,
+            wlh,
+            quats,
+            detections.classes.tolist(),
+            detections.scores.tolist(),
+            strict=True,
+        )  # fmt: skip
+    ]
+
+
+def predictions_json(
+    predictions: Iterable[SamplePrediction], cfg: RunConfig, setting: Setting, run: str
+) -> dict[str, Any]:
+    """nuScenes detection results (``{"meta", "results": {sample_token: [box, ...]}}``) of one
+    setting: every ego's boxes placed with its true pose, each tagged with its ``ego``."""
+    results: dict[str, list[dict[str, Any]]] = {}
+    for p in predictions:
+        boxes = results.setdefault(p.sample_token, [])
+        for uav, det, pose in zip(p.agent_ids, p.detections, p.ego2global_true, strict=True):
+            boxes += detection_boxes(det, pose, cfg.model.classes, p.sample_token, int(uav))
+    half = cfg.model.grid.range_m / 2
+    meta = {
+        "use_camera": True, "use_lidar": False, "use_radar": False, "use_map": False,
+        "use_external": False, "method": cfg.model.method, "run": run,
+        "setting": asdict(setting) | {"slug": setting.slug},
+        "bev_range_m": [-half, half, -half, half], "velocity": "not estimated (0, 0)",
+    }  # fmt: skip
     return {"meta": meta, "results": results}
 
 
-def _evaluate_setting(
-    detector: nn.Module,
-    cfg: RunConfig,
-    setting: Setting,
-    data: str | Path,
-    split: str,
-    tags: dict[str, FlightTags],
-    context: dict[str, Any],
-    on_sample: Callable[[int], None],
-) -> tuple[dict[str, Any], list[SamplePrediction]]:
-    """The row of one setting, and its per-sample predictions."""
-    frames: list[FrameDetections] = []
-    comm: list[tuple[int, int]] = []
-    predictions: list[SamplePrediction] = []
-    stream = predict(detector, cfg, data, split, setting, **context)
-    for done, prediction in enumerate(stream, start=1):
-        frames += frames_of(prediction, tags[prediction.sample_token])
-        comm.append((sum(s.paper_bytes for s in prediction.comm),
-                     sum(s.honest_bytes for s in prediction.comm)))  # fmt: skip
-        predictions.append(prediction)
-        on_sample(done)
-    return make_row(cfg.model.method, setting, evaluate_frames(frames), comm), predictions
+def _run_labels(checkpoints: Sequence[str | Path]) -> list[str]:
+    """A distinct label per checkpoint: its run folder's (or file's) name."""
+    labels: list[str] = []
+    for path in checkpoints:
+        name = Path(path).stem or "run"
+        labels.append(name if name not in labels else f"{name}-{len(labels)}")
+    return labels
 
 
 def evaluate_checkpoints(
@@ -186,12 +263,12 @@ def evaluate_checkpoints(
     sweep: Sweep | None = None,
     device: str = "auto",
     version: str | None = None,
-    on_progress: Callable[[str, int], None] | None = None,
-) -> list[dict[str, Any]]:
-    """Evaluate every checkpoint over its sweep; write the results into ``out_dir``
-    (predictions.json holds the first checkpoint's default setting).
+    on_progress: Callable[[int, int], None] | None = None,
+) -> list[ResultRow]:
+    """Evaluate every checkpoint over its sweep; write results.json, table.md, the plots and
+    ``predictions/<run>/<setting>.json`` (:data:`PREDICTIONS`) into ``out_dir``.
 
-    ``on_progress(description, samples_done)`` is called after each sample.
+    ``on_progress(samples_done, samples_total)`` is called after each sample.
     """
     from model.runtime import resolve_device
 
@@ -199,40 +276,33 @@ def evaluate_checkpoints(
     torch_device = resolve_device(device)
     out = Path(out_dir)
     tags = flight_tags(data, version)
-    context = {"device": torch_device, "version": version}
-    rows: list[dict[str, Any]] = []
-    for index, path in enumerate(checkpoints):
-        detector, cfg = load_detector(path, torch_device)
-        method = cfg.model.method
-        for setting in settings(method, sweep):
-            label = f"{method} b={setting.budget:g} r={setting.rounds} n={setting.loc_noise_m:g}"
+    loaded = [load_detector(path, torch_device) for path in checkpoints]
+    plan = [
+        (label, detector, cfg, s)
+        for label, (detector, cfg) in zip(_run_labels(checkpoints), loaded, strict=True)
+        for s in settings(method(cfg.model.method), sweep, cfg.model.comm)
+    ]
+    total, done = len(plan) * split_size(data, split, version), [0]
 
-            def on_sample(done: int, label: str = label) -> None:
-                if on_progress is not None:
-                    on_progress(label, done)
+    def tick() -> None:
+        done[0] += 1
+        if on_progress is not None:
+            on_progress(done[0], total)
 
-            row, predictions = _evaluate_setting(
-                detector, cfg, setting, data, split, tags, context, on_sample
-            )
-            rows.append(row)
-            if index == 0 and setting == default_setting(method, sweep):
-                payload = _predictions_json(method, setting, cfg, predictions)
-                io.write_json(out / "predictions.json", payload)
+    rows: list[ResultRow] = []
+    for label, detector, cfg, setting in plan:
+        stream = predict(detector, cfg, data, split, setting, device=torch_device, version=version)
+        row, predictions = score(stream, tags, cfg.model.method, setting, run=label, on_sample=tick)
+        rows.append(row)
+        default = _base_setting(method(cfg.model.method), sweep, cfg.model.comm)
+        if sweep.predictions == "all" or (sweep.predictions == "default" and setting == default):
+            payload = predictions_json(predictions, cfg, setting, label)
+            io.write_json(out / "predictions" / label / f"{setting.slug}.json", payload)
     write_results(rows, out)
     plots.write_plots(rows, out)
     return rows
 
 
-def summary_table(rows: Sequence[dict[str, Any]]) -> str:
-    """The Markdown table the command prints (the paper's Table 3 layout)."""
-    from devkit.evaluate import format_table, table3_rows
-
-    return format_table(table3_rows([r for r in rows if r.get("smoothing", True)]))
-
-
-def parse_floats(text: str) -> tuple[float, ...]:
-    """``0,0.2,0.4`` → (0.0, 0.2, 0.4) (for the command line)."""
-    values = tuple(float(v) for v in text.split(",") if v.strip())
-    if not values or not all(math.isfinite(v) and v >= 0 for v in values):
-        raise ValueError(f"expected comma-separated non-negative numbers, got {text!r}")
-    return values
+def summary_table(rows: Sequence[ResultRow]) -> str:
+    """The Markdown table the command prints (the paper's Table 3 setting)."""
+    return format_table(table3_rows(rows))

@@ -12,15 +12,13 @@ from __future__ import annotations
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
 from torch import nn
 from torch.utils.data import DataLoader
 
-from coperception_uavs import geometry
-from devkit.targets import Detections, bev_boxes_to_global
+from devkit.targets import Detections
 from devkit.torch_dataset import CollabDetectionDataset, collate
 from model import checkpoint
 from model.communication import CommStats, GaussianSmoothing
@@ -36,13 +34,24 @@ from model.runtime import EncoderFeatures, FeatureSource, dataset_config
 @dataclass(frozen=True)
 class Setting:
     """One evaluation setting: total budget (fraction of cells), rounds, Gaussian filter on or
-    off, localisation-noise std (metres on x and y; ``loc_noise_deg`` on yaw)."""
+    off, the selection rule (``topk``, or ``threshold`` with its ``threshold``: see
+    :func:`model.methods.plan_for_budget`), localisation-noise std (metres on x and y;
+    ``loc_noise_deg`` on yaw)."""
 
     budget: float = 1.0
     rounds: int = 1
     smoothing: bool = True
     loc_noise_m: float = 0.0
     loc_noise_deg: float = 0.0
+    selection: str = "topk"
+    threshold: float | None = None
+
+    @property
+    def slug(self) -> str:
+        """A file-name-safe label, e.g. ``b0.01-r2-filter-topk-n0``."""
+        rule = "topk" if self.selection == "topk" else f"thr{self.threshold:g}"
+        filter_ = "filter" if self.smoothing else "nofilter"
+        return f"b{self.budget:g}-r{self.rounds}-{filter_}-{rule}-n{self.loc_noise_m:g}"
 
 
 @dataclass
@@ -100,7 +109,9 @@ def predict(
     loader = DataLoader(items, batch_size=1, collate_fn=collate, num_workers=workers)
     if isinstance(getattr(detector, "smoothing", None), GaussianSmoothing):
         detector.smoothing.enabled = setting.smoothing  # weightless: one checkpoint serves both
-    plan = plan_for_budget(detector, setting.budget, setting.rounds)
+    plan = plan_for_budget(
+        detector, setting.budget, setting.rounds, setting.selection, setting.threshold
+    )
     head = cfg.model.head
     with torch.inference_mode():
         for batch in loader:
@@ -139,28 +150,3 @@ def detect(
         output.final, detector.grid, head.max_detections, head.score_threshold, head.nms_iou
     )
     return boxes, output.comm
-
-
-def global_boxes(
-    detections: Detections, ego2global: np.ndarray, classes: tuple[str, ...]
-) -> list[dict[str, Any]]:
-    """nuScenes-style result boxes (global frame, size [w, l, h], quaternion wxyz)."""
-    boxes = detections.boxes.double().numpy()
-    centers, wlh, quats = bev_boxes_to_global(boxes, ego2global)
-    return [
-        {
-            "translation": [round(float(v), 4) for v in c],
-            "size": [round(float(v), 4) for v in s],
-            "rotation": [round(float(v), 6) for v in geometry.quat_normalize(q)],
-            "detection_name": classes[int(k)],
-            "detection_score": round(float(score), 5),
-        }
-        for c, s, q, k, score in zip(
-            centers,
-            wlh,
-            quats,
-            detections.classes.tolist(),
-            detections.scores.tolist(),
-            strict=True,
-        )  # fmt: skip
-    ]

@@ -1,15 +1,13 @@
-"""BEV metrics and communication accounting (devkit.evaluate), against shapely and hand-worked AP."""
+"""BEV metrics (devkit.evaluate), against shapely and hand-worked AP."""
 
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
 import shapely
 
-from coperception_uavs import io
 from devkit.evaluate import (
     FrameDetections,
     average_precision,
@@ -17,11 +15,7 @@ from devkit.evaluate import (
     bev_iou,
     evaluate_frames,
     greedy_assign,
-    gt_in_range,
-    late_fusion_bytes,
-    match_frame,
-    paper_comm_log2_bytes,
-    write_results,
+    json_safe,
 )
 
 
@@ -237,9 +231,9 @@ def test_missed_ground_truth_caps_recall() -> None:
 
 def test_duplicates_count_as_false_positives() -> None:
     shifted = _box(0.1, 0.0, 2, 4, 0.3)  # a second box on GT_A
-    assert match_frame(
-        np.array([GT_A, shifted, GT_B]), np.array([0.9, 0.8, 0.7]), np.array([GT_A, GT_B]), 0.5
-    ).tolist() == [True, False, True]
+    preds = np.array([GT_A, shifted, GT_B])
+    matched = greedy_assign(bev_iou(preds, np.array([GT_A, GT_B])), np.array([0.9, 0.8, 0.7]), 0.5)
+    assert matched.tolist() == [0, -1, 1]
     ap = evaluate_frames([_frame([GT_A, shifted, GT_B], [0.9, 0.8, 0.7], [GT_A, GT_B])])["ap50"]
     assert ap == pytest.approx(5 / 6, abs=1e-12)
 
@@ -378,94 +372,6 @@ def test_frame_detections_rejects_inconsistent_fields() -> None:
         )
 
 
-def test_gt_in_range_keeps_centres_in_the_square() -> None:
-    boxes = np.array(
-        [
-            _box(0, 0, 2, 4, 0),
-            _box(47.9, -47.9, 2, 4, 0),
-            _box(48.1, 0, 2, 4, 0),
-            _box(0, -48.1, 2, 4, 0),
-            _box(-47.99, 47.99, 30, 30, 1.0),
-        ]
-    )
-    assert gt_in_range(boxes, 96.0).tolist() == [True, True, False, False, True]
-    assert gt_in_range(np.zeros((0, 7)), 96.0).shape == (0,)
-
-
-# --------------------------------------------------------------------------- communication
-
-
-def test_paper_comm_log2_bytes() -> None:
-    # Two messages of 100 and 28 cells, 64 channels, 4 bytes each: 128 x 256 = 2^15 bytes.
-    assert paper_comm_log2_bytes([100, 28], 64) == 15.0
-    assert paper_comm_log2_bytes([96 * 96], 256) == pytest.approx(math.log2(96 * 96 * 256 * 4))
-    assert paper_comm_log2_bytes([], 64) == 0.0
-    assert paper_comm_log2_bytes([0, 0], 64) == 0.0
-    with pytest.raises(ValueError):
-        paper_comm_log2_bytes([-1], 64)
-
-
-def test_late_fusion_bytes() -> None:
-    assert late_fusion_bytes([3, 2]) == 5 * 9 * 4
-    assert late_fusion_bytes([3], floats_per_box=8) == 96
-    assert late_fusion_bytes([]) == 0
-
-
-# --------------------------------------------------------------------------- result files
-
-
-def test_write_results(tmp_path: Path) -> None:
-    rows = [
-        {
-            "method": "where2comm",
-            "budget": 1.0,
-            "rounds": 1,
-            "loc_noise": 0.0,
-            "comm_log2_bytes": 20.5,
-            "ap30": 0.8,
-            "ap50": 0.6571,
-            "ap70": 0.3938,
-        },
-        {
-            "method": "where2comm",
-            "budget": 0.01,
-            "rounds": 1,
-            "loc_noise": 0.0,
-            "comm_log2_bytes": 11.76,
-            "ap30": 0.7,
-            "ap50": 0.6019,
-            "ap70": 0.3494,
-        },
-        {
-            "method": "where2comm",
-            "budget": 1.0,
-            "rounds": 1,
-            "loc_noise": 0.4,
-            "comm_log2_bytes": 20.5,
-            "ap30": 0.5,
-            "ap50": 0.4,
-            "ap70": 0.2,
-        },
-        {
-            "method": "no_collab",
-            "budget": 0.0,
-            "rounds": 1,
-            "loc_noise": 0.0,
-            "comm_log2_bytes": 0.0,
-            "ap30": 0.7,
-            "ap50": 0.5767,
-            "ap70": float("nan"),
-        },
-    ]
-    write_results(rows, tmp_path / "eval")
-    stored = io.read_json(tmp_path / "eval" / "results.json")
-    assert len(stored["rows"]) == 4 and stored["rows"][3]["ap70"] is None
-    assert stored["rows"][0] == rows[0]
-    table = (tmp_path / "eval" / "table.md").read_text().splitlines()
-    assert table[0] == "| Method | Comm (log2 bytes) | AP@0.50 | AP@0.70 |"
-    assert table[2:] == [
-        "| No Collaboration | 0.00 | 57.67 | – |",
-        "| Where2comm | 11.76 | 60.19 | 34.94 |",
-        "| Where2comm | 20.50 | 65.71 | 39.38 |",
-    ]
-    assert not list((tmp_path / "eval").glob("*.partial"))
+def test_json_safe_writes_nan_as_null() -> None:
+    value = {"a": float("nan"), 1: [np.float64(0.5), (math.inf, "x")], "b": np.int64(3)}
+    assert json_safe(value) == {"a": None, "1": [0.5, [None, "x"]], "b": 3}

@@ -9,6 +9,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from nuscenes.eval.detection.utils import category_to_detection_name
 
 from coperception_uavs import geometry
 from coperception_uavs.errors import DatasetError
@@ -90,6 +91,15 @@ def test_bad_predictions_file(tmp_path: Path):
     path.write_text('{"nope": 1}')
     with pytest.raises(DatasetError, match="detection results"):
         vis.load_predictions(path)
+    box = {"sample_token": "t", "translation": [0, 0, 0], "size": [1, 2, 1],
+           "rotation": [1, 0, 0, 0], "velocity": [0, 0], "detection_score": 0.5,
+           "attribute_name": ""}  # fmt: skip
+    for name in ("vehicle.car", None):  # a category, not a nuScenes detection name
+        path.write_text(json.dumps({"results": {"t": [box | {"detection_name": name}]}}))
+        with pytest.raises(DatasetError, match="detection results"):
+            vis.load_predictions(path)
+    path.write_text(json.dumps({"results": {"t": [box | {"detection_name": "car"}]}}))
+    assert [b.name for b in vis.load_predictions(path)["t"]] == ["car"]
 
 
 # --------------------------------------------------------------------------- on the tiny dataset
@@ -136,7 +146,9 @@ def test_render_with_predictions_draws_them(tiny_dataset: Path, rendered, tmp_pa
     results = {
         token: [
             {"sample_token": token, "translation": list(b.center + [1.5, 0.0, 0.0]), "size": list(b.wlh),
-             "rotation": list(b.orientation.elements), "detection_name": b.name, "detection_score": 0.9}
+             "rotation": list(b.orientation.elements), "velocity": [0.0, 0.0],
+             "detection_name": category_to_detection_name(b.name), "detection_score": 0.9,
+             "attribute_name": "", "ego": 0}
             for b in ds.boxes(token)
         ]
     }  # fmt: skip

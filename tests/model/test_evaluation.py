@@ -1,0 +1,207 @@
+"""model.evaluation and model.results: settings, rows, tables, plots, predictions files, and a
+2-step checkpoint evaluated end to end on the tiny dataset."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from nuscenes.eval.common.data_classes import EvalBoxes
+from nuscenes.eval.detection.data_classes import DetectionBox
+
+from coperception_uavs import io
+from devkit import plots
+from devkit.evaluate import FrameDetections, evaluate_frames
+from devkit.targets import boxes_to_bev
+from devkit.visualize import load_predictions
+from model import evaluation, train
+from model.config import CommConfig, HeadConfig
+from model.infer import Setting, load_detector, predict
+from model.methods import METHODS
+from model.results import ResultRow, format_table, read_results, table3_rows, write_results
+from tests.model.conftest import small_run_config
+
+SWEEP = evaluation.Sweep(budgets=(0.1, 1.0), rounds=(1, 2), loc_noise=(0.0, 0.4))
+
+
+def test_settings_of_a_budgeted_method_follow_its_config() -> None:
+    w2c = METHODS["where2comm"]
+    got = evaluation.settings(w2c, SWEEP, CommConfig())
+    assert got == [
+        Setting(0.1, 1), Setting(1.0, 1), Setting(0.1, 2), Setting(1.0, 2),
+        Setting(0.1, 1, smoothing=False), Setting(1.0, 1, smoothing=False),
+        Setting(1.0, 1, loc_noise_m=0.4),
+    ]  # fmt: skip
+    # a checkpoint trained without the filter has no filter-off rows, and says so in each row
+    unfiltered = evaluation.settings(w2c, SWEEP, CommConfig(smoothing=False))
+    assert len(unfiltered) == 5 and not any(s.smoothing for s in unfiltered)
+    # threshold selection from the checkpoint's config, or from the command line
+    by_config = evaluation.settings(w2c, SWEEP, CommConfig(selection="threshold", threshold=0.2))
+    assert {(s.selection, s.threshold) for s in by_config} == {("threshold", 0.2)}
+    forced = replace(SWEEP, selection="threshold", threshold=0.05)
+    assert {s.threshold for s in evaluation.settings(w2c, forced, CommConfig())} == {0.05}
+    topk = replace(SWEEP, selection="topk")
+    by_flag = evaluation.settings(w2c, topk, CommConfig(selection="threshold", threshold=0.2))
+    assert {(s.selection, s.threshold) for s in by_flag} == {("topk", None)}
+
+
+@pytest.mark.parametrize("name", ["no_collab", "late_fusion", "v2vnet"])
+def test_settings_of_an_unbudgeted_method_are_the_noise_levels(name: str) -> None:
+    got = evaluation.settings(METHODS[name], SWEEP, CommConfig(smoothing=False))
+    assert got == [Setting(1.0, 1, loc_noise_m=0.0), Setting(1.0, 1, loc_noise_m=0.4)]
+
+
+def _metrics(ap50: float) -> dict:
+    group = {"x": {"ap50": ap50, "ap70": 0.1, "num_gt": 3}}
+    return {"ap30": 0.9, "ap50": ap50, "ap70": math.nan, "num_frames": 4, "num_gt": 30,
+            **{g: group for g in ("by_visibility", "by_altitude", "by_formation", "by_town")}}  # fmt: skip
+
+
+def test_make_row_averages_bytes_over_frames() -> None:
+    row = evaluation.make_row(
+        "where2comm", Setting(0.1, 2), _metrics(0.5), [(1024, 5000), (3072, 7000)]
+    )
+    assert row.paper_log2_bytes == 11.0  # log2 of the mean 2048
+    assert row.honest_bytes == 6000.0
+    assert (row.budget, row.rounds, row.smoothing, row.selection) == (0.1, 2, True, "topk")
+    assert row.breakdowns["by_town"]["x"]["num_gt"] == 3 and row.title == "Where2comm"
+    silent = evaluation.make_row("no_collab", Setting(), _metrics(0.4), [(0, 0)] * 3)
+    assert silent.paper_log2_bytes == 0.0 and not silent.budgeted
+    ablation = replace(row, variant="+SPE")
+    assert ablation.title == "Where2comm +SPE" and ablation.method == "where2comm"
+
+
+def _row(method: str, ap50: float, log2: float, **kw) -> ResultRow:
+    base = dict(budget=1.0, rounds=1, smoothing=True, selection="topk", threshold=None,
+                loc_noise_m=0.0, paper_log2_bytes=log2, honest_bytes=2.0**log2 if log2 else 0.0,
+                ap30=0.8, ap50=ap50, ap70=0.3, num_frames=2, num_gt=10)  # fmt: skip
+    base.update(kw)
+    return ResultRow(method=method, **base)
+
+
+ROWS = [
+    _row("where2comm", 0.6571, 20.5),
+    _row("where2comm", 0.6019, 11.76, budget=0.01),
+    _row("where2comm", 0.62, 11.9, budget=0.01, rounds=2),
+    _row("where2comm", 0.4, 20.5, loc_noise_m=0.4),
+    _row("where2comm", 0.59, 11.7, budget=0.01, smoothing=False),
+    _row("no_collab", 0.5767, 0.0, ap70=math.nan),
+    _row("no_collab", 0.5, 0.0, loc_noise_m=0.4),
+    _row("v2vnet", 0.5982, 29.95),
+]
+
+
+def test_table_labels_every_row_and_results_round_trip(tmp_path: Path) -> None:
+    write_results(ROWS, tmp_path)
+    loaded = read_results(tmp_path / "results.json")
+    assert [r.to_dict() for r in loaded] == [r.to_dict() for r in ROWS]
+    assert math.isnan(loaded[5].ap70) and loaded[0] == ROWS[0]
+    stored = io.read_json(tmp_path / "results.json")["rows"]
+    assert stored[5]["ap70"] is None and stored[0]["paper_log2_bytes"] == 20.5
+    table = (tmp_path / "table.md").read_text().splitlines()
+    assert "Budget (share of cells)" in table[0] and "AP@0.3 (%)" in table[0]
+    assert "Gaussian filter" in table[0] and "Rounds" in table[0]
+    assert len(table) == 2 + len(ROWS)
+    assert table[2] == "| No Collaboration | – | 1 | – | – | 0 | – | – | 80.00 | 57.67 | – |"
+    assert table[4].startswith("| V2VNet | – | 1 | – | – | 0 | 29.95 |")
+    assert "| Where2comm | 0.01 | 1 | off | top-k | 0 | 11.70 |" in "\n".join(table)
+    assert [r.budget for r in table3_rows(ROWS) if r.method == "where2comm"] == [0.01, 1.0]
+    assert format_table(table3_rows(ROWS)).count("\n") == 2 + 4
+
+
+def test_plots_are_written_with_the_ap_axis_from_zero(tmp_path: Path, monkeypatch) -> None:
+    limits = []
+    save = plots._save
+
+    def spy(plt, fig, ax, path, xlabel):
+        save(plt, fig, ax, path, xlabel)
+        limits.append((path.name, ax.get_ylim(), len(ax.lines) + len(ax.collections)))
+
+    monkeypatch.setattr(plots, "_save", spy)
+    paths = plots.write_plots(ROWS, tmp_path)
+    assert [p.name for p in paths] == list(plots.PLOTS)
+    for path in paths:
+        assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    for name, (bottom, top), drawn in limits:
+        assert bottom == 0 and top >= 65.71 and drawn >= 2, name
+
+
+# --------------------------------------------------------------------------- on the tiny dataset
+@pytest.fixture(scope="module")
+def checkpoint(tiny_dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    cfg = small_run_config("where2comm", steps=2)
+    # an untrained head scores below the default threshold: keep its 20 best peaks per ego
+    head = HeadConfig(head_channels=16, max_detections=20, score_threshold=0.0)
+    cfg = replace(cfg, model=replace(cfg.model, head=head))
+    return train.train(
+        tiny_dataset, tmp_path_factory.mktemp("run") / "w2c", cfg, device="cpu"
+    ).run_dir
+
+
+def _frames_from_file(payload: dict, predictions) -> list[FrameDetections]:
+    """Frames rebuilt from a predictions file's global boxes, mapped back into each ego's true
+    BEV frame, with the ground truth of the predictions they came from."""
+    names = {"car": 0, "truck": 1, "bus": 2}
+    frames = []
+    for p in predictions:
+        boxes = payload["results"][p.sample_token]
+        for uav, pose, gt, classes, vis in zip(p.agent_ids, p.ego2global_true, p.gt_boxes,
+                                               p.gt_classes, p.gt_visibility, strict=True):  # fmt: skip
+            own = [b for b in boxes if b["ego"] == uav]
+            yaw = [2 * math.atan2(b["rotation"][3], b["rotation"][0]) for b in own]
+            bev = boxes_to_bev(np.array([b["translation"] for b in own]).reshape(-1, 3),
+                               np.array([b["size"] for b in own]).reshape(-1, 3), np.array(yaw), pose)  # fmt: skip
+            frames.append(FrameDetections(
+                bev, np.array([b["detection_score"] for b in own], float),
+                np.array([names[b["detection_name"]] for b in own], int), gt, classes,
+                np.asarray(vis).astype(str), 40.0, "discipline", "t"))  # fmt: skip
+    return frames
+
+
+def test_predictions_file_reproduces_the_row(tiny_dataset: Path, checkpoint: Path) -> None:
+    detector, cfg = load_detector(checkpoint, torch.device("cpu"))
+    setting = Setting(0.5, 2)
+    tags = evaluation.flight_tags(tiny_dataset, None)
+    stream = predict(detector, cfg, tiny_dataset, "train", setting, device=torch.device("cpu"))
+    row, predictions = evaluation.score(stream, tags, "where2comm", setting)
+    payload = evaluation.predictions_json(predictions, cfg, setting, "w2c")
+    boxes = EvalBoxes.deserialize(payload["results"], DetectionBox)  # nuscenes-devkit's reader
+    assert set(boxes.sample_tokens) == {p.sample_token for p in predictions}
+    count = sum(len(d.scores) for p in predictions for d in p.detections)
+    assert count > 0 and sum(len(boxes[t]) for t in boxes.sample_tokens) == count
+    frames = _frames_from_file(payload, predictions)
+    mine = [f for p in predictions for f in evaluation.frames_of(p, tags[p.sample_token])]
+    for a, b in zip(frames, mine, strict=True):
+        np.testing.assert_allclose(a.pred_boxes, b.pred_boxes, rtol=0, atol=1e-9)
+    metrics = evaluate_frames(frames)
+    for key in ("ap30", "ap50", "ap70"):
+        assert metrics[key] == pytest.approx(getattr(row, key), abs=1e-9, nan_ok=True)
+
+
+def test_a_checkpoint_evaluated_end_to_end(tiny_dataset: Path, checkpoint: Path, tmp_path: Path):
+    progress = []
+    rows = evaluation.evaluate_checkpoints(
+        [checkpoint], tiny_dataset, tmp_path, split="train", sweep=SWEEP, device="cpu",
+        on_progress=lambda done, total: progress.append((done, total)),
+    )  # fmt: skip
+    settings = evaluation.settings(METHODS["where2comm"], SWEEP, CommConfig(kernel_size=3))
+    assert [(r.budget, r.rounds, r.smoothing, r.loc_noise_m) for r in rows] == [
+        (s.budget, s.rounds, s.smoothing, s.loc_noise_m) for s in settings
+    ]
+    samples = evaluation.split_size(tiny_dataset, "train", None)
+    assert progress == [(k, len(settings) * samples) for k in range(1, len(settings) * samples + 1)]
+    assert read_results(tmp_path / "results.json")[0].to_dict() == rows[0].to_dict()
+    for name in ("table.md", *plots.PLOTS):
+        assert (tmp_path / name).stat().st_size > 0
+    budgets = {r.budget: r for r in rows if r.rounds == 1 and r.smoothing and r.loc_noise_m == 0}
+    assert budgets[1.0].paper_log2_bytes > budgets[0.1].paper_log2_bytes > 0
+    (file,) = (tmp_path / "predictions").rglob("*.json")
+    assert file.parent.name == "w2c" and file.stem == Setting(1.0, 1).slug
+    payload = io.read_json(file)
+    assert payload["meta"]["setting"]["budget"] == 1.0 and payload["meta"]["use_camera"]
+    drawn = load_predictions(file)  # what cpuav render --predictions reads
+    assert sum(len(v) for v in drawn.values()) == sum(len(v) for v in payload["results"].values())
