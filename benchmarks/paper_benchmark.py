@@ -28,7 +28,7 @@ import logging
 import os
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -39,21 +39,23 @@ from coperception_uavs import config as gen_config
 from coperception_uavs import io
 from devkit import plots
 from devkit.dataset import CoUAVs
-from devkit.evaluate import bev_iou, evaluate_frames, format_table, write_results
+from devkit.evaluate import bev_iou
 from devkit.torch_dataset import CollabDetectionDataset
 from generator.run import pipeline
 from model import evaluation, train
+from model import methods as registry
 from model.config import resolve_run_config
 from model.infer import Setting, predict
-from model.methods import build_detector
+from model.methods import METHODS, build_detector
+from model.results import ResultRow, format_table, read_results, table3_rows, write_results
 from model.runtime import CachedFeatures, dataset_config
 
 CPU = torch.device("cpu")
 
 log = logging.getLogger("paper_benchmark")
 
-FULL_MAP = ("when2com", "v2vnet", "disconet", "v2xvit")
-#: Fusion ablation (paper Table 2): (label, use_mha, use_spe, use_scm).
+FULL_MAP = tuple(name for name, m in METHODS.items() if m.sends == "full maps")
+#: Fusion ablation (paper Table 2): (variant, use_mha, use_spe, use_scm).
 ABLATION = (("none", False, False, False), ("+MHA", True, False, False),
             ("+SPE", True, True, False), ("+SCM", True, True, True))  # fmt: skip
 
@@ -193,129 +195,135 @@ def neighbour_only_recall(predictions, visible, iou: float = 0.5) -> dict[str, f
     }
 
 
-def score(method, detector, cfg, test, setting, tags, visible, label=None) -> dict[str, Any]:
-    """``test``: (DATAROOT, split, the feature cache)."""
+def score(detector, cfg, test, setting, tags, visible, variant: str = "") -> ResultRow:
+    """The library's row of one setting (:func:`model.evaluation.score`) on ``test`` (DATAROOT,
+    split, the feature cache), with the recall of what the ego sees and of what only its
+    neighbours see as extras."""
     root, split, source = test
-    predictions = list(predict(detector, cfg, root, split, setting, device=CPU, features=source))
-    frames, comm = [], []
-    for p in predictions:
-        frames += evaluation.frames_of(p, tags[p.sample_token])
-        comm.append((sum(c.paper_bytes for c in p.comm), sum(c.honest_bytes for c in p.comm)))
-    row = evaluation.make_row(label or method, setting, evaluate_frames(frames), comm)
-    row.update(neighbour_only_recall(predictions, visible))
-    return row
+    stream = predict(detector, cfg, root, split, setting, device=CPU, features=source)
+    row, predictions = evaluation.score(stream, tags, cfg.model.method, setting, variant=variant)
+    return replace(row, extras=neighbour_only_recall(predictions, visible))
 
 
-def sweep_rows(name, detector, cfg, test, plan, tags, visible) -> list[dict[str, Any]]:
-    method = cfg.model.method
+def sweep_rows(detector, cfg, test, plan, tags, visible) -> list[ResultRow]:
+    """Rows of every setting the library's evaluator sweeps for this method."""
     sweep = evaluation.Sweep(plan.budgets, plan.rounds, plan.loc_noise)
     rows = []
-    for setting in evaluation.settings(method, sweep):
-        rows.append(score(method, detector, cfg, test, setting, tags, visible, name))
-        r = rows[-1]
-        print(f"  {name:<12} b={setting.budget:<6g} r={setting.rounds} "
+    spec = registry.method(cfg.model.method)
+    for setting in evaluation.settings(spec, sweep, cfg.model.comm):
+        r = score(detector, cfg, test, setting, tags, visible)
+        rows.append(r)
+        print(f"  {r.title:<16} b={setting.budget:<6g} r={setting.rounds} "
               f"filter={'on' if setting.smoothing else 'off'} noise={setting.loc_noise_m:g}: "
-              f"AP50 {100 * r['ap50']:.2f} AP70 {100 * r['ap70']:.2f} "
-              f"comm {r['comm_log2_bytes']:.2f}", flush=True)  # fmt: skip
+              f"AP50 {100 * r.ap50:.2f} AP70 {100 * r.ap70:.2f} "
+              f"comm {r.paper_log2_bytes:.2f}", flush=True)  # fmt: skip
     return rows
 
 
 # --------------------------------------------------------------------------- claims
-def _noise_free(rows, method, rounds=1, smoothing=True):
-    return [r for r in rows if r["method"] == method and r["loc_noise"] == 0
-            and r["rounds"] == rounds and r["smoothing"] == smoothing]  # fmt: skip
+def _noise_free(rows: list[ResultRow], name: str, rounds: int = 1, smoothing: bool = True):
+    """The method's own (not ablation) noise-free rows of one round count and filter."""
+    return [r for r in rows if r.method == name and not r.variant and r.loc_noise_m == 0
+            and r.rounds == rounds and r.smoothing == smoothing]  # fmt: skip
 
 
-def _at_full_budget(rows, method):
+def _at_full_budget(rows: list[ResultRow], name: str) -> ResultRow | None:
     """The method's one-round, noise-free row at its largest budget (None if it has none)."""
-    chosen = _noise_free(rows, method)
-    return max(chosen, key=lambda r: r["budget"]) if chosen else None
+    chosen = _noise_free(rows, name)
+    return max(chosen, key=lambda r: r.budget) if chosen else None
 
 
-def claims(rows: list[dict[str, Any]]) -> list[tuple[str, bool, str]]:
-    """The paper's claims, each (statement, holds, the measured evidence)."""
-    out = []
-    none = _noise_free(rows, "no_collab")[0]
-    w2c = sorted(_noise_free(rows, "where2comm"), key=lambda r: r["budget"])
-    above = [r for r in w2c if r["budget"] > 0]
-    worst = min(above, key=lambda r: r["ap50"] - none["ap50"])
-    out.append(("Where2comm is above no collaboration at every budget > 0",
-                all(r["ap50"] > none["ap50"] for r in above),
-                f"smallest gain {100 * (worst['ap50'] - none['ap50']):+.2f} AP@0.5 at budget "
-                f"{worst['budget']:g}"))  # fmt: skip
+def _claim_above_no_collab(w2c, none) -> tuple[str, bool, str]:
+    above = [r for r in w2c if r.budget > 0]
+    worst = min(above, key=lambda r: r.ap50 - none.ap50)
+    return ("Where2comm is above no collaboration at every budget > 0",
+            all(r.ap50 > none.ap50 for r in above),
+            f"smallest gain {100 * (worst.ap50 - none.ap50):+.2f} AP@0.5 at budget "
+            f"{worst.budget:g}")  # fmt: skip
+
+
+def _claim_cheap_beats_full_maps(rows, w2c) -> tuple[str, bool, str] | None:
     full_maps = [_noise_free(rows, m)[0] for m in FULL_MAP if _noise_free(rows, m)]
-    best = max(full_maps, key=lambda r: r["ap50"])
-    cheap = [r for r in w2c if r["comm_log2_bytes"] <= best["comm_log2_bytes"] - np.log2(100)]
-    top_cheap = max(cheap, key=lambda r: r["ap50"]) if cheap else None
-    out.append(("At <= 1/100 of the full-map bytes, Where2comm >= the best full-map baseline",
-                bool(top_cheap and top_cheap["ap50"] >= best["ap50"]),
-                f"best full-map {best['method']} {100 * best['ap50']:.2f} at "
-                f"{best['comm_log2_bytes']:.2f}; Where2comm "
-                + (f"{100 * top_cheap['ap50']:.2f} at {top_cheap['comm_log2_bytes']:.2f}"
-                   if top_cheap else "has no row that cheap")))  # fmt: skip
+    if not full_maps:
+        return None
+    best = max(full_maps, key=lambda r: r.ap50)
+    cheap = [r for r in w2c if r.paper_log2_bytes <= best.paper_log2_bytes - np.log2(100)]
+    top = max(cheap, key=lambda r: r.ap50) if cheap else None
+    return ("At <= 1/100 of the full-map bytes, Where2comm >= the best full-map baseline",
+            bool(top and top.ap50 >= best.ap50),
+            f"best full-map {best.title} {100 * best.ap50:.2f} at {best.paper_log2_bytes:.2f}; "
+            "Where2comm " + (f"{100 * top.ap50:.2f} at {top.paper_log2_bytes:.2f}"
+                             if top else "has no row that cheap"))  # fmt: skip
+
+
+def _claim_rounds(rows, w2c) -> tuple[str, bool, str]:
     pairs = []
     for rounds in (2, 3):
         for r in _noise_free(rows, "where2comm", rounds):
-            one = [o for o in w2c if o["budget"] == r["budget"]]
+            one = [o for o in w2c if o.budget == r.budget]
             if one:
-                pairs.append(r["ap50"] - one[0]["ap50"])
-    out.append(
-        (
-            "More rounds are at least as good as fewer at equal bandwidth",
-            bool(pairs) and min(pairs) >= 0,
-            f"AP@0.5 of 2-3 rounds minus 1 round at the same budget: min "
-            f"{100 * min(pairs):+.2f}, mean {100 * np.mean(pairs):+.2f}"
-            if pairs
-            else "n/a",
-        )
-    )
-    ablation = {r["method"]: r for r in rows if r["method"].startswith("w2c ")}
-    if len(ablation) == len(ABLATION):
-        mha, spe, scm = (ablation[f"w2c {k}"]["ap50"] for k in ("+MHA", "+SPE", "+SCM"))
-        out.append(("SPE helps", spe > mha, f"+MHA {100 * mha:.2f} → +SPE {100 * spe:.2f}"))
-        out.append(("SCM helps", scm > spe, f"+SPE {100 * spe:.2f} → +SCM {100 * scm:.2f}"))
-    full = max(w2c, key=lambda r: r["budget"])
+                pairs.append(r.ap50 - one[0].ap50)
+    evidence = (f"AP@0.5 of 2-3 rounds minus 1 round at the same budget: min "
+                f"{100 * min(pairs):+.2f}, mean {100 * np.mean(pairs):+.2f}" if pairs else "n/a")  # fmt: skip
+    return ("More rounds are at least as good as fewer at equal bandwidth",
+            bool(pairs) and min(pairs) >= 0, evidence)  # fmt: skip
+
+
+def _claims_ablation(rows) -> list[tuple[str, bool, str]]:
+    ablation = {r.variant: r for r in rows if r.method == "where2comm" and r.variant}
+    if set(ablation) != {label for label, *_ in ABLATION}:
+        return []
+    mha, spe, scm = (ablation[k].ap50 for k in ("+MHA", "+SPE", "+SCM"))
+    return [("SPE helps", spe > mha, f"+MHA {100 * mha:.2f} → +SPE {100 * spe:.2f}"),
+            ("SCM helps", scm > spe, f"+SPE {100 * spe:.2f} → +SCM {100 * scm:.2f}")]  # fmt: skip
+
+
+def _claim_visibility(full, none) -> tuple[str, bool, str]:
+    ours, theirs = full.breakdowns["by_visibility"], none.breakdowns["by_visibility"]
     gains = {
-        b: full["by_visibility"][b]["ap50"] - none["by_visibility"][b]["ap50"]
-        for b in full["by_visibility"]
-        if full["by_visibility"][b]["num_gt"] >= 20  # a bin with a few boxes says nothing
+        b: ours[b]["ap50"] - theirs[b]["ap50"]
+        for b in ours
+        if ours[b]["num_gt"] >= 20
+        and ours[b]["ap50"] is not None  # a bin of a few boxes says nothing
     }
     best_bin = max(gains, key=gains.get) if gains else None
-    out.append(("The gain is largest on the low-visibility bins",
-                best_bin in ("1", "2") and gains[best_bin] > 0,
-                "AP@0.5 gain by visibility bin (bins with >= 20 GT): "
-                + (", ".join(f"{b}: {100 * g:+.2f}" for b, g in sorted(gains.items()))
-                   or "none")))  # fmt: skip
-    target = full["ap50"] - none["ap50"]
-    out.append(
-        (
-            "Target: Where2comm at full budget >= no_collab + 8 AP@0.5",
-            target >= 0.08,
-            f"{100 * full['ap50']:.2f} vs {100 * none['ap50']:.2f} ({100 * target:+.2f})",
-        )
-    )
-    out.append(
-        (
-            "Collaboration recovers vehicles only the neighbours see (recall at IoU 0.5)",
-            full["recall_neighbour_only"] > none["recall_neighbour_only"],
-            f"Where2comm {100 * full['recall_neighbour_only']:.1f} % vs no_collab "
-            f"{100 * none['recall_neighbour_only']:.1f} % (share of GT "
-            f"{100 * none['neighbour_only_share']:.1f} %)",
-        )
-    )
+    return ("The gain is largest on the low-visibility bins",
+            best_bin in ("1", "2") and gains[best_bin] > 0,
+            "AP@0.5 gain by visibility bin (bins with >= 20 GT): "
+            + (", ".join(f"{b}: {100 * g:+.2f}" for b, g in sorted(gains.items())) or "none"))  # fmt: skip
+
+
+def claims(rows: list[ResultRow]) -> list[tuple[str, bool, str]]:
+    """The paper's claims, each (statement, holds, the measured evidence), decided on rows."""
+    none = _noise_free(rows, "no_collab")[0]
+    w2c = sorted(_noise_free(rows, "where2comm"), key=lambda r: r.budget)
+    full = max(w2c, key=lambda r: r.budget)
+    out = [_claim_above_no_collab(w2c, none)]
+    out += [c for c in [_claim_cheap_beats_full_maps(rows, w2c)] if c is not None]
+    out += [_claim_rounds(rows, w2c), *_claims_ablation(rows), _claim_visibility(full, none)]
+    target = full.ap50 - none.ap50
+    out.append(("Target: Where2comm at full budget >= no_collab + 8 AP@0.5", target >= 0.08,
+                f"{100 * full.ap50:.2f} vs {100 * none.ap50:.2f} ({100 * target:+.2f})"))  # fmt: skip
+    if "recall_neighbour_only" in full.extras and "recall_neighbour_only" in none.extras:
+        ours, theirs = full.extras, none.extras
+        out.append(("Collaboration recovers vehicles only the neighbours see (recall at IoU 0.5)",
+                    ours["recall_neighbour_only"] > theirs["recall_neighbour_only"],
+                    f"Where2comm {100 * ours['recall_neighbour_only']:.1f} % vs no_collab "
+                    f"{100 * theirs['recall_neighbour_only']:.1f} % (share of GT "
+                    f"{100 * theirs['neighbour_only_share']:.1f} %)"))  # fmt: skip
     return out
 
 
 def by_group_table(rows, group: str, methods=("no_collab", "where2comm", "late_fusion")) -> str:
     chosen = {m: _at_full_budget(rows, m) for m in methods}
     chosen = {m: r for m, r in chosen.items() if r is not None}
-    keys = sorted({k for r in chosen.values() for k in r[group]})
+    keys = sorted({k for r in chosen.values() for k in r.breakdowns.get(group, {})})
     lines = [f"| {group[3:]} | " + " | ".join(chosen) + " | GT |",
              "|---|" + "---:|" * (len(chosen) + 1)]  # fmt: skip
     for k in keys:
-        cells = [chosen[m][group].get(k, {}).get("ap50") for m in chosen]
+        cells = [chosen[m].breakdowns.get(group, {}).get(k, {}).get("ap50") for m in chosen]
         text = ["–" if c is None else f"{100 * c:.2f}" for c in cells]
-        gt = next(iter(chosen.values()))[group].get(k, {}).get("num_gt", 0)
+        gt = next(iter(chosen.values())).breakdowns.get(group, {}).get(k, {}).get("num_gt", 0)
         lines.append(f"| {k} | " + " | ".join(text) + f" | {gt} |")
     return "\n".join(lines)
 
@@ -330,11 +338,12 @@ def recall_table(rows) -> str:
              "neighbours see |", "|---|---:|---:|---:|"]  # fmt: skip
     for method in methods:
         r = _at_full_budget(rows, method)
-        if r is None:
+        if r is None or "recall_own" not in r.extras:
             continue
-        lines.append(f"| {method} | {100 * r['recall_own']:.1f} % | "
-                     f"{100 * r['recall_neighbour_only']:.1f} % | "
-                     f"{100 * r['neighbour_only_share']:.1f} % |")  # fmt: skip
+        x = r.extras
+        lines.append(f"| {r.title} | {100 * x['recall_own']:.1f} % | "
+                     f"{100 * x['recall_neighbour_only']:.1f} % | "
+                     f"{100 * x['neighbour_only_share']:.1f} % |")  # fmt: skip
     return "\n".join(lines)
 
 
@@ -346,10 +355,8 @@ def report(rows, timings: dict[str, float], plan: Plan, args) -> str:
     lines += [f"| {k} | {v:.0f} |" for k, v in timings.items()]
     lines += ["", f"Backbone: {plan.backbone_steps} end-to-end steps; every method then "
               f"{plan.collab_steps} steps on cached features.", ""]  # fmt: skip
-    noise_free = [r for r in rows if r["loc_noise"] == 0 and r["smoothing"]]
-    lines += ["## Table 3 layout (one round, no noise)", "", format_table(
-        sorted([r for r in noise_free if r["rounds"] == 1],
-               key=lambda r: (r["method"], r["comm_log2_bytes"])))]  # fmt: skip
+    lines += ["## Table 3 layout (one round, no noise; ablation variants below)", "",
+              format_table(table3_rows(rows))]  # fmt: skip
     for group in ("by_town", "by_altitude", "by_formation", "by_visibility"):
         lines += [f"## AP@0.5 {group.replace('_', ' ')} (full budget, no noise)", "",
                   by_group_table(rows, group), ""]  # fmt: skip
@@ -391,7 +398,7 @@ def main(argv: list[str] | None = None) -> int:
     plan = PLANS[args.size or ("quick" if args.quick else "full")]
     out = args.out
     if args.report_only:
-        rows = json.loads((out / "results.json").read_text())["rows"]
+        rows = read_results(out / "results.json")
         write_report(rows, json.loads((out / "timings.json").read_text()), plan, args)
         return 0
     out.mkdir(parents=True, exist_ok=True)
@@ -425,19 +432,19 @@ def main(argv: list[str] | None = None) -> int:
 
     print("[4/5] train every method on the cache, [5/5] score", flush=True)
     seconds: dict[str, float] = {}
-    rows: list[dict[str, Any]] = []
+    rows: list[ResultRow] = []
     trained = {}
     for name in ("no_collab", "where2comm", *FULL_MAP):
         cfg = run_config(name, plan.collab_steps, args.bev_range, backbone=backbone_dir)
         detector = trained[name] = train_method(
             name, cfg, train_root, out / f"run-{name}", source, seconds
         )
-        rows += sweep_rows(name, detector, cfg, test, plan, tags, visible)
+        rows += sweep_rows(detector, cfg, test, plan, tags, visible)
         if name == "no_collab":  # late fusion: the same single-agent weights, boxes exchanged
             late_cfg = run_config("late_fusion", plan.collab_steps, args.bev_range)
             late = build_detector(late_cfg.model).eval()
             late.load_state_dict(detector.state_dict(), strict=False)
-            rows += sweep_rows("late_fusion", late, late_cfg, test, plan, tags, visible)
+            rows += sweep_rows(late, late_cfg, test, plan, tags, visible)
     for label, mha, spe, scm in ABLATION:
         cfg = run_config("where2comm", plan.collab_steps, args.bev_range, backbone=backbone_dir,
                          use_mha=mha, use_spe=spe, use_scm=scm)  # fmt: skip
@@ -446,8 +453,8 @@ def main(argv: list[str] | None = None) -> int:
         else:
             run_dir = out / f"run-w2c-{label.strip('+')}"
             detector = train_method(f"w2c {label}", cfg, train_root, run_dir, source, seconds)
-        rows.append(score("where2comm", detector, cfg, test, Setting(1.0, 1), tags,
-                          visible, f"w2c {label}"))  # fmt: skip
+        setting = Setting(1.0, 1, cfg.model.comm.smoothing)
+        rows.append(score(detector, cfg, test, setting, tags, visible, variant=label))
     timings.update({f"train {k}": v for k, v in seconds.items()})
     timings["total"] = time.perf_counter() - start
 
@@ -459,7 +466,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def write_report(rows, timings: dict[str, float], plan: Plan, args) -> None:
     """OUT/report.md and the plots, from the rows and the timings."""
-    plots.write_plots([r for r in rows if not r["method"].startswith("w2c ")], args.out)
+    plots.write_plots(rows, args.out)  # the plots leave the ablation variants out
     text = report(rows, timings, plan, args)
     io.write_text(args.out / "report.md", text)
     print(text)

@@ -240,11 +240,13 @@ def pack_messages(
     its ``confidence`` [A, 1, S, S]. A selected cell whose features happen to be zero is still
     sent: the mask decides, not the values. Gradients flow to the features and the confidence.
     """
-    flat = features.flatten(2).transpose(1, 2).to(torch.float32)  # [A, S·S, D]
+    d, s = features.shape[1], features.shape[-1]
+    # cells-last and contiguous, so that a message's values are whole rows (a fast gather)
+    rows = features.flatten(2).transpose(1, 2).to(torch.float32).contiguous().view(-1, d)
     conf = confidence.flatten(1).to(torch.float32)  # [A, S·S]
     selected = (sent[:, :, 0].flatten(2) > 0) & pairs[:, :, None]  # [A, A, S·S]
-    sender, receiver, cell = torch.nonzero(selected, as_tuple=True)  # [T], sender-major
-    values = flat[sender, cell]  # [T, D]
+    sender, _, cell = torch.nonzero(selected, as_tuple=True)  # [T], sender-major
+    values = rows.index_select(0, sender * (s * s) + cell)  # [T, D]
     counts = selected.sum(dim=2)[pairs].tolist()  # per edge, sender-major
     edges = torch.nonzero(pairs).tolist()
     return [
@@ -267,21 +269,27 @@ def unpack_messages(messages: list[Message], features: Tensor, confidence: Tenso
     j's own ``features`` [A, D, S, S], ones and its ``confidence`` [A, 1, S, S]; pairs without
     a message are zeros."""
     a, d, s = features.shape[0], features.shape[1], features.shape[-1]
-    held = features.new_zeros(a * a, s * s, d + 2)  # cells-last: one row per (pair, cell)
-    own = torch.cat([features, torch.ones_like(confidence), confidence], dim=1)
-    diagonal = torch.arange(a, device=features.device) * (a + 1)
-    held[diagonal] = own.flatten(2).transpose(1, 2).to(held.dtype)
+    cells, device = s * s, features.device
+    held = features.new_zeros(a * a, cells, d)  # cells-last: a cell's values are one row
+    mask = features.new_zeros(a * a, cells)
+    conf = features.new_zeros(a * a, cells)
+    diagonal = torch.arange(a, device=device) * (a + 1)
+    held[diagonal] = features.flatten(2).transpose(1, 2)
+    mask[diagonal] = 1.0
+    conf[diagonal] = confidence.flatten(1)
     if messages:
-        slot = _slots(messages, a, features.device)
-        counts = torch.tensor([m.num_cells for m in messages], device=features.device)
-        held[slot, :, d + 1] = torch.stack([m.confidence for m in messages]).to(held.dtype)
-        rows = held.view(-1, d + 2)
-        where = torch.repeat_interleave(slot * s * s, counts) + torch.cat(
+        slot = _slots(messages, a, device)
+        counts = torch.tensor([m.num_cells for m in messages], device=device)
+        where = torch.repeat_interleave(slot * cells, counts) + torch.cat(
             [m.indices for m in messages]
         )
-        rows[where, :d] = torch.cat([m.values for m in messages]).to(held.dtype)
-        rows[where, d] = 1.0
-    return held.transpose(1, 2).reshape(a, a, d + 2, s, s)
+        values = torch.cat([m.values for m in messages]).to(held.dtype)
+        held = held.view(-1, d).index_copy(0, where, values).view(a * a, cells, d)
+        mask = mask.view(-1).index_fill(0, where, 1.0).view(a * a, cells)
+        stacked = torch.stack([m.confidence for m in messages]).to(conf.dtype)
+        conf = conf.index_copy(0, slot, stacked)
+    payload = torch.cat([held.transpose(1, 2), mask[:, None], conf[:, None]], dim=1)
+    return payload.reshape(a, a, d + 2, s, s)
 
 
 def received_confidence(messages: list[Message], confidence: Tensor) -> Tensor:

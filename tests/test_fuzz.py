@@ -32,6 +32,7 @@ from hypothesis import strategies as st
 from coperception_uavs import cli, config, config_io, schema
 from coperception_uavs.errors import ConfigError, UserError
 from model import config as model_config
+from model.methods import METHODS
 
 FUZZ = settings(
     deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large]
@@ -68,7 +69,7 @@ NAMES = (
     *schema.FORMATION_SHAPES,
     *schema.DETECTION_CLASSES,
     *schema.VEHICLE_TYPES,
-    *model_config.METHODS,
+    *METHODS,
     *model_config.LIFTINGS,
     *model_config.SELECTIONS,
     "train",

@@ -60,6 +60,17 @@ def shard(text: str) -> tuple[int, int]:
     return index, count
 
 
+def unit_float(text: str) -> float:
+    """argparse type: a finite number in [0, 1]."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"expected a value in [0, 1], got {text!r}")
+    return value
+
+
 def number_list(
     cast: Callable[[str], Any], minimum: float, maximum: float = math.inf
 ) -> Callable[[str], tuple]:

@@ -13,7 +13,9 @@ from coperception_uavs.cli.args import (
     number_list,
     positive_int,
     progress_bar,
+    unit_float,
 )
+from coperception_uavs.errors import UserError
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -31,6 +33,8 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def add_train(sub) -> None:
+    from model.methods import METHODS
+
     p = sub.add_parser(
         "train",
         help="train a collaborative detector (Where2comm or a baseline); under "
@@ -39,11 +43,14 @@ def add_train(sub) -> None:
     p.add_argument("--data", type=Path, required=True, help="DATAROOT to train on")
     p.add_argument("--out", type=Path, required=True, help="RUNDIR to write (or resume)")
     add_version_arg(p)
-    p.add_argument("--method", default=None, help="where2comm (default), no_collab, or a baseline")
+    p.add_argument("--method", default=None, choices=tuple(METHODS),
+                   help="where2comm (default), no_collab, or a baseline")  # fmt: skip
     p.add_argument("--config", type=Path, default=None, help="YAML with model/train sections")
     p.add_argument(
         "--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
-        help="override one config value, e.g. train.lr=0.001 (repeatable)",
+        help="override one config value, e.g. train.max_rounds=2 (the rounds training draws "
+        "from; evaluation sweeps its own, cpuav evaluate --rounds) or "
+        "model.comm.selection=threshold (repeatable)",
     )  # fmt: skip
     p.add_argument("--steps", type=positive_int, default=None, help="total steps of the run")
     p.add_argument("--device", default="auto", help="auto | cpu | cuda")
@@ -85,42 +92,53 @@ def train_config(args: argparse.Namespace):
     return resolve_run_config(args.config, args.overrides, base)
 
 
-def evaluate(checkpoints, data, out, split, sweep, device, version) -> list[dict]:
-    """Evaluate ``checkpoints`` over ``sweep`` with a progress bar; print the summary table."""
+def evaluate(checkpoints, data, out, split, sweep, device, version) -> list:
+    """Evaluate ``checkpoints`` over ``sweep`` with a progress bar (samples of every setting,
+    with a total and an ETA); print the summary table and where the files went."""
     from model import evaluation
 
     with progress_bar("evaluate", "sample") as on_progress:
-        done = {"n": 0}
-
-        def progress(label: str, _in_setting: int) -> None:
-            done["n"] += 1
-            on_progress(done["n"], 0)
-
         rows = evaluation.evaluate_checkpoints(
             checkpoints, data, out, split=split, sweep=sweep, device=device, version=version,
-            on_progress=progress,
+            on_progress=on_progress,
         )  # fmt: skip
     print(evaluation.summary_table(rows))
-    print(f"results: {Path(out) / 'results.json'} (table.md, predictions.json, "
-          "tradeoff.png, multiround.png, locnoise.png beside it)")  # fmt: skip
+    print(f"results: {Path(out) / 'results.json'} (table.md, tradeoff.png, multiround.png, "
+          f"locnoise.png beside it; predictions under {Path(out) / 'predictions'})")  # fmt: skip
     return rows
+
+
+def _selection(args: argparse.Namespace) -> tuple[str | None, float | None]:
+    """(--selection, --threshold): --threshold alone means threshold selection."""
+    if args.threshold is not None and args.selection == "topk":
+        raise UserError("--threshold applies to --selection threshold, not topk")
+    if args.threshold is not None:
+        return "threshold", args.threshold
+    return args.selection, None
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
     from model import evaluation
 
     defaults = evaluation.Sweep()
+    selection, threshold = _selection(args)
     sweep = evaluation.Sweep(
         budgets=args.budgets or defaults.budgets,
         rounds=args.rounds or defaults.rounds,
         loc_noise=args.loc_noise or defaults.loc_noise,
         smoothing_off=not args.no_smoothing_sweep,
+        selection=selection,
+        threshold=threshold,
+        predictions=args.predictions,
     )
     evaluate(args.checkpoint, args.data, args.out, args.split, sweep, args.device, args.version)
     return 0
 
 
 def add_evaluate(sub) -> None:
+    from model import evaluation
+    from model.config import SELECTIONS
+
     p = sub.add_parser("evaluate", help="evaluate checkpoints over budgets, rounds and noise")
     p.add_argument("--data", type=Path, required=True, help="DATAROOT to evaluate on")
     p.add_argument(
@@ -130,14 +148,28 @@ def add_evaluate(sub) -> None:
     p.add_argument("--out", type=Path, required=True, help="EVALDIR for results and plots")
     p.add_argument("--split", default="val", help="dataset split (default val)")
     add_version_arg(p)
+    budgets = ",".join(f"{b:g}" for b in evaluation.DEFAULT_BUDGETS)
     p.add_argument("--budgets", type=number_list(float, 0.0, 1.0), default=None,
-                   help="budgets as fractions of the BEV cells, e.g. 0.001,0.01,0.1,1")  # fmt: skip
+                   help="total budgets per message as fractions of the BEV cells, the one source "
+                   f"of an evaluation's budgets (training draws its own; default {budgets})")  # fmt: skip
     p.add_argument("--rounds", type=number_list(int, 1, 5), default=None,
-                   help="communication rounds to sweep, e.g. 1,2,3")  # fmt: skip
+                   help="communication rounds to sweep, the one source of an evaluation's rounds "
+                   "(training draws 1..train.max_rounds; default 1,2,3)")  # fmt: skip
     p.add_argument("--loc-noise", type=number_list(float, 0.0), default=None,
-                   help="localisation-noise std in metres, e.g. 0,0.2,0.4,0.6")  # fmt: skip
+                   help="localisation-noise std in metres (default 0,0.2,0.4,0.6)")  # fmt: skip
     p.add_argument("--no-smoothing-sweep", action="store_true",
                    help="skip the rows with the Gaussian filter off")  # fmt: skip
+    p.add_argument("--selection", choices=SELECTIONS, default=None,
+                   help="topk (the budget's best cells) or threshold (cells scoring above "
+                   "--threshold, capped by the budget); default: each checkpoint's "
+                   "model.comm.selection")  # fmt: skip
+    p.add_argument("--threshold", type=unit_float, default=None, metavar="T",
+                   help="score threshold in [0, 1] of threshold selection (implies --selection "
+                   "threshold; default: the checkpoint's model.comm.threshold)")  # fmt: skip
+    p.add_argument("--predictions", choices=evaluation.PREDICTIONS, default="default",
+                   help="settings written as nuScenes detection results under "
+                   "EVALDIR/predictions/RUN/SETTING.json: each checkpoint's default setting "
+                   "(full budget, one round, no noise), all, or none")  # fmt: skip
     p.add_argument("--device", default="auto", help="auto | cpu | cuda")
     p.set_defaults(func=cmd_evaluate)
 

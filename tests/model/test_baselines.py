@@ -113,7 +113,7 @@ def test_dense_baselines_send_every_whole_map_once(method: str) -> None:
         (i, j) for i in range(3) for j in range(3) if i != j
     ]
     for stats in output.comm:
-        assert (stats.round, stats.num_cells, stats.with_request) == (0, S * S, False)
+        assert (stats.round, stats.num_cells) == (0, S * S)
         assert stats.paper_bytes == FULL_MAP_BYTES
         assert stats.honest_bytes == FULL_MAP_BYTES + BITMASK_BYTES
 
