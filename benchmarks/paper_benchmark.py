@@ -355,8 +355,10 @@ def report(rows, timings: dict[str, float], plan: Plan, args) -> str:
     lines += [f"| {k} | {v:.0f} |" for k, v in timings.items()]
     lines += ["", f"Backbone: {plan.backbone_steps} end-to-end steps; every method then "
               f"{plan.collab_steps} steps on cached features.", ""]  # fmt: skip
-    lines += ["## Table 3 layout (one round, no noise; ablation variants below)", "",
-              format_table(table3_rows(rows))]  # fmt: skip
+    lines += ["## Table 3 layout (one round, no noise)", "", format_table(table3_rows(rows))]
+    ablation = [r for r in rows if r.variant]
+    if ablation:
+        lines += ["## Fusion ablation (Table 2 layout, full budget)", "", format_table(ablation)]
     for group in ("by_town", "by_altitude", "by_formation", "by_visibility"):
         lines += [f"## AP@0.5 {group.replace('_', ' ')} (full budget, no noise)", "",
                   by_group_table(rows, group), ""]  # fmt: skip

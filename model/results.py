@@ -80,8 +80,10 @@ def _order(row: ResultRow) -> tuple:
 
 def table3_rows(rows: Sequence[ResultRow]) -> list[ResultRow]:
     """The rows of the paper's Table 3 setting (no localisation noise, one round, the Gaussian
-    filter as trained), ordered as the paper: by method, then by bandwidth."""
-    chosen = [r for r in rows if r.loc_noise_m == 0 and r.rounds == 1 and r.smoothing]
+    filter on, no ablation variant), ordered as the paper: by method, then by bandwidth."""
+    chosen = [
+        r for r in rows if r.loc_noise_m == 0 and r.rounds == 1 and r.smoothing and not r.variant
+    ]
     return sorted(chosen, key=_order)
 
 

@@ -90,5 +90,6 @@ def test_report_renders_every_section(tmp_path) -> None:
         out, size, quick = tmp_path, "quick", True
 
     text = bench.report(rows_where(0.1), {"total": 12.0}, bench.QUICK, Args)
-    assert "| Where2comm +SPE |" not in text.split("## AP@0.5")[0]  # variants leave Table 3
+    table3, ablation = text.split("## Fusion ablation")[0], text.split("## Fusion ablation")[1]
+    assert "| Where2comm +SPE |" not in table3 and "| Where2comm +SPE |" in ablation
     assert text.count("| yes |") == 8

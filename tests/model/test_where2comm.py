@@ -114,3 +114,35 @@ def test_single_agent_and_gradients() -> None:
     grads = [p.grad for p in where2comm.parameters() if p.requires_grad]
     assert all(g is not None and torch.isfinite(g).all() for g in grads)
     assert out.comm == []
+
+
+def test_the_comm_config_decides_the_selection(inputs: AgentInputs) -> None:
+    torch.manual_seed(0)
+    cfg = small_model_config("where2comm")
+    topk = build_detector(cfg).eval()
+    strict = dataclasses.replace(cfg.comm, selection="threshold", threshold=0.6)
+    threshold = build_detector(dataclasses.replace(cfg, comm=strict)).eval()
+    threshold.load_state_dict(topk.state_dict())
+    plan = plan_for_budget(threshold, 1.0, 1)  # as training plans it: the config's rule
+    assert plan.threshold == 0.6 and plan_for_budget(topk, 1.0, 1).threshold is None
+    assert plan_for_budget(threshold, 1.0, 1, selection="topk").threshold is None  # a flag wins
+    with torch.no_grad():
+        sent = threshold(inputs, plan).rounds[0]
+        every = topk(inputs, plan_for_budget(topk, 1.0, 1)).rounds[0]
+    conf = sent.confidence  # smoothed scores above 0.6 only, never more than the budget
+    smoothed = threshold.smoothing(conf)
+    for stats in sent.comm:
+        assert stats.num_cells == int((smoothed[stats.sender] > 0.6).sum()) < 16 * 16
+    assert all(s.num_cells == 16 * 16 for s in every.comm)
+
+
+def test_budgets_and_rounds_are_not_model_settings() -> None:
+    from coperception_uavs.errors import ConfigError
+    from model.config import resolve_run_config
+
+    for key in ("model.comm.rounds=2", "model.comm.budget=0.5", "model.comm.budget_bytes=10"):
+        with pytest.raises(ConfigError, match="model.comm"):
+            resolve_run_config(overrides=[key])
+    cfg = resolve_run_config(overrides=["model.comm.smoothing=false", "model.comm.sigma=2.0"])
+    detector = build_detector(cfg.model)
+    assert not detector.smoothing.enabled and detector.smoothing.sigma == 2.0
