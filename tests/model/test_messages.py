@@ -51,13 +51,19 @@ def dense_collaborate(det, features: torch.Tensor, ego2global: torch.Tensor, pla
 CASES = [(1.0, 1, None), (0.1, 2, None), (0.3, 3, None), (0.004, 2, None), (1.0, 2, 0.4)]
 
 
-@pytest.mark.parametrize(("budget", "rounds", "threshold"), CASES)
-def test_messages_equal_the_dense_path(budget: float, rounds: int, threshold) -> None:
+def _case(budget: float, rounds: int, threshold: float | None):
+    """A 4-agent sample, a detector and its plan (threshold selection when one is given)."""
     torch.manual_seed(0)
-    det = build_detector(small_model_config("where2comm")).train()
+    det = build_detector(small_model_config("where2comm"))
     inputs = random_inputs(agents=4, seed=2)
     selection = "topk" if threshold is None else "threshold"
-    plan = plan_for_budget(det, budget, rounds, selection=selection, threshold=threshold)
+    return det, inputs, plan_for_budget(det, budget, rounds, selection, threshold)
+
+
+@pytest.mark.parametrize(("budget", "rounds", "threshold"), CASES)
+def test_messages_equal_the_dense_path(budget: float, rounds: int, threshold) -> None:
+    det, inputs, plan = _case(budget, rounds, threshold)
+    det.train()
     features = det.encode(inputs).detach()
     grads = []
     outputs = []
@@ -87,11 +93,8 @@ def test_messages_equal_the_dense_path(budget: float, rounds: int, threshold) ->
 
 @pytest.mark.parametrize(("budget", "rounds", "threshold"), CASES)
 def test_bytes_are_those_of_the_packed_messages(budget: float, rounds: int, threshold) -> None:
-    torch.manual_seed(0)
-    det = build_detector(small_model_config("where2comm")).eval()
-    inputs = random_inputs(agents=4, seed=2)
-    selection = "topk" if threshold is None else "threshold"
-    plan = plan_for_budget(det, budget, rounds, selection=selection, threshold=threshold)
+    det, inputs, plan = _case(budget, rounds, threshold)
+    det.eval()
     with torch.no_grad():
         out = det(inputs, plan)
         _, dense = dense_collaborate(det, det.encode(inputs), inputs.ego2global, plan)
