@@ -15,6 +15,7 @@ from nuscenes.eval.detection.data_classes import DetectionBox
 
 from coperception_uavs import io
 from devkit import plots
+from devkit.dataset import CoUAVs
 from devkit.evaluate import FrameDetections, evaluate_frames
 from devkit.targets import boxes_to_bev
 from devkit.visualize import load_predictions
@@ -26,6 +27,8 @@ from model.results import ResultRow, format_table, read_results, table3_rows, wr
 from tests.model.conftest import small_run_config
 
 SWEEP = evaluation.Sweep(budgets=(0.1, 1.0), rounds=(1, 2), loc_noise=(0.0, 0.4))
+#: The end-to-end run's smaller sweep: 4 settings.
+E2E = evaluation.Sweep(budgets=(0.1, 1.0), rounds=(1, 2), loc_noise=(0.0,), smoothing_off=False)
 
 
 def test_settings_of_a_budgeted_method_follow_its_config() -> None:
@@ -185,10 +188,11 @@ def test_predictions_file_reproduces_the_row(tiny_dataset: Path, checkpoint: Pat
 def test_a_checkpoint_evaluated_end_to_end(tiny_dataset: Path, checkpoint: Path, tmp_path: Path):
     progress = []
     rows = evaluation.evaluate_checkpoints(
-        [checkpoint], tiny_dataset, tmp_path, split="train", sweep=SWEEP, device="cpu",
+        [checkpoint], tiny_dataset, tmp_path, split="train", sweep=E2E, device="cpu",
         on_progress=lambda done, total: progress.append((done, total)),
     )  # fmt: skip
-    settings = evaluation.settings(METHODS["where2comm"], SWEEP, CommConfig(kernel_size=3))
+    settings = evaluation.settings(METHODS["where2comm"], E2E, CommConfig(kernel_size=3))
+    assert len(settings) == 4
     assert [(r.budget, r.rounds, r.smoothing, r.loc_noise_m) for r in rows] == [
         (s.budget, s.rounds, s.smoothing, s.loc_noise_m) for s in settings
     ]
@@ -205,3 +209,26 @@ def test_a_checkpoint_evaluated_end_to_end(tiny_dataset: Path, checkpoint: Path,
     assert payload["meta"]["setting"]["budget"] == 1.0 and payload["meta"]["use_camera"]
     drawn = load_predictions(file)  # what cpuav render --predictions reads
     assert sum(len(v) for v in drawn.values()) == sum(len(v) for v in payload["results"].values())
+
+
+def test_cpuav_evaluate_threshold_selection_then_render(
+    tiny_dataset: Path, checkpoint: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    from coperception_uavs import cli
+
+    common = ["evaluate", "--data", str(tiny_dataset), "--checkpoint", str(checkpoint),
+              "--split", "train", "--budgets", "1", "--rounds", "1", "--loc-noise", "0",
+              "--no-smoothing-sweep", "--device", "cpu"]  # fmt: skip
+    assert cli.main([*common, "--out", str(tmp_path / "bad"), "--selection", "topk",
+                     "--threshold", "0.5"]) == 2  # fmt: skip
+    assert "--threshold applies to --selection threshold" in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists()
+    out = tmp_path / "eval"
+    assert cli.main([*common, "--out", str(out), "--threshold", "0.3"]) == 0
+    (row,) = read_results(out / "results.json")
+    assert (row.selection, row.threshold) == ("threshold", 0.3)
+    assert "> 0.3" in (out / "table.md").read_text()
+    (file,) = (out / "predictions").rglob("*.json")
+    scene = CoUAVs(tiny_dataset).flights[0].name
+    assert cli.main(["render", str(tiny_dataset), "--scene", scene, "--out",
+                     str(tmp_path / "render"), "--predictions", str(file)]) == 0  # fmt: skip
