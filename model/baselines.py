@@ -335,7 +335,7 @@ def _v2xvit(cfg: ModelConfig) -> FullMapDetector:
     return FullMapDetector(cfg, fusion)
 
 
-#: The full-map baselines by method name (``model.methods.DETECTORS`` merges them).
+#: The full-map baselines by method name (the registry, ``model.methods.METHODS``, lists them).
 FULL_MAP_BASELINES: dict[str, Callable[[ModelConfig], nn.Module]] = {
     "when2com": _when2com,
     "v2vnet": _v2vnet,
