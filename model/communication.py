@@ -1,9 +1,12 @@
 """Where2comm's spatial confidence-aware communication (paper Sec. 4.2–4.3, Algorithm 1).
 
-Confidence and request maps, the selection matrices M_i→j, the communication graph A, sparse
-messages and their byte counts. Every map here lies in the *sender's* own BEV grid; warping
-between agents is :mod:`model.warp`'s job. Agent-pair tensors are indexed ``[sender i, receiver
-j]`` throughout, so ``masks[i, j]`` is M_i→j and ``graph[i, j]`` is the edge i → j.
+Confidence and request maps, the selection matrices M_i→j, the communication graph A, the
+messages that travel (:class:`Message`: packed by the sender, unpacked by the receiver) and all
+of the project's communication accounting: the paper's bytes, the honest bytes, full maps, late
+fusion's boxes, log2 (:func:`log2_bytes`), the one bytes-per-float constant. Every map here lies
+in the *sender's* own BEV grid; warping between agents is :mod:`model.warp`'s job. Agent-pair
+tensors are indexed ``[sender i, receiver j]`` unless said otherwise, so ``masks[i, j]`` is
+M_i→j and ``graph[i, j]`` is the edge i → j; what a receiver holds is receiver-major.
 """
 
 from __future__ import annotations

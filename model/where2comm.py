@@ -3,9 +3,10 @@
 Per sample of A agents: every agent encodes its five cameras into F_i⁽⁰⁾ in its own BEV grid;
 then, per round k, the decoder's class head gives the spatial confidence C_i (the generator,
 parameters shared), the previous round's request maps R_j = 1 − C_j are warped into each
-sender's grid, each sender selects its top cells (``communication.select_messages``), sends
-Z_i→j = M_i→j ⊙ F_i together with its confidence, the receiver warps what arrived into its grid
-(by the relative pose from the *noisy* poses) and fuses it with confidence-aware attention into
+sender's grid, each sender selects its top cells (``communication.select_messages``) and packs
+a :class:`~model.communication.Message` per edge (Z_i→j = M_i→j ⊙ F_i at those cells, with its
+confidence map); the receiver unpacks what arrived, warps it into its grid (by the relative
+pose from the *noisy* poses) and fuses it with confidence-aware attention into
 F_i⁽ᵏ⁺¹⁾, which the decoder turns into that round's detections. ``no_collab`` is the same
 network that never sends anything.
 """
