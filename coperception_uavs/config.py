@@ -60,14 +60,22 @@ class TrafficConfig:
     parked density per km of curb, behaviour. The defaults keep most vehicles moving: about 10
     per km of lane is what the intersections carry before a quarter of them stand (issue 11)."""
 
-    vehicles_per_km_lane: float = 8.0
-    parked_per_km_curb: float = 10.0
-    lot_occupancy: float = 0.1
-    stop_probability: float = 0.05
+    vehicles_per_km_lane: float = 12.0
+    parked_per_km_curb: float = 12.0
+    lot_occupancy: float = 0.15
+    stop_probability: float = 0.02
     speed_mps: tuple[float, float] = (6.0, 12.0)
     type_weights: dict[str, float] = field(
         default_factory=lambda: {"car": 0.7, "van": 0.15, "truck": 0.1, "bus": 0.05}
     )
+    #: Signals at crossings where at least ``signal_min_lanes`` lanes arrive (4: all; 6: those
+    #: of a road with two lanes per direction): cycle, amber and all-red of each of the two
+    #: phases; offsets tuned for green waves at ``green_wave_mps`` (0: every offset zero).
+    signal_min_lanes: int = 6
+    signal_cycle_s: float = 24.0
+    signal_amber_s: float = 3.0
+    signal_all_red_s: float = 1.0
+    green_wave_mps: float = 8.0
 
     def __post_init__(self) -> None:
         _require(
@@ -84,6 +92,19 @@ class TrafficConfig:
             "traffic.speed_mps",
             "must be [low, high] with 0 < low <= high <= 40",
         )
+        _require(self.signal_min_lanes >= 1, "traffic.signal_min_lanes", "must be >= 1")
+        _require(
+            self.signal_amber_s >= 0 and self.signal_all_red_s >= 0,
+            "traffic.signal_amber_s",
+            "amber and all-red must be >= 0",
+        )
+        _require(
+            20.0 <= self.signal_cycle_s <= 240.0
+            and self.signal_cycle_s / 2 - self.signal_amber_s - self.signal_all_red_s >= 5.0,
+            "traffic.signal_cycle_s",
+            "must be in [20, 240] s, leaving each phase >= 5 s of green",
+        )
+        _require(0 <= self.green_wave_mps <= 40, "traffic.green_wave_mps", "must be in [0, 40]")
         _choices(self.type_weights, tuple(schema.VEHICLE_TYPES), "traffic.type_weights")
         _require(
             all(w >= 0 for w in self.type_weights.values()) and sum(self.type_weights.values()) > 0,

@@ -27,6 +27,7 @@ from scipy.spatial import cKDTree
 from coperception_uavs.config import TrafficConfig
 from generator.scene.intersections import SIZE_CLASSES, overlapping, pose_on
 from generator.scene.network import RoadNetwork
+from generator.scene.signals import AMBER, GREEN, SignalController, SignalPlan
 from generator.scene.town import Town
 from generator.scene.vehicles import Driving, Parked
 
@@ -51,10 +52,12 @@ class Simulation:
         network: RoadNetwork,
         driving: Driving,
         parked: Parked,
+        signals: SignalPlan,
         cfg: TrafficConfig,
         rng: np.random.Generator,
     ) -> None:
         self.town, self.paths, self.cfg, self.rng = network.town, network.paths, cfg, rng
+        self.signals, self.t = SignalController(signals), 0.0
         self.tables, self.setback, self.turns = network.conflicts, network.setback, network.turns
         vehicles, lane, s = driving.vehicles, driving.lane, driving.s
         n = len(vehicles)
@@ -138,14 +141,25 @@ class Simulation:
             self.paths.length[lane] - self.setback[lane] - self.s - self.length / 2,
         )
 
-    def _grant(self, lead: np.ndarray, tail_rear: np.ndarray) -> None:
-        """Queues front vehicles for their intersection (longest-waiting first) when the lane
+    def _revoke(self, aspects: np.ndarray) -> None:
+        """Takes back, once their signal leaves green, the grants of vehicles still on their lane
+        that can stop comfortably (not yet ranked, :meth:`_priority`)."""
+        on_lane, lane, _ = self._to_wait()
+        back = on_lane & (self.held >= 0) & ~self.passed & (self.rank < 0)
+        back &= aspects[lane] != GREEN
+        self.held[back], self.reserved[back] = -1, -1
+
+    def _grant(self, lead: np.ndarray, tail_rear: np.ndarray, aspects: np.ndarray) -> None:
+        """Queues front vehicles for their intersection (longest-waiting first) when their
+        signal shows green (amber: only those that could not stop comfortably) and the lane
         beyond has room for them."""
         p = self.paths
         on_lane, lane, to_wait = self._to_wait()
         front = on_lane & (lead < 0) & (self.held < 0) & (to_wait < _REQUEST_M)
         self.wait[front & (self.v < STOPPED_MPS)] += DT_S
-        cand = np.flatnonzero(front & np.isnan(self.stop_front))
+        must_go = (self.v > 1.0) & (to_wait <= self.v**2 / (2 * _IDM_B) + 1.0)
+        go = (aspects[lane] == GREEN) | ((aspects[lane] == AMBER) & must_go)
+        cand = np.flatnonzero(front & go & np.isnan(self.stop_front))
         if len(cand) == 0:
             return
         coming = (self.held >= 0) & ~self.passed
@@ -336,11 +350,24 @@ class Simulation:
         self.dwell[arrived] -= DT_S
         self.stop_front[planned & ((arrived & (self.dwell <= 0)) | (dist < -0.5))] = np.nan
 
+    def _demand(self, lead: np.ndarray) -> np.ndarray:
+        """<bool: N, 2> whether a phase of a node has a front vehicle within :data:`_REQUEST_M`
+        of its waiting point that has not been let through yet."""
+        on_lane, lane, to_wait = self._to_wait()
+        phase = self.signals.plan.phase[lane]
+        asking = on_lane & (lead < 0) & (self.held < 0) & (to_wait < _REQUEST_M) & (phase >= 0)
+        out = np.zeros((len(self.town.nodes), 2), dtype=bool)
+        out[self.paths.end_node[lane[asking]], phase[asking]] = True
+        return out
+
     def step(self) -> None:
         lead, tail_rear, tail_v = self._order()
-        self._grant(lead, tail_rear)
+        aspects = self.signals.aspects(self.t, self._demand(lead))
+        self._revoke(aspects)
+        self._grant(lead, tail_rear, aspects)
         ds = self._advance(*self._gaps(lead, tail_rear, tail_v))
         self._commit(self._guard(ds))
+        self.t += DT_S
 
 
 class CollisionGuard:

@@ -16,6 +16,7 @@ import numpy as np
 from coperception_uavs import geometry
 from coperception_uavs.config import TrafficConfig
 from generator.scene.network import RoadNetwork
+from generator.scene.signals import plan_signals
 from generator.scene.simulation import DT_S, STOPPED_MPS, Simulation
 from generator.scene.town import Town
 from generator.scene.vehicles import Vehicle, spawn_driving, spawn_parked
@@ -109,7 +110,7 @@ def simulate_traffic(
     yaw = np.empty((steps + 1, n + len(parked.vehicles)))
     xy[:, n:], yaw[:, n:] = parked.xy, parked.yaw
     if n:
-        sim = Simulation(network, driving, parked, cfg, rng)
+        sim = Simulation(network, driving, parked, plan_signals(town, cfg), cfg, rng)
         for k in range(warm + steps + 1):
             if k >= warm:
                 xy[k - warm, :n], yaw[k - warm, :n] = sim.pose()
