@@ -57,8 +57,10 @@ class TownConfig:
 @dataclass(frozen=True)
 class TrafficConfig:
     """Vehicles: driving density per km of lane (times the town style's ``traffic_scale``),
-    parked density per km of curb, behaviour. The defaults keep most vehicles moving: about 10
-    per km of lane is what the intersections carry before a quarter of them stand (issue 11)."""
+    parked density per km of curb, behaviour, and the signals of the crossings. The defaults
+    give the paper's density (>= 12 boxes in view per image) with >= half of the annotated
+    boxes moving and <= 35 % of the driving vehicles stopped at any time (issue 18,
+    docs/benchmark.md "Traffic")."""
 
     vehicles_per_km_lane: float = 12.0
     parked_per_km_curb: float = 12.0

@@ -1,6 +1,7 @@
 """Traffic that moves, in every town style at the defaults (simulation only, no rendering):
-moving vehicles are at least half of all, at most a quarter of the driving ones are stopped at
-any time, and no two footprints overlap (an independent separating-axis test)."""
+moving vehicles are at least half of all, at most 35 % of the driving ones are stopped at any
+time (queues at red lights included), and no two footprints overlap (an independent
+separating-axis test)."""
 
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ from generator.scene.town import Town, build_town
 from generator.scene.traffic import Traffic, simulate_traffic
 
 MIN_MOVING = 0.5  # of all vehicles
-MAX_STOPPED = 0.25  # of the driving ones
+MAX_STOPPED = 0.35  # of the driving ones (issue 18: queues at red lights are real)
 
 
 def _town(style: str, seed: int) -> Town:
