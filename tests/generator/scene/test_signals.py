@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from coperception_uavs.config import TownConfig, TrafficConfig
+from coperception_uavs.errors import ConfigError
 from generator.scene.signals import AMBER, GREEN, RED, SignalController, SignalPlan, plan_signals
 from generator.scene.simulation import DT_S
 from generator.scene.town import Town, build_town
@@ -128,3 +129,13 @@ def test_offsets_make_green_waves(town: Town, min_lanes: int) -> None:
     assert min(passed_wave, passed_flat) > 200
     wave, no_wave = reds_wave / passed_wave, reds_flat / passed_flat
     assert wave < 0.9 * no_wave, f"reds met: {wave:.0%} with offsets, {no_wave:.0%} without"
+
+
+@pytest.mark.parametrize(
+    ("key", "value"),
+    [("signal_cycle_s", 10.0), ("signal_cycle_s", 14.0), ("signal_amber_s", -1.0),
+     ("signal_min_lanes", 0), ("green_wave_mps", -2.0)],
+)  # fmt: skip
+def test_bad_signal_settings_are_rejected(key: str, value: float) -> None:
+    with pytest.raises(ConfigError, match=f"traffic.{key}"):
+        dataclasses.replace(CFG, **{key: value})
