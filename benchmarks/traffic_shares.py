@@ -161,8 +161,8 @@ def crosscheck(dataroot: Path) -> None:
     channels = [schema.channel_name(d, k) for k in range(cfg.swarm.num_uavs)
                 for d in schema.DIRECTIONS]  # fmt: skip
     print("| flight | town | altitude m | images | devkit ANY / image | estimate / image "
-          "| mean abs. difference |")  # fmt: skip
-    print("|---|---|---:|---:|---:|---:|---:|")
+          "| mean abs. difference | written boxes / sample | moving % of them |")  # fmt: skip
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|")
     for spec in config.flight_plan(cfg):
         scene = prepare_flight(cfg, seed, spec)
         real, est = [], []
@@ -177,9 +177,22 @@ def crosscheck(dataroot: Path) -> None:
                 _, boxes, _ = nusc.get_sample_data(token, box_vis_level=BoxVisibility.ANY)
                 real.append(len(boxes)), est.append(int(estimate))
         real_a, est_a = np.array(real), np.array(est)
+        written = _written_attributes(nusc, seed, spec.index, len(scene.times_s))
         print(f"| {spec.index} | {spec.town} | {spec.altitude_m:.0f} | {len(real)} "
               f"| {real_a.mean():.1f} | {est_a.mean():.1f} "
-              f"| {np.abs(real_a - est_a).mean():.1f} |")  # fmt: skip
+              f"| {np.abs(real_a - est_a).mean():.1f} | {len(written) / len(scene.times_s):.0f} "
+              f"| {100 * np.mean(np.array(written) == 'vehicle.moving'):.0f} |")  # fmt: skip
+
+
+def _written_attributes(nusc: object, seed: int, flight: int, samples: int) -> list[str]:
+    """Attribute names of every sample_annotation written for a flight's samples."""
+    out = []
+    for index in range(samples):
+        sample = nusc.get("sample", make_token(seed, "sample", flight, index))
+        for token in sample["anns"]:
+            ann = nusc.get("sample_annotation", token)
+            out += [nusc.get("attribute", a)["name"] for a in ann["attribute_tokens"]]
+    return out
 
 
 def main() -> None:

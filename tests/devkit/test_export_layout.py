@@ -213,11 +213,16 @@ def test_tables_names_and_splits(source: CoUAVs, exported: Path, loader_nusc: Nu
 
 
 def test_pictures_linked_and_seg_recoloured(tiny_dataset: Path, exported: Path) -> None:
-    image = next(iter(sorted((tiny_dataset / "samples" / "CAM_BOTTOM_id_0").glob("*.jpg"))))
+    def segmentation(image: Path) -> np.ndarray:
+        return np.asarray(Image.open(image.with_name(image.stem + "_seg.png")))
+
+    images = sorted((tiny_dataset / "samples" / "CAM_BOTTOM_id_0").glob("*.jpg"))
+    vehicle_ids = list(schema.VEHICLE_SEMANTIC_IDS)
+    image = next(i for i in images if np.isin(segmentation(i), vehicle_ids).any())
     relative = image.relative_to(tiny_dataset)
     assert os.stat(exported / relative).st_ino == os.stat(image).st_ino
     seg = relative.with_name(relative.stem + "_seg.png")
-    ids_src = np.asarray(Image.open(tiny_dataset / seg))
+    ids_src = segmentation(image)
     ids_out = np.asarray(Image.open(exported / seg))
     np.testing.assert_array_equal(ids_out, ids_src)
     vehicle = np.isin(ids_src, list(schema.VEHICLE_SEMANTIC_IDS))

@@ -59,7 +59,10 @@ def test_crossing_approaches_are_never_green_together(town: Town) -> None:
 def test_green_ends_in_amber_then_all_red(town: Town) -> None:
     plan = plan_signals(town, CFG)
     aspects = _record(plan, 4 * CFG.signal_cycle_s, None, seed=1)
-    amber_steps, all_red_steps = round(CFG.signal_amber_s / DT_S), round(CFG.signal_all_red_s / DT_S)
+    amber_steps, all_red_steps = (
+        round(CFG.signal_amber_s / DT_S),
+        round(CFG.signal_all_red_s / DT_S),
+    )
     ends = 0
     for lane in np.flatnonzero(plan.phase >= 0):
         seq = aspects[:, lane]

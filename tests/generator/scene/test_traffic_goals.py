@@ -47,7 +47,10 @@ def test_boxes_in_view_and_moving_share(scene: FlightScene) -> None:
         )
         in_view_counts += per_image.tolist()
         attribute = np.array(scene.traffic.state(t).attribute)[seen]
-        moving, annotated = moving + np.sum(attribute == "vehicle.moving"), annotated + len(attribute)
+        moving, annotated = (
+            moving + np.sum(attribute == "vehicle.moving"),
+            annotated + len(attribute),
+        )
     assert np.mean(in_view_counts) >= 12, f"{np.mean(in_view_counts):.1f} boxes in view"
     assert moving >= 0.5 * annotated, f"moving {moving} of {annotated}"
 
