@@ -62,7 +62,7 @@ class TrafficConfig:
     boxes moving and <= 35 % of the driving vehicles stopped at any time (issue 18,
     docs/benchmark.md "Traffic")."""
 
-    vehicles_per_km_lane: float = 12.0
+    vehicles_per_km_lane: float = 11.0
     parked_per_km_curb: float = 12.0
     lot_occupancy: float = 0.15
     stop_probability: float = 0.02

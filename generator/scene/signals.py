@@ -4,19 +4,19 @@ clearance, and offsets tuned so that green waves form along the roads (pure nump
 A crossing (a node where lanes of both axes end) is signalised when at least
 ``traffic.signal_min_lanes`` lanes arrive there (4: every crossing; 6, the default: those of a
 road with two lanes per direction, while two single-lane streets meet at a give-way crossing);
-edge nodes, where vehicles U-turn, never are. Phase 0 serves the approaches along y (northbound and southbound lanes), phase 1
-those along x; each phase runs green, amber, all-red, so approaches of different phases, which
-cross each other, never have green or amber at once. Within a phase, turning vehicles give way
-to the movements they cross as at an unsignalised node (permissive turns,
-:mod:`generator.scene.simulation`).
+edge nodes, where vehicles U-turn, never are. Phase 0 serves the approaches along y
+(northbound and southbound lanes), phase 1 those along x; each phase runs green, amber,
+all-red, so approaches of different phases, which cross each other, never have green or amber
+at once. Within a phase, turning vehicles give way to the movements they cross as at a
+give-way crossing (permissive turns, :mod:`generator.scene.simulation`); the controller
+(:class:`SignalController`) skips a phase nobody waits for.
 
 Offsets: a platoon that leaves a crossing at the start of its phase's green and drives at the
 design speed ``traffic.green_wave_mps`` to the next signalised crossing of its road arrives
 after ``tau`` = distance / speed; it meets green there when the next crossing's offset is
-``tau`` later, or a little less. The offsets
-minimise, by coordinate descent over whole seconds, the summed share of such arrivals that meet
-red over every road link in both directions (a grid cannot give every direction a perfect
-wave; this balances them).
+``tau`` later, or a little less. The offsets minimise, by coordinate descent over whole
+seconds, the summed share of such platoons that meet red over every road link in both
+directions (a grid cannot give every direction a perfect wave; this balances them).
 """
 
 from __future__ import annotations

@@ -7,7 +7,9 @@ intersection whose next pose would touch another one (a backstop: the rules belo
 footprints apart on their own).
 
 A lane's front vehicle joins its intersection's queue :data:`_REQUEST_M` before its waiting
-point, once the lane beyond has room for it. Queued vehicles pass in a fixed order: first those
+point, once the lane beyond has room for it and, at a signalised crossing
+(:mod:`generator.scene.signals`), its signal shows green (amber: only if it could not stop
+comfortably any more); a grant not yet acted on is taken back when the signal leaves green. Queued vehicles pass in a fixed order: first those
 that can no longer stop comfortably before their waiting point, in the order they got there,
 then the others by when they would. Each gives way only where it matters: it may drive on until
 its footprint would come near the path of one before it that has not yet gone past its own
