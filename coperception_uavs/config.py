@@ -74,7 +74,7 @@ class TrafficConfig:
     #: of a road with two lanes per direction): cycle, amber and all-red of each of the two
     #: phases; offsets tuned for green waves at ``green_wave_mps`` (0: every offset zero).
     signal_min_lanes: int = 6
-    signal_cycle_s: float = 24.0
+    signal_cycle_s: float = 22.0
     signal_amber_s: float = 3.0
     signal_all_red_s: float = 1.0
     green_wave_mps: float = 8.0
