@@ -23,30 +23,36 @@ SEED = 4242
 
 
 def _cfg() -> GenerationConfig:
-    """`paper` flights over the default 480 m towns, 6 samples 4 s apart, at 60 m."""
+    """`paper` flights over the default 480 m towns, 6 samples 4 s apart."""
     return config.resolve(
         "paper",
         overrides=("town.extent_m=480", "town.texture_m_per_px=0.5",
-                   "dataset.samples_per_flight=6", "dataset.altitudes_m=[60]"),
+                   "dataset.samples_per_flight=6"),
     )  # fmt: skip
 
 
 @pytest.fixture(scope="module", params=schema.TOWN_STYLES)
-def scene(request: pytest.FixtureRequest) -> FlightScene:
+def scenes(request: pytest.FixtureRequest) -> list[FlightScene]:
+    """The style's first discipline flight at each altitude (40, 60, 80 m)."""
     cfg = _cfg()
-    spec = next(s for s in config.flight_plan(cfg) if s.town == request.param)
-    return prepare_flight(cfg, SEED, spec)
+    specs = {s.altitude_m: s for s in reversed(config.flight_plan(cfg)) if s.town == request.param}
+    return [prepare_flight(cfg, SEED, specs[a]) for a in cfg.dataset.altitudes_m]
 
 
-def test_boxes_in_view_and_moving_share(scene: FlightScene) -> None:
+@pytest.fixture(scope="module")
+def scene(scenes: list[FlightScene]) -> FlightScene:
+    return scenes[1]
+
+
+def test_boxes_in_view_and_moving_share(scenes: list[FlightScene]) -> None:
     in_view_counts, moving, annotated = [], 0, 0
-    for t in scene.times_s:
-        positions, quaternions = scene.swarm.poses(t)
+    for flight, t in ((f, t) for f in scenes for t in f.times_s):
+        positions, quaternions = flight.swarm.poses(t)
         per_image, seen = boxes_in_view(
-            scene.town, scene.traffic, t, positions, quaternions, scene.rig, 150.0
+            flight.town, flight.traffic, t, positions, quaternions, flight.rig, 150.0
         )
         in_view_counts += per_image.tolist()
-        attribute = np.array(scene.traffic.state(t).attribute)[seen]
+        attribute = np.array(flight.traffic.state(t).attribute)[seen]
         moving, annotated = (
             moving + np.sum(attribute == "vehicle.moving"),
             annotated + len(attribute),
