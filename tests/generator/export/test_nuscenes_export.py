@@ -68,6 +68,8 @@ def test_projection_of_fully_visible_vehicles_overlaps_their_tight_box(
         corners = view_points(box.corners(), k, normalize=True)[:2]
         sd = nusc.get("sample_data", rec["sample_data_token"])
         width, height = sd["width"], sd["height"]
+        if corners.min() < 0 or corners[0].max() > width or corners[1].max() > height:
+            continue  # cut by the border: min/max of the corners overstates what is in view
         projected = [
             max(corners[0].min(), 0.0), max(corners[1].min(), 0.0),
             min(corners[0].max(), width), min(corners[1].max(), height),
