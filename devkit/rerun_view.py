@@ -105,9 +105,8 @@ def true_positives(det: Detections, gt_boxes: np.ndarray, gt_names: list[str]) -
     for name in set(det.names):
         mine = np.array([n == name for n in det.names])
         theirs = np.array([n == name for n in gt_names], dtype=bool)
-        tp[mine] = evaluate.match_frame(
-            det.boxes[mine], det.scores[mine], gt_boxes[theirs].reshape(-1, 7), MATCH_IOU
-        )
+        iou = evaluate.bev_iou(det.boxes[mine], gt_boxes[theirs].reshape(-1, 7))
+        tp[mine] = evaluate.greedy_assign(iou, det.scores[mine], MATCH_IOU) >= 0
     return tp
 
 

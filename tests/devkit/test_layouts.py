@@ -248,6 +248,6 @@ def test_uav3d_trains_two_steps_and_evaluates(uav3d: Path, tmp_path: Path) -> No
     results = json.loads((tmp_path / "eval" / "results.json").read_text())
     assert results
     ds = CoUAVs(uav3d)
-    predictions = json.loads((tmp_path / "eval" / "predictions.json").read_text())
-    tokens = predictions.get("results", predictions)
+    (written,) = (tmp_path / "eval" / "predictions").glob("*/*.json")
+    tokens = json.loads(written.read_text())["results"]
     assert set(tokens) <= set(ds.samples("scene_0001"))
