@@ -6,9 +6,13 @@ import argparse
 import shutil
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from coperception_uavs.cli.args import StepBar, non_negative_int, positive_int, progress_bar
 from coperception_uavs.cli.model_commands import evaluate
+
+if TYPE_CHECKING:
+    from model.results import ResultRow
 
 #: The val sweep of the demo: enough rows for the trade-off plot, few enough to stay quick.
 DEMO_BUDGETS, DEMO_ROUNDS, DEMO_NOISE = (0.01, 1.0), (1, 2), (0.0, 0.4)
@@ -104,25 +108,23 @@ def _demo_model(dataroot: Path, out: Path, steps: int, stage: _Stages) -> int:
     with progress_bar("evaluate train", "sample", leave=False) as on_progress:
         rows = evaluation.evaluate_checkpoints(
             [run_dir], dataroot, out / "eval-train", split="train", sweep=full, device="cpu",
-            on_progress=lambda _label, done: on_progress(done, 0),
+            on_progress=on_progress,
         )  # fmt: skip
     _explain_ap(_full_budget_ap(val), rows[0], steps)
     stage.finish()
     return 0
 
 
-def _full_budget_ap(rows: list[dict]) -> dict:
+def _full_budget_ap(rows: list[ResultRow]) -> ResultRow:
     """The val row of the default setting (full budget, 1 round, no noise)."""
-    return next(
-        r for r in rows if r["budget"] == 1.0 and r["rounds"] == 1 and r["loc_noise"] == 0.0
-    )
+    return next(r for r in rows if r.budget == 1.0 and r.rounds == 1 and r.loc_noise_m == 0.0)
 
 
-def _explain_ap(val: dict, train_row: dict, steps: int) -> None:
+def _explain_ap(val: ResultRow, train_row: ResultRow, steps: int) -> None:
     print(
-        f"\nBEV AP in % at full budget, 1 round: val AP@0.5 {100 * val['ap50']:.1f}, "
-        f"AP@0.3 {100 * val['ap30']:.1f}; the training samples AP@0.5 "
-        f"{100 * train_row['ap50']:.1f}, AP@0.3 {100 * train_row['ap30']:.1f}\n"
+        f"\nBEV AP in % at full budget, 1 round: val AP@0.5 {100 * val.ap50:.1f}, "
+        f"AP@0.3 {100 * val.ap30:.1f}; the training samples AP@0.5 "
+        f"{100 * train_row.ap50:.1f}, AP@0.3 {100 * train_row.ap30:.1f}\n"
         f"-> {steps} steps on the tiny preset's 4 training samples are a smoke test: an AP near "
         "zero on val is expected (4 samples teach nothing general); the AP on the training "
         "samples, far above it, shows that the model learns. Results worth comparing with the "

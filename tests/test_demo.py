@@ -1,0 +1,31 @@
+"""The demo's closing lines, on hand-made result rows (the whole demo runs in `make demo`)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+
+from coperception_uavs.cli import demo
+from model.results import ResultRow
+
+ROW = ResultRow(
+    method="where2comm", budget=1.0, rounds=1, smoothing=True, selection="topk", threshold=None,
+    loc_noise_m=0.0, paper_log2_bytes=20.0, honest_bytes=1e6, ap30=0.25, ap50=0.125, ap70=0.0,
+    num_frames=4, num_gt=10,
+)  # fmt: skip
+
+
+def test_the_closing_line_compares_val_with_the_training_split(capsys: pytest.CaptureFixture):
+    val = [
+        dataclasses.replace(ROW, budget=0.01, ap50=0.5),
+        dataclasses.replace(ROW, rounds=2, ap50=0.5),
+        dataclasses.replace(ROW, loc_noise_m=0.4, ap50=0.5),
+        ROW,
+    ]
+    train_row = dataclasses.replace(ROW, ap30=0.875, ap50=0.75)
+    demo._explain_ap(demo._full_budget_ap(val), train_row, 40)
+    out = capsys.readouterr().out
+    assert "val AP@0.5 12.5, AP@0.3 25.0" in out
+    assert "training samples AP@0.5 75.0, AP@0.3 87.5" in out
+    assert "40 steps" in out
