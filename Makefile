@@ -31,12 +31,13 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/profile_flight.py --preset small --top 15
 	$(BIN)/python benchmarks/model_speed.py
 
-# The paper's performance–bandwidth benchmark: 81 min measured on 2 cores (--quick: every step, < 15 min).
+# The paper's performance–bandwidth benchmark (docs/benchmark.md gives its measured time on 2 cores;
+# bench-paper-quick: every step, small). Results go to docs/results/paper, the data to bench_paper.
 bench-paper: $(STAMP)
-	$(BIN)/python benchmarks/paper_benchmark.py --out bench_paper
+	$(BIN)/python benchmarks/paper_benchmark.py --out bench_paper --results docs/results/paper
 
 bench-paper-quick: $(STAMP)
-	$(BIN)/python benchmarks/paper_benchmark.py --out bench_paper_quick --quick
+	$(BIN)/python benchmarks/paper_benchmark.py --out bench_paper_quick --size quick
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -41,7 +41,7 @@ from typing import Any
 from coperception_uavs import io
 
 ROOT = Path(__file__).resolve().parents[1]
-RESULTS, TIMINGS, ENV = "results.json", "timings.json", "env.json"
+RESULTS, TIMINGS, ENV, CLAIMS = "results.json", "timings.json", "env.json", "claims.json"
 #: Distributions whose versions env.json records.
 PACKAGES = ("torch", "numpy", "mujoco", "nuscenes-devkit")
 BLOCK = re.compile(
@@ -53,6 +53,10 @@ MARKER = re.compile(r"<!-- generated:(begin|end) ")
 #: Method order of the paper's Table 3 (methods it does not list come after, by name).
 TABLE3_ORDER = ("no_collab", "late_fusion", "when2com", "v2vnet", "v2xvit", "disconet",
                 "where2comm", "early_fusion")  # fmt: skip
+
+
+#: The test set the headline tables come from (the paper benchmark's discipline flights).
+HEADLINE_TEST_SET = "discipline"
 
 
 class TablesError(ValueError):
@@ -117,6 +121,7 @@ class Results:
     rows: list[dict[str, Any]]
     timings: dict[str, float]
     env: dict[str, Any]
+    claims: list[dict[str, Any]]
 
     @classmethod
     def read(cls, path: Path) -> Results:
@@ -124,7 +129,12 @@ class Results:
         if missing:
             raise TablesError(f"{path}: lacks {', '.join(missing)}")
         rows = json.loads((path / RESULTS).read_text())["rows"]
-        return cls(path, rows, *(json.loads((path / n).read_text()) for n in (TIMINGS, ENV)))
+        claims = (
+            json.loads((path / CLAIMS).read_text())["claims"] if (path / CLAIMS).is_file() else []
+        )
+        return cls(
+            path, rows, *(json.loads((path / n).read_text()) for n in (TIMINGS, ENV)), claims
+        )
 
 
 def _percent(value: float | None) -> str:
@@ -138,11 +148,18 @@ def _interval(row: Mapping[str, Any], key: str) -> str:
     return f"[{_percent(extras[f'{key}_low'])}, {_percent(extras[f'{key}_high'])}]"
 
 
+def _headline(row: Mapping[str, Any]) -> bool:
+    """A row of the headline test set (rows without a ``test_set`` name belong to it)."""
+    return row.get("test_set", "") in ("", HEADLINE_TEST_SET)
+
+
 def _table3_setting(row: Mapping[str, Any]) -> bool:
-    """One round, no localisation noise, the Gaussian filter on (the paper's Table 3)."""
+    """One round, no localisation noise, the Gaussian filter on (the paper's Table 3), on the
+    headline test set."""
     return (
         row.get("rounds", 1) == 1 and row.get("loc_noise_m", 0) == 0 and row.get("smoothing", True)
-    )
+        and _headline(row)
+    )  # fmt: skip
 
 
 def _log2(num_bytes: float | None) -> str:
@@ -162,17 +179,54 @@ def table3(results: Results) -> str:
     """The paper's Table 3 setting (one round, no noise, filter on): one line per method,
     variant and budget, paper bytes (log2), honest bytes (log2), AP@0.5 with its interval."""
     chosen = [r for r in results.rows if _table3_setting(r)]
-    chosen.sort(key=lambda r: (_method_rank(r["method"]), r.get("variant") or "",
-                               r.get("paper_log2_bytes", 0)))  # fmt: skip
+    return _rows_table(chosen)
+
+
+def _rows_table(chosen: list[dict[str, Any]]) -> str:
+    """One line per row: method, variant, run (seed), budget, rounds, bytes in both
+    conventions (log2), AP@0.5 with its interval, AP@0.7."""
+    chosen = sorted(chosen, key=lambda r: (_method_rank(r["method"]), r.get("variant") or "",
+                    r.get("run") or "", r.get("rounds", 1), r.get("paper_log2_bytes", 0)))  # fmt: skip
     lines = [
-        [r["method"], r.get("variant") or "–", f"{r.get('budget', 1.0):g}",
-         f"{r.get('paper_log2_bytes', 0.0):.2f}", _log2(r.get("honest_bytes")),
-         _percent(r.get("ap50")), _interval(r, "ap50"), _percent(r.get("ap70"))]
+        [r["method"], r.get("variant") or "–", r.get("run") or "–", f"{r.get('budget', 1.0):g}",
+         str(r.get("rounds", 1)), f"{r.get('paper_log2_bytes', 0.0):.2f}",
+         _log2(r.get("honest_bytes")), _percent(r.get("ap50")), _interval(r, "ap50"),
+         _percent(r.get("ap70"))]
         for r in chosen
     ]  # fmt: skip
-    header = ("method", "variant", "budget", "paper log2 bytes", "honest log2 bytes",
-              "AP@0.5", "95 % CI", "AP@0.7")  # fmt: skip
-    return _table(header, ("---",) * 3 + ("---:",) * 5, lines)
+    header = ("method", "variant", "run", "budget", "rounds", "paper log2 bytes",
+              "honest log2 bytes", "AP@0.5", "95 % CI", "AP@0.7")  # fmt: skip
+    return _table(header, ("---",) * 4 + ("---:",) * 6, lines)
+
+
+def rounds(results: Results) -> str:
+    """Where2comm with 2+ rounds (no noise, filter on), the zero-budget controls included."""
+    chosen = [r for r in results.rows if r["method"] == "where2comm" and r.get("rounds", 1) > 1
+              and r.get("loc_noise_m", 0) == 0 and not r.get("variant") and _headline(r)]  # fmt: skip
+    return _rows_table(chosen)
+
+
+def dynamic(results: Results) -> str:
+    """Every row of the dynamic-formation test set (reported apart from the headline)."""
+    return _rows_table([r for r in results.rows if r.get("test_set") == "dynamic"])
+
+
+def claims(results: Results) -> str:
+    """The decided claims and targets of claims.json (AP differences in points)."""
+
+    def number(value: float | None, share: bool) -> str:
+        if value is None:
+            return "n/a"
+        return f"{value:.2f}" if share else f"{100 * value:+.2f}"
+
+    lines = []
+    for c in results.claims:
+        share = "ceiling" in c["statement"]
+        interval = ("–" if c["low"] is None else
+                    f"[{number(c['low'], share)}, {number(c['high'], share)}]")  # fmt: skip
+        lines.append([c["statement"], c["decision"], number(c["estimate"], share), interval])
+    return _table(("claim", "decision", "estimate", "95 % CI"), ("---", "---", "---:", "---"),
+                  lines)  # fmt: skip
 
 
 def timings(results: Results) -> str:
@@ -194,7 +248,7 @@ def by_group(group: str) -> Callable[[Results], str]:
 
     def table(results: Results) -> str:
         full = [r for r in results.rows if _table3_setting(r) and r.get("budget", 1.0) == 1.0
-                and not r.get("variant")]  # fmt: skip
+                and not r.get("variant") and r.get("run", "") in ("", "seed0")]  # fmt: skip
         full.sort(key=lambda r: _method_rank(r["method"]))
         groups = [(r.get("breakdowns") or {}).get(group, {}) for r in full]
         keys = sorted({k for g in groups for k in g})
@@ -206,7 +260,8 @@ def by_group(group: str) -> Callable[[Results], str]:
 
 
 TABLES: dict[str, Callable[[Results], str]] = {
-    "table3": table3, "timings": timings, "env": env,
+    "table3": table3, "rounds": rounds, "dynamic": dynamic, "claims": claims,
+    "timings": timings, "env": env,
     **{g: by_group(g) for g in ("by_town", "by_altitude", "by_formation", "by_visibility")},
 }  # fmt: skip
 

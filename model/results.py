@@ -26,7 +26,8 @@ class ResultRow:
     ego), averaged over the frames: ``paper_log2_bytes`` = log2 of the mean of the paper's bytes
     (feature values only, every message of every round), ``honest_bytes`` the mean of everything
     that travelled (:mod:`model.communication`). AP are fractions in [0, 1] (NaN without GT).
-    ``extras``: further per-row measurements (the paper benchmark's recall split).
+    ``extras``: further per-row measurements (the paper benchmark's recall split);
+    ``test_set``: which of several test sets the row was scored on (empty: the only one).
     """
 
     method: str
@@ -47,6 +48,7 @@ class ResultRow:
     run: str = ""
     breakdowns: Mapping[str, Any] = field(default_factory=dict)
     extras: Mapping[str, float] = field(default_factory=dict)
+    test_set: str = ""
 
     @property
     def title(self) -> str:

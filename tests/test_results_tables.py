@@ -28,10 +28,10 @@ ROWS = [
      "ap70": 0.9},
 ]  # fmt: skip
 EXPECTED_TABLE3 = """\
-| method | variant | budget | paper log2 bytes | honest log2 bytes | AP@0.5 | 95 % CI | AP@0.7 |
-|---|---|---|---:|---:|---:|---:|---:|
-| no_collab | – | 1 | 0.00 | – | 36.27 | – | 8.36 |
-| where2comm | – | 0.01 | 18.85 | 19.60 | 37.77 | [35.10, 40.12] | 9.51 |
+| method | variant | run | budget | rounds | paper log2 bytes | honest log2 bytes | AP@0.5 | 95 % CI | AP@0.7 |
+|---|---|---|---|---:|---:|---:|---:|---:|---:|
+| no_collab | – | – | 1 | 1 | 0.00 | – | 36.27 | – | 8.36 |
+| where2comm | – | – | 0.01 | 1 | 18.85 | 19.60 | 37.77 | [35.10, 40.12] | 9.51 |
 """
 
 
@@ -80,6 +80,26 @@ def test_stale_blocks_are_found_and_regenerated_in_place(repo: Path) -> None:
     rows["rows"][1]["ap50"] = 0.3628
     (repo / "docs/results/run1" / rt.RESULTS).write_text(json.dumps(rows))
     assert rt.stale_blocks(fresh, repo) == ["table3 from=docs/results/run1"]
+
+
+def test_rounds_dynamic_and_claims_tables(repo: Path) -> None:
+    results_dir = repo / "docs/results/run1"
+    rows = json.loads((results_dir / rt.RESULTS).read_text())["rows"]
+    rows.append(dict(rows[1], test_set="dynamic", ap50=0.25))
+    (results_dir / rt.RESULTS).write_text(json.dumps({"rows": rows}))
+    (results_dir / rt.CLAIMS).write_text(json.dumps({"claims": [
+        {"statement": "gain", "decision": "holds", "estimate": 0.05, "low": 0.01, "high": 0.09},
+        {"statement": "share of the ceiling", "decision": "not established", "estimate": 0.5,
+         "low": None, "high": None}]}))  # fmt: skip
+    results = rt.Results.read(results_dir)
+    assert rt.rounds(results).splitlines()[2].startswith("| where2comm | – | – | 1 | 2 | 25.00 |")
+    dynamic = rt.dynamic(results).splitlines()
+    assert len(dynamic) == 3 and "| 25.00 |" in dynamic[2]
+    assert "36.27" in rt.table3(results) and "25.00" not in rt.table3(results)
+    assert rt.claims(results).splitlines()[2:] == [
+        "| gain | holds | +5.00 | [+1.00, +9.00] |",
+        "| share of the ceiling | not established | 0.50 | – |",
+    ]
 
 
 def test_breakdown_and_environment_tables(repo: Path) -> None:

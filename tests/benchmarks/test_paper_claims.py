@@ -1,0 +1,128 @@
+"""benchmarks/paper_claims.py: the paper's claims decided on paired intervals of hand-made frames.
+
+Each synthetic method finds a known share of every frame's ground truth, so the sign and size of
+every difference are known beforehand; equal methods must give "not established".
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from benchmarks import paper_claims as pc
+from devkit.evaluate import FrameDetections, evaluate_frames
+from devkit.uncertainty import DOES_NOT_HOLD, HOLDS, NOT_ESTABLISHED, Resampling
+from model.results import ResultRow
+
+FRAMES, GT_PER_FRAME = 30, 10
+RESAMPLING = Resampling(resamples=200)
+TARGET = "Target: Where2comm (full budget, 1 round) − no_collab ≥ +8 AP@0.5, CI excluding +5"
+EVERY = "Where2comm is above no collaboration at every budget > 0"
+CHEAP = "Where2comm at ≤ 1/100 of the full-map bytes ≥ the best full-map baseline"
+LATE = "Where2comm at full budget > late fusion"
+ROUNDS = "2 rounds ≥ 1 round at budget 1, net of the zero-budget control"
+CEILING = (
+    "Where2comm at ≤ 1/100 of the full-map bytes reaches ≥ 80 % of the early-fusion ceiling's gain"
+)
+
+
+def frames(found: float, seed: int = 0) -> list[FrameDetections]:
+    """Frames whose predictions are exactly ``found`` of each frame's GT (± one box at random)."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for f in range(FRAMES):
+        gt = np.zeros((GT_PER_FRAME, 7))
+        gt[:, 0] = 10.0 * np.arange(GT_PER_FRAME) + f  # far apart: no box overlaps another
+        gt[:, 3:6] = (4.5, 1.8, 1.5)
+        n = int(np.clip(round(found * GT_PER_FRAME + rng.integers(-1, 2)), 0, GT_PER_FRAME))
+        out.append(FrameDetections(
+            pred_boxes=gt[:n].copy(), pred_scores=np.linspace(0.9, 0.5, n),
+            pred_classes=np.zeros(n, np.int64), gt_boxes=gt,
+            gt_classes=np.zeros(GT_PER_FRAME, np.int64), gt_visibility=np.full(GT_PER_FRAME, "4"),
+            altitude_m=40.0, formation="discipline", town="downtown"))  # fmt: skip
+    return out
+
+
+def scored(method: str, found: float, *, budget: float = 1.0, rounds: int = 1, log2: float = 0.0,
+           run: str = "seed0", seed: int = 0) -> pc.Scored:  # fmt: skip
+    f = frames(found, seed)
+    ap = evaluate_frames(f)["ap50"]
+    row = ResultRow(method=method, budget=budget, rounds=rounds, smoothing=True,
+                    selection="topk", threshold=None, loc_noise_m=0.0, paper_log2_bytes=log2,
+                    honest_bytes=2.0**log2 if log2 else 0.0, ap30=ap, ap50=ap, ap70=ap,
+                    num_frames=len(f), num_gt=FRAMES * GT_PER_FRAME, run=run,
+                    test_set="discipline",
+                    extras={"recall_own": found, "recall_neighbour_only": found / 2,
+                            "neighbour_only_share": 0.1, "ap50_low": ap - 0.05,
+                            "ap50_high": ap + 0.05})  # fmt: skip
+    return pc.Scored(row, f)
+
+
+def world(gain: float, rounds_gain: float = 0.0) -> list[pc.Scored]:
+    """no_collab finds 40 %; Where2comm 40 % + gain at full budget and + gain / 2 at 1 %;
+    DiscoNet 45 % on full maps (25 log2 bytes); late fusion 60 %; early fusion 90 %; Where2comm
+    with 2 rounds adds ``rounds_gain`` at budgets > 0, nothing at budget 0 (the control)."""
+    out = []
+    for s, run in enumerate(("seed0", "seed1")):
+        w2c = [(0.0, 1, 0.4, 0.0), (0.0, 2, 0.4, 0.0), (0.01, 1, 0.4 + gain / 2, 18.0),
+               (1.0, 1, 0.4 + gain, 25.0), (0.01, 2, 0.4 + gain / 2 + rounds_gain, 18.0),
+               (1.0, 2, 0.4 + gain + rounds_gain, 25.0)]  # fmt: skip
+        out.append(scored("no_collab", 0.4, run=run, seed=s))
+        out += [scored("where2comm", found, budget=b, rounds=r, log2=log2, run=run, seed=s)
+                for b, r, found, log2 in w2c]  # fmt: skip
+    out += [scored("disconet", 0.45, log2=25.0), scored("late_fusion", 0.6, log2=12.0),
+            scored("early_fusion", 0.9, log2=20.0)]  # fmt: skip
+    return out
+
+
+def decided(rows) -> dict[str, pc.Claim]:
+    return {c.statement: c for c in pc.claims(rows, np.random.default_rng(0), RESAMPLING)}
+
+
+def test_a_large_gain_holds_and_a_missing_one_does_not() -> None:
+    big = decided(world(gain=0.5, rounds_gain=0.1))
+    assert big[TARGET].decision == HOLDS and big[TARGET].low > 0.05
+    assert big[LATE].decision == HOLDS and big[EVERY].decision == HOLDS
+    assert big[CHEAP].decision == HOLDS and "budget 0.01" in big[CHEAP].evidence
+    assert big[ROUNDS].decision == HOLDS
+    assert big["Target: no_collab ≥ 50 AP@0.5"].decision == DOES_NOT_HOLD
+    none = decided(world(gain=0.0))
+    assert none[TARGET].decision == DOES_NOT_HOLD and "missed by" in none[TARGET].evidence
+    assert none[LATE].decision == DOES_NOT_HOLD
+
+
+def test_equal_methods_are_not_established_and_seeds_are_averaged() -> None:
+    rows = world(gain=0.0)
+    every = decided(rows)[EVERY]
+    assert every.decision == NOT_ESTABLISHED and "0.01: +0.00 [+0.00, +0.00]" in every.evidence
+    full = pc.pick(rows, "where2comm", budget=1.0)
+    assert [s.row.run for s in full] == ["seed0", "seed1"]
+    interval = pc.paired([full, pc.pick(rows, "disconet")], lambda m: m[0] - m[1],
+                         np.random.default_rng(0), RESAMPLING)  # fmt: skip
+    mean = np.mean([s.row.ap50 for s in full])
+    assert interval.estimate == pytest.approx(mean - pc.pick(rows, "disconet")[0].row.ap50)
+
+
+def test_the_ceiling_share_and_the_rounds_control() -> None:
+    rows = world(gain=0.5, rounds_gain=0.0)
+    claims = decided(rows)
+    none = np.mean([s.row.ap50 for s in pc.pick(rows, "no_collab")])
+    cheap = np.mean([s.row.ap50 for s in pc.pick(rows, "where2comm", budget=0.01)])
+    ceiling = pc.pick(rows, "early_fusion")[0].row.ap50
+    assert claims[CEILING].estimate == pytest.approx((cheap - none) / (ceiling - none))
+    assert claims[CEILING].decision == DOES_NOT_HOLD  # about half of the ceiling's gain
+    assert abs(claims[ROUNDS].estimate) < 0.05 and claims[ROUNDS].decision != HOLDS
+
+
+def test_claims_round_trip_through_json(tmp_path) -> None:
+    claims = pc.claims(world(gain=0.3), np.random.default_rng(0), RESAMPLING)
+    path = tmp_path / pc.CLAIMS
+    pc.io.write_json(path, {"claims": [c.to_dict() for c in claims]})
+    back = pc.read_claims(path)
+    assert [c.statement for c in back] == [c.statement for c in claims]
+    assert all(math.isnan(b.low) if math.isnan(a.low) else b == a
+               for a, b in zip(claims, back, strict=True))  # fmt: skip
+    text = pc.report([s.row for s in world(gain=0.3)], back, {"total": 1.0}, "plan", "cmd")
+    assert "## The paper's claims and the issue's targets" in text and "| seed1 |" in text
