@@ -1,10 +1,13 @@
 """Cost of the collaborative detector: training step, inference, peak memory, data loading.
 
     python benchmarks/model_speed.py DATAROOT [--steps 4] [--warmup 1] [--passes 2] [--threads 2]
-                                     [--device cpu] [--json OUT.json]
+                                     [--device cpu] [--set model.grid.width_m=352 ...]
+                                     [--only no_collab:1:0 ...] [--loader-workers 0 2]
+                                     [--json OUT.json]
 
-For ``no_collab`` and Where2comm at 1, 2 and 3 rounds (the full budget and a 1 % budget), each
-configuration in fresh subprocesses (``--passes`` of them, interleaved with the other
+For ``no_collab`` and Where2comm at 1, 2 and 3 rounds (the full budget and a 1 % budget; or the
+``--only METHOD:ROUNDS:BUDGET`` ones), each configuration of the run config that the ``--set``
+overrides make (``model.config.resolve_run_config``, e.g. the grid keys) in fresh subprocesses (``--passes`` of them, interleaved with the other
 configurations), so that its peak RSS is its own:
 
 - training step time per collaborative sample: ``model.train.train_step`` (forward + backward +
@@ -45,7 +48,7 @@ import torch
 from torch.utils.data import DataLoader
 
 from devkit.torch_dataset import CollabDetectionDataset, collate
-from model.config import RunConfig
+from model.config import RunConfig, resolve_run_config
 from model.decoder import postprocess
 from model.inputs import batch_inputs
 from model.methods import build_detector, plan_for_budget
@@ -80,6 +83,7 @@ class Spec:
     device: str = "cpu"
     workers: int = 0
     loader_samples: int = 24
+    overrides: tuple[str, ...] = ()
 
 
 # --------------------------------------------------------------------------- measurements
@@ -96,7 +100,7 @@ def _sync(device: torch.device) -> None:
 def _setup(spec: Spec) -> tuple[RunConfig, CollabDetectionDataset, torch.device]:
     torch.set_num_threads(spec.threads)
     torch.manual_seed(0)
-    base = RunConfig()
+    base = resolve_run_config(overrides=spec.overrides)
     cfg = replace(base, model=replace(base.model, method=spec.method))
     dataset = CollabDetectionDataset(spec.data, None, dataset_config(cfg))
     return cfg, dataset, torch.device(spec.device)
@@ -260,6 +264,8 @@ def markdown(rows: list[dict[str, Any]], loaders: list[dict[str, Any]]) -> str:
             f"| {1 / r['step_s']:.3f} | {' | '.join(ratios)} | {r['infer_ms_per_agent']:.0f} "
             f"| {r['train_rss_mib']:.0f} | {r['infer_rss_mib']:.0f} |"
         )
+    if not loaders or {r["method"] for r in rows} != {"no_collab", "where2comm"}:
+        return "\n".join(lines)  # a subset (--only, no loader): no goals to judge
     fastest = max(1 / r["step_s"] for r in rows)  # samples/s of the cheapest configuration
     lines += [
         "",
@@ -286,6 +292,15 @@ def markdown(rows: list[dict[str, Any]], loaders: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def _config_arg(text: str) -> tuple[str, int, float]:
+    """``METHOD:ROUNDS:BUDGET`` of ``--only``."""
+    try:
+        method, rounds, budget = text.split(":")
+        return method, int(rounds), float(budget)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(f"expected METHOD:ROUNDS:BUDGET, got {text!r}") from error
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("data", nargs="?", help="DATAROOT of a generated dataset")
@@ -296,6 +311,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--device", default="cpu", help="cpu or cuda")
     parser.add_argument("--loader-samples", type=int, default=24, help="samples per loader run")
     parser.add_argument("--json", type=Path, default=None, help="also write the results here")
+    parser.add_argument("--set", dest="overrides", action="append", default=[],
+                        metavar="KEY=VALUE", help="run-config override (repeatable)")
+    parser.add_argument("--only", action="append", default=None, type=_config_arg,
+                        metavar="METHOD:ROUNDS:BUDGET", help="measure only these (repeatable)")
+    parser.add_argument("--loader-workers", type=int, nargs="*", default=list(LOADER_WORKERS),
+                        help="DataLoader worker counts to measure (none: skip the loader)")
     parser.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.worker is not None:
@@ -304,9 +325,12 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.data is None:
         parser.error("DATAROOT is required")
+    resolve_run_config(overrides=args.overrides)  # a bad key fails here, before any work
     common = {"data": args.data, "steps": args.steps, "warmup": args.warmup,
-              "threads": args.threads, "device": args.device}  # fmt: skip
-    specs = [Spec("train", method=m, rounds=r, budget=b, **common) for m, r, b in CONFIGS]
+              "threads": args.threads, "device": args.device,
+              "overrides": tuple(args.overrides)}  # fmt: skip
+    configs = args.only or CONFIGS
+    specs = [Spec("train", method=m, rounds=r, budget=b, **common) for m, r, b in configs]
     passes: list[list[dict[str, Any]]] = [[] for _ in specs]
     for index in range(args.passes):  # interleaved, so that a busy spell hits every config
         for spec, done in zip(specs, passes, strict=True):
@@ -320,13 +344,14 @@ def main(argv: list[str] | None = None) -> int:
     ]
     loaders = [
         run_isolated(Spec("loader", workers=w, loader_samples=args.loader_samples, **common))
-        for w in LOADER_WORKERS
+        for w in args.loader_workers
     ]
     loads = [p["load_avg_1min"] for done in passes for p in done]
     machine = (
         f"{platform.machine()}, {os.cpu_count()} CPUs, torch {torch.__version__}, "
         f"{args.threads} threads, device {args.device}; {args.passes} passes × {args.steps} "
         f"steps after {args.warmup} warm-up; 1-min load average {min(loads):.1f}–{max(loads):.1f}"
+        + (f"; overrides {' '.join(args.overrides)}" if args.overrides else "")
     )
     print(f"{machine}\n")
     print(markdown(rows, loaders))

@@ -237,7 +237,7 @@ def ground_footprint(
 
 
 # --------------------------------------------------------------------------- grids
-#: Grid layouts: how (row, col) of a square raster map to the metric axes of its plane.
+#: Grid layouts: how (row, col) of a raster map to the metric axes of its plane.
 #: ``"forward_left"``: the UAV-aligned BEV frame — row 0 is the +x (forward) edge, column 0 the
 #: +y (left) edge. ``"north_up"``: a map of the global plane — row 0 is the +y (north) edge,
 #: column 0 the −x (west) edge.
@@ -246,71 +246,122 @@ GRID_LAYOUTS = ("forward_left", "north_up")
 
 @dataclass(frozen=True)
 class Grid:
-    """A square raster of ``size`` × ``size`` cells over ``[-range_m/2, range_m/2]²`` of a plane.
+    """A raster of ``rows`` × ``cols`` cells over a ``range_m`` × ``width_m`` rectangle of a plane.
 
     The one home of raster ↔ metric arithmetic (town rasters, BEV maps, BEV feature grids).
-    Continuous cell coordinates: cell (r, c) spans ``[r, r+1) × [c, c+1)`` and has its centre at
-    ``(r + 0.5, c + 0.5)``. With ``layout="forward_left"`` the centre of cell (r, c) is
-    ``x = R/2 − (r + 0.5)·res``, ``y = R/2 − (c + 0.5)·res``; with ``"north_up"`` it is
-    ``x = −R/2 + (c + 0.5)·res``, ``y = R/2 − (r + 0.5)·res``.
+    ``range_m`` is the extent along the rows (x for ``forward_left``, y for ``north_up``),
+    ``width_m`` along the columns (y, resp. x); ``width_m = 0`` (the default) makes the grid
+    square. Both are centred on the origin. Continuous cell coordinates: cell (r, c) spans
+    ``[r, r+1) × [c, c+1)`` and has its centre at ``(r + 0.5, c + 0.5)``. With
+    ``layout="forward_left"`` the centre of cell (r, c) is ``x = R/2 − (r + 0.5)·res``,
+    ``y = W/2 − (c + 0.5)·res``; with ``"north_up"`` it is ``x = −W/2 + (c + 0.5)·res``,
+    ``y = R/2 − (r + 0.5)·res``.
     """
 
     range_m: float
     m_per_cell: float
     layout: str = "forward_left"
+    width_m: float = 0.0
 
     def __post_init__(self) -> None:
         if self.layout not in GRID_LAYOUTS:
             raise ValueError(f"unknown grid layout {self.layout!r}; choose from {GRID_LAYOUTS}")
-        if not 0 < self.m_per_cell <= self.range_m:
-            raise ValueError(f"grid needs 0 < m_per_cell <= range_m, got {self}")
+        if self.width_m == 0:
+            object.__setattr__(self, "width_m", float(self.range_m))
+        if not 0 < self.m_per_cell <= min(self.range_m, self.width_m):
+            raise ValueError(f"grid needs 0 < m_per_cell <= range_m, width_m, got {self}")
 
     @property
-    def size(self) -> int:
-        """Cells per side (192 for 96 m at 0.5 m)."""
+    def rows(self) -> int:
+        """Cells along the row axis (192 for 192 m at 1 m)."""
         return int(round(self.range_m / self.m_per_cell))
 
     @property
+    def cols(self) -> int:
+        """Cells along the column axis."""
+        return int(round(self.width_m / self.m_per_cell))
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """``(rows, cols)``, the shape of a map on this grid."""
+        return self.rows, self.cols
+
+    @property
+    def num_cells(self) -> int:
+        return self.rows * self.cols
+
+    @property
+    def is_square(self) -> bool:
+        return self.rows == self.cols
+
+    @property
+    def size(self) -> int:
+        """Cells per side of a square grid (192 for 96 m at 0.5 m); a rectangle has none."""
+        self._require_square()
+        return self.rows
+
+    @property
     def half(self) -> float:
+        """Half the side of a square grid."""
+        self._require_square()
         return self.range_m / 2
+
+    def _require_square(self) -> None:
+        if not self.is_square:
+            raise ValueError(f"a {self.rows}x{self.cols} grid is not square: use rows, cols")
+
+    @property
+    def reach_m(self) -> float:
+        """Largest distance from the centre to a point of the grid (half the diagonal)."""
+        return float(np.hypot(self.range_m, self.width_m) / 2)
 
     def to_cells(self, xy: np.ndarray, dtype: type = np.float64) -> np.ndarray:
         """Continuous (row, col) <float: n, 2> of plane points <float: n, 2>, computed in
         ``dtype`` (``np.float32`` keeps a float32 sweep in float32, rounding included)."""
         xy = np.asarray(xy, dtype=dtype).reshape(-1, 2)
-        half, res = self.half, self.m_per_cell
+        half_rows, half_cols, res = self.range_m / 2, self.width_m / 2, self.m_per_cell
         if self.layout == "forward_left":
-            return (half - xy) / res
-        return np.stack([(half - xy[:, 1]) / res, (xy[:, 0] + half) / res], axis=1)
+            return np.stack([(half_rows - xy[:, 0]) / res, (half_cols - xy[:, 1]) / res], axis=1)
+        return np.stack([(half_rows - xy[:, 1]) / res, (xy[:, 0] + half_cols) / res], axis=1)
 
     def to_xy(self, cells: np.ndarray) -> np.ndarray:
         """Plane points <float: n, 2> of continuous (row, col) <float: n, 2>; inverse of ``to_cells``."""
         cells = np.asarray(cells, dtype=np.float64).reshape(-1, 2)
-        half, res = self.half, self.m_per_cell
+        half_rows, half_cols, res = self.range_m / 2, self.width_m / 2, self.m_per_cell
+        rows, cols = cells[:, 0], cells[:, 1]
         if self.layout == "forward_left":
-            return half - cells * res
-        return np.stack([cells[:, 1] * res - half, half - cells[:, 0] * res], axis=1)
+            return np.stack([half_rows - rows * res, half_cols - cols * res], axis=1)
+        return np.stack([cols * res - half_cols, half_rows - rows * res], axis=1)
 
     def cell_of(self, xy: np.ndarray, dtype: type = np.float64) -> tuple[np.ndarray, np.ndarray]:
-        """Integer ``(rows <int64: n>, cols <int64: n>)`` holding points; off-grid = outside [0, size)."""
+        """Integer ``(rows <int64: n>, cols <int64: n>)`` holding points; off-grid = outside
+        ``[0, rows) × [0, cols)``."""
         cells = np.floor(self.to_cells(xy, dtype)).astype(np.int64)
         return cells[:, 0], cells[:, 1]
 
     def contains(self, xy: np.ndarray) -> np.ndarray:
         """<bool: n> whether each point lies on the grid."""
         cells = self.to_cells(xy)
-        return np.all((cells >= 0) & (cells < self.size), axis=1)
+        return np.all((cells >= 0) & (cells < np.array(self.shape)), axis=1)
 
     def centre_coordinates(self) -> np.ndarray:
-        """<float: size> the metric coordinate of the cell centres along the row axis
+        """<float: rows> the metric coordinate of the cell centres along the row axis
         (x for ``forward_left``, y for ``north_up``), in row order."""
-        return self.half - (np.arange(self.size) + 0.5) * self.m_per_cell
+        return self.range_m / 2 - (np.arange(self.rows) + 0.5) * self.m_per_cell
+
+    def column_centre_coordinates(self) -> np.ndarray:
+        """<float: cols> the metric coordinate of the cell centres along the column axis
+        (y for ``forward_left``, x for ``north_up``), in column order."""
+        centres = (np.arange(self.cols) + 0.5) * self.m_per_cell
+        if self.layout == "forward_left":
+            return self.width_m / 2 - centres
+        return centres - self.width_m / 2
 
     def cell_centres(self) -> np.ndarray:
-        """<float: size, size, 2> plane coordinates (x, y) of every cell centre."""
-        rows, cols = np.meshgrid(np.arange(self.size), np.arange(self.size), indexing="ij")
+        """<float: rows, cols, 2> plane coordinates (x, y) of every cell centre."""
+        rows, cols = np.meshgrid(np.arange(self.rows), np.arange(self.cols), indexing="ij")
         centres = self.to_xy(np.stack([rows.ravel(), cols.ravel()], axis=1) + 0.5)
-        return centres.reshape(self.size, self.size, 2)
+        return centres.reshape(self.rows, self.cols, 2)
 
 
 def bev_to_global(ego_to_global: np.ndarray) -> np.ndarray:

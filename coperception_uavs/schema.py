@@ -91,9 +91,11 @@ def visibility_token(fraction: float) -> str:
 
 #: Detection classes of the bundled detector, in heatmap channel order.
 DETECTION_CLASSES: tuple[str, ...] = ("vehicle.car", "vehicle.truck", "vehicle.bus.rigid")
-#: The default detection grid of the readers and the model: a UAV-aligned square of this side
-#: (metres) at this many metres per cell (``devkit.torch_dataset``, ``model.config.GridConfig``).
+#: The default detection grid of the readers and the model: a UAV-aligned rectangle of
+#: ``RANGE_M`` forward (x, rows) by ``WIDTH_M`` lateral (y, columns; 0 = square) at this many
+#: metres per cell (``devkit.torch_dataset``, ``model.config.GridConfig``).
 DETECTION_GRID_RANGE_M, DETECTION_GRID_M_PER_CELL = 96.0, 1.0
+DETECTION_GRID_WIDTH_M = 0.0
 
 
 # --------------------------------------------------------------------------- semantics

@@ -38,9 +38,9 @@ def _bev(ax, image: np.ndarray, title: str, cmap: str, scaled: bool = True) -> N
     """A BEV map in its grid's layout; ``scaled``: colours span the map's own range (an
     untrained model's confidence is tiny everywhere), with a colour bar."""
     image = np.asarray(image, dtype=np.float64)
-    size = image.shape[0]
+    rows, cols = image.shape
     low, high = (image.min(), max(image.max(), image.min() + 1e-6)) if scaled else (0.0, 1.0)
-    shown = ax.imshow(image, cmap=cmap, vmin=low, vmax=high, extent=(0, size, size, 0))
+    shown = ax.imshow(image, cmap=cmap, vmin=low, vmax=high, extent=(0, cols, rows, 0))
     if scaled:
         ax.figure.colorbar(shown, ax=ax, fraction=0.046, pad=0.02)
     ax.set_title(title, fontsize=9)
@@ -52,16 +52,16 @@ def _detections(ax, arrays: Mapping[str, np.ndarray], which: str, grid: geometry
     """Boxes of ``which`` (before / after) over the ground truth; returns how many boxes."""
     from matplotlib.patches import Polygon
 
-    size = grid.size
-    ax.imshow(np.ones((size, size)), cmap="gray", vmin=0, vmax=1.2, extent=(0, size, size, 0))
+    rows, cols = grid.shape
+    ax.imshow(np.ones(grid.shape), cmap="gray", vmin=0, vmax=1.2, extent=(0, cols, rows, 0))
     for corners in _box_cells(arrays["gt_boxes"], grid):
         ax.add_patch(Polygon(corners, closed=True, fill=False, ec=GT_COLOUR, lw=1.6))
     boxes = _box_cells(arrays[f"{which}_boxes"], grid)
     for corners, score in zip(boxes, arrays[f"{which}_scores"], strict=True):
         ax.add_patch(Polygon(corners, closed=True, fill=False, ec=PREDICTION_COLOUR,
                              lw=1.0, alpha=float(np.clip(0.3 + score, 0.3, 1.0))))  # fmt: skip
-    ax.set_xlim(0, size)
-    ax.set_ylim(size, 0)
+    ax.set_xlim(0, cols)
+    ax.set_ylim(rows, 0)
     ax.set_xticks([])
     ax.set_yticks([])
     return len(boxes)
@@ -86,7 +86,9 @@ def draw_explanation(arrays: Mapping[str, np.ndarray], out: str | Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    grid = geometry.Grid(float(arrays["range_m"]), float(arrays["m_per_cell"]))
+    # width_m: absent from figures of square-only versions (0 = square)
+    width_m = float(arrays["width_m"]) if "width_m" in arrays else 0.0
+    grid = geometry.Grid(float(arrays["range_m"]), float(arrays["m_per_cell"]), width_m=width_m)
     fig, axes = plt.subplots(2, 4, figsize=(17, 8.4), dpi=100, layout="constrained")
     camera = str(arrays["camera"])
     for ax, key, label in ((axes[0, 0], "ego_image", "(a) ego"),
@@ -99,10 +101,12 @@ def draw_explanation(arrays: Mapping[str, np.ndarray], out: str | Path) -> Path:
     _bev(axes[1, 0], arrays["mask"], "(e) selection M, neighbour → ego (its grid; white: sent)",
          "gray", scaled=False)  # fmt: skip
     _bev(axes[1, 1], arrays["attention"], "(f) attention on the neighbour (ego grid)", "inferno")
-    centres = np.arange(grid.size) + 0.5
+    row_centres, col_centres = np.arange(grid.rows) + 0.5, np.arange(grid.cols) + 0.5
     landed = np.asarray(arrays["mask_in_ego"], dtype=np.float64)
     if landed.any():
-        axes[1, 1].contour(centres, centres, landed, levels=[0.5], colors="cyan", linewidths=0.8)
+        axes[1, 1].contour(
+            col_centres, row_centres, landed, levels=[0.5], colors="cyan", linewidths=0.8
+        )
     before = _detections(axes[1, 2], arrays, "before", grid)
     after = _detections(axes[1, 3], arrays, "after", grid)
     gt = len(np.asarray(arrays["gt_boxes"]).reshape(-1, 7))

@@ -6,8 +6,8 @@ data; :func:`summarise`, :func:`count_by`, :func:`motion_shares` and :func:`coll
 are the pure maths; :func:`format_table` and :func:`to_json` render the result.
 
 Collaboration potential (per town, altitude and formation): of the annotated vehicles whose
-centre lies in an ego's BEV square (``square_m`` side, the UAV-aligned frame of
-:func:`geometry.bev_to_global`), the share that only its neighbours see: no camera of the ego
+centre lies in an ego's BEV rectangle (``square_m`` forward by ``width_m`` lateral, 0 = a
+square, in the UAV-aligned frame of :func:`geometry.bev_to_global`), the share that only its neighbours see: no camera of the ego
 shows the vehicle with at least ``min_pixels`` visible pixels (image_annotations.json), and some
 neighbour's camera does. Shares are pooled over every (sample, ego) pair of a cell.
 """
@@ -41,6 +41,8 @@ MOTIONS: tuple[str, ...] = ("vehicle.moving", "vehicle.stopped", "vehicle.parked
 #: The classes a vehicle in an ego's square falls into (:func:`collaboration_counts`).
 SEEN_BY: tuple[str, ...] = ("ego_sees", "neighbours_only", "nobody")
 DEFAULT_MIN_PIXELS, DEFAULT_SQUARE_M = 20, 96.0
+#: Cell size of a rectangular potential grid: only containment is asked, to the millimetre.
+POTENTIAL_RECTANGLE_M_PER_CELL = 0.001
 
 
 # --------------------------------------------------------------------------- pure maths
@@ -144,6 +146,7 @@ def compute(
     min_pixels: int = DEFAULT_MIN_PIXELS,
     square_m: float = DEFAULT_SQUARE_M,
     layout: str | None = None,
+    width_m: float = 0.0,
 ) -> dict[str, Any]:
     """Statistics of the dataset under ``dataroot`` (JSON-able; see docs/dataset_format.md).
 
@@ -151,12 +154,15 @@ def compute(
     and ``collaboration`` are None and ``unavailable`` names what is missing.
 
     :param min_pixels: N of the collaboration potential (visible pixels an ego camera needs).
-    :param square_m: side of the ego's BEV square of the collaboration potential.
+    :param square_m: forward side of the ego's BEV rectangle of the collaboration potential.
+    :param width_m: its lateral side (0 = ``square_m``, a square).
     :param layout: the dataset's layout (:data:`devkit.layouts.LAYOUT_NAMES`); None = detected.
     :raises ValueError: bad ``min_pixels`` or ``square_m`` (:func:`check_options`).
     :raises DatasetError: not a dataset, or its tables do not load.
     """
     check_options(min_pixels, square_m)
+    if width_m:
+        check_options(min_pixels, width_m)
     ds = CoUAVs(dataroot, version, layout=layout)
     nusc = ds.nusc
     image_records = getattr(nusc, "image_annotations", None)
@@ -201,7 +207,7 @@ def compute(
     result["collaboration"] = (
         None
         if image_records is None
-        else collaboration_potential(ds, flight_of_sample, min_pixels, square_m)
+        else collaboration_potential(ds, flight_of_sample, min_pixels, square_m, width_m)
     )
     return result
 
@@ -243,11 +249,20 @@ def _motion(annotation: Mapping[str, Any], attribute: Mapping[str, str]) -> str 
 
 
 def collaboration_potential(
-    ds: CoUAVs, flight_of_sample: Mapping[str, Flight], min_pixels: int, square_m: float
+    ds: CoUAVs,
+    flight_of_sample: Mapping[str, Flight],
+    min_pixels: int,
+    square_m: float,
+    width_m: float = 0.0,
 ) -> dict[str, Any]:
-    """``{min_pixels, square_m, cells: [{town, altitude_m, formation, egos, vehicles, ego_sees,
-    neighbours_only, nobody, share}], all: {...}}``, cells sorted by town, altitude, formation."""
-    grid = geometry.Grid(square_m, square_m)
+    """``{min_pixels, square_m, width_m, cells: [{town, altitude_m, formation, egos, vehicles,
+    ego_sees, neighbours_only, nobody, share}], all: {...}}``, cells sorted by town, altitude,
+    formation. ``width_m``: the lateral side (0 = ``square_m``)."""
+    width_m = float(width_m or square_m)
+    # One cell per side where the sides are equal; millimetre cells otherwise (only containment
+    # is asked, and a cell size must divide both sides).
+    resolution = square_m if width_m == square_m else POTENTIAL_RECTANGLE_M_PER_CELL
+    grid = geometry.Grid(square_m, resolution, width_m=width_m)
     counts: dict[tuple[str, float, str], Counter] = {}
     egos: Counter = Counter()
     for sample in ds.nusc.sample:
@@ -264,6 +279,7 @@ def collaboration_potential(
     return {
         "min_pixels": min_pixels,
         "square_m": float(square_m),
+        "width_m": width_m,
         "cells": cells,
         "all": potential_row(sum(counts.values(), Counter()), sum(egos.values())),
     }

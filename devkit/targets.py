@@ -83,8 +83,8 @@ def build_targets(
     ``indices`` <int64: K> (row · Wb + col), ``mask`` <bool: K>, ``classes`` <int64: K>.
     Boxes beyond K are left out of the slots (not of the heatmap).
     """
-    k, size = cfg.max_objects, grid.size
-    heatmap = np.zeros((cfg.num_classes, size, size), dtype=np.float32)  # [C, Hb, Wb]
+    k, (rows, cols) = cfg.max_objects, grid.shape
+    heatmap = np.zeros((cfg.num_classes, rows, cols), dtype=np.float32)  # [C, Hb, Wb]
     out = {
         "offset": np.zeros((k, 2), np.float32),
         "log_size": np.zeros((k, 3), np.float32),
@@ -111,7 +111,7 @@ def build_targets(
             out["log_size"][i] = np.log(box[3:6])
             out["rot"][i] = np.cos(box[6]), np.sin(box[6])
             out["z"][i] = box[2]
-            out["indices"][i] = row * size + col
+            out["indices"][i] = row * cols + col
             out["mask"][i] = True
             out["classes"][i] = cls
     out["heatmap"] = heatmap
@@ -140,13 +140,13 @@ def _cells_to_xy_affine(grid: geometry.Grid, device: torch.device) -> tuple[torc
 
 
 def _check_maps(heatmap_probs: torch.Tensor, **regression: tuple[torch.Tensor, int]) -> None:
-    if heatmap_probs.dim() != 4 or heatmap_probs.shape[-1] != heatmap_probs.shape[-2]:
-        raise ValueError(f"heatmap_probs must be [N, C, S, S], got {tuple(heatmap_probs.shape)}")
-    n, _, s, _ = heatmap_probs.shape
+    if heatmap_probs.dim() != 4:
+        raise ValueError(f"heatmap_probs must be [N, C, H, W], got {tuple(heatmap_probs.shape)}")
+    n, _, h, w = heatmap_probs.shape
     for name, (tensor, channels) in regression.items():
-        if tuple(tensor.shape) != (n, channels, s, s):
+        if tuple(tensor.shape) != (n, channels, h, w):
             raise ValueError(
-                f"{name} must be [{n}, {channels}, {s}, {s}], got {tuple(tensor.shape)}"
+                f"{name} must be [{n}, {channels}, {h}, {w}], got {tuple(tensor.shape)}"
             )
 
 
@@ -168,32 +168,32 @@ def decode_detections(
     boxes, centre = the peak cell + its ``offset``, sizes ``exp(log_size)``, yaw
     ``atan2(sin, cos)``.
 
-    :param heatmap_probs: <float: N, C, S, S> class probabilities (after the sigmoid).
-    :param offset: <float: N, 2, S, S> (row, col) offset of the centre inside its cell.
-    :param log_size: <float: N, 3, S, S> log (w, l, h); ``z``: <N, 1, S, S>; ``rot``: <N, 2, S, S>
+    :param heatmap_probs: <float: N, C, H, W> class probabilities (after the sigmoid).
+    :param offset: <float: N, 2, H, W> (row, col) offset of the centre inside its cell.
+    :param log_size: <float: N, 3, H, W> log (w, l, h); ``z``: <N, 1, H, W>; ``rot``: <N, 2, H, W>
         (cos, sin yaw).
-    :param grid: the BEV grid of the maps (``grid.size`` == S).
+    :param grid: the BEV grid of the maps (``grid.shape`` == (H, W)).
     :return: one :class:`Detections` per map, in the BEV frame.
     """
     _check_maps(heatmap_probs, offset=(offset, 2), log_size=(log_size, 3), z=(z, 1), rot=(rot, 2))
-    n, c, s, _ = heatmap_probs.shape
-    if s != grid.size:
-        raise ValueError(f"maps are {s}x{s} cells but the grid has {grid.size}")
+    n, c, h, w = heatmap_probs.shape
+    if (h, w) != grid.shape:
+        raise ValueError(f"maps are {h}x{w} cells but the grid has {grid.rows}x{grid.cols}")
     if pool_kernel < 1 or pool_kernel % 2 == 0:
         raise ValueError(f"pool_kernel must be a positive odd number, got {pool_kernel}")
     if max_detections < 1:
         raise ValueError(f"max_detections must be >= 1, got {max_detections}")
     probs = heatmap_probs.detach().float()
     pooled = F.max_pool2d(probs, pool_kernel, stride=1, padding=pool_kernel // 2)
-    peaks = torch.where(probs == pooled, probs, -1.0)  # [N, C, S, S]; non-peaks never pass
-    scores, flat = peaks.reshape(n, -1).topk(min(max_detections, c * s * s), dim=1)  # [N, k]
-    classes, cell_index = flat // (s * s), flat % (s * s)
+    peaks = torch.where(probs == pooled, probs, -1.0)  # [N, C, H, W]; non-peaks never pass
+    scores, flat = peaks.reshape(n, -1).topk(min(max_detections, c * h * w), dim=1)  # [N, k]
+    classes, cell_index = flat // (h * w), flat % (h * w)
 
-    def gather(maps: torch.Tensor) -> torch.Tensor:  # [N, Ch, S, S] -> [N, k, Ch]
+    def gather(maps: torch.Tensor) -> torch.Tensor:  # [N, Ch, H, W] -> [N, k, Ch]
         index = cell_index[:, None, :].expand(-1, maps.shape[1], -1)
         return maps.detach().reshape(n, maps.shape[1], -1).gather(2, index).transpose(1, 2)
 
-    rows_cols = torch.stack([cell_index // s, cell_index % s], dim=-1).double()  # [N, k, 2]
+    rows_cols = torch.stack([cell_index // w, cell_index % w], dim=-1).double()  # [N, k, 2]
     origin, basis = _cells_to_xy_affine(grid, probs.device)
     xy = origin + (rows_cols + gather(offset).double()) @ basis  # [N, k, 2]
     cos_sin = gather(rot).double()

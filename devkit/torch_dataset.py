@@ -60,6 +60,7 @@ class CollabDatasetConfig:
     image_size: tuple[int, int] | None = None
     bev_range_m: float = schema.DETECTION_GRID_RANGE_M  # the model's default grid
     bev_m_per_cell: float = schema.DETECTION_GRID_M_PER_CELL
+    bev_width_m: float = schema.DETECTION_GRID_WIDTH_M  # lateral extent; 0 = bev_range_m
     classes: tuple[str, ...] = schema.DETECTION_CLASSES
     max_objects: int = 128
     max_agents: int | None = None
@@ -76,7 +77,8 @@ class CollabDatasetConfig:
             "image_size": self.image_size is None
             or (len(self.image_size) == 2 and min(self.image_size) > 0),
             "bev_range_m": self.bev_range_m > 0,
-            "bev_m_per_cell": 0 < self.bev_m_per_cell <= self.bev_range_m,
+            "bev_m_per_cell": 0 < self.bev_m_per_cell <= min(self.bev_range_m, self.bev_width_m or self.bev_range_m),
+            "bev_width_m": self.bev_width_m >= 0,
             "classes": len(self.classes) > 0 and len(set(self.classes)) == len(self.classes),
             "max_objects": self.max_objects > 0,
             "max_agents": self.max_agents is None or self.max_agents > 0,
@@ -161,12 +163,12 @@ def _check_annotated_radius(db: CoUAVs, grid: geometry.Grid) -> None:
         return
     config = db.generation.get("config", {}) if isinstance(db.generation, dict) else {}
     radius = config.get("annotation", {}).get("range_m")
-    reach = grid.range_m / 2 * math.sqrt(2)
-    if radius is not None and reach > float(radius) + 1e-9:
+    if radius is not None and grid.reach_m > float(radius) + 1e-9:
         raise DatasetError(
             f"{db.table_root} annotates vehicles within {float(radius):g} m of a UAV, but a "
-            f"{grid.range_m:g} m BEV grid reaches {reach:.1f} m: use a grid of at most "
-            f"{2 * float(radius) / math.sqrt(2):.0f} m or data made with a larger annotation.range_m"
+            f"{grid.range_m:g} m x {grid.width_m:g} m BEV grid reaches {grid.reach_m:.1f} m "
+            "(half its diagonal): use a smaller grid or data made with an annotation.range_m "
+            f"of at least {math.ceil(grid.reach_m)}"
         )
 
 
@@ -234,7 +236,9 @@ class CollabDetectionDataset(Dataset):
         version: str | None = None,
     ):
         self.config = config if config is not None else CollabDatasetConfig()
-        self.grid = geometry.Grid(self.config.bev_range_m, self.config.bev_m_per_cell)
+        self.grid = geometry.Grid(
+            self.config.bev_range_m, self.config.bev_m_per_cell, width_m=self.config.bev_width_m
+        )
         db = CoUAVs(dataroot, version)
         scenes = db.split(split) if split is not None else [s["name"] for s in db.nusc.scene]
         tokens = [t for scene in scenes for t in db.samples(scene)]

@@ -87,9 +87,9 @@ class FullMapDetector(CollaborativeDetector):
         """Single-agent maps from F⁽⁰⁾ and one round of full-map fusion (``plan`` is ignored)."""
         output = CollabOutput(self.head(features))
         fused = self.fusion(features, bev_relative_transforms(ego2global))
-        a, s = features.shape[0], self.grid.size
-        masks = fused.graph.to(features.dtype)[:, :, None, None, None].expand(a, a, 1, s, s)
-        comm = full_map_stats(fused.graph, self.channels, s * s, fused.control_floats)
+        a, (h, w) = features.shape[0], self.grid.shape
+        masks = fused.graph.to(features.dtype)[:, :, None, None, None].expand(a, a, 1, h, w)
+        comm = full_map_stats(fused.graph, self.channels, h * w, fused.control_floats)
         confidence = confidence_map(output.single.heatmap.detach())  # [A, 1, S, S]
         output.rounds.append(
             RoundOutput(
@@ -146,7 +146,7 @@ class When2comFusion(nn.Module):
         return torch.softmax(scores / math.sqrt(self.key_dim), dim=1)
 
     def forward(self, features: Tensor, transforms: Tensor) -> Fused:
-        a, s = features.shape[0], features.shape[-1]
+        a, (h, w) = features.shape[0], features.shape[-2:]
         weights = self.matching(features)  # [A, A]
         kept = torch.ones_like(weights, dtype=torch.bool)
         if not self.training:
@@ -155,7 +155,7 @@ class When2comFusion(nn.Module):
         coef = weights * kept  # [A(i), A(j)]
         warped = warp_to_ego(features, transforms, self.grid)  # [A(i), A(j), D, S, S]
         fused = (coef[:, :, None, None, None] * warped).sum(dim=1)  # [A, D, S, S]
-        attention = ego_first(coef)[:, None, :, None, None].expand(a, 1, a, s, s)
+        attention = ego_first(coef)[:, None, :, None, None].expand(a, 1, a, h, w)
         # q_j to every agent, its score back: query_dim + 1 floats on each directed edge
         return Fused(fused, attention, kept.T, self.query_dim + 1)
 
@@ -299,15 +299,15 @@ class V2XViTFusion(nn.Module):
         self.norm = nn.LayerNorm(channels)
 
     def forward(self, features: Tensor, transforms: Tensor) -> Fused:
-        a, d, s = features.shape[0], features.shape[1], features.shape[-1]
+        a, d, (h, w) = features.shape[0], features.shape[1], features.shape[-2:]
         warped = ego_first(warp_to_ego(features, transforms, self.grid))  # [A, A, D, S, S]
         covered = ego_first(received_cells(transforms, self.grid, features))  # [A, A, 1, S, S]
-        x = warped.permute(0, 3, 4, 1, 2).reshape(a * s * s, a, d)  # [L, N, D] per cell
-        padding = ~covered[:, :, 0].permute(0, 2, 3, 1).reshape(a * s * s, a)  # [L, N]
+        x = warped.permute(0, 3, 4, 1, 2).reshape(a * h * w, a, d)  # [L, N, D] per cell
+        padding = ~covered[:, :, 0].permute(0, 2, 3, 1).reshape(a * h * w, a)  # [L, N]
         for layer in self.layers:
             x, weights = layer(x, padding)
-        fused = self.norm(x[:, 0]).reshape(a, s, s, d).permute(0, 3, 1, 2)  # [A, D, S, S]
-        attention = weights[:, :, 0].reshape(a, s, s, self.heads, a).permute(0, 3, 4, 1, 2)
+        fused = self.norm(x[:, 0]).reshape(a, h, w, d).permute(0, 3, 1, 2)  # [A, D, S, S]
+        attention = weights[:, :, 0].reshape(a, h, w, self.heads, a).permute(0, 3, 4, 1, 2)
         graph = torch.ones(a, a, dtype=torch.bool, device=features.device)
         return Fused(fused.contiguous(), attention, graph)
 

@@ -176,23 +176,23 @@ def select_messages(
     selection, capped by the budget). Returns a float {0, 1} mask [A(i), A(j), 1, S, S] whose
     diagonal is all ones: the ego's own features are never masked. No gradient flows through it.
     """
-    a, _, s, _ = conf_sender.shape
+    a, _, h, w = conf_sender.shape
     with torch.no_grad():
         if requests_in_sender_frame is None:
             # The same score for every receiver: select once per sender, then broadcast.
             score = smoothing(conf_sender)[:, None]  # [A, 1, 1, S, S]
         else:
             joint = conf_sender[:, None] * requests_in_sender_frame  # [A, A, 1, S, S]
-            score = smoothing(joint.reshape(a * a, 1, s, s)).reshape(a, a, 1, s, s)
+            score = smoothing(joint.reshape(a * a, 1, h, w)).reshape(a, a, 1, h, w)
         receivers = score.shape[1]
         cells = torch.as_tensor(num_cells, dtype=torch.int64, device=conf_sender.device)
         per_pair = cells.repeat_interleave(receivers) if cells.dim() else cells  # [A·R]
-        flat = score.reshape(a * receivers, 1, s, s)
-        masks = select_cells(flat, per_pair).reshape(a, receivers, 1, s, s)
+        flat = score.reshape(a * receivers, 1, h, w)
+        masks = select_cells(flat, per_pair).reshape(a, receivers, 1, h, w)
         if threshold is not None:
             masks = masks * select_threshold(score, threshold)
         eye = torch.eye(a, dtype=torch.bool, device=conf_sender.device)
-        return masks.expand(a, a, 1, s, s).masked_fill(eye[:, :, None, None, None], 1.0)
+        return masks.expand(a, a, 1, h, w).masked_fill(eye[:, :, None, None, None], 1.0)
 
 
 def communication_graph(masks: Tensor, round_index: int) -> Tensor:
@@ -243,13 +243,13 @@ def pack_messages(
     its ``confidence`` [A, 1, S, S]. A selected cell whose features happen to be zero is still
     sent: the mask decides, not the values. Gradients flow to the features and the confidence.
     """
-    d, s = features.shape[1], features.shape[-1]
+    d, cells_per_map = features.shape[1], features[0, 0].numel()
     # cells-last and contiguous, so that a message's values are whole rows (a fast gather)
     rows = features.flatten(2).transpose(1, 2).to(torch.float32).contiguous().view(-1, d)
     conf = confidence.flatten(1).to(torch.float32)  # [A, S·S]
     selected = (sent[:, :, 0].flatten(2) > 0) & pairs[:, :, None]  # [A, A, S·S]
     sender, _, cell = torch.nonzero(selected, as_tuple=True)  # [T], sender-major
-    values = rows.index_select(0, sender * (s * s) + cell)  # [T, D]
+    values = rows.index_select(0, sender * cells_per_map + cell)  # [T, D]
     counts = selected.sum(dim=2)[pairs].tolist()  # per edge, sender-major
     edges = torch.nonzero(pairs).tolist()
     return [
@@ -271,8 +271,8 @@ def unpack_messages(messages: list[Message], features: Tensor, confidence: Tenso
     did not), channel D the received mask, channel D+1 i's confidence map; the diagonal holds
     j's own ``features`` [A, D, S, S], ones and its ``confidence`` [A, 1, S, S]; pairs without
     a message are zeros."""
-    a, d, s = features.shape[0], features.shape[1], features.shape[-1]
-    cells, device = s * s, features.device
+    a, d, (h, w) = features.shape[0], features.shape[1], features.shape[-2:]
+    cells, device = h * w, features.device
     held = features.new_zeros(a * a, cells, d)  # cells-last: a cell's values are one row
     mask = features.new_zeros(a * a, cells)
     conf = features.new_zeros(a * a, cells)
@@ -292,19 +292,19 @@ def unpack_messages(messages: list[Message], features: Tensor, confidence: Tenso
         stacked = torch.stack([m.confidence for m in messages]).to(conf.dtype)
         conf = conf.index_copy(0, slot, stacked)
     payload = torch.cat([held.transpose(1, 2), mask[:, None], conf[:, None]], dim=1)
-    return payload.reshape(a, a, d + 2, s, s)
+    return payload.reshape(a, a, d + 2, h, w)
 
 
 def received_confidence(messages: list[Message], confidence: Tensor) -> Tensor:
     """Receiver-major [A(j), A(i), 1, S, S]: the confidence map each sender i attached to its
     message to j (zeros where none came), j's own ``confidence`` [A, 1, S, S] on the diagonal."""
-    a, s = confidence.shape[0], confidence.shape[-1]
-    held = confidence.new_zeros(a * a, s * s)
+    a, (h, w) = confidence.shape[0], confidence.shape[-2:]
+    held = confidence.new_zeros(a * a, h * w)
     held[torch.arange(a, device=confidence.device) * (a + 1)] = confidence.flatten(1)
     if messages:
         stacked = torch.stack([m.confidence for m in messages]).to(held.dtype)
         held[_slots(messages, a, confidence.device)] = stacked
-    return held.reshape(a, a, 1, s, s)
+    return held.reshape(a, a, 1, h, w)
 
 
 # --------------------------------------------------------------------------- accounting

@@ -3,7 +3,8 @@
 They use the generation configs' machinery (:func:`coperception_uavs.config_io.build_dataclass`): a
 YAML file with the sections ``model`` and ``train``, then ``--set train.max_rounds=2``
 overrides; every error is a :class:`ConfigError` naming its key. The defaults train on a 2-core
-CPU: 112×200 images, a 96 m BEV square at 1 m per cell and 64 feature channels.
+CPU: 112×200 images, the default BEV rectangle (``schema.DETECTION_GRID_*``) and 64 feature
+channels.
 """
 
 from __future__ import annotations
@@ -35,23 +36,32 @@ def _require(ok: bool, key: str, message: str) -> None:
 
 @dataclass(frozen=True)
 class GridConfig:
-    """The BEV square every agent detects in (its own UAV-aligned frame), and its cell size."""
+    """The BEV rectangle every agent detects in (its own UAV-aligned frame), and its cell size:
+    ``range_m`` forward (x, the rows), ``width_m`` lateral (y, the columns; 0 = ``range_m``,
+    a square)."""
 
     range_m: float = schema.DETECTION_GRID_RANGE_M
     m_per_cell: float = schema.DETECTION_GRID_M_PER_CELL
+    width_m: float = schema.DETECTION_GRID_WIDTH_M
 
     def __post_init__(self) -> None:
         _require(8 <= self.range_m <= 400, "model.grid.range_m", "must be in [8, 400]")
-        _require(0.1 <= self.m_per_cell <= 4, "model.grid.m_per_cell", "must be in [0.1, 4]")
-        cells = self.range_m / self.m_per_cell
         _require(
-            abs(cells - round(cells)) < 1e-6 and round(cells) % 8 == 0,
-            "model.grid.m_per_cell",
-            "range_m / m_per_cell must be a whole multiple of 8 cells",
+            self.width_m == 0 or 8 <= self.width_m <= 400,
+            "model.grid.width_m",
+            "must be 0 (square) or in [8, 400]",
         )
+        _require(0.1 <= self.m_per_cell <= 4, "model.grid.m_per_cell", "must be in [0.1, 4]")
+        for key, extent in (("range_m", self.range_m), ("width_m", self.width_m or self.range_m)):
+            cells = extent / self.m_per_cell
+            _require(
+                abs(cells - round(cells)) < 1e-6 and round(cells) % 8 == 0,
+                "model.grid.m_per_cell",
+                f"{key} / m_per_cell must be a whole multiple of 8 cells",
+            )
 
     def grid(self) -> Grid:
-        return Grid(self.range_m, self.m_per_cell)
+        return Grid(self.range_m, self.m_per_cell, width_m=self.width_m)
 
 
 @dataclass(frozen=True)

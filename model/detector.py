@@ -98,7 +98,7 @@ class CollaborativeDetector(nn.Module):
     @property
     def num_cells(self) -> int:
         """H·W of one BEV map."""
-        return self.grid.size**2
+        return self.grid.num_cells
 
     def encode(self, inputs: AgentInputs) -> Tensor:
         """F⁽⁰⁾ [A, D, S, S]: every agent's cameras in its own BEV grid."""

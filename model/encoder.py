@@ -139,8 +139,7 @@ def project_cells(
     in float64.
     """
     height, width = image_hw
-    size = grid.size
-    centres = torch.from_numpy(grid.cell_centres()).to(intrinsics.device)  # [S, S, 2] f64
+    centres = torch.from_numpy(grid.cell_centres()).to(intrinsics.device)  # [H, W, 2] f64
     points = torch.cat(
         [centres, torch.full_like(centres[..., :1], height_m), torch.ones_like(centres[..., :1])],
         -1,
@@ -156,7 +155,7 @@ def project_cells(
     valid = front & (u >= 0) & (u < width) & (v >= 0) & (v < height)
     normalised = torch.stack([2 * u / width - 1, 2 * v / height - 1], -1)  # [N, P, 2]
     normalised = torch.where(valid[..., None], normalised, OUTSIDE)
-    shape = (len(intrinsics), size, size)
+    shape = (len(intrinsics), *grid.shape)
     return CameraPoints(
         normalised.to(torch.float32).reshape(*shape, 2),
         valid.reshape(shape),
@@ -389,7 +388,7 @@ class CameraBevEncoder(nn.Module):
     """Images of each agent's cameras → that agent's BEV features F_i in its own grid.
 
     ``forward``: images <float: N, V, 3, H, W> in [0, 1], intrinsics <N, V, 3, 3> (for H × W),
-    cam2ego <N, V, 4, 4>, ego2global <N, 4, 4> → <N, bev_channels, S, S> (S = ``grid.size``).
+    cam2ego <N, V, 4, 4>, ego2global <N, 4, 4> → <N, bev_channels, S, S> (S × S stands for ``grid.shape``).
     H and W should be multiples of 8 for exact pixel alignment (see the module docstring).
     """
 

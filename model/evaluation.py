@@ -235,12 +235,13 @@ def predictions_json(
         boxes = results.setdefault(p.sample_token, [])
         for uav, det, pose in zip(p.agent_ids, p.detections, p.ego2global_true, strict=True):
             boxes += detection_boxes(det, pose, cfg.model.classes, p.sample_token, int(uav))
-    half = cfg.model.grid.range_m / 2
+    grid = cfg.model.grid.grid()
+    half_x, half_y = grid.range_m / 2, grid.width_m / 2  # forward (rows), lateral (columns)
     meta = {
         "use_camera": True, "use_lidar": False, "use_radar": False, "use_map": False,
         "use_external": False, "method": cfg.model.method, "run": run,
         "setting": asdict(setting) | {"slug": setting.slug},
-        "bev_range_m": [-half, half, -half, half], "velocity": "not estimated (0, 0)",
+        "bev_range_m": [-half_x, half_x, -half_y, half_y], "velocity": "not estimated (0, 0)",
     }  # fmt: skip
     return {"meta": meta, "results": results}
 

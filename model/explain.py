@@ -48,7 +48,7 @@ class ExplainError(UserError):
 
 @dataclass(frozen=True)
 class Explanation:
-    """The panels of Figure 5 as plain arrays (S × S maps, boxes <n, 7> in the ego's frame)."""
+    """The panels of Figure 5 as plain arrays (H × W maps, boxes <n, 7> in the ego's frame)."""
 
     sample_token: str
     ego: int  # index of the ego among the sample's agents
@@ -58,6 +58,7 @@ class Explanation:
     budget: float
     range_m: float
     m_per_cell: float
+    width_m: float
     ego_image: np.ndarray  # <uint8: H, W, 3>
     neighbour_image: np.ndarray
     confidence: np.ndarray  # <float32: S, S> C of the neighbour, its grid
@@ -135,7 +136,7 @@ def explain_sample(
     return Explanation(
         sample_token=item["sample_token"], ego=ego, neighbour=neighbour,
         agent_ids=tuple(item["agent_ids"].tolist()), camera=camera, budget=budget,
-        range_m=grid.range_m, m_per_cell=grid.m_per_cell,
+        range_m=grid.range_m, m_per_cell=grid.m_per_cell, width_m=grid.width_m,
         ego_image=_image(item["images"], ego, view),
         neighbour_image=_image(item["images"], neighbour, view),
         confidence=_numpy(round_.confidence[neighbour, 0]),

@@ -125,7 +125,7 @@ class ConfidenceAwareFusion(nn.Module):
         1, so the attention output there is C_i · W_v x_ego; keys, queries and the softmax are
         computed only for the tokens that arrived (with a small budget, a few cells).
         """
-        e, n, d, s, _ = features.shape
+        e, n, d, rows, cols = features.shape
         h = self.heads
         ego = features[:, 0].permute(0, 2, 3, 1).reshape(-1, d)  # [L, D], L = E·S·S
         if self.use_spe:
@@ -146,8 +146,8 @@ class ConfidenceAwareFusion(nn.Module):
 
         y = self.norm_attention(ego + self.out(mixed))  # [L, D]
         y = self.norm_ffn(y + self.ffn(y))
-        fused = y.reshape(e, s, s, d).permute(0, 3, 1, 2)  # [E, D, S, S]
-        attention = weights.reshape(e, s, s, n, h).permute(0, 4, 3, 1, 2)  # [E, h, N, S, S]
+        fused = y.reshape(e, rows, cols, d).permute(0, 3, 1, 2)  # [E, D, S, S]
+        attention = weights.reshape(e, rows, cols, n, h).permute(0, 4, 3, 1, 2)  # [E, h, N, S, S]
         return FusionOutput(fused.contiguous(), attention)
 
     def _attend(
@@ -166,12 +166,12 @@ class ConfidenceAwareFusion(nn.Module):
         L, ascending), the mixed values [P, D] and the weights [P, N, h] (0 where nothing came).
         It also runs when P = 0, so that the query and key weights get a (zero) gradient.
         """
-        n, d, s = features.shape[1], features.shape[2], features.shape[-1]
+        n, d, cells_per_map = features.shape[1], features.shape[2], features[0, 0, 0].numel()
         h, dh = self.heads, d // self.heads
         by_cell = present.permute(0, 2, 3, 1).reshape(len(ego), n - 1)  # [L, J]
         token_cell, j = by_cell.nonzero().unbind(1)  # [T], sorted by cell
         cells, slot = torch.unique_consecutive(token_cell, return_inverse=True)  # [P], [T]
-        sample, pixel = token_cell // (s * s), token_cell % (s * s)  # [T]
+        sample, pixel = token_cell // cells_per_map, token_cell % cells_per_map  # [T]
         source = j + 1  # [T] index into N (0 is the ego)
         arrived = features.flatten(3)[sample, source, :, pixel]  # [T, D]
         if self.use_spe:
@@ -190,7 +190,9 @@ class ConfidenceAwareFusion(nn.Module):
         logits = logits.index_put((slot, source), (q[slot] * key).sum(dim=-1) / math.sqrt(dh))
         weights = torch.softmax(logits, dim=1)  # [P, N, h]
         if self.use_scm:
-            conf = confidence[:, :, 0].flatten(2)[cells // (s * s), :, cells % (s * s)]  # [P, N]
+            conf = confidence[:, :, 0].flatten(2)[
+                cells // cells_per_map, :, cells % cells_per_map
+            ]  # [P, N]
             weights = weights * conf[:, :, None]
         mixed = weights[:, 0, :, None] * value[cells].reshape(-1, h, dh)  # [P, h, dh]
         mixed = mixed.index_add(0, slot, weights[slot, source, :, None] * val)

@@ -65,12 +65,13 @@ def normalised_to_bev(grid: Grid) -> torch.Tensor:
 
     With ``align_corners=False`` the normalised x axis runs along the *columns*: x_n = -1 is the
     left edge of column 0 and +1 the right edge of the last column (cell centres at
-    ``2(c + 0.5)/S - 1``); y_n likewise along the rows. The map to metres is affine, so three
-    probes through :meth:`Grid.to_xy` define it for every layout.
+    ``2(c + 0.5)/W - 1``); y_n likewise along the rows (``2(r + 0.5)/H - 1``), each axis
+    normalised by its own cell count. The map to metres is affine, so three probes through
+    :meth:`Grid.to_xy` define it for every layout.
     """
-    size = grid.size
     probes = torch.tensor([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]], dtype=torch.float64)  # (xn, yn)
-    cells = (probes.flip(-1) + 1.0) * size / 2  # (row, col)
+    shape = torch.tensor(grid.shape, dtype=torch.float64)  # (H, W)
+    cells = (probes.flip(-1) + 1.0) * shape / 2  # (row, col)
     xy = torch.from_numpy(grid.to_xy(cells.numpy()))  # [3, 2]
     out = torch.eye(3, dtype=torch.float64)
     out[:2, 0] = xy[1] - xy[0]
@@ -80,7 +81,7 @@ def normalised_to_bev(grid: Grid) -> torch.Tensor:
 
 
 def warp_to_ego(features: torch.Tensor, transforms: torch.Tensor, grid: Grid) -> torch.Tensor:
-    """Every agent's map resampled into every agent's grid: <A, A, D, S, S> from <A, D, S, S>.
+    """Every agent's map resampled into every agent's grid: <A, A, D, H, W> from <A, D, H, W>.
 
     ``out[i, j]`` is agent j's map seen in agent i's grid (bilinear, zeros outside j's grid,
     ``align_corners=False``), for ``transforms`` <A, A, 3, 3> from :func:`bev_relative_transforms`.
@@ -97,16 +98,16 @@ def warp_pairs(
     grid: Grid,
     active: torch.Tensor | None = None,
 ) -> torch.Tensor:
-    """Per-pair maps into the first agent's grid: <A, A, D, S, S> from <A, A, D, S, S>.
+    """Per-pair maps into the first agent's grid: <A, A, D, H, W> from <A, A, D, H, W>.
 
     ``maps[i, j]`` is a map in agent j's grid (say, what j sent to i); ``out[i, j]`` is that map
     resampled into agent i's grid, as in :func:`warp_to_ego`. The diagonal is copied, not
     resampled. ``active`` <bool: A, A>, if given, names the off-diagonal pairs worth resampling
     (say, those that sent something); the others come out as zeros without being resampled.
     """
-    count, channels, size = maps.shape[0], maps.shape[2], maps.shape[-1]
+    count, channels, (height, width) = maps.shape[0], maps.shape[2], maps.shape[-2:]
     device = maps.device
-    flat = maps.flatten(0, 1)  # [A·A, D, S, S], pair (i, j) at i·A + j
+    flat = maps.flatten(0, 1)  # [A·A, D, H, W], pair (i, j) at i·A + j
     if count == 1:
         return maps.clone()
     out = flat  # every entry but the resampled pairs is copied from here
@@ -126,15 +127,15 @@ def warp_pairs(
     # Positions in at least float32, so low-precision maps keep exact cell positions.
     dtype = torch.promote_types(maps.dtype, torch.float32)
     sample = F.affine_grid(
-        theta[:, :2].to(dtype), [len(ego), channels, size, size], align_corners=False
-    )  # [P, S, S, 2]
+        theta[:, :2].to(dtype), [len(ego), channels, height, width], align_corners=False
+    )  # [P, H, W, 2]
     warped = F.grid_sample(
         flat.index_select(0, pairs).to(dtype),
         sample,
         mode="bilinear",
         padding_mode="zeros",
         align_corners=False,
-    ).to(maps.dtype)  # [P, D, S, S]
+    ).to(maps.dtype)  # [P, D, H, W]
     # Index ops on the flat pair axis (not 2-D advanced indexing): their backward is a cheap
     # index_select / index_add rather than an accumulating scatter over the whole tensor.
     return out.index_copy(0, pairs, warped).unflatten(0, (count, count))
@@ -142,17 +143,16 @@ def warp_pairs(
 
 # --------------------------------------------------------------------------- distances
 def sensor_distances(ego2global: torch.Tensor, grid: Grid) -> torch.Tensor:
-    """<A, A, S, S> ``d[i, j, r, c]``: metres from agent j's UAV to the ground under cell (r, c)
+    """<A, A, H, W> ``d[i, j, r, c]``: metres from agent j's UAV to the ground under cell (r, c)
     of agent i's grid (the sensor-to-cell distance of the sensor positional encoding).
 
     The ground point is the cell centre on z = 0 of i's BEV frame; the UAV position is the
     translation of ``ego2global[j]`` (altitude included). Returned in ``ego2global``'s dtype.
     """
-    size = grid.size
-    centres = torch.from_numpy(grid.cell_centres()).to(ego2global.device)  # [S, S, 2] float64
+    centres = torch.from_numpy(grid.cell_centres()).to(ego2global.device)  # [H, W, 2] float64
     frames = planar(bev_to_global(ego2global))  # [A, 3, 3]
     ground = centres @ frames[:, None, :2, :2].transpose(-1, -2) + frames[:, None, None, :2, 2]
     position = ego2global.to(torch.float64)[:, :3, 3]  # [A, 3]
-    horizontal = ground[:, None] - position[None, :, None, None, :2]  # [A, A, S, S, 2]
+    horizontal = ground[:, None] - position[None, :, None, None, :2]  # [A, A, H, W, 2]
     squared = horizontal.square().sum(-1) + position[None, :, 2, None, None].square()
-    return squared.sqrt().to(ego2global.dtype).reshape(len(ego2global), -1, size, size)
+    return squared.sqrt().to(ego2global.dtype).reshape(len(ego2global), -1, *grid.shape)
