@@ -311,12 +311,29 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--device", default="cpu", help="cpu or cuda")
     parser.add_argument("--loader-samples", type=int, default=24, help="samples per loader run")
     parser.add_argument("--json", type=Path, default=None, help="also write the results here")
-    parser.add_argument("--set", dest="overrides", action="append", default=[],
-                        metavar="KEY=VALUE", help="run-config override (repeatable)")
-    parser.add_argument("--only", action="append", default=None, type=_config_arg,
-                        metavar="METHOD:ROUNDS:BUDGET", help="measure only these (repeatable)")
-    parser.add_argument("--loader-workers", type=int, nargs="*", default=list(LOADER_WORKERS),
-                        help="DataLoader worker counts to measure (none: skip the loader)")
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="run-config override (repeatable)",
+    )
+    parser.add_argument(
+        "--only",
+        action="append",
+        default=None,
+        type=_config_arg,
+        metavar="METHOD:ROUNDS:BUDGET",
+        help="measure only these (repeatable)",
+    )
+    parser.add_argument(
+        "--loader-workers",
+        type=int,
+        nargs="*",
+        default=list(LOADER_WORKERS),
+        help="DataLoader worker counts to measure (none: skip the loader)",
+    )
     parser.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.worker is not None:

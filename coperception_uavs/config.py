@@ -209,7 +209,7 @@ class AppearanceConfig:
 class AnnotationConfig:
     """3D/2D annotation and BEV map settings."""
 
-    range_m: float = 150.0
+    range_m: float = 210.0  # covers the default detection grid's reach (200.5 m)
     min_visible_pixels: int = 1
     bev_range_m: float = 96.0
     bev_m_per_cell: float = 0.25

@@ -94,8 +94,10 @@ DETECTION_CLASSES: tuple[str, ...] = ("vehicle.car", "vehicle.truck", "vehicle.b
 #: The default detection grid of the readers and the model: a UAV-aligned rectangle of
 #: ``RANGE_M`` forward (x, rows) by ``WIDTH_M`` lateral (y, columns; 0 = square) at this many
 #: metres per cell (``devkit.torch_dataset``, ``model.config.GridConfig``).
-DETECTION_GRID_RANGE_M, DETECTION_GRID_M_PER_CELL = 96.0, 1.0
-DETECTION_GRID_WIDTH_M = 0.0
+#: 192 m × 352 m at 2 m (96 × 176 cells): the paper's perception range at the CPU's cell size,
+#: chosen by measurement (docs/model.md, "The BEV grid"); its corners lie 200.5 m from the UAV.
+DETECTION_GRID_RANGE_M, DETECTION_GRID_M_PER_CELL = 192.0, 2.0
+DETECTION_GRID_WIDTH_M = 352.0
 
 
 # --------------------------------------------------------------------------- semantics

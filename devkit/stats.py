@@ -7,9 +7,9 @@ are the pure maths; :func:`format_table` and :func:`to_json` render the result.
 
 Collaboration potential (per town, altitude and formation): of the annotated vehicles whose
 centre lies in an ego's BEV rectangle (``square_m`` forward by ``width_m`` lateral, 0 = a
-square, in the UAV-aligned frame of :func:`geometry.bev_to_global`), the share that only its neighbours see: no camera of the ego
-shows the vehicle with at least ``min_pixels`` visible pixels (image_annotations.json), and some
-neighbour's camera does. Shares are pooled over every (sample, ego) pair of a cell.
+square, in the UAV-aligned frame of :func:`geometry.bev_to_global`), the share that only its
+neighbours see: no camera of the ego shows the vehicle with at least ``min_pixels`` visible
+pixels (image_annotations.json), and some neighbour's camera does. Shares are pooled over every (sample, ego) pair of a cell.
 """
 
 from __future__ import annotations
@@ -379,8 +379,10 @@ def _collaboration_table(collab: Mapping[str, Any]) -> str:
     rows.append(
         ["all", "", "", *(collab["all"][k] for k in columns), _percent(collab["all"]["share"])]
     )
+    forward, lateral = collab["square_m"], collab.get("width_m", collab["square_m"])
+    area = f"{forward:g} m square" if lateral == forward else f"{forward:g} × {lateral:g} m grid"
     title = (
-        f"collaboration potential: vehicles in an ego's {collab['square_m']:g} m square that no "
+        f"collaboration potential: vehicles in an ego's {area} that no "
         f"ego camera shows with >= {collab['min_pixels']} px, but a neighbour's does"
     )
     headers = ("town", "altitude", "formation", *(k.replace("_", " ") for k in columns), "share")

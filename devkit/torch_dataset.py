@@ -77,7 +77,9 @@ class CollabDatasetConfig:
             "image_size": self.image_size is None
             or (len(self.image_size) == 2 and min(self.image_size) > 0),
             "bev_range_m": self.bev_range_m > 0,
-            "bev_m_per_cell": 0 < self.bev_m_per_cell <= min(self.bev_range_m, self.bev_width_m or self.bev_range_m),
+            "bev_m_per_cell": 0
+            < self.bev_m_per_cell
+            <= min(self.bev_range_m, self.bev_width_m or self.bev_range_m),
             "bev_width_m": self.bev_width_m >= 0,
             "classes": len(self.classes) > 0 and len(set(self.classes)) == len(self.classes),
             "max_objects": self.max_objects > 0,

@@ -189,7 +189,7 @@ def cmd_stats(args: argparse.Namespace) -> int:
 
     result = stats.compute(
         args.dataroot, version=args.version, min_pixels=args.min_pixels, square_m=args.square_m,
-        layout=args.layout,
+        width_m=args.width_m or 0.0, layout=args.layout,
     )  # fmt: skip
     print(stats.to_json(result) if args.json else stats.format_table(result))
     return 0
@@ -218,7 +218,16 @@ def add_stats(sub) -> None:
         type=positive_length,
         default=96.0,
         metavar="M",
-        help="collaboration potential: side of the ego's BEV square in metres (default 96)",
+        help="collaboration potential: side of the ego's BEV square in metres (default 96), "
+        "its forward side with --width-m",
+    )
+    p.add_argument(
+        "--width-m",
+        type=positive_length,
+        default=None,
+        metavar="M",
+        help="collaboration potential: lateral side of the ego's BEV rectangle in metres "
+        "(default: --square-m, a square; 352 with --square-m 192 is the model's default grid)",
     )
     p.set_defaults(func=cmd_stats)
 

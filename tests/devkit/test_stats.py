@@ -307,8 +307,12 @@ def _version_dir(root: Path, table: str) -> str:
     return (version_dir / f"{table}.json").read_text()
 
 
-def _expected_potential(root: Path, min_pixels: int, square_m: float) -> dict[tuple, Counter]:
-    """Recount from the raw tables, with shapely squares and pyquaternion yaws as the oracles."""
+def _expected_potential(
+    root: Path, min_pixels: int, square_m: float, width_m: float = 0.0
+) -> dict[tuple, Counter]:
+    """Recount from the raw tables, with shapely rectangles (``square_m`` along the UAV's x,
+    ``width_m`` along its y; 0 = a square) and pyquaternion yaws as the oracles."""
+    half_x, half_y = square_m / 2, (width_m or square_m) / 2
     from pyquaternion import Quaternion
     from shapely import affinity
     from shapely.geometry import Point, box
@@ -339,7 +343,7 @@ def _expected_potential(root: Path, min_pixels: int, square_m: float) -> dict[tu
         for ego in uavs:
             pose = pose_of[(s["token"], ego)]
             yaw = Quaternion(pose["rotation"]).yaw_pitch_roll[0]
-            square = box(-square_m / 2, -square_m / 2, square_m / 2, square_m / 2)
+            square = box(-half_x, -half_y, half_x, half_y)
             square = affinity.rotate(square, yaw, origin=(0, 0), use_radians=True)
             square = affinity.translate(square, *pose["translation"][:2])
             cell["egos"] += 1
@@ -353,16 +357,21 @@ def _expected_potential(root: Path, min_pixels: int, square_m: float) -> dict[tu
     return cells
 
 
-@pytest.mark.parametrize("min_pixels, square_m", [(20, 96.0), (1, 60.0), (200, 192.0)])
+@pytest.mark.parametrize(
+    "min_pixels, square_m, width_m",
+    [(20, 96.0, 0.0), (1, 60.0, 0.0), (200, 192.0, 0.0), (20, 60.0, 150.0), (20, 150.0, 60.0)],
+)
 def test_collaboration_potential_matches_an_independent_recount(
-    tiny_dataset: Path, computed: dict, min_pixels: int, square_m: float
+    tiny_dataset: Path, computed: dict, min_pixels: int, square_m: float, width_m: float
 ):
     out = (
         computed["collaboration"]
-        if (min_pixels, square_m) == (20, 96.0)
-        else stats.compute(tiny_dataset, min_pixels=min_pixels, square_m=square_m)["collaboration"]
+        if (min_pixels, square_m, width_m) == (20, 96.0, 0.0)
+        else stats.compute(tiny_dataset, min_pixels=min_pixels, square_m=square_m, width_m=width_m)[
+            "collaboration"
+        ]
     )
-    expected = _expected_potential(tiny_dataset, min_pixels, square_m)
+    expected = _expected_potential(tiny_dataset, min_pixels, square_m, width_m)
     got = {(c["town"], c["altitude_m"], c["formation"]): c for c in out["cells"]}
     assert set(got) == set(expected)
     for key, counts in expected.items():
@@ -372,6 +381,7 @@ def test_collaboration_potential_matches_an_independent_recount(
         assert row["share"] == pytest.approx(counts["neighbours_only"] / counts["vehicles"])
     assert out["all"]["vehicles"] == sum(c["vehicles"] for c in expected.values()) > 0
     assert (out["min_pixels"], out["square_m"]) == (min_pixels, square_m)
+    assert out["width_m"] == (width_m or square_m)
 
 
 def test_new_tables_are_rendered(computed: dict):

@@ -17,7 +17,8 @@ from devkit.dataset import CoUAVs
 from devkit.torch_dataset import CollabDatasetConfig, CollabDetectionDataset, collate, decode_flag
 
 CFG = CollabDatasetConfig()
-HALF = CFG.bev_range_m / 2
+HALF_X = CFG.bev_range_m / 2  # forward (rows)
+HALF_Y = (CFG.bev_width_m or CFG.bev_range_m) / 2  # lateral (columns)
 
 
 @pytest.fixture(scope="module")
@@ -46,7 +47,7 @@ def test_item_shapes_and_dtypes(dataset: CollabDetectionDataset) -> None:
     item = dataset[0]
     a, v, c, k = 2, 5, len(CFG.classes), CFG.max_objects
     h, w = 112, 200  # half of 225 x 400
-    nb = int(CFG.bev_range_m / CFG.bev_m_per_cell)
+    rows, cols = round(2 * HALF_X / CFG.bev_m_per_cell), round(2 * HALF_Y / CFG.bev_m_per_cell)
     expected = {
         "images": ((a, v, 3, h, w), torch.float32),
         "intrinsics": ((a, v, 3, 3), torch.float32),
@@ -54,7 +55,7 @@ def test_item_shapes_and_dtypes(dataset: CollabDetectionDataset) -> None:
         "ego2global": ((a, 4, 4), torch.float32),
         "ego2global_true": ((a, 4, 4), torch.float32),
         "agent_ids": ((a,), torch.int64),
-        "heatmap": ((a, c, nb, nb), torch.float32),
+        "heatmap": ((a, c, rows, cols), torch.float32),
         "offset": ((a, k, 2), torch.float32),
         "log_size": ((a, k, 3), torch.float32),
         "rot": ((a, k, 2), torch.float32),
@@ -97,8 +98,8 @@ def test_heatmap_peaks_at_gt_centres(dataset: CollabDetectionDataset, db: CoUAVs
             expected = []
             for box in world:
                 x, y, _ = to_bev.rotate(box.center - np.array(pose["translation"]))
-                if box.name in CFG.classes and abs(x) < HALF and abs(y) < HALF:
-                    row, col = int(np.floor((HALF - x) / res)), int(np.floor((HALF - y) / res))
+                if box.name in CFG.classes and abs(x) < HALF_X and abs(y) < HALF_Y:
+                    row, col = int(np.floor((HALF_X - x) / res)), int(np.floor((HALF_Y - y) / res))
                     expected.append((CFG.classes.index(box.name), row, col))
             heatmap = item["heatmap"][a]
             for cls, row, col in expected:
@@ -117,11 +118,11 @@ def test_regression_targets_decode_to_gt(dataset: CollabDetectionDataset) -> Non
     item, grid = dataset[0], dataset.grid
     for a, gt in enumerate(item["gt_boxes"]):
         gt = gt.double().numpy()
-        assert np.all(np.abs(gt[:, :2]) < HALF)
+        assert np.all(np.abs(gt[:, :2]) <= [HALF_X, HALF_Y])
         m = item["mask"][a]
         idx = item["indices"][a][m].numpy()
         cells = (
-            np.stack([idx // grid.size, idx % grid.size], 1) + item["offset"][a][m].double().numpy()
+            np.stack([idx // grid.cols, idx % grid.cols], 1) + item["offset"][a][m].double().numpy()
         )
         np.testing.assert_allclose(grid.to_xy(cells), gt[:, :2], atol=1e-4)
         np.testing.assert_allclose(

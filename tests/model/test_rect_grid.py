@@ -80,7 +80,9 @@ def test_detector_maps_have_the_rectangle_shape(method: str) -> None:
     inputs = random_inputs(agents=3)
     with torch.no_grad():
         features = detector.encode(inputs)
-        output = detector.collaborate(features, inputs.ego2global, plan_for_budget(detector, 0.3, 1))
+        output = detector.collaborate(
+            features, inputs.ego2global, plan_for_budget(detector, 0.3, 1)
+        )
     assert features.shape == (3, 16, 16, 32) and detector.num_cells == 16 * 32
     for maps in (output.single, output.final):
         assert maps.heatmap.shape == (3, 3, 16, 32) and maps.log_size.shape == (3, 3, 16, 32)

@@ -168,5 +168,5 @@ def test_a_bare_dataset_fits_a_bare_model(tiny_dataset: Path) -> None:
     from model.config import ModelConfig
 
     item = CollabDetectionDataset(tiny_dataset, "train").without_images(0)
-    size = ModelConfig().grid.grid().size
-    assert item["heatmap"].shape[-2:] == (size, size) == (96, 96)
+    shape = ModelConfig().grid.grid().shape
+    assert item["heatmap"].shape[-2:] == shape == (96, 176)
