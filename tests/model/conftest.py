@@ -27,7 +27,7 @@ def small_model_config(method: str = "where2comm", **fusion: bool) -> ModelConfi
     """A model small enough for a CPU test in well under a second: 32×64 images, 16×16 cells."""
     return ModelConfig(
         method=method,
-        grid=GridConfig(range_m=32.0, m_per_cell=2.0),
+        grid=GridConfig(range_m=32.0, m_per_cell=2.0, width_m=0.0),  # a square
         encoder=EncoderConfig(image_size=(32, 64), image_channels=(8, 16), bev_channels=16),
         comm=CommConfig(kernel_size=3),
         fusion=FusionConfig(heads=2, ffn_dim=32, **fusion),

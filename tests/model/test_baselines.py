@@ -21,7 +21,7 @@ from model.methods import METHODS, build_detector, plan_for_budget
 from model.warp import bev_relative_transforms
 
 HW = (32, 64)
-S, D = 16, 16  # cells per side of GridConfig(32, 2) and the BEV channels
+S, D = 16, 16  # cells per side of the 32 m square at 2 m and the BEV channels
 FULL_MAP_BYTES = S * S * D * 4
 BITMASK_BYTES = S * S // 8  # honest index cost of a full map (cheaper than int32 indices)
 #: The default rig: BOTTOM, FRONT, BACK, LEFT, RIGHT as (yaw, pitch) degrees.
@@ -33,7 +33,7 @@ PLACES = ((0.0, 0.0, 0.3), (10.0, -4.0, 1.2), (-6.0, 8.0, -2.0))
 def tiny_config(method: str) -> ModelConfig:
     return ModelConfig(
         method=method,
-        grid=GridConfig(range_m=32.0, m_per_cell=2.0),
+        grid=GridConfig(range_m=32.0, m_per_cell=2.0, width_m=0.0),  # a square
         encoder=EncoderConfig(image_size=HW, image_channels=(8, 16), bev_channels=D, bev_blocks=1),
         fusion=FusionConfig(heads=4, ffn_dim=32),
         head=HeadConfig(head_channels=8),

@@ -25,8 +25,10 @@ from tests.model.conftest import small_run_config
 def run_dir(tiny_dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("explain") / "run"
     cfg = small_run_config("where2comm", steps=2)
-    # 64 m squares, so that the tiny set's discipline pairs (40 m apart) overlap
-    wide = replace(cfg, model=replace(cfg.model, grid=GridConfig(range_m=64.0, m_per_cell=2.0)))
+    # 64 m forward × 96 m lateral (32 × 48 cells, a rectangle like the default), so that the
+    # tiny set's discipline pairs (40 m apart) overlap
+    grid = GridConfig(range_m=64.0, m_per_cell=2.0, width_m=96.0)
+    wide = replace(cfg, model=replace(cfg.model, grid=grid))
     train.train(tiny_dataset, out, wide, device="cpu")
     return out
 
@@ -52,6 +54,8 @@ def test_explain_draws_the_selection_the_model_used(
     assert (tmp_path / "explain.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     drawn = np.load(tmp_path / "explain.npz")
     assert str(drawn["sample_token"]) == token and int(drawn["ego"]) == 1
+    assert drawn["confidence"].shape == drawn["attention"].shape == (32, 48)
+    assert float(drawn["width_m"]) == 96.0
     neighbour = int(drawn["neighbour"])
     assert neighbour == 0  # two UAVs: the other one
 
