@@ -103,6 +103,15 @@ def _read(path: Path) -> Any:
         ) from None
 
 
+def _square_if_unset(config: Any) -> Any:
+    """A saved config whose ``model.grid`` has no ``width_m`` predates the key: it was trained on
+    a square, which ``width_m = 0`` keeps (the default is now a rectangle)."""
+    grid = config.get("model", {}).get("grid") if isinstance(config, dict) else None
+    if not isinstance(grid, dict) or "width_m" in grid:
+        return config
+    return {**config, "model": {**config["model"], "grid": {**grid, "width_m": 0.0}}}
+
+
 def load(path: str | Path) -> Checkpoint:
     """The checkpoint at ``path`` (file or run directory), checked to be one of ours."""
     file = resolve_path(path)
@@ -117,7 +126,7 @@ def load(path: str | Path) -> Checkpoint:
     if payload.get("method") not in METHODS:
         raise CheckpointError(f"{file}: unknown method {payload.get('method')!r}")
     try:
-        config = run_config_from_dict(payload.get("config"))
+        config = run_config_from_dict(_square_if_unset(payload.get("config")))
     except ConfigError as e:
         raise CheckpointError(f"{file}: invalid config in checkpoint ({e})") from None
     if config.model.method != payload["method"]:

@@ -29,7 +29,8 @@ def rect_model(method: str = "where2comm"):
 
 
 def test_grid_config_validates_each_axis() -> None:
-    assert RECT.grid().shape == (16, 32) and GridConfig().grid() == GridConfig(width_m=0).grid()
+    assert RECT.grid().shape == (16, 32) and GridConfig().grid().shape == (96, 176)
+    assert GridConfig(range_m=96.0, width_m=0.0).grid() == geometry.Grid(96.0, 2.0)  # 0 = square
     with pytest.raises(ConfigError, match="width_m / m_per_cell"):
         GridConfig(range_m=32.0, m_per_cell=2.0, width_m=60.0)  # 30 cells
     with pytest.raises(ConfigError, match="model.grid.width_m"):
@@ -165,3 +166,16 @@ def plan_setting():
     from model.evaluation import Setting
 
     return Setting(budget=1.0, rounds=1)
+
+
+def test_a_checkpoint_from_before_width_m_keeps_its_square(tmp_path: Path) -> None:
+    from model import checkpoint
+
+    cfg = RunConfig(model=replace(small_model_config(), grid=GridConfig(96.0, 1.0, width_m=0.0)))
+    detector = build_detector(cfg.model)
+    path = tmp_path / "checkpoint.pt"
+    checkpoint.save(path, cfg, step=1, model_state=detector.state_dict(), training={})
+    payload = torch.load(path, weights_only=True)
+    del payload["config"]["model"]["grid"]["width_m"]  # as written before the key existed
+    torch.save(payload, path)
+    assert checkpoint.load(path).config.model.grid.grid().shape == (96, 96)
