@@ -36,6 +36,7 @@ import numpy as np
 from coperception_uavs import geometry, schema
 from coperception_uavs.errors import DatasetError
 from coperception_uavs.tokens import make_token
+from devkit.validate.tables import find_version_dir
 
 log = logging.getLogger(__name__)
 
@@ -115,6 +116,23 @@ def check_layout(name: str) -> str:
     if name not in LAYOUT_NAMES:
         raise DatasetError(f"unknown layout {name!r} (have: {', '.join(LAYOUT_NAMES)})")
     return name
+
+
+def of_dataset(dataroot: str | Path, version: str | None, layout: str | None) -> tuple[str, bool]:
+    """(layout, named): ``layout`` checked, or the one :func:`detect` finds from the version's
+    sensor table alone (no other table is loaded), so that a command reports it up front.
+
+    :raises DatasetError: an unknown name, not a dataset, or a layout that cannot be told.
+    """
+    if layout:
+        return check_layout(layout), True
+    table_root = find_version_dir(dataroot, version)
+    sensor = table_root / "sensor.json"
+    try:
+        channels = {s["channel"] for s in json.loads(sensor.read_text(encoding="utf-8"))}
+    except (OSError, ValueError, TypeError, KeyError) as e:
+        raise DatasetError(f"{sensor}: cannot read its camera channels: {e}") from e
+    return detect(table_root, channels), False
 
 
 def unavailable(table_root: Path) -> list[str]:

@@ -227,7 +227,8 @@ class CollabDetectionDataset(Dataset):
     Agent shuffling and localisation noise are drawn from
     ``np.random.default_rng(np.random.SeedSequence([seed, index]))`` (independent child streams),
     so an item is a pure function of (config, index). ``version`` names the dataset version
-    folder (see :class:`CoUAVs`); it is needed only when DATAROOT holds several.
+    folder (see :class:`CoUAVs`); it is needed only when DATAROOT holds several; ``layout``
+    names the dataset's layout (:data:`devkit.layouts.LAYOUT_NAMES`; None: detected).
     """
 
     def __init__(
@@ -236,12 +237,14 @@ class CollabDetectionDataset(Dataset):
         split: str | None,
         config: CollabDatasetConfig | None = None,
         version: str | None = None,
+        layout: str | None = None,
     ):
         self.config = config if config is not None else CollabDatasetConfig()
         self.grid = geometry.Grid(
             self.config.bev_range_m, self.config.bev_m_per_cell, width_m=self.config.bev_width_m
         )
-        db = CoUAVs(dataroot, version)
+        db = CoUAVs(dataroot, version, layout=layout)
+        self.layout = db.layout
         scenes = db.split(split) if split is not None else [s["name"] for s in db.nusc.scene]
         tokens = [t for scene in scenes for t in db.samples(scene)]
         if not tokens:

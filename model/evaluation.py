@@ -91,9 +91,11 @@ class FlightTags:
     town: str
 
 
-def flight_tags(data: str | Path, version: str | None) -> dict[str, FlightTags]:
+def flight_tags(
+    data: str | Path, version: str | None, layout: str | None = None
+) -> dict[str, FlightTags]:
     """sample token → the tags of its flight (for the AP breakdowns)."""
-    db = CoUAVs(data, version=version)
+    db = CoUAVs(data, version=version, layout=layout)
     out: dict[str, FlightTags] = {}
     for flight in db.flights:
         tags = FlightTags(flight.altitude_m, flight.formation, flight.town)
@@ -101,9 +103,9 @@ def flight_tags(data: str | Path, version: str | None) -> dict[str, FlightTags]:
     return out
 
 
-def split_size(data: str | Path, split: str, version: str | None) -> int:
+def split_size(data: str | Path, split: str, version: str | None, layout: str | None = None) -> int:
     """Samples of ``split`` (what one setting's evaluation goes through)."""
-    db = CoUAVs(data, version=version)
+    db = CoUAVs(data, version=version, layout=layout)
     return sum(len(db.samples(scene)) for scene in db.split(split))
 
 
@@ -264,26 +266,28 @@ def evaluate_checkpoints(
     sweep: Sweep | None = None,
     device: str = "auto",
     version: str | None = None,
+    layout: str | None = None,
     on_progress: Callable[[int, int], None] | None = None,
 ) -> list[ResultRow]:
     """Evaluate every checkpoint over its sweep; write results.json, table.md, the plots and
     ``predictions/<run>/<setting>.json`` (:data:`PREDICTIONS`) into ``out_dir``.
 
-    ``on_progress(samples_done, samples_total)`` is called after each sample.
+    ``layout`` names the dataset's layout (None: detected); ``on_progress(samples_done,
+    samples_total)`` is called after each sample.
     """
     from model.runtime import resolve_device
 
     sweep = sweep if sweep is not None else Sweep()
     torch_device = resolve_device(device)
     out = Path(out_dir)
-    tags = flight_tags(data, version)
+    tags = flight_tags(data, version, layout)
     loaded = [load_detector(path, torch_device) for path in checkpoints]
     plan = [
         (label, detector, cfg, s)
         for label, (detector, cfg) in zip(_run_labels(checkpoints), loaded, strict=True)
         for s in settings(method(cfg.model.method), sweep, cfg.model.comm)
     ]
-    total, done = len(plan) * split_size(data, split, version), [0]
+    total, done = len(plan) * split_size(data, split, version, layout), [0]
 
     def tick() -> None:
         done[0] += 1
@@ -292,7 +296,10 @@ def evaluate_checkpoints(
 
     rows: list[ResultRow] = []
     for label, detector, cfg, setting in plan:
-        stream = predict(detector, cfg, data, split, setting, device=torch_device, version=version)
+        stream = predict(
+            detector, cfg, data, split, setting, device=torch_device, version=version,
+            layout=layout,
+        )  # fmt: skip
         row, predictions = score(stream, tags, cfg.model.method, setting, run=label, on_sample=tick)
         rows.append(row)
         default = _base_setting(method(cfg.model.method), sweep, cfg.model.comm)

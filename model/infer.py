@@ -90,6 +90,7 @@ def predict(
     *,
     device: torch.device,
     version: str | None = None,
+    layout: str | None = None,
     workers: int = 0,
     features: FeatureSource | None = None,
     on_sample: Callable[[], None] | None = None,
@@ -104,7 +105,7 @@ def predict(
         loc_noise_std_deg=setting.loc_noise_deg,
     )
     source = features if features is not None else EncoderFeatures()
-    dataset = CollabDetectionDataset(data, split, data_cfg, version=version)
+    dataset = CollabDetectionDataset(data, split, data_cfg, version=version, layout=layout)
     items = source.dataset(dataset, detector, device)
     loader = DataLoader(items, batch_size=1, collate_fn=collate, num_workers=workers)
     if isinstance(getattr(detector, "smoothing", None), GaussianSmoothing):

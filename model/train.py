@@ -365,6 +365,7 @@ def train(
     *,
     device: str = "auto",
     version: str | None = None,
+    layout: str | None = None,
     resume: bool = False,
     features: FeatureSource | None = None,
     tensorboard: bool = False,
@@ -385,7 +386,9 @@ def train(
         raise TrainingError("a frozen feature source needs train.frozen_encoder, and only it")
     resuming = resume and run_dir.joinpath(checkpoint.LATEST).exists()
     backbone = frozen_encoder(cfg) if cfg.train.frozen_encoder and not resuming else None
-    dataset = CollabDetectionDataset(data, cfg.train.split, dataset_config(cfg), version=version)
+    dataset = CollabDetectionDataset(
+        data, cfg.train.split, dataset_config(cfg), version=version, layout=layout
+    )
     if len(dataset) < cfg.train.batch_size * world:
         raise TrainingError(
             f"split {cfg.train.split!r} has {len(dataset)} samples, fewer than one batch"

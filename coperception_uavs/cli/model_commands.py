@@ -15,19 +15,36 @@ from coperception_uavs.cli.args import (
     progress_bar,
     unit_float,
 )
+from coperception_uavs.cli.dataset_commands import add_layout_arg
 from coperception_uavs.errors import UserError
+
+
+def _is_first_rank() -> bool:
+    """True except on the other processes of a torchrun (which print nothing)."""
+    return int(os.environ.get("RANK", "0")) == 0
+
+
+def dataset_layout(data: Path, version: str | None, layout: str | None) -> str:
+    """``--layout`` checked, or the layout detected in ``data``; printed in one line."""
+    from devkit import layouts
+
+    name, named = layouts.of_dataset(data, version, layout)
+    if _is_first_rank():
+        print(f"dataset {data}: layout {name} ({'named' if named else 'detected'})")
+    return name
 
 
 def cmd_train(args: argparse.Namespace) -> int:
     from model import train
 
+    layout = dataset_layout(args.data, args.version, args.layout)
     cfg = train_config(args)
     with StepBar("train") as bar:
         summary = train.train(
-            args.data, args.out, cfg, device=args.device, version=args.version,
+            args.data, args.out, cfg, device=args.device, version=args.version, layout=layout,
             resume=args.resume, tensorboard=args.tensorboard, on_step=bar.update,
         )  # fmt: skip
-    if int(os.environ.get("RANK", "0")) == 0:  # under torchrun, one summary
+    if _is_first_rank():  # under torchrun, one summary
         print(summary)
     return 0
 
@@ -43,6 +60,7 @@ def add_train(sub) -> None:
     p.add_argument("--data", type=Path, required=True, help="DATAROOT to train on")
     p.add_argument("--out", type=Path, required=True, help="RUNDIR to write (or resume)")
     add_version_arg(p)
+    add_layout_arg(p)
     p.add_argument("--method", default=None, choices=tuple(METHODS),
                    help="where2comm (default), no_collab, or a baseline")  # fmt: skip
     p.add_argument("--config", type=Path, default=None, help="YAML with model/train sections")
@@ -92,7 +110,7 @@ def train_config(args: argparse.Namespace):
     return resolve_run_config(args.config, args.overrides, base)
 
 
-def evaluate(checkpoints, data, out, split, sweep, device, version) -> list:
+def evaluate(checkpoints, data, out, split, sweep, device, version, layout=None) -> list:
     """Evaluate ``checkpoints`` over ``sweep`` with a progress bar (samples of every setting,
     with a total and an ETA); print the summary table and where the files went."""
     from model import evaluation
@@ -100,7 +118,7 @@ def evaluate(checkpoints, data, out, split, sweep, device, version) -> list:
     with progress_bar("evaluate", "sample") as on_progress:
         rows = evaluation.evaluate_checkpoints(
             checkpoints, data, out, split=split, sweep=sweep, device=device, version=version,
-            on_progress=on_progress,
+            layout=layout, on_progress=on_progress,
         )  # fmt: skip
     print(evaluation.summary_table(rows))
     print(f"results: {Path(out) / 'results.json'} (table.md, tradeoff.png, multiround.png, "
@@ -122,6 +140,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
     defaults = evaluation.Sweep()
     selection, threshold = _selection(args)
+    layout = dataset_layout(args.data, args.version, args.layout)
     sweep = evaluation.Sweep(
         budgets=args.budgets or defaults.budgets,
         rounds=args.rounds or defaults.rounds,
@@ -131,7 +150,9 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         threshold=threshold,
         predictions=args.predictions,
     )
-    evaluate(args.checkpoint, args.data, args.out, args.split, sweep, args.device, args.version)
+    evaluate(
+        args.checkpoint, args.data, args.out, args.split, sweep, args.device, args.version, layout
+    )
     return 0
 
 
@@ -148,6 +169,7 @@ def add_evaluate(sub) -> None:
     p.add_argument("--out", type=Path, required=True, help="EVALDIR for results and plots")
     p.add_argument("--split", default="val", help="dataset split (default val)")
     add_version_arg(p)
+    add_layout_arg(p)
     budgets = ",".join(f"{b:g}" for b in evaluation.DEFAULT_BUDGETS)
     p.add_argument("--budgets", type=number_list(float, 0.0, 1.0), default=None,
                    help="total budgets per message as fractions of the BEV cells, the one source "

@@ -234,20 +234,39 @@ def _assert_projects_as_carla(view, calib: dict, raw_boxes: list[dict]) -> None:
             )
 
 
-def test_uav3d_trains_two_steps_and_evaluates(uav3d: Path, tmp_path: Path) -> None:
-    from model import evaluation, train
+def test_uav3d_trains_two_steps_and_evaluates_from_the_cli(
+    uav3d: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    from coperception_uavs.io import write_json
+    from model.config import run_config_to_dict
     from tests.model.conftest import small_run_config
 
-    summary = train.train(uav3d, tmp_path / "run", small_run_config(steps=2), device="cpu")
-    assert summary.steps == 2
-    sweep = evaluation.Sweep(budgets=(1.0,), rounds=(1,), loc_noise=(0.0,), smoothing_off=False)
-    rows = evaluation.evaluate_checkpoints(
-        [tmp_path / "run"], uav3d, tmp_path / "eval", split="val", sweep=sweep, device="cpu"
-    )
-    assert len(rows) == 1
-    results = json.loads((tmp_path / "eval" / "results.json").read_text())
-    assert results
+    config = tmp_path / "small.yaml"  # JSON is YAML
+    write_json(config, run_config_to_dict(small_run_config(steps=2)))
+    run, evaldir = tmp_path / "run", tmp_path / "eval"
+    common = ["--data", str(uav3d), "--layout", "uav3d", "--device", "cpu"]
+    assert main(["train", *common, "--out", str(run), "--config", str(config)]) == 0
+    out = capsys.readouterr().out
+    assert f"dataset {uav3d}: layout uav3d (named)" in out and "trained 2 steps" in out
+    sweep = ["--budgets", "1", "--rounds", "1", "--loc-noise", "0", "--no-smoothing-sweep"]
+    assert main(["evaluate", *common, "--checkpoint", str(run), "--out", str(evaldir), *sweep]) == 0
+    assert f"dataset {uav3d}: layout uav3d (named)" in capsys.readouterr().out
+    (row,) = json.loads((evaldir / "results.json").read_text())["rows"]
+    assert row["method"] == "where2comm"
     ds = CoUAVs(uav3d)
-    (written,) = (tmp_path / "eval" / "predictions").glob("*/*.json")
+    (written,) = (evaldir / "predictions").glob("*/*.json")
     tokens = json.loads(written.read_text())["results"]
-    assert set(tokens) <= set(ds.samples("scene_0001"))
+    assert set(tokens) == set(ds.samples("scene_0001"))
+
+
+@pytest.mark.parametrize("command", ["train", "evaluate"])
+def test_a_wrong_layout_name_stops_train_and_evaluate_in_one_line(
+    uav3d: Path, tmp_path: Path, capsys: pytest.CaptureFixture, command: str
+) -> None:
+    target = ["--out", str(tmp_path / "out")]
+    if command == "evaluate":
+        target += ["--checkpoint", str(tmp_path / "missing")]
+    assert main([command, "--data", str(uav3d), "--layout", "kitti", *target]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "unknown layout 'kitti'" in err
+    assert not (tmp_path / "out").exists()
