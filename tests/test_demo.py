@@ -29,3 +29,12 @@ def test_the_closing_line_compares_val_with_the_training_split(capsys: pytest.Ca
     assert "val AP@0.5 12.5, AP@0.3 25.0" in out
     assert "training samples AP@0.5 75.0, AP@0.3 87.5" in out
     assert "40 steps" in out
+    assert "shows that the model learns" in out
+
+
+def test_the_closing_line_says_when_training_shows_no_learning(capsys: pytest.CaptureFixture):
+    train_row = dataclasses.replace(ROW, ap50=ROW.ap50 + demo.LEARNING_MARGIN / 2)
+    demo._explain_ap(ROW, train_row, 5)
+    out = capsys.readouterr().out
+    assert "5 steps" in out and "too few steps to show learning" in out
+    assert "shows that the model learns" not in out

@@ -16,6 +16,10 @@ if TYPE_CHECKING:
 
 #: The val sweep of the demo: enough rows for the trade-off plot, few enough to stay quick.
 DEMO_BUDGETS, DEMO_ROUNDS, DEMO_NOISE = (0.01, 1.0), (1, 2), (0.0, 0.4)
+#: Training steps of the demo (``--steps``); the learning-rate warm-up takes the first half.
+DEMO_STEPS = 40
+#: The training split's AP@0.5 must exceed val's by this much to count as visible learning.
+LEARNING_MARGIN = 0.1
 
 
 def _size(path: Path) -> str:
@@ -90,7 +94,13 @@ def _demo_model(dataroot: Path, out: Path, steps: int, stage: _Stages) -> int:
 
     run_dir = out / "run-where2comm"
     stage(f"train Where2comm for {steps} steps")
-    cfg = resolve_run_config(overrides=[f"train.steps={steps}", f"train.checkpoint_every={steps}"])
+    cfg = resolve_run_config(
+        overrides=[
+            f"train.steps={steps}",
+            f"train.checkpoint_every={steps}",
+            f"train.warmup_steps={max(1, steps // 2)}",
+        ]
+    )
     with StepBar("train where2comm") as bar:
         summary = train.train(
             dataroot, run_dir, cfg, device="cpu", resume=run_dir.is_dir(), on_step=bar.update
@@ -121,14 +131,20 @@ def _full_budget_ap(rows: list[ResultRow]) -> ResultRow:
 
 
 def _explain_ap(val: ResultRow, train_row: ResultRow, steps: int) -> None:
+    learned = train_row.ap50 > val.ap50 + LEARNING_MARGIN
+    verdict = (
+        "the AP on the training samples, far above it, shows that the model learns"
+        if learned
+        else "the AP on the training samples is not clearly above it either: too few steps to "
+        "show learning (try --steps 40)"
+    )
     print(
         f"\nBEV AP in % at full budget, 1 round: val AP@0.5 {100 * val.ap50:.1f}, "
         f"AP@0.3 {100 * val.ap30:.1f}; the training samples AP@0.5 "
         f"{100 * train_row.ap50:.1f}, AP@0.3 {100 * train_row.ap30:.1f}\n"
         f"-> {steps} steps on the tiny preset's 4 training samples are a smoke test: an AP near "
-        "zero on val is expected (4 samples teach nothing general); the AP on the training "
-        "samples, far above it, shows that the model learns. Results worth comparing with the "
-        "paper come from `make bench-paper` (docs/benchmark.md)."
+        f"zero on val is expected (4 samples teach nothing general); {verdict}. Results worth "
+        "comparing with the paper come from `make bench-paper` (docs/benchmark.md)."
     )
 
 
@@ -139,5 +155,6 @@ def add_demo(sub) -> None:
     p.add_argument("--out", type=Path, default=Path("demo_out"), help="folder for everything")
     p.add_argument("--seed", type=non_negative_int, default=0, help="generation seed")
     p.add_argument("--workers", type=positive_int, default=2, help="generation processes")
-    p.add_argument("--steps", type=positive_int, default=40, help="Where2comm training steps")
+    p.add_argument("--steps", type=positive_int, default=DEMO_STEPS,
+                   help=f"Where2comm training steps (default {DEMO_STEPS})")  # fmt: skip
     p.set_defaults(func=cmd_demo)
