@@ -31,6 +31,21 @@ def context(width: int, height: int) -> mujoco.GLContext:
     return _CONTEXTS[width, height]
 
 
+def apply_fog(context: mujoco.MjrContext) -> None:
+    """Set the current GL context's fog range to ``context``'s model.
+
+    ``mjr_makeContext`` sets ``GL_FOG_START``/``GL_FOG_END`` once, as state of the whole GL
+    context, and ``mjr_render`` restores only the fog colour; renderers share one GL context, so
+    without this a renderer made later (a different model's fog range) changes every other live
+    renderer's RGB. Call it with the context current, before each render that draws fog.
+    """
+    from OpenGL import GL
+
+    GL.glFogi(GL.GL_FOG_MODE, GL.GL_LINEAR)
+    GL.glFogf(GL.GL_FOG_START, context.fogStart)
+    GL.glFogf(GL.GL_FOG_END, context.fogEnd)
+
+
 @functools.cache
 def renderer() -> str | None:
     """The OpenGL renderer and version strings of this process's GL backend (pixels depend on

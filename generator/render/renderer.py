@@ -174,9 +174,11 @@ class SceneRenderer:
             )
 
     def _bind(self) -> None:
-        """Make this renderer's framebuffer current (renderers share the process's GL context)."""
+        """Make this renderer's framebuffer and fog range current (renderers share the process's
+        GL context, whose fog range the last ``MjrContext`` made would otherwise set)."""
         self._gl.make_current()
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._context)
+        gl.apply_fog(self._context)
 
     def _pass_rgb(self) -> np.ndarray:
         self._scene.flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = False
@@ -351,7 +353,7 @@ class _FrustumCuller:
     def __init__(self, world: World, width: int, height: int) -> None:
         model = world.model
         self._model, self._data = model, world.data
-        self._alpha = model.geom_rgba[:, 3].copy()
+        self._alpha = world.geom_alpha  # not the model's: another renderer may be culling it
         self._radius = model.geom_rbound.copy()
         self._always = (model.geom_type == mujoco.mjtGeom.mjGEOM_PLANE) | (self._radius <= 0)
         k = world.rig[0].intrinsic

@@ -66,6 +66,7 @@ class World:
     uav_geoms: np.ndarray  # <int: G> geom ids of all UAV airframes
     camera_names: tuple[str, ...]  # every rig channel, UAV-major, schema.DIRECTIONS order
     fog: bool  # the RGB pass draws the look's fog (never the segmentation pass)
+    geom_alpha: np.ndarray  # <float32: G> compiled geom alphas (renderers' culling edits rgba)
 
     def camera(self, channel: str) -> Camera:
         """The rig camera behind ``channel``."""
@@ -151,6 +152,7 @@ def build_world(
             schema.channel_name(cam.direction, k) for k in range(num_uavs) for cam in rig
         ),
         fog=look.lighting.fog_end_m > 0,
+        geom_alpha=model.geom_rgba[:, 3].copy(),
     )
 
 

@@ -194,9 +194,30 @@ def test_fog_is_drawn_in_rgb_only(default_world) -> None:
         assert not renderer._scene.flags[mujoco.mjtRndFlag.mjRND_FOG]  # the last pass: labels
 
 
-# A renderer freed while another lives changes the live one's RGB (one GL context, several MuJoCo
-# render contexts: see docs/contracts.md); this module runs before test_world_render's session
-# renderers exist, so the preview's renderers are made here.
+def test_other_renderers_made_or_freed_change_no_live_renderers_rgb(default_world) -> None:
+    """Renderers share one GL context, whose fog range each new ``MjrContext`` sets, and
+    renderers of one world share its model, whose alphas culling edits: a live renderer's images
+    stay those of a lone one while others, of another look or of the same world, come and go."""
+    _, world = default_world
+    _, hazy = world_of(small_config(**{"appearance.preset": "hazy"}))
+    assert world.model.vis.map.fogend != hazy.model.vis.map.fogend
+    lone = [f.rgb for f in frames(world)]
+    first = SceneRenderer(world)
+    try:
+        with SceneRenderer(hazy) as other:  # made after the live one, then freed
+            other.render(CHANNELS[0])
+            for channel, rgb in zip(CHANNELS, lone, strict=True):
+                np.testing.assert_array_equal(first.render(channel).rgb, rgb)
+        for channel, rgb in zip(CHANNELS, lone, strict=True):
+            np.testing.assert_array_equal(first.render(channel).rgb, rgb)
+        second = SceneRenderer(world)
+    finally:
+        first.close()  # the first of two freed: the second draws as a lone one
+    with second:
+        for channel, rgb in zip(CHANNELS, lone, strict=True):
+            np.testing.assert_array_equal(second.render(channel).rgb, rgb)
+
+
 _HEADER_ROWS = 28  # the label strip above each column of the appearance mosaic
 
 
