@@ -20,6 +20,9 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import mujoco  # noqa: E402
 
+#: ``MjrContext.readPixelFormat`` values: GL_RGB (3 bytes a pixel) and GL_RGBA (one 32-bit word).
+READ_RGB, READ_RGBA = 0x1907, 0x1908
+
 _CONTEXTS: dict[tuple[int, int], mujoco.GLContext] = {}
 
 

@@ -87,6 +87,7 @@ class SceneRenderer:
         self._culler = _FrustumCuller(world, self.width, self.height)
         self._in_scene: np.ndarray | None = None
         self._colour = np.empty((self.height, self.width, 3), dtype=np.uint8)
+        self._segment_colour = np.empty((self.height, self.width, 4), dtype=np.uint8)
         self._zbuffer = np.empty((self.height, self.width), dtype=np.float32)
         self._decoder = _Decoder.of(world, self.width, self.height)
         self._closed = False
@@ -186,21 +187,24 @@ class SceneRenderer:
         self._scene.flags[mujoco.mjtRndFlag.mjRND_FOG] = self.world.fog
         self._bind()
         mujoco.mjr_render(self._rect, self._scene, self._context)
+        self._context.readPixelFormat = gl.READ_RGB
         mujoco.mjr_readPixels(self._colour, None, self._rect, self._context)
         return self._colour[::-1].copy()  # OpenGL rows run bottom-up
 
     def _pass_segment(self, with_depth: bool) -> tuple[np.ndarray, np.ndarray | None]:
-        """Copies of the segmentation colours <uint8: H, W, 3> and, if asked, of the depth
-        buffer <float32: H, W>, both in OpenGL row order (bottom row first)."""
+        """Copies of the segmentation colours <uint8: H, W, 4> (RGBA: one 32-bit word per pixel)
+        and, if asked, of the depth buffer <float32: H, W>, both in OpenGL row order (bottom row
+        first)."""
         self._scene.flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = True
         self._scene.flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = True
         self._scene.flags[mujoco.mjtRndFlag.mjRND_FOG] = False
         self._bind()
         mujoco.mjr_render(self._rect, self._scene, self._context)
+        self._context.readPixelFormat = gl.READ_RGBA
         mujoco.mjr_readPixels(
-            self._colour, self._zbuffer if with_depth else None, self._rect, self._context
+            self._segment_colour, self._zbuffer if with_depth else None, self._rect, self._context
         )
-        return self._colour.copy(), self._zbuffer.copy() if with_depth else None
+        return self._segment_colour.copy(), self._zbuffer.copy() if with_depth else None
 
     def _table(self, option: mujoco.MjvOption) -> _SegmentTable:
         """Lookup tables of the scene just updated (segment id i = i-th geom in the scene)."""
@@ -251,10 +255,10 @@ class _SegmentTable:
 
 
 def _segment_ids(colour: np.ndarray) -> np.ndarray:
-    """Segment id + 1 per pixel <int32: H, W> (0 = nothing hit) of segmentation colours in
-    OpenGL row order, flipped to image rows."""
-    colour = colour[::-1].astype(np.int32)
-    return colour[..., 0] | (colour[..., 1] << 8) | (colour[..., 2] << 16)
+    """Segment id + 1 per pixel <uint32: H, W> (0 = nothing hit) of RGBA segmentation colours
+    <uint8: H, W, 4> in OpenGL row order, flipped to image rows: red is the low byte, so each
+    pixel's little-endian word less its alpha byte is the id."""
+    return colour[::-1].view("<u4")[..., 0] & np.uint32(0xFFFFFF)
 
 
 @dataclass(frozen=True, eq=False)
@@ -282,7 +286,8 @@ class _Decoder:
 
     def depth(self, zbuffer: np.ndarray, segid: np.ndarray) -> np.ndarray:
         """Metres along the optical axis <float32: H, W>, 0 where nothing was hit."""
-        depth = (self.d / (zbuffer[::-1].astype(np.float64) + self.c)).astype(np.float32)
+        metres = np.add(zbuffer[::-1], self.c, dtype=np.float64)  # z widened exactly, then + c
+        depth = np.divide(self.d, metres, out=metres).astype(np.float32)
         depth[(segid == 0) | (depth >= _FAR_FRACTION * self.far)] = 0.0
         return depth
 
@@ -307,7 +312,7 @@ class RawFrame:
 
     passes: frozenset[str]
     rgb: np.ndarray | None  # <uint8: H, W, 3> final
-    colour: np.ndarray | None  # <uint8: H, W, 3> segmentation colours, OpenGL row order
+    colour: np.ndarray | None  # <uint8: H, W, 4> segmentation RGBA, OpenGL row order
     zbuffer: np.ndarray | None  # <float32: H, W> OpenGL row order
     table: _SegmentTable | None
     pose: tuple[np.ndarray, np.ndarray]  # camera -> global (R_cv, t) when rendered
