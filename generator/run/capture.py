@@ -3,7 +3,8 @@
 A worker builds the flight's world once and renders every sample with one renderer; everything
 else a sample needs — annotating each camera, the BEV maps, encoding and writing the pictures —
 runs on a small thread pool of the lowest priority beside the renderer, at most one sample
-behind it. Last come the flight's records, as a fragment under ``DATAROOT/.cpuav/flights/``
+behind it; when the pool lags more than :data:`FINISH_BACKLOG` frames, the render thread finishes
+the next frame (its numpy post-processing) itself. Last come the flight's records, as a fragment under ``DATAROOT/.cpuav/flights/``
 (the flight's 'done' mark).
 """
 
@@ -22,12 +23,15 @@ from coperception_uavs.geometry import make_transform
 from coperception_uavs.threads import lower_priority
 from generator.export import annotate, bev, encode, layout, records
 from generator.export import nuscenes_writer as writer
-from generator.render.renderer import CameraFrame, RawSilhouette, SceneRenderer
+from generator.render.renderer import CameraFrame, RawFrame, RawSilhouette, SceneRenderer
 from generator.render.world import build_world
 from generator.scene.flight import FlightScene, prepare_flight
 from generator.scene.town import Town
 
 T = TypeVar("T")
+
+#: Frames waiting for the helpers beyond which the render thread finishes the next one itself.
+FINISH_BACKLOG = 2
 
 
 class _Background:
@@ -35,12 +39,27 @@ class _Background:
     the lowest priority (:func:`~coperception_uavs.threads.lower_priority`); :meth:`drain` waits
     for all of it (the capture drains before each sample: bounded memory)."""
 
-    def __init__(self, dataroot: Path, threads: int = 2):
+    def __init__(self, dataroot: Path, threads: int = 2, finish_backlog: int = FINISH_BACKLOG):
         self._root = dataroot
         self._pool = ThreadPoolExecutor(
             max_workers=threads, thread_name_prefix="cpuav-write", initializer=lower_priority
         )
         self._pending: list[Future] = []
+        self._finishing: list[Future] = []
+        self._finish_backlog = finish_backlog
+
+    def finish(self, raw: RawFrame) -> Future[CameraFrame]:
+        """``raw.finish()`` on the pool, or at once on the calling (render) thread when
+        ``finish_backlog`` frames already wait for the helpers: they lag, starved at their low
+        priority, and the render thread catches up instead of leaving the work to the sample's end."""
+        self._finishing = [f for f in self._finishing if not f.done()]
+        if len(self._finishing) >= self._finish_backlog:
+            done: Future[CameraFrame] = Future()
+            done.set_result(raw.finish())
+            return done
+        future = self.compute(raw.finish)
+        self._finishing.append(future)
+        return future
 
     def compute(self, fn: Callable[..., T], *args) -> Future[T]:
         """``fn(*args)`` on the pool; its result is for the sample being captured."""
@@ -121,7 +140,7 @@ def _capture_sample(
         # The render thread does the GL work only; the helpers turn readbacks into images.
         raw = renderer.render_raw(channel)
         silhouette = renderer.silhouettes_raw(channel) if raw.may_show_vehicles else None
-        frame = background.compute(raw.finish)
+        frame = background.finish(raw)
         cam = world.camera(channel)
         camera_boxes[channel] = background.compute(
             _annotate_camera, frame, silhouette, make_transform(*raw.pose), cam, corners

@@ -248,3 +248,33 @@ def test_the_capture_helpers_run_at_the_lowest_priority(tmp_path: Path) -> None:
     assert nice == threads.HELPER_NICE
     assert (tmp_path / "a" / "b.bin").read_bytes() == b"bytes"
     assert os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) != threads.HELPER_NICE
+
+
+class _CountingFrame:
+    """Stands in for a RawFrame: records the thread that finishes it."""
+
+    def __init__(self, value: int) -> None:
+        self.value = value
+
+    def finish(self) -> tuple[int, str]:
+        return self.value, threading.current_thread().name
+
+
+def test_frames_are_finished_on_the_render_thread_when_the_helpers_lag(tmp_path: Path) -> None:
+    """Beyond ``finish_backlog`` frames waiting for the helpers the caller finishes the next one
+    itself; once the helpers catch up they take frames again."""
+    release = threading.Event()
+    background = capture._Background(tmp_path, threads=1, finish_backlog=2)
+    try:
+        background.compute(release.wait)  # the only helper is busy: frames queue behind it
+        queued = [background.finish(_CountingFrame(i)) for i in range(2)]
+        inline = background.finish(_CountingFrame(2))
+        assert inline.done() and not any(f.done() for f in queued)
+        assert inline.result() == (2, threading.current_thread().name)
+        release.set()
+        assert [f.result()[0] for f in queued] == [0, 1]
+        assert all(f.result()[1].startswith("cpuav-write") for f in queued)
+        assert background.finish(_CountingFrame(3)).result()[1].startswith("cpuav-write")
+    finally:
+        release.set()
+        background.close()
