@@ -1,13 +1,15 @@
 """Rendering throughput: milliseconds per image for each pass of the first flight of a preset.
 
     python benchmarks/render.py --preset tiny --repeats 5
-    python benchmarks/render.py --preset paper --looks plain defaults shadows --repeats 1
+    python benchmarks/render.py --preset paper --looks plain defaults shadows --repeats 1 [--samples 4]
 
 Measurement only: prints a Markdown table (median / p90 ms per image, images per second).
 ``--looks`` compares appearance settings (:data:`LOOKS`) on the same flight instead, camera by
-camera in turn (a drift of the shared machine's speed touches every look alike): the render
-thread's work per image (GL passes and readbacks, plus the silhouette pass where a vehicle is in
-view, as the pipeline does) and the helpers' numpy work that finishes the frame.
+camera in turn at ``--samples`` sample times spread over the flight (a drift of the shared
+machine's speed touches every look alike): the render thread's work per image (GL passes and
+readbacks, plus the silhouette pass where a vehicle is in view, as the pipeline does), the
+helpers' numpy work that finishes the frame, and their sum, the per-image render time, against
+the first look (``--looks plain defaults``: the issue's "defaults ≤ 1.3× the plain scene").
 """
 
 from __future__ import annotations
@@ -43,9 +45,12 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3, help="sweeps over all cameras per pass")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--looks", nargs="+", choices=sorted(LOOKS), help="compare looks")
+    parser.add_argument(
+        "--samples", type=int, default=4, help="with --looks: sample times spread over the flight"
+    )
     args = parser.parse_args()
     if args.looks:
-        compare_looks(args.preset, args.looks, args.repeats, args.seed)
+        compare_looks(args.preset, args.looks, args.repeats, args.seed, args.samples)
         return
 
     cfg = config.preset(args.preset)
@@ -99,51 +104,78 @@ LOOKS: dict[str, list[str]] = {
 }  # fmt: skip
 
 
-def compare_looks(preset: str, looks: list[str], repeats: int, seed: int) -> None:
-    """Per-image ms of each look on flight 0 at t = 0, camera by camera in turn."""
+def compare_looks(preset: str, looks: list[str], repeats: int, seed: int, samples: int) -> None:
+    """Per-image cost of each look on flight 0, camera by camera in turn at ``samples`` sample
+    times spread over the flight, the frame's finishing counted with its renders."""
     worlds, scenes = {}, {}
     # Looks that share the town's road wear follow each other: the town is built once for them.
     for name in sorted(looks, key=lambda n: "appearance.road_wear=0" in LOOKS[n]):
         cfg = config.resolve(preset, overrides=LOOKS[name])
-        scene = prepare_flight(cfg, seed, config.flight_plan(cfg)[0])
+        scenes[name] = prepare_flight(cfg, seed, config.flight_plan(cfg)[0])
         worlds[name] = build_world(
-            scene.town, scene.traffic.vehicles, cfg.swarm.num_uavs, scene.rig, cfg.render,
-            scene.look,
+            scenes[name].town, scenes[name].traffic.vehicles, cfg.swarm.num_uavs,
+            scenes[name].rig, cfg.render, scenes[name].look,
         )  # fmt: skip
-        worlds[name].set_state(scene.traffic.state(0.0), *scene.swarm.poses(0.0))
-        scenes[name] = scene
+    times = scenes[looks[0]].times_s
+    spread = np.linspace(0, len(times) - 1, min(samples, len(times))).round().astype(int)
+    picked = [times[i] for i in spread]
     renderers = {name: SceneRenderer(world) for name, world in worlds.items()}
     gl_ms: dict[str, list[float]] = {name: [] for name in looks}
     finish_ms: dict[str, list[float]] = {name: [] for name in looks}
-    channels = list(worlds[looks[0]].camera_names)
     try:
-        for sweep in range(repeats + 1):  # sweep 0 warms up (texture upload, shaders)
-            for channel in channels:
-                for name in looks:
-                    start = time.perf_counter()
-                    raw = renderers[name].render_raw(channel)
-                    sil = (
-                        renderers[name].silhouettes_raw(channel) if raw.may_show_vehicles else None
-                    )
-                    middle = time.perf_counter()
-                    raw.finish(), sil.finish() if sil else None
-                    if sweep:
-                        gl_ms[name].append(1e3 * (middle - start))
-                        finish_ms[name].append(1e3 * (time.perf_counter() - middle))
+        for t in picked:
+            for name in looks:
+                worlds[name].set_state(scenes[name].traffic.state(t), *scenes[name].swarm.poses(t))
+            for sweep in range(repeats + 1):  # sweep 0 warms up (texture upload, shaders)
+                for channel in worlds[looks[0]].camera_names:
+                    for name in looks:
+                        gl, finish = _time_image(renderers[name], channel)
+                        if sweep:
+                            gl_ms[name].append(gl)
+                            finish_ms[name].append(finish)
     finally:
         for renderer in renderers.values():
             renderer.close()
-    base = np.median(gl_ms[looks[0]])
-    print(f"preset `{preset}` flight 0 at t = 0, {len(channels)} cameras × {repeats} sweeps\n")
-    print(f"| look | geoms | render thread ms/image (median) | p90 | × {looks[0]} | finish ms |")
-    print("|---|---:|---:|---:|---:|---:|")
+    images = len(gl_ms[looks[0]])
+    print(f"preset `{preset}` flight 0, {len(picked)} sample times (t = "
+          f"{', '.join(f'{t:g}' for t in picked)} s) × {len(worlds[looks[0]].camera_names)} "
+          f"cameras × {repeats} sweeps = {images} images per look, looks in turn per camera\n")  # fmt: skip
+    _print_look_table(looks, {n: worlds[n].model.ngeom for n in looks}, gl_ms, finish_ms)
+
+
+def _time_image(renderer: SceneRenderer, channel: str) -> tuple[float, float]:
+    """(render thread ms, finishing ms) of one image as the pipeline makes it: the passes and
+    readbacks, the silhouette pass where a vehicle geom is drawn, then the numpy finishing."""
+    start = time.perf_counter()
+    raw = renderer.render_raw(channel)
+    silhouette = renderer.silhouettes_raw(channel) if raw.may_show_vehicles else None
+    middle = time.perf_counter()
+    raw.finish()
+    if silhouette is not None:
+        silhouette.finish()
+    return 1e3 * (middle - start), 1e3 * (time.perf_counter() - middle)
+
+
+def _print_look_table(looks, geoms, gl_ms, finish_ms) -> None:
+    """One row per look: mean ms per image of the render thread, of the finishing and of both
+    (the per-image render time), and each against the first look."""
+    total = {n: np.add(gl_ms[n], finish_ms[n]) for n in looks}
+    base_total, base_gl = np.mean(total[looks[0]]), np.mean(gl_ms[looks[0]])
+    print(
+        "| look | geoms | render thread ms | finishing ms | render + finishing ms (p90) "
+        f"| × {looks[0]}: render + finishing | × {looks[0]}: render thread |"
+    )
+    print("|---|---:|---:|---:|---:|---:|---:|")
     for name in looks:
-        median = np.median(gl_ms[name])
+        mean_total = np.mean(total[name])
         print(
-            f"| {name} (`{' '.join(LOOKS[name]) or 'defaults'}`) | {worlds[name].model.ngeom} | "
-            f"{median:.1f} | {np.percentile(gl_ms[name], 90):.1f} | {median / base:.2f} | "
-            f"{np.median(finish_ms[name]):.1f} |"
+            f"| {name} (`{' '.join(LOOKS[name]) or 'defaults'}`) | {geoms[name]} | "
+            f"{np.mean(gl_ms[name]):.1f} | {np.mean(finish_ms[name]):.1f} | {mean_total:.1f} "
+            f"({np.percentile(total[name], 90):.1f}) | **{mean_total / base_total:.3f}** | "
+            f"{np.mean(gl_ms[name]) / base_gl:.3f} |"
         )
+    print("\nms are means per image; the pipeline's per-image render time is the render + "
+          "finishing column (finishing runs on the helper threads, but it is rendering work).")  # fmt: skip
 
 
 if __name__ == "__main__":
