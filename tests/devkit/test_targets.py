@@ -50,15 +50,15 @@ def _random_bev_boxes(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.
 
 
 def _perfect_maps(targets: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
-    """Maps [1, Ch, S, S] holding the targets' heatmap and their regression values at the
+    """Maps [1, Ch, H, W] holding the targets' heatmap and their regression values at the
     centre cells (zero elsewhere)."""
-    c, s, _ = targets["heatmap"].shape
+    _, h, w = targets["heatmap"].shape
     maps = {"heatmap_probs": torch.from_numpy(targets["heatmap"])[None]}
     for key in _REGRESSION:
         values = targets[key][targets["mask"]]  # [n, Ch]
-        flat = np.zeros((values.shape[1], s * s), np.float32)
+        flat = np.zeros((values.shape[1], h * w), np.float32)
         flat[:, targets["indices"][targets["mask"]]] = values.T
-        maps[key] = torch.from_numpy(flat.reshape(1, -1, s, s))
+        maps[key] = torch.from_numpy(flat.reshape(1, -1, h, w))
     return maps
 
 
@@ -159,9 +159,10 @@ def test_bev_boxes_to_global_takes_tensors_and_rejects_bad_shapes() -> None:
 
 
 def test_dataset_targets_decode_to_its_boxes_in_both_frames(tiny_dataset) -> None:
-    from devkit.torch_dataset import CollabDetectionDataset
+    from devkit.torch_dataset import CollabDatasetConfig, CollabDetectionDataset
 
-    dataset = CollabDetectionDataset(tiny_dataset, split=None)
+    # the default extent at 1 m cells, so that no two boxes of a class share a cell
+    dataset = CollabDetectionDataset(tiny_dataset, None, CollabDatasetConfig(bev_m_per_cell=1.0))
     checked = 0
     for index in range(len(dataset)):
         item, entry = dataset[index], dataset.entries[index]
@@ -174,7 +175,7 @@ def test_dataset_targets_decode_to_its_boxes_in_both_frames(tiny_dataset) -> Non
             gt = item["gt_boxes"][agent].double().numpy()
             if len(gt) == 0:
                 continue
-            # every GT box comes back (no two of a class share a cell at 0.5 m)
+            # every GT box comes back (no two of a class share a cell at 1 m)
             found = decoded.boxes.double().numpy()
             gap = np.linalg.norm(gt[:, None, :2] - found[None, :, :2], axis=-1)  # [n, m]
             match = found[gap.argmin(axis=1)]
