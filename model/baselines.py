@@ -16,6 +16,13 @@ Late fusion (boxes, not maps) is :mod:`model.late_fusion`. These baselines have 
 they take a :class:`~model.inputs.CommPlan` for a uniform interface and ignore it. A neighbour's
 map reaches the ego through the relative pose of the *noisy* poses (:mod:`model.warp`); cells
 outside a neighbour's square count as not received. ``docs/baselines.md`` has the details.
+
+Fair start (:class:`FullMapDetector`): every baseline also holds the single-agent fusion block
+of ``no_collab`` (``fusion``, the same :class:`~model.fusion.ConfidenceAwareFusion` on the ego
+alone) and adds its own collaboration module's output through a zero-initialised 1×1 conv
+(``collab_gate``): fused = single_agent_fusion(F_i) + gate(baseline(F)). Loaded from a trained
+``no_collab`` (:func:`model.checkpoint.load_backbone`) it starts exactly at ``no_collab``'s
+outputs, and the head sees what it was trained on.
 """
 
 from __future__ import annotations
@@ -32,9 +39,9 @@ from model.communication import confidence_map, full_map_stats
 from model.config import ModelConfig
 from model.detector import CollaborativeDetector, CollabOutput, RoundOutput
 from model.encoder import conv_bn_relu
-from model.fusion import ego_first
+from model.fusion import ConfidenceAwareFusion, build_fusion, ego_first
 from model.inputs import CommPlan
-from model.warp import bev_relative_transforms, warp_to_ego
+from model.warp import bev_relative_transforms, sensor_distances, warp_to_ego
 
 #: When2com's handshake sizes (its code's query_size / key_size): the query travels, the key
 #: stays with its agent, so only the query is compact.
@@ -66,34 +73,52 @@ class Fused(NamedTuple):
     """What a collaboration module returns: ``features`` [A, D, S, S] fused in each ego's grid;
     ``attention`` [A, heads or 1, A, S, S] the weights it applied (index 0 = the ego); ``graph``
     bool [A(sender), A(receiver)] the edges whose whole map was used; ``control_floats`` the
-    float32 values of handshake on every directed edge."""
+    float32 values of handshake on every directed edge; ``paper_maps`` how many maps per edge
+    the paper's convention counts (V2VNet: one per message-passing iteration)."""
 
     features: Tensor
     attention: Tensor
     graph: Tensor
     control_floats: int = 0
+    paper_maps: int = 1
 
 
 class FullMapDetector(CollaborativeDetector):
-    """A baseline that exchanges whole BEV maps once: the shared encoder and head around one
-    collaboration module ``fusion`` (``fusion(features [A, D, S, S], transforms [A, A, 3, 3])
-    → Fused``, transforms from :func:`model.warp.bev_relative_transforms`)."""
+    """A baseline that exchanges whole BEV maps once: the shared encoder and head, the
+    single-agent fusion block ``fusion`` (``no_collab``'s, on the ego alone) and one
+    collaboration module ``collab`` (``collab(features [A, D, H, W], transforms [A, A, 3, 3])
+    → Fused``, transforms from :func:`model.warp.bev_relative_transforms`) whose output is added
+    through the zero-initialised 1×1 conv ``collab_gate`` (the fair start)."""
 
-    def __init__(self, cfg: ModelConfig, fusion: nn.Module):
+    def __init__(self, cfg: ModelConfig, collab: nn.Module):
         super().__init__(cfg)
-        self.fusion = fusion
+        self.fusion: ConfidenceAwareFusion = build_fusion(cfg)
+        self.collab = collab
+        self.collab_gate = nn.Conv2d(self.channels, self.channels, 1)
+        nn.init.zeros_(self.collab_gate.weight)
+        nn.init.zeros_(self.collab_gate.bias)
+
+    def single_agent(self, features: Tensor, confidence: Tensor, ego2global: Tensor) -> Tensor:
+        """``no_collab``'s fused map [A, D, H, W]: its fusion block on each ego alone."""
+        distance = ego_first(sensor_distances(ego2global, self.grid)).to(features.dtype)
+        received = features.new_ones(features.shape[0], 1, 1, *features.shape[-2:])
+        return self.fusion(features[:, None], received, confidence[:, None], distance[:, :1]).fused
 
     def collaborate(self, features: Tensor, ego2global: Tensor, plan: CommPlan) -> CollabOutput:
         """Single-agent maps from F⁽⁰⁾ and one round of full-map fusion (``plan`` is ignored)."""
         output = CollabOutput(self.head(features))
-        fused = self.fusion(features, bev_relative_transforms(ego2global))
+        confidence = confidence_map(output.single.heatmap)  # [A, 1, H, W]
+        own = self.single_agent(features, confidence, ego2global)
+        fused = self.collab(features, bev_relative_transforms(ego2global))
+        mixed = own + self.collab_gate(fused.features)
         a, (h, w) = features.shape[0], self.grid.shape
         masks = fused.graph.to(features.dtype)[:, :, None, None, None].expand(a, a, 1, h, w)
-        comm = full_map_stats(fused.graph, self.channels, h * w, fused.control_floats)
-        confidence = confidence_map(output.single.heatmap.detach())  # [A, 1, S, S]
+        comm = full_map_stats(
+            fused.graph, self.channels, h * w, fused.control_floats, fused.paper_maps
+        )
         output.rounds.append(
             RoundOutput(
-                self.head(fused.features), confidence, masks, fused.graph, fused.attention, comm
+                self.head(mixed), confidence.detach(), masks, fused.graph, fused.attention, comm
             )
         )
         return output
@@ -107,8 +132,10 @@ class When2comFusion(nn.Module):
     a key k (kept). Receiver i broadcasts q_i; every agent j answers with its matching score
     s_ij = (W q_i)·k_j / sqrt(key_dim) (general attention); a_ij = softmax_j(s_ij) over all
     agents, i included. Training uses every a_ij (dense, as the original); in eval mode an edge
-    j → i is kept only when a_ij > ``threshold`` (default 1/A, "activated"), the ego always.
-    F_i' = Σ_kept a_ij · warp(F_j → i), not renormalised (as the original).
+    j → i is kept only when a_ij > ``threshold`` (default 1/A, "activated"), the ego always, and
+    the kept weights are renormalised to sum 1 (the paper's activated graph selects whom to
+    fuse, it does not shrink the ego's map): F_i' = Σ_kept a_ij · warp(F_j → i) / Σ_kept a_ij.
+    With no neighbour kept F_i' = F_i, the single-agent path.
     """
 
     def __init__(
@@ -153,6 +180,8 @@ class When2comFusion(nn.Module):
             threshold = 1.0 / a if self.threshold is None else self.threshold
             kept = (weights > threshold) | _eye(a, features.device)
         coef = weights * kept  # [A(i), A(j)]
+        if not self.training:
+            coef = coef / coef.sum(dim=1, keepdim=True)
         warped = warp_to_ego(features, transforms, self.grid)  # [A(i), A(j), D, S, S]
         fused = (coef[:, :, None, None, None] * warped).sum(dim=1)  # [A, D, S, S]
         attention = ego_first(coef)[:, None, :, None, None].expand(a, 1, a, h, w)
@@ -213,7 +242,7 @@ class V2VNetFusion(nn.Module):
             state = self.update(mean, state)
         weights = torch.where(eye[:, :, None, None, None], 1.0, share).to(features.dtype)
         attention = ego_first(weights).transpose(1, 2)  # [A, 1, A, S, S]
-        return Fused(self.output(state), attention, torch.ones_like(eye))
+        return Fused(self.output(state), attention, torch.ones_like(eye), 0, self.iterations)
 
 
 # --------------------------------------------------------------------------- DiscoNet

@@ -142,14 +142,26 @@ def load(path: str | Path) -> Checkpoint:
 
 #: State-dict prefixes of the part every method shares: the camera encoder and the head.
 BACKBONE_PREFIXES = ("encoder.", "head.")
+#: The single-agent fusion block (Where2comm's ``fusion``, every full-map baseline's
+#: single-agent path): carried too when both sides configure it alike (``model.fusion``).
+FUSION_PREFIX = "fusion."
+#: What is never carried: the neighbour gate starts at 0 in every run (the fair start).
+UNCARRIED = ("fusion.gate",)
 
 
 def load_backbone(detector: nn.Module, ckpt: Checkpoint) -> None:
-    """Copy the encoder and head weights of ``ckpt`` into ``detector`` (of any method)."""
-    wanted = [k for k in detector.state_dict() if k.startswith(BACKBONE_PREFIXES)]
+    """Start ``detector`` (of any method) from ``ckpt``: its encoder and head weights, and its
+    single-agent fusion block where both have one of the same ``model.fusion`` config (the fair
+    start: a detector loaded from a ``no_collab`` checkpoint starts at ``no_collab``'s outputs;
+    every neighbour path is zero-gated at initialisation)."""
+    state = detector.state_dict()
+    wanted = [k for k in state if k.startswith(BACKBONE_PREFIXES)]
     missing = [k for k in wanted if k not in ckpt.model]
     if missing:
         raise CheckpointError(f"{ckpt.path}: no encoder and head weights ({missing[0]} missing)")
+    cfg = getattr(detector, "cfg", None)
+    if cfg is not None and cfg.fusion == ckpt.config.model.fusion:
+        wanted += [k for k in state if k.startswith(FUSION_PREFIX) and k in ckpt.model and k not in UNCARRIED]
     try:
         detector.load_state_dict({k: ckpt.model[k] for k in wanted}, strict=False)
     except RuntimeError as e:

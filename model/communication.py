@@ -347,10 +347,18 @@ class CommStats:
     honest_bytes: int
 
 
-def full_map_stats(graph: Tensor, channels: int, total_cells: int, control_floats: int = 0):
+def full_map_stats(
+    graph: Tensor,
+    channels: int,
+    total_cells: int,
+    control_floats: int = 0,
+    paper_maps: int = 1,
+) -> list[CommStats]:
     """:class:`CommStats` of a full-map baseline's one round: every directed edge i ≠ j, the
-    whole map [D, S, S] where ``graph`` bool [A(i), A(j)] is set, and ``control_floats`` float32
-    values of handshake on every edge (When2com's query and score; honest bytes only)."""
+    whole map [D, H, W] where ``graph`` bool [A(i), A(j)] is set, and ``control_floats`` float32
+    values of handshake on every edge (When2com's query and score; honest bytes only). The
+    paper's bytes count ``paper_maps`` maps per edge (V2VNet: one per message-passing iteration,
+    the paper's 29.95 = 28.37 + log2 3); the honest bytes one map, sent once."""
     a = graph.shape[0]
     used = graph.tolist()
     out = []
@@ -359,7 +367,7 @@ def full_map_stats(graph: Tensor, channels: int, total_cells: int, control_float
             if i == j:
                 continue
             cells = total_cells if used[i][j] else 0
-            paper = cells * channels * FLOAT32_BYTES
-            honest = paper + index_bytes(cells, total_cells) + control_floats * FLOAT32_BYTES
-            out.append(CommStats(0, i, j, cells, paper, honest))
+            once = cells * channels * FLOAT32_BYTES
+            honest = once + index_bytes(cells, total_cells) + control_floats * FLOAT32_BYTES
+            out.append(CommStats(0, i, j, cells, paper_maps * once, honest))
     return out

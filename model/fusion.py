@@ -18,6 +18,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from model.config import ModelConfig
+
 #: The base of the sinusoid wavelengths, as in Vaswani et al. and the paper's SPE.
 SPE_BASE = 10000.0
 
@@ -80,6 +82,13 @@ class ConfidenceAwareFusion(nn.Module):
     ``use_mha=False`` → single-head attention (``heads`` is ignored), the table's empty row
     when SPE and SCM are off too; ``use_spe=False`` → no positional encoding;
     ``use_scm=False`` → the softmax weights are used as they are.
+
+    The fair-start gate (a departure from Eq. 3, docs/model.md): at the cells where some
+    neighbour's message arrived, the attention output is ego-only + g ⊙ (attended − ego-only),
+    g a learnable per-channel vector ``gate`` [D] that starts at 0 (ReZero / ControlNet style).
+    At g = 0 the block is exactly the single-agent (``no_collab``) block, so a Where2comm
+    loaded from a trained ``no_collab`` starts from its outputs; at g = 1 it is exactly Eq. 3.
+    g gets a gradient from the first step wherever a message arrived.
     """
 
     def __init__(
@@ -109,6 +118,7 @@ class ConfidenceAwareFusion(nn.Module):
             nn.Linear(channels, ffn_dim), nn.ReLU(inplace=True), nn.Linear(ffn_dim, channels)
         )
         self.norm_ffn = nn.LayerNorm(channels)
+        self.gate = nn.Parameter(torch.zeros(channels))
 
     def forward(
         self, features: Tensor, received: Tensor, confidence: Tensor, distance: Tensor
@@ -141,7 +151,9 @@ class ConfidenceAwareFusion(nn.Module):
         cells, attended, attended_weights = self._attend(
             ego, value, features, received[:, 1:, 0] > 0, confidence, distance
         )
-        mixed = mixed.index_copy(0, cells, attended.to(mixed.dtype))
+        ego_only = mixed[cells]  # [P, D]
+        gated = ego_only + self.gate.to(mixed.dtype) * (attended.to(mixed.dtype) - ego_only)
+        mixed = mixed.index_copy(0, cells, gated)
         weights = weights.index_copy(0, cells, attended_weights.to(weights.dtype))
 
         y = self.norm_attention(ego + self.out(mixed))  # [L, D]
@@ -197,3 +209,17 @@ class ConfidenceAwareFusion(nn.Module):
         mixed = weights[:, 0, :, None] * value[cells].reshape(-1, h, dh)  # [P, h, dh]
         mixed = mixed.index_add(0, slot, weights[slot, source, :, None] * val)
         return cells, mixed.reshape(-1, d), weights
+
+
+def build_fusion(cfg: ModelConfig) -> ConfidenceAwareFusion:
+    """The confidence-aware fusion block of ``cfg`` (Where2comm's, and every full-map baseline's
+    single-agent path: the same submodule ``fusion`` in each, so ``no_collab``'s weights load)."""
+    fusion = cfg.fusion
+    return ConfidenceAwareFusion(
+        cfg.encoder.bev_channels,
+        heads=fusion.heads,
+        ffn_dim=fusion.ffn_dim,
+        use_mha=fusion.use_mha,
+        use_spe=fusion.use_spe,
+        use_scm=fusion.use_scm,
+    )

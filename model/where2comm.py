@@ -29,7 +29,7 @@ from model.communication import (
 )
 from model.config import ModelConfig
 from model.detector import CollaborativeDetector, CollabOutput, RoundOutput
-from model.fusion import ConfidenceAwareFusion, ego_first
+from model.fusion import ConfidenceAwareFusion, build_fusion, ego_first
 from model.inputs import CommPlan
 from model.warp import bev_relative_transforms, sensor_distances, warp_pairs
 
@@ -43,15 +43,7 @@ class Where2comm(CollaborativeDetector):
         self.collaborative = collaborative
         comm = cfg.comm
         self.smoothing = GaussianSmoothing(comm.kernel_size, comm.sigma, comm.smoothing)
-        fusion = cfg.fusion
-        self.fusion = ConfidenceAwareFusion(
-            cfg.encoder.bev_channels,
-            heads=fusion.heads,
-            ffn_dim=fusion.ffn_dim,
-            use_mha=fusion.use_mha,
-            use_spe=fusion.use_spe,
-            use_scm=fusion.use_scm,
-        )
+        self.fusion: ConfidenceAwareFusion = build_fusion(cfg)
 
     def collaborate(self, features: Tensor, ego2global: Tensor, plan: CommPlan) -> CollabOutput:
         """Algorithm 1 on F⁽⁰⁾ [A, D, S, S] with the (noisy) poses ego2global [A, 4, 4]."""
