@@ -197,7 +197,9 @@ class TrainConfig:
     Curriculum (paper Sec. 4.4): for the first ``curriculum_fraction`` of the steps the budget
     grows linearly from 0 to all cells and the number of rounds from 1 to ``max_rounds``; after
     that every step draws rounds uniformly from 1..``max_rounds`` and the budget from the
-    random-K proxy K ~ U(0, 1)·H·W, so that one model serves every bandwidth.
+    evaluated settings' mix (``model.objective.curriculum``): exactly 1 on a quarter of the
+    steps, else log-uniform in [0.001, 1] (the smallest evaluated budget), so that one model
+    serves every bandwidth of the log-spaced sweep.
 
     ``frozen_encoder``: a checkpoint whose encoder and head start the run and whose encoder stays
     fixed ("" = train end to end); ``cache_features``: compute that encoder's features once per

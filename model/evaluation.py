@@ -34,11 +34,9 @@ from devkit.targets import Detections, bev_boxes_to_global
 from model.communication import log2_bytes
 from model.config import CommConfig, RunConfig
 from model.infer import SamplePrediction, Setting, load_detector, predict
-from model.methods import Method, method
+from model.methods import DEFAULT_BUDGETS, Method, method
 from model.results import BREAKDOWNS, ResultRow, format_table, table3_rows, write_results
 
-#: Budgets (fractions of the H·W cells per message) of the default sweep: 0.1 % to all.
-DEFAULT_BUDGETS = (0.001, 0.003, 0.01, 0.03, 0.1, 0.2, 0.5, 1.0)
 DEFAULT_ROUNDS = (1, 2, 3)
 DEFAULT_LOC_NOISE = (0.0, 0.2, 0.4, 0.6)
 #: Which settings get a predictions file: the default setting of each checkpoint, all, none.

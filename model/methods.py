@@ -17,6 +17,10 @@ from model.inputs import CommPlan
 from model.late_fusion import LateFusion
 from model.where2comm import Where2comm
 
+#: Budgets (fractions of the H·W cells per message) of the default sweep, log-spaced from
+#: 0.1 % to all (``model.evaluation``), and what the training mix covers (``model.objective``).
+DEFAULT_BUDGETS = (0.001, 0.003, 0.01, 0.03, 0.1, 0.2, 0.5, 1.0)
+
 #: What a method exchanges: nothing, its boxes, whole feature maps, selected cells, or images
 #: (the early-fusion ceiling, :mod:`model.early_fusion`).
 SENDS = ("nothing", "boxes", "full maps", "selected cells", "images")

@@ -18,10 +18,16 @@ from model.config import TrainConfig
 from model.detector import CollaborativeDetector, CollabOutput
 from model.inputs import CommPlan, batch_targets
 from model.losses import DetectionLoss
+from model.methods import DEFAULT_BUDGETS
 from model.runtime import FeatureSource
 
 #: Seed salts of the run's random streams: the epoch's sample order, the curriculum's draws.
 EPOCH_SALT, CURRICULUM_SALT = 7919, 104729
+#: After the warm phase: the share of steps at exactly the full budget (the evaluated default
+#: setting and Table 3's top row); the others draw a log-uniform budget.
+FULL_BUDGET_SHARE = 0.25
+#: The smallest budget a log-uniform draw reaches: the smallest evaluated one.
+MIN_TRAINED_BUDGET = DEFAULT_BUDGETS[0]
 
 
 def epoch_order(size: int, seed: int, epoch: int) -> np.ndarray:
@@ -35,15 +41,21 @@ def curriculum(step: int, cfg: TrainConfig) -> tuple[int, float]:
 
     Warm phase (the first ``curriculum_fraction`` of the steps): both grow linearly, the budget
     from 0 to 1 and the rounds from 1 to ``max_rounds``. Then rounds ~ U{1..max_rounds} and the
-    budget is the random-K proxy U(0, 1) of PAPER_NOTES (K = budget · H · W cells), drawn from a
-    generator seeded by (seed, step) so that a resumed run draws the same.
+    budget is the evaluated settings' mix: exactly 1 with probability
+    :data:`FULL_BUDGET_SHARE`, else log-uniform in [:data:`MIN_TRAINED_BUDGET`, 1] (each decade
+    of the log-spaced sweep ``DEFAULT_BUDGETS`` gets the same share; the paper's random-K
+    proxy U(0, 1) put 90 % of the steps above 0.1). Drawn from a generator seeded by (seed,
+    step) so that a resumed run draws the same.
     """
     warm = int(cfg.curriculum_fraction * cfg.steps)
     if step < warm:
         progress = (step + 1) / warm
         return 1 + min(cfg.max_rounds - 1, int(progress * cfg.max_rounds)), progress
     rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, CURRICULUM_SALT, step]))
-    return int(rng.integers(1, cfg.max_rounds + 1)), float(rng.uniform(0.0, 1.0))
+    rounds = int(rng.integers(1, cfg.max_rounds + 1))
+    if rng.random() < FULL_BUDGET_SHARE:
+        return rounds, 1.0
+    return rounds, float(MIN_TRAINED_BUDGET ** rng.uniform(0.0, 1.0))
 
 
 def lr_factor(step: int, cfg: TrainConfig) -> float:

@@ -8,12 +8,13 @@ import os
 import socket
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 import torch.multiprocessing as mp
 
 from coperception_uavs import cli
-from model import checkpoint, objective, train
+from model import checkpoint, evaluation, objective, train
 from model.config import TrainConfig
 from tests.model.conftest import small_run_config
 
@@ -57,8 +58,25 @@ def test_curriculum_grows_then_samples() -> None:
     assert [r for r, _ in warm] == sorted(r for r, _ in warm) and warm[-1][0] == 3
     later = [objective.curriculum(s, cfg) for s in range(30, 100)]
     assert {r for r, _ in later} == {1, 2, 3}
-    assert len({b for _, b in later}) == len(later)  # random, and a pure function of the step
+    partial = [b for _, b in later if b < 1.0]
+    assert len(set(partial)) == len(partial)  # random, and a pure function of the step
     assert later == [objective.curriculum(s, cfg) for s in range(30, 100)]
+
+
+def test_the_training_mix_covers_every_evaluated_budget() -> None:
+    cfg = TrainConfig(steps=4000, curriculum_fraction=0.0, max_rounds=3, seed=3)
+    draws = [objective.curriculum(s, cfg) for s in range(cfg.steps)]
+    budgets = np.array([b for _, b in draws])
+    full = budgets == 1.0
+    assert abs(full.mean() - objective.FULL_BUDGET_SHARE) < 0.03  # 4 sigma of 4000 draws
+    low = min(evaluation.DEFAULT_BUDGETS)
+    logs = np.log10(budgets[~full]) / np.log10(low)  # U(0, 1) if the draw is log-uniform
+    assert logs.min() >= 0.0 and logs.max() <= 1.0
+    for decade in range(3):  # 0.001-0.01, 0.01-0.1, 0.1-1: a third each
+        share = ((logs >= decade / 3) & (logs < (decade + 1) / 3)).mean()
+        assert abs(share - 1 / 3) < 0.04
+    rounds = np.array([r for r, _ in draws])
+    assert {1, 2, 3} == set(rounds.tolist()) and abs((rounds == 1).mean() - 1 / 3) < 0.04
 
 
 def test_lr_warms_up_then_decays() -> None:
