@@ -39,7 +39,7 @@ from model.communication import confidence_map, full_map_stats
 from model.config import ModelConfig
 from model.detector import CollaborativeDetector, CollabOutput, RoundOutput
 from model.encoder import conv_bn_relu
-from model.fusion import ConfidenceAwareFusion, build_fusion, ego_first
+from model.fusion import ConfidenceAwareFusion, build_fusion, ego_first, received_cells
 from model.inputs import CommPlan
 from model.warp import bev_relative_transforms, sensor_distances, warp_to_ego
 
@@ -58,13 +58,6 @@ V2XVIT_LAYERS = 2
 
 
 # --------------------------------------------------------------------------- shared parts
-def received_cells(transforms: Tensor, grid: Grid, like: Tensor) -> Tensor:
-    """bool [A(ego i), A(source j), 1, S, S]: cells of i's grid that j's square covers (the
-    diagonal is all True), for ``transforms`` [A, A, 3, 3] and maps ``like`` [A, D, S, S]."""
-    ones = like.new_ones(like.shape[0], 1, *like.shape[-2:])
-    return warp_to_ego(ones, transforms, grid) > 0.5
-
-
 def _eye(count: int, device: torch.device) -> Tensor:
     return torch.eye(count, dtype=torch.bool, device=device)
 

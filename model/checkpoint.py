@@ -161,7 +161,11 @@ def load_backbone(detector: nn.Module, ckpt: Checkpoint) -> None:
         raise CheckpointError(f"{ckpt.path}: no encoder and head weights ({missing[0]} missing)")
     cfg = getattr(detector, "cfg", None)
     if cfg is not None and cfg.fusion == ckpt.config.model.fusion:
-        wanted += [k for k in state if k.startswith(FUSION_PREFIX) and k in ckpt.model and k not in UNCARRIED]
+        wanted += [
+            k
+            for k in state
+            if k.startswith(FUSION_PREFIX) and k in ckpt.model and k not in UNCARRIED
+        ]
     try:
         detector.load_state_dict({k: ckpt.model[k] for k in wanted}, strict=False)
     except RuntimeError as e:

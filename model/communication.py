@@ -3,7 +3,7 @@
 Confidence and request maps, the selection matrices M_i→j, the communication graph A, the
 messages that travel (:class:`Message`: packed by the sender, unpacked by the receiver) and all
 of the project's communication accounting: the paper's bytes, the honest bytes, full maps, late
-fusion's boxes, log2 (:func:`log2_bytes`), the one bytes-per-float constant. Every map here lies
+fusion's boxes, early fusion's images, log2 (:func:`log2_bytes`), the one bytes-per-float constant. Every map here lies
 in the *sender's* own BEV grid; warping between agents is :mod:`model.warp`'s job. Agent-pair
 tensors are indexed ``[sender i, receiver j]`` unless said otherwise, so ``masks[i, j]`` is
 M_i→j and ``graph[i, j]`` is the edge i → j; what a receiver holds is receiver-major.
@@ -24,6 +24,8 @@ FLOAT32_BYTES = 4
 INDEX_BYTES = 4
 #: Late fusion sends per box (x, y, z, w, l, h, yaw), its score and its class.
 LATE_FUSION_FLOATS_PER_BOX = 9
+#: The paper's late-fusion convention counts the 7 box parameters only (its 15.77 log2 bytes).
+LATE_FUSION_PAPER_FLOATS_PER_BOX = 7
 #: Share of the budget for the first (broadcast) and second (request-driven) rounds.
 FIRST_ROUND_SHARE = 0.2
 SECOND_ROUND_SHARE = 0.6
@@ -165,6 +167,7 @@ def select_messages(
     smoothing: nn.Module,
     num_cells: int | Tensor,
     threshold: float | None = None,
+    landing: Tensor | None = None,
 ) -> Tensor:
     """Selection matrices M_i→j (Eq. 2) of one collaborative sample.
 
@@ -173,8 +176,12 @@ def select_messages(
     None at round 0. The score is smooth(C_i) at round 0 (the same for every j) and
     smooth(C_i ⊙ R_j) after. Top-k: the ``num_cells`` best cells (an int, or int [A] per
     sender); with a ``threshold``, only those of them whose score exceeds it (threshold
-    selection, capped by the budget). Returns a float {0, 1} mask [A(i), A(j), 1, S, S] whose
-    diagonal is all ones: the ego's own features are never masked. No gradient flows through it.
+    selection, capped by the budget). ``landing`` bool [A(i), A(j), 1, H, W], if given: the cells
+    of sender i's grid that lie inside receiver j's square (receiver-aware selection): the top
+    cells are chosen among them and no other cell is sent, at every round (round 0 included,
+    whose score is otherwise the same for every receiver). Returns a float {0, 1} mask
+    [A(i), A(j), 1, H, W] whose diagonal is all ones: the ego's own features are never masked.
+    No gradient flows through it.
     """
     a, _, h, w = conf_sender.shape
     with torch.no_grad():
@@ -184,6 +191,8 @@ def select_messages(
         else:
             joint = conf_sender[:, None] * requests_in_sender_frame  # [A, A, 1, S, S]
             score = smoothing(joint.reshape(a * a, 1, h, w)).reshape(a, a, 1, h, w)
+        if landing is not None:  # scores lie in [0, 1]: the cells that land come first
+            score = torch.where(landing, score, -1.0)
         receivers = score.shape[1]
         cells = torch.as_tensor(num_cells, dtype=torch.int64, device=conf_sender.device)
         per_pair = cells.repeat_interleave(receivers) if cells.dim() else cells  # [A·R]
@@ -191,6 +200,8 @@ def select_messages(
         masks = select_cells(flat, per_pair).reshape(a, receivers, 1, h, w)
         if threshold is not None:
             masks = masks * select_threshold(score, threshold)
+        if landing is not None:
+            masks = masks * landing.to(masks.dtype)
         eye = torch.eye(a, dtype=torch.bool, device=conf_sender.device)
         return masks.expand(a, a, 1, h, w).masked_fill(eye[:, :, None, None, None], 1.0)
 
@@ -323,11 +334,44 @@ def index_bytes(num_cells: int, total_cells: int) -> int:
 
 
 def late_fusion_bytes(num_boxes: int) -> int:
-    """Bytes of a late-fusion message of ``num_boxes`` boxes, each its 7 parameters, score and
-    class as float32 (boxes are the whole message: paper and honest counts agree)."""
+    """Honest bytes of a late-fusion message of ``num_boxes`` boxes: each its 7 parameters,
+    score and class as float32 (what the receiver's merge reads)."""
     if num_boxes < 0:
         raise ValueError(f"num_boxes must be >= 0, got {num_boxes}")
     return num_boxes * LATE_FUSION_FLOATS_PER_BOX * FLOAT32_BYTES
+
+
+def late_fusion_paper_bytes(num_boxes: int) -> int:
+    """The paper's bytes of the same message: 7 float32 box parameters per box (its appendix
+    counts 20 edges × 100 boxes × 7 × 4 = 15.77 log2 bytes; here the boxes actually sent)."""
+    if num_boxes < 0:
+        raise ValueError(f"num_boxes must be >= 0, got {num_boxes}")
+    return num_boxes * LATE_FUSION_PAPER_FLOATS_PER_BOX * FLOAT32_BYTES
+
+
+# --------------------------------------------------------------------------- images
+#: Colour channels of a camera image.
+RGB_CHANNELS = 3
+#: float32 values of one camera's calibration (3×3 intrinsics, 4×4 camera → body).
+CALIBRATION_FLOATS = 9 + 16
+#: float32 values of the sender's body pose (4×4 body → global).
+POSE_FLOATS = 16
+
+
+def image_paper_bytes(num_images: int, image_hw: tuple[int, int]) -> int:
+    """Paper-style bytes of ``num_images`` images of ``image_hw`` = (H, W): 3·H·W float32."""
+    height, width = image_hw
+    return num_images * RGB_CHANNELS * height * width * FLOAT32_BYTES
+
+
+def image_honest_bytes(num_images: int, image_hw: tuple[int, int]) -> int:
+    """Bytes one sender's ``num_images`` images really take: 8-bit RGB pixels and each
+    camera's calibration, plus the sender's pose (nothing at all when no image is sent)."""
+    if num_images <= 0:
+        return 0
+    height, width = image_hw
+    per_image = RGB_CHANNELS * height * width + CALIBRATION_FLOATS * FLOAT32_BYTES
+    return num_images * per_image + POSE_FLOATS * FLOAT32_BYTES
 
 
 @dataclass(frozen=True)

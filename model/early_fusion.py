@@ -20,7 +20,7 @@ each directed edge carried (:class:`ImageMessage`). F⁽⁰⁾ depends on the ne
 poses, so a cache of it is only valid for the agents and the poses it was computed with.
 
 Bytes of one directed edge sender → receiver, carrying the sender's V images at the model's
-input resolution H × W (:func:`image_paper_bytes`, :func:`image_honest_bytes`):
+input resolution H × W (:func:`model.communication.image_paper_bytes`, ``image_honest_bytes``):
 
 - paper-style: the paper's volume convention (every value as float32, "× 32 / 8") applied to
   the pixels the encoder consumes, V · 3 · H · W · 4;
@@ -37,36 +37,13 @@ import torch
 from torch import Tensor, nn
 
 from coperception_uavs import schema
-from model.communication import FLOAT32_BYTES
+from model.communication import image_honest_bytes, image_paper_bytes
 from model.detector import CollaborativeDetector, CollabOutput
 from model.inputs import AgentInputs, CommPlan
 from model.warp import invert_rigid
 
 #: Cameras per agent: the rig of every dataset this toolkit reads.
 VIEWS = len(schema.DIRECTIONS)
-#: Colour channels of a camera image.
-RGB_CHANNELS = 3
-#: float32 values of one camera's calibration (3×3 intrinsics, 4×4 camera → body).
-CALIBRATION_FLOATS = 9 + 16
-#: float32 values of the sender's body pose (4×4 body → global).
-POSE_FLOATS = 16
-
-
-# --------------------------------------------------------------------------- accounting
-def image_paper_bytes(num_images: int, image_hw: tuple[int, int]) -> int:
-    """Paper-style bytes of ``num_images`` images of ``image_hw`` = (H, W): 3·H·W float32."""
-    height, width = image_hw
-    return num_images * RGB_CHANNELS * height * width * FLOAT32_BYTES
-
-
-def image_honest_bytes(num_images: int, image_hw: tuple[int, int]) -> int:
-    """Bytes one sender's ``num_images`` images really take: 8-bit RGB pixels and each
-    camera's calibration, plus the sender's pose (nothing at all when no image is sent)."""
-    if num_images <= 0:
-        return 0
-    height, width = image_hw
-    per_image = RGB_CHANNELS * height * width + CALIBRATION_FLOATS * FLOAT32_BYTES
-    return num_images * per_image + POSE_FLOATS * FLOAT32_BYTES
 
 
 @dataclass(frozen=True)

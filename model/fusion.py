@@ -18,7 +18,9 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from coperception_uavs.geometry import Grid
 from model.config import ModelConfig
+from model.warp import warp_to_ego
 
 #: The base of the sinusoid wavelengths, as in Vaswani et al. and the paper's SPE.
 SPE_BASE = 10000.0
@@ -51,6 +53,13 @@ def ego_first(stacked: Tensor) -> Tensor:
     index = torch.tensor(order, dtype=torch.int64, device=stacked.device)  # [A·A]
     # index_select on the flat pair axis: its backward is an index_add, not a scatter.
     return stacked.flatten(0, 1).index_select(0, index).unflatten(0, (a, a))
+
+
+def received_cells(transforms: Tensor, grid: Grid, like: Tensor) -> Tensor:
+    """bool [A(ego i), A(source j), 1, S, S]: cells of i's grid that j's square covers (the
+    diagonal is all True), for ``transforms`` [A, A, 3, 3] and maps ``like`` [A, D, S, S]."""
+    ones = like.new_ones(like.shape[0], 1, *like.shape[-2:])
+    return warp_to_ego(ones, transforms, grid) > 0.5
 
 
 class FusionOutput(NamedTuple):

@@ -20,7 +20,7 @@ from torch import Tensor
 
 from coperception_uavs.geometry import Grid
 from devkit.targets import Detections
-from model.communication import late_fusion_bytes
+from model.communication import late_fusion_bytes, late_fusion_paper_bytes
 from model.config import HeadConfig
 from model.decoder import postprocess, rotated_nms
 from model.detector import CollaborativeDetector, CollabOutput
@@ -31,8 +31,9 @@ from model.warp import bev_relative_transforms
 @dataclass(frozen=True)
 class BoxMessage:
     """Late fusion's communication on one directed edge sender → receiver: ``num_boxes`` boxes,
-    each its 7 parameters, score and class as float32 (:func:`model.communication.late_fusion_bytes`).
-    Boxes are the whole message, so the paper's and the honest byte counts agree."""
+    each its 7 parameters, score and class as float32: the honest bytes
+    (:func:`model.communication.late_fusion_bytes`); the paper's count the 7 parameters only
+    (:func:`model.communication.late_fusion_paper_bytes`)."""
 
     round: int
     sender: int
@@ -41,11 +42,11 @@ class BoxMessage:
 
     @property
     def paper_bytes(self) -> int:
-        return late_fusion_bytes(self.num_boxes)
+        return late_fusion_paper_bytes(self.num_boxes)
 
     @property
     def honest_bytes(self) -> int:
-        return self.paper_bytes
+        return late_fusion_bytes(self.num_boxes)
 
 
 def transform_boxes(boxes: Tensor, transform: Tensor) -> Tensor:

@@ -23,11 +23,14 @@ class ResultRow:
 
     ``variant`` names an ablation of ``method`` (say ``"+SPE"``; empty for the method as it
     is), ``run`` the checkpoint it came from. Communication is per frame (one sample, every
-    ego), averaged over the frames: ``paper_log2_bytes`` = log2 of the mean of the paper's bytes
-    (feature values only, every message of every round), ``honest_bytes`` the mean of everything
-    that travelled (:mod:`model.communication`). AP are fractions in [0, 1] (NaN without GT).
-    ``extras``: further per-row measurements (the paper benchmark's recall split);
-    ``test_set``: which of several test sets the row was scored on (empty: the only one).
+    ego), averaged over the frames, in both conventions: ``paper_log2_bytes`` = log2 of the mean
+    of the paper's bytes (feature values only, every message of every round; V2VNet one map per
+    iteration, late fusion 7 floats per box), ``honest_bytes`` the mean of everything that
+    travelled (indices, the confidence / request maps, handshakes, box scores and classes) and
+    ``honest_log2_bytes`` its log2, on the paper's axis (:mod:`model.communication`). AP are
+    fractions in [0, 1] (NaN without GT). ``extras``: further per-row measurements (the paper
+    benchmark's recall split); ``test_set``: which of several test sets the row was scored on
+    (empty: the only one).
     """
 
     method: str
@@ -49,6 +52,7 @@ class ResultRow:
     breakdowns: Mapping[str, Any] = field(default_factory=dict)
     extras: Mapping[str, float] = field(default_factory=dict)
     test_set: str = ""
+    honest_log2_bytes: float = 0.0
 
     @property
     def title(self) -> str:

@@ -5,7 +5,8 @@ then, per round k, the decoder's class head gives the spatial confidence C_i (th
 parameters shared), the previous round's request maps R_j = 1 − C_j are warped into each
 sender's grid, each sender selects its top cells (``communication.select_messages``) and packs
 a :class:`~model.communication.Message` per edge (Z_i→j = M_i→j ⊙ F_i at those cells, with its
-confidence map); the receiver unpacks what arrived, warps it into its grid (by the relative
+confidence map; only cells that land inside the receiver's square are selected, round 0
+included: receiver-aware selection); the receiver unpacks what arrived, warps it into its grid (by the relative
 pose from the *noisy* poses) and fuses it with confidence-aware attention into
 F_i⁽ᵏ⁺¹⁾, which the decoder turns into that round's detections. ``no_collab`` is the same
 network that never sends anything.
@@ -29,7 +30,7 @@ from model.communication import (
 )
 from model.config import ModelConfig
 from model.detector import CollaborativeDetector, CollabOutput, RoundOutput
-from model.fusion import ConfidenceAwareFusion, build_fusion, ego_first
+from model.fusion import ConfidenceAwareFusion, build_fusion, ego_first, received_cells
 from model.inputs import CommPlan
 from model.warp import bev_relative_transforms, sensor_distances, warp_pairs
 
@@ -53,13 +54,15 @@ class Where2comm(CollaborativeDetector):
         transforms = bev_relative_transforms(ego2global)  # [A, A, 3, 3] j's BEV → i's
         distance = ego_first(sensor_distances(ego2global, self.grid)).to(features.dtype)
         off_diagonal = ~torch.eye(len(features), dtype=torch.bool, device=features.device)
+        # Receiver-aware selection: [sender i, receiver j] the cells of i's grid in j's square.
+        landing = received_cells(transforms, self.grid, features) if self.collaborative else None
         requests = None  # R_j⁽ᵏ⁻¹⁾ warped into each sender i's grid [A(i), A(j), 1, S, S]
         for k, cells in enumerate(plan.cells_per_round):
             logits = output.single.heatmap if k == 0 else self.head.heatmap_logits(features)
             confidence = confidence_map(logits)  # [A, 1, S, S]
             masks = select_messages(
-                confidence.detach(), requests, self.smoothing, cells, plan.threshold
-            )  # [A(i), A(j), 1, S, S]
+                confidence.detach(), requests, self.smoothing, cells, plan.threshold, landing
+            )  # [A(i), A(j), 1, H, W]
             graph = communication_graph(masks, k)
             sent = masks * graph[:, :, None, None, None].to(masks.dtype)
             edges = off_diagonal & (sent.flatten(2).amax(dim=2) > 0)  # [A(i), A(j)]

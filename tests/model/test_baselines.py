@@ -12,9 +12,11 @@ from torch import nn
 
 from coperception_uavs import geometry
 from devkit.targets import Detections, bev_boxes_to_global, boxes_to_bev
-from model.baselines import FULL_MAP_BASELINES, FullMapDetector, received_cells
+from model.baselines import FULL_MAP_BASELINES, FullMapDetector
+from model.communication import confidence_map
 from model.config import EncoderConfig, FusionConfig, GridConfig, HeadConfig, ModelConfig
 from model.decoder import postprocess
+from model.fusion import received_cells
 from model.inputs import AgentInputs, CommPlan
 from model.late_fusion import BoxMessage, LateFusion, exchange_boxes, transform_boxes
 from model.methods import METHODS, build_detector, plan_for_budget
@@ -67,15 +69,21 @@ def permuted(inputs: AgentInputs, order: list[int]) -> AgentInputs:
                                              inputs.ego2global)))  # fmt: skip
 
 
-def build(method: str, train: bool = False):
+def build(method: str, train: bool = False, gate_open: bool = False):
+    """A detector; ``gate_open``: a full-map baseline's zero-initialised collaboration gate set
+    to the identity (fused = single-agent fusion + the baseline's output)."""
     torch.manual_seed(0)
-    return build_detector(tiny_config(method)).train(train)
+    detector = build_detector(tiny_config(method)).train(train)
+    if gate_open:
+        with torch.no_grad():
+            detector.collab_gate.weight.copy_(torch.eye(D)[:, :, None, None])
+    return detector
 
 
 # --------------------------------------------------------------------------- every method
 @pytest.mark.parametrize("method", sorted(METHODS))
 def test_every_registered_method_builds_runs_and_has_finite_gradients(method: str) -> None:
-    detector = build(method, train=True)
+    detector = build(method, train=True, gate_open=method in FULL_MAP_BASELINES)
     assert detector.grid.size == S and detector.num_cells == S * S and detector.channels == D
     inputs = agent_inputs()
     output = detector(inputs, plan_for_budget(detector, 1.0, 1))
@@ -89,7 +97,12 @@ def test_every_registered_method_builds_runs_and_has_finite_gradients(method: st
     assert all(torch.isfinite(g).all() for g in grads.values() if g is not None), method
     assert grads["encoder.image_backbone.stem.0.weight"].abs().sum() > 0
     if method in FULL_MAP_BASELINES or method == "late_fusion":
-        missing = [n for n, g in grads.items() if g is None or not g.abs().sum() > 0]
+        # the single-agent fusion's neighbour gate is unused: a baseline feeds it the ego alone
+        missing = [
+            n
+            for n, g in grads.items()
+            if (g is None or not g.abs().sum() > 0) and n != "fusion.gate"
+        ]
         assert not missing, (method, missing)
 
 
@@ -112,10 +125,11 @@ def test_dense_baselines_send_every_whole_map_once(method: str) -> None:
     assert sorted((s.sender, s.receiver) for s in output.comm) == [
         (i, j) for i in range(3) for j in range(3) if i != j
     ]
+    maps = 2 if method == "v2vnet" else 1  # the paper counts V2VNet's map per iteration
     for stats in output.comm:
         assert (stats.round, stats.num_cells) == (0, S * S)
-        assert stats.paper_bytes == FULL_MAP_BYTES
-        assert stats.honest_bytes == FULL_MAP_BYTES + BITMASK_BYTES
+        assert stats.paper_bytes == maps * FULL_MAP_BYTES
+        assert stats.honest_bytes == FULL_MAP_BYTES + BITMASK_BYTES  # sent once
 
 
 @pytest.mark.parametrize("method", sorted(FULL_MAP_BASELINES))
@@ -140,8 +154,11 @@ def test_a_single_agent_is_well_defined(method: str) -> None:
     assert round_.attention.shape[-3:] == (1, S, S) and round_.graph.tolist() == [[True]]
     assert all(torch.isfinite(m).all() and m.shape[0] == 1 for m in output.final)
     if method in ("when2com", "disconet"):  # a softmax over the ego alone: F' = F
-        for name in output.final._fields:
-            torch.testing.assert_close(getattr(output.final, name), getattr(output.single, name))
+        inputs = agent_inputs(PLACES[:1])
+        with torch.no_grad():
+            features = detector.encode(inputs)
+            fused = detector.collab(features, bev_relative_transforms(inputs.ego2global))
+        torch.testing.assert_close(fused.features, features)
 
 
 @pytest.mark.parametrize("method", ["v2vnet", "disconet", "v2xvit"])
@@ -194,7 +211,7 @@ class FixedFeatures(nn.Module):
 
 def test_when2com_matching_is_a_general_attention_softmax() -> None:
     detector, inputs = build("when2com"), agent_inputs()
-    fusion = detector.fusion
+    fusion = detector.collab
     with torch.no_grad():
         code = fusion.trunk(_when2com_features(detector, inputs))
         q, k = fusion.query(code), fusion.key(code)  # [A, 32], [A, 1024]
@@ -207,7 +224,7 @@ def test_when2com_matching_is_a_general_attention_softmax() -> None:
 
 def _check_when2com_graph(detector: FullMapDetector, inputs: AgentInputs, threshold: float):
     with torch.no_grad():
-        weights = detector.fusion.matching(_when2com_features(detector, inputs))  # [recv, src]
+        weights = detector.collab.matching(_when2com_features(detector, inputs))  # [recv, src]
         output = detector(inputs, CommPlan((0,)))
     kept = (weights > threshold) | torch.eye(3, dtype=torch.bool)
     (round_,) = output.rounds
@@ -221,7 +238,8 @@ def _check_when2com_graph(detector: FullMapDetector, inputs: AgentInputs, thresh
     ego_weights = round_.attention[:, 0, :, 0, 0]  # ego first
     for i in range(3):
         order = [i, *(j for j in range(3) if j != i)]
-        torch.testing.assert_close(ego_weights[i], weights[i, order] * kept[i, order])
+        activated = weights[i, order] * kept[i, order]
+        torch.testing.assert_close(ego_weights[i], activated / activated.sum())  # renormalised
     return kept
 
 
@@ -232,23 +250,31 @@ def test_when2com_keeps_edges_above_the_threshold_and_counts_handshake_bytes() -
     kept = _check_when2com_graph(detector, inputs, 1 / 3)  # the default: 1/A
     assert 0 < int(kept.sum()) - 3 < 6
     with torch.no_grad():
-        weights = detector.fusion.matching(_when2com_features(detector, inputs))
+        weights = detector.collab.matching(_when2com_features(detector, inputs))
     off_diagonal = weights[~torch.eye(3, dtype=torch.bool)]
-    detector.fusion.threshold = float(off_diagonal.median())  # the lower middle of six
-    kept = _check_when2com_graph(detector, inputs, detector.fusion.threshold)
+    detector.collab.threshold = float(off_diagonal.median())  # the lower middle of six
+    kept = _check_when2com_graph(detector, inputs, detector.collab.threshold)
     assert int(kept.sum()) - 3 == 3  # a sparse graph: three of the six edges
 
 
-def test_when2com_with_uniform_matching_fuses_the_ego_alone_at_one_over_a() -> None:
-    detector, inputs = build("when2com"), agent_inputs()
+def test_when2com_with_no_neighbour_kept_is_the_single_agent_path() -> None:
+    """Every score 0: a_ij = 1/3, none strictly above 1/A. The ego's own map is not scaled by
+    a_ii (the activated graph is renormalised), so the fused map is F_i exactly and the detector
+    gives no_collab's outputs whatever its gate."""
+    detector, inputs = build("when2com", gate_open=True), agent_inputs()
     with torch.no_grad():
-        detector.fusion.match.weight.zero_()  # every score 0: a_ij = 1/3, none strictly above
+        detector.collab.match.weight.zero_()
+        features = _when2com_features(detector, inputs)
+        fused = detector.collab(features, bev_relative_transforms(inputs.ego2global))
         output = detector(inputs, CommPlan((0,)))
-        expected = detector.head(_when2com_features(detector, inputs) / 3)
+        single = detector.single_agent(features, confidence_map(output.single.heatmap),
+                                       inputs.ego2global)  # fmt: skip
+        expected = detector.head(single + detector.collab_gate(features))
+    assert torch.equal(fused.features, features)
     assert torch.equal(output.rounds[0].graph, torch.eye(3, dtype=torch.bool))
     assert sum(s.paper_bytes for s in output.comm) == 0
     assert sum(s.honest_bytes for s in output.comm) == 6 * 33 * 4
-    torch.testing.assert_close(output.final.heatmap, expected.heatmap)
+    assert torch.equal(output.final.heatmap, expected.heatmap)
 
 
 def test_when2com_trains_on_the_dense_graph() -> None:
@@ -330,6 +356,7 @@ def test_late_fusion_trains_single_agent_and_detects_by_exchanging_boxes() -> No
         local = geometry.global_to_bev_points(poses[stats.receiver], centres)
         assert stats.num_boxes == int(detector.grid.contains(local[:, :2]).sum())
         assert stats.honest_bytes == stats.num_boxes * 9 * 4
+        assert stats.paper_bytes == stats.num_boxes * 7 * 4
     assert sum(s.num_boxes for s in comm) > 0
     for i in range(3):
         assert len(merged[i].scores) <= len(own[i].scores) + sum(

@@ -17,6 +17,7 @@ from model.communication import (
     full_map_stats,
     index_bytes,
     late_fusion_bytes,
+    late_fusion_paper_bytes,
     log2_bytes,
     pack_messages,
     random_budget_cells,
@@ -263,6 +264,7 @@ def test_log2_bytes_and_late_fusion_bytes():
     with pytest.raises(ValueError):
         log2_bytes(-1)
     assert late_fusion_bytes(5) == 5 * 9 * 4 and late_fusion_bytes(0) == 0
+    assert late_fusion_paper_bytes(100) == 100 * 7 * 4 and late_fusion_paper_bytes(0) == 0
     # the paper's late-fusion volume: 20 edges x 100 boxes x 7 floats x 4 bytes = 15.77 log2
     assert log2_bytes(20 * 100 * 7 * 4) == pytest.approx(15.77, abs=0.01)
 

@@ -13,12 +13,11 @@ from coperception_uavs import geometry
 from coperception_uavs.errors import UserError
 from devkit.torch_dataset import CollabDetectionDataset
 from model import train
+from model.communication import image_honest_bytes, image_paper_bytes
 from model.early_fusion import (
     VIEWS,
     EarlyFusion,
     cameras_in_ego_frames,
-    image_honest_bytes,
-    image_paper_bytes,
     lift_all_cameras,
 )
 from model.encoder import GroundPlaneLifting

@@ -27,7 +27,7 @@ from model.results import ResultRow, format_table, read_results, table3_rows, wr
 from tests.model.conftest import small_run_config
 
 SWEEP = evaluation.Sweep(budgets=(0.1, 1.0), rounds=(1, 2), loc_noise=(0.0, 0.4))
-#: The end-to-end run's smaller sweep: 4 settings.
+#: The end-to-end run's smaller sweep: 4 settings and the 2 zero-budget controls.
 E2E = evaluation.Sweep(budgets=(0.1, 1.0), rounds=(1, 2), loc_noise=(0.0,), smoothing_off=False)
 
 
@@ -37,11 +37,11 @@ def test_settings_of_a_budgeted_method_follow_its_config() -> None:
     assert got == [
         Setting(0.1, 1), Setting(1.0, 1), Setting(0.1, 2), Setting(1.0, 2),
         Setting(0.1, 1, smoothing=False), Setting(1.0, 1, smoothing=False),
-        Setting(1.0, 1, loc_noise_m=0.4),
+        Setting(1.0, 1, loc_noise_m=0.4), Setting(0.0, 1), Setting(0.0, 2),
     ]  # fmt: skip
     # a checkpoint trained without the filter has no filter-off rows, and says so in each row
     unfiltered = evaluation.settings(w2c, SWEEP, CommConfig(smoothing=False))
-    assert len(unfiltered) == 5 and not any(s.smoothing for s in unfiltered)
+    assert len(unfiltered) == 7 and not any(s.smoothing for s in unfiltered)
     # threshold selection from the checkpoint's config, or from the command line
     by_config = evaluation.settings(w2c, SWEEP, CommConfig(selection="threshold", threshold=0.2))
     assert {(s.selection, s.threshold) for s in by_config} == {("threshold", 0.2)}
@@ -52,10 +52,31 @@ def test_settings_of_a_budgeted_method_follow_its_config() -> None:
     assert {(s.selection, s.threshold) for s in by_flag} == {("topk", None)}
 
 
-@pytest.mark.parametrize("name", ["no_collab", "late_fusion", "v2vnet"])
+@pytest.mark.parametrize("name", ["late_fusion", "v2vnet"])
 def test_settings_of_an_unbudgeted_method_are_the_noise_levels(name: str) -> None:
     got = evaluation.settings(METHODS[name], SWEEP, CommConfig(smoothing=False))
     assert got == [Setting(1.0, 1, loc_noise_m=0.0), Setting(1.0, 1, loc_noise_m=0.4)]
+
+
+def test_the_sweep_has_the_zero_budget_multi_round_controls() -> None:
+    sweep = evaluation.Sweep(budgets=(0.1, 1.0), rounds=(1, 2, 3), loc_noise=(0.0,))
+    alone = evaluation.settings(METHODS["no_collab"], sweep, CommConfig())
+    assert alone == [Setting(1.0, 1), Setting(1.0, 2), Setting(1.0, 3)]
+    w2c = evaluation.settings(METHODS["where2comm"], sweep, CommConfig())
+    assert [s for s in w2c if s.budget == 0.0] == [Setting(0.0, r) for r in (1, 2, 3)]
+    controls = [
+        (name, s)
+        for name in ("no_collab", "where2comm")
+        for s in evaluation.settings(METHODS[name], sweep, CommConfig())
+        if evaluation.is_control(METHODS[name], s)
+    ]
+    assert len(controls) == 5
+    for name, setting in controls:  # kept out of Table 3 and the plots by their variant
+        row = evaluation.make_row(name, setting, _metrics(0.5), [(0, 0)])
+        assert row.variant == evaluation.CONTROL_VARIANT and row.honest_bytes == 0
+        assert row not in table3_rows([row])
+    row = evaluation.make_row("where2comm", Setting(0.1, 2), _metrics(0.5), [(1, 1)])
+    assert row.variant == ""
 
 
 def _metrics(ap50: float) -> dict:
@@ -69,7 +90,7 @@ def test_make_row_averages_bytes_over_frames() -> None:
         "where2comm", Setting(0.1, 2), _metrics(0.5), [(1024, 5000), (3072, 7000)]
     )
     assert row.paper_log2_bytes == 11.0  # log2 of the mean 2048
-    assert row.honest_bytes == 6000.0
+    assert row.honest_bytes == 6000.0 and row.honest_log2_bytes == pytest.approx(math.log2(6000))
     assert (row.budget, row.rounds, row.smoothing, row.selection) == (0.1, 2, True, "topk")
     assert row.breakdowns["by_town"]["x"]["num_gt"] == 3 and row.title == "Where2comm"
     silent = evaluation.make_row("no_collab", Setting(), _metrics(0.4), [(0, 0)] * 3)
@@ -192,7 +213,7 @@ def test_a_checkpoint_evaluated_end_to_end(tiny_dataset: Path, checkpoint: Path,
         on_progress=lambda done, total: progress.append((done, total)),
     )  # fmt: skip
     settings = evaluation.settings(METHODS["where2comm"], E2E, CommConfig(kernel_size=3))
-    assert len(settings) == 4
+    assert len(settings) == 6
     assert [(r.budget, r.rounds, r.smoothing, r.loc_noise_m) for r in rows] == [
         (s.budget, s.rounds, s.smoothing, s.loc_noise_m) for s in settings
     ]

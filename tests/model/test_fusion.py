@@ -28,8 +28,24 @@ def _inputs(seed: int = 0, n: int = N) -> dict[str, torch.Tensor]:
 
 
 def _fusion(**switches: bool) -> ConfidenceAwareFusion:
+    """A fusion block with its fair-start gate open (g = 1: Eq. 3 exactly)."""
     torch.manual_seed(0)
-    return ConfidenceAwareFusion(D, heads=2, ffn_dim=16, **switches).eval()
+    fusion = ConfidenceAwareFusion(D, heads=2, ffn_dim=16, **switches).eval()
+    with torch.no_grad():
+        fusion.gate.fill_(1.0)
+    return fusion
+
+
+def test_a_closed_gate_is_the_ego_alone_and_gets_a_gradient():
+    torch.manual_seed(0)
+    fusion = ConfidenceAwareFusion(D, heads=2, ffn_dim=16).eval()  # g = 0 at initialisation
+    x = _inputs()
+    alone = fusion(x["features"][:, :1], x["received"][:, :1], x["confidence"][:, :1],
+                   x["distance"][:, :1]).fused  # fmt: skip
+    fused = fusion(**x).fused
+    assert bool(x["received"][:, 1:].any()) and torch.equal(fused, alone)
+    fused.square().sum().backward()
+    assert bool(fusion.gate.grad.abs().sum() > 0)
 
 
 def test_spe_equals_the_paper_formula_by_hand():

@@ -17,6 +17,8 @@ from tests.model.conftest import random_inputs, small_model_config
 def _pair(seed: int = 0):
     torch.manual_seed(seed)
     where2comm = build_detector(small_model_config("where2comm")).eval()
+    with torch.no_grad():
+        where2comm.fusion.gate.fill_(1.0)  # the neighbour path open (Eq. 3)
     no_collab = build_detector(small_model_config("no_collab")).eval()
     no_collab.load_state_dict(where2comm.state_dict())
     return where2comm, no_collab
@@ -146,3 +148,27 @@ def test_budgets_and_rounds_are_not_model_settings() -> None:
     cfg = resolve_run_config(overrides=["model.comm.smoothing=false", "model.comm.sigma=2.0"])
     detector = build_detector(cfg.model)
     assert not detector.smoothing.enabled and detector.smoothing.sigma == 2.0
+
+
+@pytest.mark.parametrize("rounds", [1, 2])
+def test_only_cells_that_land_in_the_receivers_square_are_sent(rounds: int) -> None:
+    """Two UAVs 8 m apart on x in 32 m squares of 2 m cells: 4 of 16 columns of each square lie
+    outside the other's, so at the full budget each message carries 16 × 12 cells."""
+    cfg = small_model_config("where2comm")
+    detector = build_detector(cfg).eval()
+    size, channels = detector.grid.size, detector.channels
+    poses = torch.eye(4).repeat(2, 1, 1)
+    poses[:, 2, 3] = 40.0
+    poses[1, 0, 3] = 8.0
+    features = torch.randn(2, channels, size, size, generator=torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        output = detector.collaborate(features, poses, plan_for_budget(detector, 1.0, rounds))
+    landed = size * (size - round(8.0 / cfg.grid.m_per_cell))
+    first = [c for c in output.comm if c.round == 0]
+    assert sorted((c.sender, c.receiver) for c in first) == [(0, 1), (1, 0)]
+    for stats in first:
+        assert stats.num_cells == landed
+        assert stats.paper_bytes == landed * channels * 4
+        assert stats.honest_bytes == landed * channels * 4 + size * size // 8 + size * size * 4
+    for stats in output.comm:  # no later round sends more than lands either
+        assert stats.num_cells <= landed
