@@ -97,13 +97,10 @@ def test_every_registered_method_builds_runs_and_has_finite_gradients(method: st
     assert all(torch.isfinite(g).all() for g in grads.values() if g is not None), method
     assert grads["encoder.image_backbone.stem.0.weight"].abs().sum() > 0
     if method in FULL_MAP_BASELINES or method == "late_fusion":
-        # the single-agent fusion's neighbour gate is unused: a baseline feeds it the ego alone
-        missing = [
-            n
-            for n, g in grads.items()
-            if (g is None or not g.abs().sum() > 0) and n != "fusion.gate"
-        ]
-        assert not missing, (method, missing)
+        # the single-agent fusion on the ego alone: its query and gate act on neighbours only
+        ego_alone = {"fusion.gate", "fusion.query.weight", "fusion.query.bias"}
+        missing = [n for n, g in grads.items() if (g is None or not g.abs().sum() > 0)]
+        assert not set(missing) - ego_alone, (method, missing)
 
 
 def test_baselines_share_the_where2comm_encoder_and_head() -> None:
@@ -332,7 +329,8 @@ def test_late_fusion_keeps_the_ego_box_and_drops_a_duplicate(neighbour_score: fl
     assert mine.scores.tolist() == pytest.approx([0.8, 0.7])
     _, stats = exchange_boxes([ego, neighbour], ego2global, fusion.grid)
     assert stats == [BoxMessage(0, 0, 1, 1), BoxMessage(0, 1, 0, 2)]
-    assert [s.paper_bytes for s in stats] == [36, 72] == [s.honest_bytes for s in stats]
+    assert [s.paper_bytes for s in stats] == [28, 56]  # the paper's 7 floats per box
+    assert [s.honest_bytes for s in stats] == [36, 72]  # with score and class
     theirs = merged[1]  # the ego's duplicate reaches agent 1 and loses (or ties) there
     assert len(theirs.scores) == 3
     if neighbour_score == 0.8:

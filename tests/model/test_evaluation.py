@@ -20,7 +20,7 @@ from devkit.evaluate import FrameDetections, evaluate_frames
 from devkit.targets import boxes_to_bev
 from devkit.visualize import load_predictions
 from model import evaluation, train
-from model.config import CommConfig, HeadConfig
+from model.config import CommConfig, GridConfig, HeadConfig
 from model.infer import Setting, load_detector, predict
 from model.methods import METHODS
 from model.results import ResultRow, format_table, read_results, table3_rows, write_results
@@ -160,7 +160,9 @@ def checkpoint(tiny_dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> 
     cfg = small_run_config("where2comm", steps=2)
     # an untrained head scores below the default threshold: keep its 20 best peaks per ego
     head = HeadConfig(head_channels=16, max_detections=20, score_threshold=0.0)
-    cfg = replace(cfg, model=replace(cfg.model, head=head))
+    # a 64 m square: the tiny flights' UAVs, 40 m apart, see into each other's squares
+    grid = GridConfig(range_m=64.0, m_per_cell=4.0)
+    cfg = replace(cfg, model=replace(cfg.model, head=head, grid=grid))
     return train.train(
         tiny_dataset, tmp_path_factory.mktemp("run") / "w2c", cfg, device="cpu"
     ).run_dir
@@ -246,8 +248,9 @@ def test_cpuav_evaluate_threshold_selection_then_render(
     assert not (tmp_path / "bad").exists()
     out = tmp_path / "eval"
     assert cli.main([*common, "--out", str(out), "--threshold", "0.3"]) == 0
-    (row,) = read_results(out / "results.json")
+    row, control = read_results(out / "results.json")
     assert (row.selection, row.threshold) == ("threshold", 0.3)
+    assert (control.budget, control.variant) == (0.0, evaluation.CONTROL_VARIANT)
     assert "> 0.3" in (out / "table.md").read_text()
     (file,) = (out / "predictions").rglob("*.json")
     scene = CoUAVs(tiny_dataset).flights[0].name

@@ -8,9 +8,10 @@ import pytest
 import torch
 
 from model.communication import round_shares, split_cells
+from model.fusion import received_cells
 from model.inputs import AgentInputs, CommPlan
 from model.methods import build_detector, plan_for_budget
-from model.warp import warp_pairs
+from model.warp import bev_relative_transforms, warp_pairs
 from tests.model.conftest import random_inputs, small_model_config
 
 
@@ -133,9 +134,13 @@ def test_the_comm_config_decides_the_selection(inputs: AgentInputs) -> None:
         every = topk(inputs, plan_for_budget(topk, 1.0, 1)).rounds[0]
     conf = sent.confidence  # smoothed scores above 0.6 only, never more than the budget
     smoothed = threshold.smoothing(conf)
+    # [sender, receiver]: the sender's cells inside the receiver's square (receiver-aware)
+    landing = received_cells(bev_relative_transforms(inputs.ego2global), topk.grid, conf)
     for stats in sent.comm:
-        assert stats.num_cells == int((smoothed[stats.sender] > 0.6).sum()) < 16 * 16
-    assert all(s.num_cells == 16 * 16 for s in every.comm)
+        above = (smoothed[stats.sender] > 0.6) & landing[stats.sender, stats.receiver]
+        assert stats.num_cells == int(above.sum()) < 16 * 16
+    for stats in every.comm:
+        assert stats.num_cells == int(landing[stats.sender, stats.receiver].sum())
 
 
 def test_budgets_and_rounds_are_not_model_settings() -> None:
@@ -150,8 +155,7 @@ def test_budgets_and_rounds_are_not_model_settings() -> None:
     assert not detector.smoothing.enabled and detector.smoothing.sigma == 2.0
 
 
-@pytest.mark.parametrize("rounds", [1, 2])
-def test_only_cells_that_land_in_the_receivers_square_are_sent(rounds: int) -> None:
+def test_only_cells_that_land_in_the_receivers_square_are_sent() -> None:
     """Two UAVs 8 m apart on x in 32 m squares of 2 m cells: 4 of 16 columns of each square lie
     outside the other's, so at the full budget each message carries 16 × 12 cells."""
     cfg = small_model_config("where2comm")
@@ -162,7 +166,8 @@ def test_only_cells_that_land_in_the_receivers_square_are_sent(rounds: int) -> N
     poses[1, 0, 3] = 8.0
     features = torch.randn(2, channels, size, size, generator=torch.Generator().manual_seed(0))
     with torch.no_grad():
-        output = detector.collaborate(features, poses, plan_for_budget(detector, 1.0, rounds))
+        output = detector.collaborate(features, poses, plan_for_budget(detector, 1.0, 1))
+        later = detector.collaborate(features, poses, plan_for_budget(detector, 1.0, 2))
     landed = size * (size - round(8.0 / cfg.grid.m_per_cell))
     first = [c for c in output.comm if c.round == 0]
     assert sorted((c.sender, c.receiver) for c in first) == [(0, 1), (1, 0)]
@@ -170,5 +175,5 @@ def test_only_cells_that_land_in_the_receivers_square_are_sent(rounds: int) -> N
         assert stats.num_cells == landed
         assert stats.paper_bytes == landed * channels * 4
         assert stats.honest_bytes == landed * channels * 4 + size * size // 8 + size * size * 4
-    for stats in output.comm:  # no later round sends more than lands either
-        assert stats.num_cells <= landed
+    # 2 rounds: 20 % then 80 % of 256 cells, 51 then 205 > 192: the second round is capped too
+    assert sorted(c.num_cells for c in later.comm if c.round == 1) == [landed, landed]
