@@ -76,7 +76,7 @@ def _curve(rows: Sequence[PlotRow], rounds: int = 1, smoothing: bool = True) -> 
     chosen = [
         r for r in rows
         if r.budgeted and not r.variant and r.loc_noise_m == 0 and r.rounds == rounds
-        and r.smoothing == smoothing
+        and r.smoothing == smoothing and r.budget > 0  # a zero-budget control sends nothing
     ]  # fmt: skip
     return sorted(chosen, key=lambda r: r.paper_log2_bytes)
 
@@ -97,7 +97,9 @@ def tradeoff(rows: Sequence[PlotRow], path: Path) -> None:
     off = _curve(rows, smoothing=False)
     if off:
         _line(ax, off, "x--", color="tab:red", alpha=0.6, label=f"{off[0].title}, no filter")
-    points = [r for r in rows if not r.budgeted and not r.variant and r.loc_noise_m == 0]
+    points = [
+        r for r in rows if not r.budgeted and not r.variant and r.loc_noise_m == 0 and r.rounds == 1
+    ]
     for title in sorted({r.title for r in points}):
         own = [r for r in points if r.title == title]
         ax.scatter([r.paper_log2_bytes for r in own], [_ap(r) for r in own], s=50, marker="s",

@@ -7,10 +7,9 @@ Sweeps (one row per setting, :func:`settings`):
   at every round count, with the Gaussian filter as the checkpoint was trained; every budget at
   1 round with the filter off (when it is on); the localisation-noise sweep at the full budget;
 - any other method: one row per noise level (no budget: nothing, boxes or full maps);
-- the zero-budget controls (variant :data:`CONTROL_VARIANT`, so that Table 3 and the plots
-  leave them out): Where2comm at budget 0 at every round count, and ``no_collab`` at every
-  round count above 1, so that what extra rounds add as network depth at zero bytes can be
-  netted out of the multi-round gains.
+- the zero-budget controls: Where2comm at budget 0 at every round count, and ``no_collab`` at
+  every round count above 1, so that what extra rounds add as network depth at zero bytes can
+  be netted out of the multi-round gains (the plots leave them out: they send nothing).
 
 Budgets and rounds of an evaluation come from the :class:`Sweep` alone (``cpuav evaluate
 --budgets/--rounds``); the selection rule from ``--selection/--threshold``, else the
@@ -38,13 +37,11 @@ from devkit.targets import Detections, bev_boxes_to_global
 from model.communication import log2_bytes
 from model.config import CommConfig, RunConfig
 from model.infer import SamplePrediction, Setting, load_detector, predict
-from model.methods import DEFAULT_BUDGETS, METHODS, Method, method
+from model.methods import DEFAULT_BUDGETS, Method, method
 from model.results import BREAKDOWNS, ResultRow, format_table, table3_rows, write_results
 
 DEFAULT_ROUNDS = (1, 2, 3)
 DEFAULT_LOC_NOISE = (0.0, 0.2, 0.4, 0.6)
-#: The ``variant`` of a zero-budget control row (:func:`is_control`).
-CONTROL_VARIANT = "zero-budget control"
 #: Which settings get a predictions file: the default setting of each checkpoint, all, none.
 PREDICTIONS = ("default", "all", "none")
 
@@ -90,13 +87,6 @@ def settings(spec: Method, sweep: Sweep, comm: CommConfig) -> list[Setting]:
     elif spec.sends == "nothing":
         out += [replace(base, rounds=r) for r in sweep.rounds if r > 1]
     return list(dict.fromkeys(out))
-
-
-def is_control(spec: Method, setting: Setting) -> bool:
-    """Whether ``setting`` is one of :func:`settings`' zero-budget controls of ``spec``."""
-    if spec.budgeted:
-        return setting.budget == 0.0
-    return spec.sends == "nothing" and setting.rounds > 1
 
 
 @dataclass(frozen=True)
@@ -164,10 +154,7 @@ def make_row(
     extras: Mapping[str, float] | None = None,
 ) -> ResultRow:
     """The row of one setting from its metrics (:func:`devkit.evaluate.evaluate_frames`) and
-    the (paper, honest) bytes of each frame (:func:`frame_bytes`). A zero-budget control
-    (:func:`is_control`) without a variant of its own gets :data:`CONTROL_VARIANT`."""
-    if not variant and method_name in METHODS and is_control(METHODS[method_name], setting):
-        variant = CONTROL_VARIANT
+    the (paper, honest) bytes of each frame (:func:`frame_bytes`)."""
     paper = float(np.mean([p for p, _ in comm])) if comm else 0.0
     honest = float(np.mean([h for _, h in comm])) if comm else 0.0
     breakdowns = {

@@ -64,19 +64,10 @@ def test_the_sweep_has_the_zero_budget_multi_round_controls() -> None:
     assert alone == [Setting(1.0, 1), Setting(1.0, 2), Setting(1.0, 3)]
     w2c = evaluation.settings(METHODS["where2comm"], sweep, CommConfig())
     assert [s for s in w2c if s.budget == 0.0] == [Setting(0.0, r) for r in (1, 2, 3)]
-    controls = [
-        (name, s)
-        for name in ("no_collab", "where2comm")
-        for s in evaluation.settings(METHODS[name], sweep, CommConfig())
-        if evaluation.is_control(METHODS[name], s)
-    ]
-    assert len(controls) == 5
-    for name, setting in controls:  # kept out of Table 3 and the plots by their variant
-        row = evaluation.make_row(name, setting, _metrics(0.5), [(0, 0)])
-        assert row.variant == evaluation.CONTROL_VARIANT and row.honest_bytes == 0
-        assert row not in table3_rows([row])
-    row = evaluation.make_row("where2comm", Setting(0.1, 2), _metrics(0.5), [(1, 1)])
-    assert row.variant == ""
+    rows = [evaluation.make_row("where2comm", s, _metrics(0.5), [(2**s.rounds, 9)]) for s in w2c]
+    rows += [evaluation.make_row("no_collab", s, _metrics(0.4), [(0, 0)]) for s in alone]
+    curve = plots._curve(rows)  # what the trade-off plot draws: no control sends anything
+    assert curve and all(r.budget > 0 and r.rounds == 1 for r in curve)
 
 
 def _metrics(ap50: float) -> dict:
@@ -160,8 +151,9 @@ def checkpoint(tiny_dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> 
     cfg = small_run_config("where2comm", steps=2)
     # an untrained head scores below the default threshold: keep its 20 best peaks per ego
     head = HeadConfig(head_channels=16, max_detections=20, score_threshold=0.0)
-    # a 64 m square: the tiny flights' UAVs, 40 m apart, see into each other's squares
-    grid = GridConfig(range_m=64.0, m_per_cell=4.0)
+    # a 256 m square: the train split's two UAVs fly about 200 m apart; in smaller squares
+    # no cell of one lands in the other's, and receiver-aware selection sends nothing
+    grid = GridConfig(range_m=256.0, m_per_cell=4.0)
     cfg = replace(cfg, model=replace(cfg.model, head=head, grid=grid))
     return train.train(
         tiny_dataset, tmp_path_factory.mktemp("run") / "w2c", cfg, device="cpu"
@@ -250,7 +242,7 @@ def test_cpuav_evaluate_threshold_selection_then_render(
     assert cli.main([*common, "--out", str(out), "--threshold", "0.3"]) == 0
     row, control = read_results(out / "results.json")
     assert (row.selection, row.threshold) == ("threshold", 0.3)
-    assert (control.budget, control.variant) == (0.0, evaluation.CONTROL_VARIANT)
+    assert (control.budget, control.rounds, control.honest_bytes) == (0.0, 1, 0.0)
     assert "> 0.3" in (out / "table.md").read_text()
     (file,) = (out / "predictions").rglob("*.json")
     scene = CoUAVs(tiny_dataset).flights[0].name
