@@ -151,9 +151,10 @@ def checkpoint(tiny_dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> 
     cfg = small_run_config("where2comm", steps=2)
     # an untrained head scores below the default threshold: keep its 20 best peaks per ego
     head = HeadConfig(head_channels=16, max_detections=20, score_threshold=0.0)
-    # a 256 m square: the train split's two UAVs fly about 200 m apart; in smaller squares
-    # no cell of one lands in the other's, and receiver-aware selection sends nothing
-    grid = GridConfig(range_m=256.0, m_per_cell=4.0)
+    # a 64 m square: the val split's discipline flight keeps its UAVs 40 m apart, so some cells
+    # of each land in the other's square (the train split's dynamic UAVs fly ~200 m apart:
+    # receiver-aware selection sends them nothing)
+    grid = GridConfig(range_m=64.0, m_per_cell=4.0)
     cfg = replace(cfg, model=replace(cfg.model, head=head, grid=grid))
     return train.train(
         tiny_dataset, tmp_path_factory.mktemp("run") / "w2c", cfg, device="cpu"
@@ -203,7 +204,7 @@ def test_predictions_file_reproduces_the_row(tiny_dataset: Path, checkpoint: Pat
 def test_a_checkpoint_evaluated_end_to_end(tiny_dataset: Path, checkpoint: Path, tmp_path: Path):
     progress = []
     rows = evaluation.evaluate_checkpoints(
-        [checkpoint], tiny_dataset, tmp_path, split="train", sweep=E2E, device="cpu",
+        [checkpoint], tiny_dataset, tmp_path, split="val", sweep=E2E, device="cpu",
         on_progress=lambda done, total: progress.append((done, total)),
     )  # fmt: skip
     settings = evaluation.settings(METHODS["where2comm"], E2E, CommConfig(kernel_size=3))
@@ -211,7 +212,7 @@ def test_a_checkpoint_evaluated_end_to_end(tiny_dataset: Path, checkpoint: Path,
     assert [(r.budget, r.rounds, r.smoothing, r.loc_noise_m) for r in rows] == [
         (s.budget, s.rounds, s.smoothing, s.loc_noise_m) for s in settings
     ]
-    samples = evaluation.split_size(tiny_dataset, "train", None)
+    samples = evaluation.split_size(tiny_dataset, "val", None)
     assert progress == [(k, len(settings) * samples) for k in range(1, len(settings) * samples + 1)]
     assert read_results(tmp_path / "results.json")[0].to_dict() == rows[0].to_dict()
     for name in ("table.md", *plots.PLOTS):
