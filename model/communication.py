@@ -155,12 +155,6 @@ def split_cells(num_cells: int, shares: tuple[float, ...]) -> tuple[int, ...]:
     return tuple(cells)
 
 
-def random_budget_cells(num_cells_total: int, generator: torch.Generator) -> int:
-    """The training proxy K = floor(U(0, 1) · H · W), so K ∈ [0, H·W − 1]."""
-    u = torch.rand((), generator=generator, dtype=torch.float64).item()
-    return math.floor(u * num_cells_total)
-
-
 def select_messages(
     conf_sender: Tensor,
     requests_in_sender_frame: Tensor | None,

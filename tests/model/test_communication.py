@@ -20,7 +20,6 @@ from model.communication import (
     late_fusion_paper_bytes,
     log2_bytes,
     pack_messages,
-    random_budget_cells,
     received_confidence,
     request_map,
     round_shares,
@@ -132,16 +131,6 @@ def test_split_cells_sums_exactly():
     assert split_cells(0, (0.2, 0.8)) == (0, 0)
     for total in range(50):
         assert sum(split_cells(total, round_shares(4))) == total
-
-
-def test_random_budget_cells_is_floor_of_uniform_times_cells():
-    cells = [random_budget_cells(9216, torch.Generator().manual_seed(s)) for s in range(20)]
-    again = [random_budget_cells(9216, torch.Generator().manual_seed(s)) for s in range(20)]
-    assert cells == again
-    assert all(0 <= k < 9216 for k in cells)
-    u = torch.rand((), generator=torch.Generator().manual_seed(3), dtype=torch.float64).item()
-    assert cells[3] == math.floor(u * 9216)
-    assert len(set(cells)) > 10
 
 
 def test_round_zero_selection_is_top_k_of_smoothed_confidence_for_every_receiver():
