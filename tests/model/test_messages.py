@@ -14,7 +14,7 @@ from model.communication import (
     unpack_messages,
 )
 from model.detector import CollabOutput
-from model.fusion import ego_first
+from model.fusion import ego_first, received_cells
 from model.inputs import CommPlan
 from model.methods import build_detector, plan_for_budget
 from model.warp import bev_relative_transforms, sensor_distances, warp_pairs, warp_to_ego
@@ -28,11 +28,14 @@ def dense_collaborate(det, features: torch.Tensor, ego2global: torch.Tensor, pla
     transforms = bev_relative_transforms(ego2global)
     distance = ego_first(sensor_distances(ego2global, det.grid)).to(features.dtype)
     request, rounds, d = None, [], det.channels
+    landing = received_cells(transforms, det.grid, features)  # receiver-aware selection
     for k, cells in enumerate(plan.cells_per_round):
         logits = output.single.heatmap if k == 0 else det.head.heatmap_logits(features)
         confidence = confidence_map(logits)
         requests = None if request is None else warp_to_ego(request, transforms, det.grid)
-        masks = select_messages(confidence.detach(), requests, det.smoothing, cells, plan.threshold)
+        masks = select_messages(
+            confidence.detach(), requests, det.smoothing, cells, plan.threshold, landing
+        )
         graph = communication_graph(masks, k)
         sent = masks * graph[:, :, None, None, None].to(masks.dtype)
         payload = torch.cat(
@@ -55,6 +58,8 @@ def _case(budget: float, rounds: int, threshold: float | None):
     """A 4-agent sample, a detector and its plan (threshold selection when one is given)."""
     torch.manual_seed(0)
     det = build_detector(small_model_config("where2comm"))
+    with torch.no_grad():
+        det.fusion.gate.fill_(1.0)  # the neighbour path open: Eq. 3
     inputs = random_inputs(agents=4, seed=2)
     selection = "topk" if threshold is None else "threshold"
     return det, inputs, plan_for_budget(det, budget, rounds, selection, threshold)
