@@ -251,8 +251,9 @@ def test_uav3d_trains_two_steps_and_evaluates_from_the_cli(
     sweep = ["--budgets", "1", "--rounds", "1", "--loc-noise", "0", "--no-smoothing-sweep"]
     assert main(["evaluate", *common, "--checkpoint", str(run), "--out", str(evaldir), *sweep]) == 0
     assert f"dataset {uav3d}: layout uav3d (named)" in capsys.readouterr().out
-    (row,) = json.loads((evaldir / "results.json").read_text())["rows"]
+    row, control = json.loads((evaldir / "results.json").read_text())["rows"]
     assert row["method"] == "where2comm"
+    assert (control["budget"], control["rounds"]) == (0.0, 1)  # its zero-budget control
     ds = CoUAVs(uav3d)
     (written,) = (evaldir / "predictions").glob("*/*.json")
     tokens = json.loads(written.read_text())["results"]

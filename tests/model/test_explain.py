@@ -16,8 +16,10 @@ from devkit.torch_dataset import CollabDetectionDataset
 from model import checkpoint, train
 from model.config import GridConfig
 from model.explain import explain_sample, load_sample
+from model.fusion import received_cells
 from model.infer import load_detector
 from model.methods import build_detector
+from model.warp import bev_relative_transforms
 from tests.model.conftest import small_run_config
 
 
@@ -69,7 +71,15 @@ def test_explain_draws_the_selection_the_model_used(
     (round_,) = seen["output"].rounds
     used = round_.masks[neighbour, 1, 0].numpy()
     assert np.array_equal(drawn["mask"], used)
-    assert used.sum() == math.floor(0.5 * detector.num_cells)  # the budget, exactly
+    # the budget, exactly, of the cells that land in the ego's square (receiver-aware)
+    poses = torch.as_tensor(item["ego2global"]).float()
+    landing = received_cells(
+        bev_relative_transforms(poses),
+        detector.grid,
+        torch.ones(2, 1, detector.grid.size, detector.grid.size),
+    )
+    landed = int(landing[neighbour, 1].sum())
+    assert used.sum() == min(math.floor(0.5 * detector.num_cells), landed) > 0
     received = seen["received"][1, 1, 0].numpy()  # ego 1's row, the neighbour after the ego
     assert np.array_equal(drawn["mask_in_ego"], received)
     assert 0 < received.sum() <= used.sum()
