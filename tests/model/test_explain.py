@@ -76,7 +76,7 @@ def test_explain_draws_the_selection_the_model_used(
     landing = received_cells(
         bev_relative_transforms(poses),
         detector.grid,
-        torch.ones(2, 1, detector.grid.size, detector.grid.size),
+        torch.ones(2, 1, *detector.grid.shape),
     )
     landed = int(landing[neighbour, 1].sum())
     assert used.sum() == min(math.floor(0.5 * detector.num_cells), landed) > 0
