@@ -17,9 +17,9 @@ from model.communication import (
     full_map_stats,
     index_bytes,
     late_fusion_bytes,
+    late_fusion_paper_bytes,
     log2_bytes,
     pack_messages,
-    random_budget_cells,
     received_confidence,
     request_map,
     round_shares,
@@ -131,16 +131,6 @@ def test_split_cells_sums_exactly():
     assert split_cells(0, (0.2, 0.8)) == (0, 0)
     for total in range(50):
         assert sum(split_cells(total, round_shares(4))) == total
-
-
-def test_random_budget_cells_is_floor_of_uniform_times_cells():
-    cells = [random_budget_cells(9216, torch.Generator().manual_seed(s)) for s in range(20)]
-    again = [random_budget_cells(9216, torch.Generator().manual_seed(s)) for s in range(20)]
-    assert cells == again
-    assert all(0 <= k < 9216 for k in cells)
-    u = torch.rand((), generator=torch.Generator().manual_seed(3), dtype=torch.float64).item()
-    assert cells[3] == math.floor(u * 9216)
-    assert len(set(cells)) > 10
 
 
 def test_round_zero_selection_is_top_k_of_smoothed_confidence_for_every_receiver():
@@ -263,6 +253,7 @@ def test_log2_bytes_and_late_fusion_bytes():
     with pytest.raises(ValueError):
         log2_bytes(-1)
     assert late_fusion_bytes(5) == 5 * 9 * 4 and late_fusion_bytes(0) == 0
+    assert late_fusion_paper_bytes(100) == 100 * 7 * 4 and late_fusion_paper_bytes(0) == 0
     # the paper's late-fusion volume: 20 edges x 100 boxes x 7 floats x 4 bytes = 15.77 log2
     assert log2_bytes(20 * 100 * 7 * 4) == pytest.approx(15.77, abs=0.01)
 

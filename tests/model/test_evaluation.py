@@ -20,14 +20,14 @@ from devkit.evaluate import FrameDetections, evaluate_frames
 from devkit.targets import boxes_to_bev
 from devkit.visualize import load_predictions
 from model import evaluation, train
-from model.config import CommConfig, HeadConfig
+from model.config import CommConfig, GridConfig, HeadConfig
 from model.infer import Setting, load_detector, predict
 from model.methods import METHODS
 from model.results import ResultRow, format_table, read_results, table3_rows, write_results
 from tests.model.conftest import small_run_config
 
 SWEEP = evaluation.Sweep(budgets=(0.1, 1.0), rounds=(1, 2), loc_noise=(0.0, 0.4))
-#: The end-to-end run's smaller sweep: 4 settings.
+#: The end-to-end run's smaller sweep: 4 settings and the 2 zero-budget controls.
 E2E = evaluation.Sweep(budgets=(0.1, 1.0), rounds=(1, 2), loc_noise=(0.0,), smoothing_off=False)
 
 
@@ -37,11 +37,11 @@ def test_settings_of_a_budgeted_method_follow_its_config() -> None:
     assert got == [
         Setting(0.1, 1), Setting(1.0, 1), Setting(0.1, 2), Setting(1.0, 2),
         Setting(0.1, 1, smoothing=False), Setting(1.0, 1, smoothing=False),
-        Setting(1.0, 1, loc_noise_m=0.4),
+        Setting(1.0, 1, loc_noise_m=0.4), Setting(0.0, 1), Setting(0.0, 2),
     ]  # fmt: skip
     # a checkpoint trained without the filter has no filter-off rows, and says so in each row
     unfiltered = evaluation.settings(w2c, SWEEP, CommConfig(smoothing=False))
-    assert len(unfiltered) == 5 and not any(s.smoothing for s in unfiltered)
+    assert len(unfiltered) == 7 and not any(s.smoothing for s in unfiltered)
     # threshold selection from the checkpoint's config, or from the command line
     by_config = evaluation.settings(w2c, SWEEP, CommConfig(selection="threshold", threshold=0.2))
     assert {(s.selection, s.threshold) for s in by_config} == {("threshold", 0.2)}
@@ -52,10 +52,22 @@ def test_settings_of_a_budgeted_method_follow_its_config() -> None:
     assert {(s.selection, s.threshold) for s in by_flag} == {("topk", None)}
 
 
-@pytest.mark.parametrize("name", ["no_collab", "late_fusion", "v2vnet"])
+@pytest.mark.parametrize("name", ["late_fusion", "v2vnet"])
 def test_settings_of_an_unbudgeted_method_are_the_noise_levels(name: str) -> None:
     got = evaluation.settings(METHODS[name], SWEEP, CommConfig(smoothing=False))
     assert got == [Setting(1.0, 1, loc_noise_m=0.0), Setting(1.0, 1, loc_noise_m=0.4)]
+
+
+def test_the_sweep_has_the_zero_budget_multi_round_controls() -> None:
+    sweep = evaluation.Sweep(budgets=(0.1, 1.0), rounds=(1, 2, 3), loc_noise=(0.0,))
+    alone = evaluation.settings(METHODS["no_collab"], sweep, CommConfig())
+    assert alone == [Setting(1.0, 1), Setting(1.0, 2), Setting(1.0, 3)]
+    w2c = evaluation.settings(METHODS["where2comm"], sweep, CommConfig())
+    assert [s for s in w2c if s.budget == 0.0] == [Setting(0.0, r) for r in (1, 2, 3)]
+    rows = [evaluation.make_row("where2comm", s, _metrics(0.5), [(2**s.rounds, 9)]) for s in w2c]
+    rows += [evaluation.make_row("no_collab", s, _metrics(0.4), [(0, 0)]) for s in alone]
+    curve = plots._curve(rows)  # what the trade-off plot draws: no control sends anything
+    assert curve and all(r.budget > 0 and r.rounds == 1 for r in curve)
 
 
 def _metrics(ap50: float) -> dict:
@@ -69,7 +81,7 @@ def test_make_row_averages_bytes_over_frames() -> None:
         "where2comm", Setting(0.1, 2), _metrics(0.5), [(1024, 5000), (3072, 7000)]
     )
     assert row.paper_log2_bytes == 11.0  # log2 of the mean 2048
-    assert row.honest_bytes == 6000.0
+    assert row.honest_bytes == 6000.0 and row.honest_log2_bytes == pytest.approx(math.log2(6000))
     assert (row.budget, row.rounds, row.smoothing, row.selection) == (0.1, 2, True, "topk")
     assert row.breakdowns["by_town"]["x"]["num_gt"] == 3 and row.title == "Where2comm"
     silent = evaluation.make_row("no_collab", Setting(), _metrics(0.4), [(0, 0)] * 3)
@@ -139,7 +151,11 @@ def checkpoint(tiny_dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> 
     cfg = small_run_config("where2comm", steps=2)
     # an untrained head scores below the default threshold: keep its 20 best peaks per ego
     head = HeadConfig(head_channels=16, max_detections=20, score_threshold=0.0)
-    cfg = replace(cfg, model=replace(cfg.model, head=head))
+    # a 64 m square: the val split's discipline flight keeps its UAVs 40 m apart, so some cells
+    # of each land in the other's square (the train split's dynamic UAVs fly ~200 m apart:
+    # receiver-aware selection sends them nothing)
+    grid = GridConfig(range_m=64.0, m_per_cell=4.0)
+    cfg = replace(cfg, model=replace(cfg.model, head=head, grid=grid))
     return train.train(
         tiny_dataset, tmp_path_factory.mktemp("run") / "w2c", cfg, device="cpu"
     ).run_dir
@@ -188,15 +204,15 @@ def test_predictions_file_reproduces_the_row(tiny_dataset: Path, checkpoint: Pat
 def test_a_checkpoint_evaluated_end_to_end(tiny_dataset: Path, checkpoint: Path, tmp_path: Path):
     progress = []
     rows = evaluation.evaluate_checkpoints(
-        [checkpoint], tiny_dataset, tmp_path, split="train", sweep=E2E, device="cpu",
+        [checkpoint], tiny_dataset, tmp_path, split="val", sweep=E2E, device="cpu",
         on_progress=lambda done, total: progress.append((done, total)),
     )  # fmt: skip
     settings = evaluation.settings(METHODS["where2comm"], E2E, CommConfig(kernel_size=3))
-    assert len(settings) == 4
+    assert len(settings) == 6
     assert [(r.budget, r.rounds, r.smoothing, r.loc_noise_m) for r in rows] == [
         (s.budget, s.rounds, s.smoothing, s.loc_noise_m) for s in settings
     ]
-    samples = evaluation.split_size(tiny_dataset, "train", None)
+    samples = evaluation.split_size(tiny_dataset, "val", None)
     assert progress == [(k, len(settings) * samples) for k in range(1, len(settings) * samples + 1)]
     assert read_results(tmp_path / "results.json")[0].to_dict() == rows[0].to_dict()
     for name in ("table.md", *plots.PLOTS):
@@ -225,8 +241,9 @@ def test_cpuav_evaluate_threshold_selection_then_render(
     assert not (tmp_path / "bad").exists()
     out = tmp_path / "eval"
     assert cli.main([*common, "--out", str(out), "--threshold", "0.3"]) == 0
-    (row,) = read_results(out / "results.json")
+    row, control = read_results(out / "results.json")
     assert (row.selection, row.threshold) == ("threshold", 0.3)
+    assert (control.budget, control.rounds, control.honest_bytes) == (0.0, 1, 0.0)
     assert "> 0.3" in (out / "table.md").read_text()
     (file,) = (out / "predictions").rglob("*.json")
     scene = CoUAVs(tiny_dataset).flights[0].name
