@@ -202,7 +202,9 @@ class TrainConfig:
     serves every bandwidth of the log-spaced sweep.
 
     ``frozen_encoder``: a checkpoint whose encoder and head start the run and whose encoder stays
-    fixed ("" = train end to end); ``cache_features``: compute that encoder's features once per
+    fixed ("" = train end to end); ``init_from``: a checkpoint whose weights start the run in the
+    same way (encoder, head and, where the fusion config agrees, the single-agent fusion block:
+    :func:`model.checkpoint.load_backbone`) and then all train end to end; ``cache_features``: compute that encoder's features once per
     sample instead of at every step (the same losses and gradients, see ``model.runtime``).
     """
 
@@ -225,6 +227,7 @@ class TrainConfig:
     max_agents: int = 0
     shuffle_agents: bool = True
     frozen_encoder: str = ""
+    init_from: str = ""
     cache_features: bool = False
 
     def __post_init__(self) -> None:
@@ -248,6 +251,11 @@ class TrainConfig:
             bool(self.frozen_encoder) or not self.cache_features,
             "train.cache_features",
             "needs train.frozen_encoder (features of a trained encoder can be cached)",
+        )
+        _require(
+            not (self.frozen_encoder and self.init_from),
+            "train.init_from",
+            "give train.frozen_encoder or train.init_from, not both",
         )
 
 

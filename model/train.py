@@ -10,7 +10,9 @@ checkpoint, so a resumed CPU run equals an uninterrupted one bit for bit.
 
 With ``train.frozen_encoder`` the run starts from that checkpoint's encoder and head and keeps
 the encoder fixed; ``train.cache_features`` then computes its features once per sample (a
-feature source of ``model.runtime``, the same step function and losses).
+feature source of ``model.runtime``, the same step function and losses). With
+``train.init_from`` it starts from that checkpoint's weights in the same way and trains end to
+end (the paper benchmark's early-fusion ceiling, started from the single-agent backbone).
 
 Multi-process: under ``torchrun`` each rank takes every WORLD_SIZE-th sample of the epoch's
 permutation (gloo on CPU, NCCL on CUDA); gradients are averaged by DDP, only rank 0 writes.
@@ -183,14 +185,16 @@ def _restore(run_dir: Path, cfg: RunConfig, state: TrainState) -> None:
     state.step = ckpt.step
 
 
-def frozen_encoder(cfg: RunConfig) -> checkpoint.Checkpoint:
-    """``train.frozen_encoder``'s checkpoint, whose encoder and head must fit this run's model."""
-    ckpt = checkpoint.load(cfg.train.frozen_encoder)
+def starting_checkpoint(cfg: RunConfig) -> checkpoint.Checkpoint:
+    """The checkpoint the run starts from (``train.frozen_encoder`` or ``train.init_from``),
+    whose encoder and head must fit this run's model."""
+    flag = "--frozen-encoder" if cfg.train.frozen_encoder else "train.init_from"
+    ckpt = checkpoint.load(cfg.train.frozen_encoder or cfg.train.init_from)
     shared = ("model.classes", "model.grid", "model.encoder", "model.head.head_channels")
     differ = [k for k in config_differences(ckpt.config, cfg) if k.startswith(shared)]
     if differ:
         raise TrainingError(
-            f"--frozen-encoder {ckpt.path}: its model differs from this run's in {', '.join(differ)}"
+            f"{flag} {ckpt.path}: its model differs from this run's in {', '.join(differ)}"
         )
     return ckpt
 
@@ -341,7 +345,7 @@ def train_step(
     return float(loss.detach()), parts
 
 
-def _check_run_dir(run_dir: Path, resume: bool) -> None:
+def check_run_dir(run_dir: Path, resume: bool) -> None:
     """Refuse a run directory that does not fit before any work: a run to resume that is not
     there, a finished one not to be overwritten, or a place that cannot be written."""
     if resume and not run_dir.is_dir():
@@ -380,12 +384,13 @@ def train(
     torch_device = resolve_device(device)
     rank, world, own_group = _distributed(torch_device)
     if rank == 0:
-        _check_run_dir(run_dir, resume)
+        check_run_dir(run_dir, resume)
     source = features if features is not None else feature_source(cfg.train)
     if source.frozen != bool(cfg.train.frozen_encoder):
         raise TrainingError("a frozen feature source needs train.frozen_encoder, and only it")
     resuming = resume and run_dir.joinpath(checkpoint.LATEST).exists()
-    backbone = frozen_encoder(cfg) if cfg.train.frozen_encoder and not resuming else None
+    starts_from = cfg.train.frozen_encoder or cfg.train.init_from
+    backbone = starting_checkpoint(cfg) if starts_from and not resuming else None
     dataset = CollabDetectionDataset(
         data, cfg.train.split, dataset_config(cfg), version=version, layout=layout
     )

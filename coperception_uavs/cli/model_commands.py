@@ -37,8 +37,10 @@ def dataset_layout(data: Path, version: str | None, layout: str | None) -> str:
 def cmd_train(args: argparse.Namespace) -> int:
     from model import train
 
+    cfg = train_config(args)  # the config and the run directory are checked before the data
+    if _is_first_rank():
+        train.check_run_dir(Path(args.out), args.resume)
     layout = dataset_layout(args.data, args.version, args.layout)
-    cfg = train_config(args)
     with StepBar("train") as bar:
         summary = train.train(
             args.data, args.out, cfg, device=args.device, version=args.version, layout=layout,

@@ -43,7 +43,7 @@ def test_a_method_loaded_from_no_collab_starts_at_its_outputs(tmp_path: Path, na
     run = replace(run, train=replace(run.train, frozen_encoder=str(path)))
     torch.manual_seed(1)
     detector = build_detector(run.model)
-    checkpoint.load_backbone(detector, train.frozen_encoder(run))
+    checkpoint.load_backbone(detector, train.starting_checkpoint(run))
     detector.eval()
     inputs = random_inputs()
     with torch.no_grad():

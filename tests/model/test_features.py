@@ -41,7 +41,7 @@ def _frozen_config(backbone: Path, cached: bool, **train_options: object) -> Run
 
 def _loss_and_gradients(cfg: RunConfig, data: Path, source) -> tuple[float, dict]:
     state = train.build_state(cfg, torch.device("cpu"), source)
-    checkpoint.load_backbone(state.objective.detector, train.frozen_encoder(cfg))
+    checkpoint.load_backbone(state.objective.detector, train.starting_checkpoint(cfg))
     base = CollabDetectionDataset(data, "train", dataset_config(cfg))
     items = source.dataset(base, state.objective.detector, torch.device("cpu"))
     batch = collate([items[0], items[1]])
@@ -136,3 +136,30 @@ def test_a_non_finite_loss_on_cached_features_is_the_training_error(
     with pytest.raises(train.TrainingError, match="non-finite at step 1"):
         train.train(tiny_dataset, tmp_path / "run", _frozen_config(backbone, True), device="cpu")
     assert not (tmp_path / "run" / checkpoint.LATEST).exists()
+
+
+def test_init_from_starts_from_the_backbone_and_trains_the_encoder(
+    tiny_dataset: Path, backbone: Path, tmp_path: Path
+) -> None:
+    cfg = small_run_config("early_fusion", steps=1)
+    cfg = replace(cfg, train=replace(cfg.train, init_from=str(backbone)))
+    summary = train.train(tiny_dataset, tmp_path / "run", cfg, device="cpu")
+    start = checkpoint.load(backbone).model
+    trained = summary.detector.state_dict()
+    encoder = [k for k in trained if k.startswith("encoder.") and trained[k].is_floating_point()]
+    assert encoder and all(k in start for k in encoder)
+    # one step moved the encoder away from the backbone it started from (end to end) ...
+    assert any(not torch.equal(trained[k], start[k]) for k in encoder)
+    # ... by one small step from the backbone, not from fresh random weights
+    torch.manual_seed(99)
+    fresh = build_detector(cfg.model).state_dict()
+    moved = sum(float((trained[k] - start[k]).abs().sum()) for k in encoder)
+    assert moved < 0.1 * sum(float((trained[k] - fresh[k]).abs().sum()) for k in encoder)
+
+
+def test_init_from_and_frozen_encoder_together_are_refused(backbone: Path) -> None:
+    from coperception_uavs.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="train.init_from"):
+        replace(small_run_config("no_collab").train, init_from=str(backbone),
+                frozen_encoder=str(backbone))  # fmt: skip
