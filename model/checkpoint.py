@@ -146,7 +146,7 @@ BACKBONE_PREFIXES = ("encoder.", "head.")
 #: single-agent path): carried too when both sides configure it alike (``model.fusion``).
 FUSION_PREFIX = "fusion."
 #: What is never carried: the neighbour gate starts at 0 in every run (the fair start).
-UNCARRIED = ("fusion.gate",)
+UNCARRIED = ("fusion.gate.weight",)
 
 
 def load_backbone(detector: nn.Module, ckpt: Checkpoint) -> None:

@@ -93,11 +93,14 @@ class ConfidenceAwareFusion(nn.Module):
     ``use_scm=False`` → the softmax weights are used as they are.
 
     The fair-start gate (a departure from Eq. 3, docs/model.md): at the cells where some
-    neighbour's message arrived, the attention output is ego-only + g ⊙ (attended − ego-only),
-    g a learnable per-channel vector ``gate`` [D] that starts at 0 (ReZero / ControlNet style).
-    At g = 0 the block is exactly the single-agent (``no_collab``) block, so a Where2comm
-    loaded from a trained ``no_collab`` starts from its outputs; at g = 1 it is exactly Eq. 3.
-    g gets a gradient from the first step wherever a message arrived.
+    neighbour's message arrived, the attention output is ego-only + G (attended − ego-only),
+    G a learnable D × D linear map ``gate`` that starts at 0 (ControlNet's zero convolution; the
+    same zero-initialised 1×1 map as the full-map baselines' ``collab_gate``, so every method's
+    neighbour path can open equally fast under AdamW: a per-channel scale would move by about
+    one learning rate per step, a hundredth of the way in a short run). At G = 0 the block is
+    exactly the single-agent (``no_collab``) block, so a Where2comm loaded from a trained
+    ``no_collab`` starts from its outputs; at G = I (:meth:`open_gate`) it is exactly Eq. 3.
+    G gets a gradient from the first step wherever a message arrived.
     """
 
     def __init__(
@@ -127,7 +130,13 @@ class ConfidenceAwareFusion(nn.Module):
             nn.Linear(channels, ffn_dim), nn.ReLU(inplace=True), nn.Linear(ffn_dim, channels)
         )
         self.norm_ffn = nn.LayerNorm(channels)
-        self.gate = nn.Parameter(torch.zeros(channels))
+        self.gate = nn.Linear(channels, channels, bias=False)
+        nn.init.zeros_(self.gate.weight)
+
+    @torch.no_grad()
+    def open_gate(self) -> None:
+        """G = I: the fusion is Eq. 3 exactly (what the equation tests compare against)."""
+        self.gate.weight.copy_(torch.eye(self.channels))
 
     def forward(
         self, features: Tensor, received: Tensor, confidence: Tensor, distance: Tensor
@@ -161,7 +170,7 @@ class ConfidenceAwareFusion(nn.Module):
             ego, value, features, received[:, 1:, 0] > 0, confidence, distance
         )
         ego_only = mixed[cells]  # [P, D]
-        gated = ego_only + self.gate.to(mixed.dtype) * (attended.to(mixed.dtype) - ego_only)
+        gated = ego_only + self.gate(attended.to(mixed.dtype) - ego_only)
         mixed = mixed.index_copy(0, cells, gated)
         weights = weights.index_copy(0, cells, attended_weights.to(weights.dtype))
 

@@ -98,7 +98,7 @@ def test_every_registered_method_builds_runs_and_has_finite_gradients(method: st
     assert grads["encoder.image_backbone.stem.0.weight"].abs().sum() > 0
     if method in FULL_MAP_BASELINES or method == "late_fusion":
         # the single-agent fusion on the ego alone: its query and gate act on neighbours only
-        ego_alone = {"fusion.gate", "fusion.query.weight", "fusion.query.bias"}
+        ego_alone = {"fusion.gate.weight", "fusion.query.weight", "fusion.query.bias"}
         missing = [n for n, g in grads.items() if (g is None or not g.abs().sum() > 0)]
         assert not set(missing) - ego_alone, (method, missing)
 

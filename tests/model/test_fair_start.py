@@ -32,7 +32,7 @@ def _trained_no_collab(tmp_path: Path) -> tuple[torch.nn.Module, Path]:
 
 def _gate_gradient(detector: torch.nn.Module) -> torch.Tensor:
     if detector.cfg.method == "where2comm":
-        return detector.fusion.gate.grad
+        return detector.fusion.gate.weight.grad
     return detector.collab_gate.weight.grad
 
 
@@ -59,8 +59,8 @@ def test_a_method_loaded_from_no_collab_starts_at_its_outputs(tmp_path: Path, na
 
 def test_the_neighbour_gate_is_not_carried(tmp_path: Path) -> None:
     source, path = _trained_no_collab(tmp_path)
-    assert bool(source.fusion.gate.abs().sum() > 0)  # perturbed with every weight above
+    assert bool(source.fusion.gate.weight.abs().sum() > 0)  # perturbed with every weight above
     detector = build_detector(small_model_config("where2comm"))
     checkpoint.load_backbone(detector, checkpoint.load(path))
-    assert torch.equal(detector.fusion.gate, torch.zeros_like(detector.fusion.gate))
+    assert torch.equal(detector.fusion.gate.weight, torch.zeros_like(detector.fusion.gate.weight))
     assert torch.equal(detector.fusion.query.weight, source.fusion.query.weight)

@@ -32,7 +32,7 @@ def _fusion(**switches: bool) -> ConfidenceAwareFusion:
     torch.manual_seed(0)
     fusion = ConfidenceAwareFusion(D, heads=2, ffn_dim=16, **switches).eval()
     with torch.no_grad():
-        fusion.gate.fill_(1.0)
+        fusion.open_gate()
     return fusion
 
 
@@ -45,7 +45,7 @@ def test_a_closed_gate_is_the_ego_alone_and_gets_a_gradient():
     fused = fusion(**x).fused
     assert bool(x["received"][:, 1:].any()) and torch.equal(fused, alone)
     fused.square().sum().backward()
-    assert bool(fusion.gate.grad.abs().sum() > 0)
+    assert bool(fusion.gate.weight.grad.abs().sum() > 0)
 
 
 def test_spe_equals_the_paper_formula_by_hand():

@@ -53,9 +53,9 @@ def test_sparse_attention_equals_dense_attention_with_gradients(arrived: float) 
     torch.manual_seed(0)
     fusion = ConfidenceAwareFusion(D, heads=HEADS, ffn_dim=16).double()
     with torch.no_grad():
-        fusion.gate.fill_(1.0)  # Eq. 3 exactly: the dense reference has no gate
+        fusion.open_gate()  # Eq. 3 exactly: the dense reference has no gate
     leaves = [inputs["features"].requires_grad_(), inputs["confidence"].requires_grad_()]
-    leaves += [p for name, p in fusion.named_parameters() if name != "gate"]
+    leaves += [p for name, p in fusion.named_parameters() if name != "gate.weight"]
     probe = torch.randn(E, HEADS, N, S, S, generator=gen, dtype=torch.float64)
 
     def gradients(fused: torch.Tensor, weights: torch.Tensor) -> list[torch.Tensor]:

@@ -59,7 +59,7 @@ def _case(budget: float, rounds: int, threshold: float | None):
     torch.manual_seed(0)
     det = build_detector(small_model_config("where2comm"))
     with torch.no_grad():
-        det.fusion.gate.fill_(1.0)  # the neighbour path open: Eq. 3
+        det.fusion.open_gate()  # the neighbour path open: Eq. 3
     inputs = random_inputs(agents=4, seed=2)
     selection = "topk" if threshold is None else "threshold"
     return det, inputs, plan_for_budget(det, budget, rounds, selection, threshold)
