@@ -13,8 +13,9 @@
    (``model.runtime.CachedFeatures``, one cache for every method).
 4. Every intermediate method starts from the whole backbone (``train.frozen_encoder``), its
    neighbour path initialised so that at step 0 it equals ``no_collab`` (the fair start), and
-   trains the same number of steps on the cache: ``no_collab`` and Where2comm with every seed
-   of the plan, When2com, V2VNet, DiscoNet, V2X-ViT and the fusion ablation with the first.
+   trains the same number of steps on the cache (``Plan.collab_agents`` agents per sample, a
+   CPU-budget choice): ``no_collab`` and Where2comm with every seed of the plan, When2com,
+   V2VNet, DiscoNet, V2X-ViT (and the fusion ablation, where the plan has it) with the first.
    Late fusion exchanges the backbone's boxes; the ceiling, early fusion, starts from the
    backbone (``train.init_from``) and trains end to end.
 5. Everything is scored on the test flights: BEV AP@0.3/0.5/0.7 with a bootstrap interval over
@@ -90,16 +91,19 @@ class Plan:
     rounds: tuple[int, ...]
     loc_noise: tuple[float, ...]
     resamples: int
-    ablation: bool = True
+    collab_agents: int = 3  # agents per training sample after the backbone (0: every agent)
+    smoothing_off: bool = False  # also score Where2comm with the Gaussian filter off
+    ablation: bool = False  # the fusion ablation (Table 2)
     altitudes: tuple[float, ...] = (40.0, 60.0, 80.0)
 
 
-FULL = Plan((3, 0), 4, (2, 1), 2, 500, 120, 80, (0, 1), (0.001, 0.01, 0.1, 1.0), (1, 2, 3),
+#: Sized to finish in about an hour on 2 idle cores (docs/benchmark.md gives the measured time).
+FULL = Plan((2, 0), 4, (2, 1), 2, 200, 60, 60, (0, 1), (0.001, 0.01, 0.1, 1.0), (1, 2),
             (0.0, 0.4), 1000)  # fmt: skip
 MEDIUM = Plan((1, 0), 4, (1, 1), 2, 150, 40, 20, (0, 1), (0.01, 1.0), (1, 2), (0.0, 0.4), 300,
-              ablation=False, altitudes=(40.0, 80.0))  # fmt: skip
+              altitudes=(40.0, 80.0))  # fmt: skip
 QUICK = Plan((1, 0), 2, (1, 1), 1, 10, 6, 4, (0, 1), (0.01, 1.0), (1, 2), (0.0,), 100,
-             ablation=False, altitudes=(40.0,))  # fmt: skip
+             altitudes=(40.0,))  # fmt: skip
 PLANS = {"full": FULL, "medium": MEDIUM, "quick": QUICK}
 
 
@@ -146,10 +150,11 @@ def generate(root: Path, cfg: gen_config.GenerationConfig, seed: int, workers: i
 
 
 # --------------------------------------------------------------------------- models
-def run_config(method: str, steps: int, *, seed: int = 0, max_rounds: int = 3,
+def run_config(method: str, steps: int, *, seed: int = 0, max_rounds: int = 3, agents: int = 0,
                backbone: Path | None = None, init: Path | None = None, **fusion: bool):  # fmt: skip
     sets = [f"model.method={method}", f"train.steps={steps}", f"train.max_rounds={max_rounds}",
-            f"train.seed={seed}", "train.checkpoint_every=100", "train.log_every=10"]  # fmt: skip
+            f"train.seed={seed}", f"train.max_agents={agents}", "train.checkpoint_every=100",
+            "train.log_every=10"]  # fmt: skip
     if backbone is not None:  # the collaboration trains on the backbone's cached features
         sets += [f"train.frozen_encoder={backbone}", "train.cache_features=true"]
     if init is not None:  # starts from the backbone's weights, trains end to end
@@ -265,7 +270,7 @@ class Scorer:
 
     def sweep(self, detector, cfg, test: TestSet, plan: Plan, run: str) -> None:
         """Every setting the library's evaluator sweeps for this method."""
-        sweep = evaluation.Sweep(plan.budgets, plan.rounds, plan.loc_noise)
+        sweep = evaluation.Sweep(plan.budgets, plan.rounds, plan.loc_noise, plan.smoothing_off)
         spec = registry.method(cfg.model.method)
         for setting in evaluation.settings(spec, sweep, cfg.model.comm):
             self.score(detector, cfg, test, setting, run=run)
@@ -300,7 +305,8 @@ def stage_methods(roots, backbone, out: Path, plan: Plan, scorer: Scorer, tests,
     trained = {}
     for name in ("no_collab", "where2comm", *FULL_MAP):
         for seed in plan.seeds if name in ("no_collab", "where2comm") else (first,):
-            cfg = run_config(name, plan.collab_steps, seed=seed, backbone=backbone_dir)
+            cfg = run_config(name, plan.collab_steps, seed=seed, agents=plan.collab_agents,
+                             backbone=backbone_dir)  # fmt: skip
             label = f"{name} seed {seed}"
             detector = train_run(label, cfg, roots["train"], out / f"run-{name}-s{seed}",
                                  seconds, source)  # fmt: skip
@@ -309,15 +315,16 @@ def stage_methods(roots, backbone, out: Path, plan: Plan, scorer: Scorer, tests,
             if name in ("no_collab", "where2comm"):
                 scorer.score(detector, cfg, dynamic, Setting(1.0, 1, cfg.model.comm.smoothing),
                              run=f"seed{seed}")  # fmt: skip
-    cfg = run_config("early_fusion", plan.ceiling_steps, max_rounds=1, init=backbone_dir)
+    cfg = run_config("early_fusion", plan.ceiling_steps, max_rounds=1, agents=plan.collab_agents,
+                     init=backbone_dir)  # fmt: skip
     ceiling = train_run("early_fusion", cfg, roots["train"], out / "run-early_fusion", seconds)
     for test in tests:
         scorer.score(ceiling, cfg, test, Setting(1.0, 1), run="seed0", cached=False)
     if not plan.ablation:
         return
     for label, mha, spe, scm in ABLATION:
-        cfg = run_config("where2comm", plan.collab_steps, seed=first, backbone=backbone_dir,
-                         use_mha=mha, use_spe=spe, use_scm=scm)  # fmt: skip
+        cfg = run_config("where2comm", plan.collab_steps, seed=first, agents=plan.collab_agents,
+                         backbone=backbone_dir, use_mha=mha, use_spe=spe, use_scm=scm)  # fmt: skip
         if all((mha, spe, scm)):  # the full fusion is the Where2comm run itself
             detector = trained[("where2comm", first)][0]
         else:
@@ -330,6 +337,8 @@ def stage_methods(roots, backbone, out: Path, plan: Plan, scorer: Scorer, tests,
 def run(args, plan: Plan) -> None:
     out, results = args.out, args.results
     out.mkdir(parents=True, exist_ok=True)
+    results.mkdir(parents=True, exist_ok=True)
+    write_env(results)  # the commit and the machine the run starts on
     timings: dict[str, float] = {}
     start = time.perf_counter()
 
@@ -368,7 +377,6 @@ def run(args, plan: Plan) -> None:
     write_results([s.row for s in scorer.scored], results)
     io.write_json(results / paper_claims.CLAIMS, {"claims": [c.to_dict() for c in decided]})
     io.write_text(results / "timings.json", json.dumps(timings, indent=1) + "\n")
-    write_env(results)
     write_report(results, plan, args)
 
 
