@@ -34,10 +34,10 @@ bench: $(STAMP)
 # The paper's performance–bandwidth benchmark (docs/benchmark.md gives its measured time on 2 cores;
 # bench-paper-quick: every step, small). Results go to docs/results/paper, the data to bench_paper.
 bench-paper: $(STAMP)
-	$(BIN)/python benchmarks/paper_benchmark.py --out bench_paper --results docs/results/paper
+	$(BIN)/python -m benchmarks.paper_benchmark --out bench_paper --results docs/results/paper
 
 bench-paper-quick: $(STAMP)
-	$(BIN)/python benchmarks/paper_benchmark.py --out bench_paper_quick --size quick
+	$(BIN)/python -m benchmarks.paper_benchmark --out bench_paper_quick --size quick
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -1,8 +1,8 @@
 """The paper's performance–bandwidth benchmark (Table 3, Fig. 5–6, Table 2) on generated data.
 
     make bench-paper                                              # the committed run
-    python benchmarks/paper_benchmark.py --out bench_out [--size full|medium|quick]
-    python benchmarks/paper_benchmark.py --out bench_out --report-only
+    python -m benchmarks.paper_benchmark --out bench_out [--size full|medium|quick]
+    python -m benchmarks.paper_benchmark --out bench_out --report-only
 
 1. Data as the paper's: training flights mostly in discipline formation (the paper: 94 % of its
    images), held-out test flights from another seed (unseen town layouts), discipline (the
@@ -387,7 +387,7 @@ def write_report(out: Path, plan: Plan, args) -> None:
     timings = json.loads((out / "timings.json").read_text())
     headline = [r for r in rows if r.test_set == "discipline"]
     plots.write_plots(headline, out)  # the plots leave the ablation variants out
-    command = f"python benchmarks/paper_benchmark.py --out {args.out} --size {args.size}"
+    command = f"python -m benchmarks.paper_benchmark --out {args.out} --size {args.size}"
     if args.results != args.out:
         command += f" --results {args.results}"
     text = paper_claims.report(rows, decided, timings, plan, command)
