@@ -385,8 +385,9 @@ def write_report(out: Path, plan: Plan, args) -> None:
     rows = read_results(out / "results.json")
     decided = paper_claims.read_claims(out / paper_claims.CLAIMS)
     timings = json.loads((out / "timings.json").read_text())
-    headline = [r for r in rows if r.test_set == "discipline"]
-    plots.write_plots(headline, out)  # the plots leave the ablation variants out
+    # the first seed's rows (a curve per run): the plots leave the ablation variants out
+    headline = [r for r in rows if r.test_set == "discipline" and r.run in ("", "seed0")]
+    plots.write_plots(headline, out)
     command = f"python -m benchmarks.paper_benchmark --out {args.out} --size {args.size}"
     if args.results != args.out:
         command += f" --results {args.results}"

@@ -32,10 +32,14 @@ class PlotRow(Protocol):
     smoothing: bool
     loc_noise_m: float
     paper_log2_bytes: float
+    honest_log2_bytes: float
     ap50: float
 
 
 COMM_LABEL = "communication volume per frame (log2 bytes)"
+TRADEOFF_LABEL = (
+    "communication per frame (log2 bytes; filled: the paper's convention, hollow: honest bytes)"
+)
 AP_LABEL = "AP@0.5 (%)"
 
 
@@ -91,9 +95,15 @@ def _line(ax, rows: Sequence[PlotRow], style: str, **kwargs) -> None:
 
 def tradeoff(rows: Sequence[PlotRow], path: Path) -> None:
     """AP@0.5 against log2 communication: the budgeted method's curve from one model (filter on
-    and off), the others as points (noise-free, one round, no ablation variants)."""
+    and off), the others as points (noise-free, one round, no ablation variants); each in the
+    paper's byte convention (filled) and in honest bytes (hollow, dotted)."""
     plt, fig, ax = _figure()
-    _line(ax, _curve(rows), "o-", color="tab:red", zorder=3)
+    curve = _curve(rows)
+    _line(ax, curve, "o-", color="tab:red", zorder=3)
+    if curve:
+        ax.plot([r.honest_log2_bytes for r in curve], [_ap(r) for r in curve], "o:",
+                color="tab:red", markerfacecolor="none", alpha=0.7, zorder=3,
+                label=f"{curve[0].title}, honest bytes")  # fmt: skip
     off = _curve(rows, smoothing=False)
     if off:
         _line(ax, off, "x--", color="tab:red", alpha=0.6, label=f"{off[0].title}, no filter")
@@ -102,9 +112,12 @@ def tradeoff(rows: Sequence[PlotRow], path: Path) -> None:
     ]
     for title in sorted({r.title for r in points}):
         own = [r for r in points if r.title == title]
-        ax.scatter([r.paper_log2_bytes for r in own], [_ap(r) for r in own], s=50, marker="s",
-                   label=title, zorder=4)  # fmt: skip
-    _save(plt, fig, ax, path, COMM_LABEL)
+        paper = ax.scatter([r.paper_log2_bytes for r in own], [_ap(r) for r in own], s=50,
+                           marker="s", label=title, zorder=4)  # fmt: skip
+        honest = [r for r in own if r.honest_log2_bytes > 0]
+        ax.scatter([r.honest_log2_bytes for r in honest], [_ap(r) for r in honest], s=50,
+                   marker="s", facecolors="none", edgecolors=paper.get_facecolor(), zorder=4)  # fmt: skip
+    _save(plt, fig, ax, path, TRADEOFF_LABEL)
 
 
 def multiround(rows: Sequence[PlotRow], path: Path) -> None:
