@@ -35,8 +35,11 @@ def dataset_layout(data: Path, version: str | None, layout: str | None) -> str:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
+    from devkit import layouts
     from model import train
 
+    if args.layout:  # a wrong name stops before anything is written
+        layouts.check_layout(args.layout)
     cfg = train_config(args)  # the config and the run directory are checked before the data
     if _is_first_rank():
         train.check_run_dir(Path(args.out), args.resume)
