@@ -136,7 +136,7 @@ def _explain_ap(val: ResultRow, train_row: ResultRow, steps: int) -> None:
         "the AP on the training samples, far above it, shows that the model learns"
         if learned
         else "the AP on the training samples is not clearly above it either: too few steps to "
-        "show learning (try --steps 40)"
+        f"show learning (try --steps {2 * steps})"
     )
     print(
         f"\nBEV AP in % at full budget, 1 round: val AP@0.5 {100 * val.ap50:.1f}, "
