@@ -323,7 +323,7 @@ def recall_table(rows: Sequence[ResultRow]) -> str:
 def claims_table(decided: Sequence[Claim]) -> str:
     lines = ["| claim | decision | estimate | 95 % CI | measured |", "|---|---|---:|---|---|"]
     for c in decided:
-        share = "share" in c.statement and "80 %" in c.statement
+        share = "ceiling" in c.statement  # a share of the ceiling's gain, not AP points
         fmt = (lambda v: "n/a" if not math.isfinite(v) else f"{v:.2f}") if share else _pct
         interval = "–" if not math.isfinite(c.low) else f"[{fmt(c.low)}, {fmt(c.high)}]"
         lines.append(f"| {c.statement} | {c.decision} | {fmt(c.estimate)} | {interval} | "

@@ -126,3 +126,5 @@ def test_claims_round_trip_through_json(tmp_path) -> None:
                for a, b in zip(claims, back, strict=True))  # fmt: skip
     text = pc.report([s.row for s in world(gain=0.3)], back, {"total": 1.0}, "plan", "cmd")
     assert "## The paper's claims and the issue's targets" in text and "| seed1 |" in text
+    share = next(c for c in back if c.statement == CEILING)
+    assert f"| {CEILING} | {share.decision} | {share.estimate:.2f} |" in text  # not AP points
