@@ -35,15 +35,14 @@ from devkit.dataset import CoUAVs
 from devkit.evaluate import FrameDetections, evaluate_frames
 from devkit.targets import Detections, bev_boxes_to_global
 from model.communication import log2_bytes
-from model.config import CommConfig, RunConfig
+from model.config import DEFAULT_BUDGETS, CommConfig, RunConfig
 from model.infer import SamplePrediction, Setting, load_detector, predict
-from model.methods import DEFAULT_BUDGETS, Method, method
+from model.methods import Method, method
 from model.results import BREAKDOWNS, ResultRow, format_table, table3_rows, write_results
 
 DEFAULT_ROUNDS = (1, 2, 3)
 DEFAULT_LOC_NOISE = (0.0, 0.2, 0.4, 0.6)
 #: Which settings get a predictions file: the default setting of each checkpoint, all, none.
-PREDICTIONS = ("default", "all", "none")
 
 
 @dataclass(frozen=True)
@@ -276,7 +275,7 @@ def evaluate_checkpoints(
     on_progress: Callable[[int, int], None] | None = None,
 ) -> list[ResultRow]:
     """Evaluate every checkpoint over its sweep; write results.json, table.md, the plots and
-    ``predictions/<run>/<setting>.json`` (:data:`PREDICTIONS`) into ``out_dir``.
+    ``predictions/<run>/<setting>.json`` (``model.config.PREDICTIONS``) into ``out_dir``.
 
     ``layout`` names the dataset's layout (None: detected); ``on_progress(samples_done,
     samples_total)`` is called after each sample.

@@ -28,7 +28,7 @@ from coperception_uavs.errors import UserError
 from coperception_uavs.geometry import Grid
 from devkit.torch_dataset import CollabDetectionDataset
 from model.communication import request_map
-from model.config import HeadConfig, RunConfig
+from model.config import EXPLAIN_BUDGET, HeadConfig, RunConfig
 from model.decoder import DetectionMaps, postprocess
 from model.early_fusion import ego_first_order
 from model.infer import load_detector
@@ -39,7 +39,6 @@ from model.warp import bev_relative_transforms, warp_to_ego
 from model.where2comm import Where2comm
 
 #: Budget of the figure unless told otherwise: a sparse message, as in the paper's figure.
-DEFAULT_BUDGET = 0.05
 
 
 class ExplainError(UserError):
@@ -108,7 +107,7 @@ def explain_sample(
     ego: int,
     *,
     neighbour: int | None = None,
-    budget: float = DEFAULT_BUDGET,
+    budget: float = EXPLAIN_BUDGET,
     camera: str = schema.DIRECTIONS[0],
 ) -> Explanation:
     """Figure 5's arrays of a dataset ``item`` (:class:`CollabDetectionDataset`) for ``ego``.
@@ -168,7 +167,7 @@ def explain(
     ego: int,
     *,
     neighbour: int | None = None,
-    budget: float = DEFAULT_BUDGET,
+    budget: float = EXPLAIN_BUDGET,
     camera: str = schema.DIRECTIONS[0],
     version: str | None = None,
     device: torch.device | str = "cpu",

@@ -17,10 +17,6 @@ from model.inputs import CommPlan
 from model.late_fusion import LateFusion
 from model.where2comm import Where2comm
 
-#: Budgets (fractions of the H·W cells per message) of the default sweep, log-spaced from
-#: 0.1 % to all (``model.evaluation``), and what the training mix covers (``model.objective``).
-DEFAULT_BUDGETS = (0.001, 0.003, 0.01, 0.03, 0.1, 0.2, 0.5, 1.0)
-
 #: What a method exchanges: nothing, its boxes, whole feature maps, selected cells, or images
 #: (the early-fusion ceiling, :mod:`model.early_fusion`).
 SENDS = ("nothing", "boxes", "full maps", "selected cells", "images")
@@ -46,7 +42,7 @@ def _registry(*methods: Method) -> dict[str, Method]:
     return {m.name: m for m in methods}
 
 
-#: Every method, in the row order of the paper's Table 3.
+#: Every method, in the row order of the paper's Table 3 (``model.config.METHOD_NAMES``).
 METHODS: dict[str, Method] = _registry(
     Method("no_collab", "No Collaboration", "nothing", lambda c: Where2comm(c, False)),
     Method("late_fusion", "Late Fusion", "boxes", LateFusion),

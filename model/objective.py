@@ -14,11 +14,10 @@ import numpy as np
 import torch
 from torch import nn
 
-from model.config import TrainConfig
+from model.config import DEFAULT_BUDGETS, TrainConfig
 from model.detector import CollaborativeDetector, CollabOutput
 from model.inputs import CommPlan, batch_targets
 from model.losses import DetectionLoss
-from model.methods import DEFAULT_BUDGETS
 from model.runtime import FeatureSource
 
 #: Seed salts of the run's random streams: the epoch's sample order, the curriculum's draws.

@@ -29,6 +29,17 @@ def test_help(entry: str):
         assert command in result.stdout
 
 
+def test_the_parser_imports_no_model_renderer_or_devkit():
+    """`cpuav --help` and the argument checks answer at once: building every command's parser
+    imports neither torch, MuJoCo nor the nuscenes-devkit (each costs seconds on this machine)."""
+    code = (
+        "import sys; from coperception_uavs import cli; cli.build_parser(); "
+        "print(sorted(m for m in ('torch', 'mujoco', 'nuscenes', 'matplotlib') if m in sys.modules))"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert done.stdout.strip() == "[]"
+
+
 def _bad_yaml(tmp_path: Path) -> list[str]:
     path = tmp_path / "bad.yaml"
     path.write_text("dataset: [unclosed\n  swarm: {\n")

@@ -36,10 +36,11 @@ def dataset_layout(data: Path, version: str | None, layout: str | None) -> str:
 
 def cmd_train(args: argparse.Namespace) -> int:
     from devkit import layouts
+
+    if args.layout:  # a wrong name stops before anything is written (or torch is imported)
+        layouts.check_layout(args.layout)
     from model import train
 
-    if args.layout:  # a wrong name stops before anything is written
-        layouts.check_layout(args.layout)
     cfg = train_config(args)  # the config and the run directory are checked before the data
     if _is_first_rank():
         train.check_run_dir(Path(args.out), args.resume)
@@ -55,7 +56,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def add_train(sub) -> None:
-    from model.methods import METHODS
+    from model.config import METHOD_NAMES
 
     p = sub.add_parser(
         "train",
@@ -66,7 +67,7 @@ def add_train(sub) -> None:
     p.add_argument("--out", type=Path, required=True, help="RUNDIR to write (or resume)")
     add_version_arg(p)
     add_layout_arg(p)
-    p.add_argument("--method", default=None, choices=tuple(METHODS),
+    p.add_argument("--method", default=None, choices=METHOD_NAMES,
                    help="where2comm (default), no_collab, or a baseline")  # fmt: skip
     p.add_argument("--config", type=Path, default=None, help="YAML with model/train sections")
     p.add_argument(
@@ -162,8 +163,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 def add_evaluate(sub) -> None:
-    from model import evaluation
-    from model.config import SELECTIONS
+    from model.config import DEFAULT_BUDGETS, PREDICTIONS, SELECTIONS
 
     p = sub.add_parser("evaluate", help="evaluate checkpoints over budgets, rounds and noise")
     p.add_argument("--data", type=Path, required=True, help="DATAROOT to evaluate on")
@@ -175,7 +175,7 @@ def add_evaluate(sub) -> None:
     p.add_argument("--split", default="val", help="dataset split (default val)")
     add_version_arg(p)
     add_layout_arg(p)
-    budgets = ",".join(f"{b:g}" for b in evaluation.DEFAULT_BUDGETS)
+    budgets = ",".join(f"{b:g}" for b in DEFAULT_BUDGETS)
     p.add_argument("--budgets", type=number_list(float, 0.0, 1.0), default=None,
                    help="total budgets per message as fractions of the BEV cells, the one source "
                    f"of an evaluation's budgets (training draws its own; default {budgets})")  # fmt: skip
@@ -193,7 +193,7 @@ def add_evaluate(sub) -> None:
     p.add_argument("--threshold", type=unit_float, default=None, metavar="T",
                    help="score threshold in [0, 1] of threshold selection (implies --selection "
                    "threshold; default: the checkpoint's model.comm.threshold)")  # fmt: skip
-    p.add_argument("--predictions", choices=evaluation.PREDICTIONS, default="default",
+    p.add_argument("--predictions", choices=PREDICTIONS, default="default",
                    help="settings written as nuScenes detection results under "
                    "EVALDIR/predictions/RUN/SETTING.json: each checkpoint's default setting "
                    "(full budget, one round, no noise), all, or none")  # fmt: skip
@@ -226,7 +226,7 @@ def cmd_explain(args: argparse.Namespace) -> int:
 
 def add_explain(sub) -> None:
     from coperception_uavs import schema
-    from model.explain import DEFAULT_BUDGET
+    from model.config import EXPLAIN_BUDGET
 
     p = sub.add_parser("explain", help="the paper's Figure 5 for one sample and ego (Where2comm)")
     p.add_argument("--checkpoint", type=Path, required=True, metavar="RUNDIR|FILE",
@@ -238,8 +238,8 @@ def add_explain(sub) -> None:
                    help="the ego: index of the agent in the sample (0 = first UAV)")  # fmt: skip
     p.add_argument("--neighbour", type=non_negative_int, default=None, metavar="J",
                    help="the neighbour to show (default: the one the fusion weighs most)")  # fmt: skip
-    p.add_argument("--budget", type=_fraction, default=DEFAULT_BUDGET, metavar="FRACTION",
-                   help=f"message budget, a fraction of the BEV cells (default {DEFAULT_BUDGET})")  # fmt: skip
+    p.add_argument("--budget", type=_fraction, default=EXPLAIN_BUDGET, metavar="FRACTION",
+                   help=f"message budget, a fraction of the BEV cells (default {EXPLAIN_BUDGET})")  # fmt: skip
     p.add_argument("--camera", default=schema.DIRECTIONS[0], choices=schema.DIRECTIONS,
                    help="which camera of each UAV to show (default BOTTOM)")  # fmt: skip
     p.add_argument("--out", type=Path, required=True, metavar="DIR",

@@ -14,8 +14,8 @@ import torch
 import torch.multiprocessing as mp
 
 from coperception_uavs import cli
-from model import checkpoint, evaluation, objective, train
-from model.config import TrainConfig
+from model import checkpoint, objective, train
+from model.config import DEFAULT_BUDGETS, TrainConfig
 from tests.model.conftest import small_run_config
 
 
@@ -69,7 +69,7 @@ def test_the_training_mix_covers_every_evaluated_budget() -> None:
     budgets = np.array([b for _, b in draws])
     full = budgets == 1.0
     assert abs(full.mean() - objective.FULL_BUDGET_SHARE) < 0.03  # 4 sigma of 4000 draws
-    low = min(evaluation.DEFAULT_BUDGETS)
+    low = min(DEFAULT_BUDGETS)
     logs = np.log10(budgets[~full]) / np.log10(low)  # U(0, 1) if the draw is log-uniform
     assert logs.min() >= 0.0 and logs.max() <= 1.0
     for decade in range(3):  # 0.001-0.01, 0.01-0.1, 0.1-1: a third each
