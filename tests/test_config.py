@@ -77,6 +77,21 @@ def test_parse_override():
             config_io.parse_override(bad)
 
 
+def test_exponent_floats_are_numbers_as_in_yaml_1_2(tmp_path):
+    """PyYAML's YAML 1.1 reads ``4e-3`` as a string; a learning rate written so must still count."""
+    from model.config import resolve_run_config
+
+    assert config_io.parse_override("train.lr=4e-3") == {"train": {"lr": 0.004}}
+    assert config_io.parse_override("a.b=-2.5E+2") == {"a": {"b": -250.0}}
+    assert config_io.parse_override("a.b=1_000") == {"a": {"b": 1000}}  # ints stay ints
+    assert config_io.parse_override("a.b=e5") == {"a": {"b": "e5"}}
+    assert config_io.parse_override("a.b='4e-3'") == {"a": {"b": "4e-3"}}
+    path = tmp_path / "run.yaml"
+    path.write_text("train:\n  lr: 5e-4\n")
+    assert resolve_run_config(path, overrides=["train.weight_decay=1e-5"]).train.lr == 5e-4
+    assert resolve_run_config(overrides=["train.weight_decay=1e-5"]).train.weight_decay == 1e-5
+
+
 def test_resolve_order(tmp_path):
     path = tmp_path / "c.yaml"
     path.write_text("swarm:\n  num_uavs: 4\n  speed_mps: 5\n", encoding="utf-8")
