@@ -16,8 +16,12 @@ if TYPE_CHECKING:
 
 #: The val sweep of the demo: enough rows for the trade-off plot, few enough to stay quick.
 DEMO_BUDGETS, DEMO_ROUNDS, DEMO_NOISE = (0.01, 1.0), (1, 2), (0.0, 0.4)
-#: Training steps of the demo (``--steps``); the learning-rate warm-up takes the first half.
-DEMO_STEPS = 40
+#: Training steps of the demo (``--steps``); the learning-rate warm-up takes the first tenth.
+DEMO_STEPS = 60
+#: How the demo trains, beside the default config: one round on 3 of the 5 UAVs per step, about
+#: a third of a default step's cost (the 2–3-round steps and the 5-agent fusion are most of it).
+#: Evaluation still fuses every UAV, over the rounds of the sweep.
+DEMO_TRAINING = ("train.max_rounds=1", "train.max_agents=3")
 #: The training split's AP@0.5 must exceed val's by this much to count as visible learning.
 LEARNING_MARGIN = 0.1
 
@@ -93,12 +97,13 @@ def _demo_model(dataroot: Path, out: Path, steps: int, stage: _Stages) -> int:
     from model.config import resolve_run_config
 
     run_dir = out / "run-where2comm"
-    stage(f"train Where2comm for {steps} steps")
+    stage(f"train Where2comm for {steps} steps (1 round, 3 UAVs per sample)")
     cfg = resolve_run_config(
         overrides=[
             f"train.steps={steps}",
             f"train.checkpoint_every={steps}",
-            f"train.warmup_steps={max(1, steps // 2)}",
+            f"train.warmup_steps={max(1, steps // 10)}",
+            *DEMO_TRAINING,
         ]
     )
     with StepBar("train where2comm") as bar:

@@ -1,0 +1,112 @@
+"""How far the paper benchmark's single-agent backbone is from converged: its AP against steps.
+
+    python -m benchmarks.backbone_curve --data bench_paper --out bench_curve \
+        --results docs/results/backbone-curve --steps 200 800
+
+The committed paper run (``make bench-paper``) trains its backbone, ``no_collab`` end to end,
+for ``Plan.backbone_steps`` steps on 72 training samples, under 3 epochs. This trains the same
+configuration (``benchmarks.paper_benchmark.run_config``) once per step count, each run with its
+own full warm-up and cosine schedule, on the benchmark's own data (a finished dataset under
+``--data`` is used as it is, its code revision recorded; a missing one is generated), and scores each on the held-out discipline flights as the benchmark
+does: BEV AP@0.3/0.5/0.7 with a bootstrap interval over test frames, and the recall of the
+vehicles the ego's own cameras show. Writes ``curve.json`` (one entry per step count: the
+seconds it trained, its final loss and its result row), ``results.json``, ``timings.json`` and
+``env.json`` into ``--results``; reruns skip the finished trainings.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import torch
+
+from benchmarks import paper_benchmark as bench
+from benchmarks.results_tables import write_env
+from coperception_uavs import io
+from model.infer import Setting
+from model.results import write_results
+
+
+def final_loss(run_dir: Path) -> float:
+    """The last logged loss of a run (``metrics.jsonl``)."""
+    lines = (run_dir / "metrics.jsonl").read_text().splitlines()
+    return float(json.loads(lines[-1])["loss"])
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--data", type=Path, required=True,
+                        help="the paper benchmark's OUT: its data-* folders (made if missing)")  # fmt: skip
+    parser.add_argument("--out", type=Path, required=True, help="folder of the runs (resumable)")
+    parser.add_argument("--results", type=Path, default=None, help="result files (default OUT)")
+    parser.add_argument("--steps", type=int, nargs="+", default=[200, 800],
+                        help="backbone step counts, one run each")  # fmt: skip
+    parser.add_argument("--size", choices=tuple(bench.PLANS), default="full",
+                        help="the benchmark plan whose data and backbone this follows")  # fmt: skip
+    parser.add_argument("--workers", type=int, default=2, help="generation processes")
+    parser.add_argument("--min-pixels", type=int, default=5,
+                        help="pixels (at 400×225) for a camera to count as seeing a vehicle")  # fmt: skip
+    parser.add_argument("--train-seed", type=int, default=1000)
+    parser.add_argument("--test-seed", type=int, default=2000)
+    parser.add_argument("--resamples", type=int, default=1000, help="bootstrap resamples")
+    args = parser.parse_args(argv)
+    if any(s < 1 for s in args.steps):
+        parser.error("--steps: every count must be >= 1")
+    results = args.results or args.out
+    results.mkdir(parents=True, exist_ok=True)
+    write_env(results)
+    torch.set_num_threads(os.cpu_count() or 1)
+    plan = bench.PLANS[args.size]
+
+    timings: dict[str, float] = {}
+    roots = {"train": args.data / "data-train", "discipline": args.data / "data-test-discipline"}
+    seeds = {"train": args.train_seed, "discipline": args.test_seed}
+    for split, root in roots.items():  # a finished dataset is used as it is, of any revision
+        if not list(root.glob("*/scene.json")):
+            config = bench.data_config(plan, split)
+            timings[f"generate {split}"] = bench.generate(root, config, seeds[split], args.workers)
+    data_revisions = {
+        split: io.read_json(next(root.glob("*/generation.json")))["environment"]["code_revision"]
+        for split, root in roots.items()
+    }
+    root = roots["discipline"]  # the headline test set; scored with the encoder, not a cache
+    tags = bench.evaluation.flight_tags(root, None)
+    test = bench.TestSet("discipline", root, None, tags,
+                         bench.ego_only_visible(root, "test", args.min_pixels))  # fmt: skip
+    scorer = bench.Scorer(args.resamples)
+    curve = []
+    for steps in args.steps:
+        name = f"backbone {steps} steps"
+        run_dir = args.out / f"run-backbone-{steps}"
+        cfg = bench.run_config("no_collab", steps, max_rounds=1)
+        seconds: dict[str, float] = {}
+        detector = bench.train_run(name, cfg, roots["train"], run_dir, seconds)
+        t = time.perf_counter()
+        row = scorer.score(detector, cfg, test, Setting(1.0, 1), run=f"{steps}steps", cached=False)
+        timings[f"train {name}"] = seconds[name]
+        timings[f"score {name}"] = time.perf_counter() - t
+        curve.append({"steps": steps, "train_s": seconds[name], "final_loss": final_loss(run_dir),
+                      "row": asdict(row)})  # fmt: skip
+    write_results([s.row for s in scorer.scored], results)
+    io.write_json(
+        results / "curve.json",
+        {"plan": args.size, "data_code_revisions": data_revisions, "points": curve},
+    )
+    io.write_text(results / "timings.json", json.dumps(timings, indent=1) + "\n")
+    for point in curve:
+        row = point["row"]
+        print(f"{point['steps']:>5} steps ({point['train_s']:.0f} s, final loss "
+              f"{point['final_loss']:.2f}): AP@0.5 {100 * row['ap50']:.2f} "
+              f"[{100 * row['extras']['ap50_low']:.2f}, {100 * row['extras']['ap50_high']:.2f}], "
+              f"AP@0.3 {100 * row['ap30']:.2f}")  # fmt: skip
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
