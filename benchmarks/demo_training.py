@@ -43,11 +43,11 @@ def main(argv: list[str] | None = None) -> int:
         seconds = time.perf_counter() - start
         ap = {}
         for split in ("val", "train"):
-            (row,) = evaluation.evaluate_checkpoints(
+            rows = evaluation.evaluate_checkpoints(
                 [run_dir], args.data, args.out / f"eval-{steps}-{split}", split=split,
                 sweep=full, device="cpu",
             )  # fmt: skip
-            ap[split] = row
+            ap[split] = next(r for r in rows if r.budget == 1.0)  # beside the zero-budget row
         shown = ap["train"].ap50 > ap["val"].ap50 + LEARNING_MARGIN
         print(f"{steps} steps {' '.join(args.set)}: {seconds:.0f} s ({seconds / steps:.2f} s/step)"
               f"; val AP@0.5 {100 * ap['val'].ap50:.1f} AP@0.3 {100 * ap['val'].ap30:.1f}; train "
