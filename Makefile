@@ -18,11 +18,15 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/cpuav demo --out $(OUT)
 
+# Two pytest workers, a test file each at a time (its module fixtures set up once): 251 s
+# against 302 s in one process on 2 idle cores (docs/benchmark.md).
+PYTEST := $(BIN)/python -m pytest -q -n 2 --dist loadfile
+
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(PYTEST)
 
 test-all: $(STAMP)
-	$(BIN)/python -m pytest -q -m ''
+	$(PYTEST) -m ''
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/render.py
