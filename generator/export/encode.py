@@ -1,9 +1,15 @@
 """Byte encoders of the dataset's pictures (deterministic; every encoder releases the GIL).
 
-The PNGs are written here chunk by chunk, with one fixed row filter and ISA-L's deflate (the
-``isal`` package: 4–5× faster than zlib at level 1 on these pictures, and as small). libpng's
-adaptive filter search (OpenCV) and Pillow take several times as long over the same pixels, and
-encoding shares the cores with a software renderer. Any PNG decoder reads the result.
+The PNGs are written here chunk by chunk, with one fixed row filter and zlib's deflate at level 1.
+libpng's adaptive filter search (OpenCV) and Pillow take several times as long over the same
+pixels, and encoding shares the cores with a software renderer. Any PNG decoder reads the result.
+
+ISA-L's deflate (the ``isal`` package), 3–5× faster, was used until it was seen to be
+nondeterministic: the same rows gave two different (both valid) deflate streams in two
+processes, so a killed and resumed generation was not byte-identical to an uninterrupted one
+(its level buffer is allocated uninitialised per call, and its hash table may start from what
+the heap held). At 800×450 zlib costs about 4 ms more per camera (depth 3.9 against 1.1 ms,
+instance ids 1.1 against 0.2 ms), on the helper threads.
 """
 
 from __future__ import annotations
@@ -12,9 +18,7 @@ import struct
 import zlib
 
 import cv2
-import isal
 import numpy as np
-from isal import isal_zlib
 
 from coperception_uavs import schema
 
@@ -29,7 +33,7 @@ _BEV_PALETTE = bytes(schema.palette(schema.BEV_CLASSES))
 
 def versions() -> str:
     """The encoding libraries and their versions, which fix the bytes of the pictures."""
-    return f"opencv {cv2.__version__}, isal {isal.__version__}"
+    return f"opencv {cv2.__version__}, zlib {zlib.ZLIB_RUNTIME_VERSION}"
 
 
 def jpeg(rgb: np.ndarray, quality: int) -> bytes:
@@ -98,7 +102,7 @@ def _png(
         _PNG_SIGNATURE
         + _png_chunk(b"IHDR", header)
         + plte
-        + _png_chunk(b"IDAT", isal_zlib.compress(rows, _DEFLATE_LEVEL))
+        + _png_chunk(b"IDAT", zlib.compress(rows, _DEFLATE_LEVEL))
         + _png_chunk(b"IEND", b"")
     )
 

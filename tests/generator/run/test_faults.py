@@ -211,15 +211,16 @@ def test_identity_names_the_seed_the_config_keys_and_the_environment_that_differ
 
 
 def test_environment_is_the_version_the_revision_mujoco_the_gl_renderer_and_encoders() -> None:
+    import zlib
+
     import cv2
-    import isal
     import mujoco
     from OpenGL import GL
 
     env = identity.environment()
     assert env["package_version"] == coperception_uavs.__version__
     assert env["mujoco_version"] == mujoco.__version__
-    assert env["encoders"] == f"opencv {cv2.__version__}, isal {isal.__version__}"
+    assert env["encoders"] == f"opencv {cv2.__version__}, zlib {zlib.ZLIB_RUNTIME_VERSION}"
     context = mujoco.GLContext(1, 1)
     try:
         context.make_current()
