@@ -21,6 +21,7 @@ paper's bytes summed over all messages sent in every round on every edge, as
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -28,6 +29,7 @@ from typing import Any
 
 import numpy as np
 from nuscenes.eval.detection.utils import category_to_detection_name
+from torch import nn
 
 from coperception_uavs import geometry, io
 from devkit import plots
@@ -36,9 +38,11 @@ from devkit.evaluate import FrameDetections, evaluate_frames
 from devkit.targets import Detections, bev_boxes_to_global
 from model.communication import log2_bytes
 from model.config import DEFAULT_BUDGETS, CommConfig, RunConfig
+from model.early_fusion import EarlyFusion
 from model.infer import SamplePrediction, Setting, load_detector, predict
 from model.methods import Method, method
 from model.results import BREAKDOWNS, ResultRow, format_table, table3_rows, write_results
+from model.runtime import CachedFeatures
 
 DEFAULT_ROUNDS = (1, 2, 3)
 DEFAULT_LOC_NOISE = (0.0, 0.2, 0.4, 0.6)
@@ -111,6 +115,31 @@ def split_size(data: str | Path, split: str, version: str | None, layout: str | 
     """Samples of ``split`` (what one setting's evaluation goes through)."""
     db = CoUAVs(data, version=version, layout=layout)
     return sum(len(db.samples(scene)) for scene in db.split(split))
+
+
+#: The most memory an evaluation keeps a checkpoint's F⁽⁰⁾ of the whole split in, to encode each
+#: sample once for all the checkpoint's settings rather than once per setting.
+FEATURE_CACHE_BYTES = 2 * 1024**3
+
+
+def shared_features(
+    detector: nn.Module, cfg: RunConfig, settings_count: int, data: str | Path, split: str,
+    version: str | None, layout: str | None = None,
+) -> CachedFeatures | None:  # fmt: skip
+    """A feature cache that every setting of ``detector`` shares, or None (encode per setting).
+
+    F⁽⁰⁾ depends on a sample's images alone (localisation noise moves poses, not features), so
+    the settings of one checkpoint see the same features; caching them is exact. None for a
+    single setting, for early fusion (its features depend on the other agents' poses), and when
+    the split's features would exceed :data:`FEATURE_CACHE_BYTES`.
+    """
+    if settings_count < 2 or isinstance(detector, EarlyFusion):
+        return None
+    db = CoUAVs(data, version=version, layout=layout)
+    agents = sum(len(db.agents(t)) for scene in db.split(split) for t in db.samples(scene))
+    grid = cfg.model.grid.grid()
+    size = agents * cfg.model.encoder.bev_channels * grid.rows * grid.cols * 4  # float32
+    return CachedFeatures() if size <= FEATURE_CACHE_BYTES else None
 
 
 def frames_of(prediction: SamplePrediction, tags: FlightTags) -> list[FrameDetections]:
@@ -299,11 +328,16 @@ def evaluate_checkpoints(
         if on_progress is not None:
             on_progress(done[0], total)
 
+    count = Counter(label for label, *_ in plan)
+    caches = {
+        label: shared_features(detector, cfg, count[label], data, split, version, layout)
+        for label, detector, cfg, _ in plan
+    }
     rows: list[ResultRow] = []
     for label, detector, cfg, setting in plan:
         stream = predict(
             detector, cfg, data, split, setting, device=torch_device, version=version,
-            layout=layout,
+            layout=layout, features=caches[label],
         )  # fmt: skip
         row, predictions = score(stream, tags, cfg.model.method, setting, run=label, on_sample=tick)
         rows.append(row)

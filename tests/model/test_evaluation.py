@@ -227,6 +227,30 @@ def test_a_checkpoint_evaluated_end_to_end(tiny_dataset: Path, checkpoint: Path,
     assert sum(len(v) for v in drawn.values()) == sum(len(v) for v in payload["results"].values())
 
 
+def test_settings_sharing_one_encoding_give_the_rows_of_encoding_per_setting(
+    tiny_dataset: Path, checkpoint: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    detector, cfg = load_detector(checkpoint, torch.device("cpu"))
+    assert evaluation.shared_features(detector, cfg, 6, tiny_dataset, "val", None) is not None
+    assert evaluation.shared_features(detector, cfg, 1, tiny_dataset, "val", None) is None
+    encoded = []
+    real = type(detector).encode
+    monkeypatch.setattr(
+        type(detector), "encode", lambda self, x: encoded.append(1) or real(self, x)
+    )
+    shared = evaluation.evaluate_checkpoints(
+        [checkpoint], tiny_dataset, tmp_path / "shared", split="val", sweep=E2E, device="cpu"
+    )
+    samples = evaluation.split_size(tiny_dataset, "val", None)
+    assert len(encoded) == samples  # once per sample, for the 6 settings
+    monkeypatch.setattr(evaluation, "FEATURE_CACHE_BYTES", 0)  # too little memory: per setting
+    apart = evaluation.evaluate_checkpoints(
+        [checkpoint], tiny_dataset, tmp_path / "apart", split="val", sweep=E2E, device="cpu"
+    )
+    assert len(encoded) == samples + len(apart) * samples
+    assert [r.to_dict() for r in shared] == [r.to_dict() for r in apart]
+
+
 def test_cpuav_evaluate_threshold_selection_then_render(
     tiny_dataset: Path, checkpoint: Path, tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:
