@@ -53,4 +53,4 @@ format: $(STAMP)
 	$(BIN)/ruff check --fix .
 
 clean:
-	rm -rf $(VENV) $(OUT) bench_paper bench_paper_quick build *.egg-info
+	rm -rf $(VENV) $(OUT) bench_paper bench_paper_quick bench_curve build *.egg-info
