@@ -42,18 +42,14 @@ def final_loss(run_dir: Path) -> float:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, required=True,
-                        help="the paper benchmark's OUT: its data-* folders (made if missing)")  # fmt: skip
+                        help="the paper benchmark's OUT: its data-* folders (generated where missing)")  # fmt: skip
     parser.add_argument("--out", type=Path, required=True, help="folder of the runs (resumable)")
     parser.add_argument("--results", type=Path, default=None, help="result files (default OUT)")
     parser.add_argument("--steps", type=int, nargs="+", default=[200, 800],
                         help="backbone step counts, one run each")  # fmt: skip
     parser.add_argument("--size", choices=tuple(bench.PLANS), default="full",
                         help="the benchmark plan whose data and backbone this follows")  # fmt: skip
-    parser.add_argument("--workers", type=int, default=2, help="generation processes")
-    parser.add_argument("--min-pixels", type=int, default=5,
-                        help="pixels (at 400×225) for a camera to count as seeing a vehicle")  # fmt: skip
-    parser.add_argument("--train-seed", type=int, default=1000)
-    parser.add_argument("--test-seed", type=int, default=2000)
+    bench.add_data_arguments(parser)
     parser.add_argument("--resamples", type=int, default=1000, help="bootstrap resamples")
     args = parser.parse_args(argv)
     if any(s < 1 for s in args.steps):

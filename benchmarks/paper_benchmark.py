@@ -396,6 +396,16 @@ def write_report(out: Path, plan: Plan, args) -> None:
     print(text)
 
 
+def add_data_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options that fix the benchmark's data and what counts as a camera seeing a vehicle
+    (shared with ``benchmarks.backbone_curve``, which follows the same data)."""
+    parser.add_argument("--workers", type=int, default=2, help="generation processes")
+    parser.add_argument("--min-pixels", type=int, default=5,
+                        help="pixels (at 400×225) for a camera to count as seeing a vehicle")  # fmt: skip
+    parser.add_argument("--train-seed", type=int, default=1000)
+    parser.add_argument("--test-seed", type=int, default=2000)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, required=True, help="output folder (resumable)")
@@ -403,11 +413,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="where the result files go (default: OUT)")  # fmt: skip
     parser.add_argument("--size", choices=tuple(PLANS), default="full",
                         help="full (the committed run), medium or quick (every step, small)")  # fmt: skip
-    parser.add_argument("--workers", type=int, default=2, help="generation processes")
-    parser.add_argument("--min-pixels", type=int, default=5,
-                        help="pixels (at 400×225) for a camera to count as seeing a vehicle")  # fmt: skip
-    parser.add_argument("--train-seed", type=int, default=1000)
-    parser.add_argument("--test-seed", type=int, default=2000)
+    add_data_arguments(parser)
     parser.add_argument("--report-only", action="store_true",
                         help="rewrite report.md and the plots from OUT's files")  # fmt: skip
     args = parser.parse_args(argv)
