@@ -4,9 +4,9 @@
     python benchmarks/demo_training.py --data demo_data --out demo_runs --steps 40 50 60 \
         --set train.max_rounds=1 --set train.max_agents=3
 
-Trains the default model as ``cpuav demo`` does (``train.steps`` = N, warm-up a tenth of N,
-plus the ``--set`` overrides) once per step count and scores each run at full budget, one round,
-on val and on the training split: the demo's closing line counts learning as shown when the
+Trains the default model as ``cpuav demo`` does (``demo.training_overrides``: N steps, warm-up
+a tenth of N, 1 round on 3 UAVs; then the ``--set`` overrides) once per step count and scores
+each run at full budget, one round, on val and on the training split: the demo's closing line counts learning as shown when the
 training split's AP@0.5 beats val's by ``LEARNING_MARGIN``. Prints one line per run: seconds
 per step, and both APs.
 """
@@ -18,7 +18,7 @@ import sys
 import time
 from pathlib import Path
 
-from coperception_uavs.cli.demo import LEARNING_MARGIN
+from coperception_uavs.cli.demo import LEARNING_MARGIN, full_budget_row, training_overrides
 from model import evaluation, train
 from model.config import resolve_run_config
 
@@ -34,10 +34,7 @@ def main(argv: list[str] | None = None) -> int:
     full = evaluation.Sweep(budgets=(1.0,), rounds=(1,), loc_noise=(0.0,), smoothing_off=False)
     for steps in args.steps:
         run_dir = args.out / f"run-{steps}"
-        cfg = resolve_run_config(overrides=[
-            f"train.steps={steps}", f"train.checkpoint_every={steps}",
-            f"train.warmup_steps={max(1, steps // 10)}", *args.set,
-        ])  # fmt: skip
+        cfg = resolve_run_config(overrides=[*training_overrides(steps), *args.set])
         start = time.perf_counter()
         train.train(args.data, run_dir, cfg, device="cpu", resume=False)
         seconds = time.perf_counter() - start
@@ -47,7 +44,7 @@ def main(argv: list[str] | None = None) -> int:
                 [run_dir], args.data, args.out / f"eval-{steps}-{split}", split=split,
                 sweep=full, device="cpu",
             )  # fmt: skip
-            ap[split] = next(r for r in rows if r.budget == 1.0)  # beside the zero-budget row
+            ap[split] = full_budget_row(rows)  # beside the zero-budget row
         shown = ap["train"].ap50 > ap["val"].ap50 + LEARNING_MARGIN
         print(f"{steps} steps {' '.join(args.set)}: {seconds:.0f} s ({seconds / steps:.2f} s/step)"
               f"; val AP@0.5 {100 * ap['val'].ap50:.1f} AP@0.3 {100 * ap['val'].ap30:.1f}; train "

@@ -276,7 +276,7 @@ class Scorer:
             self.score(detector, cfg, test, setting, run=run)
 
 
-def _test_set(name: str, root: Path, source: CachedFeatures, min_pixels: int) -> TestSet:
+def make_test_set(name: str, root: Path, source: CachedFeatures | None, min_pixels: int) -> TestSet:
     return TestSet(name, root, source, evaluation.flight_tags(root, None),
                    ego_only_visible(root, "test", min_pixels))  # fmt: skip
 
@@ -358,7 +358,7 @@ def run(args, plan: Plan) -> None:
     for split, root in roots.items():
         dataset = CollabDetectionDataset(root, "train" if split == "train" else "test", data_cfg)
         source.dataset(dataset, backbone, CPU)
-    tests = tuple(_test_set(s, roots[s], source, args.min_pixels) for s in TEST_SETS)
+    tests = tuple(make_test_set(s, roots[s], source, args.min_pixels) for s in TEST_SETS)
     timings["cache features"] = time.perf_counter() - t
 
     print("[4/5] train every method from the backbone, [5/5] score", flush=True)

@@ -122,21 +122,27 @@ def split_size(data: str | Path, split: str, version: str | None, layout: str | 
 FEATURE_CACHE_BYTES = 2 * 1024**3
 
 
+def split_agents(
+    data: str | Path, split: str, version: str | None, layout: str | None = None
+) -> int:
+    """Agents summed over the samples of ``split`` (how many F⁽⁰⁾ maps the split has)."""
+    db = CoUAVs(data, version=version, layout=layout)
+    return sum(len(db.agents(t)) for scene in db.split(split) for t in db.samples(scene))
+
+
 def shared_features(
-    detector: nn.Module, cfg: RunConfig, settings_count: int, data: str | Path, split: str,
-    version: str | None, layout: str | None = None,
-) -> CachedFeatures | None:  # fmt: skip
+    detector: nn.Module, cfg: RunConfig, settings_count: int, agents: int
+) -> CachedFeatures | None:
     """A feature cache that every setting of ``detector`` shares, or None (encode per setting).
 
     F⁽⁰⁾ depends on a sample's images alone (localisation noise moves poses, not features), so
     the settings of one checkpoint see the same features; caching them is exact. None for a
     single setting, for early fusion (its features depend on the other agents' poses), and when
-    the split's features would exceed :data:`FEATURE_CACHE_BYTES`.
+    the ``agents`` maps of the split (:func:`split_agents`) would exceed
+    :data:`FEATURE_CACHE_BYTES`.
     """
     if settings_count < 2 or isinstance(detector, EarlyFusion):
         return None
-    db = CoUAVs(data, version=version, layout=layout)
-    agents = sum(len(db.agents(t)) for scene in db.split(split) for t in db.samples(scene))
     grid = cfg.model.grid.grid()
     size = agents * cfg.model.encoder.bev_channels * grid.rows * grid.cols * 4  # float32
     return CachedFeatures() if size <= FEATURE_CACHE_BYTES else None
@@ -329,9 +335,10 @@ def evaluate_checkpoints(
             on_progress(done[0], total)
 
     count = Counter(label for label, *_ in plan)
+    agents = split_agents(data, split, version, layout) if max(count.values(), default=0) > 1 else 0
     caches = {
-        label: shared_features(detector, cfg, count[label], data, split, version, layout)
-        for label, detector, cfg, _ in plan
+        label: shared_features(detector, cfg, count[label], agents)
+        for label, (detector, cfg) in zip(_run_labels(checkpoints), loaded, strict=True)
     }
     rows: list[ResultRow] = []
     for label, detector, cfg, setting in plan:

@@ -24,7 +24,7 @@ def test_the_closing_line_compares_val_with_the_training_split(capsys: pytest.Ca
         ROW,
     ]
     train_row = dataclasses.replace(ROW, ap30=0.875, ap50=0.75)
-    demo._explain_ap(demo._full_budget_ap(val), train_row, 40)
+    demo._explain_ap(demo.full_budget_row(val), train_row, 40)
     out = capsys.readouterr().out
     assert "val AP@0.5 12.5, AP@0.3 25.0" in out
     assert "training samples AP@0.5 75.0, AP@0.3 87.5" in out

@@ -98,14 +98,7 @@ def _demo_model(dataroot: Path, out: Path, steps: int, stage: _Stages) -> int:
 
     run_dir = out / "run-where2comm"
     stage(f"train Where2comm for {steps} steps (1 round, 3 UAVs per sample)")
-    cfg = resolve_run_config(
-        overrides=[
-            f"train.steps={steps}",
-            f"train.checkpoint_every={steps}",
-            f"train.warmup_steps={max(1, steps // 10)}",
-            *DEMO_TRAINING,
-        ]
-    )
+    cfg = resolve_run_config(overrides=training_overrides(steps))
     with StepBar("train where2comm") as bar:
         summary = train.train(
             dataroot, run_dir, cfg, device="cpu", resume=run_dir.is_dir(), on_step=bar.update
@@ -125,13 +118,23 @@ def _demo_model(dataroot: Path, out: Path, steps: int, stage: _Stages) -> int:
             [run_dir], dataroot, out / "eval-train", split="train", sweep=full, device="cpu",
             on_progress=on_progress,
         )  # fmt: skip
-    _explain_ap(_full_budget_ap(val), rows[0], steps)
+    _explain_ap(full_budget_row(val), rows[0], steps)
     stage.finish()
     return 0
 
 
-def _full_budget_ap(rows: list[ResultRow]) -> ResultRow:
-    """The val row of the default setting (full budget, 1 round, no noise)."""
+def training_overrides(steps: int) -> list[str]:
+    """The run-config overrides of the demo's training run of ``steps`` steps."""
+    return [
+        f"train.steps={steps}",
+        f"train.checkpoint_every={steps}",
+        f"train.warmup_steps={max(1, steps // 10)}",
+        *DEMO_TRAINING,
+    ]
+
+
+def full_budget_row(rows: list[ResultRow]) -> ResultRow:
+    """The row of the default setting (full budget, 1 round, no noise)."""
     return next(r for r in rows if r.budget == 1.0 and r.rounds == 1 and r.loc_noise_m == 0.0)
 
 

@@ -231,8 +231,9 @@ def test_settings_sharing_one_encoding_give_the_rows_of_encoding_per_setting(
     tiny_dataset: Path, checkpoint: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     detector, cfg = load_detector(checkpoint, torch.device("cpu"))
-    assert evaluation.shared_features(detector, cfg, 6, tiny_dataset, "val", None) is not None
-    assert evaluation.shared_features(detector, cfg, 1, tiny_dataset, "val", None) is None
+    agents = evaluation.split_agents(tiny_dataset, "val", None)
+    assert evaluation.shared_features(detector, cfg, 6, agents) is not None
+    assert evaluation.shared_features(detector, cfg, 1, agents) is None
     encoded = []
     real = type(detector).encode
     monkeypatch.setattr(
