@@ -7,11 +7,12 @@ The committed paper run (``make bench-paper``) trains its backbone, ``no_collab`
 for ``Plan.backbone_steps`` steps on 72 training samples, under 3 epochs. This trains the same
 configuration (``benchmarks.paper_benchmark.run_config``) once per step count, each run with its
 own full warm-up and cosine schedule, on the benchmark's own data (a finished dataset under
-``--data`` is used as it is, its code revision recorded; a missing one is generated), and
-scores each on the held-out discipline flights as the benchmark does: BEV AP@0.3/0.5/0.7 with a bootstrap interval over test frames, and the recall of the
-vehicles the ego's own cameras show. Writes ``curve.json`` (one entry per step count: the
-seconds it trained, its final loss and its result row), ``results.json``, ``timings.json`` and
-``env.json`` into ``--results``; reruns skip the finished trainings.
+``--data`` is used as it is, its code revision recorded; a missing one is generated), and scores
+each on the held-out discipline flights as the benchmark does: BEV AP@0.3/0.5/0.7 with a
+bootstrap interval over test frames, and the recall of the vehicles the ego's own cameras show.
+Writes ``curve.json`` (one entry per step count: the seconds it trained, its final loss and its
+result row), ``results.json``, ``timings.json`` and ``env.json`` into ``--results``; reruns skip
+the finished trainings.
 """
 
 from __future__ import annotations

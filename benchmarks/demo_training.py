@@ -4,11 +4,11 @@
     python benchmarks/demo_training.py --data demo_data --out demo_runs --steps 40 50 60 \
         --set train.max_rounds=1 --set train.max_agents=3
 
-Trains the default model as ``cpuav demo`` does (``demo.training_overrides``: N steps, warm-up
-a tenth of N, 1 round on 3 UAVs; then the ``--set`` overrides) once per step count and scores
-each run at full budget, one round, on val and on the training split: the demo's closing line counts learning as shown when the
-training split's AP@0.5 beats val's by ``LEARNING_MARGIN``. Prints one line per run: seconds
-per step, and both APs.
+Trains the default model as ``cpuav demo`` does (``demo.training_overrides``: N steps, warm-up a
+tenth of N, 1 round on 3 UAVs; then the ``--set`` overrides) once per step count and scores each
+run at full budget, one round, on val and on the training split: the demo's closing line counts
+learning as shown when the training split's AP@0.5 beats val's by ``LEARNING_MARGIN``. Prints
+one line per run: seconds per step, and both APs.
 """
 
 from __future__ import annotations
