@@ -13,8 +13,8 @@
    (``model.runtime.CachedFeatures``, one cache for every method).
 4. Every intermediate method starts from the whole backbone (``train.frozen_encoder``), its
    neighbour path initialised so that at step 0 it equals ``no_collab`` (the fair start), and
-   trains the same number of steps on the cache (``Plan.collab_agents`` agents per sample, a
-   CPU-budget choice): ``no_collab`` and Where2comm with every seed of the plan, When2com,
+   trains the same number of steps on the cache at the same fine-tuning rate
+   (``Plan.collab_lr``; ``Plan.collab_agents`` agents per sample, a CPU-budget choice): ``no_collab`` and Where2comm with every seed of the plan, When2com,
    V2VNet, DiscoNet, V2X-ViT (and the fusion ablation, where the plan has it) with the first.
    Late fusion exchanges the backbone's boxes; the ceiling, early fusion, starts from the
    backbone (``train.init_from``) and trains end to end.
@@ -92,13 +92,20 @@ class Plan:
     loc_noise: tuple[float, ...]
     resamples: int
     collab_agents: int = 3  # agents per training sample after the backbone (0: every agent)
+    #: every run after the backbone fine-tunes it: a quarter of the backbone's peak rate, a short
+    #: warm-up (at the backbone's 2e-3 the carried head's loss rose from 5 to 14 and its AP fell)
+    collab_lr: float = 5e-4
+    collab_warmup: int = 10
+    #: the budgets (besides 0) scored at more than one round: the ones the rounds claims compare
+    multi_round_budgets: tuple[float, ...] = (0.01, 1.0)
     smoothing_off: bool = False  # also score Where2comm with the Gaussian filter off
     ablation: bool = False  # the fusion ablation (Table 2)
     altitudes: tuple[float, ...] = (40.0, 60.0, 80.0)
 
 
-#: Sized to finish in about an hour on 2 idle cores (docs/benchmark.md gives the measured time).
-FULL = Plan((2, 0), 4, (2, 1), 2, 200, 60, 60, (0, 1), (0.001, 0.01, 0.1, 1.0), (1, 2),
+#: Sized to finish within two hours on 2 idle cores (docs/benchmark.md gives the measured time);
+#: the backbone's 800 steps from its learning curve (docs/results/backbone-curve/).
+FULL = Plan((2, 0), 4, (2, 1), 2, 800, 100, 100, (0, 1), (0.001, 0.01, 0.1, 1.0), (1, 2),
             (0.0, 0.4), 1000)  # fmt: skip
 MEDIUM = Plan((1, 0), 4, (1, 1), 2, 150, 40, 20, (0, 1), (0.01, 1.0), (1, 2), (0.0, 0.4), 300,
               altitudes=(40.0, 80.0))  # fmt: skip
@@ -151,10 +158,15 @@ def generate(root: Path, cfg: gen_config.GenerationConfig, seed: int, workers: i
 
 # --------------------------------------------------------------------------- models
 def run_config(method: str, steps: int, *, seed: int = 0, max_rounds: int = 3, agents: int = 0,
-               backbone: Path | None = None, init: Path | None = None, **fusion: bool):  # fmt: skip
+               backbone: Path | None = None, init: Path | None = None,
+               plan: Plan | None = None, **fusion: bool):  # fmt: skip
+    """A run of the benchmark; ``plan``: a run after the backbone, at the plan's fine-tuning
+    rate and warm-up."""
     sets = [f"model.method={method}", f"train.steps={steps}", f"train.max_rounds={max_rounds}",
             f"train.seed={seed}", f"train.max_agents={agents}", "train.checkpoint_every=100",
             "train.log_every=10"]  # fmt: skip
+    if plan is not None:
+        sets += [f"train.lr={plan.collab_lr}", f"train.warmup_steps={plan.collab_warmup}"]
     if backbone is not None:  # the collaboration trains on the backbone's cached features
         sets += [f"train.frozen_encoder={backbone}", "train.cache_features=true"]
     if init is not None:  # starts from the backbone's weights, trains end to end
@@ -269,11 +281,18 @@ class Scorer:
         return row
 
     def sweep(self, detector, cfg, test: TestSet, plan: Plan, run: str) -> None:
-        """Every setting the library's evaluator sweeps for this method."""
+        """Every setting the library's evaluator sweeps for this method, more than one round
+        only at zero budget and the plan's ``multi_round_budgets``."""
         sweep = evaluation.Sweep(plan.budgets, plan.rounds, plan.loc_noise, plan.smoothing_off)
         spec = registry.method(cfg.model.method)
         for setting in evaluation.settings(spec, sweep, cfg.model.comm):
-            self.score(detector, cfg, test, setting, run=run)
+            if (
+                not spec.budgeted
+                or setting.rounds == 1
+                or setting.budget == 0.0
+                or (setting.budget in plan.multi_round_budgets)
+            ):
+                self.score(detector, cfg, test, setting, run=run)
 
 
 def make_test_set(name: str, root: Path, source: CachedFeatures | None, min_pixels: int) -> TestSet:
@@ -306,7 +325,7 @@ def stage_methods(roots, backbone, out: Path, plan: Plan, scorer: Scorer, tests,
     for name in ("no_collab", "where2comm", *FULL_MAP):
         for seed in plan.seeds if name in ("no_collab", "where2comm") else (first,):
             cfg = run_config(name, plan.collab_steps, seed=seed, agents=plan.collab_agents,
-                             backbone=backbone_dir)  # fmt: skip
+                             backbone=backbone_dir, plan=plan)  # fmt: skip
             label = f"{name} seed {seed}"
             detector = train_run(label, cfg, roots["train"], out / f"run-{name}-s{seed}",
                                  seconds, source)  # fmt: skip
@@ -316,7 +335,7 @@ def stage_methods(roots, backbone, out: Path, plan: Plan, scorer: Scorer, tests,
                 scorer.score(detector, cfg, dynamic, Setting(1.0, 1, cfg.model.comm.smoothing),
                              run=f"seed{seed}")  # fmt: skip
     cfg = run_config("early_fusion", plan.ceiling_steps, max_rounds=1, agents=plan.collab_agents,
-                     init=backbone_dir)  # fmt: skip
+                     init=backbone_dir, plan=plan)  # fmt: skip
     ceiling = train_run("early_fusion", cfg, roots["train"], out / "run-early_fusion", seconds)
     for test in tests:
         scorer.score(ceiling, cfg, test, Setting(1.0, 1), run="seed0", cached=False)
@@ -324,7 +343,8 @@ def stage_methods(roots, backbone, out: Path, plan: Plan, scorer: Scorer, tests,
         return
     for label, mha, spe, scm in ABLATION:
         cfg = run_config("where2comm", plan.collab_steps, seed=first, agents=plan.collab_agents,
-                         backbone=backbone_dir, use_mha=mha, use_spe=spe, use_scm=scm)  # fmt: skip
+                         backbone=backbone_dir, plan=plan, use_mha=mha, use_spe=spe,
+                         use_scm=scm)  # fmt: skip
         if all((mha, spe, scm)):  # the full fusion is the Where2comm run itself
             detector = trained[("where2comm", first)][0]
         else:
