@@ -8,7 +8,8 @@ Measurement only (no asserts): prints Markdown tables. Each generation runs as a
 ``--paper-flight`` times the first flight of `paper` instead: its preparation step by step,
 the full pipeline against its renders alone, the two taken in turn sample by sample in one
 process (``interleaved_seconds``: a drift of the machine's speed touches both sides of the
-ratio), ``--repeats`` times, and what preparing the next flight on a thread while one renders
+ratio, but no sample's helper work may overlap the next sample's renders), then as whole
+flights in turn (the pipeline as it runs), ``--repeats`` times each, and what preparing the next flight on a thread while one renders
 saves over a run of ``--prefetch-flights`` flights (1 worker).
 """
 
@@ -167,6 +168,18 @@ def paper_flight(preset: str, prefetch_flights: int, repeats: int) -> None:
     print(f"\n{len(scene.times_s) * len(world.camera_names)} images; town and network cached, as "
           f"for every flight of a town but its worker's first; median ratio "
           f"{np.median(ratios):.3f} (min {min(ratios):.3f}, max {max(ratios):.3f})")  # fmt: skip
+    print(
+        "\nWhole flights in turn (the pipeline as it runs: a sample's helper work overlaps the "
+        "next sample's renders, which the interleaved runs above forbid; fair on an idle "
+        "machine only)\n"
+    )
+    print("| run | render-only s | pipeline s | ratio |")
+    print("|---:|---:|---:|---:|")
+    for run in range(1, repeats + 1):
+        whole_s = pipeline_seconds(cfg)
+        passes_s, silhouettes_s, _ = render_only_seconds(cfg)
+        alone_s = passes_s + silhouettes_s
+        print(f"| {run} | {alone_s:.1f} | {whole_s:.1f} | {whole_s / alone_s:.3f} |")
     if prefetch_flights < 2:
         return
     with_prefetch, without = _run_flights(cfg, prefetch_flights)

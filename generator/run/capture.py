@@ -2,14 +2,16 @@
 
 A worker builds the flight's world once and renders every sample with one renderer; everything
 else a sample needs — annotating each camera, the BEV maps, encoding and writing the pictures —
-runs on a small thread pool of the lowest priority beside the renderer, at most one sample
-behind it; when the pool lags more than :data:`FINISH_BACKLOG` frames, the render thread finishes
-the next frame (its numpy post-processing) itself. Last come the flight's records, as a fragment under ``DATAROOT/.cpuav/flights/``
-(the flight's 'done' mark).
+runs on a small thread pool of the lowest priority beside the renderer, while the renderer goes
+on with the next sample (at most :data:`SAMPLES_IN_FLIGHT` samples of pictures in memory); when
+the pool lags more than :data:`FINISH_BACKLOG` frames, the render thread finishes the next frame
+(its numpy post-processing) itself. Last come the flight's records, as a fragment under
+``DATAROOT/.cpuav/flights/`` (the flight's 'done' mark).
 """
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
@@ -32,21 +34,35 @@ T = TypeVar("T")
 
 #: Frames waiting for the helpers beyond which the render thread finishes the next one itself.
 FINISH_BACKLOG = 2
+#: Samples whose helper work may be pending at once: the one being rendered and the one before
+#: it, so that a sample's annotation and writes overlap the next sample's renders.
+SAMPLES_IN_FLIGHT = 2
 
 
 class _Background:
     """Runs a sample's annotation, encoding and writes on a thread pool beside the renderer, at
-    the lowest priority (:func:`~coperception_uavs.threads.lower_priority`); :meth:`drain` waits
-    for all of it (the capture drains before each sample: bounded memory)."""
+    the lowest priority (:func:`~coperception_uavs.threads.lower_priority`), grouped by sample:
+    :meth:`start_sample` opens a group once fewer than ``samples_in_flight`` are pending
+    (bounded memory), :meth:`drain` waits for all of them."""
 
-    def __init__(self, dataroot: Path, threads: int = 2, finish_backlog: int = FINISH_BACKLOG):
+    def __init__(self, dataroot: Path, threads: int = 2, finish_backlog: int = FINISH_BACKLOG,
+                 samples_in_flight: int = SAMPLES_IN_FLIGHT):  # fmt: skip
         self._root = dataroot
         self._pool = ThreadPoolExecutor(
             max_workers=threads, thread_name_prefix="cpuav-write", initializer=lower_priority
         )
-        self._pending: list[Future] = []
+        self._samples: deque[list[Future]] = deque([[]])
+        self._samples_in_flight = samples_in_flight
         self._finishing: list[Future] = []
         self._finish_backlog = finish_backlog
+
+    def start_sample(self) -> None:
+        """Work submitted from now on belongs to a new sample; first waits for the oldest
+        samples' work until fewer than ``samples_in_flight`` groups remain pending."""
+        while len(self._samples) >= self._samples_in_flight:
+            for fut in self._samples.popleft():
+                fut.result()
+        self._samples.append([])
 
     def finish(self, raw: RawFrame) -> Future[CameraFrame]:
         """``raw.finish()`` on the pool, or at once on the calling (render) thread when
@@ -64,7 +80,7 @@ class _Background:
     def compute(self, fn: Callable[..., T], *args) -> Future[T]:
         """``fn(*args)`` on the pool; its result is for the sample being captured."""
         future = self._pool.submit(fn, *args)
-        self._pending.append(future)
+        self._samples[-1].append(future)
         return future
 
     def write(self, relpath: str, make_bytes: Callable[[], bytes]) -> None:
@@ -72,9 +88,10 @@ class _Background:
         self.compute(lambda: io.write_bytes(self._root / relpath, make_bytes()))
 
     def drain(self) -> None:
-        pending, self._pending = self._pending, []
-        for fut in pending:
-            fut.result()
+        while self._samples:
+            for fut in self._samples.popleft():
+                fut.result()
+        self._samples.append([])
 
     def close(self) -> None:
         self.drain()
@@ -99,11 +116,11 @@ def capture_flight(
     )
     background = _Background(dataroot)
     bev_index = bev.TownBevIndex.of(scene.town)
-    samples = []
+    samples: list[Future[records.SampleCapture]] = []
     try:
         with SceneRenderer(world) as renderer:
             for index, t in enumerate(scene.times_s):
-                background.drain()  # bounded memory: at most one sample of pictures in flight
+                background.start_sample()
                 samples.append(
                     _capture_sample(cfg, scene, world, renderer, bev_index, index, t, background)
                 )
@@ -111,13 +128,14 @@ def capture_flight(
         background.drain()
     finally:
         background.close()
-    capture = records.FlightCapture(spec, tuple(samples))
+    capture = records.FlightCapture(spec, tuple(sample.result() for sample in samples))
     writer.write_fragment(dataroot, spec, records.flight_records(cfg, seed, capture, scene.rig))
 
 
 def _capture_sample(
     cfg, scene: FlightScene, world, renderer, bev_index, index: int, t: float, background
-):
+) -> Future[records.SampleCapture]:
+    """Renders one sample; its annotation, pictures and record follow on the helpers."""
     spec, vehicles = scene.spec, scene.traffic.vehicles
     states = scene.traffic.state(t)
     positions, quaternions = scene.swarm.poses(t)
@@ -146,19 +164,24 @@ def _capture_sample(
             _annotate_camera, frame, silhouette, make_transform(*raw.pose), cam, corners
         )
         _write_camera_files(background, layout.image_filename(spec, channel, timestamp), frame, cfg)
-    sample_ann = annotate.annotate_sample(
-        {channel: boxes.result() for channel, boxes in camera_boxes.items()},
-        states.xy, positions[:, :2], vehicles, cfg.annotation,
-    )  # fmt: skip
-    return records.SampleCapture(
-        index=index,
-        uav_translations=positions,
-        uav_rotations=quaternions,
-        bev_translations=np.array(bev_t),
-        bev_rotations=np.array(bev_q),
-        annotations=_vehicle_annotations(sample_ann, states, vehicles),
-        camera_boxes=sample_ann.camera_boxes,
-    )
+
+    def assemble() -> records.SampleCapture:
+        # submitted after every camera's tasks (the pool takes them in order: no deadlock)
+        sample_ann = annotate.annotate_sample(
+            {channel: boxes.result() for channel, boxes in camera_boxes.items()},
+            states.xy, positions[:, :2], vehicles, cfg.annotation,
+        )  # fmt: skip
+        return records.SampleCapture(
+            index=index,
+            uav_translations=positions,
+            uav_rotations=quaternions,
+            bev_translations=np.array(bev_t),
+            bev_rotations=np.array(bev_q),
+            annotations=_vehicle_annotations(sample_ann, states, vehicles),
+            camera_boxes=sample_ann.camera_boxes,
+        )
+
+    return background.compute(assemble)
 
 
 def _annotate_camera(

@@ -250,6 +250,29 @@ def test_the_capture_helpers_run_at_the_lowest_priority(tmp_path: Path) -> None:
     assert os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) != threads.HELPER_NICE
 
 
+def test_a_sample_starts_once_only_the_one_before_it_is_pending(tmp_path: Path) -> None:
+    """At most ``samples_in_flight`` samples' helper work is pending: starting a third sample
+    waits for the first sample's work, and not for the second's."""
+    first, second = threading.Event(), threading.Event()
+    background = capture._Background(tmp_path, threads=2, samples_in_flight=2)
+    try:
+        background.start_sample()
+        background.compute(first.wait)
+        background.start_sample()
+        pending = background.compute(second.wait)
+        starter = threading.Thread(target=background.start_sample)
+        starter.start()
+        starter.join(0.5)
+        assert starter.is_alive()  # the first sample's work is still pending
+        first.set()
+        starter.join(10)
+        assert not starter.is_alive() and not pending.done()
+    finally:
+        first.set()
+        second.set()
+        background.close()
+
+
 class _CountingFrame:
     """Stands in for a RawFrame: records the thread that finishes it."""
 
