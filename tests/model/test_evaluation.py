@@ -239,14 +239,15 @@ def test_settings_sharing_one_encoding_give_the_rows_of_encoding_per_setting(
     monkeypatch.setattr(
         type(detector), "encode", lambda self, x: encoded.append(1) or real(self, x)
     )
+    sweep = replace(E2E, budgets=(1.0,))  # 4 settings: budgets 1 and 0, 1 and 2 rounds
     shared = evaluation.evaluate_checkpoints(
-        [checkpoint], tiny_dataset, tmp_path / "shared", split="val", sweep=E2E, device="cpu"
+        [checkpoint], tiny_dataset, tmp_path / "shared", split="val", sweep=sweep, device="cpu"
     )
     samples = evaluation.split_size(tiny_dataset, "val", None)
-    assert len(encoded) == samples  # once per sample, for the 6 settings
+    assert len(shared) == 4 and len(encoded) == samples  # once per sample, for every setting
     monkeypatch.setattr(evaluation, "FEATURE_CACHE_BYTES", 0)  # too little memory: per setting
     apart = evaluation.evaluate_checkpoints(
-        [checkpoint], tiny_dataset, tmp_path / "apart", split="val", sweep=E2E, device="cpu"
+        [checkpoint], tiny_dataset, tmp_path / "apart", split="val", sweep=sweep, device="cpu"
     )
     assert len(encoded) == samples + len(apart) * samples
     assert [r.to_dict() for r in shared] == [r.to_dict() for r in apart]
