@@ -9,8 +9,9 @@ Measurement only (no asserts): prints Markdown tables. Each generation runs as a
 the full pipeline against its renders alone, the two taken in turn sample by sample in one
 process (``interleaved_seconds``: a drift of the machine's speed touches both sides of the
 ratio, but no sample's helper work may overlap the next sample's renders), then as whole
-flights in turn (the pipeline as it runs), ``--repeats`` times each, and what preparing the next flight on a thread while one renders
-saves over a run of ``--prefetch-flights`` flights (1 worker).
+flights in turn (the pipeline as it runs), ``--repeats`` times each, and what preparing the
+next flight on a thread while one renders saves over a run of ``--prefetch-flights`` flights
+(1 worker).
 """
 
 from __future__ import annotations

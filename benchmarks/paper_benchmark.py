@@ -14,8 +14,9 @@
 4. Every intermediate method starts from the whole backbone (``train.frozen_encoder``), its
    neighbour path initialised so that at step 0 it equals ``no_collab`` (the fair start), and
    trains the same number of steps on the cache at the same fine-tuning rate
-   (``Plan.collab_lr``; ``Plan.collab_agents`` agents per sample, a CPU-budget choice): ``no_collab`` and Where2comm with every seed of the plan, When2com,
-   V2VNet, DiscoNet, V2X-ViT (and the fusion ablation, where the plan has it) with the first.
+   (``Plan.collab_lr``; ``Plan.collab_agents`` agents per sample, a CPU-budget choice):
+   ``no_collab`` and Where2comm with every seed of the plan, When2com, V2VNet, DiscoNet,
+   V2X-ViT (and the fusion ablation, where the plan has it) with the first.
    Late fusion exchanges the backbone's boxes; the ceiling, early fusion, starts from the
    backbone (``train.init_from``) and trains end to end.
 5. Everything is scored on the test flights: BEV AP@0.3/0.5/0.7 with a bootstrap interval over
