@@ -268,7 +268,7 @@ class _Decoder:
     c: float  # reversed-Z (mjDEPTH_ZEROFAR) to metres, in float32 like glFrustum: z = d / (b + c)
     d: float
     far: float
-    rays: dict[str, np.ndarray]  # per direction, camera-frame pixel rays <float32: H*W, 3>
+    rays: dict[str, tuple[np.ndarray, np.ndarray]]  # per direction, :func:`_ray_tables`
     town: Town
 
     @classmethod
@@ -278,7 +278,7 @@ class _Decoder:
         far = np.float32(model.vis.map.zfar * model.stat.extent)
         c_coef = -(far + near) / (far - near)
         d_coef = -(np.float32(2) * far * near) / (far - near)
-        rays = {cam.direction: _pixel_rays(cam.intrinsic, width, height) for cam in world.rig}
+        rays = {cam.direction: _ray_tables(cam.intrinsic, width, height) for cam in world.rig}
         return cls(
             float(np.float32(-0.5) * c_coef - np.float32(0.5)),
             float(np.float32(-0.5) * d_coef), float(far), rays, world.town,
@@ -298,10 +298,20 @@ class _Decoder:
         flat = np.flatnonzero(ground)
         if flat.size == 0:
             return
+        rows, cols = np.divmod(flat, ground.shape[1])
+        ray_x, ray_y = self.rays[frame.direction]
         r_cv, t = frame.pose
-        # Ground xy = t + R[:2] @ (ray * z); float32 keeps the ~300k-pixel sweep cheap.
-        directions = self.rays[frame.direction][flat] @ r_cv[:2].T.astype(np.float32)  # [n, 2]
-        xy = directions * depth.ravel()[flat, None] + t[:2].astype(np.float32)
+        r32, t32 = r_cv[:2].astype(np.float32), t[:2].astype(np.float32)
+        z = depth.ravel()[flat]
+        # Ground xy = t + R[:2] @ (ray * z), ray = (x[col], y[row], 1): per axis a column term
+        # plus a row term, gathered from tables of W and H entries (float32: a ~300k-pixel sweep).
+        xy = np.empty((flat.size, 2), dtype=np.float32)
+        for axis in (0, 1):
+            by_col = r32[axis, 0] * ray_x
+            by_row = r32[axis, 1] * ray_y + r32[axis, 2]
+            coord = np.add(by_col[cols], by_row[rows], out=xy[:, axis])
+            coord *= z
+            coord += t32[axis]
         semantic.ravel()[flat] = ground_class_at(self.town, xy)
 
 
@@ -331,8 +341,9 @@ class RawFrame:
         depth = self.decoder.depth(self.zbuffer, segid)
         semantic = instance = None
         if "segmentation" in self.passes:
-            semantic = self.table.semantic[segid]
-            instance = self.table.instance[segid]
+            index = segid.astype(np.intp)  # once for both tables (numpy would cast per lookup)
+            semantic = np.take(self.table.semantic, index)
+            instance = np.take(self.table.instance, index)
             self.decoder.label_ground(self, segid == self.table.ground, depth, semantic)
         return CameraFrame(self.rgb, semantic, instance, depth if "depth" in self.passes else None)
 
@@ -401,8 +412,13 @@ def _scene_option(visible: tuple[int, ...]) -> mujoco.MjvOption:
     return option
 
 
-def _pixel_rays(k: np.ndarray, width: int, height: int) -> np.ndarray:
-    """Camera-frame rays <float32: H*W, 3> with z = 1 through the pixel centres (row-major)."""
-    u, v = np.meshgrid(np.arange(width) + 0.5, np.arange(height) + 0.5)
-    pixels = np.stack([u.ravel(), v.ravel(), np.ones(u.size)], axis=1)
-    return (pixels @ np.linalg.inv(k).T).astype(np.float32)
+def _ray_tables(k: np.ndarray, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+    """The camera-frame rays with z = 1 through the pixel centres, as their x per column
+    <float32: W> and their y per row <float32: H>: for a pinhole without skew (MuJoCo's camera)
+    x depends on the column only and y on the row only."""
+    if k[0, 1] != 0 or k[1, 0] != 0 or tuple(k[2]) != (0, 0, 1):
+        raise ValueError(f"the rig's intrinsics are not a pinhole without skew: {k.tolist()}")
+    k_inv = np.linalg.inv(k)
+    x = (np.arange(width) + 0.5) * k_inv[0, 0] + k_inv[0, 2]
+    y = (np.arange(height) + 0.5) * k_inv[1, 1] + k_inv[1, 2]
+    return x.astype(np.float32), y.astype(np.float32)

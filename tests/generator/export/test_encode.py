@@ -82,8 +82,8 @@ def test_jpeg_is_deterministic_and_decodes_to_the_image() -> None:
 
 def test_uint16_png_decodes_identically_in_pillow_and_opencv() -> None:
     values = np.random.default_rng(2).integers(0, 65535, (7, 13), dtype=np.uint16)
-    for predict_up in (False, True):
-        data = encode.uint16_png(values, predict_up=predict_up)
+    for smooth in (False, True):
+        data = encode.uint16_png(values, smooth=smooth)
         np.testing.assert_array_equal(
             cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED), values
         )

@@ -214,13 +214,17 @@ def test_environment_is_the_version_the_revision_mujoco_the_gl_renderer_and_enco
     import zlib
 
     import cv2
+    import deflate
     import mujoco
     from OpenGL import GL
 
     env = identity.environment()
     assert env["package_version"] == coperception_uavs.__version__
     assert env["mujoco_version"] == mujoco.__version__
-    assert env["encoders"] == f"opencv {cv2.__version__}, zlib {zlib.ZLIB_RUNTIME_VERSION}"
+    assert env["encoders"] == (
+        f"opencv {cv2.__version__}, zlib {zlib.ZLIB_RUNTIME_VERSION}, "
+        f"deflate (libdeflate) {deflate.__version__}"
+    )
     context = mujoco.GLContext(1, 1)
     try:
         context.make_current()
