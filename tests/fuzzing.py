@@ -160,7 +160,11 @@ def config_mapping(cls: type) -> st.SearchStrategy:
 
 
 FIELDS = _fields(config.GenerationConfig) | _fields(model_config.RunConfig)
-DEEP = st.integers(1, 3000).map(lambda n: "[" * n + "]" * n)
+#: Flow levels of a YAML file too deep to read: PyYAML's composer recurses per level and stops
+#: near 500 at Python's default limit. Deeper files cost more to refuse (its scanner is quadratic
+#: in the open levels: 0.8 s at 1,000, 1.4 s at 5,000 against 0.2 s at 600), not more coverage.
+TOO_DEEP = 600
+DEEP = st.integers(1, TOO_DEEP).map(lambda n: "[" * n + "]" * n)
 RAW_VALUES = st.one_of(
     TEXT,
     st.sampled_from(["nan", ".nan", ".inf", "-.inf", "1e400", "1.0e+400", "9" * 400, "true",
@@ -203,7 +207,7 @@ def make_workspace(root: Path) -> Path:
     (root / "good.yaml").write_text("swarm: {num_uavs: 2}\n")
     (root / "bad.yaml").write_text("dataset: [unclosed\n")
     (root / "list.yaml").write_text("- 1\n- 2\n")
-    (root / "deep.yaml").write_text("a: " + "[" * 5000 + "]" * 5000 + "\n")
+    (root / "deep.yaml").write_text("a: " + "[" * TOO_DEEP + "]" * TOO_DEEP + "\n")
     return root
 
 

@@ -23,6 +23,7 @@ from tests.fuzzing import (
     OVERRIDES,
     SCALE,
     TEXT,
+    TOO_DEEP,
     make_workspace,
 )
 
@@ -209,7 +210,8 @@ def test_found_holes_are_config_errors_naming_the_key(override: str, key: str):
 
 
 @pytest.mark.parametrize(
-    "content", [b"a: " + b"[" * 5000 + b"]" * 5000, b"swarm: {num_uavs: \xff}", b"\x00\x81"]
+    "content",
+    [b"a: " + b"[" * TOO_DEEP + b"]" * TOO_DEEP, b"swarm: {num_uavs: \xff}", b"\x00\x81"],
 )
 def test_unreadable_config_files_are_config_errors(content: bytes, tmp_path: Path):
     path = tmp_path / "c.yaml"
