@@ -2,6 +2,7 @@
 
     python benchmarks/render.py --preset tiny --repeats 5
     python benchmarks/render.py --preset paper --looks plain defaults shadows --repeats 1 [--samples 4]
+    python benchmarks/render.py --preset paper --helpers [--samples 4]
 
 Measurement only: prints a Markdown table (median / p90 ms per image, images per second).
 ``--looks`` compares appearance settings (:data:`LOOKS`) on the same flight instead, camera by
@@ -10,6 +11,9 @@ machine's speed touches every look alike): the render thread's work per image (G
 readbacks, plus the silhouette pass where a vehicle is in view, as the pipeline does), the
 helpers' numpy work that finishes the frame, and their sum, the per-image render time, against
 the first look (``--looks plain defaults``: the issue's "defaults ≤ 1.3× the plain scene").
+``--helpers`` times, step by step, the work the capture's helper threads do per camera beside
+the render thread (finishing the frame, the four encoders, the annotation, the BEV maps), in one
+thread on an otherwise idle machine, at ``--samples`` sample times of flight 0.
 """
 
 from __future__ import annotations
@@ -23,6 +27,8 @@ from collections.abc import Callable
 import numpy as np
 
 from coperception_uavs import config
+from coperception_uavs.geometry import make_transform
+from generator.export import annotate, bev, encode
 from generator.render.renderer import SceneRenderer
 from generator.render.world import build_world
 from generator.scene.flight import prepare_flight
@@ -48,7 +54,11 @@ def main() -> None:
     parser.add_argument(
         "--samples", type=int, default=4, help="with --looks: sample times spread over the flight"
     )
+    parser.add_argument("--helpers", action="store_true", help="time the helpers' steps instead")
     args = parser.parse_args()
+    if args.helpers:
+        helper_work(args.preset, args.seed, args.samples)
+        return
     if args.looks:
         compare_looks(args.preset, args.looks, args.repeats, args.seed, args.samples)
         return
@@ -176,6 +186,83 @@ def _print_look_table(looks, geoms, gl_ms, finish_ms) -> None:
         )
     print("\nms are means per image; the pipeline's per-image render time is the render + "
           "finishing column (finishing runs on the helper threads, but it is rendering work).")  # fmt: skip
+
+
+def helper_work(preset: str, seed: int, samples: int) -> None:
+    """Mean ms per camera of each step of the helpers' work (``generator/run/capture.py``) on
+    flight 0, against the render thread's GL work of the same cameras."""
+    cfg = config.preset(preset)
+    scene = prepare_flight(cfg, seed, config.flight_plan(cfg)[0])
+    world = build_world(
+        scene.town, scene.traffic.vehicles, cfg.swarm.num_uavs, scene.rig, cfg.render, scene.look
+    )
+    bev_index = bev.TownBevIndex.of(scene.town)
+    times = scene.times_s
+    picked = [times[i] for i in np.linspace(0, len(times) - 1, min(samples, len(times))).round()
+              .astype(int)]  # fmt: skip
+    steps: dict[str, list[float]] = {}
+
+    def timed(step: str, fn: Callable[..., object], *args) -> object:
+        start = time.perf_counter()
+        result = fn(*args)
+        steps.setdefault(step, []).append(1e3 * (time.perf_counter() - start))
+        return result
+
+    cameras = 0
+    with SceneRenderer(world) as renderer:
+        for channel in world.camera_names:  # warm-up: texture upload, shader compilation, caches
+            renderer.render(channel)
+        for t in picked:
+            states = scene.traffic.state(t)
+            positions, quaternions = scene.swarm.poses(t)
+            world.set_state(states, positions, quaternions)
+            corners = annotate.vehicle_box_corners(states, scene.traffic.vehicles)
+            bev_ms = []
+            for k in range(cfg.swarm.num_uavs):
+                start = time.perf_counter()
+                encode.bev_png(bev.render_bev(bev_index, scene.traffic.vehicles, states,
+                                              positions[k], quaternions[k], cfg.annotation))  # fmt: skip
+                bev_ms.append(1e3 * (time.perf_counter() - start))
+            for channel in world.camera_names:
+                cameras += 1
+                start = time.perf_counter()
+                raw = renderer.render_raw(channel)
+                silhouette = renderer.silhouettes_raw(channel) if raw.may_show_vehicles else None
+                steps.setdefault("render thread: GL passes and readbacks", []).append(
+                    1e3 * (time.perf_counter() - start)
+                )
+                frame = timed("finish the frame (ids, depth, ground labels)", raw.finish)
+                timed("JPEG", encode.jpeg, frame.rgb, cfg.render.jpeg_quality)
+                timed("semantic PNG", encode.semantic_png, frame.semantic)
+                timed("instance PNG", encode.uint16_png, frame.instance)
+                timed("depth PNG", encode.depth_png, frame.depth)
+                cam = world.camera(channel)
+                timed(
+                    "annotation (silhouette ids, 2D boxes)", _annotate, frame, silhouette,
+                    make_transform(*raw.pose), cam, corners,
+                )  # fmt: skip
+            share = sum(bev_ms) / len(world.camera_names)
+            steps.setdefault("BEV maps (a sample's, per camera)", []).extend(
+                [share] * len(world.camera_names)
+            )
+    gl_name = "render thread: GL passes and readbacks"
+    print(f"preset `{preset}` flight 0, {len(picked)} sample times, {cameras} cameras, "
+          "each step in turn in one thread\n")  # fmt: skip
+    print("| step | mean ms per camera | p90 ms |")
+    print("|---|---:|---:|")
+    for name, ms in steps.items():
+        print(f"| {name} | {np.mean(ms):.2f} | {np.percentile(ms, 90):.2f} |")
+    helpers = sum(np.mean(ms) for name, ms in steps.items() if name != gl_name)
+    print(f"| **helpers, all steps** | **{helpers:.2f}** | |")
+    print(f"\nhelper work / render thread's GL work: {helpers / np.mean(steps[gl_name]):.3f}")
+
+
+def _annotate(frame, silhouette, camera_to_global, cam, corners) -> object:
+    """One camera's boxes, as the capture's ``_annotate_camera`` makes them."""
+    return annotate.annotate_camera(
+        frame.instance, None if silhouette is None else silhouette.finish(),
+        camera_to_global, cam.intrinsic, cam.width, cam.height, corners,
+    )  # fmt: skip
 
 
 if __name__ == "__main__":
