@@ -11,8 +11,12 @@ $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 	# The CPU build of torch first: a looser requirement would pull a multi-GB CUDA build.
-	$(BIN)/python -m pip install -q torch==2.13.0
-	$(BIN)/python -m pip install -q -e '.[dev,ray,viewer,tensorboard]'
+	$(BIN)/python -m pip install -q --no-compile torch==2.13.0
+	$(BIN)/python -m pip install -q --no-compile -e '.[dev,ray,viewer,tensorboard]'
+	# Byte-compile what pip installed, on every core: pip compiles file by file on one, and did
+	# so for 62 of the 100 s of this set-up on 2 cores (docs/results/idle-050eec2). Like pip,
+	# this skips the few files written in a newer Python's syntax.
+	$(BIN)/python -c "import compileall, sysconfig; [compileall.compile_dir(d, quiet=2, workers=0) for d in {sysconfig.get_path('purelib'), sysconfig.get_path('platlib')}]"
 	touch $(STAMP)
 
 demo: $(STAMP)
