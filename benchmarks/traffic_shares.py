@@ -8,8 +8,8 @@ network, and the simulation's time per flight.
 The first form takes, per (town, altitude) cell of the preset's flight plan, its first
 discipline and its first dynamic flight, and measures at every sample time (boxes in view,
 shares of the annotated boxes) and every second (stopped share of the driving vehicles, overlap
-pairs at BEV IoU > 0.05, driving vehicles whose centre is off the roadway, and those with a
-corner over a curb), and the simulation's time per flight (run again, road network cached). Boxes in view per image are estimated by
+pairs at BEV IoU > 0.05, driving vehicles whose centre is off the carriageway, and those with
+a corner over a curb), and the simulation's time per flight (run again, road network cached). Boxes in view per image are estimated by
 frustum projection with the rig's intrinsics (``generator.scene.coverage``, devkit's
 ``BoxVisibility.ANY`` rule; annotated = in view and in line of sight of some camera within
 ``annotation.range_m``). Towns are built with a coarse ground texture (drawn last: the layout
@@ -40,7 +40,9 @@ from generator.scene.flight import FlightScene, prepare_flight
 from generator.scene.town import Town
 from generator.scene.traffic import Traffic, simulate_traffic
 
-_ON_ROAD = (schema.SEM["roadway"], schema.SEM["lane_marking"])
+#: The carriageway's classes, curb-parking strips included: the curb is at the strip's outer
+#: edge (``ground.Road.carriage_hw``), so a corner over a strip is not over a curb.
+_ON_ROAD = (schema.SEM["roadway"], schema.SEM["lane_marking"], schema.SEM["parking"])
 
 
 def held_out_flights(cfg: GenerationConfig) -> list[FlightSpec]:
@@ -74,8 +76,8 @@ def overlap_pairs(corners: np.ndarray, min_iou: float = 0.05) -> int:
 
 
 def off_road(town: Town, corners: np.ndarray, driving: np.ndarray) -> tuple[int, int]:
-    """Driving vehicles whose footprint centre is off the roadway, and those with only a
-    corner of it beyond the roadway (over a curb at a turn)."""
+    """Driving vehicles whose footprint centre is off the carriageway, and those with only a
+    corner of it beyond the carriageway (over a curb at a turn)."""
     points = np.concatenate([corners, corners.mean(axis=1, keepdims=True)], axis=1)
     rows, cols = town.grid.cell_of(points.reshape(-1, 2))
     last = town.ground_classes.shape[0] - 1

@@ -1,7 +1,8 @@
 """Road cross-sections and the ground they paint: class raster and texture (vectorised numpy).
 
 Every road is straight and two-way: lanes on both sides of the centre line, an optional
-curb-parking strip on each side, then a sidewalk. The ground raster follows the town's raster
+curb-parking strip on each side, then a sidewalk; at a crossing the curb turns each corner on a
+quarter circle (:data:`CURB_RADIUS_M`). The ground raster follows the town's raster
 convention (docs/contracts.md: row 0 = north edge, column 0 = west edge).
 """
 
@@ -19,6 +20,11 @@ PARKING_STRIP_M = 2.5
 CROSSING_MARGIN_M = 4.0
 #: No curb parking or street furniture this close to the town edge (U-turn area).
 EDGE_CLEAR_M = 25.0
+#: Radius of the rounded curb at each corner of a crossing: the carriageway takes the corner
+#: of the sidewalk outside a quarter circle tangent to both curbs, where turning vehicles cut it.
+#: At most the narrowest sidewalk (3 m), so the rounding stays in the corner's sidewalk square,
+#: which holds no street furniture (blocks.street_side keeps 2 m clear beyond the sidewalks).
+CURB_RADIUS_M = 3.0
 _LINE_M = 0.2
 
 Rect = tuple[float, float, float, float]  # (x0, x1, y0, y1)
@@ -97,6 +103,7 @@ def _road_masks(
     outer, land = np.logical_or.outer, np.logical_and.outer
     side = outer(np.abs(rows.u) < rows.outer_hw, np.abs(cols.u) < cols.outer_hw)
     road = outer(np.abs(rows.u) < rows.carriage_hw, np.abs(cols.u) < cols.carriage_hw)
+    road |= np.add.outer(_corner_term(rows), _corner_term(cols)) > CURB_RADIUS_M**2
     edge_zone_r, edge_zone_c = (
         np.abs(y) > extent / 2 - EDGE_CLEAR_M,
         np.abs(x) > extent / 2 - EDGE_CLEAR_M,
@@ -108,6 +115,16 @@ def _road_masks(
     parking = land(free_r, strip_c) | land(strip_r, free_c)
     marks = _markings(cols, rows, y, 1.0) | _markings(rows, cols, x, -1.0).T
     return {"sidewalk": side, "roadway": road, "parking": parking & ~marks, "lane_marking": marks}
+
+
+def _corner_term(profile: _Profile) -> np.ndarray:
+    """Per row or column, the squared distance term of the rounded curb corners: a pixel at
+    distances ``dr``, ``dc`` beyond two crossing curbs (both in ``[0, R)``) is carriageway where
+    ``(R - dr)² + (R - dc)² > R²``, outside the quarter circle of radius R tangent to both curbs;
+    ``-inf`` beyond ``[0, R)``, so that the sum there never exceeds R²."""
+    beyond = np.abs(profile.u) - profile.carriage_hw
+    near = (beyond >= 0) & (beyond < CURB_RADIUS_M)
+    return np.where(near, (CURB_RADIUS_M - beyond) ** 2, -np.inf)
 
 
 def _markings(

@@ -63,3 +63,30 @@ def test_blocks_do_not_change_the_ground(rows: int, monkeypatch: pytest.MonkeyPa
     got = paint_ground(ROADS, extent, size, False, TERRAIN, RECTS, np.random.default_rng(9))
     for a, b in zip(expected, got, strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+def test_crossing_corners_are_rounded_by_the_curb_radius() -> None:
+    """At each corner of a crossing, a pixel beyond both curbs is carriageway exactly where it
+    lies within the curb radius of both and outside the quarter circle tangent to both curbs
+    (a per-pixel computation), and the pixels along each curb are carriageway or sidewalk as
+    before."""
+    ns, ew = Road(0.0, 1, False, 3.0), Road(0.0, 2, False, 4.0)
+    size, extent = 200, 60.0  # 0.3 m pixels
+    classes, _ = paint_ground(
+        ([ns], [ew]), extent, size, False, TERRAIN, [], np.random.default_rng(0)
+    )
+    res, radius = extent / size, ground.CURB_RADIUS_M
+    carriage = {schema.SEM["roadway"], schema.SEM["lane_marking"]}
+    checked = {True: 0, False: 0}
+    for r in range(size):
+        for c in range(size):
+            x, y = -extent / 2 + (c + 0.5) * res, extent / 2 - (r + 0.5) * res
+            dc, dr = abs(x) - ns.carriage_hw, abs(y) - ew.carriage_hw
+            if not (0 <= dc < radius and 0 <= dr < radius):
+                continue  # not in a corner square of the rounding
+            rounded = (radius - dc) ** 2 + (radius - dr) ** 2 > radius**2
+            is_carriage = int(classes[r, c]) in carriage
+            assert is_carriage == rounded, (x, y)
+            assert is_carriage or classes[r, c] == schema.SEM["sidewalk"], (x, y)
+            checked[rounded] += 1
+    assert min(checked.values()) > 20  # both sides of each arc were seen
