@@ -400,8 +400,13 @@ def ground_class_at(town: Town, xy: np.ndarray) -> np.ndarray:
     xy = np.asarray(xy)
     # In the points' own precision: the float32 sweep of _label_ground stays float32.
     rows, cols = town.grid.cell_of(xy, dtype=xy.dtype if xy.dtype == np.float32 else np.float64)
-    last = town.ground_classes.shape[0] - 1
-    return town.ground_classes[np.clip(rows, 0, last), np.clip(cols, 0, last)]
+    classes = town.ground_classes
+    last = classes.shape[0] - 1
+    np.clip(rows, 0, last, out=rows)
+    np.clip(cols, 0, last, out=cols)
+    rows *= classes.shape[1]
+    rows += cols  # the flat index: one take is twice as fast as indexing by rows and columns
+    return np.take(classes.ravel(), rows)
 
 
 def _scene_option(visible: tuple[int, ...]) -> mujoco.MjvOption:
