@@ -200,6 +200,7 @@ def helper_work(preset: str, seed: int, samples: int) -> None:
     times = scene.times_s
     picked = [times[i] for i in np.linspace(0, len(times) - 1, min(samples, len(times))).round()
               .astype(int)]  # fmt: skip
+    gl_name = "render thread: GL passes and readbacks"
     steps: dict[str, list[float]] = {}
 
     def timed(step: str, fn: Callable[..., object], *args) -> object:
@@ -228,9 +229,7 @@ def helper_work(preset: str, seed: int, samples: int) -> None:
                 start = time.perf_counter()
                 raw = renderer.render_raw(channel)
                 silhouette = renderer.silhouettes_raw(channel) if raw.may_show_vehicles else None
-                steps.setdefault("render thread: GL passes and readbacks", []).append(
-                    1e3 * (time.perf_counter() - start)
-                )
+                steps.setdefault(gl_name, []).append(1e3 * (time.perf_counter() - start))
                 frame = timed("finish the frame (ids, depth, ground labels)", raw.finish)
                 timed("JPEG", encode.jpeg, frame.rgb, cfg.render.jpeg_quality)
                 timed("semantic PNG", encode.semantic_png, frame.semantic)
@@ -245,7 +244,6 @@ def helper_work(preset: str, seed: int, samples: int) -> None:
             steps.setdefault("BEV maps (a sample's, per camera)", []).extend(
                 [share] * len(world.camera_names)
             )
-    gl_name = "render thread: GL passes and readbacks"
     print(f"preset `{preset}` flight 0, {len(picked)} sample times, {cameras} cameras, "
           "each step in turn in one thread\n")  # fmt: skip
     print("| step | mean ms per camera | p90 ms |")

@@ -79,10 +79,7 @@ def off_road(town: Town, corners: np.ndarray, driving: np.ndarray) -> tuple[int,
     """Driving vehicles whose footprint centre is off the carriageway, and those with only a
     corner of it beyond the carriageway (over a curb at a turn)."""
     points = np.concatenate([corners, corners.mean(axis=1, keepdims=True)], axis=1)
-    rows, cols = town.grid.cell_of(points.reshape(-1, 2))
-    last = town.ground_classes.shape[0] - 1
-    cls = town.ground_classes[np.clip(rows, 0, last), np.clip(cols, 0, last)]
-    on = np.isin(cls, _ON_ROAD).reshape(points.shape[:2])
+    on = np.isin(town.ground_class_at(points.reshape(-1, 2)), _ON_ROAD).reshape(points.shape[:2])
     centre_off = driving & ~on[:, -1]
     return int(centre_off.sum()), int(np.sum(driving & ~centre_off & ~on.all(axis=1)))
 

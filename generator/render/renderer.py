@@ -312,7 +312,7 @@ class _Decoder:
             coord = np.add(by_col[cols], by_row[rows], out=xy[:, axis])
             coord *= z
             coord += t32[axis]
-        semantic.ravel()[flat] = ground_class_at(self.town, xy)
+        semantic.ravel()[flat] = self.town.ground_class_at(xy)
 
 
 @dataclass(frozen=True, eq=False)
@@ -393,20 +393,6 @@ class _FrustumCuller:
 
     def restore(self) -> None:
         self._model.geom_rgba[:, 3] = self._alpha
-
-
-def ground_class_at(town: Town, xy: np.ndarray) -> np.ndarray:
-    """``town.ground_classes`` <uint8: n> at global points ``xy`` <float: n, 2> (edges clamped)."""
-    xy = np.asarray(xy)
-    # In the points' own precision: the float32 sweep of _label_ground stays float32.
-    rows, cols = town.grid.cell_of(xy, dtype=xy.dtype if xy.dtype == np.float32 else np.float64)
-    classes = town.ground_classes
-    last = classes.shape[0] - 1
-    np.clip(rows, 0, last, out=rows)
-    np.clip(cols, 0, last, out=cols)
-    rows *= classes.shape[1]
-    rows += cols  # the flat index: one take is twice as fast as indexing by rows and columns
-    return np.take(classes.ravel(), rows)
 
 
 def _scene_option(visible: tuple[int, ...]) -> mujoco.MjvOption:

@@ -91,6 +91,21 @@ class Town:
         """The ``north_up`` grid of ``ground_classes`` and ``ground_rgb``."""
         return Grid(self.extent_m, self.m_per_px, "north_up")
 
+    def ground_class_at(self, xy: np.ndarray) -> np.ndarray:
+        """``ground_classes`` <uint8: n> at global points ``xy`` <float: n, 2> (edges clamped),
+        computed in the points' own precision (a float32 sweep stays float32)."""
+        xy = np.asarray(xy)
+        rows, cols = self.grid.cell_of(
+            xy, dtype=np.float32 if xy.dtype == np.float32 else np.float64
+        )
+        classes = self.ground_classes
+        last = classes.shape[0] - 1
+        np.clip(rows, 0, last, out=rows)
+        np.clip(cols, 0, last, out=cols)
+        rows *= classes.shape[1]
+        rows += cols  # the flat index: one take is twice as fast as indexing by rows and columns
+        return np.take(classes.ravel(), rows)
+
     def semantic_raster(self, m_per_px: float | None = None) -> np.ndarray:
         """Top-down semantic ids <uint8: P, P>: the ground plus solid footprints (highest wins).
 
