@@ -17,8 +17,20 @@ def run_generate(
     """(wall seconds, peak RSS MiB of the largest process) of one ``cpuav generate`` run."""
     with tempfile.TemporaryDirectory() as tmp:
         sets = [x for o in overrides for x in ("--set", o)]
-        cmd = [sys.executable, "-m", "coperception_uavs", "generate", "--preset", preset, *sets,
-               "--workers", str(workers), *extra, "--out", str(Path(tmp) / "data")]  # fmt: skip
+        cmd = [
+            sys.executable,
+            "-m",
+            "coperception_uavs",
+            "generate",
+            "--preset",
+            preset,
+            *sets,
+            "--workers",
+            str(workers),
+            *extra,
+            "--out",
+            str(Path(tmp) / "data"),
+        ]
         code = (
             "import resource, subprocess, sys, time; t = time.perf_counter(); "
             "subprocess.run(sys.argv[1:], check=True, stderr=subprocess.DEVNULL, stdout=subprocess.DEVNULL); "

@@ -42,14 +42,27 @@ def final_loss(run_dir: Path) -> float:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--data", type=Path, required=True,
-                        help="the paper benchmark's OUT: its data-* folders (generated where missing)")  # fmt: skip
+    parser.add_argument(
+        "--data",
+        type=Path,
+        required=True,
+        help="the paper benchmark's OUT: its data-* folders (generated where missing)",
+    )
     parser.add_argument("--out", type=Path, required=True, help="folder of the runs (resumable)")
     parser.add_argument("--results", type=Path, default=None, help="result files (default OUT)")
-    parser.add_argument("--steps", type=int, nargs="+", default=[200, 800],
-                        help="backbone step counts, one run each")  # fmt: skip
-    parser.add_argument("--size", choices=tuple(bench.PLANS), default="full",
-                        help="the benchmark plan whose data and backbone this follows")  # fmt: skip
+    parser.add_argument(
+        "--steps",
+        type=int,
+        nargs="+",
+        default=[200, 800],
+        help="backbone step counts, one run each",
+    )
+    parser.add_argument(
+        "--size",
+        choices=tuple(bench.PLANS),
+        default="full",
+        help="the benchmark plan whose data and backbone this follows",
+    )
     bench.add_data_arguments(parser)
     parser.add_argument("--resamples", type=int, default=1000, help="bootstrap resamples")
     args = parser.parse_args(argv)
@@ -86,8 +99,14 @@ def main(argv: list[str] | None = None) -> int:
         row = scorer.score(detector, cfg, test, Setting(1.0, 1), run=f"{steps}steps", cached=False)
         timings[f"train {name}"] = seconds[name]
         timings[f"score {name}"] = time.perf_counter() - t
-        curve.append({"steps": steps, "train_s": seconds[name], "final_loss": final_loss(run_dir),
-                      "row": asdict(row)})  # fmt: skip
+        curve.append(
+            {
+                "steps": steps,
+                "train_s": seconds[name],
+                "final_loss": final_loss(run_dir),
+                "row": asdict(row),
+            }
+        )
     write_results([s.row for s in scorer.scored], results)
     io.write_json(
         results / "curve.json",
@@ -96,10 +115,12 @@ def main(argv: list[str] | None = None) -> int:
     io.write_text(results / "timings.json", json.dumps(timings, indent=1) + "\n")
     for point in curve:
         row = point["row"]
-        print(f"{point['steps']:>5} steps ({point['train_s']:.0f} s, final loss "
-              f"{point['final_loss']:.2f}): AP@0.5 {100 * row['ap50']:.2f} "
-              f"[{100 * row['extras']['ap50_low']:.2f}, {100 * row['extras']['ap50_high']:.2f}], "
-              f"AP@0.3 {100 * row['ap30']:.2f}")  # fmt: skip
+        print(
+            f"{point['steps']:>5} steps ({point['train_s']:.0f} s, final loss "
+            f"{point['final_loss']:.2f}): AP@0.5 {100 * row['ap50']:.2f} "
+            f"[{100 * row['extras']['ap50_low']:.2f}, {100 * row['extras']['ap50_high']:.2f}], "
+            f"AP@0.3 {100 * row['ap30']:.2f}"
+        )
     return 0
 
 

@@ -28,8 +28,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--data", type=Path, required=True, help="the demo's DATAROOT")
     parser.add_argument("--out", type=Path, required=True, help="folder for the runs")
     parser.add_argument("--steps", type=int, nargs="+", default=[40, 50, 60])
-    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                        help="a run-config override (repeatable)")  # fmt: skip
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a run-config override (repeatable)",
+    )
     args = parser.parse_args(argv)
     full = evaluation.Sweep(budgets=(1.0,), rounds=(1,), loc_noise=(0.0,), smoothing_off=False)
     for steps in args.steps:
@@ -41,15 +46,22 @@ def main(argv: list[str] | None = None) -> int:
         ap = {}
         for split in ("val", "train"):
             rows = evaluation.evaluate_checkpoints(
-                [run_dir], args.data, args.out / f"eval-{steps}-{split}", split=split,
-                sweep=full, device="cpu",
-            )  # fmt: skip
+                [run_dir],
+                args.data,
+                args.out / f"eval-{steps}-{split}",
+                split=split,
+                sweep=full,
+                device="cpu",
+            )
             ap[split] = full_budget_row(rows)  # beside the zero-budget row
         shown = ap["train"].ap50 > ap["val"].ap50 + LEARNING_MARGIN
-        print(f"{steps} steps {' '.join(args.set)}: {seconds:.0f} s ({seconds / steps:.2f} s/step)"
-              f"; val AP@0.5 {100 * ap['val'].ap50:.1f} AP@0.3 {100 * ap['val'].ap30:.1f}; train "
-              f"AP@0.5 {100 * ap['train'].ap50:.1f} AP@0.3 {100 * ap['train'].ap30:.1f}; "
-              f"learning {'shown' if shown else 'not shown'}", flush=True)  # fmt: skip
+        print(
+            f"{steps} steps {' '.join(args.set)}: {seconds:.0f} s ({seconds / steps:.2f} s/step)"
+            f"; val AP@0.5 {100 * ap['val'].ap50:.1f} AP@0.3 {100 * ap['val'].ap30:.1f}; train "
+            f"AP@0.5 {100 * ap['train'].ap50:.1f} AP@0.3 {100 * ap['train'].ap30:.1f}; "
+            f"learning {'shown' if shown else 'not shown'}",
+            flush=True,
+        )
     return 0
 
 

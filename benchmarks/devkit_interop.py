@@ -122,13 +122,20 @@ def _check_split(db: CoUAVs) -> None:
 def _detection_eval(db: CoUAVs, out: Path) -> None:
     results = {
         s["token"]: [
-            {"sample_token": s["token"], "translation": list(b.center), "size": list(b.wlh),
-             "rotation": list(b.orientation.elements), "velocity": [0.0, 0.0],
-             "detection_name": "car", "detection_score": 1.0, "attribute_name": ""}
+            {
+                "sample_token": s["token"],
+                "translation": list(b.center),
+                "size": list(b.wlh),
+                "rotation": list(b.orientation.elements),
+                "velocity": [0.0, 0.0],
+                "detection_name": "car",
+                "detection_score": 1.0,
+                "attribute_name": "",
+            }
             for b in db.boxes(s["token"])
         ]
         for s in db.nusc.sample
-    }  # fmt: skip
+    }
     meta = {k: k == "use_camera" for k in ("use_camera", "use_lidar", "use_radar", "use_map")}
     path = out / "results.json"
     path.write_text(json.dumps({"meta": {**meta, "use_external": False}, "results": results}))

@@ -64,8 +64,10 @@ def main() -> None:
         samples = flights * cfg.dataset.samples_per_flight
         images = samples * cfg.swarm.num_uavs * 5
         wall, rss = run_generate(preset, overrides, args.workers)
-        print(f"| {preset} | {flights} | {samples} | {images} | {wall:.1f} | {wall / samples:.2f} | "
-              f"{images / wall:.2f} | {rss:.0f} |")  # fmt: skip
+        print(
+            f"| {preset} | {flights} | {samples} | {images} | {wall:.1f} | {wall / samples:.2f} | "
+            f"{images / wall:.2f} | {rss:.0f} |"
+        )
 
     print("\n## Full pipeline / render-only, first flight, same cameras\n")
     print(
@@ -139,8 +141,10 @@ def paper_flight(preset: str, prefetch_flights: int, repeats: int) -> None:
     start = time.perf_counter()
     with SceneRenderer(world):
         t_renderer = time.perf_counter() - start
-    print(f"## `{preset}` flight 0 ({cfg.dataset.samples_per_flight} samples, "
-          f"{len(traffic.vehicles)} vehicles), 1 worker, {os.cpu_count()} CPUs\n")  # fmt: skip
+    print(
+        f"## `{preset}` flight 0 ({cfg.dataset.samples_per_flight} samples, "
+        f"{len(traffic.vehicles)} vehicles), 1 worker, {os.cpu_count()} CPUs\n"
+    )
     print("| preparation step | s | cached per |")
     print("|---|---:|---|")
     for name, sec, per in (
@@ -166,9 +170,11 @@ def paper_flight(preset: str, prefetch_flights: int, repeats: int) -> None:
         renders.append(render_s)
         print(f"| {run} | {render_s:.1f} | {full_s:.1f} | {ratios[-1]:.3f} |")
     full_s, render_s = float(np.median(fulls)), float(np.median(renders))
-    print(f"\n{len(scene.times_s) * len(world.camera_names)} images; town and network cached, as "
-          f"for every flight of a town but its worker's first; median ratio "
-          f"{np.median(ratios):.3f} (min {min(ratios):.3f}, max {max(ratios):.3f})")  # fmt: skip
+    print(
+        f"\n{len(scene.times_s) * len(world.camera_names)} images; town and network cached, as "
+        f"for every flight of a town but its worker's first; median ratio "
+        f"{np.median(ratios):.3f} (min {min(ratios):.3f}, max {max(ratios):.3f})"
+    )
     print(
         "\nWhole flights in turn (the pipeline as it runs: a sample's helper work overlaps the "
         "next sample's renders, which the interleaved runs above forbid; fair on an idle "
@@ -186,9 +192,11 @@ def paper_flight(preset: str, prefetch_flights: int, repeats: int) -> None:
     with_prefetch, without = _run_flights(cfg, prefetch_flights)
     hidden = (without - with_prefetch) / (prefetch_flights - 1)
     steady = (full_s - hidden) / render_s
-    print(f"\n{prefetch_flights} flights in one process: {without:.1f} s without prefetching, "
-          f"{with_prefetch:.1f} s with it ({hidden:.1f} s saved per flight after the first); "
-          f"steady-state ratio (pipeline - saved) / renders = {steady:.2f}")  # fmt: skip
+    print(
+        f"\n{prefetch_flights} flights in one process: {without:.1f} s without prefetching, "
+        f"{with_prefetch:.1f} s with it ({hidden:.1f} s saved per flight after the first); "
+        f"steady-state ratio (pipeline - saved) / renders = {steady:.2f}"
+    )
 
 
 def _run_flights(cfg: config.GenerationConfig, flights: int) -> tuple[float, float]:

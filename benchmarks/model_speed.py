@@ -175,8 +175,9 @@ def measure_loader(spec: Spec) -> dict[str, Any]:
     sampler that repeats the split, and the seconds to its first batch (worker start-up)."""
     _, dataset, _ = _setup(spec)
     order = [i % len(dataset) for i in range(spec.loader_samples + 1)]
-    loader = DataLoader(dataset, batch_size=1, sampler=order, collate_fn=collate,
-                        num_workers=spec.workers)  # fmt: skip
+    loader = DataLoader(
+        dataset, batch_size=1, sampler=order, collate_fn=collate, num_workers=spec.workers
+    )
     start = time.perf_counter()
     batches = iter(loader)
     next(batches)
@@ -343,9 +344,14 @@ def main(argv: list[str] | None = None) -> int:
     if args.data is None:
         parser.error("DATAROOT is required")
     resolve_run_config(overrides=args.overrides)  # a bad key fails here, before any work
-    common = {"data": args.data, "steps": args.steps, "warmup": args.warmup,
-              "threads": args.threads, "device": args.device,
-              "overrides": tuple(args.overrides)}  # fmt: skip
+    common = {
+        "data": args.data,
+        "steps": args.steps,
+        "warmup": args.warmup,
+        "threads": args.threads,
+        "device": args.device,
+        "overrides": tuple(args.overrides),
+    }
     configs = args.only or CONFIGS
     specs = [Spec("train", method=m, rounds=r, budget=b, **common) for m, r, b in configs]
     passes: list[list[dict[str, Any]]] = [[] for _ in specs]

@@ -69,8 +69,12 @@ log = logging.getLogger("paper_benchmark")
 
 FULL_MAP = tuple(name for name, m in METHODS.items() if m.sends == "full maps")
 #: Fusion ablation (paper Table 2): (variant, use_mha, use_spe, use_scm).
-ABLATION = (("none", False, False, False), ("+MHA", True, False, False),
-            ("+SPE", True, True, False), ("+SCM", True, True, True))  # fmt: skip
+ABLATION = (
+    ("none", False, False, False),
+    ("+MHA", True, False, False),
+    ("+SPE", True, True, False),
+    ("+SCM", True, True, True),
+)
 #: The test sets: the headline one (discipline flights, as the paper's set mostly is) and
 #: the dynamic flights, reported separately.
 TEST_SETS = ("discipline", "dynamic")
@@ -106,12 +110,27 @@ class Plan:
 
 #: Sized to finish within two hours on 2 idle cores (docs/benchmark.md gives the measured time);
 #: the backbone's 800 steps from its learning curve (docs/results/backbone-curve/).
-FULL = Plan((2, 0), 4, (2, 1), 2, 800, 100, 100, (0, 1), (0.001, 0.01, 0.1, 1.0), (1, 2),
-            (0.0, 0.4), 1000)  # fmt: skip
-MEDIUM = Plan((1, 0), 4, (1, 1), 2, 150, 40, 20, (0, 1), (0.01, 1.0), (1, 2), (0.0, 0.4), 300,
-              altitudes=(40.0, 80.0))  # fmt: skip
-QUICK = Plan((1, 0), 2, (1, 1), 1, 10, 6, 4, (0, 1), (0.01, 1.0), (1, 2), (0.0,), 100,
-             altitudes=(40.0,))  # fmt: skip
+FULL = Plan(
+    (2, 0), 4, (2, 1), 2, 800, 100, 100, (0, 1), (0.001, 0.01, 0.1, 1.0), (1, 2), (0.0, 0.4), 1000
+)
+MEDIUM = Plan(
+    (1, 0),
+    4,
+    (1, 1),
+    2,
+    150,
+    40,
+    20,
+    (0, 1),
+    (0.01, 1.0),
+    (1, 2),
+    (0.0, 0.4),
+    300,
+    altitudes=(40.0, 80.0),
+)
+QUICK = Plan(
+    (1, 0), 2, (1, 1), 1, 10, 6, 4, (0, 1), (0.01, 1.0), (1, 2), (0.0,), 100, altitudes=(40.0,)
+)
 PLANS = {"full": FULL, "medium": MEDIUM, "quick": QUICK}
 
 
@@ -158,14 +177,29 @@ def generate(root: Path, cfg: gen_config.GenerationConfig, seed: int, workers: i
 
 
 # --------------------------------------------------------------------------- models
-def run_config(method: str, steps: int, *, seed: int = 0, max_rounds: int = 3, agents: int = 0,
-               backbone: Path | None = None, init: Path | None = None,
-               plan: Plan | None = None, **fusion: bool):  # fmt: skip
+def run_config(
+    method: str,
+    steps: int,
+    *,
+    seed: int = 0,
+    max_rounds: int = 3,
+    agents: int = 0,
+    backbone: Path | None = None,
+    init: Path | None = None,
+    plan: Plan | None = None,
+    **fusion: bool,
+):
     """A run of the benchmark; ``plan``: a run after the backbone, at the plan's fine-tuning
     rate and warm-up."""
-    sets = [f"model.method={method}", f"train.steps={steps}", f"train.max_rounds={max_rounds}",
-            f"train.seed={seed}", f"train.max_agents={agents}", "train.checkpoint_every=100",
-            "train.log_every=10"]  # fmt: skip
+    sets = [
+        f"model.method={method}",
+        f"train.steps={steps}",
+        f"train.max_rounds={max_rounds}",
+        f"train.seed={seed}",
+        f"train.max_agents={agents}",
+        "train.checkpoint_every=100",
+        "train.log_every=10",
+    ]
     if plan is not None:
         sets += [f"train.lr={plan.collab_lr}", f"train.warmup_steps={plan.collab_warmup}"]
     if backbone is not None:  # the collaboration trains on the backbone's cached features
@@ -182,19 +216,35 @@ def _progress(name: str, every: int):
     def report(r: train.StepReport) -> None:
         if r.loss is not None and (r.step % every == 0 or r.step == r.total_steps):
             now = time.perf_counter()
-            print(f"  {name} step {r.step}/{r.total_steps} loss {r.loss:.3f} "
-                  f"({now - last['t']:.0f} s)", flush=True)  # fmt: skip
+            print(
+                f"  {name} step {r.step}/{r.total_steps} loss {r.loss:.3f} "
+                f"({now - last['t']:.0f} s)",
+                flush=True,
+            )
             last["t"] = now
 
     return report
 
 
-def train_run(name: str, cfg, root: Path, out: Path, seconds: dict[str, float],
-              source: CachedFeatures | None = None):  # fmt: skip
+def train_run(
+    name: str,
+    cfg,
+    root: Path,
+    out: Path,
+    seconds: dict[str, float],
+    source: CachedFeatures | None = None,
+):
     """``cfg``'s method trained (resumably) into ``out``; its detector in eval mode."""
     start = time.perf_counter()
-    summary = train.train(root, out, cfg, device="cpu", resume=out.is_dir(), features=source,
-                          on_step=_progress(name, 25))  # fmt: skip
+    summary = train.train(
+        root,
+        out,
+        cfg,
+        device="cpu",
+        resume=out.is_dir(),
+        features=source,
+        on_step=_progress(name, 25),
+    )
     seconds[name] = time.perf_counter() - start
     return summary.detector.eval()
 
@@ -220,8 +270,9 @@ def neighbour_only_recall(predictions, visible, iou: float = 0.5) -> dict[str, f
     only its neighbours see, and the share of the latter."""
     hit = {"own": [0, 0], "neighbours": [0, 0]}
     for p in predictions:
-        for uav, det, gt, tokens in zip(p.agent_ids, p.detections, p.gt_boxes,
-                                        p.gt_tokens, strict=True):  # fmt: skip
+        for uav, det, gt, tokens in zip(
+            p.agent_ids, p.detections, p.gt_boxes, p.gt_tokens, strict=True
+        ):
             if len(gt) == 0:
                 continue
             found = np.zeros(len(gt), bool)
@@ -257,8 +308,17 @@ class Scorer:
         self.resampling = Resampling(resamples=resamples)
         self.scored: list[paper_claims.Scored] = []
 
-    def score(self, detector, cfg, test: TestSet, setting: Setting, *, run: str,
-              variant: str = "", cached: bool = True) -> ResultRow:  # fmt: skip
+    def score(
+        self,
+        detector,
+        cfg,
+        test: TestSet,
+        setting: Setting,
+        *,
+        run: str,
+        variant: str = "",
+        cached: bool = True,
+    ) -> ResultRow:
         """The row of one setting with its AP@0.5 interval and the recall split as extras."""
         features = test.source if cached else None
         stream = predict(detector, cfg, test.root, "test", setting, device=CPU, features=features)
@@ -274,11 +334,14 @@ class Scorer:
         extras |= {"ap50_low": interval.low, "ap50_high": interval.high}
         row = replace(row, test_set=test.name, extras=extras)
         self.scored.append(paper_claims.Scored(row, frames))
-        print(f"  {test.name:<10} {row.title:<16} {run:<5} b={setting.budget:<6g} "
-              f"r={setting.rounds} filter={'on' if setting.smoothing else 'off'} "
-              f"noise={setting.loc_noise_m:g}: AP50 {100 * row.ap50:.2f} "
-              f"[{100 * interval.low:.2f}, {100 * interval.high:.2f}] "
-              f"comm {row.paper_log2_bytes:.2f}", flush=True)  # fmt: skip
+        print(
+            f"  {test.name:<10} {row.title:<16} {run:<5} b={setting.budget:<6g} "
+            f"r={setting.rounds} filter={'on' if setting.smoothing else 'off'} "
+            f"noise={setting.loc_noise_m:g}: AP50 {100 * row.ap50:.2f} "
+            f"[{100 * interval.low:.2f}, {100 * interval.high:.2f}] "
+            f"comm {row.paper_log2_bytes:.2f}",
+            flush=True,
+        )
         return row
 
     def sweep(self, detector, cfg, test: TestSet, plan: Plan, run: str) -> None:
@@ -297,8 +360,13 @@ class Scorer:
 
 
 def make_test_set(name: str, root: Path, source: CachedFeatures | None, min_pixels: int) -> TestSet:
-    return TestSet(name, root, source, evaluation.flight_tags(root, None),
-                   ego_only_visible(root, "test", min_pixels))  # fmt: skip
+    return TestSet(
+        name,
+        root,
+        source,
+        evaluation.flight_tags(root, None),
+        ego_only_visible(root, "test", min_pixels),
+    )
 
 
 # --------------------------------------------------------------------------- stages
@@ -306,13 +374,22 @@ def stage_data(out: Path, plan: Plan, args, timings: dict[str, float]) -> dict[s
     roots = {"train": out / "data-train", **{s: out / f"data-test-{s}" for s in TEST_SETS}}
     seeds = {"train": args.train_seed, "discipline": args.test_seed, "dynamic": args.test_seed + 1}
     for split, root in roots.items():
-        timings[f"generate {split}"] = generate(root, data_config(plan, split), seeds[split],
-                                                args.workers)  # fmt: skip
+        timings[f"generate {split}"] = generate(
+            root, data_config(plan, split), seeds[split], args.workers
+        )
     return roots
 
 
-def stage_methods(roots, backbone, out: Path, plan: Plan, scorer: Scorer, tests,
-                  seconds: dict[str, float], source: CachedFeatures) -> None:  # fmt: skip
+def stage_methods(
+    roots,
+    backbone,
+    out: Path,
+    plan: Plan,
+    scorer: Scorer,
+    tests,
+    seconds: dict[str, float],
+    source: CachedFeatures,
+) -> None:
     """Train every method from the backbone and score it ([4/5] and [5/5])."""
     backbone_dir = out / "run-backbone"
     headline, dynamic = tests
@@ -325,27 +402,53 @@ def stage_methods(roots, backbone, out: Path, plan: Plan, scorer: Scorer, tests,
     trained = {}
     for name in ("no_collab", "where2comm", *FULL_MAP):
         for seed in plan.seeds if name in ("no_collab", "where2comm") else (first,):
-            cfg = run_config(name, plan.collab_steps, seed=seed, agents=plan.collab_agents,
-                             backbone=backbone_dir, plan=plan)  # fmt: skip
+            cfg = run_config(
+                name,
+                plan.collab_steps,
+                seed=seed,
+                agents=plan.collab_agents,
+                backbone=backbone_dir,
+                plan=plan,
+            )
             label = f"{name} seed {seed}"
-            detector = train_run(label, cfg, roots["train"], out / f"run-{name}-s{seed}",
-                                 seconds, source)  # fmt: skip
+            detector = train_run(
+                label, cfg, roots["train"], out / f"run-{name}-s{seed}", seconds, source
+            )
             trained[(name, seed)] = (detector, cfg)
             scorer.sweep(detector, cfg, headline, plan, run=f"seed{seed}")
             if name in ("no_collab", "where2comm"):
-                scorer.score(detector, cfg, dynamic, Setting(1.0, 1, cfg.model.comm.smoothing),
-                             run=f"seed{seed}")  # fmt: skip
-    cfg = run_config("early_fusion", plan.ceiling_steps, max_rounds=1, agents=plan.collab_agents,
-                     init=backbone_dir, plan=plan)  # fmt: skip
+                scorer.score(
+                    detector,
+                    cfg,
+                    dynamic,
+                    Setting(1.0, 1, cfg.model.comm.smoothing),
+                    run=f"seed{seed}",
+                )
+    cfg = run_config(
+        "early_fusion",
+        plan.ceiling_steps,
+        max_rounds=1,
+        agents=plan.collab_agents,
+        init=backbone_dir,
+        plan=plan,
+    )
     ceiling = train_run("early_fusion", cfg, roots["train"], out / "run-early_fusion", seconds)
     for test in tests:
         scorer.score(ceiling, cfg, test, Setting(1.0, 1), run="seed0", cached=False)
     if not plan.ablation:
         return
     for label, mha, spe, scm in ABLATION:
-        cfg = run_config("where2comm", plan.collab_steps, seed=first, agents=plan.collab_agents,
-                         backbone=backbone_dir, plan=plan, use_mha=mha, use_spe=spe,
-                         use_scm=scm)  # fmt: skip
+        cfg = run_config(
+            "where2comm",
+            plan.collab_steps,
+            seed=first,
+            agents=plan.collab_agents,
+            backbone=backbone_dir,
+            plan=plan,
+            use_mha=mha,
+            use_spe=spe,
+            use_scm=scm,
+        )
         if all((mha, spe, scm)):  # the full fusion is the Where2comm run itself
             detector = trained[("where2comm", first)][0]
         else:
@@ -421,8 +524,12 @@ def add_data_arguments(parser: argparse.ArgumentParser) -> None:
     """The options that fix the benchmark's data and what counts as a camera seeing a vehicle
     (shared with ``benchmarks.backbone_curve``, which follows the same data)."""
     parser.add_argument("--workers", type=int, default=2, help="generation processes")
-    parser.add_argument("--min-pixels", type=int, default=5,
-                        help="pixels (at 400×225) for a camera to count as seeing a vehicle")  # fmt: skip
+    parser.add_argument(
+        "--min-pixels",
+        type=int,
+        default=5,
+        help="pixels (at 400×225) for a camera to count as seeing a vehicle",
+    )
     parser.add_argument("--train-seed", type=int, default=1000)
     parser.add_argument("--test-seed", type=int, default=2000)
 
@@ -430,13 +537,21 @@ def add_data_arguments(parser: argparse.ArgumentParser) -> None:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, required=True, help="output folder (resumable)")
-    parser.add_argument("--results", type=Path, default=None,
-                        help="where the result files go (default: OUT)")  # fmt: skip
-    parser.add_argument("--size", choices=tuple(PLANS), default="full",
-                        help="full (the committed run), medium or quick (every step, small)")  # fmt: skip
+    parser.add_argument(
+        "--results", type=Path, default=None, help="where the result files go (default: OUT)"
+    )
+    parser.add_argument(
+        "--size",
+        choices=tuple(PLANS),
+        default="full",
+        help="full (the committed run), medium or quick (every step, small)",
+    )
     add_data_arguments(parser)
-    parser.add_argument("--report-only", action="store_true",
-                        help="rewrite report.md and the plots from OUT's files")  # fmt: skip
+    parser.add_argument(
+        "--report-only",
+        action="store_true",
+        help="rewrite report.md and the plots from OUT's files",
+    )
     args = parser.parse_args(argv)
     args.results = args.results or args.out
     torch.set_num_threads(os.cpu_count() or 1)

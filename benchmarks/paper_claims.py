@@ -58,8 +58,10 @@ class Claim:
     evidence: str
 
     def to_dict(self) -> dict[str, Any]:
-        return {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
-                for k, v in asdict(self).items()}  # fmt: skip
+        return {
+            k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+            for k, v in asdict(self).items()
+        }
 
 
 def read_claims(path: Path) -> list[Claim]:
@@ -70,18 +72,29 @@ def read_claims(path: Path) -> list[Claim]:
 
 
 # --------------------------------------------------------------------------- row lookup
-def pick(scored: Sequence[Scored], method: str, *, budget: float | None = None,
-         rounds: int | None = 1,
-         smoothing: bool | None = True, variant: str = "", test_set: str = "discipline",
-         noise: float = 0.0) -> list[Scored]:  # fmt: skip
+def pick(
+    scored: Sequence[Scored],
+    method: str,
+    *,
+    budget: float | None = None,
+    rounds: int | None = 1,
+    smoothing: bool | None = True,
+    variant: str = "",
+    test_set: str = "discipline",
+    noise: float = 0.0,
+) -> list[Scored]:
     """The rows of ``method`` at a setting (None: any), one per seed (run), in run order."""
     out = [
-        s for s in scored
-        if s.row.method == method and s.row.variant == variant and s.row.test_set == test_set
-        and s.row.loc_noise_m == noise and (rounds is None or s.row.rounds == rounds)
+        s
+        for s in scored
+        if s.row.method == method
+        and s.row.variant == variant
+        and s.row.test_set == test_set
+        and s.row.loc_noise_m == noise
+        and (rounds is None or s.row.rounds == rounds)
         and (budget is None or s.row.budget == budget)
         and (smoothing is None or not s.row.budgeted or s.row.smoothing == smoothing)
-    ]  # fmt: skip
+    ]
     return sorted(out, key=lambda s: s.row.run)
 
 
@@ -89,8 +102,12 @@ def _mean(values: Sequence[float]) -> float:
     return float(np.mean(values))
 
 
-def paired(groups: Sequence[Sequence[Scored]], combine: Callable[[list[float]], float],
-           rng: np.random.Generator, resampling: Resampling) -> Interval:  # fmt: skip
+def paired(
+    groups: Sequence[Sequence[Scored]],
+    combine: Callable[[list[float]], float],
+    rng: np.random.Generator,
+    resampling: Resampling,
+) -> Interval:
     """Interval of ``combine([mean AP of each group])``: every row of every group on the same
     resampled frames, a group's seeds averaged."""
     flat = [s.frames for group in groups for s in group]
@@ -110,10 +127,17 @@ def _pct(value: float) -> str:
     return "n/a" if not math.isfinite(value) else f"{100 * value:+.2f}"
 
 
-def _claim(statement: str, interval: Interval, direction: str, margin: float,
-           evidence: str) -> Claim:  # fmt: skip
-    return Claim(statement, decide(interval, direction, margin), interval.estimate, interval.low,
-                 interval.high, evidence)  # fmt: skip
+def _claim(
+    statement: str, interval: Interval, direction: str, margin: float, evidence: str
+) -> Claim:
+    return Claim(
+        statement,
+        decide(interval, direction, margin),
+        interval.estimate,
+        interval.low,
+        interval.high,
+        evidence,
+    )
 
 
 # --------------------------------------------------------------------------- the claims
@@ -125,10 +149,18 @@ def _target_gain(s, rng, rs) -> list[Claim]:
     decision = decide(interval, "greater", TARGET_GAIN_FLOOR)
     if decision == HOLDS and interval.estimate < TARGET_GAIN:
         decision = DOES_NOT_HOLD
-    return [Claim("Target: Where2comm (full budget, 1 round) − no_collab ≥ +8 AP@0.5, CI "
-                  "excluding +5", decision, interval.estimate, interval.low, interval.high,
-                  f"{len(full)} seeds each; missed by {_pct(TARGET_GAIN - interval.estimate)}"
-                  if interval.estimate < TARGET_GAIN else "met")]  # fmt: skip
+    return [
+        Claim(
+            "Target: Where2comm (full budget, 1 round) − no_collab ≥ +8 AP@0.5, CI excluding +5",
+            decision,
+            interval.estimate,
+            interval.low,
+            interval.high,
+            f"{len(full)} seeds each; missed by {_pct(TARGET_GAIN - interval.estimate)}"
+            if interval.estimate < TARGET_GAIN
+            else "met",
+        )
+    ]
 
 
 def _target_no_collab(s, rng, rs) -> list[Claim]:
@@ -136,8 +168,15 @@ def _target_no_collab(s, rng, rs) -> list[Claim]:
     if not none:
         return []
     interval = paired([none], lambda m: m[0], rng, rs)
-    return [_claim("Target: no_collab ≥ 50 AP@0.5", interval, "greater", TARGET_NO_COLLAB,
-                   f"mean of {len(none)} seeds {100 * interval.estimate:.2f}")]  # fmt: skip
+    return [
+        _claim(
+            "Target: no_collab ≥ 50 AP@0.5",
+            interval,
+            "greater",
+            TARGET_NO_COLLAB,
+            f"mean of {len(none)} seeds {100 * interval.estimate:.2f}",
+        )
+    ]
 
 
 def cheap_budget(s: Sequence[Scored]) -> tuple[Scored | None, list[Scored]]:
@@ -148,8 +187,13 @@ def cheap_budget(s: Sequence[Scored]) -> tuple[Scored | None, list[Scored]]:
         return None, []
     best = max(baselines, key=lambda b: b.row.ap50)
     limit = best.row.paper_log2_bytes - math.log2(100)
-    budgets = sorted({r.row.budget for r in pick(s, "where2comm")
-                      if r.row.budget > 0 and r.row.paper_log2_bytes <= limit})  # fmt: skip
+    budgets = sorted(
+        {
+            r.row.budget
+            for r in pick(s, "where2comm")
+            if r.row.budget > 0 and r.row.paper_log2_bytes <= limit
+        }
+    )
     return best, (pick(s, "where2comm", budget=budgets[-1]) if budgets else [])
 
 
@@ -158,11 +202,17 @@ def _cheap_vs_full_map(s, rng, rs) -> list[Claim]:
     if best is None or not cheap:
         return []
     interval = paired([cheap, [best]], lambda m: m[0] - m[1], rng, rs)
-    return [_claim("Where2comm at ≤ 1/100 of the full-map bytes ≥ the best full-map baseline",
-                   interval, "greater", 0.0,
-                   f"Where2comm at budget {cheap[0].row.budget:g} "
-                   f"({cheap[0].row.paper_log2_bytes:.2f} log2 bytes) − {best.row.title} "
-                   f"({best.row.paper_log2_bytes:.2f}); the baseline chosen by its estimate")]  # fmt: skip
+    return [
+        _claim(
+            "Where2comm at ≤ 1/100 of the full-map bytes ≥ the best full-map baseline",
+            interval,
+            "greater",
+            0.0,
+            f"Where2comm at budget {cheap[0].row.budget:g} "
+            f"({cheap[0].row.paper_log2_bytes:.2f} log2 bytes) − {best.row.title} "
+            f"({best.row.paper_log2_bytes:.2f}); the baseline chosen by its estimate",
+        )
+    ]
 
 
 def _full_vs_late(s, rng, rs) -> list[Claim]:
@@ -170,8 +220,15 @@ def _full_vs_late(s, rng, rs) -> list[Claim]:
     if not (full and late):
         return []
     interval = paired([full, late], lambda m: m[0] - m[1], rng, rs)
-    return [_claim("Where2comm at full budget > late fusion", interval, "greater", 0.0,
-                   "Where2comm (full budget, 1 round) − late fusion")]  # fmt: skip
+    return [
+        _claim(
+            "Where2comm at full budget > late fusion",
+            interval,
+            "greater",
+            0.0,
+            "Where2comm (full budget, 1 round) − late fusion",
+        )
+    ]
 
 
 def _rounds(s, rng, rs) -> list[Claim]:
@@ -189,15 +246,21 @@ def _rounds(s, rng, rs) -> list[Claim]:
             )
             if not (more and one and zero_r and zero_1):
                 continue
-            interval = paired([more, one, zero_r, zero_1],
-                              lambda m: (m[0] - m[1]) - (m[2] - m[3]), rng, rs)  # fmt: skip
+            interval = paired(
+                [more, one, zero_r, zero_1], lambda m: (m[0] - m[1]) - (m[2] - m[3]), rng, rs
+            )
             bytes_ = (
                 f"honest bytes {more[0].row.honest_bytes:,.0f} vs {one[0].row.honest_bytes:,.0f}"
             )
-            out.append(_claim(
-                f"{rounds} rounds ≥ 1 round at budget {budget:g}, net of the zero-budget control",
-                interval, "greater", 0.0,
-                f"[AP({rounds} r) − AP(1 r)] − the same at budget 0; {bytes_}"))  # fmt: skip
+            out.append(
+                _claim(
+                    f"{rounds} rounds ≥ 1 round at budget {budget:g}, net of the zero-budget control",
+                    interval,
+                    "greater",
+                    0.0,
+                    f"[AP({rounds} r) − AP(1 r)] − the same at budget 0; {bytes_}",
+                )
+            )
     return out
 
 
@@ -207,9 +270,16 @@ def _ceiling_share(s, rng, rs) -> list[Claim]:
     if not (cheap and none and ceiling):
         return []
     interval = paired([cheap, none, ceiling], lambda m: gain_share(*m), rng, rs)
-    return [_claim("Where2comm at ≤ 1/100 of the full-map bytes reaches ≥ 80 % of the "
-                   "early-fusion ceiling's gain", interval, "greater", TARGET_CEILING_SHARE,
-                   f"share of the gain at budget {cheap[0].row.budget:g} (a share, not AP)")]  # fmt: skip
+    return [
+        _claim(
+            "Where2comm at ≤ 1/100 of the full-map bytes reaches ≥ 80 % of the "
+            "early-fusion ceiling's gain",
+            interval,
+            "greater",
+            TARGET_CEILING_SHARE,
+            f"share of the gain at budget {cheap[0].row.budget:g} (a share, not AP)",
+        )
+    ]
 
 
 def _every_budget(s, rng, rs) -> list[Claim]:
@@ -217,17 +287,32 @@ def _every_budget(s, rng, rs) -> list[Claim]:
     budgets = sorted({r.row.budget for r in pick(s, "where2comm") if r.row.budget > 0})
     parts, decisions = [], []
     for budget in budgets:
-        interval = paired([pick(s, "where2comm", budget=budget), none], lambda m: m[0] - m[1],
-                          rng, rs)  # fmt: skip
+        interval = paired(
+            [pick(s, "where2comm", budget=budget), none], lambda m: m[0] - m[1], rng, rs
+        )
         decisions.append(decide(interval, "greater", 0.0))
-        parts.append(f"{budget:g}: {_pct(interval.estimate)} [{_pct(interval.low)}, "
-                     f"{_pct(interval.high)}]")  # fmt: skip
+        parts.append(
+            f"{budget:g}: {_pct(interval.estimate)} [{_pct(interval.low)}, {_pct(interval.high)}]"
+        )
     if not parts:
         return []
-    decision = (HOLDS if all(d == HOLDS for d in decisions) else
-                DOES_NOT_HOLD if DOES_NOT_HOLD in decisions else NOT_ESTABLISHED)  # fmt: skip
-    return [Claim("Where2comm is above no collaboration at every budget > 0", decision,
-                  math.nan, math.nan, math.nan, "gain by budget: " + "; ".join(parts))]  # fmt: skip
+    decision = (
+        HOLDS
+        if all(d == HOLDS for d in decisions)
+        else DOES_NOT_HOLD
+        if DOES_NOT_HOLD in decisions
+        else NOT_ESTABLISHED
+    )
+    return [
+        Claim(
+            "Where2comm is above no collaboration at every budget > 0",
+            decision,
+            math.nan,
+            math.nan,
+            math.nan,
+            "gain by budget: " + "; ".join(parts),
+        )
+    ]
 
 
 def _ablation(s, rng, rs) -> list[Claim]:
@@ -241,12 +326,21 @@ def _ablation(s, rng, rs) -> list[Claim]:
     return out
 
 
-CLAIM_MAKERS = (_target_gain, _target_no_collab, _cheap_vs_full_map, _full_vs_late, _rounds,
-                _ceiling_share, _every_budget, _ablation)  # fmt: skip
+CLAIM_MAKERS = (
+    _target_gain,
+    _target_no_collab,
+    _cheap_vs_full_map,
+    _full_vs_late,
+    _rounds,
+    _ceiling_share,
+    _every_budget,
+    _ablation,
+)
 
 
-def claims(scored: Sequence[Scored], rng: np.random.Generator,
-           resampling: Resampling | None = None) -> list[Claim]:  # fmt: skip
+def claims(
+    scored: Sequence[Scored], rng: np.random.Generator, resampling: Resampling | None = None
+) -> list[Claim]:
     """Every claim and target the rows allow, decided."""
     resampling = resampling or Resampling()
     return [c for make in CLAIM_MAKERS for c in make(scored, rng, resampling)]
@@ -261,18 +355,30 @@ def _log2(num_bytes: float) -> str:
     return "–" if num_bytes <= 0 else f"{math.log2(num_bytes):.2f}"
 
 
-ROW_HEADER = ("| method | run | budget | rounds | filter | noise (m) | paper log2 bytes | "
-              "honest log2 bytes | AP@0.3 | AP@0.5 | 95 % CI | AP@0.7 |\n"
-              "|---|---|---:|---:|---|---:|---:|---:|---:|---:|---|---:|")  # fmt: skip
+ROW_HEADER = (
+    "| method | run | budget | rounds | filter | noise (m) | paper log2 bytes | "
+    "honest log2 bytes | AP@0.3 | AP@0.5 | 95 % CI | AP@0.7 |\n"
+    "|---|---|---:|---:|---|---:|---:|---:|---:|---:|---|---:|"
+)
 
 
 def row_line(r: ResultRow) -> str:
     x = r.extras
     ci = f"[{_ap(x['ap50_low'])}, {_ap(x['ap50_high'])}]" if "ap50_low" in x else "–"
-    cells = [r.title, r.run or "–", f"{r.budget:g}" if r.budgeted else "–", str(r.rounds),
-             ("on" if r.smoothing else "off") if r.budgeted else "–", f"{r.loc_noise_m:g}",
-             f"{r.paper_log2_bytes:.2f}" if r.paper_log2_bytes > 0 else "–",
-             _log2(r.honest_bytes), _ap(r.ap30), _ap(r.ap50), ci, _ap(r.ap70)]  # fmt: skip
+    cells = [
+        r.title,
+        r.run or "–",
+        f"{r.budget:g}" if r.budgeted else "–",
+        str(r.rounds),
+        ("on" if r.smoothing else "off") if r.budgeted else "–",
+        f"{r.loc_noise_m:g}",
+        f"{r.paper_log2_bytes:.2f}" if r.paper_log2_bytes > 0 else "–",
+        _log2(r.honest_bytes),
+        _ap(r.ap30),
+        _ap(r.ap50),
+        ci,
+        _ap(r.ap70),
+    ]
     return "| " + " | ".join(cells) + " |"
 
 
@@ -286,17 +392,25 @@ def _order(r: ResultRow) -> tuple:
 
 
 def _select(rows, test_set="discipline", **want) -> list[ResultRow]:
-    chosen = [r for r in rows if r.test_set == test_set
-              and all(getattr(r, k) == v for k, v in want.items())]  # fmt: skip
+    chosen = [
+        r
+        for r in rows
+        if r.test_set == test_set and all(getattr(r, k) == v for k, v in want.items())
+    ]
     return sorted(chosen, key=_order)
 
 
 def by_group_table(rows: Sequence[ResultRow], group: str) -> str:
-    full = [r for r in _select(rows, rounds=1, loc_noise_m=0.0, variant="")
-            if r.budget == 1.0 and r.smoothing and r.run in ("", "seed0")]  # fmt: skip
+    full = [
+        r
+        for r in _select(rows, rounds=1, loc_noise_m=0.0, variant="")
+        if r.budget == 1.0 and r.smoothing and r.run in ("", "seed0")
+    ]
     keys = sorted({k for r in full for k in r.breakdowns.get(group, {})})
-    lines = [f"| {group[3:]} | " + " | ".join(r.title for r in full) + " | GT |",
-             "|---|" + "---:|" * (len(full) + 1)]  # fmt: skip
+    lines = [
+        f"| {group[3:]} | " + " | ".join(r.title for r in full) + " | GT |",
+        "|---|" + "---:|" * (len(full) + 1),
+    ]
     for k in keys:
         cells = [r.breakdowns.get(group, {}).get(k, {}).get("ap50") for r in full]
         gt = full[0].breakdowns.get(group, {}).get(k, {}).get("num_gt", 0) if full else 0
@@ -308,15 +422,20 @@ def by_group_table(rows: Sequence[ResultRow], group: str) -> str:
 def recall_table(rows: Sequence[ResultRow]) -> str:
     """Recall at IoU 0.5 of the GT the ego's own cameras see and of the GT only its neighbours
     see (full budget, one round, no noise, first seed)."""
-    lines = ["| method | recall, seen by the ego | recall, only neighbours see | share of GT "
-             "only neighbours see |", "|---|---:|---:|---:|"]  # fmt: skip
+    lines = [
+        "| method | recall, seen by the ego | recall, only neighbours see | share of GT "
+        "only neighbours see |",
+        "|---|---:|---:|---:|",
+    ]
     for r in _select(rows, rounds=1, loc_noise_m=0.0, variant=""):
         if r.budget != 1.0 or not r.smoothing or r.run not in ("", "seed0"):
             continue
         x = r.extras
-        lines.append(f"| {r.title} | {100 * x['recall_own']:.1f} % | "
-                     f"{100 * x['recall_neighbour_only']:.1f} % | "
-                     f"{100 * x['neighbour_only_share']:.1f} % |")  # fmt: skip
+        lines.append(
+            f"| {r.title} | {100 * x['recall_own']:.1f} % | "
+            f"{100 * x['recall_neighbour_only']:.1f} % | "
+            f"{100 * x['neighbour_only_share']:.1f} % |"
+        )
     return "\n".join(lines) + "\n"
 
 
@@ -326,44 +445,88 @@ def claims_table(decided: Sequence[Claim]) -> str:
         share = "ceiling" in c.statement  # a share of the ceiling's gain, not AP points
         fmt = (lambda v: "n/a" if not math.isfinite(v) else f"{v:.2f}") if share else _pct
         interval = "–" if not math.isfinite(c.low) else f"[{fmt(c.low)}, {fmt(c.high)}]"
-        lines.append(f"| {c.statement} | {c.decision} | {fmt(c.estimate)} | {interval} | "
-                     f"{c.evidence} |")  # fmt: skip
+        lines.append(
+            f"| {c.statement} | {c.decision} | {fmt(c.estimate)} | {interval} | {c.evidence} |"
+        )
     return "\n".join(lines) + "\n"
 
 
-def report(rows: Sequence[ResultRow], decided: Sequence[Claim], timings: dict[str, float],
-           plan: Any, command: str) -> str:  # fmt: skip
+def report(
+    rows: Sequence[ResultRow],
+    decided: Sequence[Claim],
+    timings: dict[str, float],
+    plan: Any,
+    command: str,
+) -> str:
     """report.md: the plan, the timings, the tables and the decided claims."""
     headline = _select(rows)
     frames = headline[0].num_frames if headline else 0
     gt = headline[0].num_gt if headline else 0
-    lines = ["# Paper benchmark", "", f"Command: `{command}`", "",
-             f"Headline test set: discipline flights, {frames} ego frames, {gt} GT boxes. "
-             "AP in %, intervals are 95 % bootstrap intervals over test frames; claims are "
-             "decided on paired intervals (holds / does not hold / not established).", "",
-             f"Plan: {plan}", "", "## Timings (s)", "", "| step | seconds |", "|---|---:|"]  # fmt: skip
+    lines = [
+        "# Paper benchmark",
+        "",
+        f"Command: `{command}`",
+        "",
+        f"Headline test set: discipline flights, {frames} ego frames, {gt} GT boxes. "
+        "AP in %, intervals are 95 % bootstrap intervals over test frames; claims are "
+        "decided on paired intervals (holds / does not hold / not established).",
+        "",
+        f"Plan: {plan}",
+        "",
+        "## Timings (s)",
+        "",
+        "| step | seconds |",
+        "|---|---:|",
+    ]
     lines += [f"| {k} | {v:.0f} |" for k, v in timings.items()]
-    one_round = [r for r in headline if r.rounds == 1 and r.loc_noise_m == 0 and not r.variant
-                 and (r.smoothing or not r.budgeted)]  # fmt: skip
-    lines += ["", "## Table 3 layout (discipline test flights, one round, no noise)", "",
-              rows_table(one_round)]  # fmt: skip
-    multi = [r for r in headline if r.method == "where2comm" and r.rounds > 1 and not r.variant
-             and r.loc_noise_m == 0]  # fmt: skip
+    one_round = [
+        r
+        for r in headline
+        if r.rounds == 1
+        and r.loc_noise_m == 0
+        and not r.variant
+        and (r.smoothing or not r.budgeted)
+    ]
+    lines += [
+        "",
+        "## Table 3 layout (discipline test flights, one round, no noise)",
+        "",
+        rows_table(one_round),
+    ]
+    multi = [
+        r
+        for r in headline
+        if r.method == "where2comm" and r.rounds > 1 and not r.variant and r.loc_noise_m == 0
+    ]
     lines += ["## Rounds, with the zero-budget control", "", rows_table(multi)]
     off = [r for r in headline if r.budgeted and not r.smoothing and not r.variant]
     lines += ["## Gaussian filter off (one round)", "", rows_table(off)]
     noise = [r for r in headline if r.loc_noise_m > 0]
     lines += ["## Localisation noise", "", rows_table(noise)]
-    lines += ["## Dynamic test flights (reported separately)", "",
-              rows_table(_select(rows, "dynamic"))]  # fmt: skip
+    lines += [
+        "## Dynamic test flights (reported separately)",
+        "",
+        rows_table(_select(rows, "dynamic")),
+    ]
     ablation = [r for r in headline if r.variant]
     if ablation:
-        lines += ["## Fusion ablation (Table 2 layout, full budget, first seed)", "",
-                  rows_table(ablation)]  # fmt: skip
+        lines += [
+            "## Fusion ablation (Table 2 layout, full budget, first seed)",
+            "",
+            rows_table(ablation),
+        ]
     for group in ("by_town", "by_altitude", "by_visibility"):
-        lines += [f"## AP@0.5 {group.replace('_', ' ')} (full budget, first seed)", "",
-                  by_group_table(rows, group)]  # fmt: skip
-    lines += ["## Occlusion or resolution: recall of what the ego sees and of what it does not",
-              "", recall_table(rows), "## The paper's claims and the issue's targets", "",
-              claims_table(decided)]  # fmt: skip
+        lines += [
+            f"## AP@0.5 {group.replace('_', ' ')} (full budget, first seed)",
+            "",
+            by_group_table(rows, group),
+        ]
+    lines += [
+        "## Occlusion or resolution: recall of what the ego sees and of what it does not",
+        "",
+        recall_table(rows),
+        "## The paper's claims and the issue's targets",
+        "",
+        claims_table(decided),
+    ]
     return "\n".join(lines)

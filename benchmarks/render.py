@@ -102,8 +102,10 @@ def main() -> None:
 #: Appearance settings --looks compares (``--set`` overrides of the preset).
 LOOKS: dict[str, list[str]] = {
     "plain": [
-        "appearance.preset=plain", "appearance.facades=false",
-        "appearance.roof_furniture=false", "appearance.road_wear=0",
+        "appearance.preset=plain",
+        "appearance.facades=false",
+        "appearance.roof_furniture=false",
+        "appearance.road_wear=0",
     ],
     "defaults": [],
     "shadows": ["render.shadows=true"],
@@ -111,7 +113,7 @@ LOOKS: dict[str, list[str]] = {
     "no-roof-furniture": ["appearance.roof_furniture=false"],
     "hazy": ["appearance.preset=hazy"],
     "clear": ["appearance.preset=clear"],
-}  # fmt: skip
+}
 
 
 def compare_looks(preset: str, looks: list[str], repeats: int, seed: int, samples: int) -> None:
@@ -123,9 +125,13 @@ def compare_looks(preset: str, looks: list[str], repeats: int, seed: int, sample
         cfg = config.resolve(preset, overrides=LOOKS[name])
         scenes[name] = prepare_flight(cfg, seed, config.flight_plan(cfg)[0])
         worlds[name] = build_world(
-            scenes[name].town, scenes[name].traffic.vehicles, cfg.swarm.num_uavs,
-            scenes[name].rig, cfg.render, scenes[name].look,
-        )  # fmt: skip
+            scenes[name].town,
+            scenes[name].traffic.vehicles,
+            cfg.swarm.num_uavs,
+            scenes[name].rig,
+            cfg.render,
+            scenes[name].look,
+        )
     times = scenes[looks[0]].times_s
     spread = np.linspace(0, len(times) - 1, min(samples, len(times))).round().astype(int)
     picked = [times[i] for i in spread]
@@ -147,9 +153,11 @@ def compare_looks(preset: str, looks: list[str], repeats: int, seed: int, sample
         for renderer in renderers.values():
             renderer.close()
     images = len(gl_ms[looks[0]])
-    print(f"preset `{preset}` flight 0, {len(picked)} sample times (t = "
-          f"{', '.join(f'{t:g}' for t in picked)} s) × {len(worlds[looks[0]].camera_names)} "
-          f"cameras × {repeats} sweeps = {images} images per look, looks in turn per camera\n")  # fmt: skip
+    print(
+        f"preset `{preset}` flight 0, {len(picked)} sample times (t = "
+        f"{', '.join(f'{t:g}' for t in picked)} s) × {len(worlds[looks[0]].camera_names)} "
+        f"cameras × {repeats} sweeps = {images} images per look, looks in turn per camera\n"
+    )
     _print_look_table(looks, {n: worlds[n].model.ngeom for n in looks}, gl_ms, finish_ms)
 
 
@@ -184,8 +192,10 @@ def _print_look_table(looks, geoms, gl_ms, finish_ms) -> None:
             f"({np.percentile(total[name], 90):.1f}) | **{mean_total / base_total:.3f}** | "
             f"{np.mean(gl_ms[name]) / base_gl:.3f} |"
         )
-    print("\nms are means per image; the pipeline's per-image render time is the render + "
-          "finishing column (finishing runs on the helper threads, but it is rendering work).")  # fmt: skip
+    print(
+        "\nms are means per image; the pipeline's per-image render time is the render + "
+        "finishing column (finishing runs on the helper threads, but it is rendering work)."
+    )
 
 
 def helper_work(preset: str, seed: int, samples: int) -> None:
@@ -198,8 +208,10 @@ def helper_work(preset: str, seed: int, samples: int) -> None:
     )
     bev_index = bev.TownBevIndex.of(scene.town)
     times = scene.times_s
-    picked = [times[i] for i in np.linspace(0, len(times) - 1, min(samples, len(times))).round()
-              .astype(int)]  # fmt: skip
+    picked = [
+        times[i]
+        for i in np.linspace(0, len(times) - 1, min(samples, len(times))).round().astype(int)
+    ]
     gl_name = "render thread: GL passes and readbacks"
     steps: dict[str, list[float]] = {}
 
@@ -221,8 +233,16 @@ def helper_work(preset: str, seed: int, samples: int) -> None:
             bev_ms = []
             for k in range(cfg.swarm.num_uavs):
                 start = time.perf_counter()
-                encode.bev_png(bev.render_bev(bev_index, scene.traffic.vehicles, states,
-                                              positions[k], quaternions[k], cfg.annotation))  # fmt: skip
+                encode.bev_png(
+                    bev.render_bev(
+                        bev_index,
+                        scene.traffic.vehicles,
+                        states,
+                        positions[k],
+                        quaternions[k],
+                        cfg.annotation,
+                    )
+                )
                 bev_ms.append(1e3 * (time.perf_counter() - start))
             for channel in world.camera_names:
                 cameras += 1
@@ -237,15 +257,22 @@ def helper_work(preset: str, seed: int, samples: int) -> None:
                 timed("depth PNG", encode.depth_png, frame.depth)
                 cam = world.camera(channel)
                 timed(
-                    "annotation (silhouette ids, 2D boxes)", _annotate, frame, silhouette,
-                    make_transform(*raw.pose), cam, corners,
-                )  # fmt: skip
+                    "annotation (silhouette ids, 2D boxes)",
+                    _annotate,
+                    frame,
+                    silhouette,
+                    make_transform(*raw.pose),
+                    cam,
+                    corners,
+                )
             share = sum(bev_ms) / len(world.camera_names)
             steps.setdefault("BEV maps (a sample's, per camera)", []).extend(
                 [share] * len(world.camera_names)
             )
-    print(f"preset `{preset}` flight 0, {len(picked)} sample times, {cameras} cameras, "
-          "each step in turn in one thread\n")  # fmt: skip
+    print(
+        f"preset `{preset}` flight 0, {len(picked)} sample times, {cameras} cameras, "
+        "each step in turn in one thread\n"
+    )
     print("| step | mean ms per camera | p90 ms |")
     print("|---|---:|---:|")
     for name, ms in steps.items():
@@ -258,9 +285,14 @@ def helper_work(preset: str, seed: int, samples: int) -> None:
 def _annotate(frame, silhouette, camera_to_global, cam, corners) -> object:
     """One camera's boxes, as the capture's ``_annotate_camera`` makes them."""
     return annotate.annotate_camera(
-        frame.instance, None if silhouette is None else silhouette.finish(),
-        camera_to_global, cam.intrinsic, cam.width, cam.height, corners,
-    )  # fmt: skip
+        frame.instance,
+        None if silhouette is None else silhouette.finish(),
+        camera_to_global,
+        cam.intrinsic,
+        cam.width,
+        cam.height,
+        corners,
+    )
 
 
 if __name__ == "__main__":

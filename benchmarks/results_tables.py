@@ -51,8 +51,16 @@ BLOCK = re.compile(
 )
 MARKER = re.compile(r"<!-- generated:(begin|end) ")
 #: Method order of the paper's Table 3 (methods it does not list come after, by name).
-TABLE3_ORDER = ("no_collab", "late_fusion", "when2com", "v2vnet", "v2xvit", "disconet",
-                "where2comm", "early_fusion")  # fmt: skip
+TABLE3_ORDER = (
+    "no_collab",
+    "late_fusion",
+    "when2com",
+    "v2vnet",
+    "v2xvit",
+    "disconet",
+    "where2comm",
+    "early_fusion",
+)
 
 
 #: The test set the headline tables come from (the paper benchmark's discipline flights).
@@ -157,9 +165,11 @@ def _table3_setting(row: Mapping[str, Any]) -> bool:
     """One round, no localisation noise, the Gaussian filter on (the paper's Table 3), on the
     headline test set."""
     return (
-        row.get("rounds", 1) == 1 and row.get("loc_noise_m", 0) == 0 and row.get("smoothing", True)
+        row.get("rounds", 1) == 1
+        and row.get("loc_noise_m", 0) == 0
+        and row.get("smoothing", True)
         and _headline(row)
-    )  # fmt: skip
+    )
 
 
 def _log2(num_bytes: float | None) -> str:
@@ -185,24 +195,57 @@ def table3(results: Results) -> str:
 def _rows_table(chosen: list[dict[str, Any]]) -> str:
     """One line per row: method, variant, run (seed), budget, rounds, bytes in both
     conventions (log2), AP@0.5 with its interval, AP@0.7."""
-    chosen = sorted(chosen, key=lambda r: (_method_rank(r["method"]), r.get("variant") or "",
-                    r.get("run") or "", r.get("rounds", 1), r.get("paper_log2_bytes", 0)))  # fmt: skip
+    chosen = sorted(
+        chosen,
+        key=lambda r: (
+            _method_rank(r["method"]),
+            r.get("variant") or "",
+            r.get("run") or "",
+            r.get("rounds", 1),
+            r.get("paper_log2_bytes", 0),
+        ),
+    )
     lines = [
-        [r["method"], r.get("variant") or "–", r.get("run") or "–", f"{r.get('budget', 1.0):g}",
-         str(r.get("rounds", 1)), f"{r.get('paper_log2_bytes', 0.0):.2f}",
-         _log2(r.get("honest_bytes")), _percent(r.get("ap50")), _interval(r, "ap50"),
-         _percent(r.get("ap70"))]
+        [
+            r["method"],
+            r.get("variant") or "–",
+            r.get("run") or "–",
+            f"{r.get('budget', 1.0):g}",
+            str(r.get("rounds", 1)),
+            f"{r.get('paper_log2_bytes', 0.0):.2f}",
+            _log2(r.get("honest_bytes")),
+            _percent(r.get("ap50")),
+            _interval(r, "ap50"),
+            _percent(r.get("ap70")),
+        ]
         for r in chosen
-    ]  # fmt: skip
-    header = ("method", "variant", "run", "budget", "rounds", "paper log2 bytes",
-              "honest log2 bytes", "AP@0.5", "95 % CI", "AP@0.7")  # fmt: skip
+    ]
+    header = (
+        "method",
+        "variant",
+        "run",
+        "budget",
+        "rounds",
+        "paper log2 bytes",
+        "honest log2 bytes",
+        "AP@0.5",
+        "95 % CI",
+        "AP@0.7",
+    )
     return _table(header, ("---",) * 4 + ("---:",) * 6, lines)
 
 
 def rounds(results: Results) -> str:
     """Where2comm with 2+ rounds (no noise, filter on), the zero-budget controls included."""
-    chosen = [r for r in results.rows if r["method"] == "where2comm" and r.get("rounds", 1) > 1
-              and r.get("loc_noise_m", 0) == 0 and not r.get("variant") and _headline(r)]  # fmt: skip
+    chosen = [
+        r
+        for r in results.rows
+        if r["method"] == "where2comm"
+        and r.get("rounds", 1) > 1
+        and r.get("loc_noise_m", 0) == 0
+        and not r.get("variant")
+        and _headline(r)
+    ]
     return _rows_table(chosen)
 
 
@@ -222,11 +265,13 @@ def claims(results: Results) -> str:
     lines = []
     for c in results.claims:
         share = "ceiling" in c["statement"]
-        interval = ("–" if c["low"] is None else
-                    f"[{number(c['low'], share)}, {number(c['high'], share)}]")  # fmt: skip
+        interval = (
+            "–" if c["low"] is None else f"[{number(c['low'], share)}, {number(c['high'], share)}]"
+        )
         lines.append([c["statement"], c["decision"], number(c["estimate"], share), interval])
-    return _table(("claim", "decision", "estimate", "95 % CI"), ("---", "---", "---:", "---"),
-                  lines)  # fmt: skip
+    return _table(
+        ("claim", "decision", "estimate", "95 % CI"), ("---", "---", "---:", "---"), lines
+    )
 
 
 def timings(results: Results) -> str:
@@ -247,23 +292,36 @@ def by_group(group: str) -> Callable[[Results], str]:
     """AP@0.5 per value of a breakdown (``by_town`` ...) at full budget, one round, no noise."""
 
     def table(results: Results) -> str:
-        full = [r for r in results.rows if _table3_setting(r) and r.get("budget", 1.0) == 1.0
-                and not r.get("variant") and r.get("run", "") in ("", "seed0")]  # fmt: skip
+        full = [
+            r
+            for r in results.rows
+            if _table3_setting(r)
+            and r.get("budget", 1.0) == 1.0
+            and not r.get("variant")
+            and r.get("run", "") in ("", "seed0")
+        ]
         full.sort(key=lambda r: _method_rank(r["method"]))
         groups = [(r.get("breakdowns") or {}).get(group, {}) for r in full]
         keys = sorted({k for g in groups for k in g})
         lines = [[k] + [_percent(g.get(k, {}).get("ap50")) for g in groups] for k in keys]
-        return _table((group.removeprefix("by_"), *(r["method"] for r in full)),
-                      ("---",) + ("---:",) * len(full), lines)  # fmt: skip
+        return _table(
+            (group.removeprefix("by_"), *(r["method"] for r in full)),
+            ("---",) + ("---:",) * len(full),
+            lines,
+        )
 
     return table
 
 
 TABLES: dict[str, Callable[[Results], str]] = {
-    "table3": table3, "rounds": rounds, "dynamic": dynamic, "claims": claims,
-    "timings": timings, "env": env,
+    "table3": table3,
+    "rounds": rounds,
+    "dynamic": dynamic,
+    "claims": claims,
+    "timings": timings,
+    "env": env,
     **{g: by_group(g) for g in ("by_town", "by_altitude", "by_formation", "by_visibility")},
-}  # fmt: skip
+}
 
 
 # --------------------------------------------------------------------------- blocks

@@ -57,9 +57,11 @@ def footprints(traffic: Traffic, t: float) -> np.ndarray:
     """Footprint corners <float: V, 4, 2> of every vehicle at ``t``."""
     state = traffic.state(t)
     return np.array(
-        [geometry.bev_box_polygon(xy, v.size[1], v.size[0], yaw)
-         for v, xy, yaw in zip(traffic.vehicles, state.xy, state.yaw, strict=True)]
-    ).reshape(-1, 4, 2)  # fmt: skip
+        [
+            geometry.bev_box_polygon(xy, v.size[1], v.size[0], yaw)
+            for v, xy, yaw in zip(traffic.vehicles, state.xy, state.yaw, strict=True)
+        ]
+    ).reshape(-1, 4, 2)
 
 
 def overlap_pairs(corners: np.ndarray, min_iou: float = 0.05) -> int:
@@ -128,19 +130,23 @@ def held_out_check(cfg: GenerationConfig, seed: int) -> None:
             pooled[spec.town][key] += values
         by_altitude[(spec.town, spec.altitude_m)] += figures["in_view"]
     print(f"## Held-out traffic (seed {seed}, {cfg.town.extent_m:.0f} m towns)\n")
-    print("| style | vehicles (parked) | boxes in view / image | annotated / sample | moving % "
-          "| stopped % | parked % | stopped of driving: mean / max % | overlap pairs "
-          "| off-road | corner over a curb | simulation s |")  # fmt: skip
+    print(
+        "| style | vehicles (parked) | boxes in view / image | annotated / sample | moving % "
+        "| stopped % | parked % | stopped of driving: mean / max % | overlap pairs "
+        "| off-road | corner over a curb | simulation s |"
+    )
     print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for style, f in pooled.items():
         boxes = np.sum(f["annotated"])
         share = [100 * np.sum(f[k]) / max(boxes, 1) for k in ("moving", "stopped", "parked")]
-        print(f"| {style} | {np.mean(f['vehicles']):.0f} ({np.mean(f['parked_vehicles']):.0f}) "
-              f"| {np.mean(f['in_view']):.1f} | {np.mean(f['annotated']):.0f} | {share[0]:.0f} "
-              f"| {share[1]:.0f} | {share[2]:.0f} | {100 * np.mean(f['stopped_of_driving']):.0f} "
-              f"/ {100 * np.max(f['stopped_of_driving']):.0f} | {int(np.sum(f['overlaps']))} "
-              f"| {int(np.sum(f['off_road']))} | {int(np.sum(f['corner_off_road']))} "
-              f"| {np.mean(f['seconds']):.2f} |")  # fmt: skip
+        print(
+            f"| {style} | {np.mean(f['vehicles']):.0f} ({np.mean(f['parked_vehicles']):.0f}) "
+            f"| {np.mean(f['in_view']):.1f} | {np.mean(f['annotated']):.0f} | {share[0]:.0f} "
+            f"| {share[1]:.0f} | {share[2]:.0f} | {100 * np.mean(f['stopped_of_driving']):.0f} "
+            f"/ {100 * np.max(f['stopped_of_driving']):.0f} | {int(np.sum(f['overlaps']))} "
+            f"| {int(np.sum(f['off_road']))} | {int(np.sum(f['corner_off_road']))} "
+            f"| {np.mean(f['seconds']):.2f} |"
+        )
     print("\n| style | " + " | ".join(f"{a:.0f} m" for a in cfg.dataset.altitudes_m) + " |")
     print("|---|" + "---:|" * len(cfg.dataset.altitudes_m))
     for style in pooled:
@@ -157,10 +163,13 @@ def crosscheck(dataroot: Path) -> None:
     generation = json.loads((dataroot / version / "generation.json").read_text())
     cfg, seed = config.from_dict(generation["config"]), int(generation["seed"])
     nusc = NuScenes(version=version, dataroot=str(dataroot), verbose=False)
-    channels = [schema.channel_name(d, k) for k in range(cfg.swarm.num_uavs)
-                for d in schema.DIRECTIONS]  # fmt: skip
-    print("| flight | town | altitude m | images | devkit ANY / image | estimate / image "
-          "| mean abs. difference | written boxes / sample | moving % of them |")  # fmt: skip
+    channels = [
+        schema.channel_name(d, k) for k in range(cfg.swarm.num_uavs) for d in schema.DIRECTIONS
+    ]
+    print(
+        "| flight | town | altitude m | images | devkit ANY / image | estimate / image "
+        "| mean abs. difference | written boxes / sample | moving % of them |"
+    )
     print("|---|---|---:|---:|---:|---:|---:|---:|---:|")
     for spec in config.flight_plan(cfg):
         scene = prepare_flight(cfg, seed, spec)
@@ -168,19 +177,26 @@ def crosscheck(dataroot: Path) -> None:
         for index, t in enumerate(scene.times_s):
             positions, quaternions = scene.swarm.poses(t)
             per_image, _ = boxes_in_view(
-                scene.town, scene.traffic, t, positions, quaternions, scene.rig,
+                scene.town,
+                scene.traffic,
+                t,
+                positions,
+                quaternions,
+                scene.rig,
                 cfg.annotation.range_m,
-            )  # fmt: skip
+            )
             for channel, estimate in zip(channels, per_image, strict=True):
                 token = make_token(seed, "sample_data", spec.index, index, channel)
                 _, boxes, _ = nusc.get_sample_data(token, box_vis_level=BoxVisibility.ANY)
                 real.append(len(boxes)), est.append(int(estimate))
         real_a, est_a = np.array(real), np.array(est)
         written = _written_attributes(nusc, seed, spec.index, len(scene.times_s))
-        print(f"| {spec.index} | {spec.town} | {spec.altitude_m:.0f} | {len(real)} "
-              f"| {real_a.mean():.1f} | {est_a.mean():.1f} "
-              f"| {np.abs(real_a - est_a).mean():.1f} | {len(written) / len(scene.times_s):.0f} "
-              f"| {100 * np.mean(np.array(written) == 'vehicle.moving'):.0f} |")  # fmt: skip
+        print(
+            f"| {spec.index} | {spec.town} | {spec.altitude_m:.0f} | {len(real)} "
+            f"| {real_a.mean():.1f} | {est_a.mean():.1f} "
+            f"| {np.abs(real_a - est_a).mean():.1f} | {len(written) / len(scene.times_s):.0f} "
+            f"| {100 * np.mean(np.array(written) == 'vehicle.moving'):.0f} |"
+        )
 
 
 def _written_attributes(nusc: object, seed: int, flight: int, samples: int) -> list[str]:

@@ -198,11 +198,12 @@ class AppearanceConfig:
             ("sun_azimuth_deg", self.sun_azimuth_deg, -360.0, 360.0),
         ):
             _require(
-                len(values) in (0, 2) and all(lo <= v <= hi for v in values)
+                len(values) in (0, 2)
+                and all(lo <= v <= hi for v in values)
                 and (not values or values[0] <= values[1]),
                 f"appearance.{key}",
                 f"must be empty or [low, high] with {lo:g} <= low <= high <= {hi:g}",
-            )  # fmt: skip
+            )
 
 
 @dataclass(frozen=True)

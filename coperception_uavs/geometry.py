@@ -175,10 +175,18 @@ def scale_intrinsics(k: np.ndarray, sx: float, sy: float) -> np.ndarray:
 # --------------------------------------------------------------------------- boxes
 #: Corner signs along the box's (length, width, height) axes, in devkit ``Box.corners()`` order.
 _CORNER_SIGNS = np.array(
-    [[1, 1, 1], [1, -1, 1], [1, -1, -1], [1, 1, -1],
-     [-1, 1, 1], [-1, -1, 1], [-1, -1, -1], [-1, 1, -1]],
+    [
+        [1, 1, 1],
+        [1, -1, 1],
+        [1, -1, -1],
+        [1, 1, -1],
+        [-1, 1, 1],
+        [-1, -1, 1],
+        [-1, -1, -1],
+        [-1, 1, -1],
+    ],
     dtype=float,
-)  # fmt: skip
+)
 
 
 def box_corners(center: np.ndarray, size_wlh: np.ndarray, rotation: np.ndarray) -> np.ndarray:
@@ -223,9 +231,13 @@ def ground_footprint(
     """
     t = np.linspace(0.0, 1.0, per_edge, endpoint=False)
     border = np.concatenate(
-        [np.stack([t * width, 0 * t], 1), np.stack([width + 0 * t, t * height], 1),
-         np.stack([width - t * width, height + 0 * t], 1), np.stack([0 * t, height - t * height], 1)]
-    )  # fmt: skip
+        [
+            np.stack([t * width, 0 * t], 1),
+            np.stack([width + 0 * t, t * height], 1),
+            np.stack([width - t * width, height + 0 * t], 1),
+            np.stack([0 * t, height - t * height], 1),
+        ]
+    )
     rays = np.concatenate([border, np.ones((len(border), 1))], axis=1) @ np.linalg.inv(k).T
     rays = rays @ np.asarray(cam_to_global)[:3, :3].T  # [n, 3] global directions
     origin = np.asarray(cam_to_global)[:3, 3]

@@ -20,10 +20,27 @@ from devkit.evaluate import bev_corners
 
 #: Arrays :func:`draw_explanation` reads.
 REQUIRED = (
-    "ego_image", "neighbour_image", "confidence", "request", "mask", "mask_in_ego", "attention",
-    "before_boxes", "before_scores", "after_boxes", "after_scores", "gt_boxes",
-    "range_m", "m_per_cell", "ego", "neighbour", "agent_ids", "camera", "budget", "sample_token",
-)  # fmt: skip
+    "ego_image",
+    "neighbour_image",
+    "confidence",
+    "request",
+    "mask",
+    "mask_in_ego",
+    "attention",
+    "before_boxes",
+    "before_scores",
+    "after_boxes",
+    "after_scores",
+    "gt_boxes",
+    "range_m",
+    "m_per_cell",
+    "ego",
+    "neighbour",
+    "agent_ids",
+    "camera",
+    "budget",
+    "sample_token",
+)
 GT_COLOUR, PREDICTION_COLOUR = "#2ca02c", "#d62728"
 
 
@@ -58,8 +75,16 @@ def _detections(ax, arrays: Mapping[str, np.ndarray], which: str, grid: geometry
         ax.add_patch(Polygon(corners, closed=True, fill=False, ec=GT_COLOUR, lw=1.6))
     boxes = _box_cells(arrays[f"{which}_boxes"], grid)
     for corners, score in zip(boxes, arrays[f"{which}_scores"], strict=True):
-        ax.add_patch(Polygon(corners, closed=True, fill=False, ec=PREDICTION_COLOUR,
-                             lw=1.0, alpha=float(np.clip(0.3 + score, 0.3, 1.0))))  # fmt: skip
+        ax.add_patch(
+            Polygon(
+                corners,
+                closed=True,
+                fill=False,
+                ec=PREDICTION_COLOUR,
+                lw=1.0,
+                alpha=float(np.clip(0.3 + score, 0.3, 1.0)),
+            )
+        )
     ax.set_xlim(0, cols)
     ax.set_ylim(rows, 0)
     ax.set_xticks([])
@@ -91,15 +116,22 @@ def draw_explanation(arrays: Mapping[str, np.ndarray], out: str | Path) -> Path:
     grid = geometry.Grid(float(arrays["range_m"]), float(arrays["m_per_cell"]), width_m=width_m)
     fig, axes = plt.subplots(2, 4, figsize=(17, 8.4), dpi=100, layout="constrained")
     camera = str(arrays["camera"])
-    for ax, key, label in ((axes[0, 0], "ego_image", "(a) ego"),
-                           (axes[0, 1], "neighbour_image", "(b) neighbour")):  # fmt: skip
+    for ax, key, label in (
+        (axes[0, 0], "ego_image", "(a) ego"),
+        (axes[0, 1], "neighbour_image", "(b) neighbour"),
+    ):
         ax.imshow(arrays[key])
         ax.set_title(f"{label}, CAM_{camera}", fontsize=9)
         ax.axis("off")
     _bev(axes[0, 2], arrays["confidence"], "(c) neighbour's confidence C", "viridis")
     _bev(axes[0, 3], arrays["request"], "(d) ego's request R = 1 − C", "magma")
-    _bev(axes[1, 0], arrays["mask"], "(e) selection M, neighbour → ego (its grid; white: sent)",
-         "gray", scaled=False)  # fmt: skip
+    _bev(
+        axes[1, 0],
+        arrays["mask"],
+        "(e) selection M, neighbour → ego (its grid; white: sent)",
+        "gray",
+        scaled=False,
+    )
     _bev(axes[1, 1], arrays["attention"], "(f) attention on the neighbour (ego grid)", "inferno")
     row_centres, col_centres = np.arange(grid.rows) + 0.5, np.arange(grid.cols) + 0.5
     landed = np.asarray(arrays["mask_in_ego"], dtype=np.float64)

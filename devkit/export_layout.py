@@ -58,9 +58,20 @@ log = logging.getLogger(__name__)
 
 #: The 13 tables of a nuScenes version folder.
 NUSCENES_TABLES = (
-    "attribute", "calibrated_sensor", "category", "ego_pose", "instance", "log", "map",
-    "sample", "sample_annotation", "sample_data", "scene", "sensor", "visibility",
-)  # fmt: skip
+    "attribute",
+    "calibrated_sensor",
+    "category",
+    "ego_pose",
+    "instance",
+    "log",
+    "map",
+    "sample",
+    "sample_annotation",
+    "sample_data",
+    "scene",
+    "sensor",
+    "visibility",
+)
 SPLIT_NAMES = ("train", "val", "test")
 
 #: The intrinsics DVDET hard-codes for every camera (it ignores ``camera_intrinsic``).
@@ -227,8 +238,12 @@ def _export_cop_uavs(ds: CoUAVs, staging: Path, options: ExportOptions) -> dict[
     match = _intrinsics_match_loader(tables)
     if not match:
         log.info("cameras differ from the loader's fixed K %s", LOADER_INTRINSIC.tolist())
-    return {"versions": versions, "flights": len(tables["scene"]), **counts,
-            "intrinsics_match_loader": match}  # fmt: skip
+    return {
+        "versions": versions,
+        "flights": len(tables["scene"]),
+        **counts,
+        "intrinsics_match_loader": match,
+    }
 
 
 def _intrinsics_match_loader(tables: dict[str, list]) -> bool:

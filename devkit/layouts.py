@@ -246,9 +246,11 @@ def convert_to_ours(nusc: Any, layout: str) -> None:
     if layout == OURS:
         return
     cam_to_global = {
-        sd["token"]: _camera_pose(layout, nusc.get("calibrated_sensor", sd["calibrated_sensor_token"]))
+        sd["token"]: _camera_pose(
+            layout, nusc.get("calibrated_sensor", sd["calibrated_sensor_token"])
+        )
         for sd in nusc.sample_data
-    }  # fmt: skip
+    }
     if layout == COP_UAVS:
         for record in nusc.ego_pose:
             _set_pose(record, airsim_body_to_ours(record["translation"], record["rotation"]))
@@ -298,8 +300,10 @@ def _camera_records(nusc: Any, cam_to_global: dict[str, np.ndarray]) -> None:
     for sd in nusc.sample_data:
         calib = nusc.get("calibrated_sensor", sd["calibrated_sensor_token"])
         ego = nusc.get("ego_pose", sd["ego_pose_token"])
-        cam_to_ego = np.linalg.inv(geometry.make_transform(np.asarray(ego["rotation"]),
-                                   ego["translation"])) @ cam_to_global[sd["token"]]  # fmt: skip
+        cam_to_ego = (
+            np.linalg.inv(geometry.make_transform(np.asarray(ego["rotation"]), ego["translation"]))
+            @ cam_to_global[sd["token"]]
+        )
         previous = done.setdefault(calib["token"], cam_to_ego)
         if not np.allclose(previous, cam_to_ego, atol=1e-6):
             raise DatasetError(

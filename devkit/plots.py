@@ -78,10 +78,15 @@ def _curve(rows: Sequence[PlotRow], rounds: int = 1, smoothing: bool = True) -> 
     """The budgeted methods' noise-free rows (no ablation variant) of one round count and
     filter setting, sorted by communication."""
     chosen = [
-        r for r in rows
-        if r.budgeted and not r.variant and r.loc_noise_m == 0 and r.rounds == rounds
-        and r.smoothing == smoothing and r.budget > 0  # a zero-budget control sends nothing
-    ]  # fmt: skip
+        r
+        for r in rows
+        if r.budgeted
+        and not r.variant
+        and r.loc_noise_m == 0
+        and r.rounds == rounds
+        and r.smoothing == smoothing
+        and r.budget > 0  # a zero-budget control sends nothing
+    ]
     return sorted(chosen, key=lambda r: r.paper_log2_bytes)
 
 
@@ -89,8 +94,9 @@ def _line(ax, rows: Sequence[PlotRow], style: str, **kwargs) -> None:
     for title in sorted({r.title for r in rows}):
         own = [r for r in rows if r.title == title]
         label = kwargs.pop("label", title)
-        ax.plot([r.paper_log2_bytes for r in own], [_ap(r) for r in own], style, label=label,
-                **kwargs)  # fmt: skip
+        ax.plot(
+            [r.paper_log2_bytes for r in own], [_ap(r) for r in own], style, label=label, **kwargs
+        )
 
 
 def tradeoff(rows: Sequence[PlotRow], path: Path) -> None:
@@ -101,9 +107,16 @@ def tradeoff(rows: Sequence[PlotRow], path: Path) -> None:
     curve = _curve(rows)
     _line(ax, curve, "o-", color="tab:red", zorder=3)
     if curve:
-        ax.plot([r.honest_log2_bytes for r in curve], [_ap(r) for r in curve], "o:",
-                color="tab:red", markerfacecolor="none", alpha=0.7, zorder=3,
-                label=f"{curve[0].title}, honest bytes")  # fmt: skip
+        ax.plot(
+            [r.honest_log2_bytes for r in curve],
+            [_ap(r) for r in curve],
+            "o:",
+            color="tab:red",
+            markerfacecolor="none",
+            alpha=0.7,
+            zorder=3,
+            label=f"{curve[0].title}, honest bytes",
+        )
     off = _curve(rows, smoothing=False)
     if off:
         _line(ax, off, "x--", color="tab:red", alpha=0.6, label=f"{off[0].title}, no filter")
@@ -112,11 +125,24 @@ def tradeoff(rows: Sequence[PlotRow], path: Path) -> None:
     ]
     for title in sorted({r.title for r in points}):
         own = [r for r in points if r.title == title]
-        paper = ax.scatter([r.paper_log2_bytes for r in own], [_ap(r) for r in own], s=50,
-                           marker="s", label=title, zorder=4)  # fmt: skip
+        paper = ax.scatter(
+            [r.paper_log2_bytes for r in own],
+            [_ap(r) for r in own],
+            s=50,
+            marker="s",
+            label=title,
+            zorder=4,
+        )
         honest = [r for r in own if r.honest_log2_bytes > 0]
-        ax.scatter([r.honest_log2_bytes for r in honest], [_ap(r) for r in honest], s=50,
-                   marker="s", facecolors="none", edgecolors=paper.get_facecolor(), zorder=4)  # fmt: skip
+        ax.scatter(
+            [r.honest_log2_bytes for r in honest],
+            [_ap(r) for r in honest],
+            s=50,
+            marker="s",
+            facecolors="none",
+            edgecolors=paper.get_facecolor(),
+            zorder=4,
+        )
     _save(plt, fig, ax, path, TRADEOFF_LABEL)
 
 

@@ -189,11 +189,18 @@ class _FlightLogger:
         rec.log(f"world/trajectories/uav_{agent.uav}", rr.LineStrips3D([track]))
         for view in agent.cameras.values():
             path = f"{base}/{view.channel}"
-            rec.log(path, rr.Transform3D(translation=view.cam_to_ego[:3, 3],
-                                         mat3x3=view.cam_to_ego[:3, :3]))  # fmt: skip
-            rec.log(path, rr.Pinhole(image_from_camera=view.intrinsic,
-                                     resolution=[view.width, view.height],
-                                     camera_xyz=rr.ViewCoordinates.RDF))  # fmt: skip
+            rec.log(
+                path,
+                rr.Transform3D(translation=view.cam_to_ego[:3, 3], mat3x3=view.cam_to_ego[:3, :3]),
+            )
+            rec.log(
+                path,
+                rr.Pinhole(
+                    image_from_camera=view.intrinsic,
+                    resolution=[view.width, view.height],
+                    camera_xyz=rr.ViewCoordinates.RDF,
+                ),
+            )
             rec.log(f"{path}/rgb", rr.EncodedImage(path=view.image_path))
             if view.semantic_path.is_file():
                 rec.log(f"{path}/semantic", rr.SegmentationImage(load_semantic(view.semantic_path)))
@@ -230,15 +237,20 @@ class _FlightLogger:
                 half_sizes=[b.wlh[[1, 0, 2]] / 2 for b in boxes],
                 quaternions=[_xyzw(b.orientation.elements) for b in boxes],
                 colors=[GT_RGB] * len(boxes),
-                labels=[f"{b.name} #{i} vis {b.visibility_token}" for b, i in zip(boxes, ids, strict=True)],
+                labels=[
+                    f"{b.name} #{i} vis {b.visibility_token}"
+                    for b, i in zip(boxes, ids, strict=True)
+                ],
             ),
             rr.AnyValues(
                 category=[b.name for b in boxes],
                 instance_id=ids,
                 visibility=[b.visibility_token for b in boxes],
-                velocity_x=velocity[:, 0], velocity_y=velocity[:, 1], velocity_z=velocity[:, 2],
+                velocity_x=velocity[:, 0],
+                velocity_y=velocity[:, 1],
+                velocity_z=velocity[:, 2],
             ),
-        )  # fmt: skip
+        )
         self.rec.log("world/velocity", rr.Arrows3D(origins=centres, vectors=velocity))
         as_array = np.array(
             [[*b.center, *b.wlh, geometry.quat_yaw(b.orientation.elements)] for b in boxes]

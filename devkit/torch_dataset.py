@@ -307,9 +307,11 @@ class CollabDetectionDataset(Dataset):
             key: torch.from_numpy(np.stack([t[key] for t in per_agent])) for key in per_agent[0]
         }
         out.update(
-            gt_boxes=gt_boxes, gt_classes=gt_classes, gt_visibility=gt_visibility,
+            gt_boxes=gt_boxes,
+            gt_classes=gt_classes,
+            gt_visibility=gt_visibility,
             gt_tokens=gt_tokens,
-        )  # fmt: skip
+        )
         return out
 
     def __getitem__(self, index: int) -> dict[str, Any]:

@@ -57,9 +57,13 @@ class Interval:
     def as_dict(self) -> dict[str, float | int]:
         """The fields as plain numbers (for results.json)."""
         return {
-            "estimate": self.estimate, "low": self.low, "high": self.high,
-            "level": self.level, "resamples": self.resamples, "undefined": self.undefined,
-        }  # fmt: skip
+            "estimate": self.estimate,
+            "low": self.low,
+            "high": self.high,
+            "level": self.level,
+            "resamples": self.resamples,
+            "undefined": self.undefined,
+        }
 
 
 @dataclass(frozen=True)

@@ -38,8 +38,20 @@ _NEAR_M = 0.1
 _LABEL_W, _HEADER_H = 70, 28
 _FONT = cv2.FONT_HERSHEY_SIMPLEX
 #: The 12 edges of a box in nuscenes-devkit ``Box.corners()`` order.
-BOX_EDGES = ((0, 1), (1, 2), (2, 3), (3, 0), (4, 5), (5, 6), (6, 7), (7, 4),
-             (0, 4), (1, 5), (2, 6), (3, 7))  # fmt: skip
+BOX_EDGES = (
+    (0, 1),
+    (1, 2),
+    (2, 3),
+    (3, 0),
+    (4, 5),
+    (5, 6),
+    (6, 7),
+    (7, 4),
+    (0, 4),
+    (1, 5),
+    (2, 6),
+    (3, 7),
+)
 _BOTTOM = [2, 3, 7, 6]  # bottom-face corners, in polygon order
 
 
@@ -112,12 +124,17 @@ def load_predictions(path: str | os.PathLike) -> dict[str, list[Box]]:
         raise DatasetError(f"{path}: not a nuScenes detection results file: {reason}") from e
     return {
         token: [
-            Box(b.translation, b.size, Quaternion(b.rotation), name=b.detection_name,
-                score=b.detection_score)
+            Box(
+                b.translation,
+                b.size,
+                Quaternion(b.rotation),
+                name=b.detection_name,
+                score=b.detection_score,
+            )
             for b in boxes[token]
         ]
         for token in boxes.sample_tokens
-    }  # fmt: skip
+    }
 
 
 # --------------------------------------------------------------------------- drawing

@@ -259,9 +259,7 @@ def pack_messages(
     edges = torch.nonzero(pairs).tolist()
     return [
         Message(i, j, round_index, idx, val, conf[i])
-        for (i, j), idx, val in zip(
-            edges, cell.split(counts), values.split(counts), strict=True
-        )  # fmt: skip
+        for (i, j), idx, val in zip(edges, cell.split(counts), values.split(counts), strict=True)
     ]
 
 

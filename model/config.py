@@ -31,9 +31,15 @@ SELECTIONS = ("topk", "threshold")
 #: ``model.methods.METHODS``, holds the same names in the same order. Light constants such as
 #: these live here so that ``cpuav``'s argument parser starts without importing torch.
 METHOD_NAMES = (
-    "no_collab", "late_fusion", "when2com", "v2vnet", "v2xvit", "disconet", "where2comm",
+    "no_collab",
+    "late_fusion",
+    "when2com",
+    "v2vnet",
+    "v2xvit",
+    "disconet",
+    "where2comm",
     "early_fusion",
-)  # fmt: skip
+)
 #: Budgets (fractions of the H·W cells per message) of the default sweep, log-spaced from
 #: 0.1 % to all (``model.evaluation``), and what the training mix covers (``model.objective``).
 DEFAULT_BUDGETS = (0.001, 0.003, 0.01, 0.03, 0.1, 0.2, 0.5, 1.0)

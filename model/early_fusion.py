@@ -156,9 +156,13 @@ class EarlyFusion(CollaborativeDetector):
         normalised = (inputs.images.flatten(0, 1) - encoder.mean) / encoder.std  # [A·V, 3, H, W]
         features = encoder.image_backbone(normalised).unflatten(0, (agents, views))
         bev, coverage = lift_all_cameras(
-            encoder.lifting, features, inputs.intrinsics, inputs.cam2ego, inputs.ego2global,
+            encoder.lifting,
+            features,
+            inputs.intrinsics,
+            inputs.cam2ego,
+            inputs.ego2global,
             image_hw,
-        )  # fmt: skip
+        )
         return encoder.bev_backbone(torch.cat([bev, coverage], 1))  # [A, D, S, S]
 
     def collaborate(self, features: Tensor, ego2global: Tensor, plan: CommPlan) -> CollabOutput:

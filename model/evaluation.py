@@ -168,7 +168,7 @@ def frames_of(prediction: SamplePrediction, tags: FlightTags) -> list[FrameDetec
             prediction.gt_classes,
             prediction.gt_visibility,
             strict=True,
-        )  # fmt: skip
+        )
     ]
 
 
@@ -192,19 +192,32 @@ def make_row(
     paper = float(np.mean([p for p, _ in comm])) if comm else 0.0
     honest = float(np.mean([h for _, h in comm])) if comm else 0.0
     breakdowns = {
-        group: {k: {m: v.get(m) for m in ("ap50", "ap70", "num_gt")}
-                for k, v in metrics[group].items()}
+        group: {
+            k: {m: v.get(m) for m in ("ap50", "ap70", "num_gt")} for k, v in metrics[group].items()
+        }
         for group in BREAKDOWNS
-    }  # fmt: skip
+    }
     return ResultRow(
-        method=method_name, budget=setting.budget, rounds=setting.rounds,
-        smoothing=setting.smoothing, selection=setting.selection, threshold=setting.threshold,
-        loc_noise_m=setting.loc_noise_m, paper_log2_bytes=log2_bytes(paper), honest_bytes=honest,
+        method=method_name,
+        budget=setting.budget,
+        rounds=setting.rounds,
+        smoothing=setting.smoothing,
+        selection=setting.selection,
+        threshold=setting.threshold,
+        loc_noise_m=setting.loc_noise_m,
+        paper_log2_bytes=log2_bytes(paper),
+        honest_bytes=honest,
         honest_log2_bytes=log2_bytes(honest),
-        ap30=metrics["ap30"], ap50=metrics["ap50"], ap70=metrics["ap70"],
-        num_frames=metrics["num_frames"], num_gt=metrics["num_gt"], variant=variant, run=run,
-        breakdowns=breakdowns, extras=dict(extras or {}),
-    )  # fmt: skip
+        ap30=metrics["ap30"],
+        ap50=metrics["ap50"],
+        ap70=metrics["ap70"],
+        num_frames=metrics["num_frames"],
+        num_gt=metrics["num_gt"],
+        variant=variant,
+        run=run,
+        breakdowns=breakdowns,
+        extras=dict(extras or {}),
+    )
 
 
 def score(
@@ -263,7 +276,7 @@ def detection_boxes(
             detections.classes.tolist(),
             detections.scores.tolist(),
             strict=True,
-        )  # fmt: skip
+        )
     ]
 
 
@@ -280,11 +293,17 @@ def predictions_json(
     grid = cfg.model.grid.grid()
     half_x, half_y = grid.range_m / 2, grid.width_m / 2  # forward (rows), lateral (columns)
     meta = {
-        "use_camera": True, "use_lidar": False, "use_radar": False, "use_map": False,
-        "use_external": False, "method": cfg.model.method, "run": run,
+        "use_camera": True,
+        "use_lidar": False,
+        "use_radar": False,
+        "use_map": False,
+        "use_external": False,
+        "method": cfg.model.method,
+        "run": run,
         "setting": asdict(setting) | {"slug": setting.slug},
-        "bev_range_m": [-half_x, half_x, -half_y, half_y], "velocity": "not estimated (0, 0)",
-    }  # fmt: skip
+        "bev_range_m": [-half_x, half_x, -half_y, half_y],
+        "velocity": "not estimated (0, 0)",
+    }
     return {"meta": meta, "results": results}
 
 
@@ -343,9 +362,16 @@ def evaluate_checkpoints(
     rows: list[ResultRow] = []
     for label, detector, cfg, setting in plan:
         stream = predict(
-            detector, cfg, data, split, setting, device=torch_device, version=version,
-            layout=layout, features=caches[label],
-        )  # fmt: skip
+            detector,
+            cfg,
+            data,
+            split,
+            setting,
+            device=torch_device,
+            version=version,
+            layout=layout,
+            features=caches[label],
+        )
         row, predictions = score(stream, tags, cfg.model.method, setting, run=label, on_sample=tick)
         rows.append(row)
         default = _base_setting(method(cfg.model.method), sweep, cfg.model.comm)

@@ -128,14 +128,21 @@ def explain_sample(
         neighbour = order[1 + int(weights[1:].flatten(1).sum(1).argmax())]
     transforms = bev_relative_transforms(inputs.ego2global.to(device))
     landed = warp_to_ego(round_.masks[:, ego], transforms, detector.grid)[ego, neighbour, 0]
-    before, after = (_ego_boxes(m, detector.grid, cfg.model.head, ego)
-                     for m in (output.single, output.final))  # fmt: skip
+    before, after = (
+        _ego_boxes(m, detector.grid, cfg.model.head, ego) for m in (output.single, output.final)
+    )
     view = schema.DIRECTIONS.index(camera)
     grid = cfg.model.grid
     return Explanation(
-        sample_token=item["sample_token"], ego=ego, neighbour=neighbour,
-        agent_ids=tuple(item["agent_ids"].tolist()), camera=camera, budget=budget,
-        range_m=grid.range_m, m_per_cell=grid.m_per_cell, width_m=grid.width_m,
+        sample_token=item["sample_token"],
+        ego=ego,
+        neighbour=neighbour,
+        agent_ids=tuple(item["agent_ids"].tolist()),
+        camera=camera,
+        budget=budget,
+        range_m=grid.range_m,
+        m_per_cell=grid.m_per_cell,
+        width_m=grid.width_m,
         ego_image=_image(item["images"], ego, view),
         neighbour_image=_image(item["images"], neighbour, view),
         confidence=_numpy(round_.confidence[neighbour, 0]),
@@ -143,16 +150,23 @@ def explain_sample(
         mask=_numpy(round_.masks[neighbour, ego, 0]),
         mask_in_ego=_numpy(landed > 0.5),
         attention=_numpy(weights[order.index(neighbour)]),
-        before_boxes=before[0], before_scores=before[1],
-        after_boxes=after[0], after_scores=after[1],
+        before_boxes=before[0],
+        before_scores=before[1],
+        after_boxes=after[0],
+        after_scores=after[1],
         gt_boxes=item["gt_boxes"][ego].double().numpy(),
-    )  # fmt: skip
+    )
 
 
 def load_sample(cfg: RunConfig, data: str | Path, sample_token: str, version: str | None) -> dict:
     """The dataset item of ``sample_token`` as ``cfg`` reads it (every agent, no noise)."""
-    data_cfg = replace(dataset_config(cfg), shuffle_agents=False, max_agents=None,
-                       loc_noise_std_m=0.0, loc_noise_std_deg=0.0)  # fmt: skip
+    data_cfg = replace(
+        dataset_config(cfg),
+        shuffle_agents=False,
+        max_agents=None,
+        loc_noise_std_m=0.0,
+        loc_noise_std_deg=0.0,
+    )
     dataset = CollabDetectionDataset(data, None, data_cfg, version=version)
     tokens = [e.sample_token for e in dataset.entries]
     if sample_token not in tokens:

@@ -141,7 +141,10 @@ class LateFusion(CollaborativeDetector):
         ``head``), exchanged and merged per ego; and the boxes sent on every directed edge.
         Call it under ``torch.inference_mode()``."""
         own = postprocess(
-            self.head(features), self.grid, head.max_detections, head.score_threshold,
+            self.head(features),
+            self.grid,
+            head.max_detections,
+            head.score_threshold,
             head.nms_iou,
-        )  # fmt: skip
+        )
         return self.fuse_detections(own, ego2global, head.nms_iou)

@@ -80,8 +80,16 @@ class ResultRow:
 
 def _order(row: ResultRow) -> tuple:
     rank = list(METHODS).index(row.method) if row.method in METHODS else len(METHODS)
-    return (rank, row.method, row.variant, row.run, row.loc_noise_m, row.rounds,
-            not row.smoothing, row.paper_log2_bytes)  # fmt: skip
+    return (
+        rank,
+        row.method,
+        row.variant,
+        row.run,
+        row.loc_noise_m,
+        row.rounds,
+        not row.smoothing,
+        row.paper_log2_bytes,
+    )
 
 
 def table3_rows(rows: Sequence[ResultRow]) -> list[ResultRow]:

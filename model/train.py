@@ -87,9 +87,14 @@ def _batches(
     while True:
         sampler = EpochSampler(len(dataset), cfg.seed, epoch, rank, world, offset * cfg.batch_size)
         loader = DataLoader(
-            dataset, batch_size=cfg.batch_size, sampler=sampler, collate_fn=collate,
-            num_workers=cfg.workers, drop_last=True, persistent_workers=False,
-        )  # fmt: skip
+            dataset,
+            batch_size=cfg.batch_size,
+            sampler=sampler,
+            collate_fn=collate,
+            num_workers=cfg.workers,
+            drop_last=True,
+            persistent_workers=False,
+        )
         try:
             yield from loader
         except UserError as e:  # from a worker, its message wrapped in a traceback's text
@@ -425,10 +430,16 @@ def train(
     if own_group:
         dist.destroy_process_group()
     return TrainSummary(
-        run_dir, run_dir / checkpoint.LATEST, run_dir / LOSS_PLOT, len(losses), state.step,
-        losses[0] if losses else None, losses[-1] if losses else None, seconds,
+        run_dir,
+        run_dir / checkpoint.LATEST,
+        run_dir / LOSS_PLOT,
+        len(losses),
+        state.step,
+        losses[0] if losses else None,
+        losses[-1] if losses else None,
+        seconds,
         state.objective.detector,
-    )  # fmt: skip
+    )
 
 
 def _loop(

@@ -83,7 +83,7 @@ class Where2comm(CollaborativeDetector):
                     graph,
                     attention,
                     [m.stats() for m in messages],
-                )  # fmt: skip
+                )
             )
             features = fused
         return output

@@ -167,12 +167,35 @@ TOO_DEEP = 600
 DEEP = st.integers(1, TOO_DEEP).map(lambda n: "[" * n + "]" * n)
 RAW_VALUES = st.one_of(
     TEXT,
-    st.sampled_from(["nan", ".nan", ".inf", "-.inf", "1e400", "1.0e+400", "9" * 400, "true",
-                     "[1, 2]", "[1, 2, 3]", "[]", "{}", "{a: 1}", "[downtown", "!!python/none",
-                     "null", "~", "0x10", "1_000", "2001-01-01", "[[[1]]]", "'quoted'"]),
+    st.sampled_from(
+        [
+            "nan",
+            ".nan",
+            ".inf",
+            "-.inf",
+            "1e400",
+            "1.0e+400",
+            "9" * 400,
+            "true",
+            "[1, 2]",
+            "[1, 2, 3]",
+            "[]",
+            "{}",
+            "{a: 1}",
+            "[downtown",
+            "!!python/none",
+            "null",
+            "~",
+            "0x10",
+            "1_000",
+            "2001-01-01",
+            "[[[1]]]",
+            "'quoted'",
+        ]
+    ),
     ANY_YAML.map(lambda v: yaml.safe_dump(v, default_flow_style=True).strip()),
     DEEP,
-)  # fmt: skip
+)
 
 
 def _yaml_text(value: Any) -> str:

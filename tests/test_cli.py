@@ -107,9 +107,18 @@ def test_validate_a_corrupted_dataset_exits_1(tiny_copy: Path):
 def test_a_swarm_the_town_has_no_room_for_is_one_line_with_two_workers(tmp_path: Path):
     out = tmp_path / "out"
     result = run(
-        "generate", "--preset", "tiny", "--set", "swarm.clearance_m=45",
-        "--set", "town.extent_m=200", "--workers", "2", "--out", str(out),
-    )  # fmt: skip
+        "generate",
+        "--preset",
+        "tiny",
+        "--set",
+        "swarm.clearance_m=45",
+        "--set",
+        "town.extent_m=200",
+        "--workers",
+        "2",
+        "--out",
+        str(out),
+    )
     assert result.returncode == 2, result.stderr
     (line,) = result.stderr.strip().splitlines()
     assert line.startswith("config error: swarm.clearance_m:") and "flight-0000" in line

@@ -19,8 +19,17 @@ def _parsers() -> dict[str, argparse.ArgumentParser]:
 
 def test_every_option_of_every_subcommand_has_help():
     parsers = _parsers()
-    assert set(parsers) >= {"generate", "merge", "validate", "preview", "render", "stats",
-                            "train", "evaluate", "demo"}  # fmt: skip
+    assert set(parsers) >= {
+        "generate",
+        "merge",
+        "validate",
+        "preview",
+        "render",
+        "stats",
+        "train",
+        "evaluate",
+        "demo",
+    }
     undocumented = [
         f"{name} {'/'.join(a.option_strings) or a.dest}"
         for name, parser in parsers.items()
@@ -40,10 +49,17 @@ def test_stats_option_defaults_are_the_library_defaults():
 
 
 @pytest.mark.parametrize(
-    "option", [["--min-pixels", "0"], ["--min-pixels", "2.5"], ["--square-m", "nan"],
-               ["--square-m", "inf"], ["--square-m", "1e999"], ["--square-m", "-3"],
-               ["--square-m", "wide"]]
-)  # fmt: skip
+    "option",
+    [
+        ["--min-pixels", "0"],
+        ["--min-pixels", "2.5"],
+        ["--square-m", "nan"],
+        ["--square-m", "inf"],
+        ["--square-m", "1e999"],
+        ["--square-m", "-3"],
+        ["--square-m", "wide"],
+    ],
+)
 def test_bad_stats_options_are_one_line(option: list[str], capsys: pytest.CaptureFixture[str]):
     assert cli.main(["stats", "DATAROOT", *option]) == 2
     (line,) = capsys.readouterr().err.splitlines()

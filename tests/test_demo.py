@@ -10,10 +10,21 @@ from coperception_uavs.cli import demo
 from model.results import ResultRow
 
 ROW = ResultRow(
-    method="where2comm", budget=1.0, rounds=1, smoothing=True, selection="topk", threshold=None,
-    loc_noise_m=0.0, paper_log2_bytes=20.0, honest_bytes=1e6, ap30=0.25, ap50=0.125, ap70=0.0,
-    num_frames=4, num_gt=10,
-)  # fmt: skip
+    method="where2comm",
+    budget=1.0,
+    rounds=1,
+    smoothing=True,
+    selection="topk",
+    threshold=None,
+    loc_noise_m=0.0,
+    paper_log2_bytes=20.0,
+    honest_bytes=1e6,
+    ap30=0.25,
+    ap50=0.125,
+    ap70=0.0,
+    num_frames=4,
+    num_gt=10,
+)
 
 
 def test_the_closing_line_compares_val_with_the_training_split(capsys: pytest.CaptureFixture):

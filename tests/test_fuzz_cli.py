@@ -44,13 +44,53 @@ COMMANDS = tuple(_subparsers())
 
 def _values(workspace: Path, action: argparse.Action) -> st.SearchStrategy:
     """Argument values: right and wrong numbers, shards, lists, choices, paths, overrides, junk."""
-    paths = [str(workspace / p) for p in ("empty", "missing", "file.txt", "good.yaml",
-                                          "bad.yaml", "list.yaml", "deep.yaml")]  # fmt: skip
-    words = ["0", "1", "3", "-1", "2.5", "nan", "inf", "-inf", "1e999", "9" * 30, "", " ",
-             "0/1", "1/2", "2/2", "-1/3", "3/0", "0,0.1,1", "1,2,3", "1,nan", "a,b", ",",
-             "tiny", "paper", "enormous", "local", "cpu", "cuda", "auto", "val", "flight-0000",
-             "swarm.num_uavs=3", "swarm.num_uavs=-1", "dataset.towns=[nowhere]", "a=b",
-             "model.comm.rounds=9", "train.steps=.nan", "\udcff", "-", "a\nb", "x" * 300]  # fmt: skip
+    paths = [
+        str(workspace / p)
+        for p in ("empty", "missing", "file.txt", "good.yaml", "bad.yaml", "list.yaml", "deep.yaml")
+    ]
+    words = [
+        "0",
+        "1",
+        "3",
+        "-1",
+        "2.5",
+        "nan",
+        "inf",
+        "-inf",
+        "1e999",
+        "9" * 30,
+        "",
+        " ",
+        "0/1",
+        "1/2",
+        "2/2",
+        "-1/3",
+        "3/0",
+        "0,0.1,1",
+        "1,2,3",
+        "1,nan",
+        "a,b",
+        ",",
+        "tiny",
+        "paper",
+        "enormous",
+        "local",
+        "cpu",
+        "cuda",
+        "auto",
+        "val",
+        "flight-0000",
+        "swarm.num_uavs=3",
+        "swarm.num_uavs=-1",
+        "dataset.towns=[nowhere]",
+        "a=b",
+        "model.comm.rounds=9",
+        "train.steps=.nan",
+        "\udcff",
+        "-",
+        "a\nb",
+        "x" * 300,
+    ]
     choices = (
         list(action.choices) if action.choices and not isinstance(action.choices, dict) else []
     )

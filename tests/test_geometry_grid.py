@@ -68,8 +68,17 @@ def test_rectangle_round_trips(layout: str) -> None:
 
 def test_rectangle_contains_its_own_extent_only() -> None:
     # forward extent ±96 m, lateral ±176 m: a point 150 m to the left is inside, 150 m ahead not
-    points = np.array([[0.0, 150.0], [150.0, 0.0], [95.9, -175.9], [-96.0, 0.0], [96.0, 0.0],
-                       [0.0, 176.0], [0.0, -176.0]])  # fmt: skip
+    points = np.array(
+        [
+            [0.0, 150.0],
+            [150.0, 0.0],
+            [95.9, -175.9],
+            [-96.0, 0.0],
+            [96.0, 0.0],
+            [0.0, 176.0],
+            [0.0, -176.0],
+        ]
+    )
     # cells span [0, rows) × [0, cols): the forward (+x) and left (+y) edges are in, the others out
     assert PAPER.contains(points).tolist() == [True, False, True, False, True, True, False]
     turned = geometry.Grid(352.0, 1.0, width_m=192.0)  # 352 forward × 192 lateral

@@ -20,16 +20,35 @@ pytestmark = pytest.mark.skipif(LINT_IMPORTS is None, reason="import-linter is n
 
 #: Every module of the throw-away tree (packages get an ``__init__.py``).
 _TREE = (
-    "coperception_uavs/__init__.py", "coperception_uavs/geometry.py", "coperception_uavs/cli/__init__.py",
+    "coperception_uavs/__init__.py",
+    "coperception_uavs/geometry.py",
+    "coperception_uavs/cli/__init__.py",
     "coperception_uavs/cli/commands.py",
-    "generator/__init__.py", "generator/scene/__init__.py", "generator/scene/town.py",
-    "generator/scene/blocks.py", "generator/render/__init__.py", "generator/render/world.py",
-    "generator/export/__init__.py", "generator/export/bev.py", "generator/run/__init__.py",
-    "generator/run/pipeline.py", "devkit/__init__.py", "devkit/dataset.py",
-    "model/__init__.py", "model/train.py", "model/evaluation.py", "model/infer.py",
-    "model/objective.py", "model/runtime.py", "model/methods.py", "model/where2comm.py",
-    "model/baselines.py", "model/late_fusion.py", "model/detector.py", "tqdm/__init__.py",
-)  # fmt: skip
+    "generator/__init__.py",
+    "generator/scene/__init__.py",
+    "generator/scene/town.py",
+    "generator/scene/blocks.py",
+    "generator/render/__init__.py",
+    "generator/render/world.py",
+    "generator/export/__init__.py",
+    "generator/export/bev.py",
+    "generator/run/__init__.py",
+    "generator/run/pipeline.py",
+    "devkit/__init__.py",
+    "devkit/dataset.py",
+    "model/__init__.py",
+    "model/train.py",
+    "model/evaluation.py",
+    "model/infer.py",
+    "model/objective.py",
+    "model/runtime.py",
+    "model/methods.py",
+    "model/where2comm.py",
+    "model/baselines.py",
+    "model/late_fusion.py",
+    "model/detector.py",
+    "tqdm/__init__.py",
+)
 
 #: Allowed imports every contract must keep (the composition root and the arrows of the layers).
 _ALLOWED = {
@@ -64,9 +83,12 @@ def _lint(cwd: Path) -> subprocess.CompletedProcess:
     """``lint-imports`` with the project's contracts over the packages found first from ``cwd``."""
     return subprocess.run(
         [LINT_IMPORTS, "--no-cache", str(ROOT / "pyproject.toml")],
-        cwd=cwd, env={**os.environ, "PYTHONPATH": str(cwd)}, capture_output=True, text=True,
+        cwd=cwd,
+        env={**os.environ, "PYTHONPATH": str(cwd)},
+        capture_output=True,
+        text=True,
         timeout=60,
-    )  # fmt: skip
+    )
 
 
 def _tree(tmp_path: Path, extra: tuple[str, str] | None = None) -> Path:

@@ -15,18 +15,47 @@ import pytest
 from benchmarks import results_tables as rt
 
 ROWS = [
-    {"method": "where2comm", "variant": "", "budget": 0.01, "rounds": 1, "smoothing": True,
-     "loc_noise_m": 0.0, "paper_log2_bytes": 18.85, "honest_bytes": 2 ** 19.6, "ap50": 0.3777,
-     "ap70": 0.0951, "extras": {"ap50_low": 0.351, "ap50_high": 0.4012},
-     "breakdowns": {"by_town": {"downtown": {"ap50": 0.58}}}},
-    {"method": "no_collab", "variant": "", "budget": 1.0, "rounds": 1, "smoothing": True,
-     "loc_noise_m": 0.0, "paper_log2_bytes": 0.0, "honest_bytes": 0.0, "ap50": 0.3627,
-     "ap70": 0.0836, "extras": {},
-     "breakdowns": {"by_town": {"downtown": {"ap50": 0.5316}, "suburb": {"ap50": 0.6957}}}},
-    {"method": "where2comm", "variant": "", "budget": 1.0, "rounds": 2, "smoothing": True,
-     "loc_noise_m": 0.0, "paper_log2_bytes": 25.0, "honest_bytes": 2 ** 25.5, "ap50": 0.99,
-     "ap70": 0.9},
-]  # fmt: skip
+    {
+        "method": "where2comm",
+        "variant": "",
+        "budget": 0.01,
+        "rounds": 1,
+        "smoothing": True,
+        "loc_noise_m": 0.0,
+        "paper_log2_bytes": 18.85,
+        "honest_bytes": 2**19.6,
+        "ap50": 0.3777,
+        "ap70": 0.0951,
+        "extras": {"ap50_low": 0.351, "ap50_high": 0.4012},
+        "breakdowns": {"by_town": {"downtown": {"ap50": 0.58}}},
+    },
+    {
+        "method": "no_collab",
+        "variant": "",
+        "budget": 1.0,
+        "rounds": 1,
+        "smoothing": True,
+        "loc_noise_m": 0.0,
+        "paper_log2_bytes": 0.0,
+        "honest_bytes": 0.0,
+        "ap50": 0.3627,
+        "ap70": 0.0836,
+        "extras": {},
+        "breakdowns": {"by_town": {"downtown": {"ap50": 0.5316}, "suburb": {"ap50": 0.6957}}},
+    },
+    {
+        "method": "where2comm",
+        "variant": "",
+        "budget": 1.0,
+        "rounds": 2,
+        "smoothing": True,
+        "loc_noise_m": 0.0,
+        "paper_log2_bytes": 25.0,
+        "honest_bytes": 2**25.5,
+        "ap50": 0.99,
+        "ap70": 0.9,
+    },
+]
 EXPECTED_TABLE3 = """\
 | method | variant | run | budget | rounds | paper log2 bytes | honest log2 bytes | AP@0.5 | 95 % CI | AP@0.7 |
 |---|---|---|---|---:|---:|---:|---:|---:|---:|
@@ -42,9 +71,16 @@ def repo(tmp_path: Path) -> Path:
     results.mkdir(parents=True)
     (results / rt.RESULTS).write_text(json.dumps({"rows": ROWS}))
     (results / rt.TIMINGS).write_text(json.dumps({"generate": 327.4, "train": 1399.0}))
-    (results / rt.ENV).write_text(json.dumps(
-        {"commit": "abc123", "dirty": False, "versions": {"python": "3.11.2"},
-         "machine": {"cores": 2}}))  # fmt: skip
+    (results / rt.ENV).write_text(
+        json.dumps(
+            {
+                "commit": "abc123",
+                "dirty": False,
+                "versions": {"python": "3.11.2"},
+                "machine": {"cores": 2},
+            }
+        )
+    )
     (tmp_path / "bench.md").write_text(
         "# Bench\n\nProse stays.\n\n"
         "<!-- generated:begin table3 from=docs/results/run1 -->\n| stale |\n"
@@ -58,8 +94,10 @@ def repo(tmp_path: Path) -> Path:
 def test_the_docs_tables_agree_with_the_committed_results() -> None:
     text = (rt.ROOT / "docs" / "benchmark.md").read_text()
     assert rt.stale_blocks(text) == []
-    committed = {p.parent.relative_to(rt.ROOT).as_posix()
-                 for p in (rt.ROOT / "docs" / "results").glob(f"**/{rt.RESULTS}")}  # fmt: skip
+    committed = {
+        p.parent.relative_to(rt.ROOT).as_posix()
+        for p in (rt.ROOT / "docs" / "results").glob(f"**/{rt.RESULTS}")
+    }
     assert committed <= rt.sources(text), "committed results that no table of benchmark.md shows"
 
 
@@ -87,10 +125,28 @@ def test_rounds_dynamic_and_claims_tables(repo: Path) -> None:
     rows = json.loads((results_dir / rt.RESULTS).read_text())["rows"]
     rows.append(dict(rows[1], test_set="dynamic", ap50=0.25))
     (results_dir / rt.RESULTS).write_text(json.dumps({"rows": rows}))
-    (results_dir / rt.CLAIMS).write_text(json.dumps({"claims": [
-        {"statement": "gain", "decision": "holds", "estimate": 0.05, "low": 0.01, "high": 0.09},
-        {"statement": "share of the ceiling", "decision": "not established", "estimate": 0.5,
-         "low": None, "high": None}]}))  # fmt: skip
+    (results_dir / rt.CLAIMS).write_text(
+        json.dumps(
+            {
+                "claims": [
+                    {
+                        "statement": "gain",
+                        "decision": "holds",
+                        "estimate": 0.05,
+                        "low": 0.01,
+                        "high": 0.09,
+                    },
+                    {
+                        "statement": "share of the ceiling",
+                        "decision": "not established",
+                        "estimate": 0.5,
+                        "low": None,
+                        "high": None,
+                    },
+                ]
+            }
+        )
+    )
     results = rt.Results.read(results_dir)
     assert rt.rounds(results).splitlines()[2].startswith("| where2comm | – | – | 1 | 2 | 25.00 |")
     dynamic = rt.dynamic(results).splitlines()
@@ -113,21 +169,30 @@ def test_breakdown_and_environment_tables(repo: Path) -> None:
 @pytest.mark.parametrize(
     "block, message",
     [
-        ("<!-- generated:begin nosuch from=docs/results/run1 -->\n<!-- generated:end nosuch -->",
-         "unknown table"),
-        ("<!-- generated:begin table3 from=docs/results/none -->\n<!-- generated:end table3 -->",
-         "lacks results.json"),
+        (
+            "<!-- generated:begin nosuch from=docs/results/run1 -->\n<!-- generated:end nosuch -->",
+            "unknown table",
+        ),
+        (
+            "<!-- generated:begin table3 from=docs/results/none -->\n<!-- generated:end table3 -->",
+            "lacks results.json",
+        ),
         ("<!-- generated:begin table3 from=docs/results/run1 -->\nno end\n", "unbalanced"),
     ],
-)  # fmt: skip
+)
 def test_broken_blocks_are_errors(repo: Path, block: str, message: str) -> None:
     with pytest.raises(rt.TablesError, match=message):
         rt.stale_blocks(block, repo)
 
 
 def test_the_command_rewrites_then_checks(repo: Path) -> None:
-    command = [sys.executable, str(rt.ROOT / "benchmarks" / "results_tables.py"),
-               str(repo / "bench.md"), "--root", str(repo)]  # fmt: skip
+    command = [
+        sys.executable,
+        str(rt.ROOT / "benchmarks" / "results_tables.py"),
+        str(repo / "bench.md"),
+        "--root",
+        str(repo),
+    ]
     env = {**os.environ, "PYTHONPATH": str(rt.ROOT)}
     check = subprocess.run([*command, "--check"], capture_output=True, text=True, env=env)
     assert check.returncode == 1 and "stale block table3" in check.stderr
@@ -138,8 +203,9 @@ def test_the_command_rewrites_then_checks(repo: Path) -> None:
 def test_environment_names_the_commit_versions_and_machine(tmp_path: Path) -> None:
     path = rt.write_env(tmp_path)
     env = json.loads(path.read_text())
-    head = subprocess.run(["git", "-C", str(rt.ROOT), "rev-parse", "HEAD"],
-                          capture_output=True, text=True, check=True).stdout.strip()  # fmt: skip
+    head = subprocess.run(
+        ["git", "-C", str(rt.ROOT), "rev-parse", "HEAD"], capture_output=True, text=True, check=True
+    ).stdout.strip()
     assert env["commit"] == head
     assert env["versions"]["python"] == platform.python_version()
     for name in rt.PACKAGES:

@@ -156,8 +156,13 @@ class StepBar:
         from tqdm import tqdm
 
         if self.bar is None:  # opened before the first step, so its rate and ETA count it
-            self.bar = tqdm(total=report.total_steps, initial=report.step, unit="step",
-                            desc=self.desc, dynamic_ncols=True)  # fmt: skip
+            self.bar = tqdm(
+                total=report.total_steps,
+                initial=report.step,
+                unit="step",
+                desc=self.desc,
+                dynamic_ncols=True,
+            )
         if report.loss is not None:
             self.bar.set_postfix(
                 loss=f"{report.loss:.3f}", samples_s=f"{report.samples_per_s:.2f}", refresh=False

@@ -188,9 +188,13 @@ def cmd_stats(args: argparse.Namespace) -> int:
     from devkit import stats
 
     result = stats.compute(
-        args.dataroot, version=args.version, min_pixels=args.min_pixels, square_m=args.square_m,
-        width_m=args.width_m or 0.0, layout=args.layout,
-    )  # fmt: skip
+        args.dataroot,
+        version=args.version,
+        min_pixels=args.min_pixels,
+        square_m=args.square_m,
+        width_m=args.width_m or 0.0,
+        layout=args.layout,
+    )
     print(stats.to_json(result) if args.json else stats.format_table(result))
     return 0
 
@@ -261,9 +265,12 @@ def add_export(sub) -> None:
         "public DVDET / Where2comm-UAV loaders read them; coco: COCO detection files per split "
         "for 2D detectors",
     )
-    p.add_argument("--coco-box", choices=("tight", "projected"), default="tight",
-                   help="coco: bbox = the tight box of the visible pixels (default) or the "
-                   "projected 3D box")  # fmt: skip
+    p.add_argument(
+        "--coco-box",
+        choices=("tight", "projected"),
+        default="tight",
+        help="coco: bbox = the tight box of the visible pixels (default) or the projected 3D box",
+    )
     p.add_argument(
         "--copy", action="store_true", help="copy the pictures instead of hard-linking them"
     )
@@ -276,9 +283,15 @@ def cmd_view(args: argparse.Namespace) -> int:
 
     with progress_bar("view", "sample", delay=1.0) as on_progress:
         out = rerun_view.view(
-            args.dataroot, args.scene, args.predictions, args.out, version=args.version,
-            layout=args.layout, serve=args.serve, on_progress=on_progress,
-        )  # fmt: skip
+            args.dataroot,
+            args.scene,
+            args.predictions,
+            args.out,
+            version=args.version,
+            layout=args.layout,
+            serve=args.serve,
+            on_progress=on_progress,
+        )
     if out is not None:
         print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB); open it with: rerun {out}")
     elif args.serve:
@@ -299,17 +312,22 @@ def add_view(sub) -> None:
     p.add_argument("dataroot", type=Path, help="DATAROOT of the dataset")
     p.add_argument("--scene", default=None, help="scene (flight) name (default: the first)")
     p.add_argument(
-        "--predictions", type=Path, default=None,
+        "--predictions",
+        type=Path,
+        default=None,
         help="nuScenes detection-results JSON with an ego field per box (cpuav evaluate's)",
-    )  # fmt: skip
+    )
     p.add_argument(
-        "--out", type=Path, default=None,
+        "--out",
+        type=Path,
+        default=None,
         help="write a .rrd file instead of spawning the viewer (open it with `rerun F.rrd`)",
-    )  # fmt: skip
+    )
     p.add_argument(
-        "--serve", action="store_true",
+        "--serve",
+        action="store_true",
         help="serve Rerun's web viewer instead of spawning the native one",
-    )  # fmt: skip
+    )
     add_version_arg(p)
     add_layout_arg(p)
     p.set_defaults(func=cmd_view)

@@ -64,29 +64,41 @@ def cmd_demo(args: argparse.Namespace) -> int:
     stage("generate the tiny dataset")
     with progress_bar("generate", "img", smoothing=0.05) as on_progress:
         summary = pipeline.generate(
-            cfg, seed=args.seed, out=dataroot, workers=args.workers, resume=True,
+            cfg,
+            seed=args.seed,
+            out=dataroot,
+            workers=args.workers,
+            resume=True,
             on_progress=on_progress,
-        )  # fmt: skip
+        )
     print(summary)
-    print(f"-> {dataroot} ({_size(dataroot)}): nuScenes tables and our extension tables under "
-          "v1.0-tiny/, camera JPEGs with semantic, instance and depth PNG sidecars under samples/, "
-          "per-UAV BEV maps under bev/, town maps under maps/ (docs/dataset_format.md)")  # fmt: skip
+    print(
+        f"-> {dataroot} ({_size(dataroot)}): nuScenes tables and our extension tables under "
+        "v1.0-tiny/, camera JPEGs with semantic, instance and depth PNG sidecars under samples/, "
+        "per-UAV BEV maps under bev/, town maps under maps/ (docs/dataset_format.md)"
+    )
     stage("validate")
     report = validate.validate(dataroot)
     print(report.format())
-    print("-> OK: the official nuscenes-devkit loads the tables and every picture, token chain, "
-          "pose and box passed the checks")  # fmt: skip
+    print(
+        "-> OK: the official nuscenes-devkit loads the tables and every picture, token chain, "
+        "pose and box passed the checks"
+    )
     if not report.ok:
         return 1
     stage("render a flight")
     scene = visualize.first_scene(dataroot)
     paths = visualize.render_scene(dataroot, scene, out / "render")
-    print(f"-> {out / 'render'} ({_size(out / 'render')}): {scene}'s {len(paths)} figures, the "
-          "25 views with their boxes and the BEV panel per sample, the trajectories, a video")  # fmt: skip
+    print(
+        f"-> {out / 'render'} ({_size(out / 'render')}): {scene}'s {len(paths)} figures, the "
+        "25 views with their boxes and the BEV panel per sample, the trajectories, a video"
+    )
     stage("statistics")
     print(stats.format_table(stats.compute(dataroot)))
-    print("-> collaboration potential: the share of vehicles in a UAV's square that only its "
-          "neighbours' cameras see, i.e. what collaboration can add")  # fmt: skip
+    print(
+        "-> collaboration potential: the share of vehicles in a UAV's square that only its "
+        "neighbours' cameras see, i.e. what collaboration can add"
+    )
     return _demo_model(dataroot, out, args.steps, stage)
 
 
@@ -104,8 +116,10 @@ def _demo_model(dataroot: Path, out: Path, steps: int, stage: _Stages) -> int:
             dataroot, run_dir, cfg, device="cpu", resume=run_dir.is_dir(), on_step=bar.update
         )
     print(summary)
-    print(f"-> {run_dir} ({_size(run_dir)}): the checkpoint, metrics.jsonl (loss per step) and "
-          "the loss plot; a falling loss is the first sign of learning")  # fmt: skip
+    print(
+        f"-> {run_dir} ({_size(run_dir)}): the checkpoint, metrics.jsonl (loss per step) and "
+        "the loss plot; a falling loss is the first sign of learning"
+    )
     stage("evaluate on the val split")
     sweep = evaluation.Sweep(
         budgets=DEMO_BUDGETS, rounds=DEMO_ROUNDS, loc_noise=DEMO_NOISE, smoothing_off=False
@@ -115,9 +129,14 @@ def _demo_model(dataroot: Path, out: Path, steps: int, stage: _Stages) -> int:
     full = evaluation.Sweep(budgets=(1.0,), rounds=(1,), loc_noise=(0.0,), smoothing_off=False)
     with progress_bar("evaluate train", "sample", leave=False) as on_progress:
         rows = evaluation.evaluate_checkpoints(
-            [run_dir], dataroot, out / "eval-train", split="train", sweep=full, device="cpu",
+            [run_dir],
+            dataroot,
+            out / "eval-train",
+            split="train",
+            sweep=full,
+            device="cpu",
             on_progress=on_progress,
-        )  # fmt: skip
+        )
     _explain_ap(full_budget_row(val), rows[0], steps)
     stage.finish()
     return 0
@@ -163,6 +182,10 @@ def add_demo(sub) -> None:
     p.add_argument("--out", type=Path, default=Path("demo_out"), help="folder for everything")
     p.add_argument("--seed", type=non_negative_int, default=0, help="generation seed")
     p.add_argument("--workers", type=positive_int, default=2, help="generation processes")
-    p.add_argument("--steps", type=positive_int, default=DEMO_STEPS,
-                   help=f"Where2comm training steps (default {DEMO_STEPS})")  # fmt: skip
+    p.add_argument(
+        "--steps",
+        type=positive_int,
+        default=DEMO_STEPS,
+        help=f"Where2comm training steps (default {DEMO_STEPS})",
+    )
     p.set_defaults(func=cmd_demo)

@@ -47,9 +47,16 @@ def cmd_train(args: argparse.Namespace) -> int:
     layout = dataset_layout(args.data, args.version, args.layout)
     with StepBar("train") as bar:
         summary = train.train(
-            args.data, args.out, cfg, device=args.device, version=args.version, layout=layout,
-            resume=args.resume, tensorboard=args.tensorboard, on_step=bar.update,
-        )  # fmt: skip
+            args.data,
+            args.out,
+            cfg,
+            device=args.device,
+            version=args.version,
+            layout=layout,
+            resume=args.resume,
+            tensorboard=args.tensorboard,
+            on_step=bar.update,
+        )
     if _is_first_rank():  # under torchrun, one summary
         print(summary)
     return 0
@@ -67,32 +74,52 @@ def add_train(sub) -> None:
     p.add_argument("--out", type=Path, required=True, help="RUNDIR to write (or resume)")
     add_version_arg(p)
     add_layout_arg(p)
-    p.add_argument("--method", default=None, choices=METHOD_NAMES,
-                   help="where2comm (default), no_collab, or a baseline")  # fmt: skip
+    p.add_argument(
+        "--method",
+        default=None,
+        choices=METHOD_NAMES,
+        help="where2comm (default), no_collab, or a baseline",
+    )
     p.add_argument("--config", type=Path, default=None, help="YAML with model/train sections")
     p.add_argument(
-        "--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
         help="override one config value, e.g. train.max_rounds=2 (the rounds training draws "
         "from; evaluation sweeps its own, cpuav evaluate --rounds) or "
         "model.comm.selection=threshold (repeatable)",
-    )  # fmt: skip
+    )
     p.add_argument("--steps", type=positive_int, default=None, help="total steps of the run")
     p.add_argument("--device", default="auto", help="auto | cpu | cuda")
-    p.add_argument("--workers", type=non_negative_int, default=None,
-                   help="DataLoader worker processes (train.workers)")  # fmt: skip
+    p.add_argument(
+        "--workers",
+        type=non_negative_int,
+        default=None,
+        help="DataLoader worker processes (train.workers)",
+    )
     p.add_argument("--resume", action="store_true", help="continue the run in --out")
     p.add_argument(
-        "--frozen-encoder", type=Path, default=None, metavar="RUNDIR|FILE",
+        "--frozen-encoder",
+        type=Path,
+        default=None,
+        metavar="RUNDIR|FILE",
         help="start from this checkpoint's encoder and head and keep the encoder fixed "
         "(train.frozen_encoder)",
-    )  # fmt: skip
+    )
     p.add_argument(
-        "--cache-features", action="store_true", default=None,
+        "--cache-features",
+        action="store_true",
+        default=None,
         help="with --frozen-encoder: compute its features once per sample, not at every step "
         "(train.cache_features; the same losses, much faster on a CPU)",
-    )  # fmt: skip
-    p.add_argument("--tensorboard", action="store_true",
-                   help="mirror metrics.jsonl to RUNDIR/tensorboard (needs tensorboard)")  # fmt: skip
+    )
+    p.add_argument(
+        "--tensorboard",
+        action="store_true",
+        help="mirror metrics.jsonl to RUNDIR/tensorboard (needs tensorboard)",
+    )
     p.set_defaults(func=cmd_train)
 
 
@@ -104,8 +131,12 @@ def train_config(args: argparse.Namespace):
 
     base: dict = {} if args.method is None else {"model": {"method": args.method}}
     frozen = None if args.frozen_encoder is None else str(args.frozen_encoder)
-    flags = {"steps": args.steps, "workers": args.workers, "frozen_encoder": frozen,
-             "cache_features": args.cache_features}  # fmt: skip
+    flags = {
+        "steps": args.steps,
+        "workers": args.workers,
+        "frozen_encoder": frozen,
+        "cache_features": args.cache_features,
+    }
     base["train"] = {k: v for k, v in flags.items() if v is not None}
     saved = Path(args.out) / "config.json"
     as_it_was = args.config is None and not args.overrides and args.method is None
@@ -123,12 +154,21 @@ def evaluate(checkpoints, data, out, split, sweep, device, version, layout=None)
 
     with progress_bar("evaluate", "sample") as on_progress:
         rows = evaluation.evaluate_checkpoints(
-            checkpoints, data, out, split=split, sweep=sweep, device=device, version=version,
-            layout=layout, on_progress=on_progress,
-        )  # fmt: skip
+            checkpoints,
+            data,
+            out,
+            split=split,
+            sweep=sweep,
+            device=device,
+            version=version,
+            layout=layout,
+            on_progress=on_progress,
+        )
     print(evaluation.summary_table(rows))
-    print(f"results: {Path(out) / 'results.json'} (table.md, tradeoff.png, multiround.png, "
-          f"locnoise.png beside it; predictions under {Path(out) / 'predictions'})")  # fmt: skip
+    print(
+        f"results: {Path(out) / 'results.json'} (table.md, tradeoff.png, multiround.png, "
+        f"locnoise.png beside it; predictions under {Path(out) / 'predictions'})"
+    )
     return rows
 
 
@@ -168,35 +208,67 @@ def add_evaluate(sub) -> None:
     p = sub.add_parser("evaluate", help="evaluate checkpoints over budgets, rounds and noise")
     p.add_argument("--data", type=Path, required=True, help="DATAROOT to evaluate on")
     p.add_argument(
-        "--checkpoint", type=Path, nargs="+", required=True, metavar="RUNDIR|FILE",
+        "--checkpoint",
+        type=Path,
+        nargs="+",
+        required=True,
+        metavar="RUNDIR|FILE",
         help="one or more checkpoints (a run directory means its latest)",
-    )  # fmt: skip
+    )
     p.add_argument("--out", type=Path, required=True, help="EVALDIR for results and plots")
     p.add_argument("--split", default="val", help="dataset split (default val)")
     add_version_arg(p)
     add_layout_arg(p)
     budgets = ",".join(f"{b:g}" for b in DEFAULT_BUDGETS)
-    p.add_argument("--budgets", type=number_list(float, 0.0, 1.0), default=None,
-                   help="total budgets per message as fractions of the BEV cells, the one source "
-                   f"of an evaluation's budgets (training draws its own; default {budgets})")  # fmt: skip
-    p.add_argument("--rounds", type=number_list(int, 1, 5), default=None,
-                   help="communication rounds to sweep, the one source of an evaluation's rounds "
-                   "(training draws 1..train.max_rounds; default 1,2,3)")  # fmt: skip
-    p.add_argument("--loc-noise", type=number_list(float, 0.0), default=None,
-                   help="localisation-noise std in metres (default 0,0.2,0.4,0.6)")  # fmt: skip
-    p.add_argument("--no-smoothing-sweep", action="store_true",
-                   help="skip the rows with the Gaussian filter off")  # fmt: skip
-    p.add_argument("--selection", choices=SELECTIONS, default=None,
-                   help="topk (the budget's best cells) or threshold (cells scoring above "
-                   "--threshold, capped by the budget); default: each checkpoint's "
-                   "model.comm.selection")  # fmt: skip
-    p.add_argument("--threshold", type=unit_float, default=None, metavar="T",
-                   help="score threshold in [0, 1] of threshold selection (implies --selection "
-                   "threshold; default: the checkpoint's model.comm.threshold)")  # fmt: skip
-    p.add_argument("--predictions", choices=PREDICTIONS, default="default",
-                   help="settings written as nuScenes detection results under "
-                   "EVALDIR/predictions/RUN/SETTING.json: each checkpoint's default setting "
-                   "(full budget, one round, no noise), all, or none")  # fmt: skip
+    p.add_argument(
+        "--budgets",
+        type=number_list(float, 0.0, 1.0),
+        default=None,
+        help="total budgets per message as fractions of the BEV cells, the one source "
+        f"of an evaluation's budgets (training draws its own; default {budgets})",
+    )
+    p.add_argument(
+        "--rounds",
+        type=number_list(int, 1, 5),
+        default=None,
+        help="communication rounds to sweep, the one source of an evaluation's rounds "
+        "(training draws 1..train.max_rounds; default 1,2,3)",
+    )
+    p.add_argument(
+        "--loc-noise",
+        type=number_list(float, 0.0),
+        default=None,
+        help="localisation-noise std in metres (default 0,0.2,0.4,0.6)",
+    )
+    p.add_argument(
+        "--no-smoothing-sweep",
+        action="store_true",
+        help="skip the rows with the Gaussian filter off",
+    )
+    p.add_argument(
+        "--selection",
+        choices=SELECTIONS,
+        default=None,
+        help="topk (the budget's best cells) or threshold (cells scoring above "
+        "--threshold, capped by the budget); default: each checkpoint's "
+        "model.comm.selection",
+    )
+    p.add_argument(
+        "--threshold",
+        type=unit_float,
+        default=None,
+        metavar="T",
+        help="score threshold in [0, 1] of threshold selection (implies --selection "
+        "threshold; default: the checkpoint's model.comm.threshold)",
+    )
+    p.add_argument(
+        "--predictions",
+        choices=PREDICTIONS,
+        default="default",
+        help="settings written as nuScenes detection results under "
+        "EVALDIR/predictions/RUN/SETTING.json: each checkpoint's default setting "
+        "(full budget, one round, no noise), all, or none",
+    )
     p.add_argument("--device", default="auto", help="auto | cpu | cuda")
     p.set_defaults(func=cmd_evaluate)
 
@@ -213,10 +285,16 @@ def cmd_explain(args: argparse.Namespace) -> int:
     from model.runtime import resolve_device
 
     explanation = explain(
-        args.checkpoint, args.data, args.sample, args.ego, neighbour=args.neighbour,
-        budget=args.budget, camera=args.camera, version=args.version,
+        args.checkpoint,
+        args.data,
+        args.sample,
+        args.ego,
+        neighbour=args.neighbour,
+        budget=args.budget,
+        camera=args.camera,
+        version=args.version,
         device=resolve_device(args.device),
-    )  # fmt: skip
+    )
     arrays = explanation.arrays()
     figure = draw_explanation(arrays, args.out / "explain.png")
     values = write_arrays(arrays, args.out / "explain.npz")
@@ -229,21 +307,55 @@ def add_explain(sub) -> None:
     from model.config import EXPLAIN_BUDGET
 
     p = sub.add_parser("explain", help="the paper's Figure 5 for one sample and ego (Where2comm)")
-    p.add_argument("--checkpoint", type=Path, required=True, metavar="RUNDIR|FILE",
-                   help="a where2comm checkpoint (a run directory means its latest)")  # fmt: skip
-    p.add_argument("--data", type=Path, required=True, metavar="DATAROOT",
-                   help="the dataset holding the sample")  # fmt: skip
+    p.add_argument(
+        "--checkpoint",
+        type=Path,
+        required=True,
+        metavar="RUNDIR|FILE",
+        help="a where2comm checkpoint (a run directory means its latest)",
+    )
+    p.add_argument(
+        "--data",
+        type=Path,
+        required=True,
+        metavar="DATAROOT",
+        help="the dataset holding the sample",
+    )
     p.add_argument("--sample", required=True, metavar="TOKEN", help="sample token")
-    p.add_argument("--ego", type=non_negative_int, required=True, metavar="I",
-                   help="the ego: index of the agent in the sample (0 = first UAV)")  # fmt: skip
-    p.add_argument("--neighbour", type=non_negative_int, default=None, metavar="J",
-                   help="the neighbour to show (default: the one the fusion weighs most)")  # fmt: skip
-    p.add_argument("--budget", type=_fraction, default=EXPLAIN_BUDGET, metavar="FRACTION",
-                   help=f"message budget, a fraction of the BEV cells (default {EXPLAIN_BUDGET})")  # fmt: skip
-    p.add_argument("--camera", default=schema.DIRECTIONS[0], choices=schema.DIRECTIONS,
-                   help="which camera of each UAV to show (default BOTTOM)")  # fmt: skip
-    p.add_argument("--out", type=Path, required=True, metavar="DIR",
-                   help="where explain.png and explain.npz go")  # fmt: skip
+    p.add_argument(
+        "--ego",
+        type=non_negative_int,
+        required=True,
+        metavar="I",
+        help="the ego: index of the agent in the sample (0 = first UAV)",
+    )
+    p.add_argument(
+        "--neighbour",
+        type=non_negative_int,
+        default=None,
+        metavar="J",
+        help="the neighbour to show (default: the one the fusion weighs most)",
+    )
+    p.add_argument(
+        "--budget",
+        type=_fraction,
+        default=EXPLAIN_BUDGET,
+        metavar="FRACTION",
+        help=f"message budget, a fraction of the BEV cells (default {EXPLAIN_BUDGET})",
+    )
+    p.add_argument(
+        "--camera",
+        default=schema.DIRECTIONS[0],
+        choices=schema.DIRECTIONS,
+        help="which camera of each UAV to show (default BOTTOM)",
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        required=True,
+        metavar="DIR",
+        help="where explain.png and explain.npz go",
+    )
     add_version_arg(p)
     p.add_argument("--device", default="auto", help="auto | cpu | cuda")
     p.set_defaults(func=cmd_explain)

@@ -108,9 +108,13 @@ def _palette_png(ids: np.ndarray, palette: bytes) -> bytes:
 
 
 def _png(
-    width: int, height: int, bit_depth: int, colour_type: int, idat: bytes,
+    width: int,
+    height: int,
+    bit_depth: int,
+    colour_type: int,
+    idat: bytes,
     palette: bytes | None = None,
-) -> bytes:  # fmt: skip
+) -> bytes:
     """A PNG of one zlib stream ``idat`` of the filtered scanlines."""
     header = struct.pack(">IIBBBBB", width, height, bit_depth, colour_type, 0, 0, 0)
     plte = _png_chunk(b"PLTE", palette) if palette is not None else b""

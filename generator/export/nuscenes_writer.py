@@ -26,9 +26,20 @@ from generator.scene.rig import Camera
 
 #: Table names of nuScenes, in the devkit's loading order.
 NUSCENES_TABLES: tuple[str, ...] = (
-    "category", "attribute", "visibility", "instance", "sensor", "calibrated_sensor", "ego_pose",
-    "log", "scene", "sample", "sample_data", "sample_annotation", "map",
-)  # fmt: skip
+    "category",
+    "attribute",
+    "visibility",
+    "instance",
+    "sensor",
+    "calibrated_sensor",
+    "ego_pose",
+    "log",
+    "scene",
+    "sample",
+    "sample_data",
+    "sample_annotation",
+    "map",
+)
 
 
 # --------------------------------------------------------------------------- global tables
@@ -44,15 +55,19 @@ def static_tables(cfg: GenerationConfig, seed: int) -> dict[str, list[dict[str, 
             for name, desc in schema.ATTRIBUTES.items()
         ],
         "visibility": [
-            {"token": token, "level": level, "description": f"visibility of whole object is between "
-             f"{round(lo * 100)} and {round(min(hi, 1.0) * 100)}%"}
+            {
+                "token": token,
+                "level": level,
+                "description": f"visibility of whole object is between "
+                f"{round(lo * 100)} and {round(min(hi, 1.0) * 100)}%",
+            }
             for token, (level, lo, hi) in schema.VISIBILITY_BINS.items()
         ],
         "sensor": [
             {"token": make_token(seed, "sensor", c), "channel": c, "modality": "camera"}
             for c in channels(cfg.swarm.num_uavs)
         ],
-    }  # fmt: skip
+    }
 
 
 def map_records(
@@ -100,18 +115,27 @@ def semantic_table() -> list[dict[str, Any]]:
 def uav_table(cfg: GenerationConfig, rig: Sequence[Camera]) -> dict[str, Any]:
     return {
         "uavs": [
-            {"id": k, "channels": [schema.channel_name(d, k) for d in schema.DIRECTIONS],
-             "bev_channel": schema.bev_channel(k)}
+            {
+                "id": k,
+                "channels": [schema.channel_name(d, k) for d in schema.DIRECTIONS],
+                "bev_channel": schema.bev_channel(k),
+            }
             for k in range(cfg.swarm.num_uavs)
         ],
         "rig": [
-            {"direction": cam.direction, "yaw_deg": schema.RIG_MOUNTS[cam.direction][0],
-             "pitch_deg": schema.RIG_MOUNTS[cam.direction][1], "hfov_deg": cfg.rig.hfov_deg,
-             "width": cam.width, "height": cam.height, "translation": json_floats(cam.translation),
-             "rotation": json_floats(cam.quaternion)}
+            {
+                "direction": cam.direction,
+                "yaw_deg": schema.RIG_MOUNTS[cam.direction][0],
+                "pitch_deg": schema.RIG_MOUNTS[cam.direction][1],
+                "hfov_deg": cfg.rig.hfov_deg,
+                "width": cam.width,
+                "height": cam.height,
+                "translation": json_floats(cam.translation),
+                "rotation": json_floats(cam.quaternion),
+            }
             for cam in rig
         ],
-    }  # fmt: skip
+    }
 
 
 def bev_header(cfg: GenerationConfig) -> dict[str, Any]:
@@ -196,19 +220,25 @@ def write_tables(
         for stream in streams.values():
             stream.close()
     splits = assign_splits(cfg, seed)
-    write_json(version_dir / "splits.json", {
-        file_name: [f.name for f in flights if splits[f.name] == split]
-        for split, file_name in schema.SPLIT_FILE_NAMES.items()
-    })  # fmt: skip
+    write_json(
+        version_dir / "splits.json",
+        {
+            file_name: [f.name for f in flights if splits[f.name] == split]
+            for split, file_name in schema.SPLIT_FILE_NAMES.items()
+        },
+    )
     write_json(version_dir / "semantic.json", semantic_table())
     write_json(version_dir / "uav.json", uav_table(cfg, rig))
-    write_json(version_dir / "generation.json", {
-        "seed": seed,
-        "config": config_io.to_dict(cfg),
-        "flights": [config_io.to_dict(f) for f in flights],
-        "packages": package_versions(),
-        "environment": dict(environment),
-    })  # fmt: skip
+    write_json(
+        version_dir / "generation.json",
+        {
+            "seed": seed,
+            "config": config_io.to_dict(cfg),
+            "flights": [config_io.to_dict(f) for f in flights],
+            "packages": package_versions(),
+            "environment": dict(environment),
+        },
+    )
     return version_dir
 
 

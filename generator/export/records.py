@@ -23,9 +23,17 @@ from generator.scene.rig import Camera
 
 #: Per-flight tables (records come from fragments); the rest derive from the config alone.
 FLIGHT_TABLES: tuple[str, ...] = (
-    "instance", "calibrated_sensor", "ego_pose", "log", "scene", "sample", "sample_data",
-    "sample_annotation", "image_annotations", "bev_map",
-)  # fmt: skip
+    "instance",
+    "calibrated_sensor",
+    "ego_pose",
+    "log",
+    "scene",
+    "sample",
+    "sample_data",
+    "sample_annotation",
+    "image_annotations",
+    "bev_map",
+)
 
 
 # --------------------------------------------------------------------------- captures
@@ -82,32 +90,43 @@ def flight_records(
     scene_token = make_token(seed, "scene", f)
     out: dict[str, list[dict[str, Any]]] = {t: [] for t in FLIGHT_TABLES}
     start = sample_timestamp(cfg, f, 0)
-    out["log"].append({
-        "token": log_token,
-        "logfile": spec.name,
-        "vehicle": f"uav-swarm-{num_uavs}",
-        "date_captured": datetime.fromtimestamp(start / 1e6, tz=timezone.utc).strftime("%Y-%m-%d"),
-        "location": spec.town,
-    })  # fmt: skip
+    out["log"].append(
+        {
+            "token": log_token,
+            "logfile": spec.name,
+            "vehicle": f"uav-swarm-{num_uavs}",
+            "date_captured": datetime.fromtimestamp(start / 1e6, tz=timezone.utc).strftime(
+                "%Y-%m-%d"
+            ),
+            "location": spec.town,
+        }
+    )
     calib = _calibrated_sensors(seed, f, num_uavs, rig)
     out["calibrated_sensor"] = list(calib.values())
     samples = [
-        {"token": make_token(seed, "sample", f, s.index), "timestamp": sample_timestamp(cfg, f, s.index),
-         "prev": "", "next": "", "scene_token": scene_token}
+        {
+            "token": make_token(seed, "sample", f, s.index),
+            "timestamp": sample_timestamp(cfg, f, s.index),
+            "prev": "",
+            "next": "",
+            "scene_token": scene_token,
+        }
         for s in capture.samples
-    ]  # fmt: skip
+    ]
     _chain(samples)
     out["sample"] = samples
-    out["scene"].append({
-        "token": scene_token,
-        "log_token": log_token,
-        "nbr_samples": len(samples),
-        "first_sample_token": samples[0]["token"],
-        "last_sample_token": samples[-1]["token"],
-        "name": spec.name,
-        "description": f"town={spec.town} formation={spec.formation} shape={spec.shape} "
-        f"altitude={spec.altitude_m:g}",
-    })  # fmt: skip
+    out["scene"].append(
+        {
+            "token": scene_token,
+            "log_token": log_token,
+            "nbr_samples": len(samples),
+            "first_sample_token": samples[0]["token"],
+            "last_sample_token": samples[-1]["token"],
+            "name": spec.name,
+            "description": f"town={spec.town} formation={spec.formation} shape={spec.shape} "
+            f"altitude={spec.altitude_m:g}",
+        }
+    )
     _sample_data_records(cfg, seed, capture, calib, samples, out)
     _annotation_records(seed, capture, samples, out)
     _bev_records(cfg, seed, capture, samples, out)
@@ -143,20 +162,22 @@ def _sample_data_records(cfg, seed, capture, calib, samples, out) -> None:
                 "translation": json_floats(s.uav_translations[k]),
             }
             out["ego_pose"].append(ego)
-            by_channel[channel].append({
-                "token": make_token(seed, "sample_data", f, s.index, channel),
-                "sample_token": sample["token"],
-                "ego_pose_token": ego["token"],
-                "calibrated_sensor_token": cal["token"],
-                "timestamp": ts,
-                "fileformat": "jpg",
-                "is_key_frame": True,
-                "height": cfg.rig.height,
-                "width": cfg.rig.width,
-                "filename": image_filename(spec, channel, ts),
-                "prev": "",
-                "next": "",
-            })  # fmt: skip
+            by_channel[channel].append(
+                {
+                    "token": make_token(seed, "sample_data", f, s.index, channel),
+                    "sample_token": sample["token"],
+                    "ego_pose_token": ego["token"],
+                    "calibrated_sensor_token": cal["token"],
+                    "timestamp": ts,
+                    "fileformat": "jpg",
+                    "is_key_frame": True,
+                    "height": cfg.rig.height,
+                    "width": cfg.rig.width,
+                    "filename": image_filename(spec, channel, ts),
+                    "prev": "",
+                    "next": "",
+                }
+            )
     for records in by_channel.values():
         _chain(records)
     # sample-major order, like the devkit's own tables
@@ -192,13 +213,15 @@ def _annotation_records(seed, capture, samples, out) -> None:
     for instance in sorted(tracks):
         recs = tracks[instance]
         _chain(recs)
-        out["instance"].append({
-            "token": make_token(seed, "instance", f, instance),
-            "category_token": make_token(seed, "category", categories[instance]),
-            "nbr_annotations": len(recs),
-            "first_annotation_token": recs[0]["token"],
-            "last_annotation_token": recs[-1]["token"],
-        })  # fmt: skip
+        out["instance"].append(
+            {
+                "token": make_token(seed, "instance", f, instance),
+                "category_token": make_token(seed, "category", categories[instance]),
+                "nbr_annotations": len(recs),
+                "first_annotation_token": recs[0]["token"],
+                "last_annotation_token": recs[-1]["token"],
+            }
+        )
     for s, sample, records_here in zip(capture.samples, samples, annotations_at, strict=True):
         _image_records(seed, s, sample, capture.spec, records_here, out)
 
@@ -216,39 +239,43 @@ def _image_records(seed, s: SampleCapture, sample, spec, records_here, out) -> N
             if a is None or box.projected is None:
                 continue
             ann = records_here[box.instance]
-            out["image_annotations"].append({
-                "sample_annotation_token": ann["token"],
-                "sample_data_token": sd_token,
-                "instance_token": make_token(seed, "instance", f, box.instance),
-                "category_name": a.category,
-                "attribute_tokens": [make_token(seed, "attribute", a.attribute)],
-                "visibility_token": a.visibility,
-                "bbox_corners": json_floats(box.projected),
-                "filename": filename,
-                "translation": json_floats(a.translation),
-                "size": json_floats(a.size),
-                "rotation": json_floats(a.rotation),
-                "prev": ann["prev"],
-                "next": ann["next"],
-                "num_lidar_pts": -1,
-                "num_radar_pts": -1,
-                "tight_bbox": [int(v) for v in box.tight] if box.tight is not None else None,
-                "visible_pixels": int(box.visible_pixels),
-                "silhouette_pixels": int(box.silhouette_pixels),
-                "visible_fraction": round(float(box.visible_fraction), 6),
-                "instance_id": int(box.instance),
-            })  # fmt: skip
+            out["image_annotations"].append(
+                {
+                    "sample_annotation_token": ann["token"],
+                    "sample_data_token": sd_token,
+                    "instance_token": make_token(seed, "instance", f, box.instance),
+                    "category_name": a.category,
+                    "attribute_tokens": [make_token(seed, "attribute", a.attribute)],
+                    "visibility_token": a.visibility,
+                    "bbox_corners": json_floats(box.projected),
+                    "filename": filename,
+                    "translation": json_floats(a.translation),
+                    "size": json_floats(a.size),
+                    "rotation": json_floats(a.rotation),
+                    "prev": ann["prev"],
+                    "next": ann["next"],
+                    "num_lidar_pts": -1,
+                    "num_radar_pts": -1,
+                    "tight_bbox": [int(v) for v in box.tight] if box.tight is not None else None,
+                    "visible_pixels": int(box.visible_pixels),
+                    "silhouette_pixels": int(box.silhouette_pixels),
+                    "visible_fraction": round(float(box.visible_fraction), 6),
+                    "instance_id": int(box.instance),
+                }
+            )
 
 
 def _bev_records(cfg, seed, capture, samples, out) -> None:
     spec, f = capture.spec, capture.spec.index
     for s, sample in zip(capture.samples, samples, strict=True):
         for k in range(cfg.swarm.num_uavs):
-            out["bev_map"].append({
-                "token": make_token(seed, "bev_map", f, s.index, k),
-                "sample_token": sample["token"],
-                "uav": k,
-                "filename": bev_filename(spec, k, sample["timestamp"]),
-                "translation": json_floats(s.bev_translations[k]),
-                "rotation": json_floats(s.bev_rotations[k]),
-            })  # fmt: skip
+            out["bev_map"].append(
+                {
+                    "token": make_token(seed, "bev_map", f, s.index, k),
+                    "sample_token": sample["token"],
+                    "uav": k,
+                    "filename": bev_filename(spec, k, sample["timestamp"]),
+                    "translation": json_floats(s.bev_translations[k]),
+                    "rotation": json_floats(s.bev_rotations[k]),
+                }
+            )

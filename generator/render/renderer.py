@@ -165,9 +165,14 @@ class SceneRenderer:
         self._camera.fixedcamid = self.world.model.camera(channel).id
         self._in_scene = self._culler.cull(*self.camera_pose(channel), option)
         mujoco.mjv_updateScene(
-            self.world.model, self.world.data, option, None, self._camera,
-            mujoco.mjtCatBit.mjCAT_ALL, self._scene,
-        )  # fmt: skip
+            self.world.model,
+            self.world.data,
+            option,
+            None,
+            self._camera,
+            mujoco.mjtCatBit.mjCAT_ALL,
+            self._scene,
+        )
         if self._scene.ngeom >= self._scene.maxgeom:
             raise GeomBudgetError(
                 f"{channel}: the scene needs more than max_geom={self._scene.maxgeom} geoms; "
@@ -281,8 +286,11 @@ class _Decoder:
         rays = {cam.direction: _ray_tables(cam.intrinsic, width, height) for cam in world.rig}
         return cls(
             float(np.float32(-0.5) * c_coef - np.float32(0.5)),
-            float(np.float32(-0.5) * d_coef), float(far), rays, world.town,
-        )  # fmt: skip
+            float(np.float32(-0.5) * d_coef),
+            float(far),
+            rays,
+            world.town,
+        )
 
     def depth(self, zbuffer: np.ndarray, segid: np.ndarray) -> np.ndarray:
         """Metres along the optical axis <float32: H, W>, 0 where nothing was hit."""

@@ -228,14 +228,21 @@ def _add_facade_materials(spec: mujoco.MjSpec) -> None:
     for kind, facade in FACADES.items():
         tile = appearance.facade_tile(facade)
         texture = spec.add_texture(
-            name=f"facade_{kind}", type=mujoco.mjtTexture.mjTEXTURE_2D,
-            width=tile.shape[1], height=tile.shape[0], nchannel=3,
-        )  # fmt: skip
+            name=f"facade_{kind}",
+            type=mujoco.mjtTexture.mjTEXTURE_2D,
+            width=tile.shape[1],
+            height=tile.shape[0],
+            nchannel=3,
+        )
         texture.data = np.ascontiguousarray(tile).tobytes()
         material = spec.add_material(
-            name=f"facade_{kind}", texrepeat=[2.0 / facade.bay_m, 2.0 / facade.floor_m],
-            texuniform=True, specular=0.1, shininess=0.2, reflectance=0.0,
-        )  # fmt: skip
+            name=f"facade_{kind}",
+            texrepeat=[2.0 / facade.bay_m, 2.0 / facade.floor_m],
+            texuniform=True,
+            specular=0.1,
+            shininess=0.2,
+            reflectance=0.0,
+        )
         material.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = f"facade_{kind}"
 
 
@@ -247,21 +254,28 @@ def _add_solid(
     if parts is None:
         hx, hy, hz = (float(v) for v in solid.half_size)
         spec.worldbody.add_geom(
-            name=name, type=_SHAPES[solid.shape],
+            name=name,
+            type=_SHAPES[solid.shape],
             size=[hx, hz, 0.0] if solid.shape == "cylinder" else [hx, hy, hz],
-            pos=[float(v) for v in solid.center], quat=geometry.yaw_quat(float(solid.yaw)),
-            rgba=[float(v) for v in solid.rgba], **common,
-        )  # fmt: skip
+            pos=[float(v) for v in solid.center],
+            quat=geometry.yaw_quat(float(solid.yaw)),
+            rgba=[float(v) for v in solid.rgba],
+            **common,
+        )
         return [name]
     names = []
     for j, part in enumerate(parts):
         names.append(f"{name}_{j}")
         spec.worldbody.add_geom(
-            name=names[-1], type=mujoco.mjtGeom.mjGEOM_BOX,
-            size=[float(v) for v in part.half_size], pos=[float(v) for v in part.center],
-            quat=geometry.yaw_quat(part.yaw), rgba=[float(v) for v in part.rgba],
-            material=f"facade_{part.facade}" if part.facade else "", **common,
-        )  # fmt: skip
+            name=names[-1],
+            type=mujoco.mjtGeom.mjGEOM_BOX,
+            size=[float(v) for v in part.half_size],
+            pos=[float(v) for v in part.center],
+            quat=geometry.yaw_quat(part.yaw),
+            rgba=[float(v) for v in part.rgba],
+            material=f"facade_{part.facade}" if part.facade else "",
+            **common,
+        )
     return names
 
 
@@ -301,9 +315,12 @@ def _add_uav(spec: mujoco.MjSpec, k: int, rig: Sequence[Camera]) -> list[str]:
     for j, (x, y) in enumerate([(1, 1), (1, -1), (-1, -1), (-1, 1)]):
         names.append(f"uav_{k}_rotor_{j}")
         body.add_geom(
-            name=names[-1], type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[0.1, 0.01],
-            pos=[0.18 * x, 0.18 * y, 0.04], **common,
-        )  # fmt: skip
+            name=names[-1],
+            type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+            size=[0.1, 0.01],
+            pos=[0.18 * x, 0.18 * y, 0.04],
+            **common,
+        )
     for cam in rig:
         body.add_camera(
             name=schema.channel_name(cam.direction, k),

@@ -45,8 +45,13 @@ class _Background:
     :meth:`start_sample` opens a group once fewer than ``samples_in_flight`` are pending
     (bounded memory), :meth:`drain` waits for all of them."""
 
-    def __init__(self, dataroot: Path, threads: int = 2, finish_backlog: int = FINISH_BACKLOG,
-                 samples_in_flight: int = SAMPLES_IN_FLIGHT):  # fmt: skip
+    def __init__(
+        self,
+        dataroot: Path,
+        threads: int = 2,
+        finish_backlog: int = FINISH_BACKLOG,
+        samples_in_flight: int = SAMPLES_IN_FLIGHT,
+    ):
         self._root = dataroot
         self._pool = ThreadPoolExecutor(
             max_workers=threads, thread_name_prefix="cpuav-write", initializer=lower_priority
@@ -145,10 +150,12 @@ def _capture_sample(
     for k in range(cfg.swarm.num_uavs):
         background.write(
             layout.bev_filename(spec, k, timestamp),
-            lambda k=k: encode.bev_png(bev.render_bev(
-                bev_index, vehicles, states, positions[k], quaternions[k], cfg.annotation
-            )),
-        )  # fmt: skip
+            lambda k=k: encode.bev_png(
+                bev.render_bev(
+                    bev_index, vehicles, states, positions[k], quaternions[k], cfg.annotation
+                )
+            ),
+        )
         translation, rotation = bev.bev_pose(positions[k], quaternions[k])
         bev_t.append(translation)
         bev_q.append(rotation)
@@ -169,8 +176,11 @@ def _capture_sample(
         # submitted after every camera's tasks (the pool takes them in order: no deadlock)
         sample_ann = annotate.annotate_sample(
             {channel: boxes.result() for channel, boxes in camera_boxes.items()},
-            states.xy, positions[:, :2], vehicles, cfg.annotation,
-        )  # fmt: skip
+            states.xy,
+            positions[:, :2],
+            vehicles,
+            cfg.annotation,
+        )
         return records.SampleCapture(
             index=index,
             uav_translations=positions,
@@ -190,9 +200,14 @@ def _annotate_camera(
     """One camera's boxes, once its frame is finished (a helper task submitted before this one:
     the pool takes tasks in order, so it is running or done and waiting on it cannot deadlock)."""
     return annotate.annotate_camera(
-        frame.result().instance, None if silhouette is None else silhouette.finish(),
-        camera_to_global, cam.intrinsic, cam.width, cam.height, corners,
-    )  # fmt: skip
+        frame.result().instance,
+        None if silhouette is None else silhouette.finish(),
+        camera_to_global,
+        cam.intrinsic,
+        cam.width,
+        cam.height,
+        corners,
+    )
 
 
 def _write_camera_files(
@@ -220,11 +235,17 @@ def _vehicle_annotations(sample_ann, states, vehicles) -> tuple[records.VehicleA
     for instance, visibility in zip(sample_ann.instances, sample_ann.visibility, strict=True):
         i = by_instance[instance]
         v = vehicles[i]
-        out.append(records.VehicleAnnotation(
-            instance=instance, category=v.category, attribute=states.attribute[i],
-            translation=tuple(centers[i]), size=tuple(v.size), rotation=tuple(quats[i]),
-            visibility=visibility,
-        ))  # fmt: skip
+        out.append(
+            records.VehicleAnnotation(
+                instance=instance,
+                category=v.category,
+                attribute=states.attribute[i],
+                translation=tuple(centers[i]),
+                size=tuple(v.size),
+                rotation=tuple(quats[i]),
+                visibility=visibility,
+            )
+        )
     return tuple(out)
 
 

@@ -120,9 +120,15 @@ def generate(
     try:
         if todo:
             backends.run(
-                backend, cfg, seed, todo, out, workers, address,
+                backend,
+                cfg,
+                seed,
+                todo,
+                out,
+                workers,
+                address,
                 _cumulative(on_progress, len(todo) * backends.images_per_flight(cfg)),
-            )  # fmt: skip
+            )
         version_dir = writer.write_tables(
             out, cfg, seed, flights, rig, identity.environment_of(ident)
         )

@@ -64,31 +64,80 @@ class WeatherPreset:
 PRESETS: dict[str, WeatherPreset] = {
     # The single daylight of earlier versions (no draw changes it).
     "plain": WeatherPreset(
-        (66.7, 66.7), (35.5, 35.5), (0.62, 0.6, 0.56), (1.0, 1.0), (0.42, 0.42, 0.44), (1.0, 1.0),
-        (0.22, 0.22), (0.52, 0.68, 0.88), (0.88, 0.9, 0.93), (0.8, 0.8, 0.8), (0.0, 0.0),
-        (0.0, 0.0), tint=0.0,
+        (66.7, 66.7),
+        (35.5, 35.5),
+        (0.62, 0.6, 0.56),
+        (1.0, 1.0),
+        (0.42, 0.42, 0.44),
+        (1.0, 1.0),
+        (0.22, 0.22),
+        (0.52, 0.68, 0.88),
+        (0.88, 0.9, 0.93),
+        (0.8, 0.8, 0.8),
+        (0.0, 0.0),
+        (0.0, 0.0),
+        tint=0.0,
     ),
     "clear": WeatherPreset(
-        (35.0, 72.0), (0.0, 360.0), (1.0, 0.97, 0.9), (0.7, 0.82), (0.9, 0.93, 1.0), (0.3, 0.38),
-        (0.12, 0.18), (0.36, 0.56, 0.86), (0.8, 0.87, 0.95), (0.78, 0.84, 0.92), (250.0, 400.0),
+        (35.0, 72.0),
+        (0.0, 360.0),
+        (1.0, 0.97, 0.9),
+        (0.7, 0.82),
+        (0.9, 0.93, 1.0),
+        (0.3, 0.38),
+        (0.12, 0.18),
+        (0.36, 0.56, 0.86),
+        (0.8, 0.87, 0.95),
+        (0.78, 0.84, 0.92),
+        (250.0, 400.0),
         (2200.0, 3200.0),
     ),
     "overcast": WeatherPreset(
-        (45.0, 80.0), (0.0, 360.0), (0.95, 0.96, 1.0), (0.06, 0.12), (0.9, 0.93, 0.98), (0.6, 0.7),
-        (0.22, 0.28), (0.62, 0.64, 0.67), (0.78, 0.79, 0.8), (0.72, 0.73, 0.75), (30.0, 60.0),
-        (500.0, 800.0), 0.6,
+        (45.0, 80.0),
+        (0.0, 360.0),
+        (0.95, 0.96, 1.0),
+        (0.06, 0.12),
+        (0.9, 0.93, 0.98),
+        (0.6, 0.7),
+        (0.22, 0.28),
+        (0.62, 0.64, 0.67),
+        (0.78, 0.79, 0.8),
+        (0.72, 0.73, 0.75),
+        (30.0, 60.0),
+        (500.0, 800.0),
+        0.6,
     ),
     "hazy": WeatherPreset(
-        (25.0, 55.0), (0.0, 360.0), (1.0, 0.95, 0.85), (0.45, 0.56), (1.0, 0.97, 0.92),
-        (0.45, 0.52), (0.16, 0.22), (0.66, 0.74, 0.82), (0.86, 0.86, 0.84), (0.84, 0.83, 0.79),
-        (5.0, 15.0), (170.0, 280.0), 0.8,
+        (25.0, 55.0),
+        (0.0, 360.0),
+        (1.0, 0.95, 0.85),
+        (0.45, 0.56),
+        (1.0, 0.97, 0.92),
+        (0.45, 0.52),
+        (0.16, 0.22),
+        (0.66, 0.74, 0.82),
+        (0.86, 0.86, 0.84),
+        (0.84, 0.83, 0.79),
+        (5.0, 15.0),
+        (170.0, 280.0),
+        0.8,
     ),
     "dusk": WeatherPreset(
-        (4.0, 14.0), (0.0, 360.0), (1.0, 0.62, 0.36), (0.6, 0.75), (0.72, 0.75, 1.0), (0.26, 0.32),
-        (0.1, 0.14), (0.22, 0.28, 0.5), (0.95, 0.62, 0.42), (0.55, 0.47, 0.48), (80.0, 150.0),
-        (1000.0, 1600.0), 0.6,
+        (4.0, 14.0),
+        (0.0, 360.0),
+        (1.0, 0.62, 0.36),
+        (0.6, 0.75),
+        (0.72, 0.75, 1.0),
+        (0.26, 0.32),
+        (0.1, 0.14),
+        (0.22, 0.28, 0.5),
+        (0.95, 0.62, 0.42),
+        (0.55, 0.47, 0.48),
+        (80.0, 150.0),
+        (1000.0, 1600.0),
+        0.6,
     ),
-}  # fmt: skip
+}
 #: The presets ``random`` draws from, uniformly.
 WEATHER: tuple[str, ...] = ("clear", "overcast", "hazy", "dusk")
 
@@ -116,28 +165,60 @@ def sample_lighting(cfg: AppearanceConfig, rng: np.random.Generator) -> tuple[st
 
     return name, Lighting(
         sun_direction=tuple(float(v) for v in -towards_sun),
-        sun_rgb=scaled(p.sun_rgb, sun), ambient_rgb=scaled(p.ambient_rgb, ambient),
-        headlight_rgb=scaled((1.0, 1.0, 1.0), head), sky_top_rgb=scaled(p.sky_top_rgb, tint),
-        sky_horizon_rgb=scaled(p.sky_horizon_rgb, tint), fog_rgb=scaled(p.fog_rgb, tint),
-        fog_start_m=float(fog_start), fog_end_m=float(fog_end), haze=p.haze,
-    )  # fmt: skip
+        sun_rgb=scaled(p.sun_rgb, sun),
+        ambient_rgb=scaled(p.ambient_rgb, ambient),
+        headlight_rgb=scaled((1.0, 1.0, 1.0), head),
+        sky_top_rgb=scaled(p.sky_top_rgb, tint),
+        sky_horizon_rgb=scaled(p.sky_horizon_rgb, tint),
+        fog_rgb=scaled(p.fog_rgb, tint),
+        fog_start_m=float(fog_start),
+        fog_end_m=float(fog_end),
+        haze=p.haze,
+    )
 
 
 # --------------------------------------------------------------------------- vehicle paint
 #: Paint colours and their shares per vehicle type: mostly white, black, grey and silver.
 PAINTS: dict[str, tuple[tuple[RGB, float], ...]] = {
-    "car": (((0.93, 0.93, 0.92), 0.26), ((0.06, 0.06, 0.07), 0.2), ((0.38, 0.39, 0.41), 0.17),
-            ((0.68, 0.69, 0.71), 0.13), ((0.12, 0.2, 0.45), 0.09), ((0.6, 0.07, 0.07), 0.08),
-            ((0.55, 0.45, 0.33), 0.03), ((0.12, 0.3, 0.18), 0.02), ((0.92, 0.68, 0.1), 0.02)),
-    "van": (((0.95, 0.95, 0.95), 0.55), ((0.68, 0.69, 0.71), 0.15), ((0.1, 0.1, 0.11), 0.1),
-            ((0.12, 0.2, 0.45), 0.1), ((0.6, 0.07, 0.07), 0.1)),
-    "truck": (((0.95, 0.95, 0.95), 0.45), ((0.7, 0.12, 0.1), 0.15), ((0.12, 0.25, 0.55), 0.15),
-              ((0.38, 0.39, 0.41), 0.1), ((0.9, 0.45, 0.08), 0.1), ((0.2, 0.4, 0.2), 0.05)),
-    "bus": (((0.95, 0.78, 0.1), 0.3), ((0.92, 0.92, 0.92), 0.3), ((0.7, 0.1, 0.1), 0.2),
-            ((0.1, 0.3, 0.6), 0.2)),
-    "cargo": (((0.94, 0.94, 0.93), 0.6), ((0.7, 0.71, 0.72), 0.25), ((0.15, 0.3, 0.6), 0.08),
-              ((0.75, 0.2, 0.12), 0.07)),
-}  # fmt: skip
+    "car": (
+        ((0.93, 0.93, 0.92), 0.26),
+        ((0.06, 0.06, 0.07), 0.2),
+        ((0.38, 0.39, 0.41), 0.17),
+        ((0.68, 0.69, 0.71), 0.13),
+        ((0.12, 0.2, 0.45), 0.09),
+        ((0.6, 0.07, 0.07), 0.08),
+        ((0.55, 0.45, 0.33), 0.03),
+        ((0.12, 0.3, 0.18), 0.02),
+        ((0.92, 0.68, 0.1), 0.02),
+    ),
+    "van": (
+        ((0.95, 0.95, 0.95), 0.55),
+        ((0.68, 0.69, 0.71), 0.15),
+        ((0.1, 0.1, 0.11), 0.1),
+        ((0.12, 0.2, 0.45), 0.1),
+        ((0.6, 0.07, 0.07), 0.1),
+    ),
+    "truck": (
+        ((0.95, 0.95, 0.95), 0.45),
+        ((0.7, 0.12, 0.1), 0.15),
+        ((0.12, 0.25, 0.55), 0.15),
+        ((0.38, 0.39, 0.41), 0.1),
+        ((0.9, 0.45, 0.08), 0.1),
+        ((0.2, 0.4, 0.2), 0.05),
+    ),
+    "bus": (
+        ((0.95, 0.78, 0.1), 0.3),
+        ((0.92, 0.92, 0.92), 0.3),
+        ((0.7, 0.1, 0.1), 0.2),
+        ((0.1, 0.3, 0.6), 0.2),
+    ),
+    "cargo": (
+        ((0.94, 0.94, 0.93), 0.6),
+        ((0.7, 0.71, 0.72), 0.25),
+        ((0.15, 0.3, 0.6), 0.08),
+        ((0.75, 0.2, 0.12), 0.07),
+    ),
+}
 
 
 def _draw_paint(palette: tuple[tuple[RGB, float], ...], rng: np.random.Generator) -> RGB:
@@ -239,10 +320,13 @@ def town_look(town: Town, cfg: AppearanceConfig, rng: np.random.Generator) -> To
         plants = _plant_rooms(solid, style.plant_room_prob, rng)
         out.append(
             _building_parts(
-                solid, facade if cfg.facades else None, roof,
-                plants if cfg.roof_furniture else [], cfg.roof_furniture,
+                solid,
+                facade if cfg.facades else None,
+                roof,
+                plants if cfg.roof_furniture else [],
+                cfg.roof_furniture,
             )
-        )  # fmt: skip
+        )
     return TownLook(tuple(out))
 
 
@@ -271,8 +355,9 @@ def _building_parts(
 
     def part(x: float, y: float, hxy: tuple[float, float], z0: float, z1: float, rgba, kind=None):
         centre = solid.center[:2] + np.array([c * x - s * y, s * x + c * y])
-        return Part(np.array([*centre, (z0 + z1) / 2]), np.array([*hxy, (z1 - z0) / 2]), yaw,
-                    rgba, kind)  # fmt: skip
+        return Part(
+            np.array([*centre, (z0 + z1) / 2]), np.array([*hxy, (z1 - z0) / 2]), yaw, rgba, kind
+        )
 
     walls = part(0.0, 0.0, (hx, hy), 0.0, roof_z, solid.rgba, facade)
     if not parapet:
@@ -308,8 +393,9 @@ def flight_look(
     preset, whatever the preset draws)."""
     (paint_rng,) = look_rng.spawn(1)
     preset, lighting = sample_lighting(cfg, look_rng)
-    return FlightLook(preset, lighting, town, draw_bodies(vehicles, bodies_rng),
-                      draw_paints(vehicles, paint_rng))  # fmt: skip
+    return FlightLook(
+        preset, lighting, town, draw_bodies(vehicles, bodies_rng), draw_paints(vehicles, paint_rng)
+    )
 
 
 def plain_look(town: Town, vehicles: tuple[Vehicle, ...]) -> FlightLook:
@@ -318,7 +404,9 @@ def plain_look(town: Town, vehicles: tuple[Vehicle, ...]) -> FlightLook:
     # The plain preset's ranges are single values: any generator gives the same lighting.
     _, lighting = sample_lighting(AppearanceConfig(preset="plain"), np.random.default_rng(0))
     return FlightLook(
-        "plain", lighting, TownLook((None,) * len(town.solids)),
+        "plain",
+        lighting,
+        TownLook((None,) * len(town.solids)),
         tuple(next(iter(BODY_TYPES[v.type])) for v in vehicles),
         tuple((v.rgba[:3], PAINTS["cargo"][0][0]) for v in vehicles),
-    )  # fmt: skip
+    )

@@ -193,11 +193,23 @@ def _add_trees(
 def _tree(cx: float, cy: float, r: float, rng: np.random.Generator, fill: Fill) -> None:
     trunk_h, trunk_r, rz = rng.uniform(1.8, 3.5), rng.uniform(0.15, 0.3), r * rng.uniform(0.8, 1.4)
     veg = schema.SEM["vegetation"]
-    trunk = Solid(veg, "cylinder", np.array([cx, cy, trunk_h / 2]), np.array([trunk_r, trunk_r, trunk_h / 2]), 0.0,
-                  _rgba((0.36, 0.26, 0.16), rng, 0.03))  # fmt: skip
+    trunk = Solid(
+        veg,
+        "cylinder",
+        np.array([cx, cy, trunk_h / 2]),
+        np.array([trunk_r, trunk_r, trunk_h / 2]),
+        0.0,
+        _rgba((0.36, 0.26, 0.16), rng, 0.03),
+    )
     green = ((0.20, 0.42, 0.16), (0.28, 0.50, 0.20), (0.16, 0.35, 0.18), (0.35, 0.48, 0.18))
-    crown = Solid(veg, "ellipsoid", np.array([cx, cy, trunk_h + 0.8 * rz]), np.array([r, r, rz]), 0.0,
-                  _rgba(green[rng.integers(len(green))], rng))  # fmt: skip
+    crown = Solid(
+        veg,
+        "ellipsoid",
+        np.array([cx, cy, trunk_h + 0.8 * rz]),
+        np.array([r, r, rz]),
+        0.0,
+        _rgba(green[rng.integers(len(green))], rng),
+    )
     fill.solids += [trunk, crown]
 
 

@@ -121,9 +121,12 @@ def _prepare(cfg: GenerationConfig, seed: int, spec: FlightSpec) -> FlightScene:
     traffic = simulate_traffic(town, cfg.traffic, duration, np.random.default_rng(traffic_seed))
     swarm = plan_flight(spec, town, cfg.swarm, duration, np.random.default_rng(swarm_seed))
     look = appearance.flight_look(
-        cfg.appearance, town_look, tuple(traffic.vehicles),
-        np.random.default_rng(bodies_seed), np.random.default_rng(look_seed),
-    )  # fmt: skip
+        cfg.appearance,
+        town_look,
+        tuple(traffic.vehicles),
+        np.random.default_rng(bodies_seed),
+        np.random.default_rng(look_seed),
+    )
     return FlightScene(spec, town, traffic, swarm, build_rig(cfg.rig), times, look)
 
 

@@ -309,9 +309,14 @@ def intersection_tables(paths: Paths) -> Conflicts:
     setback = _setbacks(paths)
     back = setback[paths.from_lane[ids]]
     reach = np.array(
-        [[cl[1] / 2 + _offtracking(paths, c, *cl, _swept_centreline(paths, c, cl[0], b))
-          for c, b in zip(ids, back, strict=True)] for cl in SIZE_CLASSES]
-    )  # fmt: skip
+        [
+            [
+                cl[1] / 2 + _offtracking(paths, c, *cl, _swept_centreline(paths, c, cl[0], b))
+                for c, b in zip(ids, back, strict=True)
+            ]
+            for cl in SIZE_CLASSES
+        ]
+    )
     local = np.full(len(paths.length), -1)
     nodes = paths.end_node[ids]
     by_node = [np.flatnonzero(nodes == n) for n in range(int(paths.end_node.max()) + 1)]
@@ -352,9 +357,13 @@ def swept_spots(paths: Paths, xy: np.ndarray, yaw: np.ndarray, half: np.ndarray)
     pose = np.repeat(np.arange(len(centres)), [len(p) for p in pairs])
     spot = np.fromiter((j for p in pairs for j in p), dtype=int, count=len(pose))
     hit = overlapping(
-        centres[pose], headings[pose], np.broadcast_to(big, (len(pose), 2)),
-        xy[spot], yaw[spot], half[spot] + pad,
-    )  # fmt: skip
+        centres[pose],
+        headings[pose],
+        np.broadcast_to(big, (len(pose), 2)),
+        xy[spot],
+        yaw[spot],
+        half[spot] + pad,
+    )
     out[spot[hit]] = True
     return out
 

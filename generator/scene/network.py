@@ -49,9 +49,19 @@ class RoadNetwork:
 def _network_of(town: Town) -> RoadNetwork:
     paths = build_paths(town)
     conflicts = intersection_tables(paths)
-    for shared in (paths.points, paths.yaw, paths.length, paths.from_lane, paths.to_lane,
-                   paths.end_node, conflicts.local, conflicts.clear, conflicts.enter,
-                   conflicts.enter_on, conflicts.setback):  # fmt: skip
+    for shared in (
+        paths.points,
+        paths.yaw,
+        paths.length,
+        paths.from_lane,
+        paths.to_lane,
+        paths.end_node,
+        conflicts.local,
+        conflicts.clear,
+        conflicts.enter,
+        conflicts.enter_on,
+        conflicts.setback,
+    ):
         shared.setflags(write=False)  # every simulation of the town reads them
     spots = town.parking
     swept = swept_spots(

@@ -114,9 +114,14 @@ def plan_signals(town: Town, cfg: TrafficConfig) -> SignalPlan:
     phase = np.where(signalised[end_node], axes, -1)
     green = cfg.signal_cycle_s / 2 - cfg.signal_amber_s - cfg.signal_all_red_s
     plan = SignalPlan(
-        cfg.signal_cycle_s, green, cfg.signal_amber_s, cfg.signal_all_red_s,
-        phase, end_node, np.zeros(len(town.nodes)),
-    )  # fmt: skip
+        cfg.signal_cycle_s,
+        green,
+        cfg.signal_amber_s,
+        cfg.signal_all_red_s,
+        phase,
+        end_node,
+        np.zeros(len(town.nodes)),
+    )
     if cfg.green_wave_mps > 0:
         links = _links(town, signalised, cfg.green_wave_mps)
         offsets = _tune_offsets(plan, *links, len(town.nodes))
@@ -135,10 +140,12 @@ def _links(
     give-way crossings): from node, to node <int: K> and the travel time <float: K> along the
     road between their centres at ``speed_mps``."""
     ahead = {
-        lane.id: next((n for n in town.successors[lane.id]
-                       if town.lanes[n].direction @ lane.direction > 0.5), None)
+        lane.id: next(
+            (n for n in town.successors[lane.id] if town.lanes[n].direction @ lane.direction > 0.5),
+            None,
+        )
         for lane in town.lanes
-    }  # fmt: skip
+    }
     links: dict[tuple[int, int], float] = {}
     for lane in town.lanes:
         if not signalised[lane.start_node]:

@@ -189,12 +189,20 @@ def _obstacle_raster(solids: tuple[Solid, ...], extent: float, res: float) -> np
     half[~box] = half[~box].max(axis=1, keepdims=True)  # discs of the largest semi-axis
     c, s = np.cos(yaw), np.sin(yaw)
     grow = res / math.sqrt(2.0)
-    ext = np.where(
-        box[:, None],
-        np.stack([np.abs(half[:, 0] * c) + np.abs(half[:, 1] * s),
-                  np.abs(half[:, 0] * s) + np.abs(half[:, 1] * c)], axis=1),
-        half,
-    ) + grow  # fmt: skip
+    ext = (
+        np.where(
+            box[:, None],
+            np.stack(
+                [
+                    np.abs(half[:, 0] * c) + np.abs(half[:, 1] * s),
+                    np.abs(half[:, 0] * s) + np.abs(half[:, 1] * c),
+                ],
+                axis=1,
+            ),
+            half,
+        )
+        + grow
+    )
     # Windows from the north-west corners of the grown bounding boxes (span: one cell to spare).
     r0, c0 = grid.cell_of(np.stack([centre[:, 0] - ext[:, 0], centre[:, 1] + ext[:, 1]], axis=1))
     span = np.ceil(2 * ext / res).astype(int).max(axis=1) + 1

@@ -14,14 +14,27 @@ from generator.scene.town import Town
 _SPAWN_GAP_M = 6.0
 
 _COLOURS = {
-    "car": ((0.92, 0.92, 0.92), (0.08, 0.08, 0.09), (0.65, 0.66, 0.68), (0.40, 0.41, 0.43),
-            (0.10, 0.16, 0.40), (0.62, 0.08, 0.08), (0.10, 0.28, 0.16), (0.78, 0.72, 0.58),
-            (0.95, 0.80, 0.10)),
+    "car": (
+        (0.92, 0.92, 0.92),
+        (0.08, 0.08, 0.09),
+        (0.65, 0.66, 0.68),
+        (0.40, 0.41, 0.43),
+        (0.10, 0.16, 0.40),
+        (0.62, 0.08, 0.08),
+        (0.10, 0.28, 0.16),
+        (0.78, 0.72, 0.58),
+        (0.95, 0.80, 0.10),
+    ),
     "van": ((0.95, 0.95, 0.95), (0.65, 0.66, 0.68), (0.10, 0.16, 0.40), (0.15, 0.15, 0.16)),
-    "truck": ((0.95, 0.95, 0.95), (0.70, 0.12, 0.10), (0.12, 0.25, 0.55), (0.90, 0.45, 0.08),
-              (0.20, 0.40, 0.20)),
+    "truck": (
+        (0.95, 0.95, 0.95),
+        (0.70, 0.12, 0.10),
+        (0.12, 0.25, 0.55),
+        (0.90, 0.45, 0.08),
+        (0.20, 0.40, 0.20),
+    ),
     "bus": ((0.95, 0.78, 0.10), (0.92, 0.92, 0.92), (0.70, 0.10, 0.10), (0.10, 0.30, 0.60)),
-}  # fmt: skip
+}
 
 
 @dataclass(frozen=True)
@@ -92,9 +105,12 @@ _FLATBED = (
     BodyPart((-0.13, 0.0, -0.24), (0.74, 1.0, 0.12), "trim"),  # the bed
     BodyPart((-0.15, 0.0, 0.12), (0.5, 0.84, 0.76), "cargo"),  # its load: a container
 )
-_BUS = (*_wheels(0.3, -0.28, 0.1, 0.18), BodyPart((0.0, 0.0, -0.02), (1.0, 0.98, 0.6), "paint"),
-        BodyPart((0.0, 0.0, 0.12), (0.98, 1.0, 0.26), "glass"),  # window strip, proud of the sides
-        BodyPart((0.0, 0.0, 0.39), (1.0, 0.98, 0.22), "paint"))  # fmt: skip
+_BUS = (
+    *_wheels(0.3, -0.28, 0.1, 0.18),
+    BodyPart((0.0, 0.0, -0.02), (1.0, 0.98, 0.6), "paint"),
+    BodyPart((0.0, 0.0, 0.12), (0.98, 1.0, 0.26), "glass"),  # window strip, proud of the sides
+    BodyPart((0.0, 0.0, 0.39), (1.0, 0.98, 0.22), "paint"),
+)
 
 #: Body types per vehicle type, with the chance of each.
 BODY_TYPES: dict[str, dict[str, tuple[float, tuple[BodyPart, ...]]]] = {
@@ -157,10 +173,14 @@ def _draw_vehicles(
         )
         out.append(
             Vehicle(
-                first_instance + k, name, vt.category, tuple(float(v) for v in size),
-                (float(rgb[0]), float(rgb[1]), float(rgb[2]), 1.0), parked,
+                first_instance + k,
+                name,
+                vt.category,
+                tuple(float(v) for v in size),
+                (float(rgb[0]), float(rgb[1]), float(rgb[2]), 1.0),
+                parked,
             )
-        )  # fmt: skip
+        )
     return out
 
 

@@ -37,26 +37,59 @@ def frames(found: float, seed: int = 0) -> list[FrameDetections]:
         gt[:, 0] = 10.0 * np.arange(GT_PER_FRAME) + f  # far apart: no box overlaps another
         gt[:, 3:6] = (4.5, 1.8, 1.5)
         n = int(np.clip(round(found * GT_PER_FRAME + rng.integers(-1, 2)), 0, GT_PER_FRAME))
-        out.append(FrameDetections(
-            pred_boxes=gt[:n].copy(), pred_scores=np.linspace(0.9, 0.5, n),
-            pred_classes=np.zeros(n, np.int64), gt_boxes=gt,
-            gt_classes=np.zeros(GT_PER_FRAME, np.int64), gt_visibility=np.full(GT_PER_FRAME, "4"),
-            altitude_m=40.0, formation="discipline", town="downtown"))  # fmt: skip
+        out.append(
+            FrameDetections(
+                pred_boxes=gt[:n].copy(),
+                pred_scores=np.linspace(0.9, 0.5, n),
+                pred_classes=np.zeros(n, np.int64),
+                gt_boxes=gt,
+                gt_classes=np.zeros(GT_PER_FRAME, np.int64),
+                gt_visibility=np.full(GT_PER_FRAME, "4"),
+                altitude_m=40.0,
+                formation="discipline",
+                town="downtown",
+            )
+        )
     return out
 
 
-def scored(method: str, found: float, *, budget: float = 1.0, rounds: int = 1, log2: float = 0.0,
-           run: str = "seed0", seed: int = 0) -> pc.Scored:  # fmt: skip
+def scored(
+    method: str,
+    found: float,
+    *,
+    budget: float = 1.0,
+    rounds: int = 1,
+    log2: float = 0.0,
+    run: str = "seed0",
+    seed: int = 0,
+) -> pc.Scored:
     f = frames(found, seed)
     ap = evaluate_frames(f)["ap50"]
-    row = ResultRow(method=method, budget=budget, rounds=rounds, smoothing=True,
-                    selection="topk", threshold=None, loc_noise_m=0.0, paper_log2_bytes=log2,
-                    honest_bytes=2.0**log2 if log2 else 0.0, ap30=ap, ap50=ap, ap70=ap,
-                    num_frames=len(f), num_gt=FRAMES * GT_PER_FRAME, run=run,
-                    test_set="discipline",
-                    extras={"recall_own": found, "recall_neighbour_only": found / 2,
-                            "neighbour_only_share": 0.1, "ap50_low": ap - 0.05,
-                            "ap50_high": ap + 0.05})  # fmt: skip
+    row = ResultRow(
+        method=method,
+        budget=budget,
+        rounds=rounds,
+        smoothing=True,
+        selection="topk",
+        threshold=None,
+        loc_noise_m=0.0,
+        paper_log2_bytes=log2,
+        honest_bytes=2.0**log2 if log2 else 0.0,
+        ap30=ap,
+        ap50=ap,
+        ap70=ap,
+        num_frames=len(f),
+        num_gt=FRAMES * GT_PER_FRAME,
+        run=run,
+        test_set="discipline",
+        extras={
+            "recall_own": found,
+            "recall_neighbour_only": found / 2,
+            "neighbour_only_share": 0.1,
+            "ap50_low": ap - 0.05,
+            "ap50_high": ap + 0.05,
+        },
+    )
     return pc.Scored(row, f)
 
 
@@ -66,14 +99,24 @@ def world(gain: float, rounds_gain: float = 0.0) -> list[pc.Scored]:
     with 2 rounds adds ``rounds_gain`` at budgets > 0, nothing at budget 0 (the control)."""
     out = []
     for s, run in enumerate(("seed0", "seed1")):
-        w2c = [(0.0, 1, 0.4, 0.0), (0.0, 2, 0.4, 0.0), (0.01, 1, 0.4 + gain / 2, 18.0),
-               (1.0, 1, 0.4 + gain, 25.0), (0.01, 2, 0.4 + gain / 2 + rounds_gain, 18.0),
-               (1.0, 2, 0.4 + gain + rounds_gain, 25.0)]  # fmt: skip
+        w2c = [
+            (0.0, 1, 0.4, 0.0),
+            (0.0, 2, 0.4, 0.0),
+            (0.01, 1, 0.4 + gain / 2, 18.0),
+            (1.0, 1, 0.4 + gain, 25.0),
+            (0.01, 2, 0.4 + gain / 2 + rounds_gain, 18.0),
+            (1.0, 2, 0.4 + gain + rounds_gain, 25.0),
+        ]
         out.append(scored("no_collab", 0.4, run=run, seed=s))
-        out += [scored("where2comm", found, budget=b, rounds=r, log2=log2, run=run, seed=s)
-                for b, r, found, log2 in w2c]  # fmt: skip
-    out += [scored("disconet", 0.45, log2=25.0), scored("late_fusion", 0.6, log2=12.0),
-            scored("early_fusion", 0.9, log2=20.0)]  # fmt: skip
+        out += [
+            scored("where2comm", found, budget=b, rounds=r, log2=log2, run=run, seed=s)
+            for b, r, found, log2 in w2c
+        ]
+    out += [
+        scored("disconet", 0.45, log2=25.0),
+        scored("late_fusion", 0.6, log2=12.0),
+        scored("early_fusion", 0.9, log2=20.0),
+    ]
     return out
 
 
@@ -99,8 +142,12 @@ def test_equal_methods_are_not_established_and_seeds_are_averaged() -> None:
     assert every.decision == NOT_ESTABLISHED and "0.01: +0.00 [+0.00, +0.00]" in every.evidence
     full = pc.pick(rows, "where2comm", budget=1.0)
     assert [s.row.run for s in full] == ["seed0", "seed1"]
-    interval = pc.paired([full, pc.pick(rows, "disconet")], lambda m: m[0] - m[1],
-                         np.random.default_rng(0), RESAMPLING)  # fmt: skip
+    interval = pc.paired(
+        [full, pc.pick(rows, "disconet")],
+        lambda m: m[0] - m[1],
+        np.random.default_rng(0),
+        RESAMPLING,
+    )
     mean = np.mean([s.row.ap50 for s in full])
     assert interval.estimate == pytest.approx(mean - pc.pick(rows, "disconet")[0].row.ap50)
 
@@ -122,8 +169,10 @@ def test_claims_round_trip_through_json(tmp_path) -> None:
     pc.io.write_json(path, {"claims": [c.to_dict() for c in claims]})
     back = pc.read_claims(path)
     assert [c.statement for c in back] == [c.statement for c in claims]
-    assert all(math.isnan(b.low) if math.isnan(a.low) else b == a
-               for a, b in zip(claims, back, strict=True))  # fmt: skip
+    assert all(
+        math.isnan(b.low) if math.isnan(a.low) else b == a
+        for a, b in zip(claims, back, strict=True)
+    )
     text = pc.report([s.row for s in world(gain=0.3)], back, {"total": 1.0}, "plan", "cmd")
     assert "## The paper's claims and the issue's targets" in text and "| seed1 |" in text
     share = next(c for c in back if c.statement == CEILING)

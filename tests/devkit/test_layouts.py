@@ -133,16 +133,25 @@ def write_uav3d(source: Path, out: Path) -> None:
     }
     for sensor in tables["sensor"]:
         sensor["channel"] = sensor["channel"].replace("CAM_", "CAMERA_")
-    views = {v.sample_data_token: v for s in tables["sample"] for a in ds.agents(s["token"])
-             for v in a.cameras.values()}  # fmt: skip
+    views = {
+        v.sample_data_token: v
+        for s in tables["sample"]
+        for a in ds.agents(s["token"])
+        for v in a.cameras.values()
+    }
     calibrated, sensor_of = [], {c["token"]: c["sensor_token"] for c in tables["calibrated_sensor"]}
     for sd in tables["sample_data"]:
         pose = views[sd["token"]].cam_to_global
         carla = FLIP_Y @ pose[:3, :3] @ BODY_TO_OPENCV
-        calibrated.append({"token": "cs" + sd["token"], "sensor_token": sensor_of[sd["calibrated_sensor_token"]],
-                           "translation": (FLIP_Y @ pose[:3, 3]).tolist(),
-                           "rotation": carla_quaternion(carla),
-                           "camera_intrinsic": views[sd["token"]].intrinsic.tolist()})  # fmt: skip
+        calibrated.append(
+            {
+                "token": "cs" + sd["token"],
+                "sensor_token": sensor_of[sd["calibrated_sensor_token"]],
+                "translation": (FLIP_Y @ pose[:3, 3]).tolist(),
+                "rotation": carla_quaternion(carla),
+                "camera_intrinsic": views[sd["token"]].intrinsic.tolist(),
+            }
+        )
         sd["calibrated_sensor_token"] = "cs" + sd["token"]
         sd["ego_pose_token"] = "unused"
         channel = views[sd["token"]].channel.replace("CAM_", "CAMERA_")
@@ -150,12 +159,24 @@ def write_uav3d(source: Path, out: Path) -> None:
         (out / sd["filename"]).parent.mkdir(parents=True, exist_ok=True)
         cv2.imwrite(str(out / sd["filename"]), cv2.imread(str(views[sd["token"]].image_path)))
     tables["calibrated_sensor"] = calibrated
-    tables["map"] = [{"token": "map", "category": "semantic_prior", "filename": "maps/town.png",
-                      "log_tokens": [r["token"] for r in tables["log"]]}]  # fmt: skip
+    tables["map"] = [
+        {
+            "token": "map",
+            "category": "semantic_prior",
+            "filename": "maps/town.png",
+            "log_tokens": [r["token"] for r in tables["log"]],
+        }
+    ]
     (out / "maps").mkdir(parents=True)
     cv2.imwrite(str(out / "maps" / "town.png"), np.zeros((4, 4), np.uint8))
-    tables["ego_pose"] = [{"token": "unused", "timestamp": 0, "rotation": [1, 0, 0, 0],
-                           "translation": [999.0, 999.0, 999.0]}]  # fmt: skip
+    tables["ego_pose"] = [
+        {
+            "token": "unused",
+            "timestamp": 0,
+            "rotation": [1, 0, 0, 0],
+            "translation": [999.0, 999.0, 999.0],
+        }
+    ]
     for ann in tables["sample_annotation"]:
         rotation = FLIP_Y @ geometry.quat_to_matrix(np.asarray(ann["rotation"])) @ FLIP_Y
         ann["translation"] = (FLIP_Y @ np.asarray(ann["translation"])).tolist()

@@ -22,11 +22,17 @@ sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not 
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 FLAGS = [
-    "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-    "--disable-background-networking", "--disable-component-update", "--disable-sync",
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
     # Without a GPU, WebGL needs SwiftShader, which Chromium 137+ enables only on request.
     "--enable-unsafe-swiftshader",
-]  # fmt: skip
+]
 #: Console errors of the viewer's own calls out (analytics, the welcome screen's example list):
 #: this machine has no network; they do not concern the recording.
 OFFLINE = ("ERR_NAME_NOT_RESOLVED", "Failed to fetch")
@@ -52,8 +58,11 @@ def test_web_viewer_loads_the_recording(tiny_dataset: Path) -> None:
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
     server = subprocess.Popen(
         [sys.executable, "-m", "coperception_uavs", "view", str(tiny_dataset), "--serve"],
-        env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-    )  # fmt: skip
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     try:
         _wait_for_port(WEB_PORT, server)
         _wait_for_port(WS_PORT, server)

@@ -61,8 +61,14 @@ def _column(rec, entity: str, component: str) -> list:
 def test_entity_paths(recording) -> None:
     ds, scene, rec = recording
     entities = {str(c).split("(", 1)[1].split(":", 1)[0] for c in rec.schema().component_columns()}
-    expected = {"/world", "/world/boxes", "/world/velocity", "/world/town/map",
-                "/world/town/footprint", "/world/predictions/ego_1"}  # fmt: skip
+    expected = {
+        "/world",
+        "/world/boxes",
+        "/world/velocity",
+        "/world/town/map",
+        "/world/town/footprint",
+        "/world/predictions/ego_1",
+    }
     for agent in ds.agents(ds.samples(scene)[0]):
         k = agent.uav
         expected |= {f"/world/uav_{k}", f"/world/trajectories/uav_{k}", f"/world/bev/uav_{k}"}

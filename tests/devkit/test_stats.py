@@ -174,26 +174,50 @@ def test_collaboration_counts_by_hand():
         [[20, 0, 0], [19, 30, 0], [0, 0, 19], [5, 0, 25], [0, 99, 99]]
     )
     assert stats.collaboration_counts(inside, pixels, 0, 20) == {
-        "vehicles": 4, "ego_sees": 1, "neighbours_only": 2, "nobody": 1,
-    }  # fmt: skip
+        "vehicles": 4,
+        "ego_sees": 1,
+        "neighbours_only": 2,
+        "nobody": 1,
+    }
     assert stats.collaboration_counts(inside, pixels, 2, 20) == {
-        "vehicles": 4, "ego_sees": 1, "neighbours_only": 2, "nobody": 1,
-    }  # fmt: skip
+        "vehicles": 4,
+        "ego_sees": 1,
+        "neighbours_only": 2,
+        "nobody": 1,
+    }
     assert stats.collaboration_counts(inside, pixels, 1, 1) == {
-        "vehicles": 4, "ego_sees": 1, "neighbours_only": 3, "nobody": 0,
-    }  # fmt: skip
+        "vehicles": 4,
+        "ego_sees": 1,
+        "neighbours_only": 3,
+        "nobody": 0,
+    }
     alone = stats.collaboration_counts(inside, pixels[:, :1], 0, 20)  # no neighbour: no potential
     assert (alone["neighbours_only"], alone["nobody"]) == (0, 3)
     row = stats.potential_row({"vehicles": 8, "ego_sees": 5, "neighbours_only": 2, "nobody": 1}, 3)
-    assert row == {"egos": 3, "vehicles": 8, "ego_sees": 5, "neighbours_only": 2, "nobody": 1,
-                   "share": 0.25}  # fmt: skip
+    assert row == {
+        "egos": 3,
+        "vehicles": 8,
+        "ego_sees": 5,
+        "neighbours_only": 2,
+        "nobody": 1,
+        "share": 0.25,
+    }
     assert stats.potential_row({}, 0)["share"] == 0.0
 
 
 @pytest.mark.parametrize(
-    "min_pixels, square_m", [(0, 96.0), (True, 96.0), (2.5, 96.0), (20, 0.0), (20, float("nan")),
-                             (20, float("inf")), (20, -1.0), (20, "96")]
-)  # fmt: skip
+    "min_pixels, square_m",
+    [
+        (0, 96.0),
+        (True, 96.0),
+        (2.5, 96.0),
+        (20, 0.0),
+        (20, float("nan")),
+        (20, float("inf")),
+        (20, -1.0),
+        (20, "96"),
+    ],
+)
 def test_bad_options_are_refused(min_pixels, square_m):
     with pytest.raises(ValueError):
         stats.check_options(min_pixels, square_m)
@@ -225,25 +249,46 @@ def test_collaboration_potential_on_a_hand_built_sample():
     Vehicle d (110, -19): UAV 1 frame (-19, -10), inside; nobody sees it with 20 px.
     """
     half_turn = [np.cos(np.pi / 4), 0.0, 0.0, np.sin(np.pi / 4)]  # yaw 90° as [w, x, y, z]
-    poses = {"p0": {"translation": [0, 0, 40], "rotation": [1, 0, 0, 0]},
-             "p1": {"translation": [100, 0, 40], "rotation": half_turn}}  # fmt: skip
+    poses = {
+        "p0": {"translation": [0, 0, 40], "rotation": [1, 0, 0, 0]},
+        "p1": {"translation": [100, 0, 40], "rotation": half_turn},
+    }
     data = {"CAM_BOTTOM_id_0": "s0b", "CAM_FRONT_id_0": "s0f", "CAM_BOTTOM_id_1": "s1b"}
-    sample_data = {"s0b": {"ego_pose_token": "p0"}, "s0f": {"ego_pose_token": "p0"},
-                   "s1b": {"ego_pose_token": "p1"}}  # fmt: skip
+    sample_data = {
+        "s0b": {"ego_pose_token": "p0"},
+        "s0f": {"ego_pose_token": "p0"},
+        "s1b": {"ego_pose_token": "p1"},
+    }
     xy = {"a": (10, 5), "b": (90, 15), "c": (-15, -19), "d": (110, -19)}
     anns = {k: {"translation": [x, y, 1.0]} for k, (x, y) in xy.items()}
-    seen = [("a", "s0b", 25), ("b", "s0f", 30), ("c", "s0b", 19), ("c", "s0f", 3),
-            ("c", "s1b", 25), ("d", "s1b", 19), ("d", "s0f", 12)]  # fmt: skip
-    image = [{"sample_annotation_token": a, "sample_data_token": sd, "visible_pixels": px}
-             for a, sd, px in seen]  # fmt: skip
+    seen = [
+        ("a", "s0b", 25),
+        ("b", "s0f", 30),
+        ("c", "s0b", 19),
+        ("c", "s0f", 3),
+        ("c", "s1b", 25),
+        ("d", "s1b", 19),
+        ("d", "s0f", 12),
+    ]
+    image = [
+        {"sample_annotation_token": a, "sample_data_token": sd, "visible_pixels": px}
+        for a, sd, px in seen
+    ]
     sample = {"token": "t", "anns": list(xy), "data": data}
-    ds = _Tables([sample], {"ego_pose": poses, "sample_data": sample_data,
-                            "sample_annotation": anns}, image)  # fmt: skip
+    ds = _Tables(
+        [sample], {"ego_pose": poses, "sample_data": sample_data, "sample_annotation": anns}, image
+    )
     flight = Flight("f", "f", "l", 1, "downtown", "discipline", "line", 40.0)
     out = stats.collaboration_potential(ds, {"t": flight}, min_pixels=20, square_m=40.0)
     # UAV 0: a, c inside -> a ego, c neighbours only. UAV 1: b, d inside -> b neighbours, d nobody.
-    expected = {"egos": 2, "vehicles": 4, "ego_sees": 1, "neighbours_only": 2, "nobody": 1,
-                "share": 0.5}  # fmt: skip
+    expected = {
+        "egos": 2,
+        "vehicles": 4,
+        "ego_sees": 1,
+        "neighbours_only": 2,
+        "nobody": 1,
+        "share": 0.5,
+    }
     assert out["all"] == expected
     assert out["cells"] == [
         {"town": "downtown", "altitude_m": 40.0, "formation": "discipline"} | expected
@@ -324,11 +369,16 @@ def _expected_potential(
     scenes = _scene_fields(raw)
     sensors = {x["token"]: x["channel"] for x in json.loads(_version_dir(root, "sensor"))}
     calib = {c["token"]: c for c in json.loads(_version_dir(root, "calibrated_sensor"))}
-    channel = {t: sensors[calib[sd["calibrated_sensor_token"]]["sensor_token"]]
-               for t, sd in sample_data.items()}  # fmt: skip
+    channel = {
+        t: sensors[calib[sd["calibrated_sensor_token"]]["sensor_token"]]
+        for t, sd in sample_data.items()
+    }
     uav_of = {t: int(ch.rsplit("_", 1)[1]) for t, ch in channel.items()}
-    pose_of = {(sd["sample_token"], uav_of[t]): poses[sd["ego_pose_token"]]
-               for t, sd in sample_data.items() if channel[t].startswith("CAM_BOTTOM")}  # fmt: skip
+    pose_of = {
+        (sd["sample_token"], uav_of[t]): poses[sd["ego_pose_token"]]
+        for t, sd in sample_data.items()
+        if channel[t].startswith("CAM_BOTTOM")
+    }
     best: Counter = Counter()  # (annotation, uav) -> most visible pixels in one camera
     for rec in raw["image_annotations"]:
         uav = uav_of[rec["sample_data_token"]]
@@ -386,6 +436,15 @@ def test_collaboration_potential_matches_an_independent_recount(
 
 def test_new_tables_are_rendered(computed: dict):
     table = stats.format_table(computed)
-    for word in ("split", "train", "test", "moving", "parked", "collaboration potential",
-                 "neighbours only", "96 m square", ">= 20 px"):  # fmt: skip
+    for word in (
+        "split",
+        "train",
+        "test",
+        "moving",
+        "parked",
+        "collaboration potential",
+        "neighbours only",
+        "96 m square",
+        ">= 20 px",
+    ):
         assert word in table, word

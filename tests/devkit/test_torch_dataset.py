@@ -107,8 +107,10 @@ def test_heatmap_peaks_at_gt_centres(dataset: CollabDetectionDataset, db: CoUAVs
             assert int((heatmap == 1).sum()) == len(set(expected))
             assert int(item["mask"][a].sum()) == len(item["gt_boxes"][a]) == len(expected)
             flat = item["indices"][a][item["mask"][a]]
-            assert {(int(c), int(i) // heatmap.shape[-1], int(i) % heatmap.shape[-1])
-                    for c, i in zip(item["classes"][a][item["mask"][a]], flat, strict=True)} == set(expected)  # fmt: skip
+            assert {
+                (int(c), int(i) // heatmap.shape[-1], int(i) % heatmap.shape[-1])
+                for c, i in zip(item["classes"][a][item["mask"][a]], flat, strict=True)
+            } == set(expected)
             peaks += len(expected)
         if index == 0:
             assert peaks > 0, "the tiny dataset should have vehicles near the swarm"

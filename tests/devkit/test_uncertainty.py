@@ -32,10 +32,16 @@ def _frame(num_gt: int, found: int, false_positives: int = 0, score: float = 0.8
     pred = np.concatenate([gt[:found], fp.reshape(-1, 7)])
     scores = np.array([score] * found + [0.3] * false_positives)
     return FrameDetections(
-        pred_boxes=pred, pred_scores=scores, pred_classes=np.zeros(len(pred), int),
-        gt_boxes=gt, gt_classes=np.zeros(num_gt, int), gt_visibility=np.full(num_gt, "4"),
-        altitude_m=40.0, formation="discipline", town="downtown",
-    )  # fmt: skip
+        pred_boxes=pred,
+        pred_scores=scores,
+        pred_classes=np.zeros(len(pred), int),
+        gt_boxes=gt,
+        gt_classes=np.zeros(num_gt, int),
+        gt_visibility=np.full(num_gt, "4"),
+        altitude_m=40.0,
+        formation="discipline",
+        town="downtown",
+    )
 
 
 def _rng(seed: int = 0) -> np.random.Generator:

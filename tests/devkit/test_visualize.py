@@ -91,9 +91,15 @@ def test_bad_predictions_file(tmp_path: Path):
     path.write_text('{"nope": 1}')
     with pytest.raises(DatasetError, match="detection results"):
         vis.load_predictions(path)
-    box = {"sample_token": "t", "translation": [0, 0, 0], "size": [1, 2, 1],
-           "rotation": [1, 0, 0, 0], "velocity": [0, 0], "detection_score": 0.5,
-           "attribute_name": ""}  # fmt: skip
+    box = {
+        "sample_token": "t",
+        "translation": [0, 0, 0],
+        "size": [1, 2, 1],
+        "rotation": [1, 0, 0, 0],
+        "velocity": [0, 0],
+        "detection_score": 0.5,
+        "attribute_name": "",
+    }
     for name in ("vehicle.car", None):  # a category, not a nuScenes detection name
         path.write_text(json.dumps({"results": {"t": [box | {"detection_name": name}]}}))
         with pytest.raises(DatasetError, match="detection results"):
@@ -145,13 +151,20 @@ def test_render_with_predictions_draws_them(tiny_dataset: Path, rendered, tmp_pa
     token = ds.samples(scene)[0]
     results = {
         token: [
-            {"sample_token": token, "translation": list(b.center + [1.5, 0.0, 0.0]), "size": list(b.wlh),
-             "rotation": list(b.orientation.elements), "velocity": [0.0, 0.0],
-             "detection_name": category_to_detection_name(b.name), "detection_score": 0.9,
-             "attribute_name": "", "ego": 0}
+            {
+                "sample_token": token,
+                "translation": list(b.center + [1.5, 0.0, 0.0]),
+                "size": list(b.wlh),
+                "rotation": list(b.orientation.elements),
+                "velocity": [0.0, 0.0],
+                "detection_name": category_to_detection_name(b.name),
+                "detection_score": 0.9,
+                "attribute_name": "",
+                "ego": 0,
+            }
             for b in ds.boxes(token)
         ]
-    }  # fmt: skip
+    }
     pred_file = tmp_path / "pred.json"
     pred_file.write_text(json.dumps({"meta": {}, "results": results}))
     with_preds = vis.render_scene(tiny_dataset, scene, tmp_path / "out", predictions=pred_file)

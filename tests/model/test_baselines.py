@@ -72,8 +72,9 @@ def agent_inputs(places=PLACES, seed: int = 0) -> AgentInputs:
 
 
 def permuted(inputs: AgentInputs, order: list[int]) -> AgentInputs:
-    return AgentInputs(*(t[order] for t in (inputs.images, inputs.intrinsics, inputs.cam2ego,
-                                             inputs.ego2global)))  # fmt: skip
+    return AgentInputs(
+        *(t[order] for t in (inputs.images, inputs.intrinsics, inputs.cam2ego, inputs.ego2global))
+    )
 
 
 def build(method: str, train: bool = False, gate_open: bool = False):
@@ -275,8 +276,9 @@ def test_when2com_with_no_neighbour_kept_is_the_single_agent_path() -> None:
         features = _when2com_features(detector, inputs)
         fused = detector.collab(features, bev_relative_transforms(inputs.ego2global))
         output = detector(inputs, CommPlan((0,)))
-        single = detector.single_agent(features, confidence_map(output.single.heatmap),
-                                       inputs.ego2global)  # fmt: skip
+        single = detector.single_agent(
+            features, confidence_map(output.single.heatmap), inputs.ego2global
+        )
         expected = detector.head(single + detector.collab_gate(features))
     assert torch.equal(fused.features, features)
     assert torch.equal(output.rounds[0].graph, torch.eye(3, dtype=torch.bool))
@@ -296,9 +298,14 @@ def test_when2com_trains_on_the_dense_graph() -> None:
 def test_transform_boxes_matches_the_devkit_frame_conversions() -> None:
     rng = np.random.default_rng(3)
     boxes = np.concatenate(
-        [rng.uniform(-16, 16, (6, 2)), rng.uniform(0, 2, (6, 1)), rng.uniform(1, 5, (6, 3)),
-         rng.uniform(-np.pi, np.pi, (6, 1))], axis=1,
-    )  # fmt: skip
+        [
+            rng.uniform(-16, 16, (6, 2)),
+            rng.uniform(0, 2, (6, 1)),
+            rng.uniform(1, 5, (6, 3)),
+            rng.uniform(-np.pi, np.pi, (6, 1)),
+        ],
+        axis=1,
+    )
     poses = np.stack([pose(*p) for p in PLACES])
     transforms = bev_relative_transforms(torch.from_numpy(poses))
     for i, j in ((0, 1), (2, 0), (1, 2)):
@@ -312,8 +319,9 @@ def test_transform_boxes_matches_the_devkit_frame_conversions() -> None:
 
 
 def _bev_box(global_xy: tuple[float, float], yaw: float, ego2global: np.ndarray) -> np.ndarray:
-    return boxes_to_bev(np.array([[*global_xy, 0.8]]), np.array([[1.8, 4.5, 1.5]]),
-                        np.array([yaw]), ego2global)[0]  # fmt: skip
+    return boxes_to_bev(
+        np.array([[*global_xy, 0.8]]), np.array([[1.8, 4.5, 1.5]]), np.array([yaw]), ego2global
+    )[0]
 
 
 @pytest.mark.parametrize("neighbour_score", [0.8, 0.6])

@@ -181,8 +181,9 @@ def test_the_encoder_changes_the_ego_features_only_with_a_neighbour_in_view() ->
     with torch.no_grad():
         fused = early.encode(inputs)
         own = single.encode(inputs)
-        far = AgentInputs(inputs.images, inputs.intrinsics, inputs.cam2ego,
-                          inputs.ego2global.clone())  # fmt: skip
+        far = AgentInputs(
+            inputs.images, inputs.intrinsics, inputs.cam2ego, inputs.ego2global.clone()
+        )
         far.ego2global[1, :2, 3] += 1000.0  # the neighbour flies a kilometre away
         alone = early.encode(far)
     assert not torch.allclose(fused[0], own[0])
@@ -194,8 +195,9 @@ def test_gradients_reach_the_image_backbone_through_the_neighbour_cameras() -> N
     early.train()
     inputs = random_inputs(agents=2, seed=6)
     images = inputs.images.clone().requires_grad_(True)
-    features = early.encode(AgentInputs(images, *(getattr(inputs, k) for k in
-                                                  ("intrinsics", "cam2ego", "ego2global"))))  # fmt: skip
+    features = early.encode(
+        AgentInputs(images, *(getattr(inputs, k) for k in ("intrinsics", "cam2ego", "ego2global")))
+    )
     features[0].square().sum().backward()  # ego 0's fused features only
     assert images.grad[1].abs().sum() > 0  # the neighbour's pixels shaped them
 

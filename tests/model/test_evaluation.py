@@ -35,10 +35,16 @@ def test_settings_of_a_budgeted_method_follow_its_config() -> None:
     w2c = METHODS["where2comm"]
     got = evaluation.settings(w2c, SWEEP, CommConfig())
     assert got == [
-        Setting(0.1, 1), Setting(1.0, 1), Setting(0.1, 2), Setting(1.0, 2),
-        Setting(0.1, 1, smoothing=False), Setting(1.0, 1, smoothing=False),
-        Setting(1.0, 1, loc_noise_m=0.4), Setting(0.0, 1), Setting(0.0, 2),
-    ]  # fmt: skip
+        Setting(0.1, 1),
+        Setting(1.0, 1),
+        Setting(0.1, 2),
+        Setting(1.0, 2),
+        Setting(0.1, 1, smoothing=False),
+        Setting(1.0, 1, smoothing=False),
+        Setting(1.0, 1, loc_noise_m=0.4),
+        Setting(0.0, 1),
+        Setting(0.0, 2),
+    ]
     # a checkpoint trained without the filter has no filter-off rows, and says so in each row
     unfiltered = evaluation.settings(w2c, SWEEP, CommConfig(smoothing=False))
     assert len(unfiltered) == 7 and not any(s.smoothing for s in unfiltered)
@@ -72,8 +78,14 @@ def test_the_sweep_has_the_zero_budget_multi_round_controls() -> None:
 
 def _metrics(ap50: float) -> dict:
     group = {"x": {"ap50": ap50, "ap70": 0.1, "num_gt": 3}}
-    return {"ap30": 0.9, "ap50": ap50, "ap70": math.nan, "num_frames": 4, "num_gt": 30,
-            **{g: group for g in ("by_visibility", "by_altitude", "by_formation", "by_town")}}  # fmt: skip
+    return {
+        "ap30": 0.9,
+        "ap50": ap50,
+        "ap70": math.nan,
+        "num_frames": 4,
+        "num_gt": 30,
+        **{g: group for g in ("by_visibility", "by_altitude", "by_formation", "by_town")},
+    }
 
 
 def test_make_row_averages_bytes_over_frames() -> None:
@@ -91,9 +103,21 @@ def test_make_row_averages_bytes_over_frames() -> None:
 
 
 def _row(method: str, ap50: float, log2: float, **kw) -> ResultRow:
-    base = dict(budget=1.0, rounds=1, smoothing=True, selection="topk", threshold=None,
-                loc_noise_m=0.0, paper_log2_bytes=log2, honest_bytes=2.0**log2 if log2 else 0.0,
-                ap30=0.8, ap50=ap50, ap70=0.3, num_frames=2, num_gt=10)  # fmt: skip
+    base = dict(
+        budget=1.0,
+        rounds=1,
+        smoothing=True,
+        selection="topk",
+        threshold=None,
+        loc_noise_m=0.0,
+        paper_log2_bytes=log2,
+        honest_bytes=2.0**log2 if log2 else 0.0,
+        ap30=0.8,
+        ap50=ap50,
+        ap70=0.3,
+        num_frames=2,
+        num_gt=10,
+    )
     base.update(kw)
     return ResultRow(method=method, **base)
 
@@ -168,16 +192,30 @@ def _frames_from_file(payload: dict, predictions) -> list[FrameDetections]:
     frames = []
     for p in predictions:
         boxes = payload["results"][p.sample_token]
-        for uav, pose, gt, classes, vis in zip(p.agent_ids, p.ego2global_true, p.gt_boxes,
-                                               p.gt_classes, p.gt_visibility, strict=True):  # fmt: skip
+        for uav, pose, gt, classes, vis in zip(
+            p.agent_ids, p.ego2global_true, p.gt_boxes, p.gt_classes, p.gt_visibility, strict=True
+        ):
             own = [b for b in boxes if b["ego"] == uav]
             yaw = [2 * math.atan2(b["rotation"][3], b["rotation"][0]) for b in own]
-            bev = boxes_to_bev(np.array([b["translation"] for b in own]).reshape(-1, 3),
-                               np.array([b["size"] for b in own]).reshape(-1, 3), np.array(yaw), pose)  # fmt: skip
-            frames.append(FrameDetections(
-                bev, np.array([b["detection_score"] for b in own], float),
-                np.array([names[b["detection_name"]] for b in own], int), gt, classes,
-                np.asarray(vis).astype(str), 40.0, "discipline", "t"))  # fmt: skip
+            bev = boxes_to_bev(
+                np.array([b["translation"] for b in own]).reshape(-1, 3),
+                np.array([b["size"] for b in own]).reshape(-1, 3),
+                np.array(yaw),
+                pose,
+            )
+            frames.append(
+                FrameDetections(
+                    bev,
+                    np.array([b["detection_score"] for b in own], float),
+                    np.array([names[b["detection_name"]] for b in own], int),
+                    gt,
+                    classes,
+                    np.asarray(vis).astype(str),
+                    40.0,
+                    "discipline",
+                    "t",
+                )
+            )
     return frames
 
 
@@ -204,9 +242,14 @@ def test_predictions_file_reproduces_the_row(tiny_dataset: Path, checkpoint: Pat
 def test_a_checkpoint_evaluated_end_to_end(tiny_dataset: Path, checkpoint: Path, tmp_path: Path):
     progress = []
     rows = evaluation.evaluate_checkpoints(
-        [checkpoint], tiny_dataset, tmp_path, split="val", sweep=E2E, device="cpu",
+        [checkpoint],
+        tiny_dataset,
+        tmp_path,
+        split="val",
+        sweep=E2E,
+        device="cpu",
         on_progress=lambda done, total: progress.append((done, total)),
-    )  # fmt: skip
+    )
     settings = evaluation.settings(METHODS["where2comm"], E2E, CommConfig(kernel_size=3))
     assert len(settings) == 6
     assert [(r.budget, r.rounds, r.smoothing, r.loc_noise_m) for r in rows] == [
@@ -258,11 +301,30 @@ def test_cpuav_evaluate_threshold_selection_then_render(
 ) -> None:
     from coperception_uavs import cli
 
-    common = ["evaluate", "--data", str(tiny_dataset), "--checkpoint", str(checkpoint),
-              "--split", "train", "--budgets", "1", "--rounds", "1", "--loc-noise", "0",
-              "--no-smoothing-sweep", "--device", "cpu"]  # fmt: skip
-    assert cli.main([*common, "--out", str(tmp_path / "bad"), "--selection", "topk",
-                     "--threshold", "0.5"]) == 2  # fmt: skip
+    common = [
+        "evaluate",
+        "--data",
+        str(tiny_dataset),
+        "--checkpoint",
+        str(checkpoint),
+        "--split",
+        "train",
+        "--budgets",
+        "1",
+        "--rounds",
+        "1",
+        "--loc-noise",
+        "0",
+        "--no-smoothing-sweep",
+        "--device",
+        "cpu",
+    ]
+    assert (
+        cli.main(
+            [*common, "--out", str(tmp_path / "bad"), "--selection", "topk", "--threshold", "0.5"]
+        )
+        == 2
+    )
     assert "--threshold applies to --selection threshold" in capsys.readouterr().err
     assert not (tmp_path / "bad").exists()
     out = tmp_path / "eval"
@@ -273,5 +335,18 @@ def test_cpuav_evaluate_threshold_selection_then_render(
     assert "> 0.3" in (out / "table.md").read_text()
     (file,) = (out / "predictions").rglob("*.json")
     scene = CoUAVs(tiny_dataset).flights[0].name
-    assert cli.main(["render", str(tiny_dataset), "--scene", scene, "--out",
-                     str(tmp_path / "render"), "--predictions", str(file)]) == 0  # fmt: skip
+    assert (
+        cli.main(
+            [
+                "render",
+                str(tiny_dataset),
+                "--scene",
+                scene,
+                "--out",
+                str(tmp_path / "render"),
+                "--predictions",
+                str(file),
+            ]
+        )
+        == 0
+    )

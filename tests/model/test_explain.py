@@ -44,8 +44,20 @@ def token(tiny_dataset: Path) -> str:
 
 
 def _explain(run_dir: Path, data: Path, token: str, out: Path, *extra: str) -> int:
-    args = ["explain", "--checkpoint", str(run_dir), "--data", str(data), "--sample", token,
-            "--out", str(out), "--device", "cpu", *extra]  # fmt: skip
+    args = [
+        "explain",
+        "--checkpoint",
+        str(run_dir),
+        "--data",
+        str(data),
+        "--sample",
+        token,
+        "--out",
+        str(out),
+        "--device",
+        "cpu",
+        *extra,
+    ]
     return cli.main(args)
 
 
@@ -110,8 +122,9 @@ def test_bad_input_is_one_line_and_exit_2(
     _one_line_exit_2(_explain(run_dir, tiny_dataset, token, out, "--ego", "2"), capsys, "--ego 2")
     _one_line_exit_2(
         _explain(run_dir, tiny_dataset, token, out, "--ego", "0", "--neighbour", "0"),
-        capsys, "--neighbour",
-    )  # fmt: skip
+        capsys,
+        "--neighbour",
+    )
     text = tmp_path / "notes.txt"
     text.write_text("not a checkpoint\n")
     _one_line_exit_2(_explain(text, tiny_dataset, token, out, "--ego", "0"), capsys, "notes.txt")
@@ -122,8 +135,9 @@ def test_bad_input_is_one_line_and_exit_2(
     )
     _one_line_exit_2(
         _explain(tmp_path / "single.pt", tiny_dataset, token, out, "--ego", "0"),
-        capsys, "needs where2comm",
-    )  # fmt: skip
+        capsys,
+        "needs where2comm",
+    )
     assert not out.exists()
 
 

@@ -161,5 +161,8 @@ def test_init_from_and_frozen_encoder_together_are_refused(backbone: Path) -> No
     from coperception_uavs.errors import ConfigError
 
     with pytest.raises(ConfigError, match="train.init_from"):
-        replace(small_run_config("no_collab").train, init_from=str(backbone),
-                frozen_encoder=str(backbone))  # fmt: skip
+        replace(
+            small_run_config("no_collab").train,
+            init_from=str(backbone),
+            frozen_encoder=str(backbone),
+        )

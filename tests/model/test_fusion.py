@@ -40,8 +40,9 @@ def test_a_closed_gate_is_the_ego_alone_and_gets_a_gradient():
     torch.manual_seed(0)
     fusion = ConfidenceAwareFusion(D, heads=2, ffn_dim=16).eval()  # g = 0 at initialisation
     x = _inputs()
-    alone = fusion(x["features"][:, :1], x["received"][:, :1], x["confidence"][:, :1],
-                   x["distance"][:, :1]).fused  # fmt: skip
+    alone = fusion(
+        x["features"][:, :1], x["received"][:, :1], x["confidence"][:, :1], x["distance"][:, :1]
+    ).fused
     fused = fusion(**x).fused
     assert bool(x["received"][:, 1:].any()) and torch.equal(fused, alone)
     fused.square().sum().backward()

@@ -25,10 +25,22 @@ def _dense_reference(
     ignore[:, 0] = False
     seq_first = tokens.transpose(0, 1)  # [N, L, D]
     _, weights = F.multi_head_attention_forward(
-        seq_first[:1], seq_first, seq_first, D, HEADS, in_weight, in_bias, None, None, False,
-        0.0, fusion.out.weight, fusion.out.bias, key_padding_mask=ignore,
+        seq_first[:1],
+        seq_first,
+        seq_first,
+        D,
+        HEADS,
+        in_weight,
+        in_bias,
+        None,
+        None,
+        False,
+        0.0,
+        fusion.out.weight,
+        fusion.out.bias,
+        key_padding_mask=ignore,
         average_attn_weights=False,
-    )  # fmt: skip
+    )
     conf = inputs["confidence"][:, :, 0].permute(0, 2, 3, 1).reshape(-1, 1, N)  # [L, 1, N]
     weights = weights[:, :, 0] * conf  # [L, h, N]
     value = F.linear(tokens, in_weight[2 * D :], in_bias[2 * D :])  # [L, N, D]

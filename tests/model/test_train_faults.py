@@ -56,8 +56,20 @@ def test_kill_9_then_resume_is_bit_identical(
     config = _config(tmp_path, steps=6)
     straight, killed = tmp_path / "straight", tmp_path / "killed"
     assert _cpuav_train(capsys, tiny_dataset, straight, "--config", str(config))[0] == 0
-    command = [sys.executable, "-m", "coperception_uavs", "train", "--data", str(tiny_dataset),
-               "--out", str(killed), "--device", "cpu", "--config", str(config)]  # fmt: skip
+    command = [
+        sys.executable,
+        "-m",
+        "coperception_uavs",
+        "train",
+        "--data",
+        str(tiny_dataset),
+        "--out",
+        str(killed),
+        "--device",
+        "cpu",
+        "--config",
+        str(config),
+    ]
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     process = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     metrics = killed / train.METRICS
@@ -171,8 +183,9 @@ def test_metrics_mirror_to_tensorboard(tiny_dataset: Path, tmp_path: Path) -> No
     pytest.importorskip("tensorboard", reason="the optional extra tensorboard is not installed")
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-    summary = train.train(tiny_dataset, tmp_path / "run", small_run_config(steps=3),
-                          device="cpu", tensorboard=True)  # fmt: skip
+    summary = train.train(
+        tiny_dataset, tmp_path / "run", small_run_config(steps=3), device="cpu", tensorboard=True
+    )
     events = EventAccumulator(str(summary.run_dir / train.TENSORBOARD))
     events.Reload()
     logged = _metrics(summary.run_dir)

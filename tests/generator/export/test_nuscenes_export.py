@@ -50,8 +50,10 @@ def test_devkit_loads_every_table(nusc: NuScenes) -> None:
     sample = nusc.sample[0]
     assert len(sample["data"]) == cfg.swarm.num_uavs * 5
     assert {nusc.get("category", i["category_token"])["name"] for i in nusc.instance} <= {
-        "vehicle.car", "vehicle.truck", "vehicle.bus.rigid"
-    }  # fmt: skip
+        "vehicle.car",
+        "vehicle.truck",
+        "vehicle.bus.rigid",
+    }
 
 
 def test_projection_of_fully_visible_vehicles_overlaps_their_tight_box(
@@ -71,9 +73,11 @@ def test_projection_of_fully_visible_vehicles_overlaps_their_tight_box(
         if corners.min() < 0 or corners[0].max() > width or corners[1].max() > height:
             continue  # cut by the border: min/max of the corners overstates what is in view
         projected = [
-            max(corners[0].min(), 0.0), max(corners[1].min(), 0.0),
-            min(corners[0].max(), width), min(corners[1].max(), height),
-        ]  # fmt: skip
+            max(corners[0].min(), 0.0),
+            max(corners[1].min(), 0.0),
+            min(corners[0].max(), width),
+            min(corners[1].max(), height),
+        ]
         assert _iou(projected, rec["tight_bbox"]) >= 0.5, rec
         checked += 1
     assert checked >= 5

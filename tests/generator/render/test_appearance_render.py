@@ -245,8 +245,10 @@ def test_cli_refuses_unknown_presets_in_one_line(tmp_path: Path, args, message) 
 
     done = subprocess.run(
         [sys.executable, "-m", "coperception_uavs", *args, "--out", str(tmp_path / "out")],
-        capture_output=True, text=True, timeout=300,
-    )  # fmt: skip
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert done.returncode == 2
     assert message in done.stderr and len(done.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "out").exists()

@@ -53,9 +53,10 @@ def _run_and_kill(args: list[str], out: Path, work: float, log: Path) -> str | N
     start = time.time_ns()
     with open(log, "w") as output:
         proc = subprocess.Popen(
-            [sys.executable, "-m", "coperception_uavs", *args], stdout=output,
+            [sys.executable, "-m", "coperception_uavs", *args],
+            stdout=output,
             stderr=output,
-        )  # fmt: skip
+        )
         while proc.poll() is None and _files(out, start) < work:
             time.sleep(0.01)
         if proc.poll() is not None:

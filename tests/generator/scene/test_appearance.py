@@ -207,17 +207,26 @@ def test_every_box_centre_lies_inside_a_part(vehicle_type: str) -> None:
 
 def test_presets_share_bodies_and_paint() -> None:
     fleet = tuple(
-        vehicles.Vehicle(i + 1, t, schema.VEHICLE_TYPES[t].category, schema.VEHICLE_TYPES[t].size,
-                         (0.5, 0.5, 0.5, 1.0), False)
+        vehicles.Vehicle(
+            i + 1,
+            t,
+            schema.VEHICLE_TYPES[t].category,
+            schema.VEHICLE_TYPES[t].size,
+            (0.5, 0.5, 0.5, 1.0),
+            False,
+        )
         for i, t in enumerate(["car", "van", "truck", "bus"] * 5)
-    )  # fmt: skip
+    )
     looks = [
         appearance.flight_look(
-            AppearanceConfig(preset=name), appearance.TownLook(()), fleet,
-            np.random.default_rng(1), np.random.default_rng(2),
+            AppearanceConfig(preset=name),
+            appearance.TownLook(()),
+            fleet,
+            np.random.default_rng(1),
+            np.random.default_rng(2),
         )
         for name in ("random", "clear", "dusk")
-    ]  # fmt: skip
+    ]
     assert len({look.lighting for look in looks}) == 3
     assert len({look.paints for look in looks}) == 1
     assert len({look.bodies for look in looks}) == 1

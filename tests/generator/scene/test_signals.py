@@ -96,10 +96,12 @@ def _reds_met(town: Town, plan: SignalPlan, speed: float) -> tuple[int, int]:
     horizon = 8 * plan.cycle_s
     aspects = _record(plan, horizon, np.ones((len(plan.offset_s), 2), dtype=bool), seed=0)
     ahead = {
-        lane.id: next((n for n in town.successors[lane.id]
-                       if town.lanes[n].direction @ lane.direction > 0.5), None)
+        lane.id: next(
+            (n for n in town.successors[lane.id] if town.lanes[n].direction @ lane.direction > 0.5),
+            None,
+        )
         for lane in town.lanes
-    }  # fmt: skip
+    }
     axes = {(lane.end_node, int(abs(lane.direction[0]) > 0.5)) for lane in town.lanes}
     edge = {n for n in range(len(town.nodes)) if (n, 0) not in axes or (n, 1) not in axes}
     entering = [lane for lane in town.lanes if lane.start_node in edge]
@@ -108,8 +110,13 @@ def _reds_met(town: Town, plan: SignalPlan, speed: float) -> tuple[int, int]:
         for depart in np.arange(0.0, plan.cycle_s, 2.0):
             t, lane, met = depart, first.id, 0
             while lane is not None and t < horizon - plan.cycle_s:
-                t += np.linalg.norm(town.nodes[town.lanes[lane].end_node]
-                                    - town.nodes[town.lanes[lane].start_node]) / speed  # fmt: skip
+                t += (
+                    np.linalg.norm(
+                        town.nodes[town.lanes[lane].end_node]
+                        - town.nodes[town.lanes[lane].start_node]
+                    )
+                    / speed
+                )
                 if plan.phase[lane] >= 0:
                     passed, met = passed + (met > 0), met + 1
                     k = int(t / DT_S)
@@ -136,9 +143,14 @@ def test_offsets_make_green_waves(town: Town, min_lanes: int) -> None:
 
 @pytest.mark.parametrize(
     ("key", "value"),
-    [("signal_cycle_s", 10.0), ("signal_cycle_s", 14.0), ("signal_amber_s", -1.0),
-     ("signal_min_lanes", 0), ("green_wave_mps", -2.0)],
-)  # fmt: skip
+    [
+        ("signal_cycle_s", 10.0),
+        ("signal_cycle_s", 14.0),
+        ("signal_amber_s", -1.0),
+        ("signal_min_lanes", 0),
+        ("green_wave_mps", -2.0),
+    ],
+)
 def test_bad_signal_settings_are_rejected(key: str, value: float) -> None:
     with pytest.raises(ConfigError, match=f"traffic.{key}"):
         dataclasses.replace(CFG, **{key: value})

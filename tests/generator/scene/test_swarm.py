@@ -260,8 +260,18 @@ def _walled_town(clear: tuple[float, float, float, float] | None) -> Town:
     size = 100
     ground = np.zeros((size, size), dtype=np.uint8)
     empty = np.zeros((0, 2))
-    return Town("downtown", EXTENT_M, EXTENT_M / size, ground, np.zeros((size, size, 3), np.uint8),
-                solids, empty, (), (), ())  # fmt: skip
+    return Town(
+        "downtown",
+        EXTENT_M,
+        EXTENT_M / size,
+        ground,
+        np.zeros((size, size, 3), np.uint8),
+        solids,
+        empty,
+        (),
+        (),
+        (),
+    )
 
 
 @pytest.mark.parametrize(

@@ -26,9 +26,12 @@ def _cfg() -> GenerationConfig:
     """`paper` flights over the default 480 m towns, 6 samples 4 s apart."""
     return config.resolve(
         "paper",
-        overrides=("town.extent_m=480", "town.texture_m_per_px=0.5",
-                   "dataset.samples_per_flight=6"),
-    )  # fmt: skip
+        overrides=(
+            "town.extent_m=480",
+            "town.texture_m_per_px=0.5",
+            "dataset.samples_per_flight=6",
+        ),
+    )
 
 
 @pytest.fixture(scope="module", params=schema.TOWN_STYLES)
@@ -80,8 +83,11 @@ def test_frustum_rule_is_devkits(scene: FlightScene) -> None:
             for centre, size, yaw in zip(centres, sizes, yaws, strict=True):
                 box = Box(centre, size, Quaternion(axis=[0, 0, 1], angle=yaw))
                 box.translate(-pos[k]), box.rotate(Quaternion(matrix=rot[k].T))
-                theirs.append(box_in_image(box, cam.intrinsic, (cam.width, cam.height),
-                                           vis_level=BoxVisibility.ANY))  # fmt: skip
+                theirs.append(
+                    box_in_image(
+                        box, cam.intrinsic, (cam.width, cam.height), vis_level=BoxVisibility.ANY
+                    )
+                )
             np.testing.assert_array_equal(ours[i], theirs)
 
 
