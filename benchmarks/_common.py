@@ -8,7 +8,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from coperception_uavs import config
+from coperception_uavs.core import config
 
 
 def run_generate(

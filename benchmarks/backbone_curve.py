@@ -29,9 +29,9 @@ import torch
 
 from benchmarks import paper_benchmark as bench
 from benchmarks.results_tables import write_env
-from coperception_uavs import io
-from model.infer import Setting
-from model.results import write_results
+from coperception_uavs.core import io
+from model.results.rows import write_results
+from model.scoring.infer import Setting
 
 
 def final_loss(run_dir: Path) -> float:

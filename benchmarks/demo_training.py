@@ -19,8 +19,9 @@ import time
 from pathlib import Path
 
 from coperception_uavs.cli.demo import LEARNING_MARGIN, full_budget_row, training_overrides
-from model import evaluation, train
 from model.config import resolve_run_config
+from model.scoring import evaluation
+from model.training import train
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -27,7 +27,7 @@ from unittest import mock
 import numpy as np
 from _common import interleaved_seconds, pipeline_seconds, render_only_seconds, run_generate
 
-from coperception_uavs import config, config_io
+from coperception_uavs.core import config, config_io
 
 
 def main() -> None:

@@ -10,7 +10,7 @@ For ``no_collab`` and Where2comm at 1, 2 and 3 rounds (the full budget and a 1 %
 overrides make (``model.config.resolve_run_config``, e.g. the grid keys) in fresh subprocesses (``--passes`` of them, interleaved with the other
 configurations), so that its peak RSS is its own:
 
-- training step time per collaborative sample: ``model.train.train_step`` (forward + backward +
+- training step time per collaborative sample: ``model.training.train.train_step`` (forward + backward +
   gradient clipping + AdamW + schedule) at the configuration's rounds and budget, on one sample
   of every agent (batch size 1, the default): median and minimum of the
   ``--steps`` steps after ``--warmup`` of every pass; the samples are decoded beforehand, so
@@ -49,11 +49,11 @@ from torch.utils.data import DataLoader
 
 from devkit.torch_dataset import CollabDetectionDataset, collate
 from model.config import RunConfig, resolve_run_config
-from model.decoder import postprocess
-from model.inputs import batch_inputs
-from model.methods import build_detector, plan_for_budget
-from model.runtime import EncoderFeatures, dataset_config
-from model.train import build_state, train_step
+from model.encoding.inputs import batch_inputs
+from model.heads.decoder import postprocess
+from model.methods.registry import build_detector, plan_for_budget
+from model.runtime.data import EncoderFeatures, dataset_config
+from model.training.train import build_state, train_step
 
 #: (method, rounds, budget fraction) of every measured configuration.
 CONFIGS = (

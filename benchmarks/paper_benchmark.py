@@ -10,7 +10,7 @@
    rendered at 400×225, annotated to the model grid's reach.
 2. A single-agent detector (``no_collab``) trains end to end: the backbone.
 3. Its encoder is frozen and every sample's BEV features are cached
-   (``model.runtime.CachedFeatures``, one cache for every method).
+   (``model.runtime.data.CachedFeatures``, one cache for every method).
 4. Every intermediate method starts from the whole backbone (``train.frozen_encoder``), its
    neighbour path initialised so that at step 0 it equals ``no_collab`` (the fair start), and
    trains the same number of steps on the cache at the same fine-tuning rate
@@ -47,21 +47,22 @@ import torch
 
 from benchmarks import paper_claims
 from benchmarks.results_tables import write_env
-from coperception_uavs import config as gen_config
-from coperception_uavs import io
+from coperception_uavs.core import config as gen_config
+from coperception_uavs.core import io
 from devkit import plots
 from devkit.dataset import CoUAVs
 from devkit.evaluate import bev_iou
 from devkit.torch_dataset import CollabDetectionDataset
 from devkit.uncertainty import Resampling, bootstrap_ap
 from generator.run import pipeline
-from model import evaluation, train
-from model import methods as registry
 from model.config import GridConfig, resolve_run_config
-from model.infer import Setting, predict
-from model.methods import METHODS, build_detector
-from model.results import ResultRow, read_results, write_results
-from model.runtime import CachedFeatures, dataset_config
+from model.methods import registry as registry
+from model.methods.registry import METHODS, build_detector
+from model.results.rows import ResultRow, read_results, write_results
+from model.runtime.data import CachedFeatures, dataset_config
+from model.scoring import evaluation
+from model.scoring.infer import Setting, predict
+from model.training import train
 
 CPU = torch.device("cpu")
 

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from coperception_uavs import io
+from coperception_uavs.core import io
 from devkit.evaluate import FrameDetections
 from devkit.uncertainty import (
     DOES_NOT_HOLD,
@@ -29,8 +29,8 @@ from devkit.uncertainty import (
     decide,
     gain_share,
 )
-from model.methods import METHODS
-from model.results import ResultRow
+from model.methods.registry import METHODS
+from model.results.rows import ResultRow
 
 CLAIMS = "claims.json"
 FULL_MAP = tuple(name for name, m in METHODS.items() if m.sends == "full maps")

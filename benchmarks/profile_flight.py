@@ -13,7 +13,7 @@ import pstats
 import tempfile
 from pathlib import Path
 
-from coperception_uavs import config
+from coperception_uavs.core import config
 from generator.run import capture
 
 

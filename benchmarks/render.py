@@ -26,8 +26,8 @@ from collections.abc import Callable
 
 import numpy as np
 
-from coperception_uavs import config
-from coperception_uavs.geometry import make_transform
+from coperception_uavs.core import config
+from coperception_uavs.core.geometry import make_transform
 from generator.export import annotate, bev, encode
 from generator.render.renderer import SceneRenderer
 from generator.render.world import build_world

@@ -38,7 +38,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from coperception_uavs import io
+from coperception_uavs.core import io
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS, TIMINGS, ENV, CLAIMS = "results.json", "timings.json", "env.json", "claims.json"

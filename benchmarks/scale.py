@@ -12,7 +12,7 @@ import os
 
 from _common import pipeline_seconds, render_only_seconds, run_generate
 
-from coperception_uavs import config
+from coperception_uavs.core import config
 
 
 def paper_flight_costs(short: int = 2, long: int = 6) -> tuple[float, float]:

@@ -32,9 +32,9 @@ from pathlib import Path
 import numpy as np
 from shapely.geometry import Polygon
 
-from coperception_uavs import config, geometry, schema
-from coperception_uavs.config import FlightSpec, GenerationConfig
-from coperception_uavs.tokens import make_token
+from coperception_uavs.core import config, geometry, schema
+from coperception_uavs.core.config import FlightSpec, GenerationConfig
+from coperception_uavs.core.tokens import make_token
 from generator.scene.coverage import boxes_in_view
 from generator.scene.flight import FlightScene, prepare_flight
 from generator.scene.town import Town

@@ -20,8 +20,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from coperception_uavs import io
-from coperception_uavs.errors import DatasetError
+from coperception_uavs.core import io
+from coperception_uavs.core.errors import DatasetError
 from devkit import layouts
 from devkit.dataset import CoUAVs
 

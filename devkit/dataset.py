@@ -23,8 +23,8 @@ from nuscenes.utils.data_classes import Box
 from PIL import Image
 from pyquaternion import Quaternion
 
-from coperception_uavs import geometry, schema
-from coperception_uavs.errors import DatasetError
+from coperception_uavs.core import geometry, schema
+from coperception_uavs.core.errors import DatasetError
 from devkit import layouts
 from devkit.index import SPLITS_FILE, DatasetIndex, project_split
 

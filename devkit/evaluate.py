@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from coperception_uavs import schema
+from coperception_uavs.core import schema
 
 BOX_COLUMNS = 7
 # Pairs per vectorised block of the intersection kernel: bounds memory at ~100 MB.

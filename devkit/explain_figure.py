@@ -1,4 +1,4 @@
-"""The paper's Figure 5 drawn from plain arrays (``model.explain.Explanation.arrays``).
+"""The paper's Figure 5 drawn from plain arrays (``model.scoring.explain.Explanation.arrays``).
 
 Eight panels: (a) the ego's and (b) a neighbour's camera view, (c) the neighbour's confidence
 map C, (d) the ego's request map R, (e) the neighbour → ego selection mask M, (f) the fusion's
@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from coperception_uavs import geometry
-from coperception_uavs.io import atomic_path, write_bytes
+from coperception_uavs.core import geometry
+from coperception_uavs.core.io import atomic_path, write_bytes
 from devkit.evaluate import bev_corners
 
 #: Arrays :func:`draw_explanation` reads.

@@ -39,9 +39,9 @@ from typing import Any
 
 import numpy as np
 
-from coperception_uavs import geometry, io, schema
-from coperception_uavs.errors import DatasetError
-from coperception_uavs.tokens import make_token
+from coperception_uavs.core import geometry, io, schema
+from coperception_uavs.core.errors import DatasetError
+from coperception_uavs.core.tokens import make_token
 from devkit import coco
 from devkit.dataset import CoUAVs, pose_matrix
 from devkit.index import SPLITS_FILE

@@ -17,8 +17,8 @@ from typing import Any
 from nuscenes.nuscenes import NuScenes
 from nuscenes.utils.color_map import get_colormap
 
-from coperception_uavs import schema
-from coperception_uavs.errors import DatasetError
+from coperception_uavs.core import schema
+from coperception_uavs.core.errors import DatasetError
 from devkit import layouts
 from devkit.validate.tables import find_version_dir
 
@@ -133,7 +133,7 @@ class DatasetIndex:
     def splits(self) -> dict[str, list[str]]:
         """``{"train": [scene names], "val": [...], "test": [...]}``: splits.json under the
         project's split names (the file's ``couavs_train`` is ``train``, ...; see
-        :data:`coperception_uavs.schema.SPLIT_FILE_NAMES`)."""
+        :data:`coperception_uavs.core.schema.SPLIT_FILE_NAMES`)."""
         if self.layout == layouts.UAV3D and not (self.table_root / SPLITS_FILE).is_file():
             return layouts.derived_splits(self._scenes)
         raw = self._read_extension(SPLITS_FILE)

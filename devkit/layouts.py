@@ -33,9 +33,9 @@ from typing import Any
 
 import numpy as np
 
-from coperception_uavs import geometry, schema
-from coperception_uavs.errors import DatasetError
-from coperception_uavs.tokens import make_token
+from coperception_uavs.core import geometry, schema
+from coperception_uavs.core.errors import DatasetError
+from coperception_uavs.core.tokens import make_token
 from devkit.validate.tables import find_version_dir
 
 log = logging.getLogger(__name__)

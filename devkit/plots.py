@@ -1,7 +1,7 @@
 """Plots of evaluation rows: the performance–bandwidth trade-off, the multi-round comparison
 and the robustness to localisation noise. Matplotlib (Agg), PNG, each written atomically.
 
-The rows are :class:`model.results.ResultRow` (the devkit sits below the model, so it reads
+The rows are :class:`model.results.rows.ResultRow` (the devkit sits below the model, so it reads
 them through the :class:`PlotRow` protocol). Every AP axis starts at 0, so that the height of
 a point is its AP and gaps between methods are not magnified.
 """
@@ -14,7 +14,7 @@ from typing import Protocol
 
 import numpy as np
 
-from coperception_uavs.io import atomic_path
+from coperception_uavs.core.io import atomic_path
 
 
 class PlotRow(Protocol):

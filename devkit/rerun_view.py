@@ -32,8 +32,8 @@ from typing import Any
 import numpy as np
 from PIL import Image
 
-from coperception_uavs import geometry, io, schema
-from coperception_uavs.errors import DatasetError, UserError
+from coperception_uavs.core import geometry, io, schema
+from coperception_uavs.core.errors import DatasetError, UserError
 from devkit import evaluate
 from devkit.dataset import CoUAVs, load_depth, load_semantic
 

@@ -23,8 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from coperception_uavs import geometry, schema
-from coperception_uavs.errors import DatasetError
+from coperception_uavs.core import geometry, schema
+from coperception_uavs.core.errors import DatasetError
 from devkit import layouts
 from devkit.dataset import CoUAVs, Flight, pose_matrix
 

@@ -2,8 +2,8 @@
 decoding (heatmap peaks → boxes), side by side so the two stay each other's inverse.
 
 BEV boxes are <float: n, 7> rows ``(x, y, z, w, l, h, yaw)`` in the UAV-aligned BEV frame
-(:func:`coperception_uavs.geometry.bev_to_global`); the grid is a ``forward_left``
-:class:`coperception_uavs.geometry.Grid`.
+(:func:`coperception_uavs.core.geometry.bev_to_global`); the grid is a ``forward_left``
+:class:`coperception_uavs.core.geometry.Grid`.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from coperception_uavs import geometry
+from coperception_uavs.core import geometry
 
 log = logging.getLogger(__name__)
 

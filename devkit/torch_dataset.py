@@ -25,8 +25,8 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from coperception_uavs import geometry, schema
-from coperception_uavs.errors import ConfigError, DatasetError
+from coperception_uavs.core import geometry, schema
+from coperception_uavs.core.errors import ConfigError, DatasetError
 from devkit.dataset import CoUAVs
 from devkit.index import GENERATION_FILE
 from devkit.targets import TargetConfig, boxes_to_bev, build_targets

@@ -1,6 +1,6 @@
 """Headless figures of a dataset: camera mosaics with 3D boxes, BEV panels, flight maps, videos.
 
-Everything is drawn with OpenCV on RGB arrays and written atomically (:mod:`coperception_uavs.io`).
+Everything is drawn with OpenCV on RGB arrays and written atomically (:mod:`coperception_uavs.core.io`).
 The projections (boxes into images, ground footprints of cameras, BEV and town-map pixels) are
 pure functions of arrays; the ``render_*``/``preview_*`` functions do the I/O.
 """
@@ -22,8 +22,8 @@ from nuscenes.utils.geometry_utils import view_points
 from PIL import Image
 from pyquaternion import Quaternion
 
-from coperception_uavs import geometry, io, schema
-from coperception_uavs.errors import DatasetError
+from coperception_uavs.core import geometry, io, schema
+from coperception_uavs.core.errors import DatasetError
 from devkit.dataset import CameraView, CoUAVs, load_image, load_semantic
 
 GT_RGB = (40, 230, 40)

@@ -1,6 +1,6 @@
 """Typed, frozen model and training configs, validated in one place.
 
-They use the generation configs' machinery (:func:`coperception_uavs.config_io.build_dataclass`): a
+They use the generation configs' machinery (:func:`coperception_uavs.core.config_io.build_dataclass`): a
 YAML file with the sections ``model`` and ``train``, then ``--set train.max_rounds=2``
 overrides; every error is a :class:`ConfigError` naming its key. The defaults train on a 2-core
 CPU: 112×200 images, the default BEV rectangle (``schema.DETECTION_GRID_*``) and 64 feature
@@ -14,21 +14,21 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from coperception_uavs import schema
-from coperception_uavs.config_io import (
+from coperception_uavs.core import schema
+from coperception_uavs.core.config_io import (
     build_dataclass,
     load_yaml,
     merge_dicts,
     parse_override,
     to_dict,
 )
-from coperception_uavs.errors import ConfigError
-from coperception_uavs.geometry import Grid
+from coperception_uavs.core.errors import ConfigError
+from coperception_uavs.core.geometry import Grid
 
 LIFTINGS = ("ground", "depth")
 SELECTIONS = ("topk", "threshold")
 #: Every method's name, in the row order of the paper's Table 3; the registry that builds them,
-#: ``model.methods.METHODS``, holds the same names in the same order. Light constants such as
+#: ``model.methods.registry.METHODS``, holds the same names in the same order. Light constants such as
 #: these live here so that ``cpuav``'s argument parser starts without importing torch.
 METHOD_NAMES = (
     "no_collab",
@@ -41,11 +41,11 @@ METHOD_NAMES = (
     "early_fusion",
 )
 #: Budgets (fractions of the H·W cells per message) of the default sweep, log-spaced from
-#: 0.1 % to all (``model.evaluation``), and what the training mix covers (``model.objective``).
+#: 0.1 % to all (``model.scoring.evaluation``), and what the training mix covers (``model.training.objective``).
 DEFAULT_BUDGETS = (0.001, 0.003, 0.01, 0.03, 0.1, 0.2, 0.5, 1.0)
-#: Which settings an evaluation writes as nuScenes detection results (``model.evaluation``).
+#: Which settings an evaluation writes as nuScenes detection results (``model.scoring.evaluation``).
 PREDICTIONS = ("default", "all", "none")
-#: The message budget ``cpuav explain`` shows by default (``model.explain``).
+#: The message budget ``cpuav explain`` shows by default (``model.scoring.explain``).
 EXPLAIN_BUDGET = 0.05
 
 
@@ -196,7 +196,7 @@ class ModelConfig:
     head: HeadConfig = field(default_factory=HeadConfig)
 
     def __post_init__(self) -> None:
-        # model.method is checked against the registry, model.methods, which builds it.
+        # model.method is checked against the registry, model.methods.registry, which builds it.
         _require(
             len(self.classes) > 0 and len(set(self.classes)) == len(self.classes),
             "model.classes",
@@ -217,15 +217,15 @@ class TrainConfig:
     Curriculum (paper Sec. 4.4): for the first ``curriculum_fraction`` of the steps the budget
     grows linearly from 0 to all cells and the number of rounds from 1 to ``max_rounds``; after
     that every step draws rounds uniformly from 1..``max_rounds`` and the budget from the
-    evaluated settings' mix (``model.objective.curriculum``): exactly 1 on a quarter of the
+    evaluated settings' mix (``model.training.objective.curriculum``): exactly 1 on a quarter of the
     steps, else log-uniform in [0.001, 1] (the smallest evaluated budget), so that one model
     serves every bandwidth of the log-spaced sweep.
 
     ``frozen_encoder``: a checkpoint whose encoder and head start the run and whose encoder stays
     fixed ("" = train end to end); ``init_from``: a checkpoint whose weights start the run in the
     same way (encoder, head and, where the fusion config agrees, the single-agent fusion block:
-    :func:`model.checkpoint.load_backbone`) and then all train end to end; ``cache_features``: compute that encoder's features once per
-    sample instead of at every step (the same losses and gradients, see ``model.runtime``).
+    :func:`model.runtime.checkpoint.load_backbone`) and then all train end to end; ``cache_features``: compute that encoder's features once per
+    sample instead of at every step (the same losses and gradients, see ``model.runtime.data``).
     """
 
     steps: int = 300

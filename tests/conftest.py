@@ -23,7 +23,7 @@ TINY_SEED = 7
 
 
 def tiny_config():
-    from coperception_uavs import config
+    from coperception_uavs.core import config
 
     return config.resolve("tiny", overrides=TINY_OVERRIDES)
 

@@ -15,10 +15,10 @@ import yaml
 from hypothesis import HealthCheck, event, settings
 from hypothesis import strategies as st
 
-from coperception_uavs import config, schema
-from coperception_uavs.errors import ConfigError, UserError
+from coperception_uavs.core import config, schema
+from coperception_uavs.core.errors import ConfigError, UserError
 from model import config as model_config
-from model.methods import METHODS
+from model.methods.registry import METHODS
 
 FUZZ = settings(
     deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large]

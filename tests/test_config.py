@@ -7,9 +7,9 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from coperception_uavs import config, config_io, schema
-from coperception_uavs.config import GenerationConfig
-from coperception_uavs.errors import ConfigError, UserError
+from coperception_uavs.core import config, config_io, schema
+from coperception_uavs.core.config import GenerationConfig
+from coperception_uavs.core.errors import ConfigError, UserError
 
 
 @pytest.mark.parametrize("name", list(config.PRESETS))

@@ -7,7 +7,7 @@ import dataclasses
 import pytest
 
 from coperception_uavs.cli import demo
-from model.results import ResultRow
+from model.results.rows import ResultRow
 
 ROW = ResultRow(
     method="where2comm",

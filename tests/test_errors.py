@@ -8,10 +8,10 @@ import pickle
 
 import pytest
 
-from coperception_uavs.errors import UserError
+from coperception_uavs.core.errors import UserError
 
 #: Modules that define UserError subclasses (imported so that __subclasses__ sees them).
-_MODULES = ("coperception_uavs.errors", "model.checkpoint", "model.train")
+_MODULES = ("coperception_uavs.core.errors", "model.runtime.checkpoint", "model.training.train")
 
 
 def _all_user_errors() -> list[type[UserError]]:

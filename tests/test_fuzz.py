@@ -22,8 +22,8 @@ import yaml
 from hypothesis import event, given, settings
 from hypothesis import strategies as st
 
-from coperception_uavs import config, config_io
-from coperception_uavs.errors import UserError
+from coperception_uavs.core import config, config_io
+from coperception_uavs.core.errors import UserError
 from model import config as model_config
 from tests.fuzzing import (
     DEEP,

@@ -15,8 +15,9 @@ import pytest
 from hypothesis import event, given, settings
 from hypothesis import strategies as st
 
-from coperception_uavs import cli, config
-from coperception_uavs.errors import ConfigError
+from coperception_uavs import cli
+from coperception_uavs.core import config
+from coperception_uavs.core.errors import ConfigError
 from model import config as model_config
 from tests.fuzzing import (
     FUZZ,

@@ -8,7 +8,7 @@ import pytest
 from nuscenes.utils.data_classes import Box
 from pyquaternion import Quaternion
 
-from coperception_uavs import geometry, schema
+from coperception_uavs.core import geometry, schema
 
 N = 1000
 

@@ -1,11 +1,11 @@
-"""Rectangular :class:`coperception_uavs.geometry.Grid`: shape, cell ↔ metric, containment."""
+"""Rectangular :class:`coperception_uavs.core.geometry.Grid`: shape, cell ↔ metric, containment."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from coperception_uavs import geometry
+from coperception_uavs.core import geometry
 
 #: The paper's feature map at 1 m: 192 rows (forward, x) × 352 columns (lateral, y).
 PAPER = geometry.Grid(192.0, 1.0, width_m=352.0)

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from coperception_uavs import io
-from coperception_uavs.tokens import make_token
+from coperception_uavs.core import io
+from coperception_uavs.core.tokens import make_token
 
 
 def test_atomic_write_leaves_nothing_under_the_final_name_on_failure(tmp_path: Path) -> None:

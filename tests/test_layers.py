@@ -21,7 +21,7 @@ pytestmark = pytest.mark.skipif(LINT_IMPORTS is None, reason="import-linter is n
 #: Every module of the throw-away tree (packages get an ``__init__.py``).
 _TREE = (
     "coperception_uavs/__init__.py",
-    "coperception_uavs/geometry.py",
+    "coperception_uavs/core/geometry.py",
     "coperception_uavs/cli/__init__.py",
     "coperception_uavs/cli/commands.py",
     "generator/__init__.py",
@@ -37,45 +37,83 @@ _TREE = (
     "devkit/__init__.py",
     "devkit/dataset.py",
     "model/__init__.py",
-    "model/train.py",
-    "model/evaluation.py",
-    "model/infer.py",
-    "model/objective.py",
-    "model/runtime.py",
-    "model/methods.py",
-    "model/where2comm.py",
-    "model/baselines.py",
-    "model/late_fusion.py",
-    "model/detector.py",
+    "model/training/train.py",
+    "model/scoring/evaluation.py",
+    "model/scoring/infer.py",
+    "model/training/objective.py",
+    "model/runtime/data.py",
+    "model/methods/registry.py",
+    "model/methods/where2comm.py",
+    "model/methods/baselines.py",
+    "model/methods/late_fusion.py",
+    "model/methods/detector.py",
+    "model/methods/early_fusion.py",
+    "model/config.py",
+    "model/encoding/encoder.py",
+    "model/encoding/warp.py",
+    "model/encoding/inputs.py",
+    "model/heads/decoder.py",
+    "model/heads/losses.py",
+    "model/communication/messages.py",
+    "model/fusion/attention.py",
+    "model/results/rows.py",
+    "model/runtime/checkpoint.py",
+    "model/scoring/explain.py",
+    "benchmarks/__init__.py",
+    "benchmarks/paper_benchmark.py",
     "tqdm/__init__.py",
 )
 
 #: Allowed imports every contract must keep (the composition root and the arrows of the layers).
 _ALLOWED = {
-    "coperception_uavs/cli/commands.py": "import generator.run.pipeline, devkit.dataset, model.train\n",
+    "coperception_uavs/cli/commands.py": "import generator.run.pipeline, devkit.dataset, model.training.train\n",
     "generator/run/pipeline.py": "import generator.render.world, generator.export.bev\n",
-    "generator/export/bev.py": "import generator.scene.town, coperception_uavs.geometry\n",
-    "model/train.py": "import devkit.dataset, model.objective, model.runtime, model.methods\n",
-    "model/evaluation.py": "import model.infer\n",
-    "model/infer.py": "import model.runtime, model.methods\n",
-    "model/objective.py": "import model.runtime, model.detector\n",
-    "model/methods.py": "import model.where2comm, model.baselines, model.late_fusion\n",
-    "model/where2comm.py": "import model.detector\n",
+    "generator/export/bev.py": "import generator.scene.town, coperception_uavs.core.geometry\n",
+    "model/training/train.py": "import devkit.dataset, model.training.objective, model.runtime.data, model.methods.registry\n",
+    "model/scoring/evaluation.py": "import model.scoring.infer\n",
+    "model/scoring/infer.py": "import model.runtime.data, model.methods.registry\n",
+    "model/training/objective.py": "import model.runtime.data, model.methods.detector\n",
+    "model/methods/registry.py": "import model.methods.where2comm, model.methods.baselines, model.methods.late_fusion\n",
+    "model/methods/where2comm.py": "import model.methods.detector\n",
     "generator/scene/town.py": "import generator.scene.blocks\n",
+    "benchmarks/paper_benchmark.py": "import coperception_uavs.cli.commands, model.results.rows\n",
+    "model/results/rows.py": "import model.methods.registry, model.config\n",
+    "model/fusion/attention.py": "import model.encoding.warp, model.config\n",
+    "model/encoding/encoder.py": "import model.encoding.warp, model.config\n",
+    "model/heads/losses.py": "import model.heads.decoder\n",
 }
 
 VIOLATIONS = {
     "upward: scene imports run": ("generator/scene/blocks.py", "import generator.run.pipeline"),
     "siblings: render imports export": ("generator/render/world.py", "import generator.export.bev"),
     "generator imports devkit": ("generator/export/bev.py", "import devkit.dataset"),
-    "model imports generator": ("model/train.py", "import generator.scene.town"),
-    "core imports devkit": ("coperception_uavs/geometry.py", "import devkit.dataset"),
+    "model imports generator": ("model/training/train.py", "import generator.scene.town"),
+    "core imports devkit": ("coperception_uavs/core/geometry.py", "import devkit.dataset"),
     "a cycle inside scene": ("generator/scene/blocks.py", "import generator.scene.town"),
     "a progress bar outside the CLI": ("generator/run/pipeline.py", "import tqdm"),
-    "inference imports training": ("model/infer.py", "import model.train"),
-    "the runtime imports the objective": ("model/runtime.py", "import model.objective"),
-    "training imports evaluation": ("model/train.py", "import model.evaluation"),
-    "a detector imports the registry": ("model/detector.py", "import model.methods"),
+    "inference imports training": ("model/scoring/infer.py", "import model.training.train"),
+    "the runtime imports the objective": (
+        "model/runtime/data.py",
+        "import model.training.objective",
+    ),
+    "training imports evaluation": ("model/training/train.py", "import model.scoring.evaluation"),
+    "the core imports the CLI": ("coperception_uavs/core/geometry.py", "import coperception_uavs.cli"),
+    "the model imports the CLI": ("model/scoring/infer.py", "import coperception_uavs.cli.commands"),
+    "the CLI imports a benchmark": (
+        "coperception_uavs/cli/commands.py",
+        "import benchmarks.paper_benchmark",
+    ),
+    "encoding imports a method": ("model/encoding/encoder.py", "import model.methods.detector"),
+    "fusion imports communication": (
+        "model/fusion/attention.py",
+        "import model.communication.messages",
+    ),
+    "results import scoring": ("model/results/rows.py", "import model.scoring.infer"),
+    "the decoder imports the loss": ("model/heads/decoder.py", "import model.heads.losses"),
+    "a detector imports the registry": (
+        "model/methods/detector.py",
+        "import model.methods.registry",
+    ),
 }
 
 
@@ -95,6 +133,8 @@ def _tree(tmp_path: Path, extra: tuple[str, str] | None = None) -> Path:
     for name in _TREE:
         path = tmp_path / name
         path.parent.mkdir(parents=True, exist_ok=True)
+        for package in path.relative_to(tmp_path).parents[:-1]:
+            (tmp_path / package / "__init__.py").touch()
         path.write_text(_ALLOWED.get(name, ""))
     if extra is not None:
         name, line = extra

@@ -14,7 +14,7 @@ from collections.abc import Callable, Sequence
 from coperception_uavs import __version__
 from coperception_uavs.cli import dataset_commands, demo, model_commands
 from coperception_uavs.cli.args import Parser
-from coperception_uavs.errors import UserError
+from coperception_uavs.core.errors import UserError
 
 
 def build_parser() -> argparse.ArgumentParser:

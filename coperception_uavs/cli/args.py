@@ -10,7 +10,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
-from coperception_uavs.errors import UserError
+from coperception_uavs.core.errors import UserError
 
 
 class Parser(argparse.ArgumentParser):
@@ -108,7 +108,7 @@ def add_config_args(p: argparse.ArgumentParser) -> None:
 
 def resolve_config(args: argparse.Namespace):
     """The generation config named by :func:`add_config_args`' options."""
-    from coperception_uavs import config
+    from coperception_uavs.core import config
 
     return config.resolve(args.preset, args.config, args.overrides)
 
@@ -152,7 +152,7 @@ class StepBar:
         self.bar = None
 
     def update(self, report) -> None:
-        """``report``: a ``model.train.StepReport`` (the first, before any step, has no loss)."""
+        """``report``: a ``model.training.train.StepReport`` (the first, before any step, has no loss)."""
         from tqdm import tqdm
 
         if self.bar is None:  # opened before the first step, so its rate and ETA count it

@@ -14,8 +14,8 @@ from coperception_uavs.cli.args import (
     resolve_config,
     shard,
 )
-from coperception_uavs.errors import UserError
-from coperception_uavs.schema import APPEARANCE_PRESETS
+from coperception_uavs.core.errors import UserError
+from coperception_uavs.core.schema import APPEARANCE_PRESETS
 
 
 def add_layout_arg(p: argparse.ArgumentParser) -> None:

@@ -12,7 +12,7 @@ from coperception_uavs.cli.args import StepBar, non_negative_int, positive_int, 
 from coperception_uavs.cli.model_commands import evaluate
 
 if TYPE_CHECKING:
-    from model.results import ResultRow
+    from model.results.rows import ResultRow
 
 #: The val sweep of the demo: enough rows for the trade-off plot, few enough to stay quick.
 DEMO_BUDGETS, DEMO_ROUNDS, DEMO_NOISE = (0.01, 1.0), (1, 2), (0.0, 0.4)
@@ -48,7 +48,7 @@ class _Stages:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from coperception_uavs import config
+    from coperception_uavs.core import config
     from devkit import stats, validate, visualize
     from generator.run import pipeline
 
@@ -105,8 +105,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
 def _demo_model(dataroot: Path, out: Path, steps: int, stage: _Stages) -> int:
     """The model half of the demo: a short Where2comm run, its evaluation on val, and on the
     training samples, where a few steps already show learning."""
-    from model import evaluation, train
     from model.config import resolve_run_config
+    from model.scoring import evaluation
+    from model.training import train
 
     run_dir = out / "run-where2comm"
     stage(f"train Where2comm for {steps} steps (1 round, 3 UAVs per sample)")

@@ -16,7 +16,7 @@ from coperception_uavs.cli.args import (
     unit_float,
 )
 from coperception_uavs.cli.dataset_commands import add_layout_arg
-from coperception_uavs.errors import UserError
+from coperception_uavs.core.errors import UserError
 
 
 def _is_first_rank() -> bool:
@@ -39,7 +39,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     if args.layout:  # a wrong name stops before anything is written (or torch is imported)
         layouts.check_layout(args.layout)
-    from model import train
+    from model.training import train
 
     cfg = train_config(args)  # the config and the run directory are checked before the data
     if _is_first_rank():
@@ -126,7 +126,7 @@ def add_train(sub) -> None:
 def train_config(args: argparse.Namespace):
     """The run config of ``cpuav train``: flags, then ``--config``, then ``--set``; a resumed
     run without them is the run's own config.json with the new step total and workers."""
-    from coperception_uavs.io import read_json
+    from coperception_uavs.core.io import read_json
     from model.config import resolve_run_config
 
     base: dict = {} if args.method is None else {"model": {"method": args.method}}
@@ -150,7 +150,7 @@ def train_config(args: argparse.Namespace):
 def evaluate(checkpoints, data, out, split, sweep, device, version, layout=None) -> list:
     """Evaluate ``checkpoints`` over ``sweep`` with a progress bar (samples of every setting,
     with a total and an ETA); print the summary table and where the files went."""
-    from model import evaluation
+    from model.scoring import evaluation
 
     with progress_bar("evaluate", "sample") as on_progress:
         rows = evaluation.evaluate_checkpoints(
@@ -182,7 +182,7 @@ def _selection(args: argparse.Namespace) -> tuple[str | None, float | None]:
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
-    from model import evaluation
+    from model.scoring import evaluation
 
     defaults = evaluation.Sweep()
     selection, threshold = _selection(args)
@@ -281,8 +281,8 @@ def _fraction(text: str) -> float:
 
 def cmd_explain(args: argparse.Namespace) -> int:
     from devkit.explain_figure import draw_explanation, write_arrays
-    from model.explain import explain
-    from model.runtime import resolve_device
+    from model.runtime.data import resolve_device
+    from model.scoring.explain import explain
 
     explanation = explain(
         args.checkpoint,
@@ -303,7 +303,7 @@ def cmd_explain(args: argparse.Namespace) -> int:
 
 
 def add_explain(sub) -> None:
-    from coperception_uavs import schema
+    from coperception_uavs.core import schema
     from model.config import EXPLAIN_BUDGET
 
     p = sub.add_parser("explain", help="the paper's Figure 5 for one sample and ego (Where2comm)")

@@ -7,7 +7,7 @@ from typing import Any, NamedTuple
 import numpy as np
 from nuscenes.utils.geometry_utils import view_points
 
-from coperception_uavs import geometry
+from coperception_uavs.core import geometry
 from devkit.validate.records import group_by
 from devkit.validate.tables import Tables
 from devkit.validate.values import (

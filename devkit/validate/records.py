@@ -11,7 +11,7 @@ from collections import Counter, defaultdict
 from collections.abc import Callable, Iterable
 from typing import Any
 
-from coperception_uavs import schema
+from coperception_uavs.core import schema
 from devkit.validate.tables import FIELDS, REFERENCES, Tables, label
 from devkit.validate.values import (
     box_inside,
@@ -25,7 +25,7 @@ from devkit.validate.values import (
 )
 
 #: The split names splits.json must hold (``train``, ``val``, ``test`` under names the devkit's
-#: ``get_scenes_of_split`` resolves: see :data:`coperception_uavs.schema.SPLIT_FILE_NAMES`).
+#: ``get_scenes_of_split`` resolves: see :data:`coperception_uavs.core.schema.SPLIT_FILE_NAMES`).
 SPLITS: tuple[str, ...] = tuple(schema.SPLIT_FILE_NAMES.values())
 ValueCheck = Callable[[Any], str | None]
 

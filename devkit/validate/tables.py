@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from coperception_uavs.errors import DatasetError
+from coperception_uavs.core.errors import DatasetError
 
 #: The 13 nuScenes tables, in the devkit's loading order.
 TABLES: tuple[str, ...] = (

@@ -36,8 +36,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from coperception_uavs import geometry, schema
-from coperception_uavs.config import AnnotationConfig
+from coperception_uavs.core import geometry, schema
+from coperception_uavs.core.config import AnnotationConfig
 from generator.export.protocols import VehiclePoses, VehicleRecord
 
 Box2D = tuple[float, float, float, float]

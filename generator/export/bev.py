@@ -25,9 +25,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from coperception_uavs import geometry, schema
-from coperception_uavs.config import AnnotationConfig
-from coperception_uavs.geometry import Grid
+from coperception_uavs.core import geometry, schema
+from coperception_uavs.core.config import AnnotationConfig
+from coperception_uavs.core.geometry import Grid
 from generator.export.protocols import SolidRecord, TownGround, VehiclePoses, VehicleRecord
 
 #: Footprint shapes: a yawed rectangle (|u| <= a, |v| <= b) or a yawed ellipse ((u/a)² + (v/b)² <= 1).

@@ -29,7 +29,7 @@ import cv2
 import deflate
 import numpy as np
 
-from coperception_uavs import schema
+from coperception_uavs.core import schema
 
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _FILTER_NONE, _FILTER_SUB = 0, 1

@@ -8,8 +8,8 @@ from __future__ import annotations
 from datetime import datetime, timezone
 from pathlib import Path
 
-from coperception_uavs import schema
-from coperception_uavs.config import FlightSpec, GenerationConfig
+from coperception_uavs.core import schema
+from coperception_uavs.core.config import FlightSpec, GenerationConfig
 
 #: Flights start one hour apart from this epoch (µs), so timestamps never collide.
 EPOCH_US = int(datetime(2026, 1, 1, tzinfo=timezone.utc).timestamp() * 1_000_000)

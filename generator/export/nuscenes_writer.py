@@ -2,7 +2,7 @@
 
 :func:`write_tables` streams the flights' fragments (:mod:`generator.export.records`), in flight
 order, into the final tables, which are written last and atomically. Every token is a
-deterministic digest (:mod:`coperception_uavs.tokens`).
+deterministic digest (:mod:`coperception_uavs.core.tokens`).
 """
 
 from __future__ import annotations
@@ -16,10 +16,10 @@ from typing import Any
 
 import numpy as np
 
-from coperception_uavs import config, config_io, schema
-from coperception_uavs.config import FlightSpec, GenerationConfig
-from coperception_uavs.io import atomic_path, write_json, write_text
-from coperception_uavs.tokens import make_token
+from coperception_uavs.core import config, config_io, schema
+from coperception_uavs.core.config import FlightSpec, GenerationConfig
+from coperception_uavs.core.io import atomic_path, write_json, write_text
+from coperception_uavs.core.tokens import make_token
 from generator.export.layout import MAP_M_PER_PX, channels, fragment_path, map_filename
 from generator.export.records import FLIGHT_TABLES, json_floats
 from generator.scene.rig import Camera

@@ -2,7 +2,7 @@
 
 :func:`flight_records` gives a *fragment* (saved as JSON by :func:`nuscenes_writer.write_fragment`:
 the unit of resume, shards and merge). Every token is a deterministic digest
-(:mod:`coperception_uavs.tokens`).
+(:mod:`coperception_uavs.core.tokens`).
 """
 
 from __future__ import annotations
@@ -14,9 +14,9 @@ from typing import Any
 
 import numpy as np
 
-from coperception_uavs import schema
-from coperception_uavs.config import FlightSpec, GenerationConfig
-from coperception_uavs.tokens import make_token
+from coperception_uavs.core import schema
+from coperception_uavs.core.config import FlightSpec, GenerationConfig
+from coperception_uavs.core.tokens import make_token
 from generator.export.annotate import CameraBox
 from generator.export.layout import bev_filename, image_filename, sample_timestamp
 from generator.scene.rig import Camera

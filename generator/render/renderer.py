@@ -19,7 +19,7 @@ from types import TracebackType
 import mujoco
 import numpy as np
 
-from coperception_uavs import geometry
+from coperception_uavs.core import geometry
 from generator.render import gl
 from generator.render.world import STATIC_GROUP, VEHICLE_GROUP, World
 from generator.scene.town import Town

@@ -15,8 +15,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from coperception_uavs import geometry, schema
-from coperception_uavs.config import RenderConfig
+from coperception_uavs.core import geometry, schema
+from coperception_uavs.core.config import RenderConfig
 from generator.scene import appearance
 from generator.scene.appearance import FACADES, FlightLook, Lighting, Part
 from generator.scene.rig import Camera

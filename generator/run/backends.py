@@ -2,7 +2,7 @@
 
 Every backend calls :func:`generator.run.capture.capture_flight` per flight; flights are
 independent and their outputs deterministic, so the backends produce byte-identical datasets.
-Any failure of a worker becomes one :class:`~coperception_uavs.errors.FlightError` line naming
+Any failure of a worker becomes one :class:`~coperception_uavs.core.errors.FlightError` line naming
 the flight (flights the town has no room for are refused before, by ``pipeline.check_flights``).
 """
 
@@ -16,9 +16,9 @@ from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from pathlib import Path
 
-from coperception_uavs import config, config_io, schema
-from coperception_uavs.config import FlightSpec, GenerationConfig
-from coperception_uavs.errors import FlightError, UserError
+from coperception_uavs.core import config, config_io, schema
+from coperception_uavs.core.config import FlightSpec, GenerationConfig
+from coperception_uavs.core.errors import FlightError, UserError
 from generator.run.capture import capture_flight
 from generator.scene import flight
 

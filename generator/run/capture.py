@@ -19,10 +19,10 @@ from typing import TypeVar
 
 import numpy as np
 
-from coperception_uavs import io
-from coperception_uavs.config import FlightSpec, GenerationConfig
-from coperception_uavs.geometry import make_transform
-from coperception_uavs.threads import lower_priority
+from coperception_uavs.core import io
+from coperception_uavs.core.config import FlightSpec, GenerationConfig
+from coperception_uavs.core.geometry import make_transform
+from coperception_uavs.core.threads import lower_priority
 from generator.export import annotate, bev, encode, layout, records
 from generator.export import nuscenes_writer as writer
 from generator.render.renderer import CameraFrame, RawFrame, RawSilhouette, SceneRenderer
@@ -41,7 +41,7 @@ SAMPLES_IN_FLIGHT = 2
 
 class _Background:
     """Runs a sample's annotation, encoding and writes on a thread pool beside the renderer, at
-    the lowest priority (:func:`~coperception_uavs.threads.lower_priority`), grouped by sample:
+    the lowest priority (:func:`~coperception_uavs.core.threads.lower_priority`), grouped by sample:
     :meth:`start_sample` opens a group once fewer than ``samples_in_flight`` are pending
     (bounded memory), :meth:`drain` waits for all of them."""
 

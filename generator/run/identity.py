@@ -15,8 +15,8 @@ from pathlib import Path
 from typing import Any
 
 import coperception_uavs
-from coperception_uavs import config_io
-from coperception_uavs.config import GenerationConfig
+from coperception_uavs.core import config_io
+from coperception_uavs.core.config import GenerationConfig
 from generator.export import encode
 from generator.render import gl
 

@@ -14,9 +14,9 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from coperception_uavs import config, io
-from coperception_uavs.config import FlightSpec, GenerationConfig
-from coperception_uavs.errors import ConfigError, DatasetError, DiskFullError
+from coperception_uavs.core import config, io
+from coperception_uavs.core.config import FlightSpec, GenerationConfig
+from coperception_uavs.core.errors import ConfigError, DatasetError, DiskFullError
 from generator.export import layout
 from generator.export import nuscenes_writer as writer
 from generator.run import backends, identity

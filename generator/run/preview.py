@@ -16,9 +16,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from coperception_uavs import config, geometry, schema
-from coperception_uavs.config import GenerationConfig
-from coperception_uavs.io import atomic_path
+from coperception_uavs.core import config, geometry, schema
+from coperception_uavs.core.config import GenerationConfig
+from coperception_uavs.core.io import atomic_path
 from generator.render.renderer import CameraFrame, SceneRenderer
 from generator.render.world import World, build_world
 from generator.scene.flight import FlightScene, prepare_flight

@@ -13,8 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from coperception_uavs import schema
-from coperception_uavs.config import AppearanceConfig
+from coperception_uavs.core import schema
+from coperception_uavs.core.config import AppearanceConfig
 from generator.scene.styles import TOWN_STYLES
 from generator.scene.town import Solid, Town
 from generator.scene.vehicles import BODY_TYPES, Vehicle, draw_bodies

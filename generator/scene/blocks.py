@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from coperception_uavs import schema
+from coperception_uavs.core import schema
 from generator.scene.ground import EDGE_CLEAR_M, PARKING_STRIP_M, Rect, Road, road_point
 from generator.scene.styles import TownStyle
 

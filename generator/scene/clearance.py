@@ -16,7 +16,7 @@ from typing import Protocol
 import numpy as np
 from scipy import ndimage
 
-from coperception_uavs.geometry import Grid
+from coperception_uavs.core.geometry import Grid
 from generator.scene.routes import Motion, planar_states
 
 MIN_ROOM_M = 10.0  # smallest half-size of the box a discipline reference point may roam

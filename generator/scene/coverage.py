@@ -14,8 +14,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from coperception_uavs import geometry
-from coperception_uavs.geometry import Grid
+from coperception_uavs.core import geometry
+from coperception_uavs.core.geometry import Grid
 from generator.scene.rig import Camera
 from generator.scene.town import Town
 from generator.scene.traffic import Traffic

@@ -15,9 +15,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from coperception_uavs import config
-from coperception_uavs.config import FlightSpec, GenerationConfig
-from coperception_uavs.threads import lower_priority
+from coperception_uavs.core import config
+from coperception_uavs.core.config import FlightSpec, GenerationConfig
+from coperception_uavs.core.threads import lower_priority
 from generator.scene import appearance
 from generator.scene.appearance import FlightLook, TownLook
 from generator.scene.network import RoadNetwork

@@ -12,7 +12,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from coperception_uavs import schema
+from coperception_uavs.core import schema
 
 LANE_WIDTH_M = 3.5
 PARKING_STRIP_M = 2.5

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from coperception_uavs import geometry
+from coperception_uavs.core import geometry
 from generator.scene.town import Town
 
 PATH_SAMPLES = 48

@@ -6,8 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from coperception_uavs import geometry, schema
-from coperception_uavs.config import RigConfig
+from coperception_uavs.core import geometry, schema
+from coperception_uavs.core.config import RigConfig
 
 
 @dataclass(frozen=True)

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from coperception_uavs.config import TrafficConfig
+from coperception_uavs.core.config import TrafficConfig
 from generator.scene.town import Town
 
 GREEN, AMBER, RED = 0, 1, 2

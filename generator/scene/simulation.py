@@ -26,7 +26,7 @@ import logging
 import numpy as np
 from scipy.spatial import cKDTree
 
-from coperception_uavs.config import TrafficConfig
+from coperception_uavs.core.config import TrafficConfig
 from generator.scene.intersections import SIZE_CLASSES, overlapping, pose_on
 from generator.scene.network import RoadNetwork
 from generator.scene.signals import AMBER, GREEN, SignalController, SignalPlan

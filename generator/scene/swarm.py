@@ -25,9 +25,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from coperception_uavs import geometry, schema
-from coperception_uavs.config import FlightSpec, SwarmConfig
-from coperception_uavs.errors import ConfigError
+from coperception_uavs.core import geometry, schema
+from coperception_uavs.core.config import FlightSpec, SwarmConfig
+from coperception_uavs.core.errors import ConfigError
 from generator.scene.clearance import MIN_ROOM_M, Clearance, ObstacleMap
 from generator.scene.formations import FORMATION_SHAPES
 from generator.scene.routes import Motion, Route, planar_states

@@ -22,8 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
-from coperception_uavs.config import TownConfig
-from coperception_uavs.geometry import Grid
+from coperception_uavs.core.config import TownConfig
+from coperception_uavs.core.geometry import Grid
 from generator.scene.blocks import (
     Fill,
     ParkingSpot,

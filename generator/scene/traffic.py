@@ -13,8 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from coperception_uavs import geometry
-from coperception_uavs.config import TrafficConfig
+from coperception_uavs.core import geometry
+from coperception_uavs.core.config import TrafficConfig
 from generator.scene.network import RoadNetwork
 from generator.scene.signals import plan_signals
 from generator.scene.simulation import DT_S, STOPPED_MPS, Simulation

@@ -6,8 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from coperception_uavs import schema
-from coperception_uavs.config import TrafficConfig
+from coperception_uavs.core import schema
+from coperception_uavs.core.config import TrafficConfig
 from generator.scene.styles import TOWN_STYLES
 from generator.scene.town import Town
 

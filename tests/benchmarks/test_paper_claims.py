@@ -14,7 +14,7 @@ import pytest
 from benchmarks import paper_claims as pc
 from devkit.evaluate import FrameDetections, evaluate_frames
 from devkit.uncertainty import DOES_NOT_HOLD, HOLDS, NOT_ESTABLISHED, Resampling
-from model.results import ResultRow
+from model.results.rows import ResultRow
 
 FRAMES, GT_PER_FRAME = 30, 10
 RESAMPLING = Resampling(resamples=200)

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from nuscenes.utils.geometry_utils import BoxVisibility
 
-from coperception_uavs import geometry, schema
-from coperception_uavs.errors import DatasetError
+from coperception_uavs.core import geometry, schema
+from coperception_uavs.core.errors import DatasetError
 from devkit.dataset import CoUAVs, load_depth, load_image, load_instance, load_semantic
 
 

@@ -20,9 +20,9 @@ from nuscenes.utils.geometry_utils import transform_matrix, view_points
 from PIL import Image
 from pyquaternion import Quaternion
 
-from coperception_uavs import schema
 from coperception_uavs.cli import main
-from coperception_uavs.errors import DatasetError
+from coperception_uavs.core import schema
+from coperception_uavs.core.errors import DatasetError
 from devkit import export_layout
 from devkit.dataset import CoUAVs
 

@@ -18,8 +18,8 @@ import cv2
 import numpy as np
 import pytest
 
-from coperception_uavs import geometry
 from coperception_uavs.cli import main
+from coperception_uavs.core import geometry
 from devkit import export_layout, layouts
 from devkit.dataset import CoUAVs
 
@@ -258,7 +258,7 @@ def _assert_projects_as_carla(view, calib: dict, raw_boxes: list[dict]) -> None:
 def test_uav3d_trains_two_steps_and_evaluates_from_the_cli(
     uav3d: Path, tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:
-    from coperception_uavs.io import write_json
+    from coperception_uavs.core.io import write_json
     from model.config import run_config_to_dict
     from tests.model.conftest import small_run_config
 

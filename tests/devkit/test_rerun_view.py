@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from coperception_uavs import geometry
+from coperception_uavs.core import geometry
 from devkit import rerun_view
 from devkit.dataset import CoUAVs
 

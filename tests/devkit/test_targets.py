@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from coperception_uavs import geometry
+from coperception_uavs.core import geometry
 from devkit.targets import (
     TargetConfig,
     bev_boxes_to_global,

@@ -11,8 +11,8 @@ import torch
 from pyquaternion import Quaternion
 from torch.utils.data import DataLoader
 
-from coperception_uavs import schema
-from coperception_uavs.errors import ConfigError
+from coperception_uavs.core import schema
+from coperception_uavs.core.errors import ConfigError
 from devkit.dataset import CoUAVs
 from devkit.torch_dataset import CollabDatasetConfig, CollabDetectionDataset, collate, decode_flag
 

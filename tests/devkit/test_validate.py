@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from coperception_uavs.errors import DatasetError
+from coperception_uavs.core.errors import DatasetError
 from devkit import validate
 from devkit.validate import files
 from devkit.validate import values as v

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from nuscenes.eval.detection.utils import category_to_detection_name
 
-from coperception_uavs import geometry
-from coperception_uavs.errors import DatasetError
+from coperception_uavs.core import geometry
+from coperception_uavs.core.errors import DatasetError
 from devkit import visualize as vis
 from devkit.dataset import CoUAVs
 

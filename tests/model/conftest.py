@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from coperception_uavs import geometry
+from coperception_uavs.core import geometry
 from model.config import (
     CommConfig,
     EncoderConfig,
@@ -17,7 +17,7 @@ from model.config import (
     RunConfig,
     TrainConfig,
 )
-from model.inputs import AgentInputs
+from model.encoding.inputs import AgentInputs
 
 #: The rig's (yaw, pitch) mounts, BOTTOM FRONT BACK LEFT RIGHT.
 MOUNTS = ((0, -90), (0, -45), (180, -45), (90, -45), (-90, -45))

@@ -10,10 +10,9 @@ import pytest
 import torch
 from torch import nn
 
-from coperception_uavs import geometry
+from coperception_uavs.core import geometry
 from devkit.targets import Detections, bev_boxes_to_global, boxes_to_bev
-from model.baselines import FULL_MAP_BASELINES, FullMapDetector
-from model.communication import confidence_map
+from model.communication.messages import confidence_map
 from model.config import (
     METHOD_NAMES,
     EncoderConfig,
@@ -22,12 +21,13 @@ from model.config import (
     HeadConfig,
     ModelConfig,
 )
-from model.decoder import postprocess
-from model.fusion import received_cells
-from model.inputs import AgentInputs, CommPlan
-from model.late_fusion import BoxMessage, LateFusion, exchange_boxes, transform_boxes
-from model.methods import METHODS, build_detector, plan_for_budget
-from model.warp import bev_relative_transforms
+from model.encoding.inputs import AgentInputs, CommPlan
+from model.encoding.warp import bev_relative_transforms
+from model.fusion.attention import received_cells
+from model.heads.decoder import postprocess
+from model.methods.baselines import FULL_MAP_BASELINES, FullMapDetector
+from model.methods.late_fusion import BoxMessage, LateFusion, exchange_boxes, transform_boxes
+from model.methods.registry import METHODS, build_detector, plan_for_budget
 
 HW = (32, 64)
 S, D = 16, 16  # cells per side of the 32 m square at 2 m and the BEV channels

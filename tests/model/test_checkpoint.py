@@ -1,4 +1,4 @@
-"""model.checkpoint: one loader that accepts only our files and never runs what a file carries."""
+"""model.runtime.checkpoint: one loader that accepts only our files and never runs what a file carries."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from model import checkpoint
 from model.config import run_config_to_dict
+from model.runtime import checkpoint
 from tests.model.conftest import small_run_config
 
 
@@ -94,7 +94,7 @@ def test_a_text_file_is_not_a_checkpoint(tmp_path: Path) -> None:
 
 
 def test_backbone_weights_go_to_any_method_of_the_same_shape(tmp_path: Path) -> None:
-    from model.methods import build_detector
+    from model.methods.registry import build_detector
     from tests.model.conftest import small_model_config
 
     source = build_detector(small_model_config("no_collab"))

@@ -7,7 +7,7 @@ import math
 import pytest
 import torch
 
-from model.communication import (
+from model.communication.messages import (
     CommStats,
     GaussianSmoothing,
     Message,

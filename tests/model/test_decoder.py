@@ -7,8 +7,8 @@ import pytest
 import torch
 from shapely.geometry import Polygon
 
-from coperception_uavs import geometry
-from model.decoder import CenterNetHead, DetectionMaps, postprocess, rotated_nms
+from coperception_uavs.core import geometry
+from model.heads.decoder import CenterNetHead, DetectionMaps, postprocess, rotated_nms
 
 GRID = geometry.Grid(range_m=16.0, m_per_cell=0.5)  # 32 x 32 cells
 

@@ -1,4 +1,4 @@
-"""model.early_fusion: the ceiling lifts the whole swarm's cameras into each ego's grid."""
+"""model.methods.early_fusion: the ceiling lifts the whole swarm's cameras into each ego's grid."""
 
 from __future__ import annotations
 
@@ -9,22 +9,22 @@ import numpy as np
 import pytest
 import torch
 
-from coperception_uavs import geometry
-from coperception_uavs.errors import UserError
+from coperception_uavs.core import geometry
+from coperception_uavs.core.errors import UserError
 from devkit.torch_dataset import CollabDetectionDataset
-from model import train
-from model.communication import image_honest_bytes, image_paper_bytes
-from model.early_fusion import (
+from model.communication.messages import image_honest_bytes, image_paper_bytes
+from model.encoding.encoder import GroundPlaneLifting
+from model.encoding.inputs import AgentInputs, CommPlan
+from model.methods.early_fusion import (
     VIEWS,
     EarlyFusion,
     cameras_in_ego_frames,
     lift_all_cameras,
 )
-from model.encoder import GroundPlaneLifting
-from model.infer import Setting, detect, load_detector, predict
-from model.inputs import AgentInputs, CommPlan
-from model.runtime import CachedFeatures, dataset_config
-from model.where2comm import Where2comm
+from model.methods.where2comm import Where2comm
+from model.runtime.data import CachedFeatures, dataset_config
+from model.scoring.infer import Setting, detect, load_detector, predict
+from model.training import train
 from tests.model.conftest import random_inputs, small_model_config, small_run_config
 
 #: A 48 m square at 2 m per cell, 40 × 80 images, two cameras per agent (BOTTOM, FRONT).
@@ -112,7 +112,7 @@ def _scene() -> tuple[AgentInputs, np.ndarray, np.ndarray]:
 
 
 def _cameras_seeing(inputs: AgentInputs, ego: int, agent: int, margin_px: float) -> np.ndarray:
-    """Oracle (coperception_uavs.geometry only): <int: S, S> how many of ``agent``'s cameras
+    """Oracle (coperception_uavs.core.geometry only): <int: S, S> how many of ``agent``'s cameras
     see the ground under each cell of ``ego``'s grid, and <bool: S, S> cells whose point lies
     within ``margin_px`` of an image edge in some camera (bilinear sampling blurs there)."""
     poses = inputs.ego2global.double().numpy()

@@ -1,4 +1,4 @@
-"""model.encoder: ground-plane grids (tilted bodies, annotated boxes), depth bins, the encoder."""
+"""model.encoding.encoder: ground-plane grids (tilted bodies, annotated boxes), depth bins, the encoder."""
 
 from __future__ import annotations
 
@@ -9,10 +9,10 @@ import pytest
 import torch
 from nuscenes.utils.geometry_utils import view_points
 
-from coperception_uavs import geometry
+from coperception_uavs.core import geometry
 from devkit.dataset import CoUAVs
 from devkit.torch_dataset import CollabDatasetConfig, CollabDetectionDataset
-from model.encoder import (
+from model.encoding.encoder import (
     LIFTINGS,
     CameraBevEncoder,
     DepthLifting,

@@ -1,4 +1,4 @@
-"""model.evaluation and model.results: settings, rows, tables, plots, predictions files, and a
+"""model.scoring.evaluation and model.results.rows: settings, rows, tables, plots, predictions files, and a
 2-step checkpoint evaluated end to end on the tiny dataset."""
 
 from __future__ import annotations
@@ -13,17 +13,18 @@ import torch
 from nuscenes.eval.common.data_classes import EvalBoxes
 from nuscenes.eval.detection.data_classes import DetectionBox
 
-from coperception_uavs import io
+from coperception_uavs.core import io
 from devkit import plots
 from devkit.dataset import CoUAVs
 from devkit.evaluate import FrameDetections, evaluate_frames
 from devkit.targets import boxes_to_bev
 from devkit.visualize import load_predictions
-from model import evaluation, train
 from model.config import CommConfig, GridConfig, HeadConfig
-from model.infer import Setting, load_detector, predict
-from model.methods import METHODS
-from model.results import ResultRow, format_table, read_results, table3_rows, write_results
+from model.methods.registry import METHODS
+from model.results.rows import ResultRow, format_table, read_results, table3_rows, write_results
+from model.scoring import evaluation
+from model.scoring.infer import Setting, load_detector, predict
+from model.training import train
 from tests.model.conftest import small_run_config
 
 SWEEP = evaluation.Sweep(budgets=(0.1, 1.0), rounds=(1, 2), loc_noise=(0.0, 0.4))

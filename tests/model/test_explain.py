@@ -1,4 +1,4 @@
-"""``cpuav explain`` (model.explain, devkit.explain_figure) on a 2-step Where2comm of the tiny set."""
+"""``cpuav explain`` (model.scoring.explain, devkit.explain_figure) on a 2-step Where2comm of the tiny set."""
 
 from __future__ import annotations
 
@@ -13,13 +13,14 @@ import torch
 from coperception_uavs import cli
 from devkit.explain_figure import draw_explanation
 from devkit.torch_dataset import CollabDetectionDataset
-from model import checkpoint, train
 from model.config import GridConfig
-from model.explain import explain_sample, load_sample
-from model.fusion import received_cells
-from model.infer import load_detector
-from model.methods import build_detector
-from model.warp import bev_relative_transforms
+from model.encoding.warp import bev_relative_transforms
+from model.fusion.attention import received_cells
+from model.methods.registry import build_detector
+from model.runtime import checkpoint
+from model.scoring.explain import explain_sample, load_sample
+from model.scoring.infer import load_detector
+from model.training import train
 from tests.model.conftest import small_run_config
 
 

@@ -10,9 +10,10 @@ from pathlib import Path
 import pytest
 import torch
 
-from model import checkpoint, train
-from model.inputs import CommPlan
-from model.methods import build_detector, plan_for_budget
+from model.encoding.inputs import CommPlan
+from model.methods.registry import build_detector, plan_for_budget
+from model.runtime import checkpoint
+from model.training import train
 from tests.model.conftest import random_inputs, small_model_config, small_run_config
 
 INTERMEDIATE = ("where2comm", "when2com", "v2vnet", "disconet", "v2xvit")

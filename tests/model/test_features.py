@@ -1,4 +1,4 @@
-"""model.runtime's feature sources: cached frozen-encoder features are an option of the one
+"""model.runtime.data's feature sources: cached frozen-encoder features are an option of the one
 trainer and the one predictor, with the same losses, gradients and detections."""
 
 from __future__ import annotations
@@ -10,11 +10,12 @@ import pytest
 import torch
 
 from devkit.torch_dataset import CollabDetectionDataset, collate
-from model import checkpoint, train
 from model.config import RunConfig
-from model.infer import Setting, predict
-from model.methods import build_detector, plan_for_budget
-from model.runtime import CachedFeatures, EncoderFeatures, dataset_config
+from model.methods.registry import build_detector, plan_for_budget
+from model.runtime import checkpoint
+from model.runtime.data import CachedFeatures, EncoderFeatures, dataset_config
+from model.scoring.infer import Setting, predict
+from model.training import train
 from tests.model.conftest import small_model_config, small_run_config
 
 #: Noise and agent shuffling on, so the cache must serve every draw of them.
@@ -124,7 +125,7 @@ def test_the_predictor_on_cached_features_gives_the_same_detections(
 def test_a_non_finite_loss_on_cached_features_is_the_training_error(
     tiny_dataset: Path, backbone: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from model import objective
+    from model.training import objective
 
     forward = objective.TrainingObjective.forward
 
@@ -158,7 +159,7 @@ def test_init_from_starts_from_the_backbone_and_trains_the_encoder(
 
 
 def test_init_from_and_frozen_encoder_together_are_refused(backbone: Path) -> None:
-    from coperception_uavs.errors import ConfigError
+    from coperception_uavs.core.errors import ConfigError
 
     with pytest.raises(ConfigError, match="train.init_from"):
         replace(

@@ -9,7 +9,7 @@ import pytest
 import torch
 from torch import nn
 
-from model.fusion import ConfidenceAwareFusion, ego_first, sensor_positional_encoding
+from model.fusion.attention import ConfidenceAwareFusion, ego_first, sensor_positional_encoding
 
 E, N, D, S = 2, 4, 8, 5
 

@@ -7,7 +7,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from model.fusion import ConfidenceAwareFusion, sensor_positional_encoding
+from model.fusion.attention import ConfidenceAwareFusion, sensor_positional_encoding
 
 E, N, D, S, HEADS = 2, 4, 8, 6, 2
 

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 import torch
 
-from coperception_uavs import geometry
+from coperception_uavs.core import geometry
 from devkit.targets import TargetConfig, build_targets
-from model.decoder import CenterNetHead, DetectionMaps
-from model.losses import DetectionLoss, focal_loss, regression_loss
+from model.heads.decoder import CenterNetHead, DetectionMaps
+from model.heads.losses import DetectionLoss, focal_loss, regression_loss
 
 GRID = geometry.Grid(range_m=16.0, m_per_cell=0.5)  # 32 x 32 cells
 

@@ -6,18 +6,18 @@ from __future__ import annotations
 import pytest
 import torch
 
-from model.communication import (
+from model.communication.messages import (
     communication_graph,
     confidence_map,
     request_map,
     select_messages,
     unpack_messages,
 )
-from model.detector import CollabOutput
-from model.fusion import ego_first, received_cells
-from model.inputs import CommPlan
-from model.methods import build_detector, plan_for_budget
-from model.warp import bev_relative_transforms, sensor_distances, warp_pairs, warp_to_ego
+from model.encoding.inputs import CommPlan
+from model.encoding.warp import bev_relative_transforms, sensor_distances, warp_pairs, warp_to_ego
+from model.fusion.attention import ego_first, received_cells
+from model.methods.detector import CollabOutput
+from model.methods.registry import build_detector, plan_for_budget
 from tests.model.conftest import random_inputs, small_model_config
 
 
@@ -133,7 +133,7 @@ def test_receiver_holds_exactly_what_was_packed() -> None:
         return unpack_messages(messages, feats, conf)
 
     with torch.no_grad(), pytest.MonkeyPatch.context() as patch:
-        patch.setattr("model.where2comm.unpack_messages", keep)
+        patch.setattr("model.methods.where2comm.unpack_messages", keep)
         det.collaborate(features, inputs.ego2global, plan)
     messages = captured["messages"]
     assert len(messages) == 3 * 2

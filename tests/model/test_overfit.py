@@ -9,9 +9,10 @@ import pytest
 import torch
 
 from devkit.evaluate import evaluate_frames
-from model import evaluation, train
 from model.config import resolve_run_config
-from model.infer import Setting, load_detector, predict
+from model.scoring import evaluation
+from model.scoring.infer import Setting, load_detector, predict
+from model.training import train
 
 
 @pytest.mark.slow

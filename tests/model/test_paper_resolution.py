@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from model.config import resolve_run_config
-from model.methods import build_detector, plan_for_budget
+from model.methods.registry import build_detector, plan_for_budget
 from tests.model.conftest import random_inputs
 
 CONFIG = Path(__file__).resolve().parents[2] / "configs" / "paper_resolution.yaml"

@@ -10,14 +10,14 @@ import numpy as np
 import pytest
 import torch
 
-from coperception_uavs import geometry, schema
-from coperception_uavs.errors import ConfigError
+from coperception_uavs.core import geometry, schema
+from coperception_uavs.core.errors import ConfigError
 from devkit.targets import TargetConfig, build_targets, decode_detections
-from model import train
 from model.config import GridConfig, RunConfig, TrainConfig
-from model.evaluation import predictions_json
-from model.methods import METHODS, build_detector, plan_for_budget
-from model.warp import bev_relative_transforms, warp_to_ego
+from model.encoding.warp import bev_relative_transforms, warp_to_ego
+from model.methods.registry import METHODS, build_detector, plan_for_budget
+from model.scoring.evaluation import predictions_json
+from model.training import train
 from tests.model.conftest import random_inputs, small_model_config
 
 #: 16 rows (32 m forward) × 32 columns (64 m lateral) at 2 m.
@@ -128,7 +128,7 @@ def test_dataset_and_evaluation_keep_the_ground_truth_inside_the_rectangle(
 ) -> None:
     from devkit.dataset import CoUAVs
     from devkit.torch_dataset import CollabDetectionDataset
-    from model.runtime import dataset_config
+    from model.runtime.data import dataset_config
 
     cfg = RunConfig(model=rect_model())
     dataset = CollabDetectionDataset(tiny_dataset, "train", dataset_config(cfg))
@@ -154,8 +154,8 @@ def test_dataset_and_evaluation_keep_the_ground_truth_inside_the_rectangle(
 def _first_cameras(data: Path, cfg: RunConfig) -> tuple[torch.Tensor, ...]:
     """The encoder's inputs of the first training sample of ``data`` under ``cfg``."""
     from devkit.torch_dataset import CollabDetectionDataset, collate
-    from model.inputs import batch_inputs
-    from model.runtime import dataset_config
+    from model.encoding.inputs import batch_inputs
+    from model.runtime.data import dataset_config
 
     sample = batch_inputs(collate([CollabDetectionDataset(data, "train", dataset_config(cfg))[0]]))
     x = sample[0]
@@ -163,13 +163,13 @@ def _first_cameras(data: Path, cfg: RunConfig) -> tuple[torch.Tensor, ...]:
 
 
 def plan_setting():
-    from model.evaluation import Setting
+    from model.scoring.evaluation import Setting
 
     return Setting(budget=1.0, rounds=1)
 
 
 def test_a_checkpoint_from_before_width_m_keeps_its_square(tmp_path: Path) -> None:
-    from model import checkpoint
+    from model.runtime import checkpoint
 
     cfg = RunConfig(model=replace(small_model_config(), grid=GridConfig(96.0, 1.0, width_m=0.0)))
     detector = build_detector(cfg.model)

@@ -1,4 +1,4 @@
-"""model.train and model.objective: curriculum, exact resume, divergence, DDP, metrics, progress
+"""model.training.train and model.training.objective: curriculum, exact resume, divergence, DDP, metrics, progress
 reports and the command line."""
 
 from __future__ import annotations
@@ -14,8 +14,9 @@ import torch
 import torch.multiprocessing as mp
 
 from coperception_uavs import cli
-from model import checkpoint, objective, train
 from model.config import DEFAULT_BUDGETS, TrainConfig
+from model.runtime import checkpoint
+from model.training import objective, train
 from tests.model.conftest import small_run_config
 
 

@@ -16,9 +16,10 @@ import pytest
 import torch
 
 from coperception_uavs import cli
-from coperception_uavs.io import TMP_SUFFIX, write_json
-from model import checkpoint, train
+from coperception_uavs.core.io import TMP_SUFFIX, write_json
 from model.config import run_config_to_dict
+from model.runtime import checkpoint
+from model.training import train
 from tests.model.conftest import small_run_config
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -1,4 +1,4 @@
-"""model.warp: torch BEV frames, relative poses, warping maps between agents' grids, distances."""
+"""model.encoding.warp: torch BEV frames, relative poses, warping maps between agents' grids, distances."""
 
 from __future__ import annotations
 
@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-from coperception_uavs import geometry
+from coperception_uavs.core import geometry
 from devkit.targets import TargetConfig, boxes_to_bev, build_targets
-from model.warp import (
+from model.encoding.warp import (
     bev_relative_transforms,
     bev_to_global,
     normalised_to_bev,

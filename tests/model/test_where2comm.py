@@ -1,4 +1,4 @@
-"""model.where2comm: Algorithm 1's rounds, budgets, zero-budget equivalence, accounting."""
+"""model.methods.where2comm: Algorithm 1's rounds, budgets, zero-budget equivalence, accounting."""
 
 from __future__ import annotations
 
@@ -7,11 +7,11 @@ import dataclasses
 import pytest
 import torch
 
-from model.communication import round_shares, split_cells
-from model.fusion import received_cells
-from model.inputs import AgentInputs, CommPlan
-from model.methods import build_detector, plan_for_budget
-from model.warp import bev_relative_transforms, warp_pairs
+from model.communication.messages import round_shares, split_cells
+from model.encoding.inputs import AgentInputs, CommPlan
+from model.encoding.warp import bev_relative_transforms, warp_pairs
+from model.fusion.attention import received_cells
+from model.methods.registry import build_detector, plan_for_budget
 from tests.model.conftest import random_inputs, small_model_config
 
 
@@ -60,7 +60,7 @@ def test_skipping_silent_pairs_changes_nothing(
     with torch.no_grad():
         skipped = where2comm(inputs, plan)
         monkeypatch.setattr(  # resample every pair, as if each had sent something
-            "model.where2comm.warp_pairs",
+            "model.methods.where2comm.warp_pairs",
             lambda maps, t, grid, active=None: warp_pairs(maps, t, grid),
         )
         every = where2comm(inputs, plan)
@@ -144,7 +144,7 @@ def test_the_comm_config_decides_the_selection(inputs: AgentInputs) -> None:
 
 
 def test_budgets_and_rounds_are_not_model_settings() -> None:
-    from coperception_uavs.errors import ConfigError
+    from coperception_uavs.core.errors import ConfigError
     from model.config import resolve_run_config
 
     for key in ("model.comm.rounds=2", "model.comm.budget=0.5", "model.comm.budget_bytes=10"):

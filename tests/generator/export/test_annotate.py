@@ -11,8 +11,8 @@ from nuscenes.utils.data_classes import Box
 from nuscenes.utils.geometry_utils import view_points
 from pyquaternion import Quaternion
 
-from coperception_uavs import geometry
-from coperception_uavs.config import AnnotationConfig
+from coperception_uavs.core import geometry
+from coperception_uavs.core.config import AnnotationConfig
 from generator.export import annotate
 from generator.export.annotate import CameraBox
 
@@ -299,7 +299,7 @@ def test_batched_projection_equals_one_by_one() -> None:
 def test_vehicle_box_corners_agree_with_real_traffic_states() -> None:
     town_module = pytest.importorskip("generator.scene.town")
     traffic_module = pytest.importorskip("generator.scene.traffic")
-    from coperception_uavs.config import TownConfig, TrafficConfig
+    from coperception_uavs.core.config import TownConfig, TrafficConfig
 
     town = town_module.build_town("suburb", TownConfig(extent_m=200.0), np.random.default_rng(1))
     traffic = traffic_module.simulate_traffic(town, TrafficConfig(), 1.0, np.random.default_rng(2))

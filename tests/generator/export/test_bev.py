@@ -9,8 +9,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from coperception_uavs import geometry, schema
-from coperception_uavs.config import AnnotationConfig
+from coperception_uavs.core import geometry, schema
+from coperception_uavs.core.config import AnnotationConfig
 from generator.export import bev
 
 SEM, BEV = schema.SEM, schema.BEV
@@ -189,7 +189,7 @@ def test_an_empty_town_index() -> None:
 @functools.cache
 def _real_town(style: str):
     town_module = pytest.importorskip("generator.scene.town")
-    from coperception_uavs.config import TownConfig
+    from coperception_uavs.core.config import TownConfig
 
     return town_module.build_town(style, TownConfig(extent_m=200.0), np.random.default_rng(7))
 
@@ -227,7 +227,7 @@ def test_real_traffic_vehicles_land_where_their_states_say(real_town) -> None:
     traffic_module = pytest.importorskip("generator.scene.traffic")
     if not hasattr(traffic_module, "simulate_traffic"):
         pytest.skip("generator.scene.traffic.simulate_traffic is not there yet")
-    from coperception_uavs.config import TrafficConfig
+    from coperception_uavs.core.config import TrafficConfig
 
     traffic = traffic_module.simulate_traffic(
         real_town, TrafficConfig(), 2.0, np.random.default_rng(3)

@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 from PIL import Image
 
-from coperception_uavs import schema
+from coperception_uavs.core import schema
 from generator.export import encode
 
 

@@ -17,8 +17,8 @@ from nuscenes.nuscenes import NuScenes  # noqa: E402
 from nuscenes.scripts import export_2d_annotations_as_json as export2d  # noqa: E402
 from nuscenes.utils.geometry_utils import view_points  # noqa: E402
 
-from coperception_uavs import config  # noqa: E402
-from coperception_uavs.tokens import make_token  # noqa: E402
+from coperception_uavs.core import config  # noqa: E402
+from coperception_uavs.core.tokens import make_token  # noqa: E402
 from generator.scene.flight import prepare_flight  # noqa: E402
 
 

@@ -12,7 +12,7 @@ import pytest
 from scipy import ndimage
 from scipy.spatial import ConvexHull
 
-from coperception_uavs import config, schema
+from coperception_uavs.core import config, schema
 from generator.export import annotate
 from generator.render.renderer import SceneRenderer
 from generator.render.world import STATIC_GROUP, VEHICLE_GROUP, World, build_world

@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 import pytest
 
-from coperception_uavs import config, geometry, schema
+from coperception_uavs.core import config, geometry, schema
 from generator.render.renderer import GeomBudgetError, SceneRenderer
 from generator.render.world import World, build_world
 from generator.run.preview import write_preview

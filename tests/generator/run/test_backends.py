@@ -13,8 +13,8 @@ import pytest
 from conftest import TINY_SEED, tiny_config
 from test_pipeline import tree_digest
 
-from coperception_uavs.config import FlightSpec, GenerationConfig
-from coperception_uavs.errors import ConfigError, FlightError
+from coperception_uavs.core.config import FlightSpec, GenerationConfig
+from coperception_uavs.core.errors import ConfigError, FlightError
 from generator.run import backends, pipeline
 from generator.run.capture import capture_flight
 

@@ -19,8 +19,9 @@ from conftest import TINY_OVERRIDES, TINY_SEED, tiny_config
 from test_pipeline import tree_digest
 
 import coperception_uavs
-from coperception_uavs import cli, config, io
-from coperception_uavs.errors import DatasetError, DiskFullError
+from coperception_uavs import cli
+from coperception_uavs.core import config, io
+from coperception_uavs.core.errors import DatasetError, DiskFullError
 from generator.export import layout
 from generator.run import identity, pipeline
 

@@ -18,8 +18,8 @@ from pathlib import Path
 import pytest
 from conftest import TINY_OVERRIDES, TINY_SEED, tiny_config
 
-from coperception_uavs import threads
-from coperception_uavs.errors import DatasetError
+from coperception_uavs.core import threads
+from coperception_uavs.core.errors import DatasetError
 from generator.export import layout
 from generator.export import nuscenes_writer as writer
 from generator.run import capture, identity, pipeline

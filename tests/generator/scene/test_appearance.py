@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from coperception_uavs import config, schema
-from coperception_uavs.config import AppearanceConfig, TownConfig
-from coperception_uavs.errors import ConfigError
+from coperception_uavs.core import config, schema
+from coperception_uavs.core.config import AppearanceConfig, TownConfig
+from coperception_uavs.core.errors import ConfigError
 from generator.scene import appearance, town, vehicles
 from generator.scene.styles import TOWN_STYLES
 

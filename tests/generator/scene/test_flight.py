@@ -9,7 +9,7 @@ import threading
 import numpy as np
 import pytest
 
-from coperception_uavs import config, threads
+from coperception_uavs.core import config, threads
 from generator.scene import flight
 
 OVERRIDES = (

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from coperception_uavs import schema
+from coperception_uavs.core import schema
 from generator.scene import ground
 from generator.scene.ground import Road, paint_ground
 

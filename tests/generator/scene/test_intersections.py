@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import shapely
 
-from coperception_uavs import config, schema
-from coperception_uavs.config import TownConfig
+from coperception_uavs.core import config, schema
+from coperception_uavs.core.config import TownConfig
 from generator.scene.intersections import SIZE_CLASSES, Paths, pose_on
 from generator.scene.network import RoadNetwork
 from generator.scene.town import Town, build_town

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from coperception_uavs import geometry, schema
-from coperception_uavs.config import RigConfig
+from coperception_uavs.core import geometry, schema
+from coperception_uavs.core.config import RigConfig
 from generator.scene.rig import build_rig
 
 

@@ -9,8 +9,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from coperception_uavs.config import TownConfig, TrafficConfig
-from coperception_uavs.errors import ConfigError
+from coperception_uavs.core.config import TownConfig, TrafficConfig
+from coperception_uavs.core.errors import ConfigError
 from generator.scene.signals import AMBER, GREEN, RED, SignalController, SignalPlan, plan_signals
 from generator.scene.simulation import DT_S
 from generator.scene.town import Town, build_town

@@ -11,9 +11,9 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from coperception_uavs import geometry, schema
-from coperception_uavs.config import FlightSpec, SwarmConfig, TownConfig
-from coperception_uavs.errors import ConfigError
+from coperception_uavs.core import geometry, schema
+from coperception_uavs.core.config import FlightSpec, SwarmConfig, TownConfig
+from coperception_uavs.core.errors import ConfigError
 from generator.scene.formations import FORMATION_SHAPES
 from generator.scene.swarm import SwarmFlight, plan_flight
 from generator.scene.town import Solid, Town, build_town

@@ -8,8 +8,8 @@ import pickle
 import numpy as np
 import pytest
 
-from coperception_uavs import schema
-from coperception_uavs.config import TownConfig
+from coperception_uavs.core import schema
+from coperception_uavs.core.config import TownConfig
 from generator.scene.blocks import TOWER_FREE_RADIUS
 from generator.scene.styles import TOWN_STYLES
 from generator.scene.town import Town, build_town

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from coperception_uavs import schema
-from coperception_uavs.config import TownConfig, TrafficConfig
+from coperception_uavs.core import schema
+from coperception_uavs.core.config import TownConfig, TrafficConfig
 from generator.scene.town import Town, build_town
 from generator.scene.traffic import Traffic, simulate_traffic
 

@@ -8,8 +8,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from coperception_uavs import config, schema
-from coperception_uavs.config import GenerationConfig, TownConfig
+from coperception_uavs.core import config, schema
+from coperception_uavs.core.config import GenerationConfig, TownConfig
 from generator.scene.flight import sample_times
 from generator.scene.town import Town, build_town
 from generator.scene.traffic import Traffic, simulate_traffic

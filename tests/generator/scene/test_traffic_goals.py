@@ -12,8 +12,8 @@ from nuscenes.utils.geometry_utils import BoxVisibility, box_in_image
 from pyquaternion import Quaternion
 from scipy.spatial import cKDTree
 
-from coperception_uavs import config, geometry, schema
-from coperception_uavs.config import GenerationConfig
+from coperception_uavs.core import config, geometry, schema
+from coperception_uavs.core.config import GenerationConfig
 from generator.scene.coverage import boxes_in_view, camera_poses, in_view
 from generator.scene.flight import FlightScene, prepare_flight
 from generator.scene.network import RoadNetwork

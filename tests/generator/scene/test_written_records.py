@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from conftest import TINY_SEED, tiny_config
 
-from coperception_uavs import config, schema
-from coperception_uavs.tokens import make_token
+from coperception_uavs.core import config, schema
+from coperception_uavs.core.tokens import make_token
 from generator.scene.flight import prepare_flight
 
 

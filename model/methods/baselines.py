@@ -1,0 +1,366 @@
+"""The paper's full-map baselines (Table 3) on the shared encoder and decoder.
+
+Every baseline builds the same :class:`~model.encoding.encoder.CameraBevEncoder` and
+:class:`~model.heads.decoder.CenterNetHead` as :class:`~model.methods.where2comm.Where2comm` (same submodule
+names, so their weights are interchangeable) and differs only in its collaboration module:
+
+- ``when2com`` (Liu et al., CVPR 2020): handshake of compact queries and local keys, an agent-level
+  softmax, a sparse graph (inference) and a weighted sum of whole warped maps;
+- ``v2vnet`` (Wang et al., ECCV 2020): message passing over whole maps, mean aggregation over the
+  neighbours and a ConvGRU update, ``iterations`` times;
+- ``disconet`` (Li et al., NeurIPS 2021): per-cell edge weights from 1×1 convs over (ego,
+  neighbour) pairs, softmax over the agents;
+- ``v2xvit`` (Xu et al., ECCV 2022): per-cell self-attention across the agents' tokens.
+
+Late fusion (boxes, not maps) is :mod:`model.methods.late_fusion`. These baselines have no budget:
+they take a :class:`~model.encoding.inputs.CommPlan` for a uniform interface and ignore it. A neighbour's
+map reaches the ego through the relative pose of the *noisy* poses (:mod:`model.encoding.warp`); cells
+outside a neighbour's square count as not received. ``docs/baselines.md`` has the details.
+
+Fair start (:class:`FullMapDetector`): every baseline also holds the single-agent fusion block
+of ``no_collab`` (``fusion``, the same :class:`~model.fusion.attention.ConfidenceAwareFusion` on the ego
+alone) and adds its own collaboration module's output through a zero-initialised 1×1 conv
+(``collab_gate``): fused = single_agent_fusion(F_i) + gate(baseline(F)). Loaded from a trained
+``no_collab`` (:func:`model.runtime.checkpoint.load_backbone`) it starts exactly at ``no_collab``'s
+outputs, and the head sees what it was trained on.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import NamedTuple
+
+import torch
+from torch import Tensor, nn
+
+from coperception_uavs.core.geometry import Grid
+from model.communication.messages import confidence_map, full_map_stats
+from model.config import ModelConfig
+from model.encoding.encoder import conv_bn_relu
+from model.encoding.inputs import CommPlan
+from model.encoding.warp import bev_relative_transforms, sensor_distances, warp_to_ego
+from model.fusion.attention import ConfidenceAwareFusion, build_fusion, ego_first, received_cells
+from model.methods.detector import CollaborativeDetector, CollabOutput, RoundOutput
+
+#: When2com's handshake sizes (its code's query_size / key_size): the query travels, the key
+#: stays with its agent, so only the query is compact.
+WHEN2COM_QUERY_DIM = 32
+WHEN2COM_KEY_DIM = 1024
+#: Side of the pooled map the handshake codes are computed from.
+WHEN2COM_POOL = 4
+#: V2VNet's message-passing iterations.
+V2VNET_ITERATIONS = 2
+#: DiscoNet's edge-weight network (its PixelWeightedFusionSoftmax: 1×1 convs 128, 32, 8 → 1).
+DISCONET_HIDDEN = (128, 32, 8)
+#: V2X-ViT's encoder layers (the original stacks 3 blocks of 256 channels).
+V2XVIT_LAYERS = 2
+
+
+# --------------------------------------------------------------------------- shared parts
+def _eye(count: int, device: torch.device) -> Tensor:
+    return torch.eye(count, dtype=torch.bool, device=device)
+
+
+class Fused(NamedTuple):
+    """What a collaboration module returns: ``features`` [A, D, S, S] fused in each ego's grid;
+    ``attention`` [A, heads or 1, A, S, S] the weights it applied (index 0 = the ego); ``graph``
+    bool [A(sender), A(receiver)] the edges whose whole map was used; ``control_floats`` the
+    float32 values of handshake on every directed edge; ``paper_maps`` how many maps per edge
+    the paper's convention counts (V2VNet: one per message-passing iteration)."""
+
+    features: Tensor
+    attention: Tensor
+    graph: Tensor
+    control_floats: int = 0
+    paper_maps: int = 1
+
+
+class FullMapDetector(CollaborativeDetector):
+    """A baseline that exchanges whole BEV maps once: the shared encoder and head, the
+    single-agent fusion block ``fusion`` (``no_collab``'s, on the ego alone) and one
+    collaboration module ``collab`` (``collab(features [A, D, H, W], transforms [A, A, 3, 3])
+    → Fused``, transforms from :func:`model.encoding.warp.bev_relative_transforms`) whose output is added
+    through the zero-initialised 1×1 conv ``collab_gate`` (the fair start)."""
+
+    def __init__(self, cfg: ModelConfig, collab: nn.Module):
+        super().__init__(cfg)
+        self.fusion: ConfidenceAwareFusion = build_fusion(cfg)
+        self.collab = collab
+        self.collab_gate = nn.Conv2d(self.channels, self.channels, 1)
+        nn.init.zeros_(self.collab_gate.weight)
+        nn.init.zeros_(self.collab_gate.bias)
+
+    def single_agent(self, features: Tensor, confidence: Tensor, ego2global: Tensor) -> Tensor:
+        """``no_collab``'s fused map [A, D, H, W]: its fusion block on each ego alone."""
+        distance = ego_first(sensor_distances(ego2global, self.grid)).to(features.dtype)
+        received = features.new_ones(features.shape[0], 1, 1, *features.shape[-2:])
+        return self.fusion(features[:, None], received, confidence[:, None], distance[:, :1]).fused
+
+    def collaborate(self, features: Tensor, ego2global: Tensor, plan: CommPlan) -> CollabOutput:
+        """Single-agent maps from F⁽⁰⁾ and one round of full-map fusion (``plan`` is ignored)."""
+        output = CollabOutput(self.head(features))
+        confidence = confidence_map(output.single.heatmap)  # [A, 1, H, W]
+        own = self.single_agent(features, confidence, ego2global)
+        fused = self.collab(features, bev_relative_transforms(ego2global))
+        mixed = own + self.collab_gate(fused.features)
+        a, (h, w) = features.shape[0], self.grid.shape
+        masks = fused.graph.to(features.dtype)[:, :, None, None, None].expand(a, a, 1, h, w)
+        comm = full_map_stats(
+            fused.graph, self.channels, h * w, fused.control_floats, fused.paper_maps
+        )
+        output.rounds.append(
+            RoundOutput(
+                self.head(mixed), confidence.detach(), masks, fused.graph, fused.attention, comm
+            )
+        )
+        return output
+
+
+# --------------------------------------------------------------------------- When2com
+class When2comFusion(nn.Module):
+    """When2com's handshake and weighted sum of whole maps.
+
+    Each agent codes its own map (two stride-2 convs, average pooling) into a query q (sent) and
+    a key k (kept). Receiver i broadcasts q_i; every agent j answers with its matching score
+    s_ij = (W q_i)·k_j / sqrt(key_dim) (general attention); a_ij = softmax_j(s_ij) over all
+    agents, i included. Training uses every a_ij (dense, as the original); in eval mode an edge
+    j → i is kept only when a_ij > ``threshold`` (default 1/A, "activated"), the ego always, and
+    the kept weights are renormalised to sum 1 (the paper's activated graph selects whom to
+    fuse, it does not shrink the ego's map): F_i' = Σ_kept a_ij · warp(F_j → i) / Σ_kept a_ij.
+    With no neighbour kept F_i' = F_i, the single-agent path.
+    """
+
+    def __init__(
+        self,
+        channels: int,
+        grid: Grid,
+        query_dim: int = WHEN2COM_QUERY_DIM,
+        key_dim: int = WHEN2COM_KEY_DIM,
+        threshold: float | None = None,
+    ):
+        super().__init__()
+        if min(query_dim, key_dim) < 1:
+            raise ValueError(f"query_dim and key_dim must be >= 1, got {query_dim}, {key_dim}")
+        if threshold is not None and not 0 <= threshold < 1:
+            raise ValueError(f"threshold must be in [0, 1), got {threshold}")
+        self.grid = grid
+        self.query_dim = query_dim
+        self.key_dim = key_dim
+        self.threshold = threshold
+        self.trunk = nn.Sequential(
+            conv_bn_relu(channels, channels, 3, 2),
+            conv_bn_relu(channels, channels, 3, 2),
+            nn.AdaptiveAvgPool2d(WHEN2COM_POOL),
+            nn.Flatten(),
+        )
+        code = channels * WHEN2COM_POOL**2
+        self.query = nn.Linear(code, query_dim)
+        self.key = nn.Linear(code, key_dim, bias=False)  # a key bias cancels in the softmax
+        self.match = nn.Linear(query_dim, key_dim, bias=False)  # W of q^T W k
+
+    def matching(self, features: Tensor) -> Tensor:
+        """a [A(receiver i), A(source j)]: softmax over j of the matching scores s_ij."""
+        code = self.trunk(features)  # [A, code]
+        scores = self.match(self.query(code)) @ self.key(code).T  # [A, A]
+        return torch.softmax(scores / math.sqrt(self.key_dim), dim=1)
+
+    def forward(self, features: Tensor, transforms: Tensor) -> Fused:
+        a, (h, w) = features.shape[0], features.shape[-2:]
+        weights = self.matching(features)  # [A, A]
+        kept = torch.ones_like(weights, dtype=torch.bool)
+        if not self.training:
+            threshold = 1.0 / a if self.threshold is None else self.threshold
+            kept = (weights > threshold) | _eye(a, features.device)
+        coef = weights * kept  # [A(i), A(j)]
+        if not self.training:
+            coef = coef / coef.sum(dim=1, keepdim=True)
+        warped = warp_to_ego(features, transforms, self.grid)  # [A(i), A(j), D, S, S]
+        fused = (coef[:, :, None, None, None] * warped).sum(dim=1)  # [A, D, S, S]
+        attention = ego_first(coef)[:, None, :, None, None].expand(a, 1, a, h, w)
+        # q_j to every agent, its score back: query_dim + 1 floats on each directed edge
+        return Fused(fused, attention, kept.T, self.query_dim + 1)
+
+
+# --------------------------------------------------------------------------- V2VNet
+class ConvGRUCell(nn.Module):
+    """Convolutional GRU: ``forward(inputs [N, C, S, S], state [N, C, S, S]) → new state``."""
+
+    def __init__(self, channels: int, kernel_size: int = 3):
+        super().__init__()
+        pad = kernel_size // 2
+        self.gates = nn.Conv2d(2 * channels, 2 * channels, kernel_size, padding=pad)
+        self.candidate = nn.Conv2d(2 * channels, channels, kernel_size, padding=pad)
+
+    def forward(self, inputs: Tensor, state: Tensor) -> Tensor:
+        update, reset = torch.sigmoid(self.gates(torch.cat([inputs, state], 1))).chunk(2, dim=1)
+        candidate = torch.tanh(self.candidate(torch.cat([inputs, reset * state], 1)))
+        return (1 - update) * state + update * candidate
+
+
+class V2VNetFusion(nn.Module):
+    """V2VNet's spatially aware graph message passing over whole maps.
+
+    Node states h_i⁽⁰⁾ = F_i, each in its own grid. Per iteration, every directed edge j → i
+    computes m_j→i = CNN([warp(h_j → i), h_i]); node i averages its messages per cell over the
+    neighbours whose square covers the cell (0 where none) and updates h_i by a ConvGRU. The
+    output is a conv of the final state. Every agent receives every F_j once and can run the
+    whole graph itself, so all agents' states are computed once and shared here.
+    """
+
+    def __init__(self, channels: int, grid: Grid, iterations: int = V2VNET_ITERATIONS):
+        super().__init__()
+        if iterations < 1:
+            raise ValueError(f"iterations must be >= 1, got {iterations}")
+        self.grid = grid
+        self.iterations = iterations
+        self.message = nn.Sequential(
+            nn.Conv2d(2 * channels, channels, 3, padding=1), nn.ReLU(inplace=True)
+        )
+        self.update = ConvGRUCell(channels)
+        self.output = nn.Sequential(nn.Conv2d(channels, channels, 3, padding=1), nn.ReLU())
+
+    def forward(self, features: Tensor, transforms: Tensor) -> Fused:
+        a = features.shape[0]
+        eye = _eye(a, features.device)
+        covered = received_cells(transforms, self.grid, features) & ~eye[:, :, None, None, None]
+        neighbour = covered.to(features.dtype)  # [A(ego), A(source), 1, S, S]
+        share = neighbour / neighbour.sum(dim=1, keepdim=True).clamp(min=1)
+        ego, source = torch.nonzero(~eye, as_tuple=True)  # [P] directed edges source → ego
+        state = features
+        for _ in range(self.iterations):
+            warped = warp_to_ego(state, transforms, self.grid)[ego, source]  # [P, D, S, S]
+            messages = self.message(torch.cat([warped, state[ego]], 1)) * share[ego, source]
+            mean = torch.zeros_like(state).index_add(0, ego, messages)  # [A, D, S, S]
+            state = self.update(mean, state)
+        weights = torch.where(eye[:, :, None, None, None], 1.0, share).to(features.dtype)
+        attention = ego_first(weights).transpose(1, 2)  # [A, 1, A, S, S]
+        return Fused(self.output(state), attention, torch.ones_like(eye), 0, self.iterations)
+
+
+# --------------------------------------------------------------------------- DiscoNet
+class DiscoNetFusion(nn.Module):
+    """DiscoNet's per-cell edge weights (its distillation from an early-fusion teacher is not
+    used): w_ij = 1×1-conv net([F_i, warp(F_j → i)]) for every j, the ego's pair (F_i, F_i)
+    included; softmax over the agents that cover the cell; F_i' = Σ_j w_ij · warp(F_j → i)."""
+
+    def __init__(self, channels: int, grid: Grid, hidden: tuple[int, ...] = DISCONET_HIDDEN):
+        super().__init__()
+        if not hidden or min(hidden) < 1:
+            raise ValueError(f"hidden must be non-empty positive widths, got {hidden}")
+        self.grid = grid
+        widths = (2 * channels, *hidden)
+        self.edge = nn.Sequential(
+            *(
+                conv_bn_relu(c_in, c_out, kernel=1)
+                for c_in, c_out in zip(widths[:-1], hidden, strict=True)
+            ),
+            nn.Conv2d(hidden[-1], 1, 1, bias=False),  # a bias cancels in the softmax
+        )
+
+    def forward(self, features: Tensor, transforms: Tensor) -> Fused:
+        a = features.shape[0]
+        warped = ego_first(warp_to_ego(features, transforms, self.grid))  # [A, A, D, S, S]
+        covered = ego_first(received_cells(transforms, self.grid, features))  # [A, A, 1, S, S]
+        pairs = torch.cat([features[:, None].expand_as(warped), warped], dim=2)
+        logits = self.edge(pairs.flatten(0, 1)).unflatten(0, (a, a))  # [A, A, 1, S, S]
+        weights = torch.softmax(logits.masked_fill(~covered, float("-inf")), dim=1)
+        fused = (weights * warped).sum(dim=1)  # [A, D, S, S]
+        graph = torch.ones(a, a, dtype=torch.bool, device=features.device)
+        return Fused(fused, weights.transpose(1, 2), graph)
+
+
+# --------------------------------------------------------------------------- V2X-ViT
+class AgentAttentionLayer(nn.Module):
+    """One pre-norm transformer layer over the agent tokens of each cell: x + MHA(LN(x)), then
+    x + FFN(LN(x)). ``forward(x [L, N, D], padding bool [L, N]) → (x, weights [L, h, N, N])``."""
+
+    def __init__(self, channels: int, heads: int, ffn_dim: int):
+        super().__init__()
+        if heads < 1 or channels % heads:
+            raise ValueError(f"heads ({heads}) must divide channels ({channels})")
+        self.norm_attention = nn.LayerNorm(channels)
+        self.attention = nn.MultiheadAttention(channels, heads, batch_first=True)
+        self.norm_ffn = nn.LayerNorm(channels)
+        self.ffn = nn.Sequential(
+            nn.Linear(channels, ffn_dim), nn.GELU(), nn.Linear(ffn_dim, channels)
+        )
+
+    def forward(self, x: Tensor, padding: Tensor) -> tuple[Tensor, Tensor]:
+        y = self.norm_attention(x)
+        attended, weights = self.attention(
+            y, y, y, key_padding_mask=padding, need_weights=True, average_attn_weights=False
+        )
+        x = x + attended
+        return x + self.ffn(self.norm_ffn(x)), weights
+
+
+class V2XViTFusion(nn.Module):
+    """V2X-ViT's per-cell multi-agent self-attention over whole maps: at every cell of the ego's
+    grid, the tokens of the ego and of the neighbours covering the cell attend to each other
+    through ``layers`` transformer layers; the ego's token, layer-normed, is the fused feature.
+    All agents are UAVs, so the original's agent-type-specific projections are one set."""
+
+    def __init__(
+        self,
+        channels: int,
+        grid: Grid,
+        *,
+        heads: int,
+        ffn_dim: int,
+        layers: int = V2XVIT_LAYERS,
+    ):
+        super().__init__()
+        if layers < 1:
+            raise ValueError(f"layers must be >= 1, got {layers}")
+        self.grid = grid
+        self.heads = heads
+        self.layers = nn.ModuleList(
+            AgentAttentionLayer(channels, heads, ffn_dim) for _ in range(layers)
+        )
+        self.norm = nn.LayerNorm(channels)
+
+    def forward(self, features: Tensor, transforms: Tensor) -> Fused:
+        a, d, (h, w) = features.shape[0], features.shape[1], features.shape[-2:]
+        warped = ego_first(warp_to_ego(features, transforms, self.grid))  # [A, A, D, S, S]
+        covered = ego_first(received_cells(transforms, self.grid, features))  # [A, A, 1, S, S]
+        x = warped.permute(0, 3, 4, 1, 2).reshape(a * h * w, a, d)  # [L, N, D] per cell
+        padding = ~covered[:, :, 0].permute(0, 2, 3, 1).reshape(a * h * w, a)  # [L, N]
+        for layer in self.layers:
+            x, weights = layer(x, padding)
+        fused = self.norm(x[:, 0]).reshape(a, h, w, d).permute(0, 3, 1, 2)  # [A, D, S, S]
+        attention = weights[:, :, 0].reshape(a, h, w, self.heads, a).permute(0, 3, 4, 1, 2)
+        graph = torch.ones(a, a, dtype=torch.bool, device=features.device)
+        return Fused(fused.contiguous(), attention, graph)
+
+
+# --------------------------------------------------------------------------- registry
+def _when2com(cfg: ModelConfig) -> FullMapDetector:
+    return FullMapDetector(cfg, When2comFusion(cfg.encoder.bev_channels, cfg.grid.grid()))
+
+
+def _v2vnet(cfg: ModelConfig) -> FullMapDetector:
+    return FullMapDetector(cfg, V2VNetFusion(cfg.encoder.bev_channels, cfg.grid.grid()))
+
+
+def _disconet(cfg: ModelConfig) -> FullMapDetector:
+    return FullMapDetector(cfg, DiscoNetFusion(cfg.encoder.bev_channels, cfg.grid.grid()))
+
+
+def _v2xvit(cfg: ModelConfig) -> FullMapDetector:
+    fusion = V2XViTFusion(
+        cfg.encoder.bev_channels,
+        cfg.grid.grid(),
+        heads=cfg.fusion.heads,
+        ffn_dim=cfg.fusion.ffn_dim,
+    )
+    return FullMapDetector(cfg, fusion)
+
+
+#: The full-map baselines by method name (the registry, ``model.methods.registry.METHODS``, lists them).
+FULL_MAP_BASELINES: dict[str, Callable[[ModelConfig], nn.Module]] = {
+    "when2com": _when2com,
+    "v2vnet": _v2vnet,
+    "disconet": _disconet,
+    "v2xvit": _v2xvit,
+}

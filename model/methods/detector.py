@@ -1,0 +1,112 @@
+"""What every collaborative detector shares: the camera → BEV encoder, the CenterNet head,
+and the output types. A detector is ``encode`` (each agent's F⁽⁰⁾ from its cameras) followed
+by ``collaborate`` (communication and fusion on those features), so that a frozen encoder's
+features can be cached and only the collaboration trained (``model.runtime.data.CachedFeatures``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from torch import Tensor, nn
+
+from model.communication.messages import CommStats
+from model.config import ModelConfig
+from model.encoding.encoder import CameraBevEncoder
+from model.encoding.inputs import AgentInputs, CommPlan
+from model.heads.decoder import CenterNetHead, DetectionMaps
+
+
+@dataclass
+class RoundOutput:
+    """One round of Algorithm 1 for every agent as ego (A agents, S cells per side).
+
+    ``maps``: detections from F⁽ᵏ⁺¹⁾; ``confidence`` [A, 1, S, S] C_i⁽ᵏ⁾ in each agent's own grid;
+    ``masks`` [A(sender), A(receiver), 1, S, S] M_i→j (diagonal ones: the ego is never masked);
+    ``graph`` bool [A, A] A_ij; ``attention`` [A, heads, A, S, S] (index 0 = the ego itself);
+    ``comm`` the bytes on every directed edge.
+    """
+
+    maps: DetectionMaps
+    confidence: Tensor
+    masks: Tensor
+    graph: Tensor
+    attention: Tensor
+    comm: list[CommStats]
+
+
+@dataclass
+class CollabOutput:
+    """What a collaborative detector returns for one sample: the single-agent detections from
+    F⁽⁰⁾ and one :class:`RoundOutput` per communication round."""
+
+    single: DetectionMaps
+    rounds: list[RoundOutput] = field(default_factory=list)
+
+    @property
+    def final(self) -> DetectionMaps:
+        """The detections after the last round (the single-agent ones if none ran)."""
+        return self.rounds[-1].maps if self.rounds else self.single
+
+    @property
+    def comm(self) -> list[CommStats]:
+        return [s for r in self.rounds for s in r.comm]
+
+    def loss_terms(self, single_weight: float) -> list[tuple[DetectionMaps, float]]:
+        """(maps, weight) pairs the training loss sums: every round, plus the single output."""
+        terms = [(r.maps, 1.0) for r in self.rounds]
+        if single_weight > 0 or not terms:
+            terms.append((self.single, single_weight if terms else 1.0))
+        return terms
+
+
+def build_encoder(cfg: ModelConfig) -> CameraBevEncoder:
+    """The camera → BEV encoder of ``cfg`` (the same for every method)."""
+    enc = cfg.encoder
+    return CameraBevEncoder(
+        cfg.grid.grid(),
+        image_channels=enc.image_channels,
+        bev_channels=enc.bev_channels,
+        bev_blocks=enc.bev_blocks,
+        lifting=enc.lifting,
+        depth_bins=enc.depth_bins,
+        depth_range_m=enc.depth_range_m,
+        height_bins_m=enc.height_bins_m,
+    )
+
+
+def build_head(cfg: ModelConfig) -> CenterNetHead:
+    """The CenterNet decoder of ``cfg`` (the same for every method)."""
+    return CenterNetHead(cfg.encoder.bev_channels, len(cfg.classes), cfg.head.head_channels)
+
+
+class CollaborativeDetector(nn.Module):
+    """The shared encoder and head; subclasses implement :meth:`collaborate`."""
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        self.cfg = cfg
+        self.grid = cfg.grid.grid()
+        self.encoder = build_encoder(cfg)
+        self.head = build_head(cfg)
+
+    @property
+    def channels(self) -> int:
+        """D, the channels of F_i (what one cell of a message carries)."""
+        return self.cfg.encoder.bev_channels
+
+    @property
+    def num_cells(self) -> int:
+        """H·W of one BEV map."""
+        return self.grid.num_cells
+
+    def encode(self, inputs: AgentInputs) -> Tensor:
+        """F⁽⁰⁾ [A, D, S, S]: every agent's cameras in its own BEV grid."""
+        return self.encoder(inputs.images, inputs.intrinsics, inputs.cam2ego, inputs.ego2global)
+
+    def collaborate(self, features: Tensor, ego2global: Tensor, plan: CommPlan) -> CollabOutput:
+        """Detections of every agent as ego from F⁽⁰⁾ [A, D, S, S] and the (noisy) poses."""
+        raise NotImplementedError
+
+    def forward(self, inputs: AgentInputs, plan: CommPlan) -> CollabOutput:
+        return self.collaborate(self.encode(inputs), inputs.ego2global, plan)

@@ -1,0 +1,115 @@
+"""Where2comm (Hu et al., NeurIPS 2022, Algorithm 1): composition only.
+
+Per sample of A agents: every agent encodes its five cameras into F_i⁽⁰⁾ in its own BEV grid;
+then, per round k, the decoder's class head gives the spatial confidence C_i (the generator,
+parameters shared), the previous round's request maps R_j = 1 − C_j are warped into each
+sender's grid, each sender selects its top cells (``communication.select_messages``) and packs
+a :class:`~model.communication.messages.Message` per edge (Z_i→j = M_i→j ⊙ F_i at those cells, with its
+confidence map; only cells that land inside the receiver's square are selected, round 0
+included: receiver-aware selection); the receiver unpacks what arrived, warps it into its grid (by the relative
+pose from the *noisy* poses) and fuses it with confidence-aware attention into
+F_i⁽ᵏ⁺¹⁾, which the decoder turns into that round's detections. ``no_collab`` is the same
+network that never sends anything.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from model.communication.messages import (
+    GaussianSmoothing,
+    Message,
+    communication_graph,
+    confidence_map,
+    pack_messages,
+    received_confidence,
+    request_map,
+    select_messages,
+    unpack_messages,
+)
+from model.config import ModelConfig
+from model.encoding.inputs import CommPlan
+from model.encoding.warp import bev_relative_transforms, sensor_distances, warp_pairs
+from model.fusion.attention import ConfidenceAwareFusion, build_fusion, ego_first, received_cells
+from model.methods.detector import CollaborativeDetector, CollabOutput, RoundOutput
+
+
+class Where2comm(CollaborativeDetector):
+    """The multi-round confidence-aware collaborative detector (``no_collab`` when
+    ``collaborative`` is False: the same network with a zero budget)."""
+
+    def __init__(self, cfg: ModelConfig, collaborative: bool = True):
+        super().__init__(cfg)
+        self.collaborative = collaborative
+        comm = cfg.comm
+        self.smoothing = GaussianSmoothing(comm.kernel_size, comm.sigma, comm.smoothing)
+        self.fusion: ConfidenceAwareFusion = build_fusion(cfg)
+
+    def collaborate(self, features: Tensor, ego2global: Tensor, plan: CommPlan) -> CollabOutput:
+        """Algorithm 1 on F⁽⁰⁾ [A, D, S, S] with the (noisy) poses ego2global [A, 4, 4]."""
+        if not self.collaborative:
+            plan = CommPlan.silent(plan.rounds)
+        output = CollabOutput(self.head(features))
+        transforms = bev_relative_transforms(ego2global)  # [A, A, 3, 3] j's BEV → i's
+        distance = ego_first(sensor_distances(ego2global, self.grid)).to(features.dtype)
+        off_diagonal = ~torch.eye(len(features), dtype=torch.bool, device=features.device)
+        # Receiver-aware selection: [sender i, receiver j] the cells of i's grid in j's square.
+        landing = received_cells(transforms, self.grid, features) if self.collaborative else None
+        requests = None  # R_j⁽ᵏ⁻¹⁾ warped into each sender i's grid [A(i), A(j), 1, S, S]
+        for k, cells in enumerate(plan.cells_per_round):
+            logits = output.single.heatmap if k == 0 else self.head.heatmap_logits(features)
+            confidence = confidence_map(logits)  # [A, 1, S, S]
+            masks = select_messages(
+                confidence.detach(), requests, self.smoothing, cells, plan.threshold, landing
+            )  # [A(i), A(j), 1, H, W]
+            graph = communication_graph(masks, k)
+            sent = masks * graph[:, :, None, None, None].to(masks.dtype)
+            edges = off_diagonal & (sent.flatten(2).amax(dim=2) > 0)  # [A(i), A(j)]
+            messages = pack_messages(sent, features, confidence, k, edges)
+            fused, attention = self._fuse(features, confidence, messages, transforms, distance)
+            if k + 1 < plan.rounds and plan.cells_per_round[k + 1] > 0:
+                # Next round every sender selects by its receivers' requests: a receiver that
+                # sent it no message this round sends its confidence map alone.
+                missing = off_diagonal & ~edges  # j → i carried nothing
+                silent = torch.zeros_like(sent)
+                messages += pack_messages(silent, features, confidence.detach(), k, missing)
+                requests = self._requests(messages, confidence.detach(), transforms)
+            output.rounds.append(
+                RoundOutput(
+                    self.head(fused),
+                    confidence,
+                    masks,
+                    graph,
+                    attention,
+                    [m.stats() for m in messages],
+                )
+            )
+            features = fused
+        return output
+
+    def _requests(self, messages: list[Message], own: Tensor, transforms: Tensor) -> Tensor:
+        """[A(i), A(j), 1, S, S]: R_j = 1 − C_j from the confidence map receiver j attached to
+        its message to sender i, warped into i's grid (the diagonal: i's own)."""
+        held = received_confidence(messages, own).detach()  # [A(i), A(j), 1, S, S]
+        return warp_pairs(request_map(held), transforms, self.grid)
+
+    def _fuse(
+        self,
+        features: Tensor,
+        confidence: Tensor,
+        messages: list[Message],
+        transforms: Tensor,
+        distance: Tensor,
+    ) -> tuple[Tensor, Tensor]:
+        """Unpack, warp and fuse one round: F⁽ᵏ⁺¹⁾ [A, D, S, S] and the attention weights."""
+        d = self.channels
+        arrived = [m for m in messages if m.num_cells > 0]
+        payload = unpack_messages(arrived, features, confidence)  # [A(j), A(i), D + 2, S, S]
+        # Only the pairs that sent something are resampled (none at all without collaboration).
+        active = torch.zeros(len(features), len(features), dtype=torch.bool, device=features.device)
+        active[[m.receiver for m in arrived], [m.sender for m in arrived]] = True
+        warped = ego_first(warp_pairs(payload, transforms, self.grid, active))
+        received = (warped[:, :, d : d + 1] > 0.5).to(features.dtype)  # [A, A, 1, S, S]
+        fused = self.fusion(warped[:, :, :d], received, warped[:, :, d + 1 :], distance)
+        return fused.fused, fused.attention

@@ -1,0 +1,1 @@
+"""Results: typed rows, and the tables, claims and plots built from them."""

@@ -1,0 +1,2 @@
+"""What a run needs besides the network: the device, the dataset's config, feature sources and
+checkpoints."""

@@ -1,0 +1,1 @@
+"""Inference and evaluation: the one predictor, the scorer's sweeps, and the explanation panels."""

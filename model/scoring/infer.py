@@ -1,0 +1,153 @@
+"""Inference: per-ego detections for a split, from a checkpoint, under one communication setting.
+
+Each ego detects in its own BEV frame. Localisation noise perturbs only the poses the model sees,
+so it only corrupts the relative poses used to warp what neighbours send: an agent's own BEV
+frame → body mapping does not depend on the error (its heading and position errors cancel), and
+its detections are compared with the ground truth in its true BEV frame. Global boxes are
+placed with the true pose, so that predictions.json reproduces the same AP.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+from torch.utils.data import DataLoader
+
+from devkit.targets import Detections
+from devkit.torch_dataset import CollabDetectionDataset, collate
+from model.communication.messages import CommStats, GaussianSmoothing
+from model.config import HeadConfig, RunConfig
+from model.encoding.inputs import CommPlan
+from model.heads.decoder import postprocess
+from model.methods.detector import CollaborativeDetector
+from model.methods.late_fusion import BoxMessage, LateFusion
+from model.methods.registry import build_detector, plan_for_budget
+from model.runtime import checkpoint
+from model.runtime.data import EncoderFeatures, FeatureSource, dataset_config
+
+
+@dataclass(frozen=True)
+class Setting:
+    """One evaluation setting: total budget (fraction of cells), rounds, Gaussian filter on or
+    off, the selection rule (``topk``, or ``threshold`` with its ``threshold``: see
+    :func:`model.methods.registry.plan_for_budget`), localisation-noise std (metres on x and y;
+    ``loc_noise_deg`` on yaw)."""
+
+    budget: float = 1.0
+    rounds: int = 1
+    smoothing: bool = True
+    loc_noise_m: float = 0.0
+    loc_noise_deg: float = 0.0
+    selection: str = "topk"
+    threshold: float | None = None
+
+    @property
+    def slug(self) -> str:
+        """A file-name-safe label, e.g. ``b0.01-r2-filter-topk-n0``."""
+        rule = "topk" if self.selection == "topk" else f"thr{self.threshold:g}"
+        filter_ = "filter" if self.smoothing else "nofilter"
+        return f"b{self.budget:g}-r{self.rounds}-{filter_}-{rule}-n{self.loc_noise_m:g}"
+
+
+@dataclass
+class SamplePrediction:
+    """Every ego's detections for one sample, with what evaluation needs beside them."""
+
+    sample_token: str
+    agent_ids: list[int]
+    detections: list[Detections]  # per ego, boxes <n, 7> in its BEV frame
+    gt_boxes: list[np.ndarray]  # per ego <g, 7> in its true BEV frame
+    gt_classes: list[np.ndarray]
+    gt_visibility: list[np.ndarray]  # per ego <int: g> nuScenes visibility tokens
+    ego2global_true: np.ndarray  # <A, 4, 4>
+    comm: list[CommStats | BoxMessage]
+    gt_tokens: list[list[str]] = field(default_factory=list)  # per ego, annotation tokens
+
+
+def load_detector(path: str | Path, device: torch.device) -> tuple[nn.Module, RunConfig]:
+    """The detector of a checkpoint (file or run directory), in eval mode on ``device``."""
+    ckpt = checkpoint.load(path)
+    detector = build_detector(ckpt.config.model)
+    try:
+        detector.load_state_dict(ckpt.model)
+    except RuntimeError as e:
+        first = str(e).splitlines()[0]
+        raise checkpoint.CheckpointError(f"{ckpt.path}: weights do not fit ({first})") from None
+    return detector.to(device).eval(), ckpt.config
+
+
+def predict(
+    detector: nn.Module,
+    cfg: RunConfig,
+    data: str | Path,
+    split: str | None,
+    setting: Setting,
+    *,
+    device: torch.device,
+    version: str | None = None,
+    layout: str | None = None,
+    workers: int = 0,
+    features: FeatureSource | None = None,
+    on_sample: Callable[[], None] | None = None,
+) -> Iterator[SamplePrediction]:
+    """Detections of every sample of ``split`` under ``setting`` (in dataset order); F⁽⁰⁾ from
+    ``features`` (default: the detector's encoder on the images)."""
+    data_cfg = replace(
+        dataset_config(cfg),
+        shuffle_agents=False,
+        max_agents=None,
+        loc_noise_std_m=setting.loc_noise_m,
+        loc_noise_std_deg=setting.loc_noise_deg,
+    )
+    source = features if features is not None else EncoderFeatures()
+    dataset = CollabDetectionDataset(data, split, data_cfg, version=version, layout=layout)
+    items = source.dataset(dataset, detector, device)
+    loader = DataLoader(items, batch_size=1, collate_fn=collate, num_workers=workers)
+    if isinstance(getattr(detector, "smoothing", None), GaussianSmoothing):
+        detector.smoothing.enabled = setting.smoothing  # weightless: one checkpoint serves both
+    plan = plan_for_budget(
+        detector, setting.budget, setting.rounds, setting.selection, setting.threshold
+    )
+    head = cfg.model.head
+    with torch.inference_mode():
+        for batch in loader:
+            poses = batch["ego2global"][0].to(device)
+            detections, comm = detect(
+                detector, source.features(detector, batch, 0, device), poses, plan, head
+            )
+            yield SamplePrediction(
+                sample_token=batch["sample_token"][0],
+                agent_ids=batch["agent_ids"][0].tolist(),
+                detections=[Detections(*(t.cpu() for t in d)) for d in detections],
+                gt_boxes=[b.numpy() for b in batch["gt_boxes"][0]],
+                gt_classes=[c.numpy() for c in batch["gt_classes"][0]],
+                gt_visibility=[v.numpy() for v in batch["gt_visibility"][0]],
+                ego2global_true=batch["ego2global_true"][0].double().numpy(),
+                comm=comm,
+                gt_tokens=batch["gt_tokens"][0],
+            )
+            if on_sample is not None:
+                on_sample()
+
+
+def detect(
+    detector: CollaborativeDetector,
+    features: torch.Tensor,
+    ego2global: torch.Tensor,
+    plan: CommPlan,
+    head: HeadConfig,
+) -> tuple[list[Detections], list[CommStats | BoxMessage]]:
+    """Every ego's boxes for one sample from F⁽⁰⁾ [A, D, S, S], and what was sent: late fusion
+    exchanges boxes after decoding; every other method decodes its final fused maps."""
+    if isinstance(detector, LateFusion):
+        return detector.detect(features, ego2global, head)
+    output = detector.collaborate(features, ego2global, plan)
+    boxes = postprocess(
+        output.final, detector.grid, head.max_detections, head.score_threshold, head.nms_iou
+    )
+    return boxes, output.comm

@@ -1,0 +1,1 @@
+"""Training: the objective (loss, curriculum, schedule) and the one training loop."""

@@ -1,0 +1,124 @@
+"""What training optimises: the detection loss of a batch (:class:`TrainingObjective`), the
+paper's communication curriculum (:func:`curriculum`) and the learning-rate schedule
+(:func:`lr_factor`). Every random draw here is a pure function of (seed, salt, step) so that a
+resumed run draws the same.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from model.config import DEFAULT_BUDGETS, TrainConfig
+from model.encoding.inputs import CommPlan, batch_targets
+from model.heads.losses import DetectionLoss
+from model.methods.detector import CollaborativeDetector, CollabOutput
+from model.runtime.data import FeatureSource
+
+#: Seed salts of the run's random streams: the epoch's sample order, the curriculum's draws.
+EPOCH_SALT, CURRICULUM_SALT = 7919, 104729
+#: After the warm phase: the share of steps at exactly the full budget (the evaluated default
+#: setting and Table 3's top row); the others draw a log-uniform budget.
+FULL_BUDGET_SHARE = 0.25
+#: The smallest budget a log-uniform draw reaches: the smallest evaluated one.
+MIN_TRAINED_BUDGET = DEFAULT_BUDGETS[0]
+
+
+def epoch_order(size: int, seed: int, epoch: int) -> np.ndarray:
+    """The permutation of ``size`` samples that epoch ``epoch`` visits."""
+    rng = np.random.default_rng(np.random.SeedSequence([seed, EPOCH_SALT, epoch]))
+    return rng.permutation(size)
+
+
+def curriculum(step: int, cfg: TrainConfig) -> tuple[int, float]:
+    """(rounds, budget fraction) of a training step.
+
+    Warm phase (the first ``curriculum_fraction`` of the steps): both grow linearly, the budget
+    from 0 to 1 and the rounds from 1 to ``max_rounds``. Then rounds ~ U{1..max_rounds} and the
+    budget is the evaluated settings' mix: exactly 1 with probability
+    :data:`FULL_BUDGET_SHARE`, else log-uniform in [:data:`MIN_TRAINED_BUDGET`, 1] (each decade
+    of the log-spaced sweep ``DEFAULT_BUDGETS`` gets the same share; the paper's random-K
+    proxy U(0, 1) put 90 % of the steps above 0.1). Drawn from a generator seeded by (seed,
+    step) so that a resumed run draws the same.
+    """
+    warm = int(cfg.curriculum_fraction * cfg.steps)
+    if step < warm:
+        progress = (step + 1) / warm
+        return 1 + min(cfg.max_rounds - 1, int(progress * cfg.max_rounds)), progress
+    rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, CURRICULUM_SALT, step]))
+    rounds = int(rng.integers(1, cfg.max_rounds + 1))
+    if rng.random() < FULL_BUDGET_SHARE:
+        return rounds, 1.0
+    return rounds, float(MIN_TRAINED_BUDGET ** rng.uniform(0.0, 1.0))
+
+
+def lr_factor(step: int, cfg: TrainConfig) -> float:
+    """Linear warm-up to 1, then cosine decay to 0 at ``cfg.steps``."""
+    if step < cfg.warmup_steps:
+        return (step + 1) / cfg.warmup_steps
+    span = max(1, cfg.steps - cfg.warmup_steps)
+    return 0.5 * (1.0 + math.cos(math.pi * min(1.0, (step - cfg.warmup_steps) / span)))
+
+
+class TrainingObjective(nn.Module):
+    """Detector + loss as one module (what DDP wraps): the loss of a batch, summed over every
+    round's output and every agent as ego, plus the single-agent output weighted by
+    ``single_loss_weight`` (it trains the confidence generator on un-fused features).
+
+    ``source`` gives each sample's F⁽⁰⁾ (the encoder on the images, or cached features); with a
+    frozen source the encoder stays in eval mode and out of the gradients.
+    """
+
+    def __init__(
+        self, detector: CollaborativeDetector, single_loss_weight: float, source: FeatureSource
+    ):
+        super().__init__()
+        self.detector = detector
+        self.criterion = DetectionLoss()
+        self.single_loss_weight = single_loss_weight
+        self.source = source
+        if source.frozen:
+            detector.encoder.requires_grad_(False)
+
+    def train(self, mode: bool = True) -> TrainingObjective:
+        super().train(mode)
+        if self.source.frozen:
+            self.detector.encoder.eval()
+        return self
+
+    def sample_loss(
+        self, output: CollabOutput, target: dict[str, torch.Tensor]
+    ) -> tuple[torch.Tensor, dict[str, float]]:
+        """The loss of one sample's output against its targets (every agent as ego)."""
+        total = torch.zeros((), device=target["heatmap"].device)
+        parts: dict[str, float] = {}
+        for maps, weight in output.loss_terms(self.single_loss_weight):
+            loss = self.criterion(maps, target)
+            total = total + weight * loss.total
+            for name, value in loss.as_floats().items():
+                if name != "total":
+                    parts[name] = parts.get(name, 0.0) + weight * value
+        return total, parts
+
+    def forward(
+        self, batch: dict[str, Any], plans: Sequence[CommPlan]
+    ) -> tuple[torch.Tensor, dict[str, float]]:
+        device = next(self.detector.head.parameters()).device
+        targets = batch_targets(batch, device)
+        total = torch.zeros((), device=device)
+        parts: dict[str, float] = {}
+        for index, (target, plan) in enumerate(zip(targets, plans, strict=True)):
+            features = self.source.features(self.detector, batch, index, device)
+            poses = batch["ego2global"][index].to(device)
+            output = self.detector.collaborate(features, poses, plan)
+            loss, sample_parts = self.sample_loss(output, target)
+            total = total + loss
+            for name, value in sample_parts.items():
+                parts[name] = parts.get(name, 0.0) + value
+        scale = 1.0 / len(targets)
+        return total * scale, {k: v * scale for k, v in parts.items()}
