@@ -27,19 +27,6 @@ from coperception_uavs.core.geometry import Grid
 
 LIFTINGS = ("ground", "depth")
 SELECTIONS = ("topk", "threshold")
-#: Every method's name, in the row order of the paper's Table 3; the registry that builds them,
-#: ``model.methods.registry.METHODS``, holds the same names in the same order. Light constants such as
-#: these live here so that ``cpuav``'s argument parser starts without importing torch.
-METHOD_NAMES = (
-    "no_collab",
-    "late_fusion",
-    "when2com",
-    "v2vnet",
-    "v2xvit",
-    "disconet",
-    "where2comm",
-    "early_fusion",
-)
 #: Budgets (fractions of the H·W cells per message) of the default sweep, log-spaced from
 #: 0.1 % to all (``model.scoring.evaluation``), and what the training mix covers (``model.training.objective``).
 DEFAULT_BUDGETS = (0.001, 0.003, 0.01, 0.03, 0.1, 0.2, 0.5, 1.0)

@@ -97,8 +97,14 @@ VIOLATIONS = {
         "import model.training.objective",
     ),
     "training imports evaluation": ("model/training/train.py", "import model.scoring.evaluation"),
-    "the core imports the CLI": ("coperception_uavs/core/geometry.py", "import coperception_uavs.cli"),
-    "the model imports the CLI": ("model/scoring/infer.py", "import coperception_uavs.cli.commands"),
+    "the core imports the CLI": (
+        "coperception_uavs/core/geometry.py",
+        "import coperception_uavs.cli",
+    ),
+    "the model imports the CLI": (
+        "model/scoring/infer.py",
+        "import coperception_uavs.cli.commands",
+    ),
     "the CLI imports a benchmark": (
         "coperception_uavs/cli/commands.py",
         "import benchmarks.paper_benchmark",

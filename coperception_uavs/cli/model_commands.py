@@ -1,4 +1,4 @@
-"""The model subcommands: train, evaluate, explain."""
+"""The model subcommands: train, evaluate, explain, methods."""
 
 from __future__ import annotations
 
@@ -39,9 +39,11 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     if args.layout:  # a wrong name stops before anything is written (or torch is imported)
         layouts.check_layout(args.layout)
+    from model.methods.registry import method
     from model.training import train
 
     cfg = train_config(args)  # the config and the run directory are checked before the data
+    method(cfg.model.method)
     if _is_first_rank():
         train.check_run_dir(Path(args.out), args.resume)
     layout = dataset_layout(args.data, args.version, args.layout)
@@ -63,8 +65,6 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def add_train(sub) -> None:
-    from model.config import METHOD_NAMES
-
     p = sub.add_parser(
         "train",
         help="train a collaborative detector (Where2comm or a baseline); under "
@@ -77,8 +77,7 @@ def add_train(sub) -> None:
     p.add_argument(
         "--method",
         default=None,
-        choices=METHOD_NAMES,
-        help="where2comm (default), no_collab, or a baseline",
+        help="where2comm (default), no_collab, or a baseline: `cpuav methods` lists them",
     )
     p.add_argument("--config", type=Path, default=None, help="YAML with model/train sections")
     p.add_argument(
@@ -362,4 +361,26 @@ def add_explain(sub) -> None:
 
 
 #: Parser builders in the order ``cpuav --help`` lists them.
-ADD_PARSERS = (add_train, add_evaluate, add_explain)
+def cmd_methods(args: argparse.Namespace) -> int:
+    from model.methods.registry import METHODS
+
+    print("| method | title | sends | fuses | trains its collaboration | explain | bytes counted |")
+    print("|---|---|---|---|---|---|---|")
+    for spec in METHODS.values():
+        trains = "yes" if spec.trains_collaboration else "no"
+        explains = "yes" if spec.explainable else "no"
+        print(
+            f"| {spec.name} | {spec.title} | {spec.sends} | {spec.fuses} | {trains} | "
+            f"{explains} | {spec.bytes} |"
+        )
+    return 0
+
+
+def add_methods(sub) -> None:
+    p = sub.add_parser(
+        "methods", help="list the registered methods and what each sends, fuses and trains"
+    )
+    p.set_defaults(func=cmd_methods)
+
+
+ADD_PARSERS = (add_train, add_evaluate, add_explain, add_methods)

@@ -1,5 +1,11 @@
-"""The one registry of collaborative detectors: what ``cpuav train --method`` builds, what the
-evaluator sweeps and how tables name them; and the communication plan of a budget."""
+"""The one registry of collaborative detectors (docs/architecture.md, "How to add a method").
+
+Each method is declared once, as a :class:`MethodSpec`: how ``cpuav train --method`` builds it,
+what it sends and how its bytes are counted, whether it trains, what it fuses, whether
+``cpuav explain`` can draw it, and how tables and plots name and draw it. Every caller reads
+these capabilities; none asks a detector for its class. The communication plan of a budget
+(:func:`plan_for_budget`) lives here too.
+"""
 
 from __future__ import annotations
 
@@ -20,46 +26,145 @@ from model.methods.where2comm import Where2comm
 #: What a method exchanges: nothing, its boxes, whole feature maps, selected cells, or images
 #: (the early-fusion ceiling, :mod:`model.methods.early_fusion`).
 SENDS = ("nothing", "boxes", "full maps", "selected cells", "images")
+#: Where a method combines what it received: nowhere, in BEV features, in decoded boxes, or in
+#: the raw images lifted into the ego's grid.
+FUSES = ("nothing", "features", "boxes", "images")
 
 
 @dataclass(frozen=True)
-class Method:
-    """One registered detector. ``title``: its name in tables and plots (the paper's Table 3);
-    ``sends``: one of :data:`SENDS`; only a method that sends selected cells is swept over
-    budgets, rounds and the Gaussian filter (the others have no budget)."""
+class PlotStyle:
+    """How plots draw a method: a matplotlib colour and marker."""
+
+    color: str
+    marker: str
+
+
+@dataclass(frozen=True)
+class MethodSpec:
+    """One registered detector and what it can do.
+
+    - ``title``: its name in tables and plots (the paper's Table 3); ``style``: how plots draw it.
+    - ``sends``: one of :data:`SENDS`; ``bytes``: how its bytes are counted, in words (the
+      accounting itself is :mod:`model.communication.messages`, one function per kind).
+    - ``fuses``: one of :data:`FUSES`; ``trains_collaboration``: whether training teaches its
+      collaboration (late fusion trains a single-agent detector and fuses boxes after it).
+    - ``explainable``: ``cpuav explain`` draws its confidence, request and message maps.
+    - ``shareable_features``: F⁽⁰⁾ depends on an agent's own images only, so a frozen-encoder
+      cache and one encoding per evaluation sweep are exact (early fusion lifts every agent's
+      images into each ego's grid: its features depend on the other agents' poses).
+    """
 
     name: str
     title: str
+    style: PlotStyle
     sends: str
+    bytes: str
+    fuses: str
+    trains_collaboration: bool
+    explainable: bool
+    shareable_features: bool
     build: Callable[[ModelConfig], nn.Module]
+
+    def __post_init__(self) -> None:
+        if self.sends not in SENDS or self.fuses not in FUSES:
+            raise ValueError(f"method {self.name}: sends {self.sends!r}, fuses {self.fuses!r}")
 
     @property
     def budgeted(self) -> bool:
+        """Only a method that sends selected cells is swept over budgets, rounds and the
+        Gaussian filter (the others have no budget)."""
         return self.sends == "selected cells"
 
 
-def _registry(*methods: Method) -> dict[str, Method]:
-    return {m.name: m for m in methods}
+_FULL_MAP_BYTES = "every cell of the BEV map, D float32 values each, on every directed edge"
 
 
-#: Every method, in the row order of the paper's Table 3 (``model.config.METHOD_NAMES``).
-METHODS: dict[str, Method] = _registry(
-    Method("no_collab", "No Collaboration", "nothing", lambda c: Where2comm(c, False)),
-    Method("late_fusion", "Late Fusion", "boxes", LateFusion),
-    Method("when2com", "When2com", "full maps", FULL_MAP_BASELINES["when2com"]),
-    Method("v2vnet", "V2VNet", "full maps", FULL_MAP_BASELINES["v2vnet"]),
-    Method("v2xvit", "V2X-ViT", "full maps", FULL_MAP_BASELINES["v2xvit"]),
-    Method("disconet", "DiscoNet", "full maps", FULL_MAP_BASELINES["disconet"]),
-    Method("where2comm", "Where2comm", "selected cells", lambda c: Where2comm(c, True)),
-    Method("early_fusion", "Early Fusion", "images", EarlyFusion),
-)
+def _full_map(name: str, title: str, color: str, marker: str) -> MethodSpec:
+    return MethodSpec(
+        name=name,
+        title=title,
+        style=PlotStyle(color, marker),
+        sends="full maps",
+        bytes=_FULL_MAP_BYTES,
+        fuses="features",
+        trains_collaboration=True,
+        explainable=False,
+        shareable_features=True,
+        build=FULL_MAP_BASELINES[name],
+    )
 
 
-def method(name: str) -> Method:
+#: Every method, in the row order of the paper's Table 3.
+METHODS: dict[str, MethodSpec] = {
+    spec.name: spec
+    for spec in (
+        MethodSpec(
+            name="no_collab",
+            title="No Collaboration",
+            style=PlotStyle("black", "D"),
+            sends="nothing",
+            bytes="nothing is sent",
+            fuses="nothing",
+            trains_collaboration=False,
+            explainable=False,
+            shareable_features=True,
+            build=lambda c: Where2comm(c, collaborative=False),
+        ),
+        MethodSpec(
+            name="late_fusion",
+            title="Late Fusion",
+            style=PlotStyle("tab:green", "^"),
+            sends="boxes",
+            bytes="each detected box as float32 values, on every directed edge",
+            fuses="boxes",
+            trains_collaboration=False,
+            explainable=False,
+            shareable_features=True,
+            build=LateFusion,
+        ),
+        _full_map("when2com", "When2com", "tab:orange", "s"),
+        _full_map("v2vnet", "V2VNet", "tab:purple", "s"),
+        _full_map("v2xvit", "V2X-ViT", "tab:brown", "s"),
+        _full_map("disconet", "DiscoNet", "tab:pink", "s"),
+        MethodSpec(
+            name="where2comm",
+            title="Where2comm",
+            style=PlotStyle("tab:red", "o"),
+            sends="selected cells",
+            bytes="the selected cells' D float32 values (the paper's bytes); honest: plus their "
+            "indices and the confidence map each message carries",
+            fuses="features",
+            trains_collaboration=True,
+            explainable=True,
+            shareable_features=True,
+            build=lambda c: Where2comm(c, collaborative=True),
+        ),
+        MethodSpec(
+            name="early_fusion",
+            title="Early Fusion",
+            style=PlotStyle("tab:blue", "P"),
+            sends="images",
+            bytes="every camera image as 8-bit RGB with its calibration and pose",
+            fuses="images",
+            trains_collaboration=True,
+            explainable=False,
+            shareable_features=False,
+            build=EarlyFusion,
+        ),
+    )
+}
+
+
+def method(name: str) -> MethodSpec:
     """The registered method ``name``; a :class:`ConfigError` on ``model.method`` otherwise."""
     if name not in METHODS:
         raise ConfigError("model.method", f"unknown value {name!r}; allowed: {', '.join(METHODS)}")
     return METHODS[name]
+
+
+def spec_of(detector: nn.Module) -> MethodSpec:
+    """The registry entry of a built detector (every detector carries its ``cfg.method``)."""
+    return method(detector.cfg.method)
 
 
 def build_detector(cfg: ModelConfig) -> nn.Module:

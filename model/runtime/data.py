@@ -30,7 +30,7 @@ from devkit.torch_dataset import CollabDatasetConfig, CollabDetectionDataset, co
 from model.config import RunConfig, TrainConfig
 from model.encoding.inputs import batch_inputs
 from model.methods.detector import CollaborativeDetector
-from model.methods.early_fusion import EarlyFusion
+from model.methods.registry import spec_of
 
 log = logging.getLogger(__name__)
 
@@ -119,9 +119,9 @@ class CachedFeatures(FeatureSource):
     def dataset(
         self, base: CollabDetectionDataset, detector: CollaborativeDetector, device: torch.device
     ) -> Dataset:
-        if isinstance(detector, EarlyFusion):
+        if not spec_of(detector).shareable_features:
             raise UserError(
-                "early_fusion lifts every agent's images into each ego's grid, so its features "
+                f"{detector.cfg.method} lifts every agent's images into each ego's grid, so its features "
                 "depend on the other agents and their poses and cannot be cached: train it end "
                 "to end (without --cache-features)"
             )

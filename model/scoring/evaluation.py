@@ -38,8 +38,7 @@ from devkit.evaluate import FrameDetections, evaluate_frames
 from devkit.targets import Detections, bev_boxes_to_global
 from model.communication.messages import log2_bytes
 from model.config import DEFAULT_BUDGETS, CommConfig, RunConfig
-from model.methods.early_fusion import EarlyFusion
-from model.methods.registry import Method, method
+from model.methods.registry import MethodSpec, method, spec_of
 from model.results.rows import BREAKDOWNS, ResultRow, format_table, table3_rows, write_results
 from model.runtime.data import CachedFeatures
 from model.scoring.infer import SamplePrediction, Setting, load_detector, predict
@@ -64,7 +63,7 @@ class Sweep:
     predictions: str = "default"
 
 
-def _base_setting(spec: Method, sweep: Sweep, comm: CommConfig) -> Setting:
+def _base_setting(spec: MethodSpec, sweep: Sweep, comm: CommConfig) -> Setting:
     """The default setting of a method whose checkpoint selects by ``comm``."""
     if not spec.budgeted:
         return Setting(1.0, 1)
@@ -75,7 +74,7 @@ def _base_setting(spec: Method, sweep: Sweep, comm: CommConfig) -> Setting:
     return Setting(max(sweep.budgets), 1, comm.smoothing, selection=selection, threshold=threshold)
 
 
-def settings(spec: Method, sweep: Sweep, comm: CommConfig) -> list[Setting]:
+def settings(spec: MethodSpec, sweep: Sweep, comm: CommConfig) -> list[Setting]:
     """Every setting a checkpoint of ``spec`` selecting by ``comm`` is evaluated at, without
     repeats, in order."""
     base = _base_setting(spec, sweep, comm)
@@ -141,7 +140,7 @@ def shared_features(
     the ``agents`` maps of the split (:func:`split_agents`) would exceed
     :data:`FEATURE_CACHE_BYTES`.
     """
-    if settings_count < 2 or isinstance(detector, EarlyFusion):
+    if settings_count < 2 or not spec_of(detector).shareable_features:
         return None
     grid = cfg.model.grid.grid()
     size = agents * cfg.model.encoder.bev_channels * grid.rows * grid.cols * 4  # float32

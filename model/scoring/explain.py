@@ -33,7 +33,7 @@ from model.encoding.inputs import AgentInputs
 from model.encoding.warp import bev_relative_transforms, warp_to_ego
 from model.heads.decoder import DetectionMaps, postprocess
 from model.methods.early_fusion import ego_first_order
-from model.methods.registry import plan_for_budget
+from model.methods.registry import plan_for_budget, spec_of
 from model.methods.where2comm import Where2comm
 from model.runtime.data import dataset_config
 from model.scoring.infer import load_detector
@@ -192,7 +192,7 @@ def explain(
     if not 0 <= budget <= 1:
         raise ExplainError(f"--budget {budget}: a fraction of the BEV cells in [0, 1]")
     detector, cfg = load_detector(checkpoint, torch.device(device))
-    if not isinstance(detector, Where2comm) or not detector.collaborative:
+    if not spec_of(detector).explainable:
         raise ExplainError(
             f"{checkpoint}: a {cfg.model.method} checkpoint; the explanation needs where2comm"
         )

@@ -20,13 +20,13 @@ from torch.utils.data import DataLoader
 
 from devkit.targets import Detections
 from devkit.torch_dataset import CollabDetectionDataset, collate
-from model.communication.messages import CommStats, GaussianSmoothing
+from model.communication.messages import CommStats
 from model.config import HeadConfig, RunConfig
 from model.encoding.inputs import CommPlan
 from model.heads.decoder import postprocess
 from model.methods.detector import CollaborativeDetector
-from model.methods.late_fusion import BoxMessage, LateFusion
-from model.methods.registry import build_detector, plan_for_budget
+from model.methods.late_fusion import BoxMessage
+from model.methods.registry import build_detector, plan_for_budget, spec_of
 from model.runtime import checkpoint
 from model.runtime.data import EncoderFeatures, FeatureSource, dataset_config
 
@@ -108,7 +108,7 @@ def predict(
     dataset = CollabDetectionDataset(data, split, data_cfg, version=version, layout=layout)
     items = source.dataset(dataset, detector, device)
     loader = DataLoader(items, batch_size=1, collate_fn=collate, num_workers=workers)
-    if isinstance(getattr(detector, "smoothing", None), GaussianSmoothing):
+    if spec_of(detector).budgeted:
         detector.smoothing.enabled = setting.smoothing  # weightless: one checkpoint serves both
     plan = plan_for_budget(
         detector, setting.budget, setting.rounds, setting.selection, setting.threshold
@@ -144,7 +144,7 @@ def detect(
 ) -> tuple[list[Detections], list[CommStats | BoxMessage]]:
     """Every ego's boxes for one sample from F⁽⁰⁾ [A, D, S, S], and what was sent: late fusion
     exchanges boxes after decoding; every other method decodes its final fused maps."""
-    if isinstance(detector, LateFusion):
+    if spec_of(detector).fuses == "boxes":
         return detector.detect(features, ego2global, head)
     output = detector.collaborate(features, ego2global, plan)
     boxes = postprocess(

@@ -460,7 +460,7 @@ def _loop(
     batches = _batches(items, cfg.train, state.step, rank, world)
     if on_step is not None and metrics is not None:
         on_step(StepReport(state.step, cfg.train.steps, None, 0.0))
-    model.training.train()
+    model.train()
     while state.step < cfg.train.steps:
         loss, parts = train_step(state, model, next(batches), cfg, device)
         losses.append(loss)

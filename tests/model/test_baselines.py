@@ -14,7 +14,6 @@ from coperception_uavs.core import geometry
 from devkit.targets import Detections, bev_boxes_to_global, boxes_to_bev
 from model.communication.messages import confidence_map
 from model.config import (
-    METHOD_NAMES,
     EncoderConfig,
     FusionConfig,
     GridConfig,
@@ -89,10 +88,6 @@ def build(method: str, train: bool = False, gate_open: bool = False):
 
 
 # --------------------------------------------------------------------------- every method
-def test_the_registry_holds_the_parsers_method_names_in_table_order() -> None:
-    assert tuple(METHODS) == METHOD_NAMES  # cpuav train --method offers the light copy
-
-
 @pytest.mark.parametrize("method", sorted(METHODS))
 def test_every_registered_method_builds_runs_and_has_finite_gradients(method: str) -> None:
     detector = build(method, train=True, gate_open=method in FULL_MAP_BASELINES)

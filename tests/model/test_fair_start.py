@@ -11,12 +11,13 @@ import pytest
 import torch
 
 from model.encoding.inputs import CommPlan
-from model.methods.registry import build_detector, plan_for_budget
+from model.methods.registry import METHODS, build_detector, plan_for_budget
 from model.runtime import checkpoint
 from model.training import train
 from tests.model.conftest import random_inputs, small_model_config, small_run_config
 
-INTERMEDIATE = ("where2comm", "when2com", "v2vnet", "disconet", "v2xvit")
+#: Every method that fuses neighbours' features (the registry says which).
+INTERMEDIATE = tuple(name for name, spec in METHODS.items() if spec.fuses == "features")
 
 
 def _trained_no_collab(tmp_path: Path) -> tuple[torch.nn.Module, Path]:
