@@ -58,9 +58,9 @@ class CollabDatasetConfig:
     """
 
     image_size: tuple[int, int] | None = None
-    bev_range_m: float = schema.DETECTION_GRID_RANGE_M  # the model's default grid
-    bev_m_per_cell: float = schema.DETECTION_GRID_M_PER_CELL
-    bev_width_m: float = schema.DETECTION_GRID_WIDTH_M  # lateral extent; 0 = bev_range_m
+    grid_range_m: float = schema.DETECTION_GRID_RANGE_M  # the model's default grid
+    grid_m_per_cell: float = schema.DETECTION_GRID_M_PER_CELL
+    grid_width_m: float = schema.DETECTION_GRID_WIDTH_M  # lateral extent; 0 = grid_range_m
     classes: tuple[str, ...] = schema.DETECTION_CLASSES
     max_objects: int = 128
     max_agents: int | None = None
@@ -76,11 +76,11 @@ class CollabDatasetConfig:
         checks = {
             "image_size": self.image_size is None
             or (len(self.image_size) == 2 and min(self.image_size) > 0),
-            "bev_range_m": self.bev_range_m > 0,
-            "bev_m_per_cell": 0
-            < self.bev_m_per_cell
-            <= min(self.bev_range_m, self.bev_width_m or self.bev_range_m),
-            "bev_width_m": self.bev_width_m >= 0,
+            "grid_range_m": self.grid_range_m > 0,
+            "grid_m_per_cell": 0
+            < self.grid_m_per_cell
+            <= min(self.grid_range_m, self.grid_width_m or self.grid_range_m),
+            "grid_width_m": self.grid_width_m >= 0,
             "classes": len(self.classes) > 0 and len(set(self.classes)) == len(self.classes),
             "max_objects": self.max_objects > 0,
             "max_agents": self.max_agents is None or self.max_agents > 0,
@@ -241,7 +241,7 @@ class CollabDetectionDataset(Dataset):
     ):
         self.config = config if config is not None else CollabDatasetConfig()
         self.grid = geometry.Grid(
-            self.config.bev_range_m, self.config.bev_m_per_cell, width_m=self.config.bev_width_m
+            self.config.grid_range_m, self.config.grid_m_per_cell, width_m=self.config.grid_width_m
         )
         db = CoUAVs(dataroot, version, layout=layout)
         self.layout = db.layout

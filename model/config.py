@@ -16,13 +16,11 @@ from typing import Any
 
 from coperception_uavs.core import schema
 from coperception_uavs.core.config_io import (
-    build_dataclass,
-    load_yaml,
-    merge_dicts,
-    parse_override,
+    config_from_dict,
+    layered,
+    require,
     to_dict,
 )
-from coperception_uavs.core.errors import ConfigError
 from coperception_uavs.core.geometry import Grid
 
 LIFTINGS = ("ground", "depth")
@@ -36,11 +34,6 @@ PREDICTIONS = ("default", "all", "none")
 EXPLAIN_BUDGET = 0.05
 
 
-def _require(ok: bool, key: str, message: str) -> None:
-    if not ok:
-        raise ConfigError(key, message)
-
-
 @dataclass(frozen=True)
 class GridConfig:
     """The BEV rectangle every agent detects in (its own UAV-aligned frame), and its cell size:
@@ -52,16 +45,16 @@ class GridConfig:
     width_m: float = schema.DETECTION_GRID_WIDTH_M
 
     def __post_init__(self) -> None:
-        _require(8 <= self.range_m <= 400, "model.grid.range_m", "must be in [8, 400]")
-        _require(
+        require(8 <= self.range_m <= 400, "model.grid.range_m", "must be in [8, 400]")
+        require(
             self.width_m == 0 or 8 <= self.width_m <= 400,
             "model.grid.width_m",
             "must be 0 (square) or in [8, 400]",
         )
-        _require(0.1 <= self.m_per_cell <= 4, "model.grid.m_per_cell", "must be in [0.1, 4]")
+        require(0.1 <= self.m_per_cell <= 4, "model.grid.m_per_cell", "must be in [0.1, 4]")
         for key, extent in (("range_m", self.range_m), ("width_m", self.width_m or self.range_m)):
             cells = extent / self.m_per_cell
-            _require(
+            require(
                 abs(cells - round(cells)) < 1e-6 and round(cells) % 8 == 0,
                 "model.grid.m_per_cell",
                 f"{key} / m_per_cell must be a whole multiple of 8 cells",
@@ -86,24 +79,24 @@ class EncoderConfig:
 
     def __post_init__(self) -> None:
         h, w = self.image_size
-        _require(16 <= h <= 900 and 16 <= w <= 1600, "model.encoder.image_size", "(H, W) in 16..")
-        _require(
+        require(16 <= h <= 900 and 16 <= w <= 1600, "model.encoder.image_size", "(H, W) in 16..")
+        require(
             len(self.image_channels) >= 2 and all(c > 0 for c in self.image_channels),
             "model.encoder.image_channels",
             "needs >= 2 positive stage widths",
         )
-        _require(8 <= self.bev_channels <= 512, "model.encoder.bev_channels", "in [8, 512]")
-        _require(self.bev_channels % 2 == 0, "model.encoder.bev_channels", "must be even (SPE)")
-        _require(0 <= self.bev_blocks <= 16, "model.encoder.bev_blocks", "must be in [0, 16]")
-        _require(
+        require(8 <= self.bev_channels <= 512, "model.encoder.bev_channels", "in [8, 512]")
+        require(self.bev_channels % 2 == 0, "model.encoder.bev_channels", "must be even (SPE)")
+        require(0 <= self.bev_blocks <= 16, "model.encoder.bev_blocks", "must be in [0, 16]")
+        require(
             self.lifting in LIFTINGS,
             "model.encoder.lifting",
             f"unknown value {self.lifting!r}; allowed: {', '.join(LIFTINGS)}",
         )
-        _require(2 <= self.depth_bins <= 128, "model.encoder.depth_bins", "in [2, 128]")
+        require(2 <= self.depth_bins <= 128, "model.encoder.depth_bins", "in [2, 128]")
         lo, hi = self.depth_range_m
-        _require(0 < lo < hi, "model.encoder.depth_range_m", "must be [near, far], 0 < near < far")
-        _require(len(self.height_bins_m) > 0, "model.encoder.height_bins_m", "must not be empty")
+        require(0 < lo < hi, "model.encoder.depth_range_m", "must be [near, far], 0 < near < far")
+        require(len(self.height_bins_m) > 0, "model.encoder.height_bins_m", "must not be empty")
 
 
 @dataclass(frozen=True)
@@ -125,18 +118,18 @@ class CommConfig:
     threshold: float = 0.01
 
     def __post_init__(self) -> None:
-        _require(
+        require(
             self.kernel_size >= 1 and self.kernel_size % 2 == 1,
             "model.comm.kernel_size",
             "must be a positive odd integer",
         )
-        _require(self.sigma > 0, "model.comm.sigma", "must be > 0")
-        _require(
+        require(self.sigma > 0, "model.comm.sigma", "must be > 0")
+        require(
             self.selection in SELECTIONS,
             "model.comm.selection",
             f"unknown value {self.selection!r}; allowed: {', '.join(SELECTIONS)}",
         )
-        _require(0 <= self.threshold <= 1, "model.comm.threshold", "must be in [0, 1]")
+        require(0 <= self.threshold <= 1, "model.comm.threshold", "must be in [0, 1]")
 
 
 @dataclass(frozen=True)
@@ -150,8 +143,8 @@ class FusionConfig:
     use_scm: bool = True
 
     def __post_init__(self) -> None:
-        _require(1 <= self.heads <= 16, "model.fusion.heads", "must be in [1, 16]")
-        _require(self.ffn_dim >= 1, "model.fusion.ffn_dim", "must be >= 1")
+        require(1 <= self.heads <= 16, "model.fusion.heads", "must be in [1, 16]")
+        require(self.ffn_dim >= 1, "model.fusion.ffn_dim", "must be >= 1")
 
 
 @dataclass(frozen=True)
@@ -164,10 +157,10 @@ class HeadConfig:
     nms_iou: float = 0.1
 
     def __post_init__(self) -> None:
-        _require(self.head_channels >= 1, "model.head.head_channels", "must be >= 1")
-        _require(self.max_detections >= 1, "model.head.max_detections", "must be >= 1")
-        _require(0 <= self.score_threshold < 1, "model.head.score_threshold", "in [0, 1)")
-        _require(0 < self.nms_iou <= 1, "model.head.nms_iou", "must be in (0, 1]")
+        require(self.head_channels >= 1, "model.head.head_channels", "must be >= 1")
+        require(self.max_detections >= 1, "model.head.max_detections", "must be >= 1")
+        require(0 <= self.score_threshold < 1, "model.head.score_threshold", "in [0, 1)")
+        require(0 < self.nms_iou <= 1, "model.head.nms_iou", "must be in (0, 1]")
 
 
 @dataclass(frozen=True)
@@ -184,13 +177,13 @@ class ModelConfig:
 
     def __post_init__(self) -> None:
         # model.method is checked against the registry, model.methods.registry, which builds it.
-        _require(
+        require(
             len(self.classes) > 0 and len(set(self.classes)) == len(self.classes),
             "model.classes",
             "must be a non-empty list of distinct names",
         )
         for name in self.classes:
-            _require(
+            require(
                 name in schema.DETECTION_CLASSES,
                 "model.classes",
                 f"unknown class {name!r}; allowed: {', '.join(schema.DETECTION_CLASSES)}",
@@ -238,28 +231,28 @@ class TrainConfig:
     cache_features: bool = False
 
     def __post_init__(self) -> None:
-        _require(self.steps >= 1, "train.steps", "must be >= 1")
-        _require(1 <= self.batch_size <= 64, "train.batch_size", "must be in [1, 64]")
-        _require(0 < self.lr <= 1, "train.lr", "must be in (0, 1]")
-        _require(self.weight_decay >= 0, "train.weight_decay", "must be >= 0")
-        _require(self.warmup_steps >= 0, "train.warmup_steps", "must be >= 0")
-        _require(self.grad_clip > 0, "train.grad_clip", "must be > 0")
-        _require(0 <= self.curriculum_fraction <= 1, "train.curriculum_fraction", "in [0, 1]")
-        _require(1 <= self.max_rounds <= 5, "train.max_rounds", "must be in [1, 5]")
-        _require(self.single_loss_weight >= 0, "train.single_loss_weight", "must be >= 0")
-        _require(self.log_every >= 1, "train.log_every", "must be >= 1")
-        _require(self.checkpoint_every >= 1, "train.checkpoint_every", "must be >= 1")
-        _require(0 <= self.workers <= 64, "train.workers", "must be in [0, 64]")
-        _require(self.seed >= 0, "train.seed", "must be >= 0")
-        _require(self.loc_noise_std_m >= 0, "train.loc_noise_std_m", "must be >= 0")
-        _require(self.loc_noise_std_deg >= 0, "train.loc_noise_std_deg", "must be >= 0")
-        _require(self.max_agents >= 0, "train.max_agents", "must be >= 0 (0 = every agent)")
-        _require(
+        require(self.steps >= 1, "train.steps", "must be >= 1")
+        require(1 <= self.batch_size <= 64, "train.batch_size", "must be in [1, 64]")
+        require(0 < self.lr <= 1, "train.lr", "must be in (0, 1]")
+        require(self.weight_decay >= 0, "train.weight_decay", "must be >= 0")
+        require(self.warmup_steps >= 0, "train.warmup_steps", "must be >= 0")
+        require(self.grad_clip > 0, "train.grad_clip", "must be > 0")
+        require(0 <= self.curriculum_fraction <= 1, "train.curriculum_fraction", "in [0, 1]")
+        require(1 <= self.max_rounds <= 5, "train.max_rounds", "must be in [1, 5]")
+        require(self.single_loss_weight >= 0, "train.single_loss_weight", "must be >= 0")
+        require(self.log_every >= 1, "train.log_every", "must be >= 1")
+        require(self.checkpoint_every >= 1, "train.checkpoint_every", "must be >= 1")
+        require(0 <= self.workers <= 64, "train.workers", "must be in [0, 64]")
+        require(self.seed >= 0, "train.seed", "must be >= 0")
+        require(self.loc_noise_std_m >= 0, "train.loc_noise_std_m", "must be >= 0")
+        require(self.loc_noise_std_deg >= 0, "train.loc_noise_std_deg", "must be >= 0")
+        require(self.max_agents >= 0, "train.max_agents", "must be >= 0 (0 = every agent)")
+        require(
             bool(self.frozen_encoder) or not self.cache_features,
             "train.cache_features",
             "needs train.frozen_encoder (features of a trained encoder can be cached)",
         )
-        _require(
+        require(
             not (self.frozen_encoder and self.init_from),
             "train.init_from",
             "give train.frozen_encoder or train.init_from, not both",
@@ -276,11 +269,7 @@ class RunConfig:
 
 def run_config_from_dict(data: Mapping[str, Any] | None) -> RunConfig:
     """A :class:`RunConfig` from a (partial) nested mapping; missing keys take their defaults."""
-    if data is None:
-        data = {}
-    if not isinstance(data, Mapping):
-        raise ConfigError("<root>", "a config must be a mapping of sections")
-    return build_dataclass(RunConfig, data)
+    return config_from_dict(RunConfig, data)
 
 
 def resolve_run_config(
@@ -289,12 +278,7 @@ def resolve_run_config(
     base: Mapping[str, Any] | None = None,
 ) -> RunConfig:
     """``base`` (e.g. CLI flags), then the YAML file, then ``--set`` overrides, in that order."""
-    data: dict[str, Any] = dict(base or {})
-    if config_path is not None:
-        data = merge_dicts(data, load_yaml(config_path))
-    for text in overrides:
-        data = merge_dicts(data, parse_override(text))
-    return run_config_from_dict(data)
+    return run_config_from_dict(layered(base or {}, config_path, overrides))
 
 
 def run_config_to_dict(cfg: RunConfig) -> dict[str, Any]:

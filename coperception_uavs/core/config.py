@@ -14,25 +14,13 @@ import yaml
 
 from coperception_uavs.core import schema
 from coperception_uavs.core.config_io import (
-    build_dataclass,
-    load_yaml,
-    merge_dicts,
-    parse_override,
+    config_from_dict,
+    layered,
+    require,
+    require_choices,
     to_dict,
 )
 from coperception_uavs.core.errors import ConfigError
-
-
-def _require(ok: bool, key: str, message: str) -> None:
-    if not ok:
-        raise ConfigError(key, message)
-
-
-def _choices(values: Iterable[str], allowed: tuple[str, ...], key: str) -> None:
-    values = tuple(values)
-    _require(len(values) > 0, key, f"must not be empty; allowed: {', '.join(allowed)}")
-    for v in values:
-        _require(v in allowed, key, f"unknown value {v!r}; allowed: {', '.join(allowed)}")
 
 
 @dataclass(frozen=True)
@@ -43,11 +31,11 @@ class TownConfig:
     texture_m_per_px: float = 0.1
 
     def __post_init__(self) -> None:
-        _require(100.0 <= self.extent_m <= 4000.0, "town.extent_m", "must be in [100, 4000]")
-        _require(
+        require(100.0 <= self.extent_m <= 4000.0, "town.extent_m", "must be in [100, 4000]")
+        require(
             0.02 <= self.texture_m_per_px <= 1.0, "town.texture_m_per_px", "must be in [0.02, 1]"
         )
-        _require(
+        require(
             self.extent_m / self.texture_m_per_px <= 16384,
             "town.texture_m_per_px",
             "extent_m / texture_m_per_px must be <= 16384 (texture size)",
@@ -80,35 +68,35 @@ class TrafficConfig:
     green_wave_mps: float = 8.0
 
     def __post_init__(self) -> None:
-        _require(
+        require(
             0 <= self.vehicles_per_km_lane <= 200,
             "traffic.vehicles_per_km_lane",
             "must be in [0, 200] (200 = one vehicle every 5 m)",
         )
-        _require(self.parked_per_km_curb >= 0, "traffic.parked_per_km_curb", "must be >= 0")
-        _require(0 <= self.lot_occupancy <= 1, "traffic.lot_occupancy", "must be in [0, 1]")
-        _require(0 <= self.stop_probability <= 1, "traffic.stop_probability", "must be in [0, 1]")
+        require(self.parked_per_km_curb >= 0, "traffic.parked_per_km_curb", "must be >= 0")
+        require(0 <= self.lot_occupancy <= 1, "traffic.lot_occupancy", "must be in [0, 1]")
+        require(0 <= self.stop_probability <= 1, "traffic.stop_probability", "must be in [0, 1]")
         lo, hi = self.speed_mps
-        _require(
+        require(
             0 < lo <= hi <= 40,
             "traffic.speed_mps",
             "must be [low, high] with 0 < low <= high <= 40",
         )
-        _require(self.signal_min_lanes >= 1, "traffic.signal_min_lanes", "must be >= 1")
-        _require(
+        require(self.signal_min_lanes >= 1, "traffic.signal_min_lanes", "must be >= 1")
+        require(
             self.signal_amber_s >= 0 and self.signal_all_red_s >= 0,
             "traffic.signal_amber_s",
             "amber and all-red must be >= 0",
         )
-        _require(
+        require(
             20.0 <= self.signal_cycle_s <= 240.0
             and self.signal_cycle_s / 2 - self.signal_amber_s - self.signal_all_red_s >= 5.0,
             "traffic.signal_cycle_s",
             "must be in [20, 240] s, leaving each phase >= 5 s of green",
         )
-        _require(0 <= self.green_wave_mps <= 40, "traffic.green_wave_mps", "must be in [0, 40]")
-        _choices(self.type_weights, tuple(schema.VEHICLE_TYPES), "traffic.type_weights")
-        _require(
+        require(0 <= self.green_wave_mps <= 40, "traffic.green_wave_mps", "must be in [0, 40]")
+        require_choices(self.type_weights, tuple(schema.VEHICLE_TYPES), "traffic.type_weights")
+        require(
             all(w >= 0 for w in self.type_weights.values()) and sum(self.type_weights.values()) > 0,
             "traffic.type_weights",
             "weights must be >= 0 with a positive sum",
@@ -129,18 +117,18 @@ class SwarmConfig:
     clearance_m: float = 8.0
 
     def __post_init__(self) -> None:
-        _require(1 <= self.num_uavs <= 16, "swarm.num_uavs", "must be in [1, 16]")
-        _require(self.spacing_m > 0, "swarm.spacing_m", "must be > 0")
-        _require(0 < self.speed_mps <= 30, "swarm.speed_mps", "must be in (0, 30]")
-        _require(
+        require(1 <= self.num_uavs <= 16, "swarm.num_uavs", "must be in [1, 16]")
+        require(self.spacing_m > 0, "swarm.spacing_m", "must be > 0")
+        require(0 < self.speed_mps <= 30, "swarm.speed_mps", "must be in (0, 30]")
+        require(
             0 <= self.min_separation_m < self.spacing_m,
             "swarm.min_separation_m",
             "must be in [0, spacing_m)",
         )
-        _require(
+        require(
             0 <= self.attitude_jitter_deg <= 10, "swarm.attitude_jitter_deg", "must be in [0, 10]"
         )
-        _require(0 <= self.clearance_m <= 50, "swarm.clearance_m", "must be in [0, 50]")
+        require(0 <= self.clearance_m <= 50, "swarm.clearance_m", "must be in [0, 50]")
 
 
 @dataclass(frozen=True)
@@ -152,9 +140,9 @@ class RigConfig:
     hfov_deg: float = schema.DEFAULT_HFOV_DEG
 
     def __post_init__(self) -> None:
-        _require(16 <= self.width <= 4096, "rig.width", "must be in [16, 4096]")
-        _require(16 <= self.height <= 4096, "rig.height", "must be in [16, 4096]")
-        _require(10 <= self.hfov_deg <= 150, "rig.hfov_deg", "must be in [10, 150]")
+        require(16 <= self.width <= 4096, "rig.width", "must be in [16, 4096]")
+        require(16 <= self.height <= 4096, "rig.height", "must be in [16, 4096]")
+        require(10 <= self.hfov_deg <= 150, "rig.hfov_deg", "must be in [10, 150]")
 
 
 @dataclass(frozen=True)
@@ -167,12 +155,12 @@ class RenderConfig:
     jpeg_quality: int = 92
 
     def __post_init__(self) -> None:
-        _require(
+        require(
             self.msaa_samples in (0, 1, 2, 4, 8),
             "render.msaa_samples",
             "must be one of 0, 1, 2, 4, 8",
         )
-        _require(50 <= self.jpeg_quality <= 100, "render.jpeg_quality", "must be in [50, 100]")
+        require(50 <= self.jpeg_quality <= 100, "render.jpeg_quality", "must be in [50, 100]")
 
 
 @dataclass(frozen=True)
@@ -191,13 +179,13 @@ class AppearanceConfig:
     sun_azimuth_deg: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
-        _choices((self.preset,), schema.APPEARANCE_PRESETS, "appearance.preset")
-        _require(0.0 <= self.road_wear <= 2.0, "appearance.road_wear", "must be in [0, 2]")
+        require_choices((self.preset,), schema.APPEARANCE_PRESETS, "appearance.preset")
+        require(0.0 <= self.road_wear <= 2.0, "appearance.road_wear", "must be in [0, 2]")
         for key, values, lo, hi in (
             ("sun_elevation_deg", self.sun_elevation_deg, 1.0, 90.0),
             ("sun_azimuth_deg", self.sun_azimuth_deg, -360.0, 360.0),
         ):
-            _require(
+            require(
                 len(values) in (0, 2)
                 and all(lo <= v <= hi for v in values)
                 and (not values or values[0] <= values[1]),
@@ -216,15 +204,15 @@ class AnnotationConfig:
     bev_m_per_cell: float = 0.25
 
     def __post_init__(self) -> None:
-        _require(self.range_m > 0, "annotation.range_m", "must be > 0")
-        _require(self.min_visible_pixels >= 1, "annotation.min_visible_pixels", "must be >= 1")
-        _require(self.bev_range_m > 0, "annotation.bev_range_m", "must be > 0")
-        _require(
+        require(self.range_m > 0, "annotation.range_m", "must be > 0")
+        require(self.min_visible_pixels >= 1, "annotation.min_visible_pixels", "must be >= 1")
+        require(self.bev_range_m > 0, "annotation.bev_range_m", "must be > 0")
+        require(
             0 < self.bev_m_per_cell <= self.bev_range_m,
             "annotation.bev_m_per_cell",
             "must be in (0, bev_range_m]",
         )
-        _require(
+        require(
             self.bev_range_m / self.bev_m_per_cell <= 4096,
             "annotation.bev_m_per_cell",
             "bev_range_m / bev_m_per_cell must be <= 4096 (BEV map size)",
@@ -255,51 +243,51 @@ class DatasetConfig:
     split_fractions: tuple[float, float, float] = (0.7, 0.15, 0.15)
 
     def __post_init__(self) -> None:
-        _require(
+        require(
             _VERSION_NAME.fullmatch(self.version) is not None,
             "dataset.version",
             "must be a plain folder name: up to 100 letters, digits, '.', '_' or '-', "
             "not starting with '.' or '-'",
         )
-        _choices(self.towns, schema.TOWN_STYLES, "dataset.towns")
-        _choices(self.shapes, schema.FORMATION_SHAPES, "dataset.shapes")
-        _require(len(self.altitudes_m) > 0, "dataset.altitudes_m", "must not be empty")
-        _require(
+        require_choices(self.towns, schema.TOWN_STYLES, "dataset.towns")
+        require_choices(self.shapes, schema.FORMATION_SHAPES, "dataset.shapes")
+        require(len(self.altitudes_m) > 0, "dataset.altitudes_m", "must not be empty")
+        require(
             all(10 <= a <= 300 for a in self.altitudes_m),
             "dataset.altitudes_m",
             "must be in [10, 300] m",
         )
-        _require(
+        require(
             0 <= self.discipline_per_cell <= 10000,
             "dataset.discipline_per_cell",
             "must be in [0, 10000]",
         )
-        _require(
+        require(
             0 <= self.dynamic_per_cell <= 10000, "dataset.dynamic_per_cell", "must be in [0, 10000]"
         )
         cells = len(self.towns) * len(self.altitudes_m)
-        _require(
+        require(
             cells * (self.discipline_per_cell + self.dynamic_per_cell) <= 1_000_000,
             "dataset.discipline_per_cell",
             "the flight plan (towns × altitudes × flights per cell) must hold <= 1000000 flights",
         )
-        _require(
+        require(
             self.discipline_per_cell + self.dynamic_per_cell > 0,
             "dataset.dynamic_per_cell",
             "discipline_per_cell + dynamic_per_cell must be > 0",
         )
-        _require(self.max_flights >= 0, "dataset.max_flights", "must be >= 0 (0 = all)")
-        _require(
+        require(self.max_flights >= 0, "dataset.max_flights", "must be >= 0 (0 = all)")
+        require(
             1 <= self.samples_per_flight <= 10000,
             "dataset.samples_per_flight",
             "must be in [1, 10000]",
         )
-        _require(
+        require(
             0.05 <= self.sample_interval_s <= 60,
             "dataset.sample_interval_s",
             "must be in [0.05, 60]",
         )
-        _require(
+        require(
             len(self.split_fractions) == 3
             and all(f >= 0 for f in self.split_fractions)
             and abs(sum(self.split_fractions) - 1) < 1e-6,
@@ -361,11 +349,7 @@ def preset(name: str) -> GenerationConfig:
 # --------------------------------------------------------------------------- dict / YAML I/O
 def from_dict(data: Mapping[str, Any] | None) -> GenerationConfig:
     """Config from a (partial) nested dict; missing keys take their defaults."""
-    if data is None:
-        data = {}
-    if not isinstance(data, Mapping):
-        raise ConfigError("<root>", "a config must be a mapping of sections")
-    return build_dataclass(GenerationConfig, data)
+    return config_from_dict(GenerationConfig, data)
 
 
 def save_yaml(cfg: GenerationConfig, path: str | Path) -> None:
@@ -384,16 +368,8 @@ def resolve(
         raise ConfigError(
             "--preset", f"unknown preset {preset_name!r}; allowed: {', '.join(PRESETS)}"
         )
-    data: dict[str, Any] = (
-        {}
-        if config_path is not None and preset_name is None
-        else dict(PRESETS[preset_name or "tiny"])
-    )
-    if config_path is not None:
-        data = merge_dicts(data, load_yaml(config_path))
-    for text in overrides:
-        data = merge_dicts(data, parse_override(text))
-    return from_dict(data)
+    base = {} if config_path is not None and preset_name is None else PRESETS[preset_name or "tiny"]
+    return from_dict(layered(base, config_path, overrides))
 
 
 # --------------------------------------------------------------------------- flight plan and seeds

@@ -8,13 +8,27 @@ import dataclasses
 import math
 import re
 import typing
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
 import yaml
 
 from coperception_uavs.core.errors import ConfigError
+
+
+def require(ok: bool, key: str, message: str) -> None:
+    """A config check: ``ConfigError(key, message)`` unless ``ok``."""
+    if not ok:
+        raise ConfigError(key, message)
+
+
+def require_choices(values: Iterable[str], allowed: tuple[str, ...], key: str) -> None:
+    """At least one value, each one of ``allowed``."""
+    values = tuple(values)
+    require(len(values) > 0, key, f"must not be empty; allowed: {', '.join(allowed)}")
+    for v in values:
+        require(v in allowed, key, f"unknown value {v!r}; allowed: {', '.join(allowed)}")
 
 
 def to_dict(cfg: Any) -> Any:
@@ -95,6 +109,29 @@ def build_dataclass(cls: type, data: Mapping[str, Any], prefix: str = "") -> Any
             raise ConfigError(full, f"unknown key; allowed: {', '.join(sorted(names))}")
         kwargs[key] = _coerce(value, hints[key], full)
     return cls(**kwargs)
+
+
+def config_from_dict(cls: type, data: Mapping[str, Any] | None) -> Any:
+    """A config of the dataclass ``cls`` from a (partial) nested mapping of its sections;
+    missing keys take their defaults."""
+    if data is None:
+        data = {}
+    if not isinstance(data, Mapping):
+        raise ConfigError("<root>", "a config must be a mapping of sections")
+    return build_dataclass(cls, data)
+
+
+def layered(
+    base: Mapping[str, Any], config_path: str | Path | None, overrides: Iterable[str]
+) -> dict[str, Any]:
+    """The one order of every config front-end: ``base`` (a preset, CLI flags), then the YAML
+    file, then each ``--set`` override."""
+    data = dict(base)
+    if config_path is not None:
+        data = merge_dicts(data, load_yaml(config_path))
+    for text in overrides:
+        data = merge_dicts(data, parse_override(text))
+    return data
 
 
 def merge_dicts(base: Mapping[str, Any], update: Mapping[str, Any]) -> dict[str, Any]:

@@ -7,19 +7,33 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-# --------------------------------------------------------------------------- camera rig
-#: Camera directions of the CoPerception-UAVs rig, in channel order.
-DIRECTIONS: tuple[str, ...] = ("BOTTOM", "FRONT", "BACK", "LEFT", "RIGHT")
 
-#: Camera mounting per direction: (yaw about body z, pitch) in degrees; pitch < 0 looks down.
-#: Yaw 0 = body +x (forward), +90 = body +y (left).
-RIG_MOUNTS: dict[str, tuple[float, float]] = {
-    "BOTTOM": (0.0, -90.0),
-    "FRONT": (0.0, -45.0),
-    "BACK": (180.0, -45.0),
-    "LEFT": (90.0, -45.0),
-    "RIGHT": (-90.0, -45.0),
-}
+# --------------------------------------------------------------------------- camera rig
+@dataclass(frozen=True)
+class CameraMount:
+    """One camera of the rig: its direction name (the ``<DIR>`` of ``CAM_<DIR>_id_<k>``) and its
+    mounting, yaw about body z and pitch, in degrees. Yaw 0 = body +x (forward), +90 = body +y
+    (left); pitch < 0 looks down."""
+
+    direction: str
+    yaw_deg: float
+    pitch_deg: float
+
+
+#: The CoPerception-UAVs rig, in channel order: the one place a camera is declared
+#: (docs/architecture.md, "How to add a camera"). The generator mounts and renders these, the
+#: writer names their channels, the readers parse them, and the encoder takes one view each.
+RIG: tuple[CameraMount, ...] = (
+    CameraMount("BOTTOM", 0.0, -90.0),
+    CameraMount("FRONT", 0.0, -45.0),
+    CameraMount("BACK", 180.0, -45.0),
+    CameraMount("LEFT", 90.0, -45.0),
+    CameraMount("RIGHT", -90.0, -45.0),
+)
+#: The rig's directions, in channel order.
+DIRECTIONS: tuple[str, ...] = tuple(mount.direction for mount in RIG)
+#: (yaw, pitch) in degrees per direction.
+RIG_MOUNTS: dict[str, tuple[float, float]] = {m.direction: (m.yaw_deg, m.pitch_deg) for m in RIG}
 
 DEFAULT_WIDTH, DEFAULT_HEIGHT, DEFAULT_HFOV_DEG = 800, 450, 90.0
 

@@ -42,9 +42,6 @@ from model.encoding.inputs import AgentInputs, CommPlan
 from model.encoding.warp import invert_rigid
 from model.methods.detector import CollaborativeDetector, CollabOutput
 
-#: Cameras per agent: the rig of every dataset this toolkit reads.
-VIEWS = len(schema.DIRECTIONS)
-
 
 @dataclass(frozen=True)
 class ImageMessage:
@@ -168,5 +165,7 @@ class EarlyFusion(CollaborativeDetector):
     def collaborate(self, features: Tensor, ego2global: Tensor, plan: CommPlan) -> CollabOutput:
         """Detections of the fused F⁽⁰⁾ [A, D, S, S]; every agent's images counted as sent to
         every other agent (``ego2global`` and ``plan`` are not needed after the encoder)."""
-        messages = image_messages(int(features.shape[0]), VIEWS, self.cfg.encoder.image_size)
+        messages = image_messages(
+            int(features.shape[0]), len(schema.DIRECTIONS), self.cfg.encoder.image_size
+        )
         return EarlyFusionOutput(self.head(features), images=messages)

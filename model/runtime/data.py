@@ -52,9 +52,9 @@ def dataset_config(cfg: RunConfig) -> CollabDatasetConfig:
     m, t = cfg.model, cfg.train
     return CollabDatasetConfig(
         image_size=m.encoder.image_size,
-        bev_range_m=m.grid.range_m,
-        bev_m_per_cell=m.grid.m_per_cell,
-        bev_width_m=m.grid.width_m,
+        grid_range_m=m.grid.range_m,
+        grid_m_per_cell=m.grid.m_per_cell,
+        grid_width_m=m.grid.width_m,
         classes=m.classes,
         max_agents=t.max_agents or None,
         shuffle_agents=t.shuffle_agents,

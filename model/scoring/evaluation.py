@@ -300,7 +300,7 @@ def predictions_json(
         "method": cfg.model.method,
         "run": run,
         "setting": asdict(setting) | {"slug": setting.slug},
-        "bev_range_m": [-half_x, half_x, -half_y, half_y],
+        "grid_extent_m": [-half_x, half_x, -half_y, half_y],
         "velocity": "not estimated (0, 0)",
     }
     return {"meta": meta, "results": results}

@@ -162,7 +162,7 @@ def test_dataset_targets_decode_to_its_boxes_in_both_frames(tiny_dataset) -> Non
     from devkit.torch_dataset import CollabDatasetConfig, CollabDetectionDataset
 
     # the default extent at 1 m cells, so that no two boxes of a class share a cell
-    dataset = CollabDetectionDataset(tiny_dataset, None, CollabDatasetConfig(bev_m_per_cell=1.0))
+    dataset = CollabDetectionDataset(tiny_dataset, None, CollabDatasetConfig(grid_m_per_cell=1.0))
     checked = 0
     for index in range(len(dataset)):
         item, entry = dataset[index], dataset.entries[index]

@@ -17,8 +17,8 @@ from devkit.dataset import CoUAVs
 from devkit.torch_dataset import CollabDatasetConfig, CollabDetectionDataset, collate, decode_flag
 
 CFG = CollabDatasetConfig()
-HALF_X = CFG.bev_range_m / 2  # forward (rows)
-HALF_Y = (CFG.bev_width_m or CFG.bev_range_m) / 2  # lateral (columns)
+HALF_X = CFG.grid_range_m / 2  # forward (rows)
+HALF_Y = (CFG.grid_width_m or CFG.grid_range_m) / 2  # lateral (columns)
 
 
 @pytest.fixture(scope="module")
@@ -47,7 +47,7 @@ def test_item_shapes_and_dtypes(dataset: CollabDetectionDataset) -> None:
     item = dataset[0]
     a, v, c, k = 2, 5, len(CFG.classes), CFG.max_objects
     h, w = 112, 200  # half of 225 x 400
-    rows, cols = round(2 * HALF_X / CFG.bev_m_per_cell), round(2 * HALF_Y / CFG.bev_m_per_cell)
+    rows, cols = round(2 * HALF_X / CFG.grid_m_per_cell), round(2 * HALF_Y / CFG.grid_m_per_cell)
     expected = {
         "images": ((a, v, 3, h, w), torch.float32),
         "intrinsics": ((a, v, 3, 3), torch.float32),
@@ -81,7 +81,7 @@ def test_heatmap_peaks_at_gt_centres(dataset: CollabDetectionDataset, db: CoUAVs
     (Not the devkit's ``use_flat_vehicle_coordinates``: its pyquaternion ``yaw_pitch_roll`` yaw is
     not the heading of a tilted body, so that frame is not the BEV frame of a rolling UAV.)
     """
-    res = CFG.bev_m_per_cell
+    res = CFG.grid_m_per_cell
     for index, entry in enumerate(dataset.entries):
         item = dataset[index]
         peaks = 0
@@ -217,8 +217,8 @@ def test_decode_flag_only_when_exact() -> None:
 
 
 def test_config_validation() -> None:
-    with pytest.raises(ConfigError, match="bev_m_per_cell"):
-        CollabDatasetConfig(bev_m_per_cell=0)
+    with pytest.raises(ConfigError, match="grid_m_per_cell"):
+        CollabDatasetConfig(grid_m_per_cell=0)
     with pytest.raises(ConfigError, match="min_visibility"):
         CollabDatasetConfig(min_visibility="5")
     assert CollabDatasetConfig().classes == schema.DETECTION_CLASSES

@@ -9,18 +9,18 @@ import numpy as np
 import pytest
 import torch
 
-from coperception_uavs.core import geometry
+from coperception_uavs.core import geometry, schema
 from coperception_uavs.core.errors import UserError
 from devkit.torch_dataset import CollabDetectionDataset
 from model.communication.messages import image_honest_bytes, image_paper_bytes
 from model.encoding.encoder import GroundPlaneLifting
 from model.encoding.inputs import AgentInputs, CommPlan
 from model.methods.early_fusion import (
-    VIEWS,
     EarlyFusion,
     cameras_in_ego_frames,
     lift_all_cameras,
 )
+from model.methods.registry import build_detector
 from model.methods.where2comm import Where2comm
 from model.runtime.data import CachedFeatures, dataset_config
 from model.scoring.infer import Setting, detect, load_detector, predict
@@ -56,7 +56,9 @@ def test_shapes_and_the_images_it_counts_as_sent() -> None:
     assert [(m.sender, m.receiver) for m in output.comm] == [
         (j, i) for j in range(3) for i in range(3) if i != j
     ]
-    assert all(m.num_images == VIEWS == 5 and m.image_hw == (32, 64) for m in output.comm)
+    assert all(
+        m.num_images == len(schema.DIRECTIONS) == 5 and m.image_hw == (32, 64) for m in output.comm
+    )
     # 5 images of 32 × 64: paper 5·3·32·64·4 bytes; honest 5·(3·32·64 + 25·4) + 16·4 bytes
     assert {m.paper_bytes for m in output.comm} == {122_880}
     assert {m.honest_bytes for m in output.comm} == {31_284}
@@ -220,12 +222,12 @@ def test_two_training_steps_on_the_tiny_set_then_the_predictor(
     agents = len(prediction.agent_ids)
     assert len(prediction.comm) == agents * (agents - 1)
     pixels = 3 * cfg.model.encoder.image_size[0] * cfg.model.encoder.image_size[1]
-    assert {m.paper_bytes for m in prediction.comm} == {VIEWS * pixels * 4}
+    assert {m.paper_bytes for m in prediction.comm} == {len(schema.DIRECTIONS) * pixels * 4}
 
 
 def test_a_feature_cache_is_refused(tiny_dataset: Path) -> None:
     # F⁽⁰⁾ of early fusion depends on the other agents and their poses: no cache may stand in.
-    cfg = small_run_config("where2comm")
+    cfg = small_run_config("early_fusion")
     base = CollabDetectionDataset(tiny_dataset, "train", dataset_config(cfg))
     with pytest.raises(UserError, match="cannot be cached"):
-        CachedFeatures().dataset(base, EarlyFusion(cfg.model), torch.device("cpu"))
+        CachedFeatures().dataset(base, build_detector(cfg.model), torch.device("cpu"))

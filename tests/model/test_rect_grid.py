@@ -148,7 +148,7 @@ def test_dataset_and_evaluation_keep_the_ground_truth_inside_the_rectangle(
         counts.append(len(boxes))
     assert 0 < sum(counts) < len(centres) * len(counts)  # some kept, some filtered out
     meta = predictions_json([], cfg, plan_setting(), "run")["meta"]
-    assert meta["bev_range_m"] == [-16.0, 16.0, -32.0, 32.0]
+    assert meta["grid_extent_m"] == [-16.0, 16.0, -32.0, 32.0]
 
 
 def _first_cameras(data: Path, cfg: RunConfig) -> tuple[torch.Tensor, ...]:

@@ -10,8 +10,10 @@ import numpy as np
 import pytest
 
 from coperception_uavs.core import geometry, schema
-from coperception_uavs.core.config import AnnotationConfig
+from coperception_uavs.core.config import AnnotationConfig, TownConfig, TrafficConfig
 from generator.export import bev
+from generator.scene.town import build_town
+from generator.scene.traffic import simulate_traffic
 
 SEM, BEV = schema.SEM, schema.BEV
 CFG = AnnotationConfig()
@@ -188,10 +190,7 @@ def test_an_empty_town_index() -> None:
 # --------------------------------------------------------------------------- with the real town
 @functools.cache
 def _real_town(style: str):
-    town_module = pytest.importorskip("generator.scene.town")
-    from coperception_uavs.core.config import TownConfig
-
-    return town_module.build_town(style, TownConfig(extent_m=200.0), np.random.default_rng(7))
+    return build_town(style, TownConfig(extent_m=200.0), np.random.default_rng(7))
 
 
 @pytest.fixture(scope="module")
@@ -224,14 +223,7 @@ def test_real_town_map_shows_roadway_under_a_uav_over_a_lane(real_town) -> None:
 
 
 def test_real_traffic_vehicles_land_where_their_states_say(real_town) -> None:
-    traffic_module = pytest.importorskip("generator.scene.traffic")
-    if not hasattr(traffic_module, "simulate_traffic"):
-        pytest.skip("generator.scene.traffic.simulate_traffic is not there yet")
-    from coperception_uavs.core.config import TrafficConfig
-
-    traffic = traffic_module.simulate_traffic(
-        real_town, TrafficConfig(), 2.0, np.random.default_rng(3)
-    )
+    traffic = simulate_traffic(real_town, TrafficConfig(), 2.0, np.random.default_rng(3))
     states = traffic.state(1.0)
     assert len(traffic.vehicles) > 0
     uav_xy, yaw = states.xy[0] + [5.0, -3.0], 0.6
