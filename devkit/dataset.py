@@ -26,6 +26,7 @@ from pyquaternion import Quaternion
 from coperception_uavs.core import geometry, schema
 from coperception_uavs.core.errors import DatasetError
 from devkit import layouts
+from devkit.images import read_image
 from devkit.index import SPLITS_FILE, DatasetIndex, project_split
 
 Frame = Literal["global", "ego", "camera"]
@@ -316,16 +317,9 @@ def _check_frame(frame: str) -> None:
 
 
 # --------------------------------------------------------------------------- pictures
-def _read(path: Path, flags: int) -> np.ndarray:
-    image = cv2.imread(str(path), flags)
-    if image is None:
-        raise DatasetError(f"cannot read image {path}")
-    return image
-
-
 def load_image(path: str | Path) -> np.ndarray:
     """RGB image <uint8: H, W, 3>."""
-    return cv2.cvtColor(_read(Path(path), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+    return cv2.cvtColor(read_image(path, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
 
 
 def load_palette_png(path: str | Path) -> np.ndarray:
@@ -346,10 +340,10 @@ def load_semantic(path: str | Path) -> np.ndarray:
 
 def load_instance(path: str | Path) -> np.ndarray:
     """Vehicle instance ids <uint16: H, W> (0 = none) of an ``_inst.png``."""
-    return _read(Path(path), cv2.IMREAD_UNCHANGED).astype(np.uint16, copy=False)
+    return read_image(path, cv2.IMREAD_UNCHANGED).astype(np.uint16, copy=False)
 
 
 def load_depth(path: str | Path) -> np.ndarray:
     """Depth along the optical axis in metres <float32: H, W> (0 = no surface) of a ``_depth.png``."""
-    raw = _read(Path(path), cv2.IMREAD_UNCHANGED)
+    raw = read_image(path, cv2.IMREAD_UNCHANGED)
     return raw.astype(np.float32) * np.float32(schema.DEPTH_UNIT_M)

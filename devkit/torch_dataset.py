@@ -28,6 +28,7 @@ from torch.utils.data import Dataset
 from coperception_uavs.core import geometry, schema
 from coperception_uavs.core.errors import ConfigError, DatasetError
 from devkit.dataset import CoUAVs
+from devkit.images import read_image
 from devkit.index import GENERATION_FILE
 from devkit.targets import TargetConfig, boxes_to_bev, build_targets
 
@@ -41,8 +42,6 @@ _REDUCED_FLAGS = {
 }
 #: Item keys that :func:`collate` turns into lists; every other key is a tensor it stacks.
 LISTED_KEYS = ("gt_boxes", "gt_classes", "gt_visibility", "gt_tokens", "sample_token")
-#: The two bytes every complete JPEG ends with (its end-of-image marker).
-_JPEG_END = b"\xff\xd9"
 
 
 # --------------------------------------------------------------------------- configuration
@@ -188,18 +187,10 @@ def decode_flag(native_hw: tuple[int, int], size_hw: tuple[int, int]) -> int:
 def read_resized(path: str, flag: int, size_hw: tuple[int, int]) -> np.ndarray:
     """RGB <uint8: H, W, 3> of a JPEG at ``size_hw`` (cv2.INTER_AREA after the decode).
 
-    A missing, unreadable or truncated file raises :class:`DatasetError` naming it (libjpeg
-    decodes a truncated JPEG with a warning that names no file, so its end marker is checked).
+    A missing, unreadable or truncated file raises :class:`DatasetError` naming it
+    (:func:`devkit.images.read_image`).
     """
-    try:
-        data = np.fromfile(path, dtype=np.uint8)
-    except OSError as e:
-        raise DatasetError(f"cannot read image {path} ({e.strerror or e})") from None
-    if path.lower().endswith((".jpg", ".jpeg")) and data[-2:].tobytes() != _JPEG_END:
-        raise DatasetError(f"image {path} is truncated (no JPEG end-of-image marker)")
-    image = cv2.imdecode(data, flag)
-    if image is None:
-        raise DatasetError(f"cannot decode image {path}")
+    image = read_image(path, flag)
     if image.shape[:2] != tuple(size_hw):
         image = cv2.resize(image, (size_hw[1], size_hw[0]), interpolation=cv2.INTER_AREA)
     return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)

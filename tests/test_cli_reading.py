@@ -76,3 +76,17 @@ def test_preview_of_a_config_refuses_a_version(capsys: pytest.CaptureFixture[str
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--version" in err[0] and "DATAROOT" in err[0]
     assert not any(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("command", ["render", "preview"])
+def test_a_truncated_picture_is_named_in_one_line(
+    tiny_copy: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], command: str
+):
+    """libjpeg draws a truncated JPEG with a grey band and a warning naming no file: the readers
+    refuse it instead, naming the file (validate's check, devkit.images)."""
+    image = sorted((tiny_copy / "samples").rglob("flight-0000__CAM_BACK_id_1__*.jpg"))[0]
+    image.write_bytes(image.read_bytes()[: image.stat().st_size // 2])
+    tail = ["--scene", "flight-0000"] if command == "render" else []
+    assert cli.main([command, str(tiny_copy), *tail, "--out", str(tmp_path / "out")]) == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert str(image) in line and "truncated" in line

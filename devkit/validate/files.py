@@ -14,6 +14,7 @@ from typing import Any, NamedTuple
 
 from PIL import Image, UnidentifiedImageError
 
+from devkit import images
 from devkit.validate.tables import Tables
 from devkit.validate.values import path_problem
 
@@ -21,8 +22,6 @@ from devkit.validate.values import path_problem
 Progress = Callable[[int, int], None]
 
 SIDECARS: tuple[str, ...] = ("seg", "inst", "depth")
-_PNG_END = b"IEND\xaeB`\x82"
-_JPEG_END = b"\xff\xd9"
 _MODES = {
     "jpg": {"RGB"},
     "seg": {"P"},
@@ -53,17 +52,17 @@ def image_problem(path: Path, size: tuple[int, int] | None, modes: set[str] | No
         return f"size {found[0]}x{found[1]}, expected {size[0]}x{size[1]}"
     if modes is not None and mode not in modes:
         return f"pixel mode {mode}, expected {'/'.join(sorted(modes))}"
-    end = {"JPEG": _JPEG_END, "PNG": _PNG_END}.get(fmt or "")
-    if end is not None and not _ends_with(path, end):
+    if not images.is_complete(_tail(path, images.TAIL_BYTES), fmt):
         return "truncated (no end-of-image marker)"
     return None
 
 
-def _ends_with(path: Path, end: bytes) -> bool:
+def _tail(path: Path, size: int) -> bytes:
+    """The last ``size`` bytes of the file at ``path`` (all of a shorter one)."""
     with open(path, "rb") as f:
         f.seek(0, os.SEEK_END)
-        f.seek(max(0, f.tell() - len(end)))
-        return f.read() == end
+        f.seek(max(0, f.tell() - size))
+        return f.read()
 
 
 def escape_problem(dataroot: Path, name: str) -> str | None:
