@@ -14,6 +14,7 @@ from coperception_uavs.cli.args import (
     resolve_config,
     shard,
 )
+from coperception_uavs.cli.outputs import check_output_file, check_output_folder
 from coperception_uavs.core.errors import UserError
 from coperception_uavs.core.schema import APPEARANCE_PRESETS
 
@@ -30,6 +31,7 @@ def add_layout_arg(p: argparse.ArgumentParser) -> None:
 
 
 def cmd_generate(args: argparse.Namespace) -> int:
+    check_output_folder(args.out)
     cfg = resolve_config(args)
     from generator.run import pipeline
 
@@ -71,6 +73,7 @@ def add_generate(sub) -> None:
 
 
 def cmd_merge(args: argparse.Namespace) -> int:
+    check_output_folder(args.out)
     from generator.run import pipeline
 
     print(pipeline.merge(args.parts, args.out))
@@ -103,6 +106,7 @@ def add_validate(sub) -> None:
 
 
 def cmd_preview(args: argparse.Namespace) -> int:
+    check_output_folder(args.out)
     if args.dataroot is not None:
         from devkit import visualize
 
@@ -159,6 +163,7 @@ def appearance_presets(text: str) -> tuple[str, ...]:
 
 
 def cmd_render(args: argparse.Namespace) -> int:
+    check_output_folder(args.out)
     from devkit import visualize
 
     paths = visualize.render_scene(
@@ -237,6 +242,7 @@ def add_stats(sub) -> None:
 
 
 def cmd_export(args: argparse.Namespace) -> int:
+    check_output_folder(args.out)
     from devkit import export_layout
 
     options = export_layout.ExportOptions(coco_box=args.coco_box, copy_files=args.copy)
@@ -279,6 +285,8 @@ def add_export(sub) -> None:
 
 
 def cmd_view(args: argparse.Namespace) -> int:
+    if args.out is not None:
+        check_output_file(args.out, args.force)
     from devkit import rerun_view
 
     with progress_bar("view", "sample", delay=1.0) as on_progress:
@@ -323,6 +331,7 @@ def add_view(sub) -> None:
         default=None,
         help="write a .rrd file instead of spawning the viewer (open it with `rerun F.rrd`)",
     )
+    p.add_argument("--force", action="store_true", help="overwrite an existing --out file")
     p.add_argument(
         "--serve",
         action="store_true",

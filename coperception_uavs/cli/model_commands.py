@@ -16,6 +16,7 @@ from coperception_uavs.cli.args import (
     unit_float,
 )
 from coperception_uavs.cli.dataset_commands import add_layout_arg
+from coperception_uavs.cli.outputs import check_output_folder
 from coperception_uavs.core.errors import UserError
 
 
@@ -45,6 +46,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     cfg = train_config(args)  # the config and the run directory are checked before the data
     method(cfg.model.method)
     if _is_first_rank():
+        check_output_folder(args.out)
         train.check_run_dir(Path(args.out), args.resume)
     layout = dataset_layout(args.data, args.version, args.layout)
     with StepBar("train") as bar:
@@ -181,6 +183,7 @@ def _selection(args: argparse.Namespace) -> tuple[str | None, float | None]:
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
+    check_output_folder(args.out)
     from model.scoring import evaluation
 
     defaults = evaluation.Sweep()
@@ -279,6 +282,7 @@ def _fraction(text: str) -> float:
 
 
 def cmd_explain(args: argparse.Namespace) -> int:
+    check_output_folder(args.out)
     from devkit.explain_figure import draw_explanation, write_arrays
     from model.runtime.data import resolve_device
     from model.scoring.explain import explain
