@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 from pathlib import Path
 
@@ -42,21 +43,22 @@ def cmd_train(args: argparse.Namespace) -> int:
         layouts.check_layout(args.layout)
     from model.methods.registry import method
     from model.training import train
+    from model.training.run_dir import removed_unless_checkpointed
 
     cfg = train_config(args)  # the config and the run directory are checked before the data
     method(cfg.model.method)
+    run_dir = contextlib.nullcontext()  # under torchrun, rank 0 owns the run directory
     if _is_first_rank():
         check_output_folder(args.out)
-        train.check_run_dir(Path(args.out), args.resume)
-    layout = dataset_layout(args.data, args.version, args.layout)
-    with StepBar("train") as bar:
+        run_dir = removed_unless_checkpointed(Path(args.out), args.resume)
+    with run_dir, StepBar("train") as bar:
         summary = train.train(
             args.data,
             args.out,
             cfg,
             device=args.device,
             version=args.version,
-            layout=layout,
+            layout=dataset_layout(args.data, args.version, args.layout),
             resume=args.resume,
             tensorboard=args.tensorboard,
             on_step=bar.update,

@@ -46,7 +46,7 @@ def _check_writable(folder: Path, option: str, shown: Path | None = None) -> Non
     while not existing.exists():
         existing = existing.parent
     if not existing.is_dir():
-        raise UserError(f"{option} {shown}: {existing} is a file, not a folder")
+        raise UserError(f"{option} {shown}: cannot make it, {existing} is a file")
     try:
         fd, probe = tempfile.mkstemp(prefix=".cpuav-write-check.", dir=existing)
     except OSError as e:

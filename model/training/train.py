@@ -47,6 +47,7 @@ from model.training.objective import TrainingObjective, curriculum, epoch_order,
 
 log = logging.getLogger(__name__)
 
+RUN_CONFIG = "config.json"
 METRICS = "metrics.jsonl"
 LOSS_PLOT = "loss.png"
 TENSORBOARD = "tensorboard"
@@ -414,7 +415,7 @@ def train(
         model = nn.parallel.DistributedDataParallel(model, find_unused_parameters=True)
     metrics = None
     if rank == 0:
-        write_text(run_dir / "config.json", json.dumps(run_config_to_dict(cfg), indent=1) + "\n")
+        write_text(run_dir / RUN_CONFIG, json.dumps(run_config_to_dict(cfg), indent=1) + "\n")
         metrics = MetricsLog(run_dir, state.step, tensorboard)
     try:
         losses, seconds = _loop(state, model, items, cfg, torch_device, run_dir, metrics, on_step)

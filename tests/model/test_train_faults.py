@@ -9,6 +9,7 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -194,3 +195,49 @@ def test_metrics_mirror_to_tensorboard(tiny_dataset: Path, tmp_path: Path) -> No
         (row["step"], row["loss"]) for row in logged
     ]
     assert {"loss", "heatmap", "lr", "samples_per_s"} <= set(events.Tags()["scalars"])
+
+
+def _broken_tables(tmp_path: Path) -> Path:
+    root = tmp_path / "broken"
+    (root / "v1.0").mkdir(parents=True)
+    (root / "v1.0" / "scene.json").write_text("[{")
+    return root
+
+
+#: Data roots a run fails on before its first step.
+BAD_DATA = {
+    "missing": lambda tmp_path: tmp_path / "nowhere",
+    "empty": lambda tmp_path: Path(tempfile.mkdtemp(dir=tmp_path)),
+    "broken": _broken_tables,
+}
+
+
+@pytest.mark.parametrize("data", list(BAD_DATA))
+def test_a_run_that_fails_on_its_data_leaves_nothing(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], data: str
+) -> None:
+    runs = tmp_path / "runs"
+    config = _config(tmp_path)
+    code, err = _cpuav_train(
+        capsys, BAD_DATA[data](tmp_path), runs / "run", "--config", str(config)
+    )
+    assert code == 2 and len(err) == 1, err
+    assert not runs.exists()
+
+
+def test_a_run_that_fails_before_its_first_checkpoint_leaves_nothing_to_resume(
+    tiny_copy: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    for image in (tiny_copy / "samples").rglob("*__CAM_BACK_id_*.jpg"):  # the first batch's too
+        image.write_bytes(image.read_bytes()[:100])
+    config = _config(tmp_path, steps=4, checkpoint_every=4)
+    fresh, kept = tmp_path / "fresh", tmp_path / "kept"
+    kept.mkdir()
+    (kept / "notes.txt").write_text("mine\n")
+    for run in (fresh, kept):
+        code, err = _cpuav_train(capsys, tiny_copy, run, "--config", str(config))
+        assert code == 2 and len(err) == 1 and "truncated" in err[0], err
+    assert not fresh.exists()
+    assert [p.name for p in kept.iterdir()] == ["notes.txt"]
+    code, err = _cpuav_train(capsys, tiny_copy, fresh, "--resume")
+    assert code == 2 and len(err) == 1 and "nothing to resume" in err[0]
