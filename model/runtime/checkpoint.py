@@ -10,8 +10,11 @@ checkpoint file are both accepted.
 
 from __future__ import annotations
 
+import io
+import os
 import pickle
-import zipfile
+import pickletools
+import struct
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -29,6 +32,13 @@ FORMAT = "coperception-uavs-checkpoint"
 FORMAT_VERSION = 1
 #: File name of a run directory's latest checkpoint.
 LATEST = "checkpoint.pt"
+#: How a zip (what ``torch.save`` writes) starts, and the record that ends its directory.
+_ZIP_START, _ZIP_END = b"PK\x03\x04", b"PK\x05\x06"
+#: The end record (22 bytes) ends a zip, or comes before a comment of up to 64 KiB.
+_ZIP_END_BYTES = 22
+_ZIP_END_SEARCH = _ZIP_END_BYTES + 65535
+#: Bytes read from a file's start: enough for the payload pickle up to ``file_bytes``.
+_HEAD_BYTES = 4096
 
 
 class CheckpointError(UserError):
@@ -73,6 +83,7 @@ def save(
     """Write a checkpoint atomically (a killed save never leaves a half file under ``path``)."""
     payload = {
         "format": FORMAT,
+        "file_bytes": _size_field(0),  # first, so that a truncated file still tells it
         "format_version": FORMAT_VERSION,
         "package_version": __version__,
         "method": config.model.method,
@@ -81,26 +92,85 @@ def save(
         "model": model_state,
         "training": training,
     }
+    buffer = io.BytesIO()
+    torch.save(payload, buffer)
+    payload["file_bytes"] = _size_field(buffer.tell())  # a field of fixed width: the same size
+    buffer = io.BytesIO()
+    torch.save(payload, buffer)
     with atomic_path(path) as tmp:
-        torch.save(payload, tmp)
+        tmp.write_bytes(buffer.getbuffer())
+
+
+def _size_field(size: int) -> str:
+    """The checkpoint's own size in bytes, at a width that does not depend on it."""
+    return f"{size:020d}"
 
 
 def _read(path: Path) -> Any:
+    """The payload of ``path``, or a :class:`CheckpointError` saying what the file is."""
+    problem = _not_whole(path)
+    if problem is not None:
+        raise CheckpointError(f"{path}: {problem}")
     try:
         return torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError:
         raise CheckpointError(
-            f"{path}: not a readable checkpoint (it holds objects that a safe load refuses)"
+            f"{path}: a torch file, not a checkpoint of this toolkit (it holds objects that a "
+            "safe load refuses)"
         ) from None
-    except (zipfile.BadZipFile, EOFError, RuntimeError, ValueError) as e:
-        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        raise CheckpointError(f"{path}: not a readable checkpoint ({first[:160]})") from None
     except OSError as e:
         raise CheckpointError(f"{path}: cannot read ({e.strerror})") from None
-    except Exception as e:  # noqa: BLE001 - a foreign file (text, other pickles) fails anyhow
+    except Exception as e:  # noqa: BLE001 - a damaged or foreign zip fails in many ways
+        first = str(e).strip().splitlines()[0] if str(e).strip() else ""
         raise CheckpointError(
-            f"{path}: not a readable checkpoint ({type(e).__name__} while loading)"
+            f"{path}: a damaged checkpoint ({type(e).__name__}: {first.split('. ')[0]})"
         ) from None
+
+
+def _not_whole(path: Path) -> str | None:
+    """What ``path`` is when it is not a whole ``torch.save`` zip: empty, text, something
+    else, or a zip cut short (with the bytes read and, from the ``file_bytes`` field that
+    :func:`save` writes first, the bytes expected); None for a whole one."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(_HEAD_BYTES)
+            size = f.seek(0, os.SEEK_END)
+            f.seek(max(0, size - _ZIP_END_SEARCH))
+            tail = f.read()
+    except OSError as e:
+        return f"cannot read ({e.strerror})"
+    if not head:
+        return "an empty file (0 bytes), not a checkpoint"
+    if not head.startswith(_ZIP_START):
+        return f"not a checkpoint ({'a text file' if _is_text(head) else 'not a torch.save file'})"
+    end = tail.rfind(_ZIP_END)
+    if end >= 0 and len(tail) - end >= _ZIP_END_BYTES:
+        return None
+    expected = _declared_size(head)
+    wanted = "its end is missing" if expected is None else f"{expected} expected"
+    return f"a truncated checkpoint ({size} bytes read, {wanted})"
+
+
+def _is_text(head: bytes) -> bool:
+    try:
+        return b"\0" not in head and bool(head.decode("utf-8"))
+    except UnicodeDecodeError:
+        return False
+
+
+def _declared_size(head: bytes) -> int | None:
+    """The ``file_bytes`` of the payload pickle (the zip's first entry, stored as it is), read
+    opcode by opcode without building anything, so a pickle cut short still tells it."""
+    name_length, extra_length = struct.unpack_from("<HH", head, 26)
+    previous = None
+    try:
+        for _, arg, _ in pickletools.genops(head[30 + name_length + extra_length :]):
+            if previous == "file_bytes" and isinstance(arg, str):
+                return int(arg) if arg.isdigit() else None
+            previous = arg if isinstance(arg, str) else previous
+    except ValueError:  # the head ends mid-pickle, or an older checkpoint without the field
+        pass
+    return None
 
 
 def _square_if_unset(config: Any) -> Any:
@@ -119,16 +189,20 @@ def load(path: str | Path) -> Checkpoint:
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise CheckpointError(f"{file}: not a coperception-uavs checkpoint")
     version = payload.get("format_version")
+    written = f"written by coperception-uavs {payload.get('package_version', '?')}"
     if version != FORMAT_VERSION:
         raise CheckpointError(
-            f"{file}: checkpoint format version {version!r}, this toolkit reads {FORMAT_VERSION}"
+            f"{file}: a checkpoint of another version (format version {version!r}, {written}); "
+            f"coperception-uavs {__version__} reads format version {FORMAT_VERSION}"
         )
     if payload.get("method") not in METHODS:
         raise CheckpointError(f"{file}: unknown method {payload.get('method')!r}")
     try:
         config = run_config_from_dict(_square_if_unset(payload.get("config")))
     except ConfigError as e:
-        raise CheckpointError(f"{file}: invalid config in checkpoint ({e})") from None
+        raise CheckpointError(
+            f"{file}: invalid config in checkpoint ({e}; {written}, this is {__version__})"
+        ) from None
     if config.model.method != payload["method"]:
         raise CheckpointError(f"{file}: method and config disagree")
     model_state, step = payload.get("model"), payload.get("step")

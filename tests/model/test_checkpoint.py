@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import pickle
+import re
 from dataclasses import replace
 from pathlib import Path
 
@@ -49,7 +50,10 @@ def test_round_trip_from_a_file_or_a_run_directory(tmp_path: Path) -> None:
     ("changes", "message"),
     [
         ({"format": "something-else"}, "not a coperception-uavs checkpoint"),
-        ({"format_version": 99}, "format version 99"),
+        (
+            {"format_version": 99, "package_version": "9.9"},
+            r"another version \(format version 99, written by coperception-uavs 9.9\)",
+        ),
         ({"method": "yolo"}, "unknown method"),
         ({"config": {"model": {"grid": {"range_m": -1}}}}, "invalid config"),
         ({"method": "no_collab"}, "method and config disagree"),
@@ -66,7 +70,7 @@ def test_never_runs_what_a_file_carries(tmp_path: Path) -> None:
     marker = tmp_path / "pwned"
     path = tmp_path / "evil.pt"
     torch.save({"format": checkpoint.FORMAT, "x": _Payload(marker)}, path)
-    with pytest.raises(checkpoint.CheckpointError, match="not a readable checkpoint"):
+    with pytest.raises(checkpoint.CheckpointError, match="objects that a safe load refuses"):
         checkpoint.load(path)
     assert not marker.exists()
     (tmp_path / "plain.pkl").write_bytes(pickle.dumps(_Payload(marker)))
@@ -80,17 +84,45 @@ def test_missing_and_garbage_paths(tmp_path: Path) -> None:
         checkpoint.load(tmp_path / "nope.pt")
     with pytest.raises(checkpoint.CheckpointError, match="run directory has no"):
         checkpoint.load(tmp_path)
-    (tmp_path / "junk.pt").write_bytes(b"not a zip file at all")
-    with pytest.raises(checkpoint.CheckpointError, match="not a readable checkpoint"):
+    (tmp_path / "junk.pt").write_bytes(bytes(range(256)))
+    with pytest.raises(
+        checkpoint.CheckpointError, match=r"junk.pt: not a checkpoint \(not a torch"
+    ):
         checkpoint.load(tmp_path / "junk.pt")
 
 
 def test_a_text_file_is_not_a_checkpoint(tmp_path: Path) -> None:
     notes = tmp_path / "notes.txt"
-    for text in ("hello world\n", "]]]\n", ""):
+    for text, what in [
+        ("hello world\n", r"not a checkpoint \(a text file\)"),
+        ("]]]\n", r"not a checkpoint \(a text file\)"),
+        ("", r"an empty file \(0 bytes\), not a checkpoint"),
+    ]:
         notes.write_text(text)
-        with pytest.raises(checkpoint.CheckpointError, match="notes.txt: not a readable"):
+        with pytest.raises(checkpoint.CheckpointError) as refused:
             checkpoint.load(notes)
+        assert re.fullmatch(f"{re.escape(str(notes))}: {what}", str(refused.value))
+
+
+def test_a_truncated_checkpoint_says_how_much_is_missing(tmp_path: Path) -> None:
+    path = _saved(tmp_path / "c.pt")
+    whole = path.read_bytes()
+    assert torch.load(path, weights_only=True)["file_bytes"] == f"{len(whole):020d}"
+    for kept in (len(whole) // 2, len(whole) - 1, 200):
+        path.write_bytes(whole[:kept])
+        with pytest.raises(checkpoint.CheckpointError) as refused:
+            checkpoint.load(path)
+        expected = f"{path}: a truncated checkpoint ({kept} bytes read, {len(whole)} expected)"
+        assert str(refused.value) == expected
+    payload = torch.load(_saved(tmp_path / "older.pt"), weights_only=True)
+    del payload["file_bytes"]  # written before the field
+    torch.save(payload, path)
+    path.write_bytes(path.read_bytes()[:-100])
+    with pytest.raises(checkpoint.CheckpointError) as refused:
+        checkpoint.load(path)
+    assert str(refused.value).endswith(
+        f"truncated checkpoint ({len(path.read_bytes())} bytes read, its end is missing)"
+    )
 
 
 def test_backbone_weights_go_to_any_method_of_the_same_shape(tmp_path: Path) -> None:

@@ -99,14 +99,14 @@ def test_a_foreign_or_truncated_checkpoint_is_one_line(
     text = tmp_path / "notes.txt"
     text.write_text("hello, this is not a checkpoint\n")
     code, err = _cpuav_train(capsys, tiny_dataset, tmp_path / "a", "--frozen-encoder", str(text))
-    assert code == 2 and len(err) == 1 and "notes.txt: not a readable checkpoint" in err[0]
+    assert code == 2 and len(err) == 1 and "notes.txt: not a checkpoint (a text file)" in err[0]
     config = _config(tmp_path, steps=2)
     run = tmp_path / "run"
     assert _cpuav_train(capsys, tiny_dataset, run, "--config", str(config))[0] == 0
     payload = (run / checkpoint.LATEST).read_bytes()
     (run / checkpoint.LATEST).write_bytes(payload[: len(payload) // 2])
     code, err = _cpuav_train(capsys, tiny_dataset, run, "--resume", "--steps", "4")
-    assert code == 2 and len(err) == 1 and "not a readable checkpoint" in err[0]
+    assert code == 2 and len(err) == 1 and "a truncated checkpoint (" in err[0]
 
 
 @pytest.mark.parametrize(("fault", "workers"), [("missing", 0), ("truncated", 1)])
