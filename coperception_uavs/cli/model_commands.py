@@ -151,11 +151,11 @@ def train_config(args: argparse.Namespace):
 
 
 def evaluate(checkpoints, data, out, split, sweep, device, version, layout=None) -> list:
-    """Evaluate ``checkpoints`` over ``sweep`` with a progress bar (samples of every setting,
-    with a total and an ETA); print the summary table and where the files went."""
+    """Evaluate ``checkpoints`` over ``sweep`` with a progress bar (frames: each sample at each
+    setting, with a total and an ETA); print the summary table and where the files went."""
     from model.scoring import evaluation
 
-    with progress_bar("evaluate", "sample") as on_progress:
+    with progress_bar("evaluate", "frame") as on_progress:
         rows = evaluation.evaluate_checkpoints(
             checkpoints,
             data,

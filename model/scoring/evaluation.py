@@ -330,8 +330,8 @@ def evaluate_checkpoints(
     """Evaluate every checkpoint over its sweep; write results.json, table.md, the plots and
     ``predictions/<run>/<setting>.json`` (``model.config.PREDICTIONS``) into ``out_dir``.
 
-    ``layout`` names the dataset's layout (None: detected); ``on_progress(samples_done,
-    samples_total)`` is called after each sample.
+    ``layout`` names the dataset's layout (None: detected); ``on_progress(frames_done,
+    frames_total)`` is called after each frame: one sample at one setting of one checkpoint.
     """
     from model.runtime.data import resolve_device
 

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import replace
 from pathlib import Path
 
@@ -330,6 +331,9 @@ def test_cpuav_evaluate_threshold_selection_then_render(
     assert not (tmp_path / "bad").exists()
     out = tmp_path / "eval"
     assert cli.main([*common, "--out", str(out), "--threshold", "0.3"]) == 0
+    frames = 2 * evaluation.split_size(tiny_dataset, "train", None)  # the row and its control
+    bar = capsys.readouterr().err.strip().splitlines()[-1]
+    assert re.search(rf"\b{frames}/{frames} \[.*(frame/s|s/frame)\]", bar), bar
     row, control = read_results(out / "results.json")
     assert (row.selection, row.threshold) == ("threshold", 0.3)
     assert (control.budget, control.rounds, control.honest_bytes) == (0.0, 1, 0.0)
