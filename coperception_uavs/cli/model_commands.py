@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 from pathlib import Path
 
@@ -16,6 +17,7 @@ from coperception_uavs.cli.args import (
     unit_float,
 )
 from coperception_uavs.cli.dataset_commands import add_layout_arg
+from coperception_uavs.cli.outputs import check_output_folder
 from coperception_uavs.core.errors import UserError
 
 
@@ -41,20 +43,22 @@ def cmd_train(args: argparse.Namespace) -> int:
         layouts.check_layout(args.layout)
     from model.methods.registry import method
     from model.training import train
+    from model.training.run_dir import removed_unless_checkpointed
 
     cfg = train_config(args)  # the config and the run directory are checked before the data
     method(cfg.model.method)
+    run_dir = contextlib.nullcontext()  # under torchrun, rank 0 owns the run directory
     if _is_first_rank():
-        train.check_run_dir(Path(args.out), args.resume)
-    layout = dataset_layout(args.data, args.version, args.layout)
-    with StepBar("train") as bar:
+        check_output_folder(args.out)
+        run_dir = removed_unless_checkpointed(Path(args.out), args.resume)
+    with run_dir, StepBar("train") as bar:
         summary = train.train(
             args.data,
             args.out,
             cfg,
             device=args.device,
             version=args.version,
-            layout=layout,
+            layout=dataset_layout(args.data, args.version, args.layout),
             resume=args.resume,
             tensorboard=args.tensorboard,
             on_step=bar.update,
@@ -147,11 +151,11 @@ def train_config(args: argparse.Namespace):
 
 
 def evaluate(checkpoints, data, out, split, sweep, device, version, layout=None) -> list:
-    """Evaluate ``checkpoints`` over ``sweep`` with a progress bar (samples of every setting,
-    with a total and an ETA); print the summary table and where the files went."""
+    """Evaluate ``checkpoints`` over ``sweep`` with a progress bar (frames: each sample at each
+    setting, with a total and an ETA); print the summary table and where the files went."""
     from model.scoring import evaluation
 
-    with progress_bar("evaluate", "sample") as on_progress:
+    with progress_bar("evaluate", "frame") as on_progress:
         rows = evaluation.evaluate_checkpoints(
             checkpoints,
             data,
@@ -181,6 +185,7 @@ def _selection(args: argparse.Namespace) -> tuple[str | None, float | None]:
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
+    check_output_folder(args.out)
     from model.scoring import evaluation
 
     defaults = evaluation.Sweep()
@@ -279,6 +284,7 @@ def _fraction(text: str) -> float:
 
 
 def cmd_explain(args: argparse.Namespace) -> int:
+    check_output_folder(args.out)
     from devkit.explain_figure import draw_explanation, write_arrays
     from model.runtime.data import resolve_device
     from model.scoring.explain import explain
