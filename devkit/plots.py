@@ -2,19 +2,29 @@
 and the robustness to localisation noise. Matplotlib (Agg), PNG, each written atomically.
 
 The rows are :class:`model.results.rows.ResultRow` (the devkit sits below the model, so it reads
-them through the :class:`PlotRow` protocol). Every AP axis starts at 0, so that the height of
-a point is its AP and gaps between methods are not magnified.
+them through the :class:`PlotRow` protocol, each row's ``style`` the colour and marker that the
+method registry gives it); ``name`` says how a row's series is called in the legend
+(:func:`model.results.rows.naming`: one series per run, each its own entry). Where runs of one
+method share its colour, the later ones are shaded darker and lighter. Every AP axis starts at
+0, so that the height of a point is its AP and gaps between methods are not magnified.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Protocol
 
 import numpy as np
 
 from coperception_uavs.core.io import atomic_path
+
+
+class Style(Protocol):
+    """How a method is drawn: a matplotlib colour and marker."""
+
+    color: str
+    marker: str
 
 
 class PlotRow(Protocol):
@@ -24,6 +34,8 @@ class PlotRow(Protocol):
     def title(self) -> str: ...
     @property
     def budgeted(self) -> bool: ...
+    @property
+    def style(self) -> Style: ...
 
     method: str
     variant: str
@@ -41,6 +53,14 @@ TRADEOFF_LABEL = (
     "communication per frame (log2 bytes; filled: the paper's convention, hollow: honest bytes)"
 )
 AP_LABEL = "AP@0.5 (%)"
+#: How much a further run of one method is mixed towards black, white, black, ...
+SHADES = (0.0, -0.4, 0.4, -0.65, 0.65)
+
+Name = Callable[[PlotRow], str]
+
+
+def _title(row: PlotRow) -> str:
+    return row.title
 
 
 def _figure():
@@ -58,7 +78,7 @@ def _save(plt, fig, ax, path: Path, xlabel: str) -> None:
     ax.set_xlabel(xlabel)
     ax.set_ylabel(AP_LABEL)
     heights = [np.asarray(line.get_ydata(), float) for line in ax.lines]
-    heights += [np.asarray(points.get_offsets(), float)[:, 1] for points in ax.collections]
+    heights += [np.asarray(c.get_offsets(), float).reshape(-1, 2)[:, 1] for c in ax.collections]
     values = np.concatenate([np.zeros(1), *heights])
     top = float(np.nanmax(values)) if np.isfinite(values).any() else 0.0
     ax.set_ylim(0, max(1.0, 1.1 * top))  # an empty plot still reads 0 to 1
@@ -90,46 +110,69 @@ def _curve(rows: Sequence[PlotRow], rounds: int = 1, smoothing: bool = True) -> 
     return sorted(chosen, key=lambda r: r.paper_log2_bytes)
 
 
-def _line(ax, rows: Sequence[PlotRow], style: str, **kwargs) -> None:
-    for title in sorted({r.title for r in rows}):
-        own = [r for r in rows if r.title == title]
-        label = kwargs.pop("label", title)
-        ax.plot(
-            [r.paper_log2_bytes for r in own], [_ap(r) for r in own], style, label=label, **kwargs
-        )
+def _series(rows: Sequence[PlotRow], name: Name) -> dict[str, list[PlotRow]]:
+    """Rows by series name, the names sorted."""
+    series: dict[str, list[PlotRow]] = {}
+    for row in rows:
+        series.setdefault(name(row), []).append(row)
+    return dict(sorted(series.items()))
 
 
-def tradeoff(rows: Sequence[PlotRow], path: Path) -> None:
-    """AP@0.5 against log2 communication: the budgeted method's curve from one model (filter on
-    and off), the others as points (noise-free, one round, no ablation variants); each in the
-    paper's byte convention (filled) and in honest bytes (hollow, dotted)."""
+def series_colours(series: dict[str, list[PlotRow]]) -> dict[str, tuple[float, float, float]]:
+    """An RGB colour per series: its method's registry colour, shaded (:data:`SHADES`) for each
+    further series of that colour."""
+    from matplotlib.colors import to_rgb
+
+    colours, seen = {}, {}
+    for title, own in series.items():
+        base = to_rgb(own[0].style.color)
+        k = seen[base] = seen.get(base, -1) + 1
+        shade = SHADES[k % len(SHADES)]
+        target = 0.0 if shade < 0 else 1.0
+        colours[title] = tuple(float(c + abs(shade) * (target - c)) for c in base)
+    return colours
+
+
+def _draw(ax, rows: Sequence[PlotRow], bytes_field: str, style: str, **kwargs) -> None:
+    """A line of ``rows`` (AP against their ``bytes_field``), if there are any."""
+    if rows:
+        ax.plot([getattr(r, bytes_field) for r in rows], [_ap(r) for r in rows], style, **kwargs)
+
+
+def tradeoff(rows: Sequence[PlotRow], path: Path, name: Name = _title) -> None:
+    """AP@0.5 against log2 communication: each budgeted series' curve (filter on, and off
+    dashed), the other methods as points (noise-free, one round, no ablation variants); each
+    in the paper's byte convention (filled) and in honest bytes (hollow, dotted)."""
     plt, fig, ax = _figure()
-    curve = _curve(rows)
-    _line(ax, curve, "o-", color="tab:red", zorder=3)
-    if curve:
-        ax.plot(
-            [r.honest_log2_bytes for r in curve],
-            [_ap(r) for r in curve],
-            "o:",
-            color="tab:red",
-            markerfacecolor="none",
-            alpha=0.7,
-            zorder=3,
-            label=f"{curve[0].title}, honest bytes",
+    points = _series(
+        [
+            r
+            for r in rows
+            if not r.budgeted and not r.variant and r.loc_noise_m == 0 and r.rounds == 1
+        ],
+        name,
+    )
+    curves, off = _series(_curve(rows), name), _series(_curve(rows, smoothing=False), name)
+    colour = series_colours({**off, **curves, **points})
+    for title in sorted({*curves, *off}):
+        own, c = curves.get(title, []), colour[title]
+        marker = (own or off[title])[0].style.marker
+        _draw(ax, own, "paper_log2_bytes", "-", marker=marker, color=c, label=title)
+        honest = sorted(
+            (r for r in own if r.honest_log2_bytes > 0), key=lambda r: r.honest_log2_bytes
         )
-    off = _curve(rows, smoothing=False)
-    if off:
-        _line(ax, off, "x--", color="tab:red", alpha=0.6, label=f"{off[0].title}, no filter")
-    points = [
-        r for r in rows if not r.budgeted and not r.variant and r.loc_noise_m == 0 and r.rounds == 1
-    ]
-    for title in sorted({r.title for r in points}):
-        own = [r for r in points if r.title == title]
-        paper = ax.scatter(
+        style = dict(color=c, marker=marker, markerfacecolor="none", alpha=0.7)
+        _draw(ax, honest, "honest_log2_bytes", ":", label=f"{title}, honest bytes", **style)
+        style = dict(color=c, alpha=0.6, label=f"{title}, no filter")
+        _draw(ax, off.get(title, []), "paper_log2_bytes", "x--", **style)
+    for title, own in points.items():
+        marker = own[0].style.marker
+        ax.scatter(
             [r.paper_log2_bytes for r in own],
             [_ap(r) for r in own],
             s=50,
-            marker="s",
+            marker=marker,
+            color=colour[title],
             label=title,
             zorder=4,
         )
@@ -138,44 +181,47 @@ def tradeoff(rows: Sequence[PlotRow], path: Path) -> None:
             [r.honest_log2_bytes for r in honest],
             [_ap(r) for r in honest],
             s=50,
-            marker="s",
+            marker=marker,
             facecolors="none",
-            edgecolors=paper.get_facecolor(),
+            edgecolors=[colour[title]],
             zorder=4,
         )
     _save(plt, fig, ax, path, TRADEOFF_LABEL)
 
 
-def multiround(rows: Sequence[PlotRow], path: Path) -> None:
-    """The budgeted method's AP@0.5 against communication for each number of rounds."""
+def multiround(rows: Sequence[PlotRow], path: Path, name: Name = _title) -> None:
+    """Each budgeted series' AP@0.5 against communication for each number of rounds."""
     plt, fig, ax = _figure()
     for rounds in sorted({r.rounds for r in rows if r.budgeted}):
-        curve = _curve(rows, rounds)
-        if curve:
-            plural = "s" if rounds > 1 else ""
-            _line(ax, curve, "o-", label=f"{curve[0].title}, {rounds} round{plural}")
+        plural = "s" if rounds > 1 else ""
+        for title, own in _series(_curve(rows, rounds), name).items():
+            x, y = [r.paper_log2_bytes for r in own], [_ap(r) for r in own]
+            ax.plot(x, y, "o-", label=f"{title}, {rounds} round{plural}")
     _save(plt, fig, ax, path, COMM_LABEL)
 
 
-def locnoise(rows: Sequence[PlotRow], path: Path) -> None:
-    """AP@0.5 against the localisation-noise std, per method (one round, filter on, its
+def locnoise(rows: Sequence[PlotRow], path: Path, name: Name = _title) -> None:
+    """AP@0.5 against the localisation-noise std, per series (one round, filter on, its
     largest budget)."""
     plt, fig, ax = _figure()
-    for title in sorted({r.title for r in rows if not r.variant}):
-        own = [r for r in rows if r.title == title and r.rounds == 1 and r.smoothing]
-        budget = max((r.budget for r in own), default=1.0)
+    chosen = _series([r for r in rows if not r.variant and r.rounds == 1 and r.smoothing], name)
+    colour = series_colours(chosen)
+    for title, own in chosen.items():
+        budget = max(r.budget for r in own)
         own = sorted((r for r in own if r.budget == budget), key=lambda r: r.loc_noise_m)
         if len(own) > 1:
-            ax.plot([r.loc_noise_m for r in own], [_ap(r) for r in own], "o-", label=title)
+            x, y = [r.loc_noise_m for r in own], [_ap(r) for r in own]
+            ax.plot(x, y, "-", marker=own[0].style.marker, color=colour[title], label=title)
     _save(plt, fig, ax, path, "localisation noise std (m)")
 
 
 PLOTS = {"tradeoff.png": tradeoff, "multiround.png": multiround, "locnoise.png": locnoise}
 
 
-def write_plots(rows: Sequence[PlotRow], out_dir: str | Path) -> list[Path]:
-    """Every plot of :data:`PLOTS` into ``out_dir``; returns their paths."""
+def write_plots(rows: Sequence[PlotRow], out_dir: str | Path, name: Name = _title) -> list[Path]:
+    """Every plot of :data:`PLOTS` into ``out_dir``, its series named by ``name`` (default: the
+    row's title); returns their paths."""
     out = Path(out_dir)
-    for name, draw in PLOTS.items():
-        draw(rows, out / name)
-    return [out / name for name in PLOTS]
+    for file_name, draw in PLOTS.items():
+        draw(rows, out / file_name, name)
+    return [out / file_name for file_name in PLOTS]

@@ -4,14 +4,14 @@ table.md). Rows feed the tables, the plots (:mod:`devkit.plots`) and the benchma
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
 from coperception_uavs.core import io
 from devkit.evaluate import json_safe
-from model.methods.registry import METHODS
+from model.methods.registry import METHODS, PlotStyle
 
 #: The AP breakdowns a row keeps (keys of :func:`devkit.evaluate.evaluate_frames`).
 BREAKDOWNS = ("by_visibility", "by_altitude", "by_formation", "by_town")
@@ -61,6 +61,11 @@ class ResultRow:
         return f"{title} {self.variant}" if self.variant else title
 
     @property
+    def style(self) -> PlotStyle:
+        """How plots draw the row's method (grey dots for one the registry does not know)."""
+        return METHODS[self.method].style if self.method in METHODS else PlotStyle("tab:gray", "o")
+
+    @property
     def budgeted(self) -> bool:
         """Whether the budget, the rounds and the filter apply (selected cells are sent)."""
         return self.method in METHODS and METHODS[self.method].budgeted
@@ -76,6 +81,20 @@ class ResultRow:
         for key in ("ap30", "ap50", "ap70"):
             values[key] = math.nan if values.get(key) is None else values[key]
         return cls(**values)
+
+
+def naming(rows: Sequence[ResultRow]) -> Callable[[ResultRow], str]:
+    """How tables and plots name a row among ``rows``: its title, followed by its run where rows
+    of several runs share that title ("Where2comm (w2c)" beside "Where2comm (w2c-long)")."""
+    runs: dict[str, set[str]] = {}
+    for row in rows:
+        runs.setdefault(row.title, set()).add(row.run)
+
+    def name(row: ResultRow) -> str:
+        shared = len(runs.get(row.title, ())) > 1
+        return f"{row.title} ({row.run})" if shared and row.run else row.title
+
+    return name
 
 
 def _order(row: ResultRow) -> tuple:
@@ -105,11 +124,11 @@ def _percent(value: float) -> str:
     return "–" if value is None or not math.isfinite(value) else f"{100 * value:.2f}"
 
 
-def _cells(row: ResultRow) -> list[str]:
+def _cells(row: ResultRow, name: str) -> list[str]:
     budgeted = row.budgeted
     selection = "top-k" if row.selection == "topk" else f"> {row.threshold:g}"
     return [
-        row.title,
+        name,
         f"{row.budget:g}" if budgeted else "–",
         str(row.rounds),
         ("on" if row.smoothing else "off") if budgeted else "–",
@@ -130,12 +149,14 @@ TABLE_HEADER = (
 
 
 def format_table(rows: Sequence[ResultRow]) -> str:
-    """Markdown table, one line per row in the given order: every row says its budget, rounds,
-    filter, selection and noise; communication per frame in the paper's log2 bytes and in
+    """Markdown table, one line per row in the given order: every row says its method (and its
+    run where several runs share one, :func:`naming`), budget, rounds, filter, selection and
+    noise; communication per frame in the paper's log2 bytes and in
     honest bytes ("–" where nothing is sent or a setting does not apply); AP in percent
     (results.json keeps fractions)."""
+    name = naming(rows)
     lines = [TABLE_HEADER, "|---|" + "---:|" * 10]
-    lines += ["| " + " | ".join(_cells(row)) + " |" for row in rows]
+    lines += ["| " + " | ".join(_cells(row, name(row))) + " |" for row in rows]
     return "\n".join(lines) + "\n"
 
 

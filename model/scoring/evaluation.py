@@ -39,7 +39,15 @@ from devkit.targets import Detections, bev_boxes_to_global
 from model.communication.messages import log2_bytes
 from model.config import DEFAULT_BUDGETS, CommConfig, RunConfig
 from model.methods.registry import MethodSpec, method, spec_of
-from model.results.rows import BREAKDOWNS, ResultRow, format_table, table3_rows, write_results
+from model.results.rows import (
+    BREAKDOWNS,
+    ResultRow,
+    format_table,
+    naming,
+    table3_rows,
+    write_results,
+)
+from model.runtime.checkpoint import LATEST
 from model.runtime.data import CachedFeatures
 from model.scoring.infer import SamplePrediction, Setting, load_detector, predict
 
@@ -306,12 +314,18 @@ def predictions_json(
     return {"meta": meta, "results": results}
 
 
-def _run_labels(checkpoints: Sequence[str | Path]) -> list[str]:
-    """A distinct label per checkpoint: its run folder's (or file's) name."""
-    labels: list[str] = []
-    for path in checkpoints:
-        name = Path(path).stem or "run"
-        labels.append(name if name not in labels else f"{name}-{len(labels)}")
+def run_labels(checkpoints: Sequence[str | Path]) -> list[str]:
+    """A distinct label per checkpoint, fit for a folder name: its run folder's name (a file's
+    own name, but the folder's for a run's checkpoint file); where two are alike, led by their
+    parent folder's name ("a-w2c" beside "b-w2c"); still alike, "-2", "-3", ..."""
+    runs = [Path(p).parent if Path(p).name == LATEST else Path(p) for p in checkpoints]
+    names = [(r.stem if r.suffix == ".pt" else r.name) or r.absolute().name for r in runs]
+    labels, seen = [], Counter[str]()
+    for name, run in zip(names, runs, strict=True):
+        parent = run.absolute().parent.name
+        label = f"{parent}-{name}" if names.count(name) > 1 and parent else name
+        seen[label] += 1
+        labels.append(label if seen[label] == 1 else f"{label}-{seen[label]}")
     return labels
 
 
@@ -342,7 +356,7 @@ def evaluate_checkpoints(
     loaded = [load_detector(path, torch_device) for path in checkpoints]
     plan = [
         (label, detector, cfg, s)
-        for label, (detector, cfg) in zip(_run_labels(checkpoints), loaded, strict=True)
+        for label, (detector, cfg) in zip(run_labels(checkpoints), loaded, strict=True)
         for s in settings(method(cfg.model.method), sweep, cfg.model.comm)
     ]
     total, done = len(plan) * split_size(data, split, version, layout), [0]
@@ -356,7 +370,7 @@ def evaluate_checkpoints(
     agents = split_agents(data, split, version, layout) if max(count.values(), default=0) > 1 else 0
     caches = {
         label: shared_features(detector, cfg, count[label], agents)
-        for label, (detector, cfg) in zip(_run_labels(checkpoints), loaded, strict=True)
+        for label, (detector, cfg) in zip(run_labels(checkpoints), loaded, strict=True)
     }
     rows: list[ResultRow] = []
     for label, detector, cfg, setting in plan:
@@ -378,7 +392,7 @@ def evaluate_checkpoints(
             payload = predictions_json(predictions, cfg, setting, label)
             io.write_json(out / "predictions" / label / f"{setting.slug}.json", payload)
     write_results(rows, out)
-    plots.write_plots(rows, out)
+    plots.write_plots(rows, out, name=naming(rows))
     return rows
 
 
