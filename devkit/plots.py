@@ -6,7 +6,10 @@ them through the :class:`PlotRow` protocol, each row's ``style`` the colour and 
 method registry gives it); ``name`` says how a row's series is called in the legend
 (:func:`model.results.rows.naming`: one series per run, each its own entry). Where runs of one
 method share its colour, the later ones are shaded darker and lighter. Every AP axis starts at
-0, so that the height of a point is its AP and gaps between methods are not magnified.
+0, so that the height of a point is its AP and gaps between methods are not magnified; points at
+0 are drawn whole, over the axis. What sends nothing (no collaboration) has no place on a
+log-bytes axis: the trade-off draws it as a horizontal reference line at its AP. The legend
+sits outside the axes, on the right.
 """
 
 from __future__ import annotations
@@ -50,7 +53,7 @@ class PlotRow(Protocol):
 
 COMM_LABEL = "communication volume per frame (log2 bytes)"
 TRADEOFF_LABEL = (
-    "communication per frame (log2 bytes; filled: the paper's convention, hollow: honest bytes)"
+    "communication per frame (log2 bytes)\nfilled: the paper's convention, hollow: honest bytes"
 )
 AP_LABEL = "AP@0.5 (%)"
 #: How much a further run of one method is mixed towards black, white, black, ...
@@ -69,7 +72,7 @@ def _figure():
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=110)
+    fig, ax = plt.subplots(figsize=(8.4, 4.4), dpi=110, layout="constrained")
     ax.grid(alpha=0.3)
     return plt, fig, ax
 
@@ -82,9 +85,11 @@ def _save(plt, fig, ax, path: Path, xlabel: str) -> None:
     values = np.concatenate([np.zeros(1), *heights])
     top = float(np.nanmax(values)) if np.isfinite(values).any() else 0.0
     ax.set_ylim(0, max(1.0, 1.1 * top))  # an empty plot still reads 0 to 1
+    for artist in [*ax.lines, *ax.collections]:
+        artist.set_clip_on(False)  # a marker at AP 0 is drawn whole, over the axis
+        artist.set_zorder(max(artist.get_zorder(), 3))  # above the spines (2.5)
     if ax.get_legend_handles_labels()[0]:
-        ax.legend(fontsize=8)
-    fig.tight_layout()
+        fig.legend(loc="outside right upper", fontsize=8)
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png")
     plt.close(fig)
@@ -142,7 +147,8 @@ def _draw(ax, rows: Sequence[PlotRow], bytes_field: str, style: str, **kwargs) -
 def tradeoff(rows: Sequence[PlotRow], path: Path, name: Name = _title) -> None:
     """AP@0.5 against log2 communication: each budgeted series' curve (filter on, and off
     dashed), the other methods as points (noise-free, one round, no ablation variants); each
-    in the paper's byte convention (filled) and in honest bytes (hollow, dotted)."""
+    in the paper's byte convention (filled) and in honest bytes (hollow, dotted). A method that
+    sends nothing is a dashed horizontal line at its AP, in its colour."""
     plt, fig, ax = _figure()
     points = _series(
         [
@@ -154,6 +160,11 @@ def tradeoff(rows: Sequence[PlotRow], path: Path, name: Name = _title) -> None:
     )
     curves, off = _series(_curve(rows), name), _series(_curve(rows, smoothing=False), name)
     colour = series_colours({**off, **curves, **points})
+    silent = {t: own for t, own in points.items() if all(r.paper_log2_bytes <= 0 for r in own)}
+    for title, own in silent.items():
+        label = f"{title} (sends nothing)"
+        ax.axhline(_ap(own[0]), color=colour[title], linestyle="--", linewidth=1.4, label=label)
+    points = {t: own for t, own in points.items() if t not in silent}
     for title in sorted({*curves, *off}):
         own, c = curves.get(title, []), colour[title]
         marker = (own or off[title])[0].style.marker
