@@ -70,6 +70,7 @@ class Explanation:
     after_boxes: np.ndarray
     after_scores: np.ndarray
     gt_boxes: np.ndarray
+    heading_rad: np.ndarray  # <float: A> each agent's heading, from east (+x) towards north (+y)
 
     def arrays(self) -> dict[str, np.ndarray]:
         """Every field as an array (what the figure draws; saved as ``explain.npz``)."""
@@ -133,6 +134,7 @@ def explain_sample(
     )
     view = schema.DIRECTIONS.index(camera)
     grid = cfg.model.grid
+    pose = inputs.ego2global.double().numpy()
     return Explanation(
         sample_token=item["sample_token"],
         ego=ego,
@@ -155,6 +157,7 @@ def explain_sample(
         after_boxes=after[0],
         after_scores=after[1],
         gt_boxes=item["gt_boxes"][ego].double().numpy(),
+        heading_rad=np.arctan2(pose[:, 1, 0], pose[:, 0, 0]),
     )
 
 
