@@ -29,7 +29,7 @@ from coperception_uavs.core import geometry, schema
 from coperception_uavs.core.config import FlightSpec, SwarmConfig
 from coperception_uavs.core.errors import ConfigError
 from generator.scene.clearance import MIN_ROOM_M, Clearance, ObstacleMap
-from generator.scene.formations import FORMATION_SHAPES
+from generator.scene.formations import FORMATION_SHAPES, largest_swarm, reach_m
 from generator.scene.routes import Motion, Route, planar_states
 
 # --------------------------------------------------------------------------- the flight
@@ -129,14 +129,21 @@ def plan_flight(
                 f"unknown shape {spec.shape!r}; allowed: {', '.join(FORMATION_SHAPES)}"
             )
         offsets = FORMATION_SHAPES[spec.shape](cfg.num_uavs, cfg.spacing_m)
-        radius = float(np.linalg.norm(offsets, axis=1).max())
-        box = _roaming_box(half, radius + MIN_ROOM_M, radius, spec.altitude_m, "swarm.spacing_m")
+        radius = reach_m(offsets)
+        if half < radius + MIN_ROOM_M:
+            raise _formation_error(spec.shape, cfg, radius, half)
+        box = _roaming_box(half, radius + MIN_ROOM_M, radius, spec.altitude_m)
         motions = (_reference_motion(rng, cfg.speed_mps, box, offsets, clearance, duration_s),)
         shape = spec.shape
     else:
         grid = _sector_grid(cfg.num_uavs)
         needed = max(grid) * (cfg.min_separation_m + _MIN_CELL_M) / 2.0
-        box = _roaming_box(half, needed, 0.0, spec.altitude_m, "swarm.min_separation_m")
+        if half < needed:
+            raise ConfigError(
+                "swarm.min_separation_m",
+                f"the swarm needs a town of at least {2 * needed:.0f} m, got {2 * half:.0f} m",
+            )
+        box = _roaming_box(half, needed, 0.0, spec.altitude_m)
         motions = _dynamic_motions(rng, cfg, box, grid, duration_s, clearance)
         offsets = np.zeros((cfg.num_uavs, 2))
         shape = "none"
@@ -152,12 +159,21 @@ def plan_flight(
     )
 
 
-def _roaming_box(half: float, needed: float, radius: float, margin: float, key: str) -> float:
-    """Half-size of the square the routes' control points may use, inside the town's ``half``."""
-    if half < needed:
-        raise ConfigError(
-            key, f"the swarm needs a town of at least {2 * needed:.0f} m, got {2 * half:.0f} m"
-        )
+def _formation_error(shape: str, cfg: SwarmConfig, radius: float, half: float) -> ConfigError:
+    """The town cannot hold this formation: say how many UAVs it can hold at that spacing."""
+    fits = largest_swarm(shape, cfg.spacing_m, half - MIN_ROOM_M, cfg.num_uavs)
+    return ConfigError(
+        "swarm.num_uavs",
+        f"a {shape} of {cfg.num_uavs} UAVs {cfg.spacing_m:g} m apart reaches {radius:.0f} m from "
+        f"its centre and needs a town of at least {2 * (radius + MIN_ROOM_M):.0f} m, got "
+        f"{2 * half:.0f} m: the town holds at most {fits} at that spacing "
+        "(lower swarm.num_uavs or swarm.spacing_m, or raise town.extent_m)",
+    )
+
+
+def _roaming_box(half: float, needed: float, radius: float, margin: float) -> float:
+    """Half-size of the square the routes' control points may use, inside the town's ``half``
+    (at least ``needed``)."""
     return half - radius - min(margin, half - needed)
 
 
@@ -194,8 +210,7 @@ def _reference_motion(
         motion = Motion(_loop(rng, lo, hi), 0.0, speed_mps)
         if clearance.keeps("discipline", (motion,), offsets, duration_s):
             return motion
-    reach = float(np.linalg.norm(offsets, axis=1).max())
-    square = clearance.square(np.full(2, -box), np.full(2, box), reach)
+    square = clearance.square(np.full(2, -box), np.full(2, box), reach_m(offsets))
     if square is None:
         raise ConfigError(
             "swarm.clearance_m",

@@ -194,6 +194,18 @@ def test_refuses_a_foreign_non_empty_directory(tmp_path: Path) -> None:
         pipeline.generate(tiny_config(), seed=TINY_SEED, out=tmp_path)
 
 
+def test_refuses_a_swarm_the_town_cannot_hold_before_any_work(tmp_path: Path) -> None:
+    out = tmp_path / "big"
+    big = ("--set", "swarm.num_uavs=16", "--set", "swarm.spacing_m=100")
+    done = subprocess.run(
+        [*_cli("generate", "--out", str(out)), *big], capture_output=True, text=True
+    )
+    assert done.returncode == 2
+    (line,) = done.stderr.strip().splitlines()
+    assert "swarm.num_uavs" in line and "holds at most" in line and "flight-0000" in line
+    assert not out.exists()
+
+
 def test_refuses_a_dataset_of_another_seed(tiny_dataset: Path) -> None:
     with pytest.raises(DatasetError, match="another identity .seed was 7, now 8.; resume"):
         pipeline.generate(tiny_config(), seed=TINY_SEED + 1, out=tiny_dataset, resume=True)

@@ -5,16 +5,19 @@ from __future__ import annotations
 
 import functools
 import pickle
+import re
 import time
+from dataclasses import replace
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
 from coperception_uavs.core import geometry, schema
-from coperception_uavs.core.config import FlightSpec, SwarmConfig, TownConfig
+from coperception_uavs.core.config import FlightSpec, RigConfig, SwarmConfig, TownConfig
 from coperception_uavs.core.errors import ConfigError
 from generator.scene.formations import FORMATION_SHAPES
+from generator.scene.rig import build_rig
 from generator.scene.swarm import SwarmFlight, plan_flight
 from generator.scene.town import Solid, Town, build_town
 
@@ -60,7 +63,7 @@ def test_registry_matches_schema():
 
 
 @pytest.mark.parametrize("shape", schema.FORMATION_SHAPES)
-@pytest.mark.parametrize("n", [1, 2, 3, 5, 8])
+@pytest.mark.parametrize("n", [1, 2, 3, 5, 8, 10, 16])
 def test_formation_shapes(shape, n):
     spacing = 40.0
     offsets = FORMATION_SHAPES[shape](n, spacing)
@@ -179,10 +182,32 @@ def test_swarm_sizes(num_uavs):
             )
 
 
-def test_swarm_too_big_for_town():
-    big = SwarmConfig(num_uavs=16, spacing_m=60.0)
-    with pytest.raises(ConfigError, match="swarm.spacing_m"):
-        _flight("discipline", "line_abreast", cfg=big)
+def _reach(offsets: np.ndarray) -> float:
+    return float(np.hypot(offsets[:, 0], offsets[:, 1]).max())
+
+
+@pytest.mark.parametrize("shape", schema.FORMATION_SHAPES)
+def test_swarm_too_big_for_town(shape):
+    """One error naming swarm.num_uavs and the most UAVs the town holds: that many fly, one more
+    does not."""
+    big = SwarmConfig(num_uavs=16, spacing_m=110.0)
+    with pytest.raises(ConfigError, match="swarm.num_uavs") as caught:
+        _flight("discipline", shape, cfg=big)
+    fits = int(re.search(r"holds at most (\d+) at that spacing", str(caught.value)).group(1))
+    assert 1 < fits < 16
+    assert _flight("discipline", shape, cfg=replace(big, num_uavs=fits)).num_uavs == fits
+    with pytest.raises(ConfigError, match="swarm.num_uavs"):
+        _flight("discipline", shape, cfg=replace(big, num_uavs=fits + 1))
+
+
+@pytest.mark.parametrize("shape", ["line_abreast", "column", "wedge"])
+def test_long_shapes_repeat_in_ranks(shape):
+    """Beyond five UAVs a line, a column or a wedge adds ranks instead of length: 16 of them
+    reach less than twice as far as 5, and no farther than 16 in a cross."""
+    offsets = {n: FORMATION_SHAPES[shape](n, 40.0) for n in (5, 10, 16)}
+    np.testing.assert_allclose(offsets[10][:5] - offsets[10][:5].mean(axis=0), offsets[5])
+    assert _reach(offsets[16]) < 2 * _reach(offsets[5])
+    assert _reach(offsets[16]) < _reach(FORMATION_SHAPES["cross"](16, 40.0))
 
 
 # --------------------------------------------------------------------------- clearance of the town's solids
@@ -312,3 +337,68 @@ def test_planning_is_fast():
         start = time.perf_counter()
         plan_flight(spec, town, CFG, DURATION_S, np.random.default_rng(1))
         assert time.perf_counter() - start < 2.0
+
+
+# --------------------------------------------------------------------------- every shape at every size
+SIZES = (3, 5, 10, 16)
+DEFAULT_TOWN_CFG = TownConfig(texture_m_per_px=0.5)  # the default 480 m town
+
+
+@functools.cache
+def _default_town(style: str) -> Town:
+    return build_town(style, DEFAULT_TOWN_CFG, np.random.default_rng(5))
+
+
+def _nadir_footprint(altitude_m: float) -> tuple[float, float]:
+    """Half-extents (body x, body y) of the BOTTOM camera's view of the ground ``altitude_m``
+    below, from its image corners cast through the rig's intrinsics and mount."""
+    bottom = next(c for c in build_rig(RigConfig()) if c.direction == "BOTTOM")
+    corners = np.array(
+        [[0, 0], [bottom.width, 0], [0, bottom.height], [bottom.width, bottom.height]]
+    )
+    rays = np.linalg.solve(bottom.intrinsic, np.c_[corners, np.ones(4)].T).T @ bottom.rotation.T
+    ground = rays * (altitude_m / -rays[:, 2:3])
+    return float(np.abs(ground[:, 0]).max()), float(np.abs(ground[:, 1]).max())
+
+
+def _footprints_connected(offsets: np.ndarray, half: tuple[float, float]) -> bool:
+    """Whether the UAVs' nadir rectangles (all with the formation's heading) overlap into one
+    group: a graph search over the pairs whose rectangles intersect."""
+    d = np.abs(offsets[:, None] - offsets[None])
+    overlaps = (d[..., 0] < 2 * half[0]) & (d[..., 1] < 2 * half[1])
+    reached, frontier = {0}, [0]
+    while frontier:
+        new = {int(j) for j in np.flatnonzero(overlaps[frontier].any(axis=0))} - reached
+        reached |= new
+        frontier = sorted(new)
+    return len(reached) == len(offsets)
+
+
+@pytest.mark.parametrize("num_uavs", SIZES)
+@pytest.mark.parametrize("shape", schema.FORMATION_SHAPES)
+def test_every_shape_holds_every_size(shape, num_uavs):
+    """At the default spacing, over the default town at 40 m: neighbours exactly one spacing
+    apart and no pair closer, nadir footprints overlapping into one group, clear of the
+    solids and inside the town, for the whole flight."""
+    cfg = SwarmConfig(num_uavs=num_uavs)
+    town = _default_town("downtown")
+    spec = FlightSpec(0, "downtown", ALTITUDE_M, "discipline", shape)
+    flight = plan_flight(spec, town, cfg, DURATION_S, np.random.default_rng(2))
+    positions = flight.positions_at(np.arange(0.0, DURATION_S, 0.25))
+    gaps = np.linalg.norm(positions[:, :, None] - positions[:, None], axis=-1)
+    gaps[:, np.arange(num_uavs), np.arange(num_uavs)] = np.inf
+    np.testing.assert_allclose(gaps.min(axis=2), cfg.spacing_m, atol=0.01)
+    assert _footprints_connected(flight.offsets, _nadir_footprint(ALTITUDE_M))
+    _assert_clear(town, flight, cfg)
+    assert np.abs(positions[..., :2]).max() <= DEFAULT_TOWN_CFG.extent_m / 2
+
+
+@pytest.mark.parametrize("num_uavs", SIZES)
+def test_dynamic_flights_keep_separation_at_every_size(num_uavs):
+    cfg = SwarmConfig(num_uavs=num_uavs)
+    town = _default_town("downtown")
+    spec = FlightSpec(0, "downtown", ALTITUDE_M, "dynamic", "none")
+    flight = plan_flight(spec, town, cfg, DURATION_S, np.random.default_rng(2))
+    dense = flight.positions_at(np.arange(0.0, DURATION_S, 0.05))
+    assert _pair_distances(dense).min() >= cfg.min_separation_m
+    _assert_clear(town, flight, cfg)
