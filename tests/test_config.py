@@ -17,11 +17,8 @@ def test_presets_load(name):
     cfg = config.preset(name)
     assert isinstance(cfg, GenerationConfig)
     assert config.resolve(name) == cfg
-    assert cfg.swarm.num_uavs == 5 and (cfg.rig.width, cfg.rig.height, cfg.rig.hfov_deg) == (
-        800,
-        450,
-        90.0,
-    )
+    assert cfg.swarm.num_uavs == (10 if name == "swarm10" else 5)
+    assert (cfg.rig.width, cfg.rig.height, cfg.rig.hfov_deg) == (800, 450, 90.0)
 
 
 def test_tiny_flight_plan():

@@ -252,6 +252,8 @@ class DatasetConfig:
     max_flights: int = 0
     samples_per_flight: int = 10
     sample_interval_s: float = 0.5
+    #: Unannotated frames between two keyframes (nuScenes sweeps: is_key_frame = false).
+    sweeps_per_sample: int = 0
     split_fractions: tuple[float, float, float] = (0.7, 0.15, 0.15)
 
     def __post_init__(self) -> None:
@@ -298,6 +300,9 @@ class DatasetConfig:
             0.05 <= self.sample_interval_s <= 60,
             "dataset.sample_interval_s",
             "must be in [0.05, 60]",
+        )
+        _require(
+            0 <= self.sweeps_per_sample <= 99, "dataset.sweeps_per_sample", "must be in [0, 99]"
         )
         _require(
             len(self.split_fractions) == 3
@@ -348,6 +353,18 @@ PRESETS: dict[str, dict[str, Any]] = {
             "sample_interval_s": 4.0,
         },
         "town": {"extent_m": 800.0, "texture_m_per_px": 0.1},
+    },
+    # CoPerception-UAVs+-like: the paper preset flown by 10 UAVs (5,328 samples = 266,400 images).
+    "swarm10": {
+        "dataset": {
+            "version": "v1.0-swarm10",
+            "discipline_per_cell": 15,
+            "dynamic_per_cell": 1,
+            "samples_per_flight": 37,
+            "sample_interval_s": 4.0,
+        },
+        "town": {"extent_m": 800.0, "texture_m_per_px": 0.1},
+        "swarm": {"num_uavs": 10},
     },
 }
 

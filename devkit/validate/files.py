@@ -84,6 +84,8 @@ def file_jobs(t: Tables) -> list[FileJob]:
         size = (sd.get("width"), sd.get("height"))
         owner = f"sample_data {sd['token']}"
         jobs.append(FileJob(owner, name, size, _MODES["jpg"]))
+        if sd.get("is_key_frame") is False:
+            continue  # a sweep: its picture only, no ground truth beside it
         stem = name.rsplit(".", 1)[0]
         jobs += [FileJob(owner, f"{stem}_{kind}.png", size, _MODES[kind]) for kind in SIDECARS]
     px = t.bev.get("size_px")

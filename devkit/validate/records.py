@@ -192,10 +192,22 @@ def check_annotation_chains(t: Tables) -> list[str]:
 
 
 def check_sample_contents(t: Tables) -> list[str]:
-    """Each sample holds one key frame per sensor channel, all at the sample's timestamp."""
+    """Each sample holds one key frame per sensor channel, all at the sample's timestamp; each
+    sweep (``is_key_frame`` false) has its ego_pose at its own timestamp."""
     problems = []
     channels = {s.get("channel") for s in t.records["sensor"]}
-    by_sample = group_by(t.records["sample_data"], lambda r: r.get("sample_token"))
+    keyframes = [r for r in t.records["sample_data"] if r.get("is_key_frame") is not False]
+    sweeps = [r for r in t.records["sample_data"] if r.get("is_key_frame") is False]
+    off = [
+        r["token"]
+        for r in sweeps
+        if (t.get("ego_pose", r.get("ego_pose_token")) or {}).get("timestamp") != r.get("timestamp")
+    ]
+    if off:
+        problems.append(
+            f"sample_data.json: {off[0]}: a sweep whose ego_pose's timestamp differs from its own ({len(off)} such)"
+        )
+    by_sample = group_by(keyframes, lambda r: r.get("sample_token"))
     for sample in t.records["sample"]:
         recs = by_sample.get(sample["token"], [])
         counts = Counter(channel_of(t, r) for r in recs)
@@ -227,6 +239,8 @@ def check_image_annotations(t: Tables) -> list[str]:
         if sd is None:
             continue  # a dangling reference, reported by check_references
         where = f"image_annotations.json: {label(rec, i)}"
+        if sd.get("is_key_frame") is False:
+            problems.append(f"{where}: annotates a sweep (sweeps carry no annotations)")
         if rec.get("filename") != sd.get("filename"):
             problems.append(
                 f"{where}: filename {rec.get('filename')!r} is not {sd.get('filename')!r}"

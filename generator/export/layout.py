@@ -24,6 +24,14 @@ def sample_timestamp(cfg: GenerationConfig, flight_index: int, sample_index: int
     return start + round(sample_index * cfg.dataset.sample_interval_s * 1_000_000)
 
 
+def sweep_timestamp(cfg: GenerationConfig, flight_index: int, sample_index: int, sweep: int) -> int:
+    """Sweep ``sweep`` (1 .. sweeps_per_sample) after keyframe ``sample_index``: the sweeps
+    split the sample interval evenly."""
+    fraction = sample_index + sweep / (cfg.dataset.sweeps_per_sample + 1)
+    start = EPOCH_US + flight_index * FLIGHT_SPACING_US
+    return start + round(fraction * cfg.dataset.sample_interval_s * 1_000_000)
+
+
 def channels(num_uavs: int) -> list[str]:
     """All camera channels of the swarm, UAV-major."""
     return [schema.channel_name(d, k) for k in range(num_uavs) for d in schema.DIRECTIONS]
@@ -36,6 +44,11 @@ def image_stem(spec: FlightSpec, channel: str, timestamp: int) -> str:
 def image_filename(spec: FlightSpec, channel: str, timestamp: int) -> str:
     """Path of the RGB image relative to DATAROOT; sidecars replace ``.jpg`` by ``_seg.png``..."""
     return f"samples/{channel}/{image_stem(spec, channel, timestamp)}.jpg"
+
+
+def sweep_filename(spec: FlightSpec, channel: str, timestamp: int) -> str:
+    """Path of a sweep's RGB image (no sidecars: sweeps carry no ground truth)."""
+    return f"sweeps/{channel}/{image_stem(spec, channel, timestamp)}.jpg"
 
 
 def sidecar_filename(image: str, kind: str) -> str:

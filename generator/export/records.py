@@ -18,7 +18,13 @@ from coperception_uavs.core import schema
 from coperception_uavs.core.config import FlightSpec, GenerationConfig
 from coperception_uavs.core.tokens import make_token
 from generator.export.annotate import CameraBox
-from generator.export.layout import bev_filename, image_filename, sample_timestamp
+from generator.export.layout import (
+    bev_filename,
+    image_filename,
+    sample_timestamp,
+    sweep_filename,
+    sweep_timestamp,
+)
 from generator.scene.rig import Camera
 
 #: Per-flight tables (records come from fragments); the rest derive from the config alone.
@@ -51,8 +57,18 @@ class VehicleAnnotation:
 
 
 @dataclass(frozen=True)
+class SwarmPoses:
+    """The UAV poses at one frame: a keyframe, or a sweep (an unannotated frame between two
+    keyframes)."""
+
+    uav_translations: np.ndarray  # <float: N, 3> body -> global
+    uav_rotations: np.ndarray  # <float: N, 4>
+
+
+@dataclass(frozen=True)
 class SampleCapture:
-    """What the pipeline knows of one keyframe of a flight."""
+    """What the pipeline knows of one keyframe of a flight, and of the sweeps that follow it
+    (before the next keyframe)."""
 
     index: int
     uav_translations: np.ndarray  # <float: N, 3> body -> global
@@ -61,6 +77,7 @@ class SampleCapture:
     bev_rotations: np.ndarray  # <float: N, 4>
     annotations: tuple[VehicleAnnotation, ...]
     camera_boxes: dict[str, tuple[CameraBox, ...]] = field(default_factory=dict)
+    sweeps: tuple[SwarmPoses, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -148,40 +165,60 @@ def _calibrated_sensors(seed: int, f: int, num_uavs: int, rig: Sequence[Camera])
     return calib
 
 
+def _sweep_sample(samples: list[dict], index: int, sweep: int, sweeps: int) -> dict:
+    """The keyframe a sweep belongs to: the nearer one in time (the later one at a tie)."""
+    later = 2 * sweep >= sweeps + 1 and index + 1 < len(samples)
+    return samples[index + 1] if later else samples[index]
+
+
 def _sample_data_records(cfg, seed, capture, calib, samples, out) -> None:
+    """Keyframes (``samples/``) and sweeps (``sweeps/``, is_key_frame false) of every camera,
+    chained per camera in time order, each with its UAV's ego_pose at its timestamp."""
     spec, f = capture.spec, capture.spec.index
     by_channel: dict[str, list[dict]] = {c: [] for c in calib}
+
+    def frame(index: int, sweep: int, ts: int, pose: SwarmPoses, channel: str, sample: dict):
+        """One camera frame (``sweep`` 0: the keyframe): its UAV's ego_pose and its sample_data
+        record, chained later."""
+        _, k = schema.parse_channel(channel)
+        key = (index, channel) if sweep == 0 else (index, f"sweep-{sweep}", channel)
+        ego = {
+            "token": make_token(seed, "ego_pose", f, *key),
+            "timestamp": ts,
+            "rotation": json_floats(pose.uav_rotations[k]),
+            "translation": json_floats(pose.uav_translations[k]),
+        }
+        out["ego_pose"].append(ego)
+        sd = {
+            "token": make_token(seed, "sample_data", f, *key),
+            "sample_token": sample["token"],
+            "ego_pose_token": ego["token"],
+            "calibrated_sensor_token": calib[channel]["token"],
+            "timestamp": ts,
+            "fileformat": "jpg",
+            "is_key_frame": sweep == 0,
+            "height": cfg.rig.height,
+            "width": cfg.rig.width,
+            "filename": (image_filename if sweep == 0 else sweep_filename)(spec, channel, ts),
+            "prev": "",
+            "next": "",
+        }
+        by_channel[channel].append(sd)
+        return sd
+
+    keyframes, sweeps = [], []
     for s, sample in zip(capture.samples, samples, strict=True):
-        ts = sample["timestamp"]
-        for channel, cal in calib.items():
-            _, k = schema.parse_channel(channel)
-            ego = {
-                "token": make_token(seed, "ego_pose", f, s.index, channel),
-                "timestamp": ts,
-                "rotation": json_floats(s.uav_rotations[k]),
-                "translation": json_floats(s.uav_translations[k]),
-            }
-            out["ego_pose"].append(ego)
-            by_channel[channel].append(
-                {
-                    "token": make_token(seed, "sample_data", f, s.index, channel),
-                    "sample_token": sample["token"],
-                    "ego_pose_token": ego["token"],
-                    "calibrated_sensor_token": cal["token"],
-                    "timestamp": ts,
-                    "fileformat": "jpg",
-                    "is_key_frame": True,
-                    "height": cfg.rig.height,
-                    "width": cfg.rig.width,
-                    "filename": image_filename(spec, channel, ts),
-                    "prev": "",
-                    "next": "",
-                }
-            )
+        keyframe_pose = SwarmPoses(s.uav_translations, s.uav_rotations)
+        for channel in calib:
+            keyframes.append(frame(s.index, 0, sample["timestamp"], keyframe_pose, channel, sample))
+        for j, sweep in enumerate(s.sweeps, start=1):
+            ts = sweep_timestamp(cfg, f, s.index, j)
+            owner = _sweep_sample(samples, s.index, j, len(s.sweeps))
+            sweeps += [frame(s.index, j, ts, sweep, channel, owner) for channel in calib]
     for records in by_channel.values():
         _chain(records)
-    # sample-major order, like the devkit's own tables
-    out["sample_data"] = [by_channel[c][i] for i in range(len(samples)) for c in calib]
+    # sample-major order, like the devkit's own tables; the sweeps after the keyframes
+    out["sample_data"] = keyframes + sweeps
 
 
 def _annotation_records(seed, capture, samples, out) -> None:

@@ -42,8 +42,10 @@ def _ignore(n: int) -> None:
 
 
 def images_per_flight(cfg: GenerationConfig) -> int:
-    """Camera images one flight writes (its unit of progress)."""
-    return cfg.dataset.samples_per_flight * cfg.swarm.num_uavs * len(schema.DIRECTIONS)
+    """Camera images one flight writes, its sweeps' included (its unit of progress)."""
+    ds = cfg.dataset
+    frames = ds.samples_per_flight + (ds.samples_per_flight - 1) * ds.sweeps_per_sample
+    return frames * cfg.swarm.num_uavs * len(schema.DIRECTIONS)
 
 
 def _flight_error(spec: FlightSpec, error: BaseException) -> FlightError:

@@ -11,6 +11,7 @@ the pool lags more than :data:`FINISH_BACKLOG` frames, the render thread finishe
 
 from __future__ import annotations
 
+import dataclasses
 from collections import deque
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -126,10 +127,12 @@ def capture_flight(
         with SceneRenderer(world) as renderer:
             for index, t in enumerate(scene.times_s):
                 background.start_sample()
-                samples.append(
-                    _capture_sample(cfg, scene, world, renderer, bev_index, index, t, background)
+                sample = _capture_sample(
+                    cfg, scene, world, renderer, bev_index, index, t, background
                 )
-                on_sample(len(world.camera_names))
+                sweeps = _capture_sweeps(cfg, scene, world, renderer, index, background)
+                samples.append(background.compute(_with_sweeps, sample, sweeps))
+                on_sample(len(world.camera_names) * (1 + len(sweeps)))
         background.drain()
     finally:
         background.close()
@@ -192,6 +195,39 @@ def _capture_sample(
         )
 
     return background.compute(assemble)
+
+
+def _capture_sweeps(
+    cfg, scene: FlightScene, world, renderer, index: int, background
+) -> tuple[records.SwarmPoses, ...]:
+    """Renders the sweeps after keyframe ``index`` (none after the last): RGB only, written as
+    JPEGs under ``sweeps/``; returns the swarm's pose at each."""
+    if index + 1 == len(scene.times_s):
+        return ()
+    count = cfg.dataset.sweeps_per_sample
+    step = cfg.dataset.sample_interval_s / (count + 1)
+    poses = []
+    for j in range(1, count + 1):
+        positions, quaternions = scene.swarm.poses(scene.times_s[index] + j * step)
+        world.set_state(
+            scene.traffic.state(scene.times_s[index] + j * step), positions, quaternions
+        )
+        timestamp = layout.sweep_timestamp(cfg, scene.spec.index, index, j)
+        for channel in world.camera_names:
+            frame = background.finish(renderer.render_raw(channel, passes=("rgb",)))
+            background.write(
+                layout.sweep_filename(scene.spec, channel, timestamp),
+                lambda frame=frame: encode.jpeg(frame.result().rgb, cfg.render.jpeg_quality),
+            )
+        poses.append(records.SwarmPoses(positions, quaternions))
+    return tuple(poses)
+
+
+def _with_sweeps(
+    sample: Future[records.SampleCapture], sweeps: tuple[records.SwarmPoses, ...]
+) -> records.SampleCapture:
+    """The keyframe's capture (a helper task submitted before this one) with its sweeps."""
+    return dataclasses.replace(sample.result(), sweeps=sweeps)
 
 
 def _annotate_camera(

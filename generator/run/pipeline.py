@@ -134,7 +134,7 @@ def generate(
         )
     except DiskFullError as e:
         raise DiskFullError(f"{e}; free some space, then rerun with --resume") from None
-    n_images = len(flights) * cfg.dataset.samples_per_flight * cfg.swarm.num_uavs * len(rig)
+    n_images = len(flights) * backends.images_per_flight(cfg)
     took = time.perf_counter() - start
     return (
         f"wrote {len(flights)} flights, {len(flights) * cfg.dataset.samples_per_flight} samples, "
