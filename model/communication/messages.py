@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
+from torch.autograd.profiler import record_function
 
 #: Bytes of one float32 number: the paper's "× 32 / 8" (the one such constant of the project).
 FLOAT32_BYTES = 4
@@ -31,6 +32,9 @@ FIRST_ROUND_SHARE = 0.2
 SECOND_ROUND_SHARE = 0.6
 #: Ratio of the geometric tail of shares after the second round (each round half the last).
 TAIL_RATIO = 0.5
+#: The ``torch.profiler`` range of selecting, packing and unpacking messages
+#: (``benchmarks/profile_step.py``).
+PACKING_LABEL = "selection/packing"
 
 
 def confidence_map(heatmap_logits: Tensor) -> Tensor:
@@ -155,6 +159,7 @@ def split_cells(num_cells: int, shares: tuple[float, ...]) -> tuple[int, ...]:
     return tuple(cells)
 
 
+@record_function(PACKING_LABEL)
 def select_messages(
     conf_sender: Tensor,
     requests_in_sender_frame: Tensor | None,
@@ -240,6 +245,7 @@ class Message:
         return CommStats(self.round, self.sender, self.receiver, self.num_cells, values, honest)
 
 
+@record_function(PACKING_LABEL)
 def pack_messages(
     sent: Tensor, features: Tensor, confidence: Tensor, round_index: int, pairs: Tensor
 ) -> list[Message]:
@@ -268,6 +274,7 @@ def _slots(messages: list[Message], agents: int, device: torch.device) -> Tensor
     return torch.tensor([m.receiver * agents + m.sender for m in messages], device=device)
 
 
+@record_function(PACKING_LABEL)
 def unpack_messages(messages: list[Message], features: Tensor, confidence: Tensor) -> Tensor:
     """What every receiver holds after a round, receiver-major [A(j), A(i), D + 2, S, S] in
     ``features``' dtype: channels :D the features that arrived from i (zeros at the cells that
@@ -298,6 +305,7 @@ def unpack_messages(messages: list[Message], features: Tensor, confidence: Tenso
     return payload.reshape(a, a, d + 2, h, w)
 
 
+@record_function(PACKING_LABEL)
 def received_confidence(messages: list[Message], confidence: Tensor) -> Tensor:
     """Receiver-major [A(j), A(i), 1, S, S]: the confidence map each sender i attached to its
     message to j (zeros where none came), j's own ``confidence`` [A, 1, S, S] on the diagonal."""

@@ -11,8 +11,12 @@ from __future__ import annotations
 
 import torch
 import torch.nn.functional as F
+from torch.autograd.profiler import record_function
 
 from coperception_uavs.core.geometry import Grid
+
+#: The ``torch.profiler`` range of every warp between agents (``benchmarks/profile_step.py``).
+WARP_LABEL = "warp"
 
 
 # --------------------------------------------------------------------------- frames
@@ -92,6 +96,7 @@ def warp_to_ego(features: torch.Tensor, transforms: torch.Tensor, grid: Grid) ->
     return warp_pairs(features[None].expand(count, *features.shape), transforms, grid)
 
 
+@record_function(WARP_LABEL)
 def warp_pairs(
     maps: torch.Tensor,
     transforms: torch.Tensor,
