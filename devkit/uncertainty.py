@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -86,16 +87,29 @@ class ScoredFrames:
     def num_frames(self) -> int:
         return len(self.num_gt)
 
+    @cached_property
+    def _ranked(self) -> tuple[np.ndarray, np.ndarray]:
+        """(hits, frames) of the predictions ranked as :func:`average_precision` ranks them."""
+        order = np.argsort(-self.scores, kind="stable")
+        return self.hits[order], self.frame_of[order]
+
     def ap(self, counts: np.ndarray | None = None) -> float:
-        """AP of the frames, frame f counted ``counts[f]`` times (default once each)."""
+        """AP of the frames, frame f counted ``counts[f]`` times (default once each).
+
+        Exactly :func:`average_precision` of the predictions repeated ``counts`` times, without
+        ranking them again: the stable ranking of the repeated predictions is the ranking of
+        the predictions, each repeated in place, so the predictions are ranked once.
+        """
         if counts is None:
             return average_precision(self.scores, self.hits, int(self.num_gt.sum()))
-        per_prediction = counts[self.frame_of]
-        return average_precision(
-            np.repeat(self.scores, per_prediction),
-            np.repeat(self.hits, per_prediction),
-            int(counts @ self.num_gt),
-        )
+        num_gt = int(counts @ self.num_gt)
+        if num_gt == 0:
+            return math.nan
+        ranked_hits, ranked_frames = self._ranked
+        hits = np.repeat(ranked_hits, counts[ranked_frames])
+        precision = np.cumsum(hits) / np.arange(1, len(hits) + 1)
+        envelope = np.maximum.accumulate(precision[::-1])[::-1]
+        return float(envelope[hits].sum() / num_gt)
 
 
 def score_frames(frames: Sequence[FrameDetections], iou_threshold: float = 0.5) -> ScoredFrames:

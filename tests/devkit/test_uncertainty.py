@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from devkit.evaluate import FrameDetections, evaluate_frames
+from devkit.evaluate import FrameDetections, average_precision, evaluate_frames
 from devkit.uncertainty import (
     DOES_NOT_HOLD,
     HOLDS,
@@ -21,6 +21,7 @@ from devkit.uncertainty import (
     bootstrap_gain_share,
     decide,
     resample_counts,
+    score_frames,
 )
 
 
@@ -177,3 +178,23 @@ def test_the_iou_threshold_is_the_one_asked_for() -> None:
     at_70 = bootstrap_ap(shifted, _rng(), Resampling(iou_threshold=0.7, resamples=50))
     assert (at_50.estimate, at_70.estimate) == (1.0, 0.0)
     assert evaluate_frames(shifted)["ap70"] == 0.0
+
+
+def test_a_resample_scores_exactly_as_its_frames_repeated() -> None:
+    """The ranked-once AP of a resample is bit for bit the AP of the repeated predictions (ties
+    between frames and within a frame included), and the resample drawing no ground truth is
+    undefined."""
+    rng = _rng(3)
+    frames = [
+        replace(f, pred_scores=rng.choice([0.3, 0.5, 0.8], size=len(f.pred_scores)))
+        for f in [_frame(int(rng.integers(0, 4)), 0, 0) for _ in range(2)]
+        + [_frame(3, int(rng.integers(0, 4)), int(rng.integers(0, 3))) for _ in range(30)]
+    ]
+    scored = score_frames(frames, 0.5)
+    counts = resample_counts(len(frames), 200, rng)
+    for row in [*counts, np.eye(len(frames), dtype=np.int64)[0]]:
+        repeated = np.repeat(np.arange(len(scored.scores)), row[scored.frame_of])
+        expected = average_precision(
+            scored.scores[repeated], scored.hits[repeated], int(row @ scored.num_gt)
+        )
+        assert scored.ap(row) == expected or (math.isnan(expected) and math.isnan(scored.ap(row)))
