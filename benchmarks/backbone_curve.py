@@ -28,9 +28,9 @@ from pathlib import Path
 import torch
 
 from benchmarks import paper_benchmark as bench
-from benchmarks.results_tables import write_env
+from benchmarks.environment import write_env
 from coperception_uavs.core import io
-from model.results.rows import write_results
+from model.results.outputs import write_results
 from model.scoring.infer import Setting
 
 
@@ -107,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
                 "row": asdict(row),
             }
         )
-    write_results([s.row for s in scorer.scored], results)
+    write_results([s.row for s in scorer.scored], results, plots=False)
     io.write_json(
         results / "curve.json",
         {"plan": args.size, "data_code_revisions": data_revisions, "points": curve},

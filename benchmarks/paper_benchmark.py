@@ -23,7 +23,7 @@
    test frames in every row, Where2comm over budgets (zero included: the control for the depth
    extra rounds add), rounds, the Gaussian filter and localisation noise; recall of the
    vehicles the ego's own cameras do not see; the paper's claims decided on paired intervals
-   (``benchmarks/paper_claims.py``).
+   (:mod:`model.results.claims`).
 
 Writes results.json, claims.json, table.md, report.md, timings.json, env.json and the plots into
 ``--results`` (default OUT; the data and the runs stay in OUT); reruns skip finished data and
@@ -45,11 +45,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from benchmarks import paper_claims
-from benchmarks.results_tables import write_env
+from benchmarks.environment import write_env
 from coperception_uavs.core import config as gen_config
 from coperception_uavs.core import io
-from devkit import plots
 from devkit.dataset import CoUAVs
 from devkit.evaluate import bev_iou
 from devkit.torch_dataset import CollabDetectionDataset
@@ -57,8 +55,12 @@ from devkit.uncertainty import Resampling, bootstrap_ap
 from generator.run import pipeline
 from model.config import GridConfig, resolve_run_config
 from model.methods import registry as registry
-from model.methods.registry import METHODS, build_detector
-from model.results.rows import ResultRow, read_results, write_results
+from model.methods.registry import build_detector
+from model.results import claims, plots
+from model.results.claims import FULL_MAP
+from model.results.outputs import write_results
+from model.results.report import report
+from model.results.rows import HEADLINE_TEST_SET, ResultRow, read_results
 from model.runtime.data import CachedFeatures, dataset_config
 from model.scoring import evaluation
 from model.scoring.infer import Setting, predict
@@ -68,7 +70,6 @@ CPU = torch.device("cpu")
 
 log = logging.getLogger("paper_benchmark")
 
-FULL_MAP = tuple(name for name, m in METHODS.items() if m.sends == "full maps")
 #: Fusion ablation (paper Table 2): (variant, use_mha, use_spe, use_scm).
 ABLATION = (
     ("none", False, False, False),
@@ -78,7 +79,7 @@ ABLATION = (
 )
 #: The test sets: the headline one (discipline flights, as the paper's set mostly is) and
 #: the dynamic flights, reported separately.
-TEST_SETS = ("discipline", "dynamic")
+TEST_SETS = (HEADLINE_TEST_SET, "dynamic")
 
 
 @dataclass(frozen=True)
@@ -307,7 +308,7 @@ class Scorer:
 
     def __init__(self, resamples: int):
         self.resampling = Resampling(resamples=resamples)
-        self.scored: list[paper_claims.Scored] = []
+        self.scored: list[claims.Scored] = []
 
     def score(
         self,
@@ -334,7 +335,7 @@ class Scorer:
         extras = neighbour_only_recall(predictions, test.visible)
         extras |= {"ap50_low": interval.low, "ap50_high": interval.high}
         row = replace(row, test_set=test.name, extras=extras)
-        self.scored.append(paper_claims.Scored(row, frames))
+        self.scored.append(claims.Scored(row, frames))
         print(
             f"  {test.name:<10} {row.title:<16} {run:<5} b={setting.budget:<6g} "
             f"r={setting.rounds} filter={'on' if setting.smoothing else 'off'} "
@@ -495,12 +496,12 @@ def run(args, plan: Plan) -> None:
     timings["score (inference and intervals)"] = time.perf_counter() - t - train_total
 
     t = time.perf_counter()
-    decided = paper_claims.claims(scorer.scored, np.random.default_rng(2022), scorer.resampling)
+    decided = claims.claims(scorer.scored, np.random.default_rng(2022), scorer.resampling)
     timings["claims (paired intervals)"] = time.perf_counter() - t
     timings["total"] = time.perf_counter() - start
 
-    write_results([s.row for s in scorer.scored], results)
-    io.write_json(results / paper_claims.CLAIMS, {"claims": [c.to_dict() for c in decided]})
+    write_results([s.row for s in scorer.scored], results, plots=False)
+    claims.write_claims(decided, results)
     io.write_text(results / "timings.json", json.dumps(timings, indent=1) + "\n")
     write_report(results, plan, args)
 
@@ -508,15 +509,13 @@ def run(args, plan: Plan) -> None:
 def write_report(out: Path, plan: Plan, args) -> None:
     """``out``/report.md and the plots, from results.json, claims.json and timings.json."""
     rows = read_results(out / "results.json")
-    decided = paper_claims.read_claims(out / paper_claims.CLAIMS)
+    decided = claims.read_claims(out / claims.CLAIMS)
     timings = json.loads((out / "timings.json").read_text())
-    # the first seed's rows (a curve per run): the plots leave the ablation variants out
-    headline = [r for r in rows if r.test_set == "discipline" and r.run in ("", "seed0")]
-    plots.write_plots(headline, out)
+    plots.write_plots(rows, out)
     command = f"python -m benchmarks.paper_benchmark --out {args.out} --size {args.size}"
     if args.results != args.out:
         command += f" --results {args.results}"
-    text = paper_claims.report(rows, decided, timings, plan, command)
+    text = report(rows, decided, timings, plan, command)
     io.write_text(out / "report.md", text)
     print(text)
 

@@ -1,10 +1,15 @@
-"""The typed result row of one evaluated setting, and the files made of rows (results.json,
-table.md). Rows feed the tables, the plots (:mod:`devkit.plots`) and the benchmark's claims."""
+"""The typed result row of one evaluated setting, the order and the selections every table
+shares, and reading the file of rows, results.json (:mod:`model.results.outputs` writes it).
+
+Rows feed the tables (:mod:`model.results.tables`), the plots (:mod:`model.results.plots`), the
+paper's claims (:mod:`model.results.claims`) and the tables docs embed
+(:mod:`model.results.doc_tables`).
+"""
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -15,6 +20,10 @@ from model.methods.registry import METHODS
 
 #: The AP breakdowns a row keeps (keys of :func:`devkit.evaluate.evaluate_frames`).
 BREAKDOWNS = ("by_visibility", "by_altitude", "by_formation", "by_town")
+#: The file of a results directory that holds its rows.
+RESULTS = "results.json"
+#: The test set the headline tables come from (the paper benchmark's discipline flights).
+HEADLINE_TEST_SET = "discipline"
 
 
 @dataclass(frozen=True)
@@ -78,75 +87,68 @@ class ResultRow:
         return cls(**values)
 
 
-def _order(row: ResultRow) -> tuple:
-    rank = list(METHODS).index(row.method) if row.method in METHODS else len(METHODS)
+def method_rank(method: str) -> int:
+    """A method's place in the registry's order (the paper's Table 3); unknown ones come last."""
+    return list(METHODS).index(method) if method in METHODS else len(METHODS)
+
+
+def row_order(row: ResultRow, *, by_noise: bool = True) -> tuple:
+    """The order of every table: by method as the paper, then variant, run (seed), noise,
+    rounds, the filter (on first), budget and bytes. Without ``by_noise`` (docs/benchmark.md's
+    row tables) the noise levels of a run mix, ordered by rounds and bandwidth."""
     return (
-        rank,
+        method_rank(row.method),
         row.method,
         row.variant,
         row.run,
-        row.loc_noise_m,
+        row.loc_noise_m if by_noise else 0.0,
         row.rounds,
         not row.smoothing,
+        row.budget,
         row.paper_log2_bytes,
     )
 
 
+def ordered(rows: Iterable[ResultRow], *, by_noise: bool = True) -> list[ResultRow]:
+    """``rows`` in :func:`row_order`."""
+    return sorted(rows, key=lambda row: row_order(row, by_noise=by_noise))
+
+
+def headline(row: ResultRow) -> bool:
+    """A row of the headline test set (a row without a ``test_set`` name belongs to it)."""
+    return row.test_set in ("", HEADLINE_TEST_SET)
+
+
+def table3_setting(row: ResultRow) -> bool:
+    """The paper's Table 3 setting: one round, no localisation noise, the Gaussian filter on
+    where it applies, on the headline test set (ablation variants included)."""
+    return (
+        row.rounds == 1
+        and row.loc_noise_m == 0
+        and (row.smoothing or not row.budgeted)
+        and headline(row)
+    )
+
+
 def table3_rows(rows: Sequence[ResultRow]) -> list[ResultRow]:
-    """The rows of the paper's Table 3 setting (no localisation noise, one round, the Gaussian
-    filter on, no ablation variant), ordered as the paper: by method, then by bandwidth."""
-    chosen = [
-        r for r in rows if r.loc_noise_m == 0 and r.rounds == 1 and r.smoothing and not r.variant
-    ]
-    return sorted(chosen, key=_order)
+    """The rows of the paper's Table 3 (:func:`table3_setting`, no ablation variant), ordered as
+    the paper: by method, then by bandwidth."""
+    return ordered(r for r in rows if table3_setting(r) and not r.variant)
 
 
-def _percent(value: float) -> str:
-    return "–" if value is None or not math.isfinite(value) else f"{100 * value:.2f}"
+def first_seed(row: ResultRow) -> bool:
+    """A row of a single run or of a seeded benchmark's first seed."""
+    return row.run in ("", "seed0")
 
 
-def _cells(row: ResultRow) -> list[str]:
-    budgeted = row.budgeted
-    selection = "top-k" if row.selection == "topk" else f"> {row.threshold:g}"
-    return [
-        row.title,
-        f"{row.budget:g}" if budgeted else "–",
-        str(row.rounds),
-        ("on" if row.smoothing else "off") if budgeted else "–",
-        selection if budgeted else "–",
-        f"{row.loc_noise_m:g}",
-        f"{row.paper_log2_bytes:.2f}" if row.paper_log2_bytes > 0 else "–",
-        f"{row.honest_bytes:,.0f}" if row.honest_bytes > 0 else "–",
-        _percent(row.ap30),
-        _percent(row.ap50),
-        _percent(row.ap70),
-    ]
-
-
-TABLE_HEADER = (
-    "| Method | Budget (share of cells) | Rounds | Gaussian filter | Selection | Loc. noise (m) "
-    "| Comm (log2 bytes) | Honest bytes | AP@0.3 (%) | AP@0.5 (%) | AP@0.7 (%) |"
-)
-
-
-def format_table(rows: Sequence[ResultRow]) -> str:
-    """Markdown table, one line per row in the given order: every row says its budget, rounds,
-    filter, selection and noise; communication per frame in the paper's log2 bytes and in
-    honest bytes ("–" where nothing is sent or a setting does not apply); AP in percent
-    (results.json keeps fractions)."""
-    lines = [TABLE_HEADER, "|---|" + "---:|" * 10]
-    lines += ["| " + " | ".join(_cells(row)) + " |" for row in rows]
-    return "\n".join(lines) + "\n"
-
-
-def write_results(rows: Sequence[ResultRow], out_dir: str | Path) -> None:
-    """``out_dir/results.json`` (``{"rows": [...]}``, non-finite values as null) and
-    ``out_dir/table.md`` (every row, in method order), each written atomically."""
-    out = Path(out_dir)
-    io.write_json(out / "results.json", {"rows": [row.to_dict() for row in rows]})
-    io.write_text(out / "table.md", format_table(sorted(rows, key=_order)))
+def full_budget_rows(rows: Sequence[ResultRow]) -> list[ResultRow]:
+    """Every method once at its full budget in the Table 3 setting (first seed, no variant):
+    the columns of the breakdown and recall tables."""
+    return ordered(
+        r for r in rows if table3_setting(r) and r.budget == 1.0 and not r.variant and first_seed(r)
+    )
 
 
 def read_results(path: str | Path) -> list[ResultRow]:
-    """The rows of a ``results.json`` written by :func:`write_results`."""
+    """The rows of a ``results.json`` written by :func:`model.results.outputs.write_results`."""
     return [ResultRow.from_dict(r) for r in io.read_json(Path(path))["rows"]]

@@ -32,14 +32,15 @@ from nuscenes.eval.detection.utils import category_to_detection_name
 from torch import nn
 
 from coperception_uavs.core import geometry, io
-from devkit import plots
 from devkit.dataset import CoUAVs
 from devkit.evaluate import FrameDetections, evaluate_frames
 from devkit.targets import Detections, bev_boxes_to_global
 from model.communication.messages import log2_bytes
 from model.config import DEFAULT_BUDGETS, CommConfig, RunConfig
 from model.methods.registry import MethodSpec, method, spec_of
-from model.results.rows import BREAKDOWNS, ResultRow, format_table, table3_rows, write_results
+from model.results.outputs import write_results
+from model.results.rows import BREAKDOWNS, ResultRow, table3_rows
+from model.results.tables import format_table
 from model.runtime.data import CachedFeatures
 from model.scoring.infer import SamplePrediction, Setting, load_detector, predict
 
@@ -378,7 +379,6 @@ def evaluate_checkpoints(
             payload = predictions_json(predictions, cfg, setting, label)
             io.write_json(out / "predictions" / label / f"{setting.slug}.json", payload)
     write_results(rows, out)
-    plots.write_plots(rows, out)
     return rows
 
 

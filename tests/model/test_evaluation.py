@@ -1,4 +1,4 @@
-"""model.scoring.evaluation and model.results.rows: settings, rows, tables, plots, predictions files, and a
+"""model.scoring.evaluation and model.results (rows, tables, outputs): settings, rows, tables, plots, predictions files, and a
 2-step checkpoint evaluated end to end on the tiny dataset."""
 
 from __future__ import annotations
@@ -21,7 +21,9 @@ from devkit.targets import boxes_to_bev
 from devkit.visualize import load_predictions
 from model.config import CommConfig, GridConfig, HeadConfig
 from model.methods.registry import METHODS
-from model.results.rows import ResultRow, format_table, read_results, table3_rows, write_results
+from model.results.outputs import write_results
+from model.results.rows import ResultRow, read_results, table3_rows
+from model.results.tables import format_table
 from model.scoring import evaluation
 from model.scoring.infer import Setting, load_detector, predict
 from model.training import train

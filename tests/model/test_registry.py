@@ -10,7 +10,8 @@ import torch
 
 from model.config import HeadConfig, RunConfig, TrainConfig
 from model.methods.registry import METHODS, build_detector, method, plan_for_budget, spec_of
-from model.results.rows import ResultRow, format_table, table3_rows
+from model.results.rows import ResultRow, table3_rows
+from model.results.tables import format_table
 from model.runtime.data import EncoderFeatures
 from model.scoring.infer import detect
 from model.training.objective import TrainingObjective

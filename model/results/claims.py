@@ -1,4 +1,4 @@
-"""The paper benchmark's claims and targets, decided on paired bootstrap intervals, and its report.
+"""The paper benchmark's claims and targets, decided on paired bootstrap intervals, and their table.
 
 A claim compares rows scored on the same test frames (:class:`Scored` keeps each row's
 frames). Every comparison is a paired interval (:func:`devkit.uncertainty.bootstrap`: both sides
@@ -30,9 +30,11 @@ from devkit.uncertainty import (
     gain_share,
 )
 from model.methods.registry import METHODS
-from model.results.rows import ResultRow
+from model.results.rows import HEADLINE_TEST_SET, ResultRow
+from model.results.tables import DASH, markdown_table, points
 
 CLAIMS = "claims.json"
+#: The intermediate baselines that send whole feature maps (the paper benchmark trains each once).
 FULL_MAP = tuple(name for name, m in METHODS.items() if m.sends == "full maps")
 #: The issue's targets.
 TARGET_GAIN, TARGET_GAIN_FLOOR, TARGET_NO_COLLAB, TARGET_CEILING_SHARE = 0.08, 0.05, 0.50, 0.80
@@ -64,11 +66,22 @@ class Claim:
         }
 
 
-def read_claims(path: Path) -> list[Claim]:
+def write_claims(decided: Sequence[Claim], out_dir: str | Path) -> Path:
+    """``out_dir/claims.json`` (``{"claims": [...]}``, non-finite values as null), atomically."""
+    path = Path(out_dir) / CLAIMS
+    io.write_json(path, {"claims": [c.to_dict() for c in decided]})
+    return path
+
+
+def read_claims(path: str | Path) -> list[Claim]:
+    """The claims of a ``claims.json`` written by :func:`write_claims` (null read back as NaN)."""
+
     def value(v):
         return math.nan if v is None else v
 
-    return [Claim(**{k: value(v) for k, v in c.items()}) for c in io.read_json(path)["claims"]]
+    return [
+        Claim(**{k: value(v) for k, v in c.items()}) for c in io.read_json(Path(path))["claims"]
+    ]
 
 
 # --------------------------------------------------------------------------- row lookup
@@ -80,7 +93,7 @@ def pick(
     rounds: int | None = 1,
     smoothing: bool | None = True,
     variant: str = "",
-    test_set: str = "discipline",
+    test_set: str = HEADLINE_TEST_SET,
     noise: float = 0.0,
 ) -> list[Scored]:
     """The rows of ``method`` at a setting (None: any), one per seed (run), in run order."""
@@ -123,10 +136,6 @@ def paired(
     return bootstrap(flat, grouped, rng, resampling)
 
 
-def _pct(value: float) -> str:
-    return "n/a" if not math.isfinite(value) else f"{100 * value:+.2f}"
-
-
 def _claim(
     statement: str, interval: Interval, direction: str, margin: float, evidence: str
 ) -> Claim:
@@ -156,7 +165,7 @@ def _target_gain(s, rng, rs) -> list[Claim]:
             interval.estimate,
             interval.low,
             interval.high,
-            f"{len(full)} seeds each; missed by {_pct(TARGET_GAIN - interval.estimate)}"
+            f"{len(full)} seeds each; missed by {points(TARGET_GAIN - interval.estimate)}"
             if interval.estimate < TARGET_GAIN
             else "met",
         )
@@ -292,7 +301,7 @@ def _every_budget(s, rng, rs) -> list[Claim]:
         )
         decisions.append(decide(interval, "greater", 0.0))
         parts.append(
-            f"{budget:g}: {_pct(interval.estimate)} [{_pct(interval.low)}, {_pct(interval.high)}]"
+            f"{budget:g}: {points(interval.estimate)} [{points(interval.low)}, {points(interval.high)}]"
         )
     if not parts:
         return []
@@ -346,187 +355,21 @@ def claims(
     return [c for make in CLAIM_MAKERS for c in make(scored, rng, resampling)]
 
 
-# --------------------------------------------------------------------------- report
-def _ap(value: float) -> str:
-    return "–" if not math.isfinite(value) else f"{100 * value:.2f}"
-
-
-def _log2(num_bytes: float) -> str:
-    return "–" if num_bytes <= 0 else f"{math.log2(num_bytes):.2f}"
-
-
-ROW_HEADER = (
-    "| method | run | budget | rounds | filter | noise (m) | paper log2 bytes | "
-    "honest log2 bytes | AP@0.3 | AP@0.5 | 95 % CI | AP@0.7 |\n"
-    "|---|---|---:|---:|---|---:|---:|---:|---:|---:|---|---:|"
-)
-
-
-def row_line(r: ResultRow) -> str:
-    x = r.extras
-    ci = f"[{_ap(x['ap50_low'])}, {_ap(x['ap50_high'])}]" if "ap50_low" in x else "–"
-    cells = [
-        r.title,
-        r.run or "–",
-        f"{r.budget:g}" if r.budgeted else "–",
-        str(r.rounds),
-        ("on" if r.smoothing else "off") if r.budgeted else "–",
-        f"{r.loc_noise_m:g}",
-        f"{r.paper_log2_bytes:.2f}" if r.paper_log2_bytes > 0 else "–",
-        _log2(r.honest_bytes),
-        _ap(r.ap30),
-        _ap(r.ap50),
-        ci,
-        _ap(r.ap70),
-    ]
-    return "| " + " | ".join(cells) + " |"
-
-
-def rows_table(rows: Sequence[ResultRow]) -> str:
-    return "\n".join([ROW_HEADER, *(row_line(r) for r in rows)]) + "\n"
-
-
-def _order(r: ResultRow) -> tuple:
-    rank = list(METHODS).index(r.method) if r.method in METHODS else len(METHODS)
-    return (rank, r.variant, r.run, r.rounds, not r.smoothing, r.budget)
-
-
-def _select(rows, test_set="discipline", **want) -> list[ResultRow]:
-    chosen = [
-        r
-        for r in rows
-        if r.test_set == test_set and all(getattr(r, k) == v for k, v in want.items())
-    ]
-    return sorted(chosen, key=_order)
-
-
-def by_group_table(rows: Sequence[ResultRow], group: str) -> str:
-    full = [
-        r
-        for r in _select(rows, rounds=1, loc_noise_m=0.0, variant="")
-        if r.budget == 1.0 and r.smoothing and r.run in ("", "seed0")
-    ]
-    keys = sorted({k for r in full for k in r.breakdowns.get(group, {})})
-    lines = [
-        f"| {group[3:]} | " + " | ".join(r.title for r in full) + " | GT |",
-        "|---|" + "---:|" * (len(full) + 1),
-    ]
-    for k in keys:
-        cells = [r.breakdowns.get(group, {}).get(k, {}).get("ap50") for r in full]
-        gt = full[0].breakdowns.get(group, {}).get(k, {}).get("num_gt", 0) if full else 0
-        text = ["–" if c is None else f"{100 * c:.2f}" for c in cells]
-        lines.append(f"| {k} | " + " | ".join(text) + f" | {gt} |")
-    return "\n".join(lines) + "\n"
-
-
-def recall_table(rows: Sequence[ResultRow]) -> str:
-    """Recall at IoU 0.5 of the GT the ego's own cameras see and of the GT only its neighbours
-    see (full budget, one round, no noise, first seed)."""
-    lines = [
-        "| method | recall, seen by the ego | recall, only neighbours see | share of GT "
-        "only neighbours see |",
-        "|---|---:|---:|---:|",
-    ]
-    for r in _select(rows, rounds=1, loc_noise_m=0.0, variant=""):
-        if r.budget != 1.0 or not r.smoothing or r.run not in ("", "seed0"):
-            continue
-        x = r.extras
-        lines.append(
-            f"| {r.title} | {100 * x['recall_own']:.1f} % | "
-            f"{100 * x['recall_neighbour_only']:.1f} % | "
-            f"{100 * x['neighbour_only_share']:.1f} % |"
-        )
-    return "\n".join(lines) + "\n"
-
-
-def claims_table(decided: Sequence[Claim]) -> str:
-    lines = ["| claim | decision | estimate | 95 % CI | measured |", "|---|---|---:|---|---|"]
+def claims_table(decided: Sequence[Claim], *, evidence: bool) -> str:
+    """The decided claims: AP differences in signed points, a share of the ceiling's gain as
+    a share; ``evidence``: a last column with what each was measured on."""
+    lines = []
     for c in decided:
         share = "ceiling" in c.statement  # a share of the ceiling's gain, not AP points
-        fmt = (lambda v: "n/a" if not math.isfinite(v) else f"{v:.2f}") if share else _pct
-        interval = "–" if not math.isfinite(c.low) else f"[{fmt(c.low)}, {fmt(c.high)}]"
-        lines.append(
-            f"| {c.statement} | {c.decision} | {fmt(c.estimate)} | {interval} | {c.evidence} |"
-        )
-    return "\n".join(lines) + "\n"
 
+        def number(value: float, share: bool = share) -> str:
+            return (
+                ("n/a" if not math.isfinite(value) else f"{value:.2f}") if share else points(value)
+            )
 
-def report(
-    rows: Sequence[ResultRow],
-    decided: Sequence[Claim],
-    timings: dict[str, float],
-    plan: Any,
-    command: str,
-) -> str:
-    """report.md: the plan, the timings, the tables and the decided claims."""
-    headline = _select(rows)
-    frames = headline[0].num_frames if headline else 0
-    gt = headline[0].num_gt if headline else 0
-    lines = [
-        "# Paper benchmark",
-        "",
-        f"Command: `{command}`",
-        "",
-        f"Headline test set: discipline flights, {frames} ego frames, {gt} GT boxes. "
-        "AP in %, intervals are 95 % bootstrap intervals over test frames; claims are "
-        "decided on paired intervals (holds / does not hold / not established).",
-        "",
-        f"Plan: {plan}",
-        "",
-        "## Timings (s)",
-        "",
-        "| step | seconds |",
-        "|---|---:|",
-    ]
-    lines += [f"| {k} | {v:.0f} |" for k, v in timings.items()]
-    one_round = [
-        r
-        for r in headline
-        if r.rounds == 1
-        and r.loc_noise_m == 0
-        and not r.variant
-        and (r.smoothing or not r.budgeted)
-    ]
-    lines += [
-        "",
-        "## Table 3 layout (discipline test flights, one round, no noise)",
-        "",
-        rows_table(one_round),
-    ]
-    multi = [
-        r
-        for r in headline
-        if r.method == "where2comm" and r.rounds > 1 and not r.variant and r.loc_noise_m == 0
-    ]
-    lines += ["## Rounds, with the zero-budget control", "", rows_table(multi)]
-    off = [r for r in headline if r.budgeted and not r.smoothing and not r.variant]
-    lines += ["## Gaussian filter off (one round)", "", rows_table(off)]
-    noise = [r for r in headline if r.loc_noise_m > 0]
-    lines += ["## Localisation noise", "", rows_table(noise)]
-    lines += [
-        "## Dynamic test flights (reported separately)",
-        "",
-        rows_table(_select(rows, "dynamic")),
-    ]
-    ablation = [r for r in headline if r.variant]
-    if ablation:
-        lines += [
-            "## Fusion ablation (Table 2 layout, full budget, first seed)",
-            "",
-            rows_table(ablation),
-        ]
-    for group in ("by_town", "by_altitude", "by_visibility"):
-        lines += [
-            f"## AP@0.5 {group.replace('_', ' ')} (full budget, first seed)",
-            "",
-            by_group_table(rows, group),
-        ]
-    lines += [
-        "## Occlusion or resolution: recall of what the ego sees and of what it does not",
-        "",
-        recall_table(rows),
-        "## The paper's claims and the issue's targets",
-        "",
-        claims_table(decided),
-    ]
-    return "\n".join(lines)
+        interval = DASH if not math.isfinite(c.low) else f"[{number(c.low)}, {number(c.high)}]"
+        lines.append([c.statement, c.decision, number(c.estimate), interval])
+        if evidence:
+            lines[-1].append(c.evidence)
+    header = ["claim", "decision", "estimate", "95 % CI"] + (["measured"] if evidence else [])
+    return markdown_table(header, ["---", "---", "---:", "---"] + ["---"] * evidence, lines)

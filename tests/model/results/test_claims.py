@@ -1,4 +1,4 @@
-"""benchmarks/paper_claims.py: the paper's claims decided on paired intervals of hand-made frames.
+"""model.results.claims: the paper's claims decided on paired intervals of hand-made frames.
 
 Each synthetic method finds a known share of every frame's ground truth, so the sign and size of
 every difference are known beforehand; equal methods must give "not established".
@@ -11,9 +11,9 @@ import math
 import numpy as np
 import pytest
 
-from benchmarks import paper_claims as pc
 from devkit.evaluate import FrameDetections, evaluate_frames
 from devkit.uncertainty import DOES_NOT_HOLD, HOLDS, NOT_ESTABLISHED, Resampling
+from model.results import claims as pc
 from model.results.rows import ResultRow
 
 FRAMES, GT_PER_FRAME = 30, 10
@@ -165,15 +165,26 @@ def test_the_ceiling_share_and_the_rounds_control() -> None:
 
 def test_claims_round_trip_through_json(tmp_path) -> None:
     claims = pc.claims(world(gain=0.3), np.random.default_rng(0), RESAMPLING)
-    path = tmp_path / pc.CLAIMS
-    pc.io.write_json(path, {"claims": [c.to_dict() for c in claims]})
-    back = pc.read_claims(path)
+    back = pc.read_claims(pc.write_claims(claims, tmp_path))
     assert [c.statement for c in back] == [c.statement for c in claims]
     assert all(
         math.isnan(b.low) if math.isnan(a.low) else b == a
         for a, b in zip(claims, back, strict=True)
     )
-    text = pc.report([s.row for s in world(gain=0.3)], back, {"total": 1.0}, "plan", "cmd")
-    assert "## The paper's claims and the issue's targets" in text and "| seed1 |" in text
-    share = next(c for c in back if c.statement == CEILING)
-    assert f"| {CEILING} | {share.decision} | {share.estimate:.2f} |" in text  # not AP points
+
+
+def test_the_claims_table_gives_points_and_the_ceiling_as_a_share() -> None:
+    claims = pc.claims(world(gain=0.3), np.random.default_rng(0), RESAMPLING)
+    lines = pc.claims_table(claims, evidence=True).splitlines()
+    assert lines[:2] == [
+        "| claim | decision | estimate | 95 % CI | measured |",
+        "|---|---|---:|---|---|",
+    ]
+    target = next(c for c in claims if c.statement == TARGET)
+    assert f"| {TARGET} | {target.decision} | {100 * target.estimate:+.2f} | [" in lines[2]
+    share = next(c for c in claims if c.statement == CEILING)
+    assert f"| {CEILING} | {share.decision} | {share.estimate:.2f} |" in "\n".join(lines)
+    every = next(line for line in lines if line.startswith(f"| {EVERY} |"))
+    assert every.startswith(f"| {EVERY} | holds | n/a | – | gain by budget: ")
+    short = pc.claims_table(claims, evidence=False).splitlines()
+    assert short[0] == "| claim | decision | estimate | 95 % CI |" and len(short) == len(lines)

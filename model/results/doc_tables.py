@@ -1,0 +1,145 @@
+"""The tables docs embed, generated from committed results (and checked against them).
+
+A table in a Markdown file is a block between two marker comments naming the table and the
+results directory it comes from (relative to a root, the repository's)::
+
+    <!-- generated:begin table3 from=docs/results/paper -->
+    | method | ... |
+    <!-- generated:end table3 -->
+
+The directory holds what one benchmark run wrote: ``results.json`` (the rows,
+:mod:`model.results.outputs`), ``timings.json`` (step → seconds), ``env.json`` (the commit, the
+versions and the machine) and, where the run decided claims, ``claims.json``
+(:mod:`model.results.claims`). Tables are pure functions of those files (:data:`TABLES`), so a
+block either equals its regeneration or is stale (``python -m benchmarks.results_tables``).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from model.results.claims import CLAIMS, Claim, claims_table, read_claims
+from model.results.rows import RESULTS, ResultRow, headline, ordered, read_results, table3_setting
+from model.results.tables import DOC_COLUMNS, breakdown_table, env_table, rows_table, timings_table
+
+TIMINGS, ENV = "timings.json", "env.json"
+BLOCK = re.compile(
+    r"<!-- generated:begin (?P<name>[\w-]+) from=(?P<source>\S+) -->\n"
+    r"(?P<body>.*?)<!-- generated:end (?P=name) -->",
+    re.DOTALL,
+)
+MARKER = re.compile(r"<!-- generated:(begin|end) ")
+
+
+class TablesError(ValueError):
+    """A block that cannot be generated (unknown table, missing results, broken markers)."""
+
+
+@dataclass(frozen=True)
+class Results:
+    """One results directory's files, read once."""
+
+    path: Path
+    rows: list[ResultRow]
+    timings: dict[str, float]
+    env: dict[str, Any]
+    claims: list[Claim]
+
+    @classmethod
+    def read(cls, path: Path) -> Results:
+        missing = [n for n in (RESULTS, TIMINGS, ENV) if not (path / n).is_file()]
+        if missing:
+            raise TablesError(f"{path}: lacks {', '.join(missing)}")
+        claims = read_claims(path / CLAIMS) if (path / CLAIMS).is_file() else []
+        return cls(
+            path,
+            read_results(path / RESULTS),
+            json.loads((path / TIMINGS).read_text()),
+            json.loads((path / ENV).read_text()),
+            claims,
+        )
+
+
+def table3(results: Results) -> str:
+    """The paper's Table 3 setting (one round, no noise, filter on), ablation variants
+    included: one line per method, variant, run and budget."""
+    return rows_table(
+        DOC_COLUMNS, ordered((r for r in results.rows if table3_setting(r)), by_noise=False)
+    )
+
+
+def rounds(results: Results) -> str:
+    """Where2comm with 2+ rounds (no noise, filter on), the zero-budget controls included."""
+    chosen = [
+        r
+        for r in results.rows
+        if r.method == "where2comm"
+        and r.rounds > 1
+        and r.loc_noise_m == 0
+        and not r.variant
+        and headline(r)
+    ]
+    return rows_table(DOC_COLUMNS, ordered(chosen, by_noise=False))
+
+
+def dynamic(results: Results) -> str:
+    """Every row of the dynamic-formation test set (reported apart from the headline)."""
+    return rows_table(
+        DOC_COLUMNS, ordered((r for r in results.rows if r.test_set == "dynamic"), by_noise=False)
+    )
+
+
+def by_group(group: str) -> Callable[[Results], str]:
+    """AP@0.5 per value of a breakdown (``by_town`` ...) at full budget, one round, no noise."""
+    return lambda results: breakdown_table(results.rows, group, titles=False, gt=False)
+
+
+TABLES: dict[str, Callable[[Results], str]] = {
+    "table3": table3,
+    "rounds": rounds,
+    "dynamic": dynamic,
+    "claims": lambda results: claims_table(results.claims, evidence=False),
+    "timings": lambda results: timings_table(results.timings),
+    "env": lambda results: env_table(results.env),
+    **{g: by_group(g) for g in ("by_town", "by_altitude", "by_formation", "by_visibility")},
+}
+
+
+def _blocks(text: str) -> list[re.Match[str]]:
+    blocks = list(BLOCK.finditer(text))
+    if len(MARKER.findall(text)) != 2 * len(blocks):
+        raise TablesError("unbalanced or malformed generated:begin/end markers")
+    return blocks
+
+
+def render_block(name: str, source: str, root: Path) -> str:
+    """The whole block (markers included) of table ``name`` from results ``root/source``."""
+    if name not in TABLES:
+        raise TablesError(f"unknown table {name!r}; known: {', '.join(TABLES)}")
+    body = TABLES[name](Results.read(root / source))
+    return f"<!-- generated:begin {name} from={source} -->\n{body}<!-- generated:end {name} -->"
+
+
+def regenerate(text: str, root: Path) -> str:
+    """``text`` with every generated block rewritten from its results; the rest untouched."""
+    _blocks(text)
+    return BLOCK.sub(lambda m: render_block(m["name"], m["source"], root), text)
+
+
+def stale_blocks(text: str, root: Path) -> list[str]:
+    """``NAME from=DIR`` of every block that differs from its regeneration."""
+    return [
+        f"{m['name']} from={m['source']}"
+        for m in _blocks(text)
+        if m[0] != render_block(m["name"], m["source"], root)
+    ]
+
+
+def sources(text: str) -> set[str]:
+    """The results directories the blocks of ``text`` name."""
+    return {m["source"] for m in _blocks(text)}

@@ -1,0 +1,21 @@
+"""Which rows the plots draw; the drawing is :mod:`devkit.plots`'s."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+from devkit import plots as drawing
+from model.results.rows import ResultRow, headline
+
+
+def plotted_rows(rows: Sequence[ResultRow]) -> list[ResultRow]:
+    """The rows of the headline test set, every run of every method (each run is its own curve
+    or point: a seeded benchmark's seeds, ``cpuav evaluate``'s checkpoints)."""
+    return [r for r in rows if headline(r)]
+
+
+def write_plots(rows: Sequence[ResultRow], out_dir: str | Path) -> list[Path]:
+    """The trade-off, multi-round and localisation-noise plots of :func:`plotted_rows` into
+    ``out_dir`` (:data:`devkit.plots.PLOTS`); returns their paths."""
+    return drawing.write_plots(plotted_rows(rows), out_dir)

@@ -1,0 +1,188 @@
+"""model.results.doc_tables: docs/benchmark.md's tables agree with the results they name."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from model.results import doc_tables as dt
+from model.results.rows import ResultRow
+
+ROOT = Path(__file__).resolve().parents[3]
+
+
+def _row(**values) -> dict:
+    """A results.json row: ``values`` over a full-budget one-round row of nothing sent."""
+    base = dict(
+        budget=1.0,
+        rounds=1,
+        smoothing=True,
+        selection="topk",
+        threshold=None,
+        loc_noise_m=0.0,
+        paper_log2_bytes=0.0,
+        honest_bytes=0.0,
+        ap30=0.5,
+        num_frames=4,
+        num_gt=40,
+    )
+    return ResultRow(**(base | values)).to_dict()
+
+
+ROWS = [
+    _row(
+        method="where2comm",
+        budget=0.01,
+        paper_log2_bytes=18.85,
+        honest_bytes=2**19.6,
+        ap50=0.3777,
+        ap70=0.0951,
+        extras={"ap50_low": 0.351, "ap50_high": 0.4012},
+        breakdowns={"by_town": {"downtown": {"ap50": 0.58}}},
+    ),
+    _row(
+        method="no_collab",
+        ap50=0.3627,
+        ap70=0.0836,
+        breakdowns={"by_town": {"downtown": {"ap50": 0.5316}, "suburb": {"ap50": 0.6957}}},
+    ),
+    _row(
+        method="where2comm",
+        rounds=2,
+        paper_log2_bytes=25.0,
+        honest_bytes=2**25.5,
+        ap50=0.99,
+        ap70=0.9,
+    ),
+]
+EXPECTED_TABLE3 = """\
+| method | variant | run | budget | rounds | paper log2 bytes | honest log2 bytes | AP@0.5 | 95 % CI | AP@0.7 |
+|---|---|---|---|---:|---:|---:|---:|---:|---:|
+| no_collab | – | – | 1 | 1 | 0.00 | – | 36.27 | – | 8.36 |
+| where2comm | – | – | 0.01 | 1 | 18.85 | 19.60 | 37.77 | [35.10, 40.12] | 9.51 |
+"""
+
+
+@pytest.fixture()
+def repo(tmp_path: Path) -> Path:
+    """A repository root with one results directory and a Markdown file of two blocks."""
+    results = tmp_path / "docs" / "results" / "run1"
+    results.mkdir(parents=True)
+    (results / dt.RESULTS).write_text(json.dumps({"rows": ROWS}))
+    (results / dt.TIMINGS).write_text(json.dumps({"generate": 327.4, "train": 1399.0}))
+    (results / dt.ENV).write_text(
+        json.dumps(
+            {
+                "commit": "abc123",
+                "dirty": False,
+                "versions": {"python": "3.11.2"},
+                "machine": {"cores": 2},
+            }
+        )
+    )
+    (tmp_path / "bench.md").write_text(
+        "# Bench\n\nProse stays.\n\n"
+        "<!-- generated:begin table3 from=docs/results/run1 -->\n| stale |\n"
+        "<!-- generated:end table3 -->\n\nMore prose.\n\n"
+        "<!-- generated:begin timings from=docs/results/run1 -->\n"
+        "<!-- generated:end timings -->\n"
+    )
+    return tmp_path
+
+
+def test_the_docs_tables_agree_with_the_committed_results() -> None:
+    text = (ROOT / "docs" / "benchmark.md").read_text()
+    assert dt.stale_blocks(text, ROOT) == []
+    committed = {
+        p.parent.relative_to(ROOT).as_posix()
+        for p in (ROOT / "docs" / "results").glob(f"**/{dt.RESULTS}")
+    }
+    assert committed <= dt.sources(text), "committed results that no table of benchmark.md shows"
+
+
+def test_stale_blocks_are_found_and_regenerated_in_place(repo: Path) -> None:
+    text = (repo / "bench.md").read_text()
+    assert dt.stale_blocks(text, repo) == [
+        "table3 from=docs/results/run1",
+        "timings from=docs/results/run1",
+    ]
+    fresh = dt.regenerate(text, repo)
+    assert dt.stale_blocks(fresh, repo) == []
+    assert dt.regenerate(fresh, repo) == fresh
+    assert EXPECTED_TABLE3 in fresh  # the 2-round row is not of the Table 3 setting
+    assert "| generate | 327 |\n| train | 1399 |\n" in fresh
+    assert fresh.startswith("# Bench\n\nProse stays.\n\n") and "\n\nMore prose.\n\n" in fresh
+    # a number changed in the results makes the committed table stale
+    rows = json.loads((repo / "docs/results/run1" / dt.RESULTS).read_text())
+    rows["rows"][1]["ap50"] = 0.3628
+    (repo / "docs/results/run1" / dt.RESULTS).write_text(json.dumps(rows))
+    assert dt.stale_blocks(fresh, repo) == ["table3 from=docs/results/run1"]
+
+
+def test_rounds_dynamic_and_claims_tables(repo: Path) -> None:
+    results_dir = repo / "docs/results/run1"
+    rows = json.loads((results_dir / dt.RESULTS).read_text())["rows"]
+    rows.append(dict(rows[1], test_set="dynamic", ap50=0.25))
+    (results_dir / dt.RESULTS).write_text(json.dumps({"rows": rows}))
+    (results_dir / dt.CLAIMS).write_text(
+        json.dumps(
+            {
+                "claims": [
+                    {
+                        "statement": "gain",
+                        "decision": "holds",
+                        "estimate": 0.05,
+                        "low": 0.01,
+                        "high": 0.09,
+                        "evidence": "a − b",
+                    },
+                    {
+                        "statement": "share of the ceiling",
+                        "decision": "not established",
+                        "estimate": 0.5,
+                        "low": None,
+                        "high": None,
+                        "evidence": "a share",
+                    },
+                ]
+            }
+        )
+    )
+    results = dt.Results.read(results_dir)
+    assert dt.rounds(results).splitlines()[2].startswith("| where2comm | – | – | 1 | 2 | 25.00 |")
+    dynamic = dt.dynamic(results).splitlines()
+    assert len(dynamic) == 3 and "| 25.00 |" in dynamic[2]
+    assert "36.27" in dt.table3(results) and "25.00" not in dt.table3(results)
+    assert dt.TABLES["claims"](results).splitlines()[2:] == [
+        "| gain | holds | +5.00 | [+1.00, +9.00] |",
+        "| share of the ceiling | not established | 0.50 | – |",
+    ]
+
+
+def test_breakdown_and_environment_tables(repo: Path) -> None:
+    results = dt.Results.read(repo / "docs/results/run1")
+    assert dt.TABLES["by_town"](results) == (
+        "| town | no_collab |\n|---|---:|\n| downtown | 53.16 |\n| suburb | 69.57 |\n"
+    )
+    assert "| commit | abc123 |\n| python | 3.11.2 |\n| cores | 2 |\n" in dt.TABLES["env"](results)
+
+
+@pytest.mark.parametrize(
+    "block, message",
+    [
+        (
+            "<!-- generated:begin nosuch from=docs/results/run1 -->\n<!-- generated:end nosuch -->",
+            "unknown table",
+        ),
+        (
+            "<!-- generated:begin table3 from=docs/results/none -->\n<!-- generated:end table3 -->",
+            "lacks results.json",
+        ),
+        ("<!-- generated:begin table3 from=docs/results/run1 -->\nno end\n", "unbalanced"),
+    ],
+)
+def test_broken_blocks_are_errors(repo: Path, block: str, message: str) -> None:
+    with pytest.raises(dt.TablesError, match=message):
+        dt.stale_blocks(block, repo)
