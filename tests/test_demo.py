@@ -7,17 +7,11 @@ import dataclasses
 import pytest
 
 from coperception_uavs.cli import demo
-from model.results.rows import ResultRow
+from tests.result_rows import result_row
 
-ROW = ResultRow(
-    method="where2comm",
-    budget=1.0,
-    rounds=1,
-    smoothing=True,
-    selection="topk",
-    threshold=None,
-    loc_noise_m=0.0,
-    paper_log2_bytes=20.0,
+ROW = result_row(
+    "where2comm",
+    log2=20.0,
     honest_bytes=1e6,
     ap30=0.25,
     ap50=0.125,

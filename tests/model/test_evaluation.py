@@ -28,6 +28,7 @@ from model.scoring import evaluation
 from model.scoring.infer import Setting, load_detector, predict
 from model.training import train
 from tests.model.conftest import small_run_config
+from tests.result_rows import result_row
 
 SWEEP = evaluation.Sweep(budgets=(0.1, 1.0), rounds=(1, 2), loc_noise=(0.0, 0.4))
 #: The end-to-end run's smaller sweep: 4 settings and the 2 zero-budget controls.
@@ -106,23 +107,8 @@ def test_make_row_averages_bytes_over_frames() -> None:
 
 
 def _row(method: str, ap50: float, log2: float, **kw) -> ResultRow:
-    base = dict(
-        budget=1.0,
-        rounds=1,
-        smoothing=True,
-        selection="topk",
-        threshold=None,
-        loc_noise_m=0.0,
-        paper_log2_bytes=log2,
-        honest_bytes=2.0**log2 if log2 else 0.0,
-        ap30=0.8,
-        ap50=ap50,
-        ap70=0.3,
-        num_frames=2,
-        num_gt=10,
-    )
-    base.update(kw)
-    return ResultRow(method=method, **base)
+    values = dict(ap30=0.8, ap50=ap50, ap70=0.3, num_frames=2, num_gt=10) | kw
+    return result_row(method, log2=log2, **values)
 
 
 ROWS = [

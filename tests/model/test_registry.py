@@ -4,18 +4,22 @@ trains one step, scores one frame and appears in every table; its declared capab
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import pytest
 import torch
 
 from model.config import HeadConfig, RunConfig, TrainConfig
 from model.methods.registry import METHODS, build_detector, method, plan_for_budget, spec_of
-from model.results.rows import ResultRow, table3_rows
+from model.results import doc_tables
+from model.results.report import report
+from model.results.rows import table3_rows
 from model.results.tables import format_table
 from model.runtime.data import EncoderFeatures
 from model.scoring.infer import detect
 from model.training.objective import TrainingObjective
 from tests.model.conftest import random_inputs, small_model_config
+from tests.result_rows import result_row
 
 AGENTS = 3
 
@@ -40,25 +44,6 @@ def _batch(agents: int = AGENTS) -> dict:
         "mask": torch.tensor([[1, 0, 0, 0]] * agents, dtype=torch.bool),
     }
     return {"sample_token": ["t0"], **{k: v[None] for k, v in item.items()}}
-
-
-def _row(name: str) -> ResultRow:
-    return ResultRow(
-        method=name,
-        budget=1.0,
-        rounds=1,
-        smoothing=True,
-        selection="topk",
-        threshold=None,
-        loc_noise_m=0.0,
-        paper_log2_bytes=0.0,
-        honest_bytes=0.0,
-        ap30=0.5,
-        ap50=0.25,
-        ap70=0.125,
-        num_frames=1,
-        num_gt=1,
-    )
 
 
 @pytest.mark.parametrize("name", list(METHODS))
@@ -90,9 +75,17 @@ def test_every_method_trains_one_step_scores_one_frame_and_appears_in_every_tabl
         )
     assert len(boxes) == AGENTS
 
-    row = _row(name)
-    assert METHODS[name].title in format_table([row])
+    town = {"downtown": {"ap50": 0.25, "num_gt": 1}}
+    recall = {"recall_own": 0.5, "recall_neighbour_only": 0.25, "neighbour_only_share": 0.1}
+    row = result_row(name, test_set="discipline", breakdowns={"by_town": town}, extras=recall)
+    title = METHODS[name].title
+    assert f"| {title} |" in format_table([row])
     assert [r.method for r in table3_rows([row])] == [name]
+    # the report: Table 3, the three breakdowns and the recall split
+    assert report([row], [], {}, plan="", command="").count(f"| {title} |") == 5
+    results = doc_tables.Results(Path(), [row], {}, {}, [])
+    for table in ("table3", "by_town", "by_altitude", "by_formation", "by_visibility"):
+        assert f"| {name} |" in doc_tables.TABLES[table](results), table
 
 
 @pytest.mark.parametrize("name", list(METHODS))

@@ -14,7 +14,7 @@ import pytest
 from devkit.evaluate import FrameDetections, evaluate_frames
 from devkit.uncertainty import DOES_NOT_HOLD, HOLDS, NOT_ESTABLISHED, Resampling
 from model.results import claims as pc
-from model.results.rows import ResultRow
+from tests.result_rows import result_row
 
 FRAMES, GT_PER_FRAME = 30, 10
 RESAMPLING = Resampling(resamples=200)
@@ -65,16 +65,11 @@ def scored(
 ) -> pc.Scored:
     f = frames(found, seed)
     ap = evaluate_frames(f)["ap50"]
-    row = ResultRow(
-        method=method,
+    row = result_row(
+        method,
+        log2=log2,
         budget=budget,
         rounds=rounds,
-        smoothing=True,
-        selection="topk",
-        threshold=None,
-        loc_noise_m=0.0,
-        paper_log2_bytes=log2,
-        honest_bytes=2.0**log2 if log2 else 0.0,
         ap30=ap,
         ap50=ap,
         ap70=ap,

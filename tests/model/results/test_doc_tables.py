@@ -8,32 +8,20 @@ from pathlib import Path
 import pytest
 
 from model.results import doc_tables as dt
-from model.results.rows import ResultRow
+from tests.result_rows import result_row
 
 ROOT = Path(__file__).resolve().parents[3]
 
 
-def _row(**values) -> dict:
-    """A results.json row: ``values`` over a full-budget one-round row of nothing sent."""
-    base = dict(
-        budget=1.0,
-        rounds=1,
-        smoothing=True,
-        selection="topk",
-        threshold=None,
-        loc_noise_m=0.0,
-        paper_log2_bytes=0.0,
-        honest_bytes=0.0,
-        ap30=0.5,
-        num_frames=4,
-        num_gt=40,
-    )
-    return ResultRow(**(base | values)).to_dict()
+def _row(method: str, **values) -> dict:
+    """A results.json row of ``method``: ``values`` over a full-budget one-round row of nothing
+    sent (:func:`tests.result_rows.result_row`)."""
+    return result_row(method, **values).to_dict()
 
 
 ROWS = [
     _row(
-        method="where2comm",
+        "where2comm",
         budget=0.01,
         paper_log2_bytes=18.85,
         honest_bytes=2**19.6,
@@ -43,13 +31,13 @@ ROWS = [
         breakdowns={"by_town": {"downtown": {"ap50": 0.58}}},
     ),
     _row(
-        method="no_collab",
+        "no_collab",
         ap50=0.3627,
         ap70=0.0836,
         breakdowns={"by_town": {"downtown": {"ap50": 0.5316}, "suburb": {"ap50": 0.6957}}},
     ),
     _row(
-        method="where2comm",
+        "where2comm",
         rounds=2,
         paper_log2_bytes=25.0,
         honest_bytes=2**25.5,
