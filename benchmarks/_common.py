@@ -80,39 +80,6 @@ def _render_sample(scene, world, renderer, t: float) -> tuple[float, float, int]
     return passes_s, silhouettes_s, len(world.camera_names)
 
 
-def interleaved_seconds(cfg: config.GenerationConfig, seed: int = 0) -> tuple[float, float]:
-    """(pipeline s, render-only s) of flight 0, measured in turn sample by sample in one process.
-
-    Before each sample of the full pipeline, its helpers' work for the previous sample is waited
-    for (counted as pipeline time), then the sample's renders alone are timed with the same
-    renderer (not counted as pipeline time). Both sides thus see the same machine within a few
-    seconds, which the minutes between two whole flights do not give on a shared machine; the
-    price is that a sample's helpers cannot overlap the next sample's renders, so the pipeline's
-    figure is, if anything, high.
-    """
-    from unittest import mock
-
-    from generator.run import capture
-
-    capture_sample = capture._capture_sample
-    renders_s = inserted_s = 0.0
-
-    def timed(cfg_, scene, world, renderer, bev_index, index, t, background):
-        nonlocal renders_s, inserted_s
-        background.drain()
-        start = time.perf_counter()
-        passes_s, silhouettes_s, _ = _render_sample(scene, world, renderer, t)
-        inserted_s += time.perf_counter() - start
-        renders_s += passes_s + silhouettes_s
-        return capture_sample(cfg_, scene, world, renderer, bev_index, index, t, background)
-
-    with tempfile.TemporaryDirectory() as tmp, mock.patch.object(capture, "_capture_sample", timed):
-        start = time.perf_counter()
-        capture.capture_flight(cfg, seed, config.flight_plan(cfg)[0], Path(tmp))
-        total = time.perf_counter() - start
-    return total - inserted_s, renders_s
-
-
 def pipeline_seconds(cfg: config.GenerationConfig, seed: int = 0) -> float:
     """Seconds of the full pipeline (prepare, render, annotate, BEV, encode, write) of flight 0."""
     from generator.run import capture

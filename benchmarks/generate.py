@@ -6,12 +6,9 @@
 Measurement only (no asserts): prints Markdown tables. Each generation runs as a separate
 ``cpuav generate`` process so that wall time and peak RSS are whole-process figures.
 ``--paper-flight`` times the first flight of `paper` instead: its preparation step by step,
-the full pipeline against its renders alone, the two taken in turn sample by sample in one
-process (``interleaved_seconds``: a drift of the machine's speed touches both sides of the
-ratio, but no sample's helper work may overlap the next sample's renders), then as whole
-flights in turn (the pipeline as it runs), ``--repeats`` times each, and what preparing the
-next flight on a thread while one renders saves over a run of ``--prefetch-flights`` flights
-(1 worker).
+the full pipeline against its renders alone as whole flights in turn (the pipeline as it runs;
+a fair ratio on an idle machine only), ``--repeats`` times, and what preparing the next flight
+on a thread while one renders saves over a run of ``--prefetch-flights`` flights (1 worker).
 """
 
 from __future__ import annotations
@@ -25,7 +22,7 @@ from pathlib import Path
 from unittest import mock
 
 import numpy as np
-from _common import interleaved_seconds, pipeline_seconds, render_only_seconds, run_generate
+from _common import pipeline_seconds, render_only_seconds, run_generate
 
 from coperception_uavs.core import config, config_io
 
@@ -43,7 +40,10 @@ def main() -> None:
     )
     parser.add_argument("--flight-preset", default="paper", help="with --paper-flight")
     parser.add_argument(
-        "--repeats", type=int, default=3, help="with --paper-flight: interleaved measurements"
+        "--repeats",
+        type=int,
+        default=3,
+        help="with --paper-flight: pipeline and render-only flights, in turn",
     )
     args = parser.parse_args()
     if args.paper_flight:
@@ -112,12 +112,12 @@ def paper_flight(preset: str, prefetch_flights: int, repeats: int) -> None:
     from generator.render.world import build_world
     from generator.scene import flight
     from generator.scene.network import RoadNetwork
-    from generator.scene.swarm import plan_flight
     from generator.scene.traffic import simulate_traffic
 
     cfg = config.preset(preset)
     spec = config.flight_plan(cfg)[0]
-    traffic_seed, swarm_seed, *_ = flight._seeds(0, spec)
+    # the flight's traffic seed, the first child of its seed sequence (generator.scene.flight)
+    traffic_seed = config.flight_seed_sequence(0, spec.index).spawn(4)[0]
     _, duration = flight.sample_times(cfg)
     flight.forget_towns()
     town, t_town = _seconds(flight.town_for, cfg, 0, spec.town)
@@ -125,9 +125,7 @@ def paper_flight(preset: str, prefetch_flights: int, repeats: int) -> None:
     traffic, t_traffic = _seconds(
         simulate_traffic, town, cfg.traffic, duration, np.random.default_rng(traffic_seed)
     )
-    _, t_swarm = _seconds(
-        plan_flight, spec, town, cfg.swarm, duration, np.random.default_rng(swarm_seed)
-    )
+    _, t_swarm = _seconds(flight.plan_swarm, cfg, 0, spec)  # the town is cached by now
     scene = flight.prepare_flight(cfg, 0, spec)
     world, t_world = _seconds(
         build_world,
@@ -160,33 +158,25 @@ def paper_flight(preset: str, prefetch_flights: int, repeats: int) -> None:
         ("renderer start (GL context, texture upload)", t_renderer, "flight"),
     ):
         print(f"| {name} | {sec:.2f} | {per} |")
-    print("\n| run | render-only s | pipeline s | ratio |")
+    print(
+        "\nWhole flights in turn (the pipeline as it runs: a sample's helper work overlaps the "
+        "next sample's renders; fair on an idle machine only)\n"
+    )
+    print("| run | render-only s | pipeline s | ratio |")
     print("|---:|---:|---:|---:|")
     ratios, fulls, renders = [], [], []
     for run in range(1, repeats + 1):
-        full_s, render_s = interleaved_seconds(cfg)
-        ratios.append(full_s / render_s)
-        fulls.append(full_s)
-        renders.append(render_s)
-        print(f"| {run} | {render_s:.1f} | {full_s:.1f} | {ratios[-1]:.3f} |")
+        fulls.append(pipeline_seconds(cfg))
+        passes_s, silhouettes_s, _ = render_only_seconds(cfg)
+        renders.append(passes_s + silhouettes_s)
+        ratios.append(fulls[-1] / renders[-1])
+        print(f"| {run} | {renders[-1]:.1f} | {fulls[-1]:.1f} | {ratios[-1]:.3f} |")
     full_s, render_s = float(np.median(fulls)), float(np.median(renders))
     print(
         f"\n{len(scene.times_s) * len(world.camera_names)} images; town and network cached, as "
         f"for every flight of a town but its worker's first; median ratio "
         f"{np.median(ratios):.3f} (min {min(ratios):.3f}, max {max(ratios):.3f})"
     )
-    print(
-        "\nWhole flights in turn (the pipeline as it runs: a sample's helper work overlaps the "
-        "next sample's renders, which the interleaved runs above forbid; fair on an idle "
-        "machine only)\n"
-    )
-    print("| run | render-only s | pipeline s | ratio |")
-    print("|---:|---:|---:|---:|")
-    for run in range(1, repeats + 1):
-        whole_s = pipeline_seconds(cfg)
-        passes_s, silhouettes_s, _ = render_only_seconds(cfg)
-        alone_s = passes_s + silhouettes_s
-        print(f"| {run} | {alone_s:.1f} | {whole_s:.1f} | {whole_s / alone_s:.3f} |")
     if prefetch_flights < 2:
         return
     with_prefetch, without = _run_flights(cfg, prefetch_flights)

@@ -15,8 +15,9 @@ configurations), so that its peak RSS is its own:
   of every agent (batch size 1, the default): median and minimum of the
   ``--steps`` steps after ``--warmup`` of every pass; the samples are decoded beforehand, so
   the loader is not timed;
-- inference time per agent: encode + collaborate + post-processing (peaks and rotated NMS) of
-  the last round, in ``torch.inference_mode``, divided by the number of agents;
+- inference time per agent: encode + ``model.scoring.infer.detect`` (collaborate, then the
+  post-processing of the last round: peaks and rotated NMS; late fusion's box exchange), in
+  ``torch.inference_mode``, divided by the number of agents;
 - peak RSS of the training and of the inference process (``ru_maxrss``; on CUDA, the peak
   allocated GPU memory as well);
 - DataLoader throughput (samples/s with 0 and 2 workers, steady state over a sampler that
@@ -50,9 +51,9 @@ from torch.utils.data import DataLoader
 from devkit.torch_dataset import CollabDetectionDataset, collate
 from model.config import RunConfig, resolve_run_config
 from model.encoding.inputs import batch_inputs
-from model.heads.decoder import postprocess
 from model.methods.registry import build_detector, plan_for_budget
 from model.runtime.data import EncoderFeatures, dataset_config
+from model.scoring.infer import detect
 from model.training.train import build_state, train_step
 
 #: (method, rounds, budget fraction) of every measured configuration.
@@ -143,7 +144,7 @@ def measure_train(spec: Spec) -> dict[str, Any]:
 
 
 def measure_infer(spec: Spec) -> dict[str, Any]:
-    """Median seconds per agent of encode + collaborate + post-processing."""
+    """Seconds per agent of encode + :func:`model.scoring.infer.detect`."""
     cfg, dataset, device = _setup(spec)
     samples = [batch_inputs(collate([dataset[i % len(dataset)]]))[0] for i in range(PRELOADED)]
     detector = build_detector(cfg.model).to(device).eval()
@@ -156,10 +157,7 @@ def measure_infer(spec: Spec) -> dict[str, Any]:
             _sync(device)
             start = time.perf_counter()
             with torch.autocast(device.type, dtype=torch.bfloat16, enabled=device.type == "cuda"):
-                output = detector.collaborate(detector.encode(sample), sample.ego2global, plan)
-            postprocess(
-                output.final, detector.grid, head.max_detections, head.score_threshold, head.nms_iou
-            )
+                detect(detector, detector.encode(sample), sample.ego2global, plan, head)
             _sync(device)
             if step >= spec.warmup:
                 times.append((time.perf_counter() - start) / sample.num_agents)
