@@ -10,7 +10,7 @@ camera in turn at ``--samples`` sample times spread over the flight (a drift of 
 machine's speed touches every look alike): the render thread's work per image (GL passes and
 readbacks, plus the silhouette pass where a vehicle is in view, as the pipeline does), the
 helpers' numpy work that finishes the frame, and their sum, the per-image render time, against
-the first look (``--looks plain defaults``: the issue's "defaults ≤ 1.3× the plain scene").
+the first look (``--looks plain defaults``: the target "defaults ≤ 1.3× the plain scene", docs/benchmark.md "Rendering").
 ``--helpers`` times, step by step, the work the capture's helper threads do per camera beside
 the render thread (finishing the frame, the four encoders, the annotation, the BEV maps), in one
 thread on an otherwise idle machine, at ``--samples`` sample times of flight 0.

@@ -1,4 +1,4 @@
-"""Property-based fuzzing of the bad-input contract (DESIGN.md, issue 11 "Bad input").
+"""Property-based fuzzing of the bad-input contract (docs/architecture.md, "Bad input").
 
 Config files, ``--set`` overrides and ``cpuav`` argument vectors for every subcommand, generated
 with hypothesis. The properties:

@@ -1,4 +1,4 @@
-"""Property-based fuzzing of ``cpuav``'s argument vectors (DESIGN.md, issue 11 "Bad input"):
+"""Property-based fuzzing of ``cpuav``'s argument vectors (docs/architecture.md, "Bad input"):
 every subcommand's arguments, right and wrong, give either success or exactly one stderr line
 and exit status 2; generation and previews are stubbed, and every path points into a scratch
 folder that holds no dataset, so readers fail fast (the config side: tests/test_fuzz.py)."""

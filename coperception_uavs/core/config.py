@@ -59,8 +59,8 @@ class TrafficConfig:
     """Vehicles: driving density per km of lane (times the town style's ``traffic_scale``),
     parked density per km of curb, behaviour, and the signals of the crossings. The defaults
     give the paper's density (>= 12 boxes in view per image) with >= half of the annotated
-    boxes moving and <= 35 % of the driving vehicles stopped at any time (issue 18,
-    docs/benchmark.md "Traffic")."""
+    boxes moving and <= 35 % of the driving vehicles stopped at any time (docs/benchmark.md,
+    "Traffic")."""
 
     vehicles_per_km_lane: float = 11.0
     parked_per_km_curb: float = 12.0
@@ -145,7 +145,8 @@ class SwarmConfig:
 
 @dataclass(frozen=True)
 class RigConfig:
-    """Per-UAV camera rig (DESIGN.md): image size and horizontal field of view."""
+    """Per-UAV camera rig: image size and horizontal field of view (docs/architecture.md,
+    "How to add a camera")."""
 
     width: int = schema.DEFAULT_WIDTH
     height: int = schema.DEFAULT_HEIGHT

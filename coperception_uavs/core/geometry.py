@@ -1,6 +1,6 @@
 """Pure numpy geometry: quaternions ``[w, x, y, z]``, rigid transforms, cameras and boxes.
 
-Frames (DESIGN.md): global z-up metres; UAV body x forward, y left, z up; camera OpenCV
+Frames (docs/architecture.md, "Frames"): global z-up metres; UAV body x forward, y left, z up; camera OpenCV
 (x right, y down, z forward). MuJoCo cameras look along -z with y up; the conversion between
 the two camera conventions lives here only (:data:`MJ_TO_CV`).
 """

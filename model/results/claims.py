@@ -36,7 +36,7 @@ from model.results.tables import DASH, markdown_table, points
 CLAIMS = "claims.json"
 #: The intermediate baselines that send whole feature maps (the paper benchmark trains each once).
 FULL_MAP = tuple(name for name, m in METHODS.items() if m.sends == "full maps")
-#: The issue's targets.
+#: The targets the benchmark holds the model to (docs/benchmark.md, "Claims and targets").
 TARGET_GAIN, TARGET_GAIN_FLOOR, TARGET_NO_COLLAB, TARGET_CEILING_SHARE = 0.08, 0.05, 0.50, 0.80
 
 

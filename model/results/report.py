@@ -91,7 +91,7 @@ def report(
         "## Occlusion or resolution: recall of what the ego sees and of what it does not",
         "",
         recall_table(headline),
-        "## The paper's claims and the issue's targets",
+        "## The paper's claims and the targets",
         "",
         claims_table(decided, evidence=True),
     ]

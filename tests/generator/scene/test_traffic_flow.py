@@ -15,7 +15,8 @@ from generator.scene.town import Town, build_town
 from generator.scene.traffic import Traffic, simulate_traffic
 
 MIN_MOVING = 0.5  # of all vehicles
-MAX_STOPPED = 0.35  # of the driving ones (issue 18: queues at red lights are real)
+#: of the driving ones: queues at red lights are real (docs/benchmark.md, "Traffic")
+MAX_STOPPED = 0.35
 
 
 def _town(style: str, seed: int) -> Town:

@@ -1,5 +1,5 @@
 """Traffic at the defaults on a small but representative flight: boxes in view per image and
-shares of the annotated ones (issue 18's goals, the held-out check being
+shares of the annotated ones (the goals of docs/benchmark.md, "Traffic"; the held-out check is
 benchmarks/traffic_shares.py), the frustum rule against nuscenes-devkit's ``box_in_image``,
 turning vehicles on the road network, and parked vehicles on their spots only."""
 
