@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install -q --no-compile torch==2.13.0
 	$(BIN)/python -m pip install -q --no-compile -e '.[dev,ray,viewer,tensorboard]'
 	# Byte-compile what pip installed, on every core: pip compiles file by file on one, and did
-	# so for 62 of the 100 s of this set-up on 2 cores (docs/results/idle-050eec2). Like pip,
+	# so for 62 of the 100 s of this set-up on 2 cores (docs/results/timings/install_050eec2.txt). Like pip,
 	# this skips the few files written in a newer Python's syntax.
 	$(BIN)/python -c "import compileall, sysconfig; [compileall.compile_dir(d, quiet=2, workers=0) for d in {sysconfig.get_path('purelib'), sysconfig.get_path('platlib')}]"
 	touch $(STAMP)
@@ -22,8 +22,8 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/cpuav demo --out $(OUT)
 
-# Two pytest workers, a test file each at a time (its module fixtures set up once): 251 s
-# against 302 s in one process on 2 idle cores (docs/benchmark.md).
+# Two pytest workers, a test file each at a time (its module fixtures set up once): 226 s
+# against 302 s in one process on 2 idle cores (docs/benchmark.md, "Test suite and demo").
 PYTEST := $(BIN)/python -m pytest -q -n 2 --dist loadfile
 
 test: $(STAMP)

@@ -1,4 +1,5 @@
-"""No file cites a document the repository lacks: every Markdown file that a .py or .md file
+"""The docs read as a product. No heading of a page in docs/ names a commit or a stage of the
+work (a commit goes beside the figure it produced). No file cites a document the repository lacks: every Markdown file that a .py or .md file
 names by its path (``docs/model.md``, ``../README.md``), by an upper-case name (``README.md``)
 or through a Markdown link exists (the bare lower-case names of files a command writes, such as
 ``report.md``, are outputs, not citations)."""
@@ -14,6 +15,10 @@ ROOT = Path(__file__).resolve().parents[1]
 MD_PATH = re.compile(r"(?<![\w/.$-])((?:\.{1,2}/)?[\w./-]*\w\.md)\b")
 #: The target of a Markdown link: ``[text](target.md)`` or ``[text](target.md#section)``.
 MD_LINK = re.compile(r"\]\(([^)#\s]+\.md)(?:#[^)]*)?\)")
+#: A commit (7 to 40 hex digits, a digit among them) or a stage of the work, in a heading.
+COMMIT_OR_STAGE = re.compile(
+    r"\b(?=[0-9a-f]*[0-9])[0-9a-f]{7,40}\b|\b(session|stage|stop|issue)s?\b", re.IGNORECASE
+)
 
 
 def tracked_sources(root: Path) -> list[Path]:
@@ -79,3 +84,23 @@ def test_a_missing_document_is_reported(tmp_path: Path) -> None:
 
 def test_every_cited_document_exists() -> None:
     assert missing_citations(ROOT) == []
+
+
+def headings_naming_commits(text: str) -> list[str]:
+    """The Markdown headings of ``text`` (outside code blocks) that name a commit or a stage."""
+    found, fenced = [], False
+    for line in text.splitlines():
+        fenced ^= line.startswith("```")
+        if not fenced and line.startswith("#") and COMMIT_OR_STAGE.search(line):
+            found.append(line)
+    return found
+
+
+def test_headings_naming_commits_are_found() -> None:
+    text = "# Benchmarks\n## Timings at 8dba3e4\n```\n# a comment\n```\n### Fifth session\n## 2026"
+    assert headings_naming_commits(text) == ["## Timings at 8dba3e4", "### Fifth session"]
+
+
+def test_no_heading_in_docs_names_a_commit_or_a_stage() -> None:
+    named = {p.name: headings_naming_commits(p.read_text()) for p in (ROOT / "docs").glob("*.md")}
+    assert {page: headings for page, headings in named.items() if headings} == {}
