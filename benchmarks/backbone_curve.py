@@ -29,6 +29,7 @@ import torch
 
 from benchmarks import paper_benchmark as bench
 from benchmarks.environment import write_env
+from benchmarks.paper_scoring import Scorer, make_test_set
 from coperception_uavs.core import io
 from model.results.outputs import write_results
 from model.scoring.infer import Setting
@@ -86,8 +87,8 @@ def main(argv: list[str] | None = None) -> int:
         for split, root in roots.items()
     }
     # the headline test set, scored with each backbone's encoder (no feature cache)
-    test = bench.make_test_set("discipline", roots["discipline"], None, args.min_pixels)
-    scorer = bench.Scorer(args.resamples)
+    test = make_test_set("discipline", roots["discipline"], None, args.min_pixels)
+    scorer = Scorer(args.resamples)
     curve = []
     for steps in args.steps:
         name = f"backbone {steps} steps"

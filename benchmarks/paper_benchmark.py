@@ -39,19 +39,17 @@ import math
 import os
 import sys
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from benchmarks.environment import write_env
+from benchmarks.paper_scoring import CPU, Scorer, TestSet, make_test_set
 from coperception_uavs.core import config as gen_config
 from coperception_uavs.core import io
-from devkit.dataset import CoUAVs
-from devkit.evaluate import bev_iou
 from devkit.torch_dataset import CollabDetectionDataset
-from devkit.uncertainty import Resampling, bootstrap_ap
 from generator.run import pipeline
 from model.config import GridConfig, resolve_run_config
 from model.methods import registry as registry
@@ -60,13 +58,11 @@ from model.results import claims, plots
 from model.results.claims import FULL_MAP
 from model.results.outputs import write_results
 from model.results.report import report
-from model.results.rows import HEADLINE_TEST_SET, ResultRow, read_results
+from model.results.rows import HEADLINE_TEST_SET, read_results
 from model.runtime.data import CachedFeatures, dataset_config
 from model.scoring import evaluation
-from model.scoring.infer import Setting, predict
+from model.scoring.infer import Setting
 from model.training import train
-
-CPU = torch.device("cpu")
 
 log = logging.getLogger("paper_benchmark")
 
@@ -252,123 +248,19 @@ def train_run(
 
 
 # --------------------------------------------------------------------------- scoring
-def ego_only_visible(root: Path, split: str, min_pixels: int) -> dict[tuple[str, int], set[str]]:
-    """(sample token, uav) → annotation tokens the UAV's own cameras show with ≥ min_pixels."""
-    db = CoUAVs(root)
-    out: dict[tuple[str, int], set[str]] = {}
-    for token in (t for scene in db.split(split) for t in db.samples(scene)):
-        for agent in db.agents(token):
-            seen: set[str] = set()
-            for view in agent.cameras.values():
-                for rec in db.image_annotations(view.sample_data_token):
-                    if rec["visible_pixels"] >= min_pixels:
-                        seen.add(rec["sample_annotation_token"])
-            out[(token, agent.uav)] = seen
-    return out
-
-
-def neighbour_only_recall(predictions, visible, iou: float = 0.5) -> dict[str, float]:
-    """Recall at IoU ``iou`` (every kept detection) of the GT the ego sees itself and of the GT
-    only its neighbours see, and the share of the latter."""
-    hit = {"own": [0, 0], "neighbours": [0, 0]}
-    for p in predictions:
-        for uav, det, gt, tokens in zip(
-            p.agent_ids, p.detections, p.gt_boxes, p.gt_tokens, strict=True
+def sweep(scorer: Scorer, detector, cfg, test: TestSet, plan: Plan, run: str) -> None:
+    """Every setting the library's evaluator sweeps for this method, more than one round
+    only at zero budget and the plan's ``multi_round_budgets``."""
+    grid = evaluation.Sweep(plan.budgets, plan.rounds, plan.loc_noise, plan.smoothing_off)
+    spec = registry.method(cfg.model.method)
+    for setting in evaluation.settings(spec, grid, cfg.model.comm):
+        if (
+            not spec.budgeted
+            or setting.rounds == 1
+            or setting.budget == 0.0
+            or (setting.budget in plan.multi_round_budgets)
         ):
-            if len(gt) == 0:
-                continue
-            found = np.zeros(len(gt), bool)
-            if len(det.boxes):
-                found = (bev_iou(det.boxes.double().numpy(), gt) >= iou).any(axis=0)
-            for token, ok in zip(tokens, found, strict=True):
-                group = "own" if token in visible[(p.sample_token, uav)] else "neighbours"
-                hit[group][0] += int(ok)
-                hit[group][1] += 1
-    total = hit["own"][1] + hit["neighbours"][1]
-    return {
-        "recall_own": hit["own"][0] / max(1, hit["own"][1]),
-        "recall_neighbour_only": hit["neighbours"][0] / max(1, hit["neighbours"][1]),
-        "neighbour_only_share": hit["neighbours"][1] / max(1, total),
-    }
-
-
-@dataclass(frozen=True)
-class TestSet:
-    """One test set: its DATAROOT, the feature cache, the flight tags and ego-visible GT."""
-
-    name: str
-    root: Path
-    source: CachedFeatures
-    tags: dict
-    visible: dict
-
-
-class Scorer:
-    """Scores settings on test sets; keeps every row's frames for the paired intervals."""
-
-    def __init__(self, resamples: int):
-        self.resampling = Resampling(resamples=resamples)
-        self.scored: list[claims.Scored] = []
-
-    def score(
-        self,
-        detector,
-        cfg,
-        test: TestSet,
-        setting: Setting,
-        *,
-        run: str,
-        variant: str = "",
-        cached: bool = True,
-    ) -> ResultRow:
-        """The row of one setting with its AP@0.5 interval and the recall split as extras."""
-        features = test.source if cached else None
-        stream = predict(detector, cfg, test.root, "test", setting, device=CPU, features=features)
-        row, predictions = evaluation.score(
-            stream, test.tags, cfg.model.method, setting, variant=variant, run=run
-        )
-        frames = [
-            f for p in predictions for f in evaluation.frames_of(p, test.tags[p.sample_token])
-        ]
-        rng = np.random.default_rng([len(self.scored), 2022])
-        interval = bootstrap_ap(frames, rng, self.resampling)
-        extras = neighbour_only_recall(predictions, test.visible)
-        extras |= {"ap50_low": interval.low, "ap50_high": interval.high}
-        row = replace(row, test_set=test.name, extras=extras)
-        self.scored.append(claims.Scored(row, frames))
-        print(
-            f"  {test.name:<10} {row.title:<16} {run:<5} b={setting.budget:<6g} "
-            f"r={setting.rounds} filter={'on' if setting.smoothing else 'off'} "
-            f"noise={setting.loc_noise_m:g}: AP50 {100 * row.ap50:.2f} "
-            f"[{100 * interval.low:.2f}, {100 * interval.high:.2f}] "
-            f"comm {row.paper_log2_bytes:.2f}",
-            flush=True,
-        )
-        return row
-
-    def sweep(self, detector, cfg, test: TestSet, plan: Plan, run: str) -> None:
-        """Every setting the library's evaluator sweeps for this method, more than one round
-        only at zero budget and the plan's ``multi_round_budgets``."""
-        sweep = evaluation.Sweep(plan.budgets, plan.rounds, plan.loc_noise, plan.smoothing_off)
-        spec = registry.method(cfg.model.method)
-        for setting in evaluation.settings(spec, sweep, cfg.model.comm):
-            if (
-                not spec.budgeted
-                or setting.rounds == 1
-                or setting.budget == 0.0
-                or (setting.budget in plan.multi_round_budgets)
-            ):
-                self.score(detector, cfg, test, setting, run=run)
-
-
-def make_test_set(name: str, root: Path, source: CachedFeatures | None, min_pixels: int) -> TestSet:
-    return TestSet(
-        name,
-        root,
-        source,
-        evaluation.flight_tags(root, None),
-        ego_only_visible(root, "test", min_pixels),
-    )
+            scorer.score(detector, cfg, test, setting, run=run)
 
 
 # --------------------------------------------------------------------------- stages
@@ -400,7 +292,7 @@ def stage_methods(
     late = build_detector(late_cfg.model).eval()
     late.load_state_dict(backbone.state_dict(), strict=False)
     for test in tests:  # late fusion: the backbone's boxes, exchanged
-        scorer.sweep(late, late_cfg, test, plan, run="seed0")
+        sweep(scorer, late, late_cfg, test, plan, run="seed0")
     trained = {}
     for name in ("no_collab", "where2comm", *FULL_MAP):
         for seed in plan.seeds if name in ("no_collab", "where2comm") else (first,):
@@ -417,7 +309,7 @@ def stage_methods(
                 label, cfg, roots["train"], out / f"run-{name}-s{seed}", seconds, source
             )
             trained[(name, seed)] = (detector, cfg)
-            scorer.sweep(detector, cfg, headline, plan, run=f"seed{seed}")
+            sweep(scorer, detector, cfg, headline, plan, run=f"seed{seed}")
             if name in ("no_collab", "where2comm"):
                 scorer.score(
                     detector,

@@ -1,0 +1,126 @@
+"""The paper benchmark's scoring: a test set, and the scorer that keeps every row's frames
+for the paired intervals, with the recall of what only the ego's neighbours see."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from devkit.dataset import CoUAVs
+from devkit.evaluate import bev_iou
+from devkit.uncertainty import Resampling, bootstrap_ap
+from model.results import claims
+from model.results.rows import ResultRow
+from model.runtime.data import CachedFeatures
+from model.scoring import evaluation
+from model.scoring.infer import Setting, predict
+
+CPU = torch.device("cpu")
+
+
+def ego_only_visible(root: Path, split: str, min_pixels: int) -> dict[tuple[str, int], set[str]]:
+    """(sample token, uav) → annotation tokens the UAV's own cameras show with ≥ min_pixels."""
+    db = CoUAVs(root)
+    out: dict[tuple[str, int], set[str]] = {}
+    for token in (t for scene in db.split(split) for t in db.samples(scene)):
+        for agent in db.agents(token):
+            seen: set[str] = set()
+            for view in agent.cameras.values():
+                for rec in db.image_annotations(view.sample_data_token):
+                    if rec["visible_pixels"] >= min_pixels:
+                        seen.add(rec["sample_annotation_token"])
+            out[(token, agent.uav)] = seen
+    return out
+
+
+def neighbour_only_recall(predictions, visible, iou: float = 0.5) -> dict[str, float]:
+    """Recall at IoU ``iou`` (every kept detection) of the GT the ego sees itself and of the GT
+    only its neighbours see, and the share of the latter."""
+    hit = {"own": [0, 0], "neighbours": [0, 0]}
+    for p in predictions:
+        for uav, det, gt, tokens in zip(
+            p.agent_ids, p.detections, p.gt_boxes, p.gt_tokens, strict=True
+        ):
+            if len(gt) == 0:
+                continue
+            found = np.zeros(len(gt), bool)
+            if len(det.boxes):
+                found = (bev_iou(det.boxes.double().numpy(), gt) >= iou).any(axis=0)
+            for token, ok in zip(tokens, found, strict=True):
+                group = "own" if token in visible[(p.sample_token, uav)] else "neighbours"
+                hit[group][0] += int(ok)
+                hit[group][1] += 1
+    total = hit["own"][1] + hit["neighbours"][1]
+    return {
+        "recall_own": hit["own"][0] / max(1, hit["own"][1]),
+        "recall_neighbour_only": hit["neighbours"][0] / max(1, hit["neighbours"][1]),
+        "neighbour_only_share": hit["neighbours"][1] / max(1, total),
+    }
+
+
+@dataclass(frozen=True)
+class TestSet:
+    """One test set: its DATAROOT, the feature cache, the flight tags and ego-visible GT."""
+
+    name: str
+    root: Path
+    source: CachedFeatures
+    tags: dict
+    visible: dict
+
+
+class Scorer:
+    """Scores settings on test sets; keeps every row's frames for the paired intervals."""
+
+    def __init__(self, resamples: int):
+        self.resampling = Resampling(resamples=resamples)
+        self.scored: list[claims.Scored] = []
+
+    def score(
+        self,
+        detector,
+        cfg,
+        test: TestSet,
+        setting: Setting,
+        *,
+        run: str,
+        variant: str = "",
+        cached: bool = True,
+    ) -> ResultRow:
+        """The row of one setting with its AP@0.5 interval and the recall split as extras."""
+        features = test.source if cached else None
+        stream = predict(detector, cfg, test.root, "test", setting, device=CPU, features=features)
+        row, predictions = evaluation.score(
+            stream, test.tags, cfg.model.method, setting, variant=variant, run=run
+        )
+        frames = [
+            f for p in predictions for f in evaluation.frames_of(p, test.tags[p.sample_token])
+        ]
+        rng = np.random.default_rng([len(self.scored), 2022])
+        interval = bootstrap_ap(frames, rng, self.resampling)
+        extras = neighbour_only_recall(predictions, test.visible)
+        extras |= {"ap50_low": interval.low, "ap50_high": interval.high}
+        row = replace(row, test_set=test.name, extras=extras)
+        self.scored.append(claims.Scored(row, frames))
+        print(
+            f"  {test.name:<10} {row.title:<16} {run:<5} b={setting.budget:<6g} "
+            f"r={setting.rounds} filter={'on' if setting.smoothing else 'off'} "
+            f"noise={setting.loc_noise_m:g}: AP50 {100 * row.ap50:.2f} "
+            f"[{100 * interval.low:.2f}, {100 * interval.high:.2f}] "
+            f"comm {row.paper_log2_bytes:.2f}",
+            flush=True,
+        )
+        return row
+
+
+def make_test_set(name: str, root: Path, source: CachedFeatures | None, min_pixels: int) -> TestSet:
+    return TestSet(
+        name,
+        root,
+        source,
+        evaluation.flight_tags(root, None),
+        ego_only_visible(root, "test", min_pixels),
+    )
