@@ -15,6 +15,7 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from model.communication.messages import log2_bytes
 from model.results.rows import ResultRow, full_budget_rows
 
 DASH = "–"
@@ -31,9 +32,10 @@ def points(value: float | None) -> str:
     return "n/a" if value is None or not math.isfinite(value) else f"{100 * value:+.2f}"
 
 
-def log2_bytes(num_bytes: float | None) -> str:
-    """log2 of a byte count, two decimals; "–" where nothing was sent."""
-    return DASH if not num_bytes or num_bytes <= 0 else f"{math.log2(num_bytes):.2f}"
+def bytes_in_log2(num_bytes: float | None) -> str:
+    """A byte count as its log2 (:func:`model.communication.messages.log2_bytes`), two
+    decimals; "–" where nothing was sent."""
+    return DASH if not num_bytes or num_bytes <= 0 else f"{log2_bytes(num_bytes):.2f}"
 
 
 def markdown_table(
@@ -91,7 +93,7 @@ ROUNDS = Column("rounds", "---:", lambda r: str(r.rounds))
 FILTER = Column("filter", "---", _budgeted(lambda r: "on" if r.smoothing else "off"))
 NOISE = Column("noise (m)", "---:", lambda r: f"{r.loc_noise_m:g}")
 PAPER_LOG2 = Column("paper log2 bytes", "---:", _paper_log2)
-HONEST_LOG2 = Column("honest log2 bytes", "---:", lambda r: log2_bytes(r.honest_bytes))
+HONEST_LOG2 = Column("honest log2 bytes", "---:", lambda r: bytes_in_log2(r.honest_bytes))
 AP30 = Column("AP@0.3", "---:", lambda r: percent(r.ap30))
 AP50 = Column("AP@0.5", "---:", lambda r: percent(r.ap50))
 AP50_CI = Column("95 % CI", "---", ap_interval)
