@@ -1,4 +1,4 @@
-"""Tests of generator/bev.py: grid convention, yaw-only pose, exact footprints, ground sampling."""
+"""Tests of generator/export/bev.py: grid convention, yaw-only pose, exact footprints, ground sampling."""
 
 from __future__ import annotations
 
