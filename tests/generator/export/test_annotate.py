@@ -1,4 +1,5 @@
-"""Tests of generator/export/annotate.py: devkit 2D boxes, tight boxes, visibility, annotation choice."""
+"""Tests of generator/export/annotate.py: devkit 2D boxes, tight boxes, visibility, annotation
+choice."""
 
 from __future__ import annotations
 

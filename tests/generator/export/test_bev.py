@@ -1,4 +1,5 @@
-"""Tests of generator/export/bev.py: grid convention, yaw-only pose, exact footprints, ground sampling."""
+"""Tests of generator/export/bev.py: grid convention, yaw-only pose, exact footprints, ground
+sampling."""
 
 from __future__ import annotations
 
