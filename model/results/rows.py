@@ -16,7 +16,7 @@ from typing import Any
 
 from coperception_uavs.core import io
 from devkit.evaluate import json_safe
-from model.methods.registry import METHODS
+from model.methods.registry import METHODS, PlotStyle
 
 #: The AP breakdowns a row keeps (keys of :func:`devkit.evaluate.evaluate_frames`).
 BREAKDOWNS = ("by_visibility", "by_altitude", "by_formation", "by_town")
@@ -68,6 +68,11 @@ class ResultRow:
         """The method's name in tables and plots, with its variant."""
         title = METHODS[self.method].title if self.method in METHODS else self.method
         return f"{title} {self.variant}" if self.variant else title
+
+    @property
+    def style(self) -> PlotStyle:
+        """How plots draw the row's method (grey dots for one the registry does not know)."""
+        return METHODS[self.method].style if self.method in METHODS else PlotStyle("tab:gray", "o")
 
     @property
     def budgeted(self) -> bool:

@@ -7,7 +7,8 @@ from dataclasses import replace
 from pathlib import Path
 
 from devkit import plots
-from model.results.rows import ResultRow, format_table, naming
+from model.results.rows import ResultRow, naming
+from model.results.tables import format_table
 from model.scoring.evaluation import run_labels
 
 
