@@ -22,13 +22,13 @@ from nuscenes.utils.geometry_utils import view_points
 from PIL import Image
 from pyquaternion import Quaternion
 
-from coperception_uavs.core import geometry, io, schema
+from coperception_uavs.core import drawing, geometry, io, schema
+from coperception_uavs.core.drawing import LegendEntry
 from coperception_uavs.core.errors import DatasetError
 from devkit.dataset import CameraView, CoUAVs, load_image, load_semantic
 
 GT_RGB = (40, 230, 40)
 PRED_RGB = (255, 40, 40)
-UAV_RGB = ((255, 255, 255), (255, 200, 0), (0, 220, 255), (255, 80, 255), (255, 140, 0))
 MP4_FOURCC = "mp4v"  # available in the opencv-python-headless wheels' FFmpeg
 VIDEO_FPS = 2.0
 TILE_W = 400  # widest mosaic tile; larger cameras are shrunk
@@ -99,6 +99,17 @@ def map_pixels(xy: np.ndarray, grid: geometry.Grid) -> np.ndarray:
     ``grid``: the map raster, layout ``"north_up"`` (row 0 north, column 0 west).
     """
     return grid.to_cells(xy)[:, ::-1]
+
+
+def class_legend(classes: Sequence[dict[str, Any]], shown: np.ndarray | None = None) -> list:
+    """A legend entry per class of ``[{id, name, color}]`` records (bev_map.json,
+    semantic.json); with ``shown`` (class ids), only the classes among them."""
+    present = None if shown is None else set(np.unique(shown).tolist())
+    return [
+        LegendEntry(c["name"], tuple(c["color"]))
+        for c in classes
+        if present is None or int(c["id"]) in present
+    ]
 
 
 def palette_lut(classes: Sequence[dict[str, Any]]) -> np.ndarray:
@@ -204,7 +215,8 @@ def sample_mosaic(ds: CoUAVs, sample_token: str, preds: Sequence[Box] = ()) -> n
 
 
 def bev_panel(ds: CoUAVs, sample_token: str, preds: Sequence[Box] = ()) -> np.ndarray:
-    """The first UAV's BEV semantic map with boxes, every UAV and its cameras' ground footprints."""
+    """The first UAV's BEV semantic map with boxes, every UAV and its cameras' ground footprints,
+    over a legend of the classes shown, the boxes and each UAV's footprints."""
     agents = ds.agents(sample_token)
     bev = ds.bev_map(sample_token, agents[0].uav)
     lut = palette_lut(ds.bev_table["classes"])
@@ -217,29 +229,39 @@ def bev_panel(ds: CoUAVs, sample_token: str, preds: Sequence[Box] = ()) -> np.nd
         return _px(bev_pixels(points, ego_to_global, grid))
 
     for agent in agents:
-        rgb = UAV_RGB[agent.uav % len(UAV_RGB)]
         for view in agent.cameras.values():
             footprint = camera_footprint(
                 view.intrinsic, view.width, view.height, view.cam_to_global
             )
-            cv2.polylines(canvas, [px(footprint)], True, rgb, 1, cv2.LINE_AA)
-    for boxes, rgb in ((ds.boxes(sample_token), GT_RGB), (preds, PRED_RGB)):
+            drawing.outlined_polyline(canvas, px(footprint), drawing.uav_colour(agent.uav), 2, True)
+    drawn = [(ds.boxes(sample_token), GT_RGB), (preds, PRED_RGB)]
+    for boxes, rgb in drawn:
         for box in boxes:
             bottom = box.corners()[:, _BOTTOM].T
             cv2.polylines(canvas, [px(bottom)], True, rgb, 2, cv2.LINE_AA)
             front = bottom[:2].mean(axis=0)  # corners 2 and 3 are the front bottom edge
             cv2.line(canvas, *map(tuple, px(np.stack([box.center, front]))), rgb, 2, cv2.LINE_AA)
-    for agent in agents:
-        centre = tuple(px(agent.ego_to_global[None, :3, 3])[0])
-        cv2.circle(canvas, centre, 7, UAV_RGB[agent.uav % len(UAV_RGB)], -1, cv2.LINE_AA)
-        cv2.circle(canvas, centre, 7, (0, 0, 0), 1, cv2.LINE_AA)
-        _text(canvas, f"UAV {agent.uav}", (centre[0] + 9, centre[1] - 9), rgb=(255, 255, 255))
-    _text(canvas, f"BEV of UAV {agents[0].uav}", (8, 22), 0.6, (255, 255, 255))
-    return canvas
+    centres = [tuple(px(agent.ego_to_global[None, :3, 3])[0]) for agent in agents]
+    for agent, centre in zip(agents, centres, strict=True):
+        cv2.circle(canvas, centre, 7, drawing.uav_colour(agent.uav), -1, cv2.LINE_AA)
+        cv2.circle(canvas, centre, 7, drawing.OUTLINE, 1, cv2.LINE_AA)
+    for agent, centre in zip(agents, centres, strict=True):  # over every line and marker
+        drawing.label(canvas, f"UAV {agent.uav}", centre)
+    legend = [
+        *class_legend(ds.bev_table["classes"], bev.classes),
+        LegendEntry("ground truth", GT_RGB, "line"),
+        *([LegendEntry("prediction", PRED_RGB, "line")] if len(preds) else []),
+        *(
+            LegendEntry(f"UAV {a.uav} footprints", drawing.uav_colour(a.uav), "line")
+            for a in agents
+        ),
+    ]
+    return drawing.with_legend(canvas, legend, f"BEV of UAV {agents[0].uav}:")
 
 
 def flight_overview(ds: CoUAVs, scene_name: str) -> np.ndarray:
-    """The flight on its town map: UAV trajectories, first (circle) and last (square) positions."""
+    """The flight on its town map: UAV trajectories, first (circle) and last (square) positions,
+    over a legend of the classes the map shows and each UAV's colour."""
     flight = ds.flight(scene_name)
     record = next((m for m in ds.nusc.map if flight.log_token in m["log_tokens"]), None)
     if record is None:
@@ -251,21 +273,26 @@ def flight_overview(ds: CoUAVs, scene_name: str) -> np.ndarray:
     for token in ds.samples(scene_name):
         for agent in ds.agents(token):
             tracks.setdefault(agent.uav, []).append(agent.ego_to_global[:2, 3])
+    colours = {int(c["id"]): tuple(c["color"]) for c in ds.semantic_classes}
+    shown = np.array([i for i, rgb in colours.items() if (canvas == rgb).all(axis=-1).any()])
+    ends = []
     for uav, xy in tracks.items():
-        rgb = UAV_RGB[uav % len(UAV_RGB)]
+        rgb = drawing.uav_colour(uav)
         line = _px(map_pixels(np.array(xy), grid))
-        cv2.polylines(canvas, [line], False, rgb, 2, cv2.LINE_AA)
+        drawing.outlined_polyline(canvas, line, rgb, 3)
         cv2.circle(canvas, tuple(line[0]), 6, rgb, -1, cv2.LINE_AA)
+        cv2.circle(canvas, tuple(line[0]), 6, drawing.OUTLINE, 1, cv2.LINE_AA)
         cv2.rectangle(canvas, tuple(line[-1] - 5), tuple(line[-1] + 5), rgb, -1)
-        _text(canvas, f"UAV {uav}", tuple(line[0] + [8, -8]), rgb=(255, 255, 255))
-    _text(
-        canvas,
-        f"{scene_name} ({flight.town}, {flight.formation}, {flight.altitude_m:g} m)",
-        (8, 22),
-        0.6,
-        (255, 255, 255),
-    )
-    return canvas
+        cv2.rectangle(canvas, tuple(line[-1] - 5), tuple(line[-1] + 5), drawing.OUTLINE, 1)
+        ends.append((uav, tuple(int(v) for v in line[0])))
+    for uav, start in ends:  # over every track
+        drawing.label(canvas, f"UAV {uav}", start)
+    legend = [
+        *class_legend(ds.semantic_classes, shown),
+        *(LegendEntry(f"UAV {uav}", drawing.uav_colour(uav), "line") for uav in tracks),
+    ]
+    title = f"{scene_name} ({flight.town}, {flight.formation}, {flight.altitude_m:g} m); tracks"
+    return drawing.with_legend(canvas, legend, f"{title} from circle to square:")
 
 
 # --------------------------------------------------------------------------- writing
@@ -363,7 +390,8 @@ def render_scene(
 def preview_dataset(
     dataroot: str | os.PathLike, out_dir: str | os.PathLike, version: str | None = None
 ) -> list[Path]:
-    """RGB, semantic and BEV mosaics of the first sample of the first flight."""
+    """RGB, semantic and BEV mosaics of the first sample of the first flight (the semantic and
+    BEV ones over a legend of their classes; each BEV map labelled with its UAV)."""
     ds = CoUAVs(dataroot, version)
     token = ds.samples(_first_scene(ds))[0]
     agents = ds.agents(token)
@@ -376,12 +404,18 @@ def preview_dataset(
         for a in agents
         for d, v in a.cameras.items()
     }
-    bevs = [bev_lut[ds.bev_map(token, uav).classes] for uav in uavs]
+    classes = [ds.bev_map(token, uav).classes for uav in uavs]
+    bevs = [np.ascontiguousarray(bev_lut[c]) for c in classes]
+    for uav, bev in zip(uavs, bevs, strict=True):
+        drawing.label(bev, f"UAV {uav}", (0, 0), offset=(4, 4))
     gap = np.full((bevs[0].shape[0], 8, 3), 255, np.uint8)
     bev_row = np.concatenate([x for b in bevs for x in (b, gap)][:-1], axis=1)
+    shown = np.concatenate([c.ravel() for c in classes])
     out = _out_dir(out_dir)
+    semantic = drawing.with_legend(mosaic(sem, uavs), class_legend(ds.semantic_classes))
+    bev_legend = class_legend(ds.bev_table["classes"], shown)
     return [
         write_png(out / "rgb_mosaic.png", mosaic(rgb, uavs)),
-        write_png(out / "semantic_mosaic.png", mosaic(sem, uavs)),
-        write_png(out / "bev_maps.png", np.ascontiguousarray(bev_row)),
+        write_png(out / "semantic_mosaic.png", semantic),
+        write_png(out / "bev_maps.png", drawing.with_legend(bev_row, bev_legend)),
     ]

@@ -108,20 +108,23 @@ class SemanticClass:
     color: tuple[int, int, int]
 
 
+#: Colours after the Cityscapes convention (roadway, sidewalk, building), changed where classes
+#: looked alike: every pair lies at least 20 ΔE (CIELAB, 1994) apart (tests/test_palettes.py),
+#: the vehicles in colours of their own (blue car, cyan truck, orange bus).
 SEMANTIC_CLASSES: tuple[SemanticClass, ...] = (
     SemanticClass(0, "unlabeled", (0, 0, 0)),
-    SemanticClass(1, "terrain", (145, 170, 100)),
+    SemanticClass(1, "terrain", (150, 205, 150)),
     SemanticClass(2, "roadway", (128, 64, 128)),
-    SemanticClass(3, "lane_marking", (157, 234, 50)),
+    SemanticClass(3, "lane_marking", (255, 255, 255)),
     SemanticClass(4, "sidewalk", (244, 35, 232)),
     SemanticClass(5, "parking", (250, 170, 160)),
     SemanticClass(6, "building", (70, 70, 70)),
-    SemanticClass(7, "vegetation", (107, 142, 35)),
-    SemanticClass(8, "barrier", (190, 153, 153)),
-    SemanticClass(9, "prop", (220, 220, 0)),
-    SemanticClass(10, "vehicle.car", (0, 0, 142)),
-    SemanticClass(11, "vehicle.truck", (0, 0, 70)),
-    SemanticClass(12, "vehicle.bus.rigid", (0, 60, 100)),
+    SemanticClass(7, "vegetation", (40, 120, 30)),
+    SemanticClass(8, "barrier", (150, 100, 60)),
+    SemanticClass(9, "prop", (235, 215, 0)),
+    SemanticClass(10, "vehicle.car", (30, 110, 255)),
+    SemanticClass(11, "vehicle.truck", (0, 210, 220)),
+    SemanticClass(12, "vehicle.bus.rigid", (255, 120, 0)),
 )
 SEM: dict[str, int] = {c.name: c.id for c in SEMANTIC_CLASSES}
 VEHICLE_SEMANTIC_IDS: frozenset[int] = frozenset(SEM[c] for c in CATEGORIES)
@@ -138,12 +141,12 @@ def palette(classes: tuple[SemanticClass, ...]) -> list[int]:
 #: BEV semantic map classes (generator/bev.py) and the semantic classes each one gathers.
 BEV_CLASSES: tuple[SemanticClass, ...] = (
     SemanticClass(0, "others", (0, 0, 0)),
-    SemanticClass(1, "terrain", (145, 170, 100)),
+    SemanticClass(1, "terrain", (150, 205, 150)),
     SemanticClass(2, "roadway", (128, 64, 128)),
     SemanticClass(3, "sidewalk", (244, 35, 232)),
     SemanticClass(4, "building", (70, 70, 70)),
-    SemanticClass(5, "vegetation", (107, 142, 35)),
-    SemanticClass(6, "vehicle", (0, 0, 142)),
+    SemanticClass(5, "vegetation", (40, 120, 30)),
+    SemanticClass(6, "vehicle", (30, 110, 255)),
 )
 BEV: dict[str, int] = {c.name: c.id for c in BEV_CLASSES}
 

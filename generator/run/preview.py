@@ -16,8 +16,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from coperception_uavs.core import config, geometry, schema
+from coperception_uavs.core import config, drawing, geometry, schema
 from coperception_uavs.core.config import GenerationConfig
+from coperception_uavs.core.drawing import LegendEntry
 from coperception_uavs.core.io import atomic_path
 from generator.render.renderer import CameraFrame, SceneRenderer
 from generator.render.world import World, build_world
@@ -27,11 +28,12 @@ from generator.scene.rig import Camera
 log = logging.getLogger(__name__)
 
 _TILE_W = 320  # mosaic tile width in pixels (tiles keep the camera's aspect ratio)
-_LABEL_W, _HEADER_H, _LEGEND_H = 70, 28, 34
+_LABEL_W, _HEADER_H = 70, 28
 _MAP_PX = 1000  # town map size in pixels
 _FOOTPRINT_MAX_M = 250.0  # rays above the horizon (or reaching farther) are clipped here
 _FONT = cv2.FONT_HERSHEY_SIMPLEX
-_UAV_COLOURS = ((255, 60, 60), (255, 200, 0), (0, 220, 255), (60, 255, 60), (255, 80, 255))
+#: The legend of every semantic class.
+_CLASS_LEGEND = tuple(LegendEntry(c.name, c.color) for c in schema.SEMANTIC_CLASSES)
 
 
 def build_scene_world(cfg: GenerationConfig, scene: FlightScene, t: float = 0.0) -> World:
@@ -70,8 +72,8 @@ def write_preview(
     palette = _palette()
     images = {
         "rgb_mosaic.png": _mosaic(world, {c: f.rgb for c, f in frames.items()}),
-        "semantic_mosaic.png": _with_legend(
-            _mosaic(world, {c: palette[f.semantic] for c, f in frames.items()})
+        "semantic_mosaic.png": drawing.with_legend(
+            _mosaic(world, {c: palette[f.semantic] for c, f in frames.items()}), _CLASS_LEGEND
         ),
         "town_map.png": _town_map(world, scene, palette),
     }
@@ -142,29 +144,18 @@ def _mosaic(world: World, images: dict[str, np.ndarray]) -> np.ndarray:
     return canvas
 
 
-def _with_legend(mosaic: np.ndarray) -> np.ndarray:
-    """Append a strip naming every semantic class with its colour."""
-    strip = np.full((_LEGEND_H * 2, mosaic.shape[1], 3), 255, dtype=np.uint8)
-    per_row = (len(schema.SEMANTIC_CLASSES) + 1) // 2
-    step = mosaic.shape[1] // per_row
-    for i, c in enumerate(schema.SEMANTIC_CLASSES):
-        x, y = (i % per_row) * step + 8, (i // per_row) * _LEGEND_H + 8
-        cv2.rectangle(strip, (x, y), (x + 18, y + 18), tuple(int(v) for v in c.color), thickness=-1)
-        cv2.rectangle(strip, (x, y), (x + 18, y + 18), (0, 0, 0), thickness=1)
-        _text(strip, c.name, (x + 24, y + 15), scale=0.45)
-    return np.concatenate([mosaic, strip], axis=0)
-
-
 def _text(image: np.ndarray, text: str, origin: tuple[int, int], scale: float = 0.55) -> None:
     cv2.putText(image, text, origin, _FONT, scale, (0, 0, 0), 1, cv2.LINE_AA)
 
 
 # --------------------------------------------------------------------------- town map
 def _town_map(world: World, scene: FlightScene, palette: np.ndarray) -> np.ndarray:
-    """Top-down semantic map <uint8: P, P, 3> RGB with vehicles, UAVs and camera footprints."""
+    """Top-down semantic map <uint8: P, P, 3> RGB with vehicles, UAVs and camera footprints,
+    over a legend of the classes it shows and each UAV's footprints."""
     town = scene.town
     grid = geometry.Grid(town.extent_m, town.extent_m / _MAP_PX, "north_up")
-    canvas = np.ascontiguousarray(palette[town.semantic_raster(grid.m_per_cell)])
+    raster = town.semantic_raster(grid.m_per_cell)
+    canvas = np.ascontiguousarray(palette[raster])
     to_px = _map_projector(grid)
     states = scene.traffic.state(scene.times_s[0])
     for vehicle, xy, yaw in zip(scene.traffic.vehicles, states.xy, states.yaw, strict=True):
@@ -173,17 +164,24 @@ def _town_map(world: World, scene: FlightScene, palette: np.ndarray) -> np.ndarr
         cv2.fillPoly(canvas, [to_px(polygon)], colour, cv2.LINE_AA)
         cv2.polylines(canvas, [to_px(polygon)], True, (0, 0, 0), 1, cv2.LINE_AA)
     positions, quaternions = scene.swarm.poses(scene.times_s[0])
+    centres = [tuple(int(v) for v in to_px(p[None, :2])[0]) for p in positions]
     for k, (position, quaternion) in enumerate(zip(positions, quaternions, strict=True)):
-        colour = _UAV_COLOURS[k % len(_UAV_COLOURS)]
         body_to_global = geometry.make_transform(quaternion, position)
         for camera in world.rig:
             footprint = camera_footprint(camera, body_to_global @ camera.cam_to_body)
-            cv2.polylines(canvas, [to_px(footprint)], True, colour, 2, cv2.LINE_AA)
-        centre = tuple(int(v) for v in to_px(position[None, :2])[0])
-        cv2.circle(canvas, centre, 7, colour, -1, cv2.LINE_AA)
-        cv2.circle(canvas, centre, 7, (0, 0, 0), 1, cv2.LINE_AA)
-        _text(canvas, f"UAV {k}", (centre[0] + 9, centre[1] - 9))
-    return canvas
+            drawing.outlined_polyline(canvas, to_px(footprint), drawing.uav_colour(k), 2, True)
+    for k, centre in enumerate(centres):  # over every footprint
+        cv2.circle(canvas, centre, 7, drawing.uav_colour(k), -1, cv2.LINE_AA)
+        cv2.circle(canvas, centre, 7, drawing.OUTLINE, 1, cv2.LINE_AA)
+    for k, centre in enumerate(centres):
+        drawing.label(canvas, f"UAV {k}", centre)
+    uavs = [
+        LegendEntry(f"UAV {k} footprints", drawing.uav_colour(k), "line")
+        for k in range(len(centres))
+    ]
+    shown = set(np.unique(raster).tolist())  # vehicles are drawn in their own colours
+    classes = [LegendEntry(c.name, c.color) for c in schema.SEMANTIC_CLASSES if c.id in shown]
+    return drawing.with_legend(canvas, [*classes, *uavs])
 
 
 def _map_projector(grid: geometry.Grid) -> Callable[[np.ndarray], np.ndarray]:

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from nuscenes.eval.detection.utils import category_to_detection_name
 
-from coperception_uavs.core import geometry
+from coperception_uavs.core import drawing, geometry
 from coperception_uavs.core.errors import DatasetError
 from devkit import visualize as vis
 from devkit.dataset import CoUAVs
@@ -185,5 +185,56 @@ def test_preview_dataset(tiny_dataset: Path, tmp_path: Path):
     paths = vis.preview_dataset(tiny_dataset, tmp_path)
     assert [p.name for p in paths] == ["rgb_mosaic.png", "semantic_mosaic.png", "bev_maps.png"]
     rgb, sem = (cv2.imread(str(p)) for p in paths[:2])
-    assert rgb.shape == sem.shape
+    assert rgb.shape[1] == sem.shape[1] and sem.shape[0] > rgb.shape[0]  # over its legend
     assert cv2.imread(str(paths[2])) is not None
+
+
+@pytest.fixture()
+def drawn(monkeypatch) -> tuple[list, list]:
+    """The labels drawn, (text, box, the canvas's shape), and the legends' entries."""
+    labels, legends = [], []
+    label, with_legend = drawing.label, drawing.with_legend
+
+    def spy_label(image, text, anchor, *args, **kwargs):
+        box = label(image, text, anchor, *args, **kwargs)
+        labels.append((text, box, image.shape))
+        return box
+
+    def spy_legend(image, entries, *args, **kwargs):
+        legends.extend(entries)
+        return with_legend(image, entries, *args, **kwargs)
+
+    monkeypatch.setattr(drawing, "label", spy_label)
+    monkeypatch.setattr(drawing, "with_legend", spy_legend)
+    return labels, legends
+
+
+def _labelled_inside(labels: list, uavs: list[int]) -> None:
+    assert sorted(text for text, *_ in labels) == sorted(f"UAV {u}" for u in uavs)
+    for text, (x0, y0, x1, y1), (height, width, _) in labels:
+        assert 0 <= x0 < x1 < width and 0 <= y0 < y1 < height, text
+
+
+def test_bev_panel_labels_every_uav_and_names_its_colours(tiny_dataset: Path, drawn) -> None:
+    labels, legend = drawn
+    ds = CoUAVs(tiny_dataset)
+    token = ds.samples(vis.first_scene(tiny_dataset))[0]
+    uavs = [a.uav for a in ds.agents(token)]
+    panel = vis.bev_panel(ds, token)
+    _labelled_inside(labels, uavs)
+    names = {e.name: e for e in legend}
+    assert {"ground truth", "roadway"} <= set(names) and "prediction" not in names
+    footprints = {names[f"UAV {u} footprints"].rgb for u in uavs}
+    assert footprints == {drawing.uav_colour(u) for u in uavs} and len(footprints) == len(uavs)
+    assert panel.shape[0] > panel.shape[1]  # the square map over its legend
+
+
+def test_flight_overview_labels_every_uav_and_shows_its_track(tiny_dataset: Path, drawn) -> None:
+    labels, legend = drawn
+    ds = CoUAVs(tiny_dataset)
+    scene = vis.first_scene(tiny_dataset)
+    uavs = [a.uav for a in ds.agents(ds.samples(scene)[0])]
+    vis.flight_overview(ds, scene)
+    _labelled_inside(labels, uavs)
+    names = {e.name for e in legend}
+    assert {f"UAV {u}" for u in uavs} <= names and "sidewalk" in names
