@@ -82,7 +82,9 @@ def test_each_run_has_its_own_legend_entry_and_colour(tmp_path: Path, monkeypatc
     monkeypatch.setattr(plots, "_save", spy)
     plots.write_plots(ROWS, tmp_path, name=naming(ROWS))
     tradeoff = legends["tradeoff.png"]
-    assert {"Where2comm (w2c)", "Where2comm (w2c-long)", "No Collaboration"} <= set(tradeoff)
+    assert {"Where2comm (w2c)", "Where2comm (w2c-long)", "No Collaboration (sends nothing)"} <= set(
+        tradeoff
+    )
     runs = [tradeoff[f"Where2comm ({run})"].get_color() for run in ("w2c", "w2c-long")]
     assert runs[0] != runs[1]
     assert {"Where2comm (w2c), 1 round", "Where2comm (w2c-long), 1 round"} <= set(
