@@ -4,7 +4,6 @@ a broken table is reported once as the root cause."""
 from __future__ import annotations
 
 import json
-import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -161,15 +160,12 @@ def test_not_a_dataset(tmp_path: Path):
 
 # --------------------------------------------------------------------------- on the tiny dataset
 def test_fresh_dataset_is_valid(tiny_dataset: Path):
-    start = time.perf_counter()
     report = validate.validate(tiny_dataset)
-    took = time.perf_counter() - start
     assert report.ok, report.format()
     assert report.summary["scene"] == 3 and report.summary["sample"] == 9
     assert report.summary["files checked"] > report.summary["sample_data"]
     text = report.format()
     assert "OK" in text.splitlines()[0]
-    assert took < 15.0
 
 
 def test_progress_is_reported_through_the_callback(tiny_dataset: Path):

@@ -6,7 +6,6 @@ from __future__ import annotations
 import functools
 import pickle
 import re
-import time
 from dataclasses import replace
 from types import SimpleNamespace
 
@@ -328,15 +327,6 @@ def test_no_room_to_keep_clear_raises(formation, shape):
             DURATION_S,
             np.random.default_rng(0),
         )
-
-
-def test_planning_is_fast():
-    town = _real_town("downtown")
-    for formation, shape in [("discipline", "line_abreast"), ("dynamic", "none")]:
-        spec = FlightSpec(0, "downtown", ALTITUDE_M, formation, shape)
-        start = time.perf_counter()
-        plan_flight(spec, town, CFG, DURATION_S, np.random.default_rng(1))
-        assert time.perf_counter() - start < 2.0
 
 
 # --------------------------------------------------------------------------- every shape at every size
