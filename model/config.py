@@ -34,6 +34,9 @@ DEFAULT_BUDGETS = (0.001, 0.003, 0.01, 0.03, 0.1, 0.2, 0.5, 1.0)
 PREDICTIONS = ("default", "all", "none")
 #: The message budget ``cpuav explain`` shows by default (``model.scoring.explain``).
 EXPLAIN_BUDGET = 0.05
+#: Where every neighbour's per-head attention logit offset starts (the fair start: a neighbour's
+#: share starts at about e^-8 of the ego's; ``model.fusion.attention``).
+NEIGHBOUR_LOGIT_INIT = -8.0
 
 
 def _require(ok: bool, key: str, message: str) -> None:
@@ -148,10 +151,18 @@ class FusionConfig:
     use_mha: bool = True
     use_spe: bool = True
     use_scm: bool = True
+    #: The fair start: every neighbour's attention logit starts offset by this (a learnt
+    #: per-head trust; 0 is Eq. 3 exactly). docs/model.md, "Fair start".
+    neighbour_logit_init: float = NEIGHBOUR_LOGIT_INIT
 
     def __post_init__(self) -> None:
         _require(1 <= self.heads <= 16, "model.fusion.heads", "must be in [1, 16]")
         _require(self.ffn_dim >= 1, "model.fusion.ffn_dim", "must be >= 1")
+        _require(
+            -30.0 <= self.neighbour_logit_init <= 0.0,
+            "model.fusion.neighbour_logit_init",
+            "must be in [-30, 0]",
+        )
 
 
 @dataclass(frozen=True)

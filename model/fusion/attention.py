@@ -19,7 +19,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from coperception_uavs.core.geometry import Grid
-from model.config import ModelConfig
+from model.config import NEIGHBOUR_LOGIT_INIT, ModelConfig
 from model.encoding.warp import warp_to_ego
 
 #: The base of the sinusoid wavelengths, as in Vaswani et al. and the paper's SPE.
@@ -64,11 +64,22 @@ def received_cells(transforms: Tensor, grid: Grid, like: Tensor) -> Tensor:
 
 class FusionOutput(NamedTuple):
     """``fused`` [E, D, S, S]: F_i^(k+1); ``attention`` [E, heads, 1+J, S, S]: the weights
-    W_j→i actually applied (after the confidence product when SCM is on; 0 where nothing
-    was received)."""
+    W_j→i actually applied to the values (after the confidence product when SCM is on; 0 where
+    nothing was received)."""
 
     fused: Tensor
     attention: Tensor
+
+
+class _Attended(NamedTuple):
+    """The fusion at the P cells where a message arrived: ``cells`` flat indices into the
+    E·S·S cells (ascending); ``tokens`` [P, D] Σ_j a_j ⊙ x_j; ``values`` [P, D] Σ_j W_j ⊙ v_j;
+    ``weights`` [P, N, h] W_j (0 where nothing came)."""
+
+    cells: Tensor
+    tokens: Tensor
+    values: Tensor
+    weights: Tensor
 
 
 class ConfidenceAwareFusion(nn.Module):
@@ -76,31 +87,34 @@ class ConfidenceAwareFusion(nn.Module):
 
     One transformer block per cell, vectorised over all E·S·S cells at once:
     x_j = Z_j + SPE(d_j); q = W_q x_ego; k_j, v_j = W_k x_j, W_v x_j;
-    W_j = softmax_j(q·k_j / sqrt(D/h)) over the received j (Eq. 3's MHA_W), times C_j (SCM);
-    y = LN(x_ego + W_o Σ_j W_j v_j); F^(k+1) = LN(y + FFN(y)).
+    a_j = softmax_j(q·k_j / sqrt(D/h) + b_j) over the received j, ego included (Eq. 3's MHA_W),
+    W_j = a_j ⊙ C_j (SCM); y = LN(Σ_j a_j ⊙ x_j + W_o Σ_j W_j ⊙ v_j); F^(k+1) = LN(y + FFN(y)).
 
-    The confidence product follows Eq. 3 literally: W_j = MHA_W(·) ⊙ C_j with no
-    renormalisation, and it applies to the ego's own weight too (the fusion sum runs over
-    N_i ∪ {i}); so low-confidence cells get a smaller attention output, which the residual and
-    LayerNorm absorb. The fusion sum Σ_j W_j ⊙ Z_j is single-head shorthand; here, as in
-    standard MHA, each head's weights mix that head's value projection, then W_o merges heads.
-    The paper adds SPE to the features "before inputting to the transformer", so the residual
-    x_ego carries the ego's SPE too.
+    The fusion sum Σ_j W_j ⊙ Z_j (Eq. 3's F_i = FFN(Σ_j W_j→i ⊙ Z_j→i), the ego among the j) is
+    taken per head: head h's weights scale head h's channel slice. It appears twice: on the
+    value projections (the attention output, weights W_j with the confidence product of Eq. 3,
+    not renormalised) and on the tokens themselves (the residual, weights a_j, which sum to 1).
+    So where a neighbour's weight is high its feature replaces the ego's at that cell, residual
+    included; with the ego alone a_i = 1 and the block is y = LN(x_i + W_o C_i v_i), the
+    single-agent (``no_collab``) block. The paper adds SPE to the features "before inputting
+    to the transformer", so every token carries its own sensor's SPE.
+
+    The fair start is an offset on the neighbours' logits, not a zero factor (docs/model.md):
+    b_j = β_h for every neighbour (0 for the ego), a learnable per-head trust
+    ``neighbour_logit`` that starts at ``neighbour_logit_init`` (default
+    :data:`~model.config.NEIGHBOUR_LOGIT_INIT`, −8). A neighbour's
+    share then starts at about e^-8 ≈ 3e-4 of the ego's, so the block is the ego-only block to
+    that precision (a Where2comm loaded from a trained ``no_collab`` starts at its outputs), yet
+    no share is exactly 0: every parameter of the neighbour path (query, key, value, output,
+    β) gets a gradient from the first step, scaled by the shares. AdamW normalises each
+    parameter's step, so that scale does not slow the query and key weights, which move every
+    neighbour logit at once. ``neighbour_logit_init=0`` gives Eq. 3's weights exactly (the
+    equation tests).
 
     Ablation switches (Table 2; its text calls the first row "vanilla attention"):
     ``use_mha=False`` → single-head attention (``heads`` is ignored), the table's empty row
     when SPE and SCM are off too; ``use_spe=False`` → no positional encoding;
     ``use_scm=False`` → the softmax weights are used as they are.
-
-    The fair-start gate (a departure from Eq. 3, docs/model.md): at the cells where some
-    neighbour's message arrived, the attention output is ego-only + G (attended − ego-only),
-    G a learnable D × D linear map ``gate`` that starts at 0 (ControlNet's zero convolution; the
-    same zero-initialised 1×1 map as the full-map baselines' ``collab_gate``, so every method's
-    neighbour path can open equally fast under AdamW: a per-channel scale would move by about
-    one learning rate per step, a hundredth of the way in a short run). At G = 0 the block is
-    exactly the single-agent (``no_collab``) block, so a Where2comm loaded from a trained
-    ``no_collab`` starts from its outputs; at G = I (:meth:`open_gate`) it is exactly Eq. 3.
-    G gets a gradient from the first step wherever a message arrived.
     """
 
     def __init__(
@@ -112,6 +126,7 @@ class ConfidenceAwareFusion(nn.Module):
         use_mha: bool = True,
         use_spe: bool = True,
         use_scm: bool = True,
+        neighbour_logit_init: float = NEIGHBOUR_LOGIT_INIT,
     ):
         super().__init__()
         self.channels = channels
@@ -125,18 +140,12 @@ class ConfidenceAwareFusion(nn.Module):
         self.query = nn.Linear(channels, channels)
         self.key_value = nn.Linear(channels, 2 * channels)
         self.out = nn.Linear(channels, channels)
+        self.neighbour_logit = nn.Parameter(torch.full((self.heads,), neighbour_logit_init))
         self.norm_attention = nn.LayerNorm(channels)
         self.ffn = nn.Sequential(
             nn.Linear(channels, ffn_dim), nn.ReLU(inplace=True), nn.Linear(ffn_dim, channels)
         )
         self.norm_ffn = nn.LayerNorm(channels)
-        self.gate = nn.Linear(channels, channels, bias=False)
-        nn.init.zeros_(self.gate.weight)
-
-    @torch.no_grad()
-    def open_gate(self) -> None:
-        """G = I: the fusion is Eq. 3 exactly (what the equation tests compare against)."""
-        self.gate.weight.copy_(torch.eye(self.channels))
 
     def forward(
         self, features: Tensor, received: Tensor, confidence: Tensor, distance: Tensor
@@ -150,8 +159,8 @@ class ConfidenceAwareFusion(nn.Module):
         from agent j's sensor to each cell.
 
         Where no neighbour's message arrived, the softmax runs over the ego alone and is exactly
-        1, so the attention output there is C_i · W_v x_ego; keys, queries and the softmax are
-        computed only for the tokens that arrived (with a small budget, a few cells).
+        1, so the block there is the ego-only one; keys, queries and the softmax are computed
+        only for the tokens that arrived (with a small budget, a few cells).
         """
         e, n, d, rows, cols = features.shape
         h = self.heads
@@ -162,19 +171,15 @@ class ConfidenceAwareFusion(nn.Module):
         ego_weight = (
             confidence[:, 0, 0].reshape(-1, 1) if self.use_scm else ego.new_ones(len(ego), 1)
         )  # [L, 1]
-        mixed = ego_weight * value  # [L, D]
         weights = torch.cat(
             [ego_weight[:, None].expand(-1, 1, h), ego_weight.new_zeros(len(ego), n - 1, h)], 1
         )  # [L, N, h]
-        cells, attended, attended_weights = self._attend(
-            ego, value, features, received[:, 1:, 0] > 0, confidence, distance
-        )
-        ego_only = mixed[cells]  # [P, D]
-        gated = ego_only + self.gate(attended.to(mixed.dtype) - ego_only)
-        mixed = mixed.index_copy(0, cells, gated)
-        weights = weights.index_copy(0, cells, attended_weights.to(weights.dtype))
+        attended = self._attend(ego, value, features, received[:, 1:, 0] > 0, confidence, distance)
+        tokens = ego.index_copy(0, attended.cells, attended.tokens.to(ego.dtype))
+        mixed = (ego_weight * value).index_copy(0, attended.cells, attended.values.to(ego.dtype))
+        weights = weights.index_copy(0, attended.cells, attended.weights.to(weights.dtype))
 
-        y = self.norm_attention(ego + self.out(mixed))  # [L, D]
+        y = self.norm_attention(tokens + self.out(mixed))  # [L, D]
         y = self.norm_ffn(y + self.ffn(y))
         fused = y.reshape(e, rows, cols, d).permute(0, 3, 1, 2)  # [E, D, S, S]
         attention = weights.reshape(e, rows, cols, n, h).permute(0, 4, 3, 1, 2)  # [E, h, N, S, S]
@@ -188,13 +193,12 @@ class ConfidenceAwareFusion(nn.Module):
         present: Tensor,
         confidence: Tensor,
         distance: Tensor,
-    ) -> tuple[Tensor, Tensor, Tensor]:
+    ) -> _Attended:
         """The attention at the P cells where some neighbour's message arrived.
 
         ``ego`` [L, D] and its ``value`` [L, D] at every cell; ``present`` bool [E, J, S, S].
-        Only the T arrived neighbour tokens are projected. Returns the cells (flat indices into
-        L, ascending), the mixed values [P, D] and the weights [P, N, h] (0 where nothing came).
-        It also runs when P = 0, so that the query and key weights get a (zero) gradient.
+        Only the T arrived neighbour tokens are projected. It also runs when P = 0, so that
+        every parameter gets a (zero) gradient.
         """
         n, d, cells_per_map = features.shape[1], features.shape[2], features[0, 0, 0].numel()
         h, dh = self.heads, d // self.heads
@@ -206,6 +210,7 @@ class ConfidenceAwareFusion(nn.Module):
         arrived = features.flatten(3)[sample, source, :, pixel]  # [T, D]
         if self.use_spe:
             arrived = arrived + _spe_channels_last(distance.flatten(2)[sample, source, pixel], d)
+        conf = confidence[:, :, 0].flatten(2)[cells // cells_per_map, :, cells % cells_per_map]
         q = self.query(ego[cells]).reshape(-1, h, dh)  # [P, h, dh]
         weight, bias = self.key_value.weight[:d], self.key_value.bias[:d]
         key_ego = F.linear(ego[cells], weight, bias).reshape(-1, h, dh)  # [P, h, dh]
@@ -217,16 +222,16 @@ class ConfidenceAwareFusion(nn.Module):
             ],
             dim=1,
         )  # [P, N, h]
-        logits = logits.index_put((slot, source), (q[slot] * key).sum(dim=-1) / math.sqrt(dh))
-        weights = torch.softmax(logits, dim=1)  # [P, N, h]
-        if self.use_scm:
-            conf = confidence[:, :, 0].flatten(2)[
-                cells // cells_per_map, :, cells % cells_per_map
-            ]  # [P, N]
-            weights = weights * conf[:, :, None]
-        mixed = weights[:, 0, :, None] * value[cells].reshape(-1, h, dh)  # [P, h, dh]
-        mixed = mixed.index_add(0, slot, weights[slot, source, :, None] * val)
-        return cells, mixed.reshape(-1, d), weights
+        arrived_logits = (q[slot] * key).sum(dim=-1) / math.sqrt(dh) + self.neighbour_logit
+        shares = torch.softmax(logits.index_put((slot, source), arrived_logits), dim=1)
+        weights = shares * conf[:, :, None] if self.use_scm else shares  # [P, N, h]
+        values = weights[:, 0, :, None] * value[cells].reshape(-1, h, dh)  # [P, h, dh]
+        values = values.index_add(0, slot, weights[slot, source, :, None] * val)
+        tokens = shares[:, 0, :, None] * ego[cells].reshape(-1, h, dh)  # [P, h, dh]
+        tokens = tokens.index_add(
+            0, slot, shares[slot, source, :, None] * arrived.reshape(-1, h, dh)
+        )
+        return _Attended(cells, tokens.reshape(-1, d), values.reshape(-1, d), weights)
 
 
 def build_fusion(cfg: ModelConfig) -> ConfidenceAwareFusion:
@@ -240,4 +245,5 @@ def build_fusion(cfg: ModelConfig) -> ConfidenceAwareFusion:
         use_mha=fusion.use_mha,
         use_spe=fusion.use_spe,
         use_scm=fusion.use_scm,
+        neighbour_logit_init=fusion.neighbour_logit_init,
     )

@@ -19,10 +19,12 @@ outside a neighbour's square count as not received. ``docs/baselines.md`` has th
 
 Fair start (:class:`FullMapDetector`): every baseline also holds the single-agent fusion block
 of ``no_collab`` (``fusion``, the same :class:`~model.fusion.attention.ConfidenceAwareFusion` on the ego
-alone) and adds its own collaboration module's output through a zero-initialised 1×1 conv
-(``collab_gate``): fused = single_agent_fusion(F_i) + gate(baseline(F)). Loaded from a trained
-``no_collab`` (:func:`model.runtime.checkpoint.load_backbone`) it starts exactly at ``no_collab``'s
-outputs, and the head sees what it was trained on.
+alone) and takes over each cell from it by a learnt per-cell share s (:meth:`FullMapDetector.blend`):
+fused = (1 − s) · single_agent_fusion(F_i) + s · P(baseline(F)), s = σ(β + u · [own, P(baseline)]),
+P a 1×1 conv, β starting at :data:`~model.config.NEIGHBOUR_LOGIT_INIT` (−8, as Where2comm's neighbour
+logits). Loaded from a trained ``no_collab`` (:func:`model.runtime.checkpoint.load_backbone`) it
+starts at ``no_collab``'s outputs to about e^-8, the head sees what it was trained on, and, s being
+small but never 0, every parameter of the collaboration path gets a gradient from the first step.
 """
 
 from __future__ import annotations
@@ -80,16 +82,24 @@ class FullMapDetector(CollaborativeDetector):
     """A baseline that exchanges whole BEV maps once: the shared encoder and head, the
     single-agent fusion block ``fusion`` (``no_collab``'s, on the ego alone) and one
     collaboration module ``collab`` (``collab(features [A, D, H, W], transforms [A, A, 3, 3])
-    → Fused``, transforms from :func:`model.encoding.warp.bev_relative_transforms`) whose output is added
-    through the zero-initialised 1×1 conv ``collab_gate`` (the fair start)."""
+    → Fused``, transforms from :func:`model.encoding.warp.bev_relative_transforms`) whose output
+    takes over cells by :meth:`blend` (the fair start)."""
 
     def __init__(self, cfg: ModelConfig, collab: nn.Module):
         super().__init__(cfg)
         self.fusion: ConfidenceAwareFusion = build_fusion(cfg)
         self.collab = collab
-        self.collab_gate = nn.Conv2d(self.channels, self.channels, 1)
-        nn.init.zeros_(self.collab_gate.weight)
-        nn.init.zeros_(self.collab_gate.bias)
+        self.collab_projection = nn.Conv2d(self.channels, self.channels, 1)
+        self.collab_share = nn.Conv2d(2 * self.channels, 1, 1)
+        nn.init.constant_(self.collab_share.bias, cfg.fusion.neighbour_logit_init)
+
+    def blend(self, own: Tensor, collaborative: Tensor) -> Tensor:
+        """[A, D, H, W]: (1 − s) · own + s · P(collaborative) per cell, the share
+        s = σ(β + u · [own, P(collaborative)]) from the 1×1 convs ``collab_share`` (u, β) and
+        ``collab_projection`` (P)."""
+        projected = self.collab_projection(collaborative)
+        share = torch.sigmoid(self.collab_share(torch.cat([own, projected], dim=1)))
+        return own + share * (projected - own)
 
     def single_agent(self, features: Tensor, confidence: Tensor, ego2global: Tensor) -> Tensor:
         """``no_collab``'s fused map [A, D, H, W]: its fusion block on each ego alone."""
@@ -103,7 +113,7 @@ class FullMapDetector(CollaborativeDetector):
         confidence = confidence_map(output.single.heatmap)  # [A, 1, H, W]
         own = self.single_agent(features, confidence, ego2global)
         fused = self.collab(features, bev_relative_transforms(ego2global))
-        mixed = own + self.collab_gate(fused.features)
+        mixed = self.blend(own, fused.features)
         a, (h, w) = features.shape[0], self.grid.shape
         masks = fused.graph.to(features.dtype)[:, :, None, None, None].expand(a, a, 1, h, w)
         comm = full_map_stats(

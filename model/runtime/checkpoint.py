@@ -145,15 +145,13 @@ BACKBONE_PREFIXES = ("encoder.", "head.")
 #: The single-agent fusion block (Where2comm's ``fusion``, every full-map baseline's
 #: single-agent path): carried too when both sides configure it alike (``model.fusion.attention``).
 FUSION_PREFIX = "fusion."
-#: What is never carried: the neighbour gate starts at 0 in every run (the fair start).
-UNCARRIED = ("fusion.gate.weight",)
 
 
 def load_backbone(detector: nn.Module, ckpt: Checkpoint) -> None:
     """Start ``detector`` (of any method) from ``ckpt``: its encoder and head weights, and its
     single-agent fusion block where both have one of the same ``model.fusion.attention`` config (the fair
-    start: a detector loaded from a ``no_collab`` checkpoint starts at ``no_collab``'s outputs;
-    every neighbour path is zero-gated at initialisation)."""
+    start: a detector loaded from a ``no_collab`` checkpoint starts at ``no_collab``'s outputs
+    where its neighbours have nothing to add: docs/model.md, "Fair start")."""
     state = detector.state_dict()
     wanted = [k for k in state if k.startswith(BACKBONE_PREFIXES)]
     missing = [k for k in wanted if k not in ckpt.model]
@@ -161,11 +159,7 @@ def load_backbone(detector: nn.Module, ckpt: Checkpoint) -> None:
         raise CheckpointError(f"{ckpt.path}: no encoder and head weights ({missing[0]} missing)")
     cfg = getattr(detector, "cfg", None)
     if cfg is not None and cfg.fusion == ckpt.config.model.fusion:
-        wanted += [
-            k
-            for k in state
-            if k.startswith(FUSION_PREFIX) and k in ckpt.model and k not in UNCARRIED
-        ]
+        wanted += [k for k in state if k.startswith(FUSION_PREFIX) and k in ckpt.model]
     try:
         detector.load_state_dict({k: ckpt.model[k] for k in wanted}, strict=False)
     except RuntimeError as e:

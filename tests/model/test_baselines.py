@@ -76,21 +76,15 @@ def permuted(inputs: AgentInputs, order: list[int]) -> AgentInputs:
     )
 
 
-def build(method: str, train: bool = False, gate_open: bool = False):
-    """A detector; ``gate_open``: a full-map baseline's zero-initialised collaboration gate set
-    to the identity (fused = single-agent fusion + the baseline's output)."""
+def build(method: str, train: bool = False):
     torch.manual_seed(0)
-    detector = build_detector(tiny_config(method)).train(train)
-    if gate_open:
-        with torch.no_grad():
-            detector.collab_gate.weight.copy_(torch.eye(D)[:, :, None, None])
-    return detector
+    return build_detector(tiny_config(method)).train(train)
 
 
 # --------------------------------------------------------------------------- every method
 @pytest.mark.parametrize("method", sorted(METHODS))
 def test_every_registered_method_builds_runs_and_has_finite_gradients(method: str) -> None:
-    detector = build(method, train=True, gate_open=method in FULL_MAP_BASELINES)
+    detector = build(method, train=True)
     assert detector.grid.size == S and detector.num_cells == S * S and detector.channels == D
     inputs = agent_inputs()
     output = detector(inputs, plan_for_budget(detector, 1.0, 1))
@@ -104,8 +98,8 @@ def test_every_registered_method_builds_runs_and_has_finite_gradients(method: st
     assert all(torch.isfinite(g).all() for g in grads.values() if g is not None), method
     assert grads["encoder.image_backbone.stem.0.weight"].abs().sum() > 0
     if method in FULL_MAP_BASELINES or method == "late_fusion":
-        # the single-agent fusion on the ego alone: its query and gate act on neighbours only
-        ego_alone = {"fusion.gate.weight", "fusion.query.weight", "fusion.query.bias"}
+        # the single-agent fusion on the ego alone: its query and trust act on neighbours only
+        ego_alone = {"fusion.neighbour_logit", "fusion.query.weight", "fusion.query.bias"}
         missing = [n for n, g in grads.items() if (g is None or not g.abs().sum() > 0)]
         assert not set(missing) - ego_alone, (method, missing)
 
@@ -264,8 +258,8 @@ def test_when2com_keeps_edges_above_the_threshold_and_counts_handshake_bytes() -
 def test_when2com_with_no_neighbour_kept_is_the_single_agent_path() -> None:
     """Every score 0: a_ij = 1/3, none strictly above 1/A. The ego's own map is not scaled by
     a_ii (the activated graph is renormalised), so the fused map is F_i exactly and the detector
-    gives no_collab's outputs whatever its gate."""
-    detector, inputs = build("when2com", gate_open=True), agent_inputs()
+    gives no_collab's outputs but for the blend with it."""
+    detector, inputs = build("when2com"), agent_inputs()
     with torch.no_grad():
         detector.collab.match.weight.zero_()
         features = _when2com_features(detector, inputs)
@@ -274,7 +268,7 @@ def test_when2com_with_no_neighbour_kept_is_the_single_agent_path() -> None:
         single = detector.single_agent(
             features, confidence_map(output.single.heatmap), inputs.ego2global
         )
-        expected = detector.head(single + detector.collab_gate(features))
+        expected = detector.head(detector.blend(single, features))
     assert torch.equal(fused.features, features)
     assert torch.equal(output.rounds[0].graph, torch.eye(3, dtype=torch.bool))
     assert sum(s.paper_bytes for s in output.comm) == 0

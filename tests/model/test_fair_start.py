@@ -1,6 +1,7 @@
 """The fair start: every intermediate-fusion method loaded from a trained ``no_collab``
-checkpoint gives exactly ``no_collab``'s outputs at step 0, with messages flowing, and its
-neighbour gate gets a gradient."""
+checkpoint gives ``no_collab``'s outputs at step 0 (to about e^-8), with messages flowing, and
+every parameter of its neighbour path gets a gradient at step 0 (no zero factor in front of
+it)."""
 
 from __future__ import annotations
 
@@ -18,6 +19,8 @@ from tests.model.conftest import random_inputs, small_model_config, small_run_co
 
 #: Every method that fuses neighbours' features (the registry says which).
 INTERMEDIATE = tuple(name for name, spec in METHODS.items() if spec.fuses == "features")
+#: Heatmap logits at step 0 may differ from no_collab's by this much (measured about 3e-4).
+START_TOLERANCE = 2e-3
 
 
 def _trained_no_collab(tmp_path: Path) -> tuple[torch.nn.Module, Path]:
@@ -32,37 +35,56 @@ def _trained_no_collab(tmp_path: Path) -> tuple[torch.nn.Module, Path]:
     return source.eval(), path
 
 
-def _gate_gradient(detector: torch.nn.Module) -> torch.Tensor:
-    if detector.cfg.method == "where2comm":
-        return detector.fusion.gate.weight.grad
-    return detector.collab_gate.weight.grad
-
-
-@pytest.mark.parametrize("name", INTERMEDIATE)
-def test_a_method_loaded_from_no_collab_starts_at_its_outputs(tmp_path: Path, name: str) -> None:
-    source, path = _trained_no_collab(tmp_path)
+def _started_from(path: Path, name: str) -> torch.nn.Module:
     run = small_run_config(name)
     run = replace(run, train=replace(run.train, frozen_encoder=str(path)))
     torch.manual_seed(1)
     detector = build_detector(run.model)
     checkpoint.load_backbone(detector, train.starting_checkpoint(run))
-    detector.eval()
+    return detector
+
+
+def _neighbour_path(detector: torch.nn.Module) -> dict[str, torch.nn.Parameter]:
+    """The parameters that act on what neighbours send: Where2comm's whole fusion block, a
+    full-map baseline's collaboration module and its blend."""
+    prefixes = ("fusion.",) if detector.cfg.method == "where2comm" else ("collab",)
+    return {n: p for n, p in detector.named_parameters() if n.startswith(prefixes)}
+
+
+@pytest.mark.parametrize("name", INTERMEDIATE)
+def test_a_method_loaded_from_no_collab_starts_at_its_outputs(tmp_path: Path, name: str) -> None:
+    source, path = _trained_no_collab(tmp_path)
+    detector = _started_from(path, name).eval()
     inputs = random_inputs()
     with torch.no_grad():
         expected = source(inputs, CommPlan.silent(1)).final
-    output = detector(inputs, plan_for_budget(detector, 1.0, 1))
+        output = detector(inputs, plan_for_budget(detector, 1.0, 1))
     assert sum(c.num_cells for c in output.comm) > 0  # messages flow
     for field, want in expected._asdict().items():
-        assert torch.equal(getattr(output.final, field), want), field
+        torch.testing.assert_close(
+            getattr(output.final, field), want, rtol=0, atol=START_TOLERANCE, msg=field
+        )
+
+
+@pytest.mark.parametrize("name", INTERMEDIATE)
+def test_every_neighbour_path_parameter_gets_a_gradient_at_step_0(
+    tmp_path: Path, name: str
+) -> None:
+    _, path = _trained_no_collab(tmp_path)
+    detector = _started_from(path, name).train()
+    output = detector(random_inputs(seed=3), plan_for_budget(detector, 1.0, 1))
     output.final.heatmap.sigmoid().sum().backward()
-    gradient = _gate_gradient(detector)
-    assert gradient is not None and bool(gradient.abs().sum() > 0)
+    parameters = _neighbour_path(detector)
+    assert parameters
+    for param_name, param in parameters.items():
+        assert param.grad is not None and float(param.grad.norm()) > 0, param_name
 
 
-def test_the_neighbour_gate_is_not_carried(tmp_path: Path) -> None:
-    source, path = _trained_no_collab(tmp_path)
-    assert bool(source.fusion.gate.weight.abs().sum() > 0)  # perturbed with every weight above
-    detector = build_detector(small_model_config("where2comm"))
-    checkpoint.load_backbone(detector, checkpoint.load(path))
-    assert torch.equal(detector.fusion.gate.weight, torch.zeros_like(detector.fusion.gate.weight))
-    assert torch.equal(detector.fusion.query.weight, source.fusion.query.weight)
+def test_the_neighbour_trust_starts_low_in_every_method() -> None:
+    for name in INTERMEDIATE:
+        detector = build_detector(small_model_config(name))
+        if name == "where2comm":
+            trust = detector.fusion.neighbour_logit
+        else:
+            trust = detector.collab_share.bias
+        assert bool((trust == detector.cfg.fusion.neighbour_logit_init).all()), name

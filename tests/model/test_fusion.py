@@ -28,25 +28,51 @@ def _inputs(seed: int = 0, n: int = N) -> dict[str, torch.Tensor]:
 
 
 def _fusion(**switches: bool) -> ConfidenceAwareFusion:
-    """A fusion block with its fair-start gate open (g = 1: Eq. 3 exactly)."""
+    """A fusion block whose neighbour logits start at 0: Eq. 3 exactly."""
     torch.manual_seed(0)
-    fusion = ConfidenceAwareFusion(D, heads=2, ffn_dim=16, **switches).eval()
+    return ConfidenceAwareFusion(
+        D, heads=2, ffn_dim=16, neighbour_logit_init=0.0, **switches
+    ).eval()
+
+
+def _fair_start() -> ConfidenceAwareFusion:
+    """A fusion block as every run builds it: the neighbour logits start at −8."""
+    torch.manual_seed(0)
+    return ConfidenceAwareFusion(D, heads=2, ffn_dim=16).eval()
+
+
+def _alone(fusion: ConfidenceAwareFusion, x: dict[str, torch.Tensor]) -> torch.Tensor:
+    return fusion(**{k: v[:, :1] for k, v in x.items()}).fused
+
+
+def test_at_the_fair_start_the_block_is_the_ego_alone():
+    fusion, x = _fair_start(), _inputs()
     with torch.no_grad():
-        fusion.open_gate()
-    return fusion
+        fused, attention = fusion(**x)
+        opened, alone = _fusion()(**x).fused, _alone(fusion, x)
+    assert bool(x["received"][:, 1:].any())
+    torch.testing.assert_close(fused, alone, rtol=0, atol=1e-2)
+    assert float((opened - alone).abs().max()) > 0.1  # Eq. 3 would differ
+    assert 0 < float(attention[:, :, 1:].max()) < 1e-2  # small, never exactly 0
 
 
-def test_a_closed_gate_is_the_ego_alone_and_gets_a_gradient():
-    torch.manual_seed(0)
-    fusion = ConfidenceAwareFusion(D, heads=2, ffn_dim=16).eval()  # g = 0 at initialisation
-    x = _inputs()
-    alone = fusion(
-        x["features"][:, :1], x["received"][:, :1], x["confidence"][:, :1], x["distance"][:, :1]
-    ).fused
-    fused = fusion(**x).fused
-    assert bool(x["received"][:, 1:].any()) and torch.equal(fused, alone)
-    fused.square().sum().backward()
-    assert bool(fusion.gate.weight.grad.abs().sum() > 0)
+def test_every_fusion_parameter_gets_a_gradient_at_the_fair_start():
+    fusion, x = _fair_start(), _inputs(4)
+    fusion(**x).fused.square().sum().backward()
+    for name, param in fusion.named_parameters():
+        assert bool(param.grad.abs().sum() > 0), name
+
+
+def test_a_trusted_neighbour_takes_over_a_cell():
+    """With a large trust β a lone neighbour's token replaces the ego's at a cell, residual
+    included: the block equals the ego-only block run on that neighbour's token."""
+    fusion, x = _fair_start(), _inputs(3, n=2)
+    x["received"][:, 1] = 1.0
+    with torch.no_grad():
+        fusion.neighbour_logit.fill_(40.0)
+        fused = fusion(**x).fused
+        as_ego = _alone(fusion, {k: v[:, 1:] for k, v in x.items()})
+    torch.testing.assert_close(fused, as_ego, rtol=0, atol=1e-5)
 
 
 def test_spe_equals_the_paper_formula_by_hand():
@@ -105,7 +131,9 @@ def test_matches_torch_multihead_attention_without_scm_and_spe():
         attended, weights = reference(
             tokens[:, :1], tokens, tokens, key_padding_mask=ignore, average_attn_weights=False
         )
-        y = fusion.norm_attention(tokens[:, 0] + attended[:, 0])
+        shares = weights[:, :, 0].reshape(-1, 2, N)  # [L, h, N]
+        residual = torch.einsum("lhn,lnhc->lhc", shares, tokens.reshape(-1, N, 2, D // 2))
+        y = fusion.norm_attention(residual.reshape(-1, D) + attended[:, 0])
         y = fusion.norm_ffn(y + fusion.ffn(y))
         out = fusion(**inputs)
     torch.testing.assert_close(out.fused, y.reshape(E, S, S, D).permute(0, 3, 1, 2))

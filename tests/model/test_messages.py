@@ -58,8 +58,6 @@ def _case(budget: float, rounds: int, threshold: float | None):
     """A 4-agent sample, a detector and its plan (threshold selection when one is given)."""
     torch.manual_seed(0)
     det = build_detector(small_model_config("where2comm"))
-    with torch.no_grad():
-        det.fusion.open_gate()  # the neighbour path open: Eq. 3
     inputs = random_inputs(agents=4, seed=2)
     selection = "topk" if threshold is None else "threshold"
     return det, inputs, plan_for_budget(det, budget, rounds, selection, threshold)

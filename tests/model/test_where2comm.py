@@ -18,8 +18,6 @@ from tests.model.conftest import random_inputs, small_model_config
 def _pair(seed: int = 0):
     torch.manual_seed(seed)
     where2comm = build_detector(small_model_config("where2comm")).eval()
-    with torch.no_grad():
-        where2comm.fusion.open_gate()  # the neighbour path open (Eq. 3)
     no_collab = build_detector(small_model_config("no_collab")).eval()
     no_collab.load_state_dict(where2comm.state_dict())
     return where2comm, no_collab
