@@ -247,9 +247,13 @@ class TrainConfig:
     frozen_encoder: str = ""
     init_from: str = ""
     cache_features: bool = False
+    #: The share of training samples in which one agent, drawn at random, is blind (its own
+    #: features 0, as ``cpuav evaluate --blind-ego``), so its loss trains the collaboration.
+    blind_ego_share: float = 0.0
 
     def __post_init__(self) -> None:
         _require(self.steps >= 1, "train.steps", "must be >= 1")
+        _require(0 <= self.blind_ego_share <= 1, "train.blind_ego_share", "must be in [0, 1]")
         _require(1 <= self.batch_size <= 64, "train.batch_size", "must be in [1, 64]")
         _require(0 < self.lr <= 1, "train.lr", "must be in (0, 1]")
         _require(self.weight_decay >= 0, "train.weight_decay", "must be >= 0")

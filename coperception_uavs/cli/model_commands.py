@@ -194,6 +194,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         selection=selection,
         threshold=threshold,
         predictions=args.predictions,
+        blind_ego=args.blind_ego,
     )
     evaluate(
         args.checkpoint, args.data, args.out, args.split, sweep, args.device, args.version, layout
@@ -238,6 +239,12 @@ def add_evaluate(sub) -> None:
         type=number_list(float, 0.0),
         default=None,
         help="localisation-noise std in metres (default 0,0.2,0.4,0.6)",
+    )
+    p.add_argument(
+        "--blind-ego",
+        action="store_true",
+        help="every setting with each ego's own cameras dropped (its features 0): what it "
+        "detects came through its neighbours' messages; rows carry blind_ego",
     )
     p.add_argument(
         "--no-smoothing-sweep",

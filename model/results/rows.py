@@ -28,7 +28,8 @@ class ResultRow:
     iteration, late fusion 7 floats per box), ``honest_bytes`` the mean of everything that
     travelled (indices, the confidence / request maps, handshakes, box scores and classes) and
     ``honest_log2_bytes`` its log2, on the paper's axis (:mod:`model.communication.messages`). AP are
-    fractions in [0, 1] (NaN without GT). ``extras``: further per-row measurements (the paper
+    fractions in [0, 1] (NaN without GT). ``blind_ego``: every ego detected with its own cameras
+    dropped (only its neighbours' messages could find a box). ``extras``: further per-row measurements (the paper
     benchmark's recall split); ``test_set``: which of several test sets the row was scored on
     (empty: the only one).
     """
@@ -53,6 +54,7 @@ class ResultRow:
     extras: Mapping[str, float] = field(default_factory=dict)
     test_set: str = ""
     honest_log2_bytes: float = 0.0
+    blind_ego: bool = False
 
     @property
     def title(self) -> str:

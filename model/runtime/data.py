@@ -68,6 +68,14 @@ def dataset_config(cfg: RunConfig) -> CollabDatasetConfig:
 Batch = dict[str, Any]
 
 
+def blinded(features: Tensor, agent: int) -> Tensor:
+    """F⁽⁰⁾ [A, D, S, S] with ``agent`` blind: its cameras dropped, its own features 0, so that
+    whatever it detects as ego came through its neighbours' messages (the blind-ego mode)."""
+    out = features.clone()
+    out[agent] = 0.0
+    return out
+
+
 class FeatureSource:
     """Where F⁽⁰⁾ comes from; ``frozen``: the encoder is fixed (its weights never train).
     The base reads ``base``'s items as they are; subclasses say how F⁽⁰⁾ is made."""

@@ -52,7 +52,7 @@ DEFAULT_LOC_NOISE = (0.0, 0.2, 0.4, 0.6)
 class Sweep:
     """What to sweep. ``selection``/``threshold`` None: each checkpoint's ``model.comm``. The
     default setting (the one predictions file by default) is the largest budget, one round,
-    no noise."""
+    no noise. ``blind_ego``: every setting with each ego's own cameras dropped."""
 
     budgets: tuple[float, ...] = DEFAULT_BUDGETS
     rounds: tuple[int, ...] = DEFAULT_ROUNDS
@@ -61,17 +61,25 @@ class Sweep:
     selection: str | None = None
     threshold: float | None = None
     predictions: str = "default"
+    blind_ego: bool = False
 
 
 def _base_setting(spec: MethodSpec, sweep: Sweep, comm: CommConfig) -> Setting:
     """The default setting of a method whose checkpoint selects by ``comm``."""
     if not spec.budgeted:
-        return Setting(1.0, 1)
+        return Setting(1.0, 1, blind_ego=sweep.blind_ego)
     selection = sweep.selection or comm.selection
     threshold = None
     if selection == "threshold":
         threshold = comm.threshold if sweep.threshold is None else sweep.threshold
-    return Setting(max(sweep.budgets), 1, comm.smoothing, selection=selection, threshold=threshold)
+    return Setting(
+        max(sweep.budgets),
+        1,
+        comm.smoothing,
+        selection=selection,
+        threshold=threshold,
+        blind_ego=sweep.blind_ego,
+    )
 
 
 def settings(spec: MethodSpec, sweep: Sweep, comm: CommConfig) -> list[Setting]:
@@ -204,6 +212,7 @@ def make_row(
         selection=setting.selection,
         threshold=setting.threshold,
         loc_noise_m=setting.loc_noise_m,
+        blind_ego=setting.blind_ego,
         paper_log2_bytes=log2_bytes(paper),
         honest_bytes=honest,
         honest_log2_bytes=log2_bytes(honest),

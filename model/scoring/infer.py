@@ -18,6 +18,7 @@ import torch
 from torch import nn
 from torch.utils.data import DataLoader
 
+from coperception_uavs.core.errors import UserError
 from devkit.targets import Detections
 from devkit.torch_dataset import CollabDetectionDataset, collate
 from model.communication.messages import CommStats
@@ -28,7 +29,7 @@ from model.methods.detector import CollaborativeDetector
 from model.methods.late_fusion import BoxMessage
 from model.methods.registry import build_detector, plan_for_budget, spec_of
 from model.runtime import checkpoint
-from model.runtime.data import EncoderFeatures, FeatureSource, dataset_config
+from model.runtime.data import EncoderFeatures, FeatureSource, blinded, dataset_config
 
 
 @dataclass(frozen=True)
@@ -36,7 +37,8 @@ class Setting:
     """One evaluation setting: total budget (fraction of cells), rounds, Gaussian filter on or
     off, the selection rule (``topk``, or ``threshold`` with its ``threshold``: see
     :func:`model.methods.registry.plan_for_budget`), localisation-noise std (metres on x and y;
-    ``loc_noise_deg`` on yaw)."""
+    ``loc_noise_deg`` on yaw), and ``blind_ego``: each ego detects with its own cameras dropped
+    (:func:`model.runtime.data.blinded`), so only what its neighbours sent can find a box."""
 
     budget: float = 1.0
     rounds: int = 1
@@ -45,13 +47,15 @@ class Setting:
     loc_noise_deg: float = 0.0
     selection: str = "topk"
     threshold: float | None = None
+    blind_ego: bool = False
 
     @property
     def slug(self) -> str:
         """A file-name-safe label, e.g. ``b0.01-r2-filter-topk-n0``."""
         rule = "topk" if self.selection == "topk" else f"thr{self.threshold:g}"
         filter_ = "filter" if self.smoothing else "nofilter"
-        return f"b{self.budget:g}-r{self.rounds}-{filter_}-{rule}-n{self.loc_noise_m:g}"
+        blind = "-blind" if self.blind_ego else ""
+        return f"b{self.budget:g}-r{self.rounds}-{filter_}-{rule}-n{self.loc_noise_m:g}{blind}"
 
 
 @dataclass
@@ -97,6 +101,11 @@ def predict(
 ) -> Iterator[SamplePrediction]:
     """Detections of every sample of ``split`` under ``setting`` (in dataset order); F⁽⁰⁾ from
     ``features`` (default: the detector's encoder on the images)."""
+    if setting.blind_ego and not spec_of(detector).shareable_features:
+        raise UserError(
+            f"--blind-ego: {detector.cfg.method} lifts every agent's images into each ego's "
+            "map, so no ego can be blinded alone"
+        )
     data_cfg = replace(
         dataset_config(cfg),
         shuffle_agents=False,
@@ -117,9 +126,11 @@ def predict(
     with torch.inference_mode():
         for batch in loader:
             poses = batch["ego2global"][0].to(device)
-            detections, comm = detect(
-                detector, source.features(detector, batch, 0, device), poses, plan, head
-            )
+            features = source.features(detector, batch, 0, device)
+            if setting.blind_ego:
+                detections, comm = detect_blind(detector, features, poses, plan, head)
+            else:
+                detections, comm = detect(detector, features, poses, plan, head)
             yield SamplePrediction(
                 sample_token=batch["sample_token"][0],
                 agent_ids=batch["agent_ids"][0].tolist(),
@@ -151,3 +162,21 @@ def detect(
         output.final, detector.grid, head.max_detections, head.score_threshold, head.nms_iou
     )
     return boxes, output.comm
+
+
+def detect_blind(
+    detector: CollaborativeDetector,
+    features: torch.Tensor,
+    ego2global: torch.Tensor,
+    plan: CommPlan,
+    head: HeadConfig,
+) -> tuple[list[Detections], list[CommStats | BoxMessage]]:
+    """:func:`detect` with each ego blind in turn: ego a's boxes from a pass in which its own
+    F⁽⁰⁾ is 0, and the messages it received in that pass (so every edge counts once)."""
+    detections: list[Detections] = []
+    comm: list[CommStats | BoxMessage] = []
+    for agent in range(len(features)):
+        boxes, sent = detect(detector, blinded(features, agent), ego2global, plan, head)
+        detections.append(boxes[agent])
+        comm += [message for message in sent if message.receiver == agent]
+    return detections, comm

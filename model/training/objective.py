@@ -18,10 +18,11 @@ from model.config import DEFAULT_BUDGETS, TrainConfig
 from model.encoding.inputs import CommPlan, batch_targets
 from model.heads.losses import DetectionLoss
 from model.methods.detector import CollaborativeDetector, CollabOutput
-from model.runtime.data import FeatureSource
+from model.runtime.data import FeatureSource, blinded
 
-#: Seed salts of the run's random streams: the epoch's sample order, the curriculum's draws.
-EPOCH_SALT, CURRICULUM_SALT = 7919, 104729
+#: Seed salts of the run's random streams: the epoch's sample order, the curriculum's draws,
+#: the blind agents.
+EPOCH_SALT, CURRICULUM_SALT, BLIND_SALT = 7919, 104729, 1299709
 #: After the warm phase: the share of steps at exactly the full budget (the evaluated default
 #: setting and Table 3's top row); the others draw a log-uniform budget.
 FULL_BUDGET_SHARE = 0.25
@@ -55,6 +56,17 @@ def curriculum(step: int, cfg: TrainConfig) -> tuple[int, float]:
     if rng.random() < FULL_BUDGET_SHARE:
         return rounds, 1.0
     return rounds, float(MIN_TRAINED_BUDGET ** rng.uniform(0.0, 1.0))
+
+
+def blind_agents(step: int, cfg: TrainConfig, agents: Sequence[int]) -> list[int | None]:
+    """Per sample of a step's batch (``agents``: each sample's agent count), the agent trained
+    blind (:func:`model.runtime.data.blinded`) or None: each sample is blind with probability
+    ``cfg.blind_ego_share``. Drawn from a generator seeded by (seed, step), as the curriculum."""
+    if cfg.blind_ego_share == 0:
+        return [None] * len(agents)
+    rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, BLIND_SALT, step]))
+    draws = [(rng.random(), int(rng.integers(count))) for count in agents]
+    return [agent if draw < cfg.blind_ego_share else None for draw, agent in draws]
 
 
 def lr_factor(step: int, cfg: TrainConfig) -> float:
@@ -106,14 +118,22 @@ class TrainingObjective(nn.Module):
         return total, parts
 
     def forward(
-        self, batch: dict[str, Any], plans: Sequence[CommPlan]
+        self,
+        batch: dict[str, Any],
+        plans: Sequence[CommPlan],
+        blind: Sequence[int | None] | None = None,
     ) -> tuple[torch.Tensor, dict[str, float]]:
+        """The batch's mean loss; ``blind``: per sample, the agent whose own features are 0
+        (:func:`blind_agents`), or None."""
         device = next(self.detector.head.parameters()).device
         targets = batch_targets(batch, device)
+        blind = [None] * len(targets) if blind is None else blind
         total = torch.zeros((), device=device)
         parts: dict[str, float] = {}
-        for index, (target, plan) in enumerate(zip(targets, plans, strict=True)):
+        for index, (target, plan, agent) in enumerate(zip(targets, plans, blind, strict=True)):
             features = self.source.features(self.detector, batch, index, device)
+            if agent is not None:
+                features = blinded(features, agent)
             poses = batch["ego2global"][index].to(device)
             output = self.detector.collaborate(features, poses, plan)
             loss, sample_parts = self.sample_loss(output, target)

@@ -43,7 +43,13 @@ from model.encoding.inputs import CommPlan
 from model.methods.registry import build_detector, plan_for_budget
 from model.runtime import checkpoint
 from model.runtime.data import FeatureSource, dataset_config, feature_source, resolve_device
-from model.training.objective import TrainingObjective, curriculum, epoch_order, lr_factor
+from model.training.objective import (
+    TrainingObjective,
+    blind_agents,
+    curriculum,
+    epoch_order,
+    lr_factor,
+)
 
 log = logging.getLogger(__name__)
 
@@ -335,9 +341,10 @@ def train_step(
         rounds, budget = curriculum(state.step, cfg.train)
         plan = plan_for_budget(state.objective.detector, budget, rounds)
     plans = [plan] * len(batch["sample_token"])
+    blind = blind_agents(state.step, cfg.train, [len(poses) for poses in batch["ego2global"]])
     state.optimizer.zero_grad(set_to_none=True)
     with torch.autocast(device.type, dtype=torch.bfloat16, enabled=device.type == "cuda"):
-        loss, parts = model(batch, plans)
+        loss, parts = model(batch, plans, blind)
     if not torch.isfinite(loss):
         raise TrainingError(
             f"loss became non-finite at step {state.step + 1}; the last good checkpoint is kept"

@@ -351,3 +351,20 @@ def test_cpuav_evaluate_threshold_selection_then_render(
         )
         == 0
     )
+
+
+def test_cpuav_evaluate_blind_ego_marks_its_rows(
+    tiny_dataset: Path, checkpoint: Path, tmp_path: Path
+) -> None:
+    from coperception_uavs import cli
+
+    out = tmp_path / "blind"
+    args = ["evaluate", "--data", str(tiny_dataset), "--checkpoint", str(checkpoint)]
+    args += ["--out", str(out), "--split", "val", "--budgets", "1", "--rounds", "1"]
+    args += ["--loc-noise", "0", "--no-smoothing-sweep", "--device", "cpu", "--blind-ego"]
+    assert cli.main(args) == 0
+    rows = read_results(out / "results.json")
+    assert rows and all(r.blind_ego for r in rows)
+    (file,) = (out / "predictions").rglob("*.json")
+    assert file.stem == Setting(1.0, 1, blind_ego=True).slug and file.stem.endswith("-blind")
+    assert io.read_json(file)["meta"]["setting"]["blind_ego"] is True
