@@ -141,6 +141,40 @@ def warp_pairs(
     return out.index_copy(0, pairs, warped).unflatten(0, (count, count))
 
 
+#: The least bilinear coverage at which a transported cell counts as arrived
+#: (:func:`transport_pairs`): every source cell covers some output cell by at least
+#: (1 − √2/2)² ≈ 0.086 at any pose, since a unit lattice has a point within √2/2 of any point.
+MIN_COVERAGE = 0.05
+
+
+def transport_pairs(
+    maps: torch.Tensor,
+    selected: torch.Tensor,
+    transforms: torch.Tensor,
+    grid: Grid,
+    active: torch.Tensor | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Sparse per-pair maps into the first agent's grid with their values intact: the
+    mask-normalised bilinear warp of ``maps`` <A, A, D, H, W> whose cells ``selected``
+    <A, A, 1, H, W> (1 where a cell was sent, else 0) carry values.
+
+    Returns (values <A, A, D, H, W>, arrived <A, A, 1, H, W> bool). At every output cell,
+    values = warp(maps · selected) / warp(selected), the bilinear average over the selected
+    source cells only, so a lone selected cell arrives with its own value at the output cells
+    it covers by at least :data:`MIN_COVERAGE` (1 to 4 of them; ``arrived``); plain bilinear
+    warping mixes it with the unsent zeros around it and, at a non-integer pose, often leaves
+    no output cell above half coverage. A whole map (every cell selected) comes out as the
+    bilinear warp, bar the normalised rim of the sender's square. The diagonal is copied.
+    ``active`` as in :func:`warp_pairs`.
+    """
+    channels = maps.shape[2]
+    warped = warp_pairs(torch.cat([maps * selected, selected], dim=2), transforms, grid, active)
+    coverage = warped[:, :, channels:]
+    arrived = coverage >= MIN_COVERAGE
+    values = warped[:, :, :channels] / coverage.clamp(min=MIN_COVERAGE)
+    return values * arrived.to(values.dtype), arrived
+
+
 # --------------------------------------------------------------------------- distances
 def sensor_distances(ego2global: torch.Tensor, grid: Grid) -> torch.Tensor:
     """<A, A, H, W> ``d[i, j, r, c]``: metres from agent j's UAV to the ground under cell (r, c)

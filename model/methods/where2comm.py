@@ -6,8 +6,8 @@ parameters shared), the previous round's request maps R_j = 1 − C_j are warped
 sender's grid, each sender selects its top cells (``communication.select_messages``) and packs
 a :class:`~model.communication.messages.Message` per edge (Z_i→j = M_i→j ⊙ F_i at those cells, with its
 confidence map; only cells that land inside the receiver's square are selected, round 0
-included: receiver-aware selection); the receiver unpacks what arrived, warps it into its grid (by the relative
-pose from the *noisy* poses) and fuses it with confidence-aware attention into
+included: receiver-aware selection); the receiver unpacks what arrived, carries it into its grid (by the relative
+pose from the *noisy* poses; each sent cell with its value intact: ``encoding.warp.transport_pairs``) and fuses it with confidence-aware attention into
 F_i⁽ᵏ⁺¹⁾, which the decoder turns into that round's detections. ``no_collab`` is the same
 network that never sends anything.
 """
@@ -30,7 +30,12 @@ from model.communication.messages import (
 )
 from model.config import ModelConfig
 from model.encoding.inputs import CommPlan
-from model.encoding.warp import bev_relative_transforms, sensor_distances, warp_pairs
+from model.encoding.warp import (
+    bev_relative_transforms,
+    sensor_distances,
+    transport_pairs,
+    warp_pairs,
+)
 from model.fusion.attention import ConfidenceAwareFusion, build_fusion, ego_first, received_cells
 from model.methods.detector import CollaborativeDetector, CollabOutput, RoundOutput
 
@@ -109,7 +114,11 @@ class Where2comm(CollaborativeDetector):
         # Only the pairs that sent something are resampled (none at all without collaboration).
         active = torch.zeros(len(features), len(features), dtype=torch.bool, device=features.device)
         active[[m.receiver for m in arrived], [m.sender for m in arrived]] = True
-        warped = ego_first(warp_pairs(payload, transforms, self.grid, active))
-        received = (warped[:, :, d : d + 1] > 0.5).to(features.dtype)  # [A, A, 1, S, S]
-        fused = self.fusion(warped[:, :, :d], received, warped[:, :, d + 1 :], distance)
+        # Sparse transport: each sent cell arrives with its own feature and confidence.
+        carried = torch.cat([payload[:, :, :d], payload[:, :, d + 1 :]], dim=2)
+        values, arrived = transport_pairs(
+            carried, payload[:, :, d : d + 1], transforms, self.grid, active
+        )
+        values, received = ego_first(values), ego_first(arrived.to(features.dtype))
+        fused = self.fusion(values[:, :, :d], received, values[:, :, d:], distance)
         return fused.fused, fused.attention

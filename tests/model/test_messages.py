@@ -14,7 +14,12 @@ from model.communication.messages import (
     unpack_messages,
 )
 from model.encoding.inputs import CommPlan
-from model.encoding.warp import bev_relative_transforms, sensor_distances, warp_pairs, warp_to_ego
+from model.encoding.warp import (
+    bev_relative_transforms,
+    sensor_distances,
+    transport_pairs,
+    warp_to_ego,
+)
 from model.fusion.attention import ego_first, received_cells
 from model.methods.detector import CollabOutput
 from model.methods.registry import build_detector, plan_for_budget
@@ -22,7 +27,7 @@ from tests.model.conftest import random_inputs, small_model_config
 
 
 def dense_collaborate(det, features: torch.Tensor, ego2global: torch.Tensor, plan: CommPlan):
-    """The dense path Where2comm ran before messages (at 1e0ad54): masked maps warped whole.
+    """The dense path Where2comm ran before messages (at 1e0ad54): masked maps carried whole.
     Returns the CollabOutput's single maps, and (maps, masks, graph, attention) per round."""
     output = CollabOutput(det.head(features))
     transforms = bev_relative_transforms(ego2global)
@@ -42,9 +47,13 @@ def dense_collaborate(det, features: torch.Tensor, ego2global: torch.Tensor, pla
             [features[:, None] * sent, sent, confidence[:, None].expand_as(sent)], dim=2
         )
         active = sent.flatten(2).amax(dim=2).T > 0
-        arrived = ego_first(warp_pairs(payload.transpose(0, 1), transforms, det.grid, active))
-        received = (arrived[:, :, d : d + 1] > 0.5).to(features.dtype)
-        fused = det.fusion(arrived[:, :, :d], received, arrived[:, :, d + 1 :], distance)
+        pairs = payload.transpose(0, 1)
+        carried = torch.cat([pairs[:, :, :d], pairs[:, :, d + 1 :]], dim=2)
+        values, arrived = transport_pairs(
+            carried, pairs[:, :, d : d + 1], transforms, det.grid, active
+        )
+        values, received = ego_first(values), ego_first(arrived.to(features.dtype))
+        fused = det.fusion(values[:, :, :d], received, values[:, :, d:], distance)
         features = fused.fused
         rounds.append((det.head(features), masks, graph, fused.attention))
         request = request_map(confidence.detach())

@@ -13,6 +13,7 @@ from model.encoding.warp import (
     bev_to_global,
     normalised_to_bev,
     sensor_distances,
+    transport_pairs,
     warp_pairs,
     warp_to_ego,
 )
@@ -183,3 +184,32 @@ def test_sensor_distances_against_numpy() -> None:
             np.testing.assert_allclose(got[i, j], expected, rtol=1e-12)
     # Right below its own UAV (the grid centre corner cells) an agent is ~its altitude away.
     assert abs(got[0, 0, 47:49, 47:49].mean() - 40.0) < 0.1
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_an_isolated_sent_cell_arrives_intact_at_a_non_integer_pose(seed: int) -> None:
+    """One sent cell at a time, at poses a non-integer number of cells apart and turned: it
+    arrives (at 1 to 4 cells within a cell of where its centre lands) with its value; plain
+    bilinear warping of the same sparse map, thresholded at half a cell, loses some of them."""
+    rng = np.random.default_rng(seed)
+    offset, yaw = rng.uniform(-9.0, 9.0, 2) + 0.37, rng.uniform(5.0, 85.0)
+    poses = np.stack([body_pose(0, 0, 0), body_pose(*offset, yaw)])
+    transforms = bev_relative_transforms(torch.from_numpy(poses).float())
+    rows, cols = GRID.shape
+    lost = 0
+    for r, c in rng.integers(30, 66, (12, 2)):
+        maps = torch.zeros(2, 2, 3, rows, cols)
+        selected = torch.zeros(2, 2, 1, rows, cols)
+        value = torch.from_numpy(rng.normal(size=3)).float()
+        maps[0, 1, :, r, c], selected[0, 1, :, r, c] = value, 1.0
+        values, arrived = transport_pairs(maps, selected, transforms, GRID)
+        where = arrived[0, 1, 0].nonzero()
+        assert 1 <= len(where) <= 4
+        for cell in where:
+            torch.testing.assert_close(values[0, 1, :, cell[0], cell[1]], value)
+        centre = GRID.cell_centres()[r, c]  # metres in agent 1's frame → agent 0's cell
+        landed = transforms[0, 1].double().numpy() @ np.array([*centre, 1.0])
+        target = GRID.to_cells(landed[None, :2])[0]
+        assert np.abs(where.numpy() + 0.5 - target).max() <= 1.0 + 1e-6
+        lost += float(warp_pairs(selected, transforms, GRID)[0, 1].max()) <= 0.5
+    assert lost > 0  # what bilinear warping did to sparse messages
