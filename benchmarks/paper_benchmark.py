@@ -266,11 +266,13 @@ def ego_only_visible(root: Path, split: str, min_pixels: int) -> dict[tuple[str,
     return out
 
 
-def neighbour_only_recall(predictions, visible, iou: float = 0.5) -> dict[str, float]:
-    """Recall at IoU ``iou`` (every kept detection) of the GT the ego sees itself and of the GT
-    only its neighbours see, and the share of the latter."""
-    hit = {"own": [0, 0], "neighbours": [0, 0]}
+def recall_by_sight(predictions, visible, iou: float = 0.5) -> dict[str, float]:
+    """Recall at IoU ``iou`` (every kept detection) of three groups of GT: seen by the ego's own
+    cameras; seen only by a neighbour's (another agent of the sample); seen by no camera of the
+    sample's agents. And the shares of the last two among all GT."""
+    hit = {"own": [0, 0], "neighbours": [0, 0], "unseen": [0, 0]}
     for p in predictions:
+        swarm = set().union(*(visible[(p.sample_token, uav)] for uav in p.agent_ids))
         for uav, det, gt, tokens in zip(
             p.agent_ids, p.detections, p.gt_boxes, p.gt_tokens, strict=True
         ):
@@ -280,14 +282,18 @@ def neighbour_only_recall(predictions, visible, iou: float = 0.5) -> dict[str, f
             if len(det.boxes):
                 found = (bev_iou(det.boxes.double().numpy(), gt) >= iou).any(axis=0)
             for token, ok in zip(tokens, found, strict=True):
-                group = "own" if token in visible[(p.sample_token, uav)] else "neighbours"
+                group = "unseen" if token not in swarm else "neighbours"
+                if token in visible[(p.sample_token, uav)]:
+                    group = "own"
                 hit[group][0] += int(ok)
                 hit[group][1] += 1
-    total = hit["own"][1] + hit["neighbours"][1]
+    total = sum(count for _, count in hit.values())
     return {
         "recall_own": hit["own"][0] / max(1, hit["own"][1]),
         "recall_neighbour_only": hit["neighbours"][0] / max(1, hit["neighbours"][1]),
+        "recall_unseen": hit["unseen"][0] / max(1, hit["unseen"][1]),
         "neighbour_only_share": hit["neighbours"][1] / max(1, total),
+        "unseen_share": hit["unseen"][1] / max(1, total),
     }
 
 
@@ -331,7 +337,7 @@ class Scorer:
         ]
         rng = np.random.default_rng([len(self.scored), 2022])
         interval = bootstrap_ap(frames, rng, self.resampling)
-        extras = neighbour_only_recall(predictions, test.visible)
+        extras = recall_by_sight(predictions, test.visible)
         extras |= {"ap50_low": interval.low, "ap50_high": interval.high}
         row = replace(row, test_set=test.name, extras=extras)
         self.scored.append(paper_claims.Scored(row, frames))

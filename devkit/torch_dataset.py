@@ -53,7 +53,10 @@ class CollabDatasetConfig:
     ``image_size`` is ``(H, W)``; ``None`` = half the native resolution (floored).
     Localisation noise (std in metres on x, y and degrees on yaw) perturbs only the poses fed
     to the model (``ego2global``), never the targets. ``min_visibility`` is the lowest nuScenes
-    visibility token kept (``"1"`` keeps every annotation). The Gaussian radius of a box is
+    visibility token kept (``"1"`` keeps every annotation). ``min_seen_pixels`` ≥ 1 keeps only
+    the boxes that some camera of the item's agents (after ``max_agents``) shows with at least
+    that many visible pixels (0 keeps every box: a box no camera of those agents sees cannot be
+    detected, and training on it teaches hallucination). The Gaussian radius of a box is
     CenterNet's ``gaussian_radius`` of its footprint in cells, at least ``gaussian_min_radius``.
     """
 
@@ -69,6 +72,7 @@ class CollabDatasetConfig:
     loc_noise_std_deg: float = 0.0
     seed: int = 0
     min_visibility: str = "1"
+    min_seen_pixels: int = 0
     gaussian_min_overlap: float = 0.7
     gaussian_min_radius: int = 2
 
@@ -87,6 +91,7 @@ class CollabDatasetConfig:
             "loc_noise_std_m": self.loc_noise_std_m >= 0,
             "loc_noise_std_deg": self.loc_noise_std_deg >= 0,
             "min_visibility": self.min_visibility in schema.VISIBILITY_BINS,
+            "min_seen_pixels": self.min_seen_pixels >= 0,
             "gaussian_min_overlap": 0 < self.gaussian_min_overlap < 1,
             "gaussian_min_radius": self.gaussian_min_radius >= 0,
         }
@@ -121,6 +126,9 @@ class SampleEntry:
     box_classes: np.ndarray  # <int64: n> index into config.classes
     box_visibility: np.ndarray  # <int64: n> nuScenes visibility token (1..4)
     box_tokens: np.ndarray  # <str: n> sample_annotation tokens
+    box_pixels: (
+        np.ndarray
+    )  # <int64: A, n> most visible pixels of each box in one camera of each agent
 
 
 def _sample_entry(db: CoUAVs, token: str, cfg: CollabDatasetConfig) -> SampleEntry:
@@ -130,6 +138,14 @@ def _sample_entry(db: CoUAVs, token: str, cfg: CollabDatasetConfig) -> SampleEnt
         b for b in db.boxes(token) if b.name in cfg.classes and int(b.visibility_token) >= min_vis
     ]
     views = [list(a.cameras.values()) for a in agents]
+    column = {b.token: i for i, b in enumerate(boxes)}
+    pixels = np.zeros((len(agents), len(boxes)), dtype=np.int64)
+    for row, cameras in enumerate(views):
+        for view in cameras:
+            for rec in db.image_annotations(view.sample_data_token):
+                i = column.get(rec["sample_annotation_token"])
+                if i is not None:
+                    pixels[row, i] = max(pixels[row, i], int(rec["visible_pixels"]))
     return SampleEntry(
         sample_token=token,
         agent_ids=np.array([a.uav for a in agents], dtype=np.int64),
@@ -145,6 +161,7 @@ def _sample_entry(db: CoUAVs, token: str, cfg: CollabDatasetConfig) -> SampleEnt
         box_classes=np.array([cfg.classes.index(b.name) for b in boxes], dtype=np.int64),
         box_visibility=np.array([int(b.visibility_token) for b in boxes], dtype=np.int64),
         box_tokens=np.array([b.token for b in boxes], dtype=str),
+        box_pixels=pixels,
     )
 
 
@@ -290,12 +307,13 @@ class CollabDetectionDataset(Dataset):
         channels_first = torch.from_numpy(pictures).permute(0, 1, 4, 2, 3).contiguous()
         return channels_first.float().div_(255.0)
 
-    def _targets(self, entry: SampleEntry, poses: np.ndarray) -> dict[str, Any]:
-        """Stacked CenterNet targets and per-agent GT boxes for egos at ``poses`` <A, 4, 4>."""
+    def _targets(self, entry: SampleEntry, order: np.ndarray) -> dict[str, Any]:
+        """Stacked CenterNet targets and per-agent GT boxes for the agents ``order`` as egos."""
         per_agent, gt_boxes, gt_classes, gt_visibility, gt_tokens = [], [], [], [], []
-        for pose in poses:
+        seen = entry.box_pixels[order].max(axis=0, initial=0) >= self.config.min_seen_pixels
+        for pose in entry.ego2global[order]:
             boxes = boxes_to_bev(entry.box_centers, entry.box_wlh, entry.box_yaw, pose)
-            keep = self.grid.contains(boxes[:, :2])
+            keep = self.grid.contains(boxes[:, :2]) & seen
             per_agent.append(
                 build_targets(boxes[keep], entry.box_classes[keep], self.grid, self._target_cfg)
             )
@@ -353,7 +371,7 @@ class CollabDetectionDataset(Dataset):
             "agent_ids": torch.from_numpy(entry.agent_ids[order]),
             "sample_token": entry.sample_token,
         }
-        item.update(self._targets(entry, true_poses))
+        item.update(self._targets(entry, order))
         return item, order
 
 

@@ -250,6 +250,10 @@ class TrainConfig:
     #: The share of training samples in which one agent, drawn at random, is blind (its own
     #: features 0, as ``cpuav evaluate --blind-ego``), so its loss trains the collaboration.
     blind_ego_share: float = 0.0
+    #: Train only on the boxes that some camera of the sample's agents sees (at least one
+    #: visible pixel): a box nobody sees cannot be detected, only hallucinated. Evaluation
+    #: keeps every box (``devkit.torch_dataset.CollabDatasetConfig.min_seen_pixels``).
+    seen_targets_only: bool = True
 
     def __post_init__(self) -> None:
         _require(self.steps >= 1, "train.steps", "must be >= 1")

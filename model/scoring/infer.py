@@ -110,6 +110,7 @@ def predict(
         dataset_config(cfg),
         shuffle_agents=False,
         max_agents=None,
+        min_seen_pixels=0,  # every box is scored, seen by a camera or not
         loc_noise_std_m=setting.loc_noise_m,
         loc_noise_std_deg=setting.loc_noise_deg,
     )

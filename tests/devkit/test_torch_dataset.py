@@ -186,6 +186,31 @@ def test_max_agents_and_shuffle(tiny_dataset: Path, dataset: CollabDetectionData
     assert torch.equal(swapped["images"], straight["images"].flip(0))
 
 
+def test_boxes_no_camera_of_the_agents_sees_can_be_dropped(tiny_dataset: Path, db: CoUAVs) -> None:
+    """With one agent of two, ``min_seen_pixels=1`` keeps exactly the boxes its own cameras
+    show; with both agents every box stays (the generator annotates only what some camera of
+    the swarm sees)."""
+    alone = CollabDatasetConfig(max_agents=1)
+    every = CollabDetectionDataset(tiny_dataset, None, alone)
+    seen = CollabDetectionDataset(tiny_dataset, None, dataclasses.replace(alone, min_seen_pixels=1))
+    both = CollabDetectionDataset(tiny_dataset, None, CollabDatasetConfig(min_seen_pixels=1))
+    dropped = 0
+    for i in range(len(every)):
+        token, uav = every[i]["sample_token"], int(every[i]["agent_ids"][0])
+        (agent,) = [a for a in db.agents(token) if a.uav == uav]
+        shown = {
+            rec["sample_annotation_token"]
+            for view in agent.cameras.values()
+            for rec in db.image_annotations(view.sample_data_token)
+            if rec["visible_pixels"] >= 1
+        }
+        kept, all_tokens = seen[i]["gt_tokens"][0], every[i]["gt_tokens"][0]
+        assert kept == [t for t in all_tokens if t in shown]
+        dropped += len(all_tokens) - len(kept)
+        assert both[i]["gt_tokens"] == CollabDetectionDataset(tiny_dataset, None)[i]["gt_tokens"]
+    assert dropped > 0
+
+
 def test_split_and_collate(tiny_dataset: Path, db: CoUAVs, dataset: CollabDetectionDataset) -> None:
     train = CollabDetectionDataset(tiny_dataset, "train")
     assert len(train) == sum(len(db.samples(s)) for s in db.split("train"))
