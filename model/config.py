@@ -32,6 +32,9 @@ DEFAULT_BUDGETS = (0.001, 0.003, 0.01, 0.03, 0.1, 0.2, 0.5, 1.0)
 PREDICTIONS = ("default", "all", "none")
 #: The message budget ``cpuav explain`` shows by default (``model.scoring.explain``).
 EXPLAIN_BUDGET = 0.05
+#: Where every neighbour's per-head attention logit offset starts (the fair start: a neighbour's
+#: share starts at about e^-8 of the ego's; ``model.fusion.attention``).
+NEIGHBOUR_LOGIT_INIT = -8.0
 
 
 @dataclass(frozen=True)
@@ -141,10 +144,18 @@ class FusionConfig:
     use_mha: bool = True
     use_spe: bool = True
     use_scm: bool = True
+    #: The fair start: every neighbour's attention logit starts offset by this (a learnt
+    #: per-head trust; 0 is Eq. 3 exactly). docs/model.md, "Fair start".
+    neighbour_logit_init: float = NEIGHBOUR_LOGIT_INIT
 
     def __post_init__(self) -> None:
         require(1 <= self.heads <= 16, "model.fusion.heads", "must be in [1, 16]")
         require(self.ffn_dim >= 1, "model.fusion.ffn_dim", "must be >= 1")
+        require(
+            -30.0 <= self.neighbour_logit_init <= 0.0,
+            "model.fusion.neighbour_logit_init",
+            "must be in [-30, 0]",
+        )
 
 
 @dataclass(frozen=True)
@@ -229,9 +240,17 @@ class TrainConfig:
     frozen_encoder: str = ""
     init_from: str = ""
     cache_features: bool = False
+    #: The share of training samples in which one agent, drawn at random, is blind (its own
+    #: features 0, as ``cpuav evaluate --blind-ego``), so its loss trains the collaboration.
+    blind_ego_share: float = 0.0
+    #: Train only on the boxes that some camera of the sample's agents sees (at least one
+    #: visible pixel): a box nobody sees cannot be detected, only hallucinated. Evaluation
+    #: keeps every box (``devkit.torch_dataset.CollabDatasetConfig.min_seen_pixels``).
+    seen_targets_only: bool = True
 
     def __post_init__(self) -> None:
         require(self.steps >= 1, "train.steps", "must be >= 1")
+        require(0 <= self.blind_ego_share <= 1, "train.blind_ego_share", "must be in [0, 1]")
         require(1 <= self.batch_size <= 64, "train.batch_size", "must be in [1, 64]")
         require(0 < self.lr <= 1, "train.lr", "must be in (0, 1]")
         require(self.weight_decay >= 0, "train.weight_decay", "must be >= 0")

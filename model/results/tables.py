@@ -176,24 +176,31 @@ def breakdown_table(rows: Sequence[ResultRow], group: str, *, titles: bool, gt: 
 
 
 def recall_table(rows: Sequence[ResultRow]) -> str:
-    """Recall at IoU 0.5 of the GT the ego's own cameras see and of the GT only its neighbours
-    see (the extras of the paper benchmark's full-budget rows)."""
-    lines = [
-        [
-            r.title,
-            f"{100 * r.extras['recall_own']:.1f} %",
-            f"{100 * r.extras['recall_neighbour_only']:.1f} %",
-            f"{100 * r.extras['neighbour_only_share']:.1f} %",
-        ]
-        for r in full_budget_rows(rows)
-    ]
-    header = (
-        "method",
-        "recall, seen by the ego",
-        "recall, only neighbours see",
-        "share of GT only neighbours see",
-    )
-    return markdown_table(header, ("---", "---:", "---:", "---:"), lines)
+    """Recall at IoU 0.5 by who sees the GT (the extras of the paper benchmark's full-budget
+    rows): the ego's own cameras; only a neighbour's; no camera of the sample's agents. Results
+    recorded before the third group existed split the GT in two only, and say so: their second
+    group is everything the ego does not see, boxes that no camera sees included."""
+    full = full_budget_rows(rows)
+    three = all("recall_unseen" in r.extras for r in full)
+    if three:
+        keys = ("recall_own", "recall_neighbour_only", "recall_unseen", "unseen_share")
+        header = (
+            "method",
+            "recall, seen by the ego",
+            "recall, seen only by a neighbour",
+            "recall, seen by no camera",
+            "share of GT no camera sees",
+        )
+    else:
+        keys = ("recall_own", "recall_neighbour_only", "neighbour_only_share")
+        header = (
+            "method",
+            "recall, seen by the ego",
+            "recall, not seen by the ego (no camera included)",
+            "share of GT the ego does not see",
+        )
+    lines = [[r.title, *(f"{100 * r.extras[k]:.1f} %" for k in keys)] for r in full]
+    return markdown_table(header, ("---", *("---:",) * len(keys)), lines)
 
 
 # --------------------------------------------------------------------------- other tables

@@ -61,11 +61,20 @@ def dataset_config(cfg: RunConfig) -> CollabDatasetConfig:
         loc_noise_std_m=t.loc_noise_std_m,
         loc_noise_std_deg=t.loc_noise_std_deg,
         seed=t.seed,
+        min_seen_pixels=1 if t.seen_targets_only else 0,
     )
 
 
 # --------------------------------------------------------------------------- feature sources
 Batch = dict[str, Any]
+
+
+def blinded(features: Tensor, agent: int) -> Tensor:
+    """F⁽⁰⁾ [A, D, S, S] with ``agent`` blind: its cameras dropped, its own features 0, so that
+    whatever it detects as ego came through its neighbours' messages (the blind-ego mode)."""
+    out = features.clone()
+    out[agent] = 0.0
+    return out
 
 
 class FeatureSource:
