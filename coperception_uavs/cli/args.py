@@ -143,9 +143,16 @@ def progress_bar(desc: str, unit: str, **kwargs: Any) -> Iterator[Callable[[int,
             bar.close()
 
 
+#: The step bar without tqdm's own rate and ETA, which count the first step (start-up
+#: included) and the steps before a resume: the reports' moving-window ones replace them.
+STEP_BAR_FORMAT = "{desc}: {percentage:3.0f}%|{bar}| {n_fmt}/{total_fmt} [{elapsed}{postfix}]"
+
+
 class StepBar:
     """A tqdm bar opened at the first report, so that errors found before any step is taken
-    (a bad dataset, a bad config) stay one line on stderr."""
+    (a bad dataset, a bad config) stay one line on stderr. It shows the loss, and the steps/s
+    and ETA of the reports (``model.training.train.StepRate``: a moving window, the first step
+    left out)."""
 
     def __init__(self, desc: str):
         self.desc = desc
@@ -162,10 +169,13 @@ class StepBar:
                 unit="step",
                 desc=self.desc,
                 dynamic_ncols=True,
+                bar_format=STEP_BAR_FORMAT,
             )
         if report.loss is not None:
-            self.bar.set_postfix(
-                loss=f"{report.loss:.3f}", samples_s=f"{report.samples_per_s:.2f}", refresh=False
+            rate = "-" if report.steps_per_s is None else f"{report.steps_per_s:.2f}"
+            eta = "-" if report.eta_s is None else self.bar.format_interval(report.eta_s)
+            self.bar.set_postfix_str(
+                f"loss {report.loss:.3f}, {rate} steps/s, ETA {eta}", refresh=False
             )
         self.bar.update(report.step - self.bar.n)
 

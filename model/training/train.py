@@ -25,8 +25,9 @@ import logging
 import math
 import os
 import time
+from collections import deque
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -52,6 +53,8 @@ LOSS_PLOT = "loss.png"
 TENSORBOARD = "tensorboard"
 #: Config keys a resumed run may change: they do not change what is computed.
 RESUMABLE_KEYS = ("train.steps", "train.workers", "train.cache_features")
+#: Steps of the moving window that the progress rate and ETA are taken over.
+RATE_WINDOW = 20
 
 
 class TrainingError(UserError):
@@ -286,6 +289,31 @@ class StepReport:
     total_steps: int
     loss: float | None
     samples_per_s: float
+    steps_per_s: float | None = None  # :class:`StepRate`: None until a second step ended
+    eta_s: float | None = None
+
+
+class StepRate:
+    """Steps per second over the last ``window`` steps of a session, the session's first step
+    left out (it also pays for the start: the first batch, the first allocations), and the
+    seconds left at that rate."""
+
+    def __init__(self, window: int = RATE_WINDOW):
+        self.ends: deque[float] = deque(maxlen=window + 1)  # end times of the last steps
+
+    def tick(self, now: float) -> None:
+        """A step ended at ``now`` (``time.perf_counter`` seconds)."""
+        self.ends.append(now)
+
+    @property
+    def steps_per_s(self) -> float | None:
+        if len(self.ends) < 2:
+            return None
+        return (len(self.ends) - 1) / max(self.ends[-1] - self.ends[0], 1e-9)
+
+    def eta_s(self, steps_left: int) -> float | None:
+        rate = self.steps_per_s
+        return None if rate is None else steps_left / rate
 
 
 @dataclass(frozen=True)
@@ -457,6 +485,7 @@ def _loop(
     rank, world = (dist.get_rank(), dist.get_world_size()) if dist.is_initialized() else (0, 1)
     losses: list[float] = []
     started = last_time = time.perf_counter()
+    progress = StepRate()
     batches = _batches(items, cfg.train, state.step, rank, world)
     if on_step is not None and metrics is not None:
         on_step(StepReport(state.step, cfg.train.steps, None, 0.0))
@@ -467,6 +496,7 @@ def _loop(
         now = time.perf_counter()
         rate = cfg.train.batch_size * world / max(now - last_time, 1e-9)
         last_time = now
+        progress.tick(now)
         if metrics is None:
             continue
         last = state.step == cfg.train.steps
@@ -476,5 +506,7 @@ def _loop(
         if state.step % cfg.train.checkpoint_every == 0 or last:
             _save(run_dir, cfg, state)
         if on_step is not None:
-            on_step(StepReport(state.step, cfg.train.steps, loss, rate))
+            left = cfg.train.steps - state.step
+            report = StepReport(state.step, cfg.train.steps, loss, rate)
+            on_step(replace(report, steps_per_s=progress.steps_per_s, eta_s=progress.eta_s(left)))
     return losses, time.perf_counter() - started

@@ -182,6 +182,30 @@ def test_the_step_bar_counts_the_first_step_from_the_start(capsys: pytest.Captur
     assert "5/6" in capsys.readouterr().err
 
 
+def test_the_step_rate_leaves_the_first_step_out_and_forgets_old_steps() -> None:
+    rate = train.StepRate(window=3)
+    rate.tick(100.0)  # the first step ended: it took 100 s, start-up included
+    assert rate.steps_per_s is None and rate.eta_s(10) is None
+    for end in (102.0, 104.0, 106.0):  # then 2 s a step
+        rate.tick(end)
+    assert rate.steps_per_s == 0.5 and rate.eta_s(10) == 20.0
+    for end in (107.0, 108.0, 109.0):  # 1 s a step: the window holds these three only
+        rate.tick(end)
+    assert rate.steps_per_s == 1.0 and rate.eta_s(4) == 4.0
+
+
+def test_the_step_bar_shows_the_reports_rate_and_eta(capsys: pytest.CaptureFixture) -> None:
+    from coperception_uavs.cli.args import StepBar
+
+    with StepBar("train") as bar:
+        bar.update(train.StepReport(step=0, total_steps=300, loss=None, samples_per_s=0.0))
+        bar.update(train.StepReport(1, 300, 0.9, 0.01))
+        assert "loss 0.900, - steps/s, ETA -" in str(bar.bar)
+        bar.update(train.StepReport(2, 300, 0.8, 0.5, steps_per_s=0.5, eta_s=596.0))
+        shown = str(bar.bar)
+    assert "0.50 steps/s, ETA 09:56" in shown and "it/s" not in shown and "<" not in shown
+
+
 def test_a_bare_dataset_fits_a_bare_model(tiny_dataset: Path) -> None:
     from devkit.torch_dataset import CollabDetectionDataset
     from model.config import ModelConfig
