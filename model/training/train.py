@@ -25,7 +25,6 @@ import logging
 import math
 import os
 import time
-from collections import deque
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -45,6 +44,7 @@ from model.methods.registry import build_detector, plan_for_budget
 from model.runtime import checkpoint
 from model.runtime.data import FeatureSource, dataset_config, feature_source, resolve_device
 from model.training.objective import TrainingObjective, curriculum, epoch_order, lr_factor
+from model.training.progress import StepRate
 
 log = logging.getLogger(__name__)
 
@@ -53,8 +53,6 @@ LOSS_PLOT = "loss.png"
 TENSORBOARD = "tensorboard"
 #: Config keys a resumed run may change: they do not change what is computed.
 RESUMABLE_KEYS = ("train.steps", "train.workers", "train.cache_features")
-#: Steps of the moving window that the progress rate and ETA are taken over.
-RATE_WINDOW = 20
 
 
 class TrainingError(UserError):
@@ -289,31 +287,8 @@ class StepReport:
     total_steps: int
     loss: float | None
     samples_per_s: float
-    steps_per_s: float | None = None  # :class:`StepRate`: None until a second step ended
+    steps_per_s: float | None = None  # a :class:`StepRate`'s: None until a second step ended
     eta_s: float | None = None
-
-
-class StepRate:
-    """Steps per second over the last ``window`` steps of a session, the session's first step
-    left out (it also pays for the start: the first batch, the first allocations), and the
-    seconds left at that rate."""
-
-    def __init__(self, window: int = RATE_WINDOW):
-        self.ends: deque[float] = deque(maxlen=window + 1)  # end times of the last steps
-
-    def tick(self, now: float) -> None:
-        """A step ended at ``now`` (``time.perf_counter`` seconds)."""
-        self.ends.append(now)
-
-    @property
-    def steps_per_s(self) -> float | None:
-        if len(self.ends) < 2:
-            return None
-        return (len(self.ends) - 1) / max(self.ends[-1] - self.ends[0], 1e-9)
-
-    def eta_s(self, steps_left: int) -> float | None:
-        rate = self.steps_per_s
-        return None if rate is None else steps_left / rate
 
 
 @dataclass(frozen=True)

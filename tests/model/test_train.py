@@ -17,6 +17,7 @@ from coperception_uavs import cli
 from model.config import DEFAULT_BUDGETS, TrainConfig
 from model.runtime import checkpoint
 from model.training import objective, train
+from model.training.progress import StepRate
 from tests.model.conftest import small_run_config
 
 
@@ -183,7 +184,7 @@ def test_the_step_bar_counts_the_first_step_from_the_start(capsys: pytest.Captur
 
 
 def test_the_step_rate_leaves_the_first_step_out_and_forgets_old_steps() -> None:
-    rate = train.StepRate(window=3)
+    rate = StepRate(window=3)
     rate.tick(100.0)  # the first step ended: it took 100 s, start-up included
     assert rate.steps_per_s is None and rate.eta_s(10) is None
     for end in (102.0, 104.0, 106.0):  # then 2 s a step
