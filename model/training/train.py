@@ -26,7 +26,7 @@ import math
 import os
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -50,6 +50,7 @@ from model.training.objective import (
     epoch_order,
     lr_factor,
 )
+from model.training.progress import StepRate
 
 log = logging.getLogger(__name__)
 
@@ -293,6 +294,8 @@ class StepReport:
     total_steps: int
     loss: float | None
     samples_per_s: float
+    steps_per_s: float | None = None  # a :class:`StepRate`'s: None until a second step ended
+    eta_s: float | None = None
 
 
 @dataclass(frozen=True)
@@ -465,6 +468,7 @@ def _loop(
     rank, world = (dist.get_rank(), dist.get_world_size()) if dist.is_initialized() else (0, 1)
     losses: list[float] = []
     started = last_time = time.perf_counter()
+    progress = StepRate()
     batches = _batches(items, cfg.train, state.step, rank, world)
     if on_step is not None and metrics is not None:
         on_step(StepReport(state.step, cfg.train.steps, None, 0.0))
@@ -475,6 +479,7 @@ def _loop(
         now = time.perf_counter()
         rate = cfg.train.batch_size * world / max(now - last_time, 1e-9)
         last_time = now
+        progress.tick(now)
         if metrics is None:
             continue
         last = state.step == cfg.train.steps
@@ -484,5 +489,7 @@ def _loop(
         if state.step % cfg.train.checkpoint_every == 0 or last:
             _save(run_dir, cfg, state)
         if on_step is not None:
-            on_step(StepReport(state.step, cfg.train.steps, loss, rate))
+            left = cfg.train.steps - state.step
+            report = StepReport(state.step, cfg.train.steps, loss, rate)
+            on_step(replace(report, steps_per_s=progress.steps_per_s, eta_s=progress.eta_s(left)))
     return losses, time.perf_counter() - started
