@@ -93,7 +93,9 @@ def number_list(
 
 def add_config_args(p: argparse.ArgumentParser) -> None:
     """``--preset/--config/--set/--seed``: the generation config of ``generate`` and ``preview``."""
-    p.add_argument("--preset", help="tiny | small | paper (default tiny, unless --config is given)")
+    p.add_argument(
+        "--preset", help="tiny | small | paper | swarm10 (default tiny, unless --config is given)"
+    )
     p.add_argument("--config", type=Path, help="YAML file of config sections")
     p.add_argument(
         "--set",
