@@ -3,8 +3,9 @@
 The formation frame has x forward and y left; every shape is centred on the reference point and
 keeps neighbours ``spacing_m`` apart: every UAV's nearest neighbour is exactly one spacing away,
 for any number of UAVs. A line abreast, a column or a wedge of more than :data:`RANK_SIZE` UAVs
-repeats in ranks one spacing apart (a wider swarm, not a longer one), so its reach grows like
-the square root of N; a cross grows its four arms and a circle its radius.
+repeats in ranks one spacing apart (a deeper swarm, not a longer one): at 40 m spacing, 16 of
+them reach 92-96 m from the centre where a line of 5 reaches 80 m and a line of 16 would reach
+300 m. A cross grows its four arms and a circle its radius.
 """
 
 from __future__ import annotations
@@ -54,7 +55,7 @@ def column(num_uavs: int, spacing_m: float) -> np.ndarray:
 def wedge(num_uavs: int, spacing_m: float) -> np.ndarray:
     """A V with UAV 0 at the apex, the others alternating left/right 45° back; beyond RANK_SIZE
     UAVs, further Vs nest behind it, each apex one spacing behind the previous V's first pair
-    (and its tips one spacing behind the previous V's). <float: N, 2>."""
+    and its first pair one spacing behind the previous V's tips. <float: N, 2>."""
     k = np.arange(num_uavs)
     group, member = k // RANK_SIZE, k % RANK_SIZE
     rank = (member + 1) // 2
