@@ -402,3 +402,17 @@ def test_dynamic_flights_keep_separation_at_every_size(num_uavs):
     dense = flight.positions_at(np.arange(0.0, DURATION_S, 0.05))
     assert _pair_distances(dense).min() >= cfg.min_separation_m
     _assert_clear(town, flight, cfg)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("style", schema.TOWN_STYLES)
+def test_sixteen_uavs_fly_every_shape_over_every_default_town(style):
+    """N = 16 at the default spacing and altitudes, every shape and the dynamic flight: planned
+    over the default town of each style, clear of its solids."""
+    cfg = SwarmConfig(num_uavs=16)
+    town = _default_town(style)
+    for altitude in (40.0, 60.0, 80.0):
+        for formation, shape in FLIGHTS:
+            spec = FlightSpec(0, style, altitude, formation, shape)
+            flight = plan_flight(spec, town, cfg, DURATION_S, np.random.default_rng(4))
+            _assert_clear(town, flight, cfg)
