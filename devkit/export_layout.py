@@ -215,6 +215,7 @@ def _staging_dir(out: Path) -> Iterator[Path]:
 def _export_cop_uavs(ds: CoUAVs, staging: Path, options: ExportOptions) -> dict[str, Any]:
     """Layout ``cop-uavs`` (module docstring); returns the fields of :class:`ExportSummary`."""
     tables = {name: io.read_json(ds.table_root / f"{name}.json") for name in NUSCENES_TABLES}
+    tables["sample_data"] = _keyframes_only(tables["sample_data"])
     cam_to_global = {
         view.sample_data_token: view.cam_to_global
         for sample in tables["sample"]
@@ -244,6 +245,20 @@ def _export_cop_uavs(ds: CoUAVs, staging: Path, options: ExportOptions) -> dict[
         **counts,
         "intrinsics_match_loader": match,
     }
+
+
+def _keyframes_only(sample_data: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The keyframes, chained per camera without the sweeps between them (the public loaders
+    read keyframes only)."""
+    keyframes = [{**sd, "prev": "", "next": ""} for sd in sample_data if sd["is_key_frame"]]
+    by_camera: dict[str, list[dict[str, Any]]] = {}
+    for sd in keyframes:
+        by_camera.setdefault(sd["calibrated_sensor_token"], []).append(sd)
+    for chain in by_camera.values():
+        chain.sort(key=lambda sd: sd["timestamp"])
+        for prev, nxt in zip(chain, chain[1:], strict=False):
+            prev["next"], nxt["prev"] = nxt["token"], prev["token"]
+    return keyframes
 
 
 def _intrinsics_match_loader(tables: dict[str, list]) -> bool:

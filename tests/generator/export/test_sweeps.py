@@ -21,6 +21,7 @@ matplotlib.use("Agg")
 from nuscenes.nuscenes import NuScenes  # noqa: E402
 
 from coperception_uavs.core import config  # noqa: E402
+from devkit import export_layout  # noqa: E402
 from devkit.validate import validate  # noqa: E402
 from generator.run import pipeline  # noqa: E402
 from generator.scene.flight import plan_swarm  # noqa: E402
@@ -125,6 +126,22 @@ def test_sweeps_change_no_keyframe(roots: dict[int, Path]) -> None:
         if picture.is_file():
             twin = roots[SWEEPS] / picture.relative_to(roots[0])
             assert _digest(twin) == _digest(picture), picture.name
+
+
+def test_the_cop_uavs_export_holds_the_keyframes_alone(roots: dict[int, Path], tmp_path) -> None:
+    """The public loaders read keyframes only: the export of a dataset with sweeps is that of
+    the same dataset without them."""
+    exported = {}
+    for sweeps, root in roots.items():
+        exported[sweeps] = tmp_path / f"export{sweeps}"
+        export_layout.export(root, exported[sweeps], "cop-uavs")
+    (version,) = (p.name for p in exported[0].iterdir() if p.name.startswith("v1.0"))
+    for table in sorted((exported[0] / version).glob("*.json")):
+        if table.name == "export.json":  # names its source folder
+            continue
+        twin = exported[SWEEPS] / version / table.name
+        assert json.loads(twin.read_text()) == json.loads(table.read_text()), table.name
+    assert not (exported[SWEEPS] / "sweeps").exists()
 
 
 def test_a_dataset_with_sweeps_validates(roots: dict[int, Path]) -> None:
