@@ -12,7 +12,7 @@ import sys
 from collections.abc import Callable, Sequence
 
 from coperception_uavs import __version__
-from coperception_uavs.cli import dataset_commands, demo, model_commands
+from coperception_uavs.cli import dataset_commands, demo, model_commands, samples
 from coperception_uavs.cli.args import Parser
 from coperception_uavs.core.errors import UserError
 
@@ -29,7 +29,12 @@ def build_parser() -> argparse.ArgumentParser:
         parser_class=Parser,
         help="what to do (cpuav COMMAND --help lists its options)",
     )
-    for add in (*dataset_commands.ADD_PARSERS, *model_commands.ADD_PARSERS, demo.add_demo):
+    for add in (
+        *dataset_commands.ADD_PARSERS,
+        samples.add_list_samples,
+        *model_commands.ADD_PARSERS,
+        demo.add_demo,
+    ):
         add(sub)
     return parser
 

@@ -18,6 +18,7 @@ from coperception_uavs.cli.args import (
 )
 from coperception_uavs.cli.dataset_commands import add_layout_arg
 from coperception_uavs.cli.outputs import check_output_folder
+from coperception_uavs.cli.samples import SAMPLE_FORMS, sample_token
 from coperception_uavs.core.errors import UserError
 
 
@@ -292,7 +293,7 @@ def cmd_explain(args: argparse.Namespace) -> int:
     explanation = explain(
         args.checkpoint,
         args.data,
-        args.sample,
+        sample_token(args.data, args.version, args.sample),
         args.ego,
         neighbour=args.neighbour,
         budget=args.budget,
@@ -326,7 +327,13 @@ def add_explain(sub) -> None:
         metavar="DATAROOT",
         help="the dataset holding the sample",
     )
-    p.add_argument("--sample", required=True, metavar="TOKEN", help="sample token")
+    p.add_argument(
+        "--sample",
+        required=True,
+        metavar=SAMPLE_FORMS,
+        help="the sample: its index in `cpuav list-samples DATAROOT`, its flight and frame "
+        "(flight-0000/2: the third frame), or its token",
+    )
     p.add_argument(
         "--ego",
         type=non_negative_int,
