@@ -7,8 +7,10 @@ pure functions of arrays; the ``render_*``/``preview_*`` functions do the I/O.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
+import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -29,7 +31,9 @@ from devkit.dataset import CameraView, CoUAVs, load_image, load_semantic
 GT_RGB = (40, 230, 40)
 PRED_RGB = (255, 40, 40)
 UAV_RGB = ((255, 255, 255), (255, 200, 0), (0, 220, 255), (255, 80, 255), (255, 140, 0))
-MP4_FOURCC = "mp4v"  # available in the opencv-python-headless wheels' FFmpeg
+#: MP4 codecs by preference: H.264 (what browsers play) where the installed OpenCV's FFmpeg has
+#: an encoder for it, else MPEG-4 Part 2 (the opencv-python wheels ship no H.264 encoder).
+MP4_FOURCCS = ("avc1", "mp4v")
 VIDEO_FPS = 2.0
 TILE_W = 400  # widest mosaic tile; larger cameras are shrunk
 BEV_PANEL_PX = 768
@@ -277,17 +281,44 @@ def write_png(path: Path, rgb: np.ndarray) -> Path:
     return path
 
 
+@functools.cache
+def mp4_fourcc() -> str:
+    """The first of :data:`MP4_FOURCCS` that the installed OpenCV writes, probed by writing a
+    one-frame video (with OpenCV's log silenced: a missing encoder is an expected answer)."""
+    level = cv2.getLogLevel()
+    cv2.setLogLevel(0)  # silent
+    try:
+        with tempfile.TemporaryDirectory() as folder:
+            for fourcc in MP4_FOURCCS[:-1]:
+                if _writes_mp4(Path(folder) / f"{fourcc}.mp4", fourcc):
+                    return fourcc
+    finally:
+        cv2.setLogLevel(level)
+    return MP4_FOURCCS[-1]
+
+
+def _writes_mp4(path: Path, fourcc: str) -> bool:
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*fourcc), VIDEO_FPS, (16, 16))
+    opened = writer.isOpened()
+    if opened:
+        writer.write(np.zeros((16, 16, 3), np.uint8))
+    writer.release()
+    return opened and path.is_file() and path.stat().st_size > 0
+
+
 def write_video(path: Path, frames: Sequence[np.ndarray], fps: float = VIDEO_FPS) -> Path:
-    """MP4 of RGB frames (padded to even sizes), written atomically."""
+    """MP4 of RGB frames (padded to even sizes) in the codec of :func:`mp4_fourcc`, written
+    atomically."""
     h, w = frames[0].shape[:2]
     size = (w + w % 2, h + h % 2)
+    fourcc = mp4_fourcc()
     with io.atomic_path(path) as tmp:
         # OpenCV picks the container from the extension, so encode to a .mp4 name first.
         staging = tmp.with_name(tmp.name + ".mp4")
-        writer = cv2.VideoWriter(str(staging), cv2.VideoWriter_fourcc(*MP4_FOURCC), fps, size)
+        writer = cv2.VideoWriter(str(staging), cv2.VideoWriter_fourcc(*fourcc), fps, size)
         try:
             if not writer.isOpened():
-                raise RuntimeError(f"OpenCV cannot encode {MP4_FOURCC} video to {path}")
+                raise RuntimeError(f"OpenCV cannot encode {fourcc} video to {path}")
             for frame in frames:
                 padded = cv2.copyMakeBorder(
                     frame,

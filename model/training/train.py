@@ -306,7 +306,8 @@ class TrainSummary:
         if self.first_loss is not None and self.last_loss is not None:
             losses = f", loss {self.first_loss:.3f} -> {self.last_loss:.3f}"
         return (
-            f"trained {self.steps} steps (now at step {self.last_step}) in {self.seconds:.0f} s"
+            f"trained {self.steps} step{'' if self.steps == 1 else 's'} (now at step "
+            f"{self.last_step}) in {self.seconds:.0f} s"
             f"{losses}\ncheckpoint: {self.checkpoint}\nloss plot: {self.loss_plot}"
         )
 
@@ -412,7 +413,9 @@ def train(
     items = source.dataset(dataset, state.objective.detector, torch_device)
     model: nn.Module = state.objective
     if world > 1:
-        model = nn.parallel.DistributedDataParallel(model, find_unused_parameters=True)
+        # every trainable parameter gets a gradient in every forward, whatever the method, the
+        # rounds and the budget (tests/model/test_train.py): no search for unused ones
+        model = nn.parallel.DistributedDataParallel(model)
     metrics = None
     if rank == 0:
         write_text(run_dir / RUN_CONFIG, json.dumps(run_config_to_dict(cfg), indent=1) + "\n")

@@ -14,8 +14,11 @@ import torch
 import torch.multiprocessing as mp
 
 from coperception_uavs import cli
+from devkit.torch_dataset import CollabDetectionDataset, collate
 from model.config import DEFAULT_BUDGETS, TrainConfig
+from model.methods.registry import METHODS, plan_for_budget
 from model.runtime import checkpoint
+from model.runtime.data import dataset_config, feature_source
 from model.training import objective, train
 from tests.model.conftest import small_run_config
 
@@ -146,8 +149,11 @@ def _ddp_worker(rank: int, world: int, port: int, data: str, out: str) -> None:
     torch.save(params, Path(out) / f"rank{rank}.pt")
 
 
-def test_two_ddp_processes_keep_identical_parameters(tiny_dataset: Path, tmp_path: Path) -> None:
+def test_two_ddp_processes_keep_identical_parameters(
+    tiny_dataset: Path, tmp_path: Path, capfd: pytest.CaptureFixture[str]
+) -> None:
     mp.spawn(_ddp_worker, args=(2, _free_port(), str(tiny_dataset), str(tmp_path)), nprocs=2)
+    assert "find_unused_parameters" not in capfd.readouterr().err  # no rank warns
     first, second = (torch.load(tmp_path / f"rank{r}.pt") for r in range(2))
     assert torch.equal(first, second)
     before = checkpoint.load(tmp_path / "run").model
@@ -189,3 +195,38 @@ def test_a_bare_dataset_fits_a_bare_model(tiny_dataset: Path) -> None:
     item = CollabDetectionDataset(tiny_dataset, "train").without_images(0)
     shape = ModelConfig().grid.grid().shape
     assert item["heatmap"].shape[-2:] == shape == (96, 176)
+
+
+@pytest.mark.parametrize("name", list(METHODS))
+def test_every_trainable_parameter_gets_a_gradient_in_every_forward(
+    tiny_dataset: Path, name: str
+) -> None:
+    """What lets DDP run without ``find_unused_parameters`` (a search of the autograd graph at
+    every step, and a warning on every rank when it finds nothing): no method, rounds count or
+    budget leaves a trainable parameter out of the loss."""
+    cfg = small_run_config(name, single_loss_weight=0.0)  # the single output's term left out
+    source = feature_source(cfg.train)
+    state = train.build_state(cfg, torch.device("cpu"), source)
+    items = source.dataset(
+        CollabDetectionDataset(tiny_dataset, cfg.train.split, dataset_config(cfg)),
+        state.objective.detector,
+        torch.device("cpu"),
+    )
+    batch = collate([items[0]])
+    for rounds, budget in ((1, 0.0), (1, 1.0), (3, 0.01)):
+        plan = plan_for_budget(state.objective.detector, budget, rounds)
+        state.objective.zero_grad(set_to_none=True)
+        state.objective(batch, [plan])[0].backward()
+        unused = [
+            n for n, p in state.objective.named_parameters() if p.requires_grad and p.grad is None
+        ]
+        assert unused == [], (rounds, budget, unused)
+
+
+def test_the_summary_counts_its_steps_in_words(tmp_path: Path) -> None:
+    def summary(steps: int) -> str:
+        run = train.TrainSummary(tmp_path, tmp_path, tmp_path, steps, 5, None, None, 1.0, None)
+        return str(run).splitlines()[0]
+
+    assert summary(1) == "trained 1 step (now at step 5) in 1 s"
+    assert summary(2) == "trained 2 steps (now at step 5) in 1 s"
