@@ -42,17 +42,10 @@ import numpy as np
 from coperception_uavs.core import geometry, io, schema
 from coperception_uavs.core.errors import DatasetError
 from coperception_uavs.core.tokens import make_token
-from devkit import coco
+from devkit import coco, layouts
 from devkit.dataset import CoUAVs, pose_matrix
 from devkit.index import SPLITS_FILE
-from devkit.layouts import (
-    BOX_FLIP,
-    ENU_TO_LOADER,
-    ENU_TO_NED,
-    EXPORT_FILE,
-    FRD_TO_FLU,
-    FRD_TO_OPENCV,
-)
+from devkit.layouts import ENU_TO_NED, EXPORT_FILE, FRD_TO_FLU, FRD_TO_OPENCV
 
 log = logging.getLogger(__name__)
 
@@ -73,6 +66,8 @@ NUSCENES_TABLES = (
     "visibility",
 )
 SPLIT_NAMES = ("train", "val", "test")
+#: The tables whose records link to poses in our frames once a dataset is read.
+_POSED = ("sample_data", "sample_annotation")
 
 #: The intrinsics DVDET hard-codes for every camera (it ignores ``camera_intrinsic``).
 LOADER_INTRINSIC = np.array([[400.0, 0.0, 400.0], [0.0, 400.0, 225.0], [0.0, 0.0, 1.0]])
@@ -103,9 +98,9 @@ def loader_box_record(translation: Any, rotation: Any) -> tuple[list[float], lis
     The frame is a reflection of ours, so the box rotation is reflected on both sides: the box's
     length axis (x) keeps pointing along the vehicle's heading and the rotation stays proper.
     """
-    r = ENU_TO_LOADER @ geometry.quat_to_matrix(np.asarray(rotation, dtype=float)) @ BOX_FLIP
-    center = ENU_TO_LOADER @ np.asarray(translation, dtype=float)
-    return _rounded(center), _rounded(geometry.matrix_to_quat(r))
+    r = geometry.quat_to_matrix(np.asarray(rotation, dtype=float))
+    center, quaternion = layouts.box_from_ours(layouts.COP_UAVS, translation, r)
+    return _rounded(center), _rounded(quaternion)
 
 
 def _rounded(values: np.ndarray) -> list[float]:
@@ -214,7 +209,8 @@ def _staging_dir(out: Path) -> Iterator[Path]:
 
 def _export_cop_uavs(ds: CoUAVs, staging: Path, options: ExportOptions) -> dict[str, Any]:
     """Layout ``cop-uavs`` (module docstring); returns the fields of :class:`ExportSummary`."""
-    tables = {name: io.read_json(ds.table_root / f"{name}.json") for name in NUSCENES_TABLES}
+    _check_seg_sidecars(ds)
+    tables = tables_in_our_frames(ds)
     cam_to_global = {
         view.sample_data_token: view.cam_to_global
         for sample in tables["sample"]
@@ -244,6 +240,44 @@ def _export_cop_uavs(ds: CoUAVs, staging: Path, options: ExportOptions) -> dict[
         **counts,
         "intrinsics_match_loader": match,
     }
+
+
+def tables_in_our_frames(ds: CoUAVs) -> dict[str, list[dict[str, Any]]]:
+    """The 13 tables of ``ds`` as its files hold them, but with every pose as ``ds`` reads it,
+    in our frames (:func:`devkit.layouts.convert_to_ours`): ``ego_pose`` (a UAV3D dataset gets
+    the body poses derived from its cameras), the ``sample_data`` links to them, and the
+    boxes and visibility of ``sample_annotation``. ``calibrated_sensor`` keeps the source's
+    records: the writers take the camera poses from ``ds.agents``."""
+    tables = {name: io.read_json(ds.table_root / f"{name}.json") for name in NUSCENES_TABLES}
+    read = {name: {r["token"]: r for r in getattr(ds.nusc, name)} for name in _POSED}
+    source_egos = {r["token"]: r for r in tables["ego_pose"]}
+    pose_keys = ("token", "timestamp", "translation", "rotation")
+    tables["ego_pose"] = [
+        {**source_egos.get(r["token"], {}), **{k: r[k] for k in pose_keys}}
+        for r in ds.nusc.ego_pose
+    ]
+    tables["sample_data"] = [
+        {**sd, "ego_pose_token": read["sample_data"][sd["token"]]["ego_pose_token"]}
+        for sd in tables["sample_data"]
+    ]
+    box_keys = ("translation", "rotation", "visibility_token")
+    tables["sample_annotation"] = [
+        {**a, **{k: read["sample_annotation"][a["token"]][k] for k in box_keys}}
+        for a in tables["sample_annotation"]
+    ]
+    return tables
+
+
+def _check_seg_sidecars(ds: CoUAVs) -> None:
+    """Refuse, before writing anything, a dataset without the ``_seg.png`` beside each image
+    (the loader keeps a box only where its seg image shows a vehicle)."""
+    for sd in ds.nusc.sample_data:
+        seg = ds.resolve(_sidecar(str(sd["filename"]), "seg"))
+        if not seg.is_file():
+            raise DatasetError(
+                f"{seg} is missing: layout cop-uavs needs the _seg.png of every image, which "
+                f"this {ds.layout} dataset lacks; cannot export"
+            )
 
 
 def _intrinsics_match_loader(tables: dict[str, list]) -> bool:
@@ -331,7 +365,7 @@ def _write_version(
             "scenes": {n: old_names[n] for n in names},
             "calibrated_sensor": "camera -> NED: x optical axis, y right, z down; per sample_data",
             "ego_pose": "UAV body -> NED: x forward, y right, z down",
-            "sample_annotation": "global (north, east, up) = (source y, source x, source z)",
+            "sample_annotation": "global (north, east, up) = (our y, our x, our z)",
         },
     )
 

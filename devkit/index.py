@@ -72,9 +72,7 @@ class DatasetIndex:
         except (OSError, ValueError, KeyError, IndexError, AssertionError) as e:
             raise DatasetError(f"{self.table_root}: the nuScenes tables do not load: {e}") from e
         channels = {s["channel"] for s in self.nusc.sensor}
-        self.layout = (
-            layouts.check_layout(layout) if layout else layouts.detect(self.table_root, channels)
-        )
+        self.layout = layouts.resolve(self.table_root, channels, layout)
         layouts.convert_to_ours(self.nusc, self.layout)
         #: Features whose extension table this version lacks (:data:`devkit.layouts.EXTENSIONS`).
         self.unavailable = layouts.unavailable(self.table_root)

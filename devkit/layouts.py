@@ -88,11 +88,19 @@ def parse_channel(channel: str) -> tuple[str, int]:
 
 
 # --------------------------------------------------------------------------- detection
-def detect(table_root: Path, channels: Iterable[str]) -> str:
-    """The layout of a version folder: ours if it has our extension tables, ``cop-uavs`` if an
-    export wrote it or its channels are ``CAM_*``, ``uav3d`` if its channels are ``CAMERA_*``."""
-    if (table_root / "uav.json").is_file() or (table_root / "generation.json").is_file():
-        return OURS
+def evidence(table_root: Path, channels: Iterable[str]) -> tuple[str | None, str]:
+    """(layout, why): the layout that the data of a version folder settle, with the fact that
+    settles it, or (None, what was seen) where they leave it open.
+
+    Our extension tables (uav.json, generation.json) settle ``couavs``; an ``export.json`` names
+    the layout an export wrote; ``CAMERA_*`` channels settle ``uav3d``. ``CAM_*`` channels alone
+    fit ``cop-uavs`` and ours (without its extension tables) both.
+
+    :raises DatasetError: an ``export.json`` that does not read.
+    """
+    for name in ("uav.json", "generation.json"):
+        if (table_root / name).is_file():
+            return OURS, f"it has our extension table {name}"
     export = table_root / EXPORT_FILE
     if export.is_file():
         try:
@@ -100,39 +108,82 @@ def detect(table_root: Path, channels: Iterable[str]) -> str:
         except (OSError, ValueError, AttributeError) as e:
             raise DatasetError(f"{export}: cannot read: {e}") from e
         if layout in LAYOUT_NAMES:
-            return layout
-    prefixes = {c.split("_", 1)[0] for c in channels if _CHANNEL.match(c)}
+            return layout, f"its {EXPORT_FILE} says {layout}"
+    prefixes = _prefixes(channels)
     if prefixes == {"CAMERA"}:
-        return UAV3D
-    if prefixes == {"CAM"}:
+        return UAV3D, "its camera channels are CAMERA_*"
+    return None, f"camera channels {', '.join(p + '_*' for p in sorted(prefixes)) or 'none'}"
+
+
+def _prefixes(channels: Iterable[str]) -> set[str]:
+    """``{"CAM"}``, ``{"CAMERA"}``, both or none: the prefixes of the rig camera channels."""
+    return {c.split("_", 1)[0] for c in channels if _CHANNEL.match(c)}
+
+
+def detect(table_root: Path, channels: Iterable[str]) -> str:
+    """The layout of a version folder: the one :func:`evidence` settles, else ``cop-uavs`` if
+    its channels are ``CAM_*``."""
+    channels = set(channels)
+    layout, seen = evidence(table_root, channels)
+    if layout is not None:
+        return layout
+    if _prefixes(channels) == {"CAM"}:
         return COP_UAVS
     raise DatasetError(
-        f"{table_root}: cannot tell its layout (camera channels {sorted(prefixes) or 'none'}); "
+        f"{table_root}: cannot tell its layout ({seen}); "
         f"name it with --layout ({', '.join(LAYOUT_NAMES)})"
     )
 
 
+def resolve(table_root: Path, channels: Iterable[str], layout: str | None) -> str:
+    """``layout`` checked against the data, or the one :func:`detect` finds (``layout`` None).
+
+    :raises DatasetError: an unknown name, or a named layout that the data contradict (the line
+        names the layout detected and why); ``CAM_*`` channels rule out ``uav3d`` and
+        ``CAMERA_*`` every other layout.
+    """
+    if not layout:
+        return detect(table_root, channels)
+    check_layout(layout)
+    channels = set(channels)
+    settled, why = evidence(table_root, channels)
+    if settled is None and layout == UAV3D and "CAM" in _prefixes(channels):
+        settled, why = COP_UAVS, "its camera channels are CAM_*, not UAV3D's CAMERA_*"
+    if settled is not None and settled != layout:
+        raise DatasetError(
+            f"--layout {layout} contradicts {table_root}: detected {settled} ({why}); "
+            "leave --layout out to use the detected one"
+        )
+    return layout
+
+
 def check_layout(name: str) -> str:
+    """``name`` if it is one of :data:`LAYOUT_NAMES`.
+
+    :raises DatasetError: an unknown layout.
+    """
     if name not in LAYOUT_NAMES:
         raise DatasetError(f"unknown layout {name!r} (have: {', '.join(LAYOUT_NAMES)})")
     return name
 
 
 def of_dataset(dataroot: str | Path, version: str | None, layout: str | None) -> tuple[str, bool]:
-    """(layout, named): ``layout`` checked, or the one :func:`detect` finds from the version's
-    sensor table alone (no other table is loaded), so that a command reports it up front.
+    """(layout, named): ``layout`` checked against the data (:func:`resolve`), or the one
+    detected, from the version's sensor table alone (no other table is loaded), so that a
+    command reports it up front.
 
-    :raises DatasetError: an unknown name, not a dataset, or a layout that cannot be told.
+    :raises DatasetError: an unknown name, a name the data contradict, not a dataset, or a
+        layout that cannot be told.
     """
     if layout:
-        return check_layout(layout), True
+        check_layout(layout)
     table_root = find_version_dir(dataroot, version)
     sensor = table_root / "sensor.json"
     try:
         channels = {s["channel"] for s in json.loads(sensor.read_text(encoding="utf-8"))}
     except (OSError, ValueError, TypeError, KeyError) as e:
         raise DatasetError(f"{sensor}: cannot read its camera channels: {e}") from e
-    return detect(table_root, channels), False
+    return resolve(table_root, channels, layout), bool(layout)
 
 
 def unavailable(table_root: Path) -> list[str]:
@@ -221,6 +272,29 @@ def carla_box_to_ours(translation: Any, rotation: Any) -> tuple[np.ndarray, np.n
     return CARLA_TO_OURS @ np.asarray(translation, float), r
 
 
+def box_to_ours(layout: str, translation: Any, rotation: Any) -> tuple[np.ndarray, np.ndarray]:
+    """(centre, rotation <3, 3>) in our frame of a sample_annotation box of ``layout``."""
+    if layout == COP_UAVS:
+        return loader_box_to_ours(translation, rotation)
+    if layout == UAV3D:
+        return carla_box_to_ours(translation, rotation)
+    return np.asarray(translation, float), geometry.quat_to_matrix(np.asarray(rotation, float))
+
+
+def box_from_ours(layout: str, centre: Any, rotation: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(translation, quaternion [w, x, y, z]) that ``layout`` stores for a box at ``centre`` with
+    rotation <3, 3> in our frame: the inverse of :func:`box_to_ours`."""
+    centre, rotation = np.asarray(centre, float), np.asarray(rotation, float)
+    if layout == COP_UAVS:
+        r = ENU_TO_LOADER @ rotation @ BOX_FLIP
+        return ENU_TO_LOADER @ centre, geometry.matrix_to_quat(r)
+    if layout == UAV3D:
+        roll, pitch, yaw = _xyz_euler(CARLA_TO_OURS @ rotation @ CARLA_TO_OURS)
+        quaternion = geometry.matrix_to_quat(geometry.rpy_to_matrix(-roll, -pitch, yaw))
+        return CARLA_TO_OURS @ centre, quaternion
+    return centre, geometry.matrix_to_quat(rotation)
+
+
 def body_from_cameras(cam_to_global: dict[str, np.ndarray]) -> np.ndarray:
     """<4, 4> a UAV body pose from its cameras' global poses (UAV3D records none it uses):
     origin at the BOTTOM camera (else the mean camera centre), x along the FRONT camera's
@@ -258,8 +332,7 @@ def convert_to_ours(nusc: Any, layout: str) -> None:
         _uav3d_bodies(nusc, cam_to_global)
     _camera_records(nusc, cam_to_global)
     for ann in nusc.sample_annotation:
-        convert = loader_box_to_ours if layout == COP_UAVS else carla_box_to_ours
-        centre, rotation = convert(ann["translation"], ann["rotation"])
+        centre, rotation = box_to_ours(layout, ann["translation"], ann["rotation"])
         ann["translation"] = centre.tolist()
         ann["rotation"] = geometry.matrix_to_quat(rotation).tolist()
         if layout == UAV3D and not ann.get("visibility_token"):

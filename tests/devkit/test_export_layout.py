@@ -25,6 +25,7 @@ from coperception_uavs.core import schema
 from coperception_uavs.core.errors import DatasetError
 from devkit import export_layout
 from devkit.dataset import CoUAVs
+from tests.devkit.same_reading import assert_agents_equal, assert_boxes_equal
 
 #: Our global frame (east, north, up) -> the loader's (north, east, up), as documented.
 SWAP_XY = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
@@ -298,3 +299,44 @@ def test_cli_export(tiny_dataset: Path, tmp_path: Path, capsys: pytest.CaptureFi
         assert main(["export", *argv]) == 2
         err = capsys.readouterr().err
         assert message in err and err.count("\n") == 1
+
+
+# --------------------------------------------------------------------------- every pair of layouts
+#: The fixture of a dataset in each layout that the reading side understands.
+SOURCES = {"couavs": "tiny_dataset", "cop-uavs": "cop_uavs_copy", "uav3d": "uav3d_copy"}
+#: (read, written) pairs refused: uav3d has no _seg.png (cop-uavs needs them); only ours has the
+#: per-camera 2D boxes of COCO.
+REFUSED = {("uav3d", "cop-uavs"): "_seg.png", ("cop-uavs", "coco"): "2D", ("uav3d", "coco"): "2D"}
+
+
+@pytest.mark.parametrize("written", sorted(export_layout.LAYOUTS))
+@pytest.mark.parametrize("read", sorted(SOURCES))
+def test_export_from_every_readable_layout_to_every_writable_one_is_exact_or_refused(
+    read: str, written: str, request, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    """Read back, the copy equals the source as the devkit reads it (poses, boxes, splits), or
+    the export is refused with exit 2 in one line and nothing written."""
+    root = request.getfixturevalue(SOURCES[read])
+    out = tmp_path / "out"
+    status = main(["export", str(root), "--layout", written, "--out", str(out)])
+    err = capsys.readouterr().err
+    if (read, written) in REFUSED:
+        assert status == 2 and err.count("\n") == 1 and REFUSED[read, written] in err
+        assert list(tmp_path.iterdir()) == []
+        return
+    assert status == 0
+    source = CoUAVs(root)
+    if written == "coco":
+        images = [json.loads(p.read_text()) for p in (out / "annotations").glob("*.json")]
+        assert sum(len(c["images"]) for c in images) == len(source.nusc.sample_data)
+        return
+    (version,) = (p.name for p in out.iterdir() if p.name.startswith("v1.0"))
+    copy = CoUAVs(out, version)
+    names = _old_name(out, version)
+    for split in ("train", "val", "test"):
+        assert sorted(names[n] for n in copy.split(split)) == sorted(source.split(split))
+    for new, old in names.items():
+        assert copy.samples(new) == source.samples(old)
+        for token in copy.samples(new):
+            assert_agents_equal(source.agents(token), copy.agents(token))
+            assert_boxes_equal(source.boxes(token), copy.boxes(token))

@@ -2,36 +2,39 @@
 
 - cop-uavs: our dataset exported by ``cpuav export --layout cop-uavs`` and read back equals the
   source (poses, boxes, visibility, splits).
-- uav3d: a fixture written here from UAV3D's public description (CARLA camera global poses in
-  calibrated_sensor, ``CAMERA_<DIR>_id_<k>`` channels, no splits or extension tables) loads; its
-  boxes project where CARLA's own camera matrix (the converter's ``get_matrix``, written out
-  below) puts them; it trains 2 steps and evaluates.
+- uav3d: the tiny dataset in UAV3D's own layout (tests/devkit/uav3d_fixture.py: CARLA camera
+  global poses in calibrated_sensor, ``CAMERA_<DIR>_id_<k>`` channels, no splits or extension
+  tables) loads; its boxes project where CARLA's own camera matrix (the converter's
+  ``get_matrix``) puts them; it trains 2 steps and evaluates.
+- a named layout that the data contradict stops every command in one line.
 """
 
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pytest
 
 from coperception_uavs.cli import main
 from coperception_uavs.core import geometry
-from devkit import export_layout, layouts
+from coperception_uavs.core.errors import DatasetError
+from devkit import layouts
 from devkit.dataset import CoUAVs
-
-FLIP_Y = np.diag([1.0, -1.0, 1.0])
+from tests.devkit.same_reading import assert_agents_equal, assert_boxes_equal
+from tests.devkit.uav3d_fixture import (
+    BODY_TO_OPENCV,
+    FLIP_Y,
+    carla_matrix,
+    transforms3d_sxyz,
+)
 
 
 # --------------------------------------------------------------------------- cop-uavs
 @pytest.fixture(scope="module")
-def exported(tiny_dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    out = tmp_path_factory.mktemp("cop") / "export"
-    export_layout.export(tiny_dataset, out, layout="cop-uavs")
-    return out
+def exported(cop_uavs_copy: Path) -> Path:
+    return cop_uavs_copy
 
 
 def test_cop_uavs_export_reads_back_equal(tiny_dataset: Path, exported: Path) -> None:
@@ -46,34 +49,8 @@ def test_cop_uavs_export_reads_back_equal(tiny_dataset: Path, exported: Path) ->
         samples = copy.samples(new)
         assert samples == source.samples(old)
         for token in samples:
-            _assert_agents_equal(source.agents(token), copy.agents(token))
-            _assert_boxes_equal(source.boxes(token), copy.boxes(token))
-
-
-def _assert_agents_equal(expected, actual) -> None:
-    assert [a.uav for a in actual] == [a.uav for a in expected]
-    for a, b in zip(expected, actual, strict=True):
-        np.testing.assert_allclose(b.ego_to_global, a.ego_to_global, atol=1e-6)
-        assert list(b.cameras) == list(a.cameras)
-        for direction, view in a.cameras.items():
-            other = b.cameras[direction]
-            np.testing.assert_allclose(other.cam_to_global, view.cam_to_global, atol=1e-6)
-            np.testing.assert_allclose(other.cam_to_ego, view.cam_to_ego, atol=1e-6)
-            np.testing.assert_array_equal(other.intrinsic, view.intrinsic)
-            assert other.image_path.read_bytes() == view.image_path.read_bytes()
-
-
-def _assert_boxes_equal(expected, actual) -> None:
-    assert [b.token for b in actual] == [b.token for b in expected]
-    for a, b in zip(expected, actual, strict=True):
-        np.testing.assert_allclose(b.center, a.center, atol=1e-6)
-        np.testing.assert_allclose(b.wlh, a.wlh)
-        np.testing.assert_allclose(b.rotation_matrix, a.rotation_matrix, atol=1e-6)
-        assert (b.name, b.visibility_token, b.instance_token) == (
-            a.name,
-            a.visibility_token,
-            a.instance_token,
-        )
+            assert_agents_equal(source.agents(token), copy.agents(token))
+            assert_boxes_equal(source.boxes(token), copy.boxes(token))
 
 
 def test_stats_of_an_export_names_what_is_unavailable(
@@ -93,108 +70,9 @@ def test_a_named_layout_that_does_not_exist_is_one_line(exported: Path, capsys) 
 
 
 # --------------------------------------------------------------------------- uav3d
-def carla_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    """UAV3D's converter's ``get_matrix`` (CARLA's transform), angles in radians."""
-    cy, sy, cr, sr = math.cos(yaw), math.sin(yaw), math.cos(roll), math.sin(roll)
-    cp, sp = math.cos(pitch), math.sin(pitch)
-    return np.array(
-        [
-            [cp * cy, cy * sp * sr - sy * cr, -cy * sp * cr - sy * sr],
-            [sy * cp, sy * sp * sr + cy * cr, -sy * sp * cr + cy * sr],
-            [sp, -cp * sr, cp * cr],
-        ]
-    )
-
-
-def carla_quaternion(m: np.ndarray) -> list[float]:
-    """The stored quaternion (standard x-y-z Euler of CARLA's roll, pitch, yaw) of a CARLA
-    rotation matrix ``m``, found by solving ``get_matrix`` for its angles (a nadir camera, pitch
-    -90 deg, with yaw 0 and the turn in roll, as transforms3d decomposes it)."""
-    pitch = math.asin(np.clip(m[2, 0], -1.0, 1.0))
-    if abs(math.cos(pitch)) < 1e-6:
-        roll, yaw = math.atan2(m[1, 2], m[1, 1]), 0.0
-    else:
-        roll, yaw = math.atan2(-m[2, 1], m[2, 2]), math.atan2(m[1, 0], m[0, 0])
-    np.testing.assert_allclose(carla_matrix(roll, pitch, yaw), m, atol=1e-9)
-    q = geometry.matrix_to_quat(geometry.rpy_to_matrix(roll, pitch, yaw))
-    return [float(v) for v in q]
-
-
-#: CARLA camera body (forward, right, up) -> OpenCV: (right, -up, forward).
-BODY_TO_OPENCV = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
-
-
-def write_uav3d(source: Path, out: Path) -> None:
-    """A UAV3D-layout copy of our dataset: CARLA world = ours with y negated."""
-    ds = CoUAVs(source)
-    tables = {
-        n: json.loads((ds.table_root / f"{n}.json").read_text())
-        for n in export_layout.NUSCENES_TABLES
-    }
-    for sensor in tables["sensor"]:
-        sensor["channel"] = sensor["channel"].replace("CAM_", "CAMERA_")
-    views = {
-        v.sample_data_token: v
-        for s in tables["sample"]
-        for a in ds.agents(s["token"])
-        for v in a.cameras.values()
-    }
-    calibrated, sensor_of = [], {c["token"]: c["sensor_token"] for c in tables["calibrated_sensor"]}
-    for sd in tables["sample_data"]:
-        pose = views[sd["token"]].cam_to_global
-        carla = FLIP_Y @ pose[:3, :3] @ BODY_TO_OPENCV
-        calibrated.append(
-            {
-                "token": "cs" + sd["token"],
-                "sensor_token": sensor_of[sd["calibrated_sensor_token"]],
-                "translation": (FLIP_Y @ pose[:3, 3]).tolist(),
-                "rotation": carla_quaternion(carla),
-                "camera_intrinsic": views[sd["token"]].intrinsic.tolist(),
-            }
-        )
-        sd["calibrated_sensor_token"] = "cs" + sd["token"]
-        sd["ego_pose_token"] = "unused"
-        channel = views[sd["token"]].channel.replace("CAM_", "CAMERA_")
-        sd["filename"] = f"sweeps/town_row1/{channel}/{sd['token']}.png"
-        (out / sd["filename"]).parent.mkdir(parents=True, exist_ok=True)
-        cv2.imwrite(str(out / sd["filename"]), cv2.imread(str(views[sd["token"]].image_path)))
-    tables["calibrated_sensor"] = calibrated
-    tables["map"] = [
-        {
-            "token": "map",
-            "category": "semantic_prior",
-            "filename": "maps/town.png",
-            "log_tokens": [r["token"] for r in tables["log"]],
-        }
-    ]
-    (out / "maps").mkdir(parents=True)
-    cv2.imwrite(str(out / "maps" / "town.png"), np.zeros((4, 4), np.uint8))
-    tables["ego_pose"] = [
-        {
-            "token": "unused",
-            "timestamp": 0,
-            "rotation": [1, 0, 0, 0],
-            "translation": [999.0, 999.0, 999.0],
-        }
-    ]
-    for ann in tables["sample_annotation"]:
-        rotation = FLIP_Y @ geometry.quat_to_matrix(np.asarray(ann["rotation"])) @ FLIP_Y
-        ann["translation"] = (FLIP_Y @ np.asarray(ann["translation"])).tolist()
-        ann["rotation"] = carla_quaternion(rotation)
-        ann["visibility_token"] = ""
-    for k, scene in enumerate(tables["scene"]):
-        scene["name"] = f"scene_{(0, 1, 11)[k]:04d}"  # train, val, test by UAV3D's rule
-        scene["description"] = "UAV3D"
-    (out / "v1.0-trainval").mkdir(parents=True)
-    for name, records in tables.items():
-        (out / "v1.0-trainval" / f"{name}.json").write_text(json.dumps(records))
-
-
 @pytest.fixture(scope="module")
-def uav3d(tiny_dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    out = tmp_path_factory.mktemp("uav3d") / "UAV3D"
-    write_uav3d(tiny_dataset, out)
-    return out
+def uav3d(uav3d_copy: Path) -> Path:
+    return uav3d_copy
 
 
 def test_uav3d_loads_in_our_frames(tiny_dataset: Path, uav3d: Path) -> None:
@@ -227,14 +105,6 @@ def _assert_boxes_equal_in_place(expected, actual) -> None:
     for a, b in zip(expected, actual, strict=True):
         np.testing.assert_allclose(b.center, a.center, atol=1e-6)
         np.testing.assert_allclose(b.rotation_matrix, a.rotation_matrix, atol=1e-6)
-
-
-def transforms3d_sxyz(m: np.ndarray) -> tuple[float, float, float]:
-    """transforms3d's ``mat2euler(m, 'sxyz')`` (the converter's ``quat2euler``), written out."""
-    cy = math.hypot(m[0, 0], m[1, 0])
-    if cy > 1e-6:
-        return math.atan2(m[2, 1], m[2, 2]), math.atan2(-m[2, 0], cy), math.atan2(m[1, 0], m[0, 0])
-    return math.atan2(-m[1, 2], m[1, 1]), math.atan2(-m[2, 0], cy), 0.0
 
 
 def _assert_projects_as_carla(view, calib: dict, raw_boxes: list[dict]) -> None:
@@ -292,3 +162,41 @@ def test_a_wrong_layout_name_stops_train_and_evaluate_in_one_line(
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "unknown layout 'kitti'" in err
     assert not (tmp_path / "out").exists()
+
+
+# --------------------------------------------------------------------------- a named layout is checked
+@pytest.mark.parametrize(
+    ("dataset", "named", "detected", "why"),
+    [
+        ("tiny_dataset", "uav3d", "couavs", "uav.json"),
+        ("tiny_dataset", "cop-uavs", "couavs", "uav.json"),
+        ("cop_uavs_copy", "couavs", "cop-uavs", "export.json"),
+        ("cop_uavs_copy", "uav3d", "cop-uavs", "export.json"),
+        ("uav3d_copy", "cop-uavs", "uav3d", "CAMERA_*"),
+    ],
+)
+def test_a_named_layout_that_the_data_contradict_stops_stats_in_one_line(
+    dataset: str, named: str, detected: str, why: str, request, capsys
+) -> None:
+    root = request.getfixturevalue(dataset)
+    assert main(["stats", str(root), "--layout", named]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1
+    assert f"--layout {named} contradicts" in err and f"detected {detected}" in err and why in err
+
+
+def test_a_layout_the_data_contradict_stops_train_before_any_file_is_written(
+    cop_uavs_copy: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    run = tmp_path / "run"
+    argv = ["train", "--data", str(cop_uavs_copy), "--layout", "couavs", "--out", str(run)]
+    assert main([*argv, "--device", "cpu"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "detected cop-uavs" in err
+    assert [p for p in tmp_path.rglob("*") if p.is_file()] == []  # nothing written in the run
+
+
+def test_the_library_checks_a_named_layout_too(tiny_dataset: Path, uav3d_copy: Path) -> None:
+    with pytest.raises(DatasetError, match="detected couavs"):
+        CoUAVs(tiny_dataset, layout="uav3d")
+    assert CoUAVs(uav3d_copy, layout="uav3d").layout == "uav3d"  # agreeing names pass
