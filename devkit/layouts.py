@@ -295,6 +295,43 @@ def box_from_ours(layout: str, centre: Any, rotation: np.ndarray) -> tuple[np.nd
     return centre, geometry.matrix_to_quat(rotation)
 
 
+def detections_from_ours(records: Iterable[dict[str, Any]], layout: str) -> list[dict[str, Any]]:
+    """nuScenes detection results (``translation``, ``rotation`` [w, x, y, z] in our global
+    frame) placed as ``layout`` stores its boxes (:func:`box_from_ours`), so that they compare
+    with that layout's ``sample_annotation`` as written."""
+    if layout == OURS:
+        return list(records)
+    out = []
+    for record in records:
+        rotation = geometry.quat_to_matrix(np.asarray(record["rotation"], float))
+        centre, quaternion = box_from_ours(layout, record["translation"], rotation)
+        out.append({**record, "translation": centre.tolist(), "rotation": quaternion.tolist()})
+    return out
+
+
+def predictions_in_ours(payload: dict[str, Any]) -> dict[str, list[dict[str, Any]]]:
+    """The ``results`` of a detection-results file (what ``cpuav evaluate`` writes) in our frame:
+    the inverse of :func:`detections_from_ours` for the layout its ``meta.layout`` names (ours
+    where it names none).
+
+    :raises DatasetError: an unknown layout; KeyError, TypeError: not such a file.
+    """
+    layout = check_layout(payload.get("meta", {}).get("layout", OURS))
+    results: dict[str, list[dict[str, Any]]] = payload["results"]
+    if layout == OURS:
+        return results
+    out: dict[str, list[dict[str, Any]]] = {}
+    for token, records in results.items():
+        out[token] = []
+        for record in records:
+            centre, rotation = box_to_ours(layout, record["translation"], record["rotation"])
+            quaternion = geometry.matrix_to_quat(rotation)
+            out[token].append(
+                {**record, "translation": centre.tolist(), "rotation": quaternion.tolist()}
+            )
+    return out
+
+
 def body_from_cameras(cam_to_global: dict[str, np.ndarray]) -> np.ndarray:
     """<4, 4> a UAV body pose from its cameras' global poses (UAV3D records none it uses):
     origin at the BOTTOM camera (else the mean camera centre), x along the FRONT camera's

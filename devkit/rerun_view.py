@@ -34,7 +34,7 @@ from PIL import Image
 
 from coperception_uavs.core import geometry, io, schema
 from coperception_uavs.core.errors import DatasetError, UserError
-from devkit import evaluate
+from devkit import evaluate, layouts
 from devkit.dataset import CoUAVs, load_depth, load_semantic
 
 log = logging.getLogger(__name__)
@@ -70,12 +70,13 @@ class Detections:
 
 def read_predictions(path: str | Path) -> dict[str, dict[int, Detections]]:
     """``{sample_token: {ego: Detections}}`` of a nuScenes detection-results file whose boxes
-    carry an ``ego`` field (``{"meta": ..., "results": {token: [box, ...]}}``).
+    carry an ``ego`` field (``{"meta": ..., "results": {token: [box, ...]}}``), in our frame
+    (:func:`devkit.layouts.predictions_in_ours`).
 
     :raises DatasetError: not such a file.
     """
     try:
-        results = json.loads(Path(path).read_text(encoding="utf-8"))["results"]
+        results = layouts.predictions_in_ours(json.loads(Path(path).read_text(encoding="utf-8")))
         out: dict[str, dict[int, Detections]] = {}
         for token, boxes in results.items():
             by_ego: dict[int, list[dict]] = {}

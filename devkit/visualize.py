@@ -24,6 +24,7 @@ from pyquaternion import Quaternion
 
 from coperception_uavs.core import geometry, io, schema
 from coperception_uavs.core.errors import DatasetError
+from devkit import layouts
 from devkit.dataset import CameraView, CoUAVs, load_image, load_semantic
 
 GT_RGB = (40, 230, 40)
@@ -115,9 +116,10 @@ def load_predictions(path: str | os.PathLike) -> dict[str, list[Box]]:
     "results": {sample_token: [box, ...]}}``, what ``cpuav evaluate`` writes), read with
     nuscenes-devkit's own ``EvalBoxes.deserialize(..., DetectionBox)``: every box needs
     ``sample_token``, ``translation``, ``size``, ``rotation``, ``velocity``, a nuScenes
-    ``detection_name`` (``car``, ...), ``detection_score`` and ``attribute_name``."""
+    ``detection_name`` (``car``, ...), ``detection_score`` and ``attribute_name``. Boxes in the
+    frame of the layout that ``meta.layout`` names (default ours) are returned in ours."""
     try:
-        results = json.loads(Path(path).read_text(encoding="utf-8"))["results"]
+        results = layouts.predictions_in_ours(json.loads(Path(path).read_text(encoding="utf-8")))
         boxes = EvalBoxes.deserialize(results, DetectionBox)
     except (OSError, ValueError, KeyError, TypeError, AttributeError, AssertionError) as e:
         reason = str(e) or type(e).__name__

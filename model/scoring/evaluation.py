@@ -32,7 +32,7 @@ from nuscenes.eval.detection.utils import category_to_detection_name
 from torch import nn
 
 from coperception_uavs.core import geometry, io
-from devkit import plots
+from devkit import layouts, plots
 from devkit.dataset import CoUAVs
 from devkit.evaluate import FrameDetections, evaluate_frames
 from devkit.targets import Detections, bev_boxes_to_global
@@ -280,15 +280,21 @@ def detection_boxes(
 
 
 def predictions_json(
-    predictions: Iterable[SamplePrediction], cfg: RunConfig, setting: Setting, run: str
+    predictions: Iterable[SamplePrediction],
+    cfg: RunConfig,
+    setting: Setting,
+    run: str,
+    layout: str = layouts.OURS,
 ) -> dict[str, Any]:
     """nuScenes detection results (``{"meta", "results": {sample_token: [box, ...]}}``) of one
-    setting: every ego's boxes placed with its true pose, each tagged with its ``ego``."""
+    setting: every ego's boxes placed with its true pose, each tagged with its ``ego``, in the
+    frame in which the dataset's ``layout`` stores its boxes (:func:`layouts.detections_from_ours`)."""
     results: dict[str, list[dict[str, Any]]] = {}
     for p in predictions:
         boxes = results.setdefault(p.sample_token, [])
         for uav, det, pose in zip(p.agent_ids, p.detections, p.ego2global_true, strict=True):
-            boxes += detection_boxes(det, pose, cfg.model.classes, p.sample_token, int(uav))
+            ours = detection_boxes(det, pose, cfg.model.classes, p.sample_token, int(uav))
+            boxes += layouts.detections_from_ours(ours, layout)
     grid = cfg.model.grid.grid()
     half_x, half_y = grid.range_m / 2, grid.width_m / 2  # forward (rows), lateral (columns)
     meta = {
@@ -299,6 +305,7 @@ def predictions_json(
         "use_external": False,
         "method": cfg.model.method,
         "run": run,
+        "layout": layout,
         "setting": asdict(setting) | {"slug": setting.slug},
         "bev_range_m": [-half_x, half_x, -half_y, half_y],
         "velocity": "not estimated (0, 0)",
@@ -338,6 +345,7 @@ def evaluate_checkpoints(
     sweep = sweep if sweep is not None else Sweep()
     torch_device = resolve_device(device)
     out = Path(out_dir)
+    layout = layouts.of_dataset(data, version, layout)[0]
     tags = flight_tags(data, version, layout)
     loaded = [load_detector(path, torch_device) for path in checkpoints]
     plan = [
@@ -375,7 +383,7 @@ def evaluate_checkpoints(
         rows.append(row)
         default = _base_setting(method(cfg.model.method), sweep, cfg.model.comm)
         if sweep.predictions == "all" or (sweep.predictions == "default" and setting == default):
-            payload = predictions_json(predictions, cfg, setting, label)
+            payload = predictions_json(predictions, cfg, setting, label, layout)
             io.write_json(out / "predictions" / label / f"{setting.slug}.json", payload)
     write_results(rows, out)
     plots.write_plots(rows, out)
