@@ -45,26 +45,10 @@ from coperception_uavs.core.tokens import make_token
 from devkit import coco, layouts
 from devkit.dataset import CoUAVs, pose_matrix
 from devkit.index import SPLITS_FILE
-from devkit.layouts import ENU_TO_NED, EXPORT_FILE, FRD_TO_FLU, FRD_TO_OPENCV
+from devkit.layouts import ENU_TO_NED, EXPORT_FILE, FRD_TO_FLU, FRD_TO_OPENCV, NUSCENES_TABLES
 
 log = logging.getLogger(__name__)
 
-#: The 13 tables of a nuScenes version folder.
-NUSCENES_TABLES = (
-    "attribute",
-    "calibrated_sensor",
-    "category",
-    "ego_pose",
-    "instance",
-    "log",
-    "map",
-    "sample",
-    "sample_annotation",
-    "sample_data",
-    "scene",
-    "sensor",
-    "visibility",
-)
 SPLIT_NAMES = ("train", "val", "test")
 #: The tables whose records link to poses in our frames once a dataset is read.
 _POSED = ("sample_data", "sample_annotation")

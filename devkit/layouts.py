@@ -26,6 +26,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import os
 import re
 from collections.abc import Iterable
 from pathlib import Path
@@ -36,13 +37,28 @@ import numpy as np
 from coperception_uavs.core import geometry, schema
 from coperception_uavs.core.errors import DatasetError
 from coperception_uavs.core.tokens import make_token
-from devkit.validate.tables import find_version_dir
 
 log = logging.getLogger(__name__)
 
 OURS, COP_UAVS, UAV3D = "couavs", "cop-uavs", "uav3d"
 LAYOUT_NAMES: tuple[str, ...] = (OURS, COP_UAVS, UAV3D)
 EXPORT_FILE = "export.json"
+#: The 13 tables of a nuScenes version folder.
+NUSCENES_TABLES = (
+    "attribute",
+    "calibrated_sensor",
+    "category",
+    "ego_pose",
+    "instance",
+    "log",
+    "map",
+    "sample",
+    "sample_annotation",
+    "sample_data",
+    "scene",
+    "sensor",
+    "visibility",
+)
 
 #: v_ned = ENU_TO_NED @ v_enu (our global frame is east-north-up; a proper rotation).
 ENU_TO_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
@@ -75,6 +91,29 @@ EXTENSIONS: dict[str, str] = {
 }
 
 
+#: Per layout: the files besides the 13 tables that a dataset of it must hold (``splits.json``
+#: and our extension tables; UAV3D's splits follow from its scene names) ...
+REQUIRED_FILES: dict[str, tuple[str, ...]] = {
+    OURS: ("splits.json", *(n for n in EXTENSIONS if n != "generation.json")),
+    COP_UAVS: ("splits.json",),
+    UAV3D: (),
+}
+#: ... the image sidecars (``_<kind>.png`` beside each image) it must hold (the cop-uavs loaders
+#: read ``_seg.png``; others are checked where present) ...
+REQUIRED_SIDECARS: dict[str, tuple[str, ...]] = {
+    OURS: ("seg", "inst", "depth"),
+    COP_UAVS: ("seg",),
+    UAV3D: (),
+}
+#: ... and the split names of its splits.json (ours: the names the nuScenes devkit resolves,
+#: :data:`coperception_uavs.core.schema.SPLIT_FILE_NAMES`; an export writes the plain ones).
+SPLIT_KEYS: dict[str, tuple[str, ...]] = {
+    OURS: tuple(schema.SPLIT_FILE_NAMES.values()),
+    COP_UAVS: tuple(schema.SPLIT_FILE_NAMES),
+    UAV3D: tuple(schema.SPLIT_FILE_NAMES),
+}
+
+
 # --------------------------------------------------------------------------- channels
 def parse_channel(channel: str) -> tuple[str, int]:
     """``CAM_FRONT_id_2`` or ``CAMERA_FRONT_id_2`` -> ``("FRONT", 2)``.
@@ -87,18 +126,48 @@ def parse_channel(channel: str) -> tuple[str, int]:
     return match.group(2), int(match.group(3))
 
 
+# --------------------------------------------------------------------------- locating
+def find_version_dir(dataroot: str | os.PathLike, version: str | None = None) -> Path:
+    """The folder ``DATAROOT/<version>`` holding the tables; the only one if ``version`` is None.
+
+    :raises DatasetError: ``dataroot`` is not a dataset, or holds several versions and none is named.
+    """
+    root = Path(dataroot)
+    if not root.is_dir():
+        raise DatasetError(f"not a dataset: {root} is not a directory")
+    if version is not None:
+        if not _holds_tables(root / version):
+            raise DatasetError(f"not a dataset: {root / version} holds no nuScenes table")
+        return root / version
+    found = sorted(p for p in root.iterdir() if p.is_dir() and _holds_tables(p))
+    if not found:
+        raise DatasetError(f"not a dataset: no version folder with nuScenes tables under {root}")
+    if len(found) > 1:
+        names = ", ".join(p.name for p in found)
+        raise DatasetError(
+            f"{root} holds several versions ({names}); choose one with --version (or version=)"
+        )
+    return found[0]
+
+
+def _holds_tables(folder: Path) -> bool:
+    return folder.is_dir() and any(
+        (folder / f"{t}.json").is_file() for t in (*NUSCENES_TABLES, "splits")
+    )
+
+
 # --------------------------------------------------------------------------- detection
 def evidence(table_root: Path, channels: Iterable[str]) -> tuple[str | None, str]:
     """(layout, why): the layout that the data of a version folder settle, with the fact that
     settles it, or (None, what was seen) where they leave it open.
 
-    Our extension tables (uav.json, generation.json) settle ``couavs``; an ``export.json`` names
+    Our extension tables (:data:`EXTENSIONS`) settle ``couavs``; an ``export.json`` names
     the layout an export wrote; ``CAMERA_*`` channels settle ``uav3d``. ``CAM_*`` channels alone
     fit ``cop-uavs`` and ours (without its extension tables) both.
 
     :raises DatasetError: an ``export.json`` that does not read.
     """
-    for name in ("uav.json", "generation.json"):
+    for name in EXTENSIONS:
         if (table_root / name).is_file():
             return OURS, f"it has our extension table {name}"
     export = table_root / EXPORT_FILE
@@ -357,7 +426,7 @@ def convert_to_ours(nusc: Any, layout: str) -> None:
     if layout == OURS:
         return
     cam_to_global = {
-        sd["token"]: _camera_pose(
+        sd["token"]: camera_pose(
             layout, nusc.get("calibrated_sensor", sd["calibrated_sensor_token"])
         )
         for sd in nusc.sample_data
@@ -376,7 +445,9 @@ def convert_to_ours(nusc: Any, layout: str) -> None:
             ann["visibility_token"] = "4"  # UAV3D leaves it empty: count every box as visible
 
 
-def _camera_pose(layout: str, calib: dict[str, Any]) -> np.ndarray:
+def camera_pose(layout: str, calib: dict[str, Any]) -> np.ndarray:
+    """<4, 4> camera (OpenCV) -> our global of a ``calibrated_sensor`` record of ``cop-uavs`` or
+    ``uav3d`` (both hold each camera's global pose)."""
     if layout == COP_UAVS:
         return airsim_camera_to_ours(calib["translation"], calib["rotation"])
     return carla_camera_to_ours(calib["translation"], calib["rotation"])

@@ -90,7 +90,9 @@ def cmd_validate(args: argparse.Namespace) -> int:
     from devkit import validate
 
     with progress_bar("validate files", "file", delay=1.0, leave=False) as on_progress:
-        report = validate.validate(args.dataroot, version=args.version, progress=on_progress)
+        report = validate.validate(
+            args.dataroot, version=args.version, progress=on_progress, layout=args.layout
+        )
     print(report.format())
     return 0 if report.ok else 1
 
@@ -99,6 +101,7 @@ def add_validate(sub) -> None:
     p = sub.add_parser("validate", help="check a dataset; exit 0 iff consistent")
     p.add_argument("dataroot", type=Path, help="DATAROOT of the dataset")
     add_version_arg(p)
+    add_layout_arg(p)
     p.set_defaults(func=cmd_validate)
 
 

@@ -8,6 +8,7 @@ import numpy as np
 from nuscenes.utils.geometry_utils import view_points
 
 from coperception_uavs.core import geometry
+from devkit import layouts
 from devkit.validate.records import group_by
 from devkit.validate.tables import Tables
 from devkit.validate.values import (
@@ -36,8 +37,12 @@ def frustum_hits(points: np.ndarray, k: np.ndarray, width: int, height: int) -> 
     return in_front & (uv[0] >= 0) & (uv[0] < width) & (uv[1] >= 0) & (uv[1] < height)
 
 
-def global_to_camera(ego: dict[str, Any], cs: dict[str, Any]) -> np.ndarray:
-    """4×4 transform global → camera (OpenCV axes) from an ego_pose and a calibrated_sensor."""
+def global_to_camera(ego: dict[str, Any], cs: dict[str, Any], layout: str) -> np.ndarray:
+    """4×4 transform our global → camera (OpenCV axes) from an ego_pose and a calibrated_sensor
+    of ``layout``: ours composes body → global with camera → body; the others hold each
+    camera's global pose in calibrated_sensor (:func:`devkit.layouts.camera_pose`)."""
+    if layout != layouts.OURS:
+        return geometry.invert_transform(layouts.camera_pose(layout, cs))
     ego_to_global = geometry.make_transform(ego["rotation"], ego["translation"])
     cam_to_ego = geometry.make_transform(cs["rotation"], cs["translation"])
     return geometry.invert_transform(ego_to_global @ cam_to_ego)
@@ -57,7 +62,7 @@ def check_projection(t: Tables) -> list[str]:
         views = cameras.get(sample_token)
         if not anns or not views or None in views:
             continue
-        pts = np.concatenate([_box_points(a) for a in anns])  # [9 * m, 3] global
+        pts = np.concatenate([_box_points(a, t.layout) for a in anns])  # [9 * m, 3] global
         seen = np.zeros(len(pts), dtype=bool)
         for cam in views:
             local = geometry.transform_points(cam.global_to_camera, pts).T  # [3, 9 * m]
@@ -76,10 +81,11 @@ def _pose_ok(rec: dict[str, Any]) -> bool:
     )
 
 
-def _box_points(ann: dict[str, Any]) -> np.ndarray:
-    """Centre and 8 corners <float: 9, 3> of an annotation's box."""
-    corners = geometry.box_corners(ann["translation"], ann["size"], ann["rotation"])
-    return np.concatenate([np.asarray(ann["translation"], dtype=float)[None], corners])
+def _box_points(ann: dict[str, Any], layout: str) -> np.ndarray:
+    """Centre and 8 corners <float: 9, 3> in our global frame of an annotation's box."""
+    centre, rotation = layouts.box_to_ours(layout, ann["translation"], ann["rotation"])
+    corners = geometry.box_corners(centre, ann["size"], geometry.matrix_to_quat(rotation))
+    return np.concatenate([centre[None], corners])
 
 
 def _sample_cameras(t: Tables) -> dict[str, list[Camera | None]]:
@@ -99,4 +105,4 @@ def _camera(t: Tables, sd: dict[str, Any]) -> Camera | None:
     if not (_pose_ok(ego) and _pose_ok(cs)) or intrinsic_problem(cs.get("camera_intrinsic")):
         return None
     k = np.asarray(cs["camera_intrinsic"], dtype=float)
-    return Camera(global_to_camera(ego, cs), k, width, height)
+    return Camera(global_to_camera(ego, cs, t.layout), k, width, height)

@@ -11,7 +11,7 @@ from collections import Counter, defaultdict
 from collections.abc import Callable, Iterable
 from typing import Any
 
-from coperception_uavs.core import schema
+from devkit import layouts
 from devkit.validate.tables import FIELDS, REFERENCES, Tables, label
 from devkit.validate.values import (
     box_inside,
@@ -24,9 +24,6 @@ from devkit.validate.values import (
     translation_problem,
 )
 
-#: The split names splits.json must hold (``train``, ``val``, ``test`` under names the devkit's
-#: ``get_scenes_of_split`` resolves: see :data:`coperception_uavs.core.schema.SPLIT_FILE_NAMES`).
-SPLITS: tuple[str, ...] = tuple(schema.SPLIT_FILE_NAMES.values())
 ValueCheck = Callable[[Any], str | None]
 
 #: Per table: (field, check) of the values that must make geometric sense.
@@ -128,7 +125,7 @@ def check_references(t: Tables) -> list[str]:
             values = rec.get(key)
             values = values if isinstance(values, list) and key.endswith("s") else [values]
             for value in values:
-                if t.get(target, value) is None:
+                if t.get(target, value) is None and not _unset_by_layout(t, key, value):
                     problems.append(
                         f"{table}.json: {label(rec, i)}: {key} {value!r} is not in {target}.json"
                     )
@@ -140,6 +137,11 @@ def check_references(t: Tables) -> list[str]:
             if r["token"] not in mapped
         ]
     return problems
+
+
+def _unset_by_layout(t: Tables, key: str, value: Any) -> bool:
+    """UAV3D leaves ``visibility_token`` empty (read as all visible, :mod:`devkit.layouts`)."""
+    return t.layout == layouts.UAV3D and key == "visibility_token" and value == ""
 
 
 def check_sample_chains(t: Tables) -> list[str]:
@@ -252,22 +254,24 @@ def check_image_annotations(t: Tables) -> list[str]:
 
 
 def check_splits(t: Tables) -> list[str]:
-    """splits.json names every scene exactly once, in non-empty :data:`SPLITS`."""
+    """splits.json names every scene exactly once, in the non-empty splits of its layout
+    (:data:`devkit.layouts.SPLIT_KEYS`: ours ``couavs_train``..., an export ``train``...)."""
     if not t.splits:
         return []
     problems = []
     scenes = {s.get("name") for s in t.records["scene"]}
     seen: dict[str, list[str]] = defaultdict(list)
-    for split in SPLITS:
+    splits = layouts.SPLIT_KEYS[t.layout]
+    for split in splits:
         names = t.splits.get(split)
         if not isinstance(names, list):
             problems.append(f"splits.json: split {split!r} is not a list of scene names")
             continue
-        if not names and len(scenes) >= len(SPLITS):
+        if not names and len(scenes) >= len(splits):
             problems.append(f"splits.json: split {split!r} is empty")
         for name in names:
             seen[name].append(split)
-    problems += [f"splits.json: unknown split {k!r}" for k in t.splits if k not in SPLITS]
+    problems += [f"splits.json: unknown split {k!r}" for k in t.splits if k not in splits]
     problems += [f"splits.json: scene {n!r} is not in scene.json" for n in seen if n not in scenes]
     problems += [
         f"splits.json: scene {n!r} is in {len(s)} splits {s}" for n, s in seen.items() if len(s) > 1

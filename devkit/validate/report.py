@@ -17,9 +17,11 @@ from typing import NamedTuple
 
 from nuscenes.nuscenes import NuScenes
 
+from devkit import layouts
+from devkit.layouts import find_version_dir
 from devkit.validate import files, projection, records
 from devkit.validate.files import Progress
-from devkit.validate.tables import TABLES, Tables, find_version_dir, load_tables
+from devkit.validate.tables import TABLES, Tables, load_tables
 
 _MAX_LISTED = 200  # problems shown by Report.format()
 
@@ -86,6 +88,7 @@ class Report:
     problems: list[str]
     summary: dict[str, int]
     skipped: dict[str, list[str]] = field(default_factory=dict)  # check -> broken tables it needs
+    layout: str = layouts.OURS
 
     @property
     def ok(self) -> bool:
@@ -95,7 +98,8 @@ class Report:
         """Human-readable report: a verdict line, the counts, then up to 200 problem lines."""
         verdict = "OK" if self.ok else f"{len(self.problems)} problem(s)"
         counts = ", ".join(f"{n} {name}" for name, n in self.summary.items())
-        lines = [f"validate {self.dataroot} ({self.version}): {verdict}", f"  {counts}"]
+        where = f"{self.version}, layout {self.layout}"
+        lines = [f"validate {self.dataroot} ({where}): {verdict}", f"  {counts}"]
         lines += [f"  - {p}" for p in self.problems[:_MAX_LISTED]]
         if len(self.problems) > _MAX_LISTED:
             lines.append(f"  ... and {len(self.problems) - _MAX_LISTED} more")
@@ -106,28 +110,57 @@ class Report:
 
 
 def validate(
-    dataroot: str | os.PathLike, version: str | None = None, progress: Progress | None = None
+    dataroot: str | os.PathLike,
+    version: str | None = None,
+    progress: Progress | None = None,
+    layout: str | None = None,
 ) -> Report:
     """Check the dataset under ``dataroot``; see :data:`CHECKS` and :func:`files.check_files`.
 
     :param version: the version folder; required when ``dataroot`` holds several.
     :param progress: called as ``progress(done, total)`` while the files are checked.
-    :raises DatasetError: ``dataroot`` is not a dataset at all (no version folder with tables).
+    :param layout: the dataset's layout (:mod:`devkit.layouts`); None: detected. It decides
+        which extension files and sidecars are required, the split names and the pose frames.
+    :raises DatasetError: ``dataroot`` is not a dataset at all (no version folder with tables),
+        a layout that cannot be told, or a named one that the data contradict.
     """
     root = Path(dataroot)
     version_dir = find_version_dir(root, version)
     tables, problems = load_tables(root, version_dir)
+    channels = {s.get("channel") for s in tables.records["sensor"]}
+    tables.layout = layouts.resolve(
+        version_dir, {c for c in channels if isinstance(c, str)}, layout
+    )
+    problems += tables.missing_files()
     skipped: dict[str, list[str]] = {}
+    required = layouts.REQUIRED_FILES[tables.layout]
+    not_in_layout = {n for n in tables.absent if f"{n}.json" not in required}
     for check in CHECKS:
         broken = sorted(check.needs & tables.broken)
+        if broken and set(broken) <= not_in_layout:
+            continue  # checks a table that this layout does not have
         if broken:
             skipped[check.name] = [f"{name}.json" for name in broken]
         else:
             problems += check.run(tables)
-    problems += files.check_files(tables, progress)
+    problems += _file_problems(tables, progress)
     summary = {
         name: len(tables.records[name])
         for name in ("scene", "sample", "sample_data", "sample_annotation", "instance")
     }
     summary["files checked"] = len(files.file_jobs(tables))
-    return Report(root, version_dir.name, problems, summary, skipped)
+    return Report(root, version_dir.name, problems, summary, skipped, tables.layout)
+
+
+def _file_problems(t: Tables, progress: Progress | None) -> list[str]:
+    """:func:`files.check_files`, less the absent sidecars that the layout does not require
+    (:data:`devkit.layouts.REQUIRED_SIDECARS`): those are checked where they are there."""
+    required = layouts.REQUIRED_SIDECARS[t.layout]
+    optional = tuple(f"_{kind}.png" for kind in files.SIDECARS if kind not in required)
+    absent = {
+        job.name
+        for job in files.file_jobs(t)
+        if job.name.endswith(optional) and not (t.dataroot / job.name).exists()
+    }
+    problems = files.check_files(t, progress)
+    return [p for p in problems if p.split(": ", 1)[0] not in absent]

@@ -7,12 +7,11 @@ described; a missing or malformed file is a problem line and marks its table as 
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from coperception_uavs.core.errors import DatasetError
+from devkit import layouts
 
 #: The 13 nuScenes tables, in the devkit's loading order.
 TABLES: tuple[str, ...] = (
@@ -143,38 +142,12 @@ FIELDS: dict[str, dict[str, type]] = {
 }
 
 
-# --------------------------------------------------------------------------- locating
-def find_version_dir(dataroot: str | os.PathLike, version: str | None = None) -> Path:
-    """The folder ``DATAROOT/<version>`` holding the tables; the only one if ``version`` is None.
-
-    :raises DatasetError: ``dataroot`` is not a dataset, or holds several versions and none is named.
-    """
-    root = Path(dataroot)
-    if not root.is_dir():
-        raise DatasetError(f"not a dataset: {root} is not a directory")
-    if version is not None:
-        if not _holds_tables(root / version):
-            raise DatasetError(f"not a dataset: {root / version} holds no nuScenes table")
-        return root / version
-    found = sorted(p for p in root.iterdir() if p.is_dir() and _holds_tables(p))
-    if not found:
-        raise DatasetError(f"not a dataset: no version folder with nuScenes tables under {root}")
-    if len(found) > 1:
-        names = ", ".join(p.name for p in found)
-        raise DatasetError(
-            f"{root} holds several versions ({names}); choose one with --version (or version=)"
-        )
-    return found[0]
-
-
-def _holds_tables(folder: Path) -> bool:
-    return folder.is_dir() and any((folder / f"{t}.json").is_file() for t in (*TABLES, "splits"))
-
-
 # --------------------------------------------------------------------------- loading
 @dataclass
 class Tables:
-    """The raw tables of one dataset version; ``broken`` names tables that did not load."""
+    """The raw tables of one dataset version; ``broken`` names tables that did not load,
+    ``absent`` the extension files that are not there; ``layout``: the dataset's layout
+    (:mod:`devkit.layouts`), which says which of them it needs and how to read its poses."""
 
     dataroot: Path
     version_dir: Path
@@ -183,6 +156,16 @@ class Tables:
     bev: dict[str, Any]
     broken: set[str]
     index: dict[str, dict[str, dict[str, Any]]] = field(default_factory=dict)
+    absent: set[str] = field(default_factory=set)
+    layout: str = layouts.OURS
+
+    def missing_files(self) -> list[str]:
+        """A problem line for each file of ``layout``'s :data:`devkit.layouts.REQUIRED_FILES`
+        that is absent."""
+        required = layouts.REQUIRED_FILES[self.layout]
+        return [
+            f"{n}.json: missing" for n in EXTENSIONS if n in self.absent and f"{n}.json" in required
+        ]
 
     def get(self, table: str, token: Any) -> dict[str, Any] | None:
         """The record of ``table`` with ``token`` (the last one if duplicated), or None."""
@@ -190,15 +173,21 @@ class Tables:
 
 
 def load_tables(dataroot: Path, version_dir: Path) -> tuple[Tables, list[str]]:
-    """Read every table and extension file; a missing or malformed one is a problem, not an error."""
+    """Read every table and extension file; a malformed one, or a missing table, is a problem,
+    not an error (a missing extension file is listed in ``absent``: whether it is a problem
+    depends on the layout, :meth:`Tables.missing_files`)."""
     problems: list[str] = []
     raw: dict[str, Any] = {}
+    absent: set[str] = set()
     for name in (*TABLES, *EXTENSIONS):
         path = version_dir / f"{name}.json"
         try:
             raw[name] = json.loads(path.read_text(encoding="utf-8"))
         except FileNotFoundError:
-            problems.append(f"{name}.json: missing")
+            if name in TABLES:
+                problems.append(f"{name}.json: missing")
+            else:
+                absent.add(name)
         except (OSError, ValueError) as e:
             problems.append(f"{name}.json: does not parse: {e}")
     bev = raw.pop("bev_map", None)
@@ -219,7 +208,7 @@ def load_tables(dataroot: Path, version_dir: Path) -> tuple[Tables, list[str]]:
             what = "records with a string 'token'" if keyed else "records"
             problems.append(f"{name}.json: expected a list of {what}")
             records[name], broken = [], broken | {name}
-    tables = Tables(dataroot, version_dir, records, splits or {}, bev or {}, broken)
+    tables = Tables(dataroot, version_dir, records, splits or {}, bev or {}, broken, absent=absent)
     tables.index = {
         name: {r["token"]: r for r in recs}
         for name, recs in records.items()

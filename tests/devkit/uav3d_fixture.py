@@ -24,7 +24,7 @@ import cv2
 import numpy as np
 
 from coperception_uavs.core import geometry
-from devkit import export_layout
+from devkit import layouts
 from devkit.dataset import CoUAVs
 
 #: CARLA's world is ours with y negated.
@@ -74,8 +74,7 @@ def write_uav3d(source: Path, out: Path) -> None:
     """Write the dataset at ``source`` into ``out`` in UAV3D's layout (module docstring)."""
     ds = CoUAVs(source)
     tables = {
-        n: json.loads((ds.table_root / f"{n}.json").read_text())
-        for n in export_layout.NUSCENES_TABLES
+        n: json.loads((ds.table_root / f"{n}.json").read_text()) for n in layouts.NUSCENES_TABLES
     }
     for sensor in tables["sensor"]:
         sensor["channel"] = sensor["channel"].replace("CAM_", "CAMERA_")
