@@ -20,7 +20,7 @@ from nuscenes.utils.color_map import get_colormap
 from coperception_uavs.core import schema
 from coperception_uavs.core.errors import DatasetError
 from devkit import layouts
-from devkit.layouts import find_version_dir
+from devkit.version_folder import find_version_dir
 
 log = logging.getLogger(__name__)
 

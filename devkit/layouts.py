@@ -26,7 +26,6 @@ from __future__ import annotations
 import json
 import logging
 import math
-import os
 import re
 from collections.abc import Iterable
 from pathlib import Path
@@ -37,28 +36,13 @@ import numpy as np
 from coperception_uavs.core import geometry, schema
 from coperception_uavs.core.errors import DatasetError
 from coperception_uavs.core.tokens import make_token
+from devkit.version_folder import find_version_dir
 
 log = logging.getLogger(__name__)
 
 OURS, COP_UAVS, UAV3D = "couavs", "cop-uavs", "uav3d"
 LAYOUT_NAMES: tuple[str, ...] = (OURS, COP_UAVS, UAV3D)
 EXPORT_FILE = "export.json"
-#: The 13 tables of a nuScenes version folder.
-NUSCENES_TABLES = (
-    "attribute",
-    "calibrated_sensor",
-    "category",
-    "ego_pose",
-    "instance",
-    "log",
-    "map",
-    "sample",
-    "sample_annotation",
-    "sample_data",
-    "scene",
-    "sensor",
-    "visibility",
-)
 
 #: v_ned = ENU_TO_NED @ v_enu (our global frame is east-north-up; a proper rotation).
 ENU_TO_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
@@ -124,36 +108,6 @@ def parse_channel(channel: str) -> tuple[str, int]:
     if match is None or match.group(2) not in schema.DIRECTIONS:
         raise DatasetError(f"not a rig camera channel: {channel!r}")
     return match.group(2), int(match.group(3))
-
-
-# --------------------------------------------------------------------------- locating
-def find_version_dir(dataroot: str | os.PathLike, version: str | None = None) -> Path:
-    """The folder ``DATAROOT/<version>`` holding the tables; the only one if ``version`` is None.
-
-    :raises DatasetError: ``dataroot`` is not a dataset, or holds several versions and none is named.
-    """
-    root = Path(dataroot)
-    if not root.is_dir():
-        raise DatasetError(f"not a dataset: {root} is not a directory")
-    if version is not None:
-        if not _holds_tables(root / version):
-            raise DatasetError(f"not a dataset: {root / version} holds no nuScenes table")
-        return root / version
-    found = sorted(p for p in root.iterdir() if p.is_dir() and _holds_tables(p))
-    if not found:
-        raise DatasetError(f"not a dataset: no version folder with nuScenes tables under {root}")
-    if len(found) > 1:
-        names = ", ".join(p.name for p in found)
-        raise DatasetError(
-            f"{root} holds several versions ({names}); choose one with --version (or version=)"
-        )
-    return found[0]
-
-
-def _holds_tables(folder: Path) -> bool:
-    return folder.is_dir() and any(
-        (folder / f"{t}.json").is_file() for t in (*NUSCENES_TABLES, "splits")
-    )
 
 
 # --------------------------------------------------------------------------- detection

@@ -11,9 +11,9 @@ broken dataset that :class:`devkit.dataset.CoUAVs` would refuse. Modules, in dat
 - :mod:`.report`: the check registry, root-cause skipping and :func:`validate`.
 """
 
-from devkit.layouts import find_version_dir
 from devkit.validate.files import Progress
 from devkit.validate.report import CHECKS, Report, validate
 from devkit.validate.tables import TABLES
+from devkit.version_folder import find_version_dir
 
 __all__ = ["CHECKS", "TABLES", "Progress", "Report", "find_version_dir", "validate"]

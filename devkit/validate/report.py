@@ -18,10 +18,10 @@ from typing import NamedTuple
 from nuscenes.nuscenes import NuScenes
 
 from devkit import layouts
-from devkit.layouts import find_version_dir
 from devkit.validate import files, projection, records
 from devkit.validate.files import Progress
 from devkit.validate.tables import TABLES, Tables, load_tables
+from devkit.version_folder import find_version_dir
 
 _MAX_LISTED = 200  # problems shown by Report.format()
 

@@ -24,8 +24,8 @@ import cv2
 import numpy as np
 
 from coperception_uavs.core import geometry
-from devkit import layouts
 from devkit.dataset import CoUAVs
+from devkit.version_folder import NUSCENES_TABLES
 
 #: CARLA's world is ours with y negated.
 FLIP_Y = np.diag([1.0, -1.0, 1.0])
@@ -73,9 +73,7 @@ def transforms3d_sxyz(m: np.ndarray) -> tuple[float, float, float]:
 def write_uav3d(source: Path, out: Path) -> None:
     """Write the dataset at ``source`` into ``out`` in UAV3D's layout (module docstring)."""
     ds = CoUAVs(source)
-    tables = {
-        n: json.loads((ds.table_root / f"{n}.json").read_text()) for n in layouts.NUSCENES_TABLES
-    }
+    tables = {n: json.loads((ds.table_root / f"{n}.json").read_text()) for n in NUSCENES_TABLES}
     for sensor in tables["sensor"]:
         sensor["channel"] = sensor["channel"].replace("CAM_", "CAMERA_")
     views = {
