@@ -297,6 +297,12 @@ class CoUAVs(DatasetIndex):
                 return self._get("sample_data", cameras[d])
         raise DatasetError(f"sample {sample_token} has no camera {direction or ''} of UAV {uav}")
 
+    @property
+    def has_image_annotations(self) -> bool:
+        """Whether the dataset carries per-camera 2D boxes (image_annotations.json; the public
+        UAV3D release does not)."""
+        return getattr(self.nusc, "image_annotations", None) is not None
+
     def image_annotations(self, sample_data_token: str) -> list[dict[str, Any]]:
         """2D annotation records (image_annotations.json) of one camera image."""
         return list(self._image_annotation_index.get(sample_data_token, ()))

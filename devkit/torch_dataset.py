@@ -16,7 +16,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -139,7 +139,7 @@ def _sample_entry(db: CoUAVs, token: str, cfg: CollabDatasetConfig) -> SampleEnt
     views = [list(a.cameras.values()) for a in agents]
     column = {b.token: i for i, b in enumerate(boxes)}
     pixels = np.zeros((len(agents), len(boxes)), dtype=np.int64)
-    for row, cameras in enumerate(views):
+    for row, cameras in enumerate(views if cfg.min_seen_pixels > 0 else ()):
         for view in cameras:
             for rec in db.image_annotations(view.sample_data_token):
                 i = column.get(rec["sample_annotation_token"])
@@ -263,6 +263,12 @@ class CollabDetectionDataset(Dataset):
         self.image_size = self.config.image_size or (native_h // 2, native_w // 2)
         self._decode_flag = decode_flag(self.native_size, self.image_size)
         self._scale = (self.image_size[1] / native_w, self.image_size[0] / native_h)
+        if self.config.min_seen_pixels > 0 and not db.has_image_annotations:
+            log.warning(
+                "%s has no per-camera 2D boxes: every box is a target, seen by a camera or not",
+                db.table_root,
+            )
+            self.config = replace(self.config, min_seen_pixels=0)
         self.entries = [_sample_entry(db, t, self.config) for t in tokens]
         self._target_cfg = TargetConfig(
             num_classes=len(self.config.classes),
