@@ -35,6 +35,11 @@ COMMANDS = {
     "preview of a dataset": (["preview", "DATA"], ("devkit.visualize", "preview_dataset")),
     "preview of a config": (["preview"], ("generator.run.preview", "write_preview")),
     "render": (["render", "DATA", "--scene", "flight-0000"], ("devkit.visualize", "render_scene")),
+    "demo": (["demo"], ("generator.run.pipeline", "generate")),
+    "generate": (["generate"], ("generator.run.pipeline", "generate")),
+    "merge": (["merge", "DATA"], ("generator.run.pipeline", "merge")),
+    "export": (["export", "DATA", "--layout", "coco"], ("devkit.export_layout", "export")),
+    "train": (["train", "--data", "DATA"], ("model.training.train", "train")),
 }
 
 

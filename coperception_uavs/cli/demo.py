@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING
 
 from coperception_uavs.cli.args import StepBar, non_negative_int, positive_int, progress_bar
 from coperception_uavs.cli.model_commands import evaluate
+from coperception_uavs.cli.outputs import check_output_folder
 
 if TYPE_CHECKING:
     from model.results.rows import ResultRow
@@ -48,6 +49,7 @@ class _Stages:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
+    check_output_folder(args.out)
     from coperception_uavs.core import config
     from devkit import stats, validate, visualize
     from generator.run import pipeline
