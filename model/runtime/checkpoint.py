@@ -161,14 +161,14 @@ def _is_text(head: bytes) -> bool:
 def _declared_size(head: bytes) -> int | None:
     """The ``file_bytes`` of the payload pickle (the zip's first entry, stored as it is), read
     opcode by opcode without building anything, so a pickle cut short still tells it."""
-    name_length, extra_length = struct.unpack_from("<HH", head, 26)
     previous = None
     try:
+        name_length, extra_length = struct.unpack_from("<HH", head, 26)
         for _, arg, _ in pickletools.genops(head[30 + name_length + extra_length :]):
             if previous == "file_bytes" and isinstance(arg, str):
                 return int(arg) if arg.isdigit() else None
             previous = arg if isinstance(arg, str) else previous
-    except ValueError:  # the head ends mid-pickle, or an older checkpoint without the field
+    except (struct.error, ValueError):  # cut in the zip header or the pickle, or an older file
         pass
     return None
 

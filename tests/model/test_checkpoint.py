@@ -114,6 +114,12 @@ def test_a_truncated_checkpoint_says_how_much_is_missing(tmp_path: Path) -> None
             checkpoint.load(path)
         expected = f"{path}: a truncated checkpoint ({kept} bytes read, {len(whole)} expected)"
         assert str(refused.value) == expected
+    path.write_bytes(whole[:10])  # inside the zip's first header
+    with pytest.raises(checkpoint.CheckpointError) as refused:
+        checkpoint.load(path)
+    assert (
+        str(refused.value) == f"{path}: a truncated checkpoint (10 bytes read, its end is missing)"
+    )
     payload = torch.load(_saved(tmp_path / "older.pt"), weights_only=True)
     del payload["file_bytes"]  # written before the field
     torch.save(payload, path)
