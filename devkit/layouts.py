@@ -13,7 +13,7 @@ Three layouts hold nuScenes tables (docs/devkit.md, "Training on the public rele
 - ``uav3d``, the UAV3D release (CARLA): ``calibrated_sensor`` = each camera's global pose, its
   rotation the quaternion of CARLA's (roll, pitch, yaw) of the camera body (x forward, y right,
   z up) in CARLA's left-handed world (x, y, z up), the convention its converter
-  (``tools/data_converter/nuscenes_converter.py``, ``get_matrix``) decodes; ``ego_pose`` unused
+  (``tools/data_converter/uav_converter.py``, ``get_matrix``) decodes; ``ego_pose`` unused
   by it; boxes in the CARLA world; channels ``CAMERA_<DIR>_id_<k>``; scenes ``scene_<NNNN>``
   split by the rule its converter lists (index mod 20 in {1, 3, 5}: val, {11, 13, 15}: test).
 
@@ -27,6 +27,7 @@ import json
 import logging
 import math
 import re
+from collections import Counter
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
@@ -214,6 +215,43 @@ def unavailable(table_root: Path) -> list[str]:
     return [what for name, what in EXTENSIONS.items() if not (table_root / name).is_file()]
 
 
+# --------------------------------------------------------------------------- categories
+def uav3d_category(name: str) -> str | None:
+    """The category a UAV3D box reads as: one of our detection classes unchanged, any other
+    ``vehicle.*`` name as ``vehicle.car`` (UAV3D's converter maps every category whose name
+    starts with ``vehicle`` to its one class, car), None for any other name (dropped)."""
+    if name in schema.DETECTION_CLASSES:
+        return name
+    return "vehicle.car" if name.split(".", 1)[0] == "vehicle" else None
+
+
+def _map_uav3d_categories(nusc: Any) -> None:
+    """Each box's ``category_name`` by :func:`uav3d_category`; the boxes of unknown categories
+    leave their samples, with one warning that counts them."""
+    dropped: Counter[str] = Counter()
+    for ann in nusc.sample_annotation:
+        mapped = uav3d_category(ann["category_name"])
+        if mapped is None:
+            dropped[ann["category_name"]] += 1
+        else:
+            ann["category_name"] = mapped
+    if not dropped:
+        return
+    for sample in nusc.sample:
+        sample["anns"] = [
+            t
+            for t in sample["anns"]
+            if nusc.get("sample_annotation", t)["category_name"] not in dropped
+        ]
+    names = ", ".join(f"{name} ({n})" for name, n in sorted(dropped.items()))
+    log.warning(
+        "%d UAV3D boxes dropped: their categories map to no detection class "
+        "(only vehicle.* do): %s",
+        sum(dropped.values()),
+        names,
+    )
+
+
 # --------------------------------------------------------------------------- splits
 def uav3d_split(scene_name: str) -> str | None:
     """The split UAV3D's converter gives ``scene_<NNNN>`` (None for other names)."""
@@ -397,6 +435,8 @@ def convert_to_ours(nusc: Any, layout: str) -> None:
         ann["rotation"] = geometry.matrix_to_quat(rotation).tolist()
         if layout == UAV3D and not ann.get("visibility_token"):
             ann["visibility_token"] = "4"  # UAV3D leaves it empty: count every box as visible
+    if layout == UAV3D:
+        _map_uav3d_categories(nusc)
 
 
 def camera_pose(layout: str, calib: dict[str, Any]) -> np.ndarray:

@@ -5,13 +5,16 @@
 - uav3d: the tiny dataset in UAV3D's own layout (tests/devkit/uav3d_fixture.py: CARLA camera
   global poses in calibrated_sensor, ``CAMERA_<DIR>_id_<k>`` channels, no splits or extension
   tables) loads; its boxes project where CARLA's own camera matrix (the converter's
-  ``get_matrix``) puts them; it trains 2 steps and evaluates.
+  ``get_matrix``) puts them; its CARLA blueprint categories read as ``vehicle.car`` and an unknown
+  one is dropped with a warning that counts its boxes; it trains 2 steps and evaluates.
 - a named layout that the data contradict stops every command in one line.
 """
 
 from __future__ import annotations
 
 import json
+import logging
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -24,8 +27,10 @@ from devkit import layouts
 from devkit.dataset import CoUAVs
 from tests.devkit.same_reading import assert_agents_equal, assert_boxes_equal
 from tests.devkit.uav3d_fixture import (
+    BLUEPRINTS,
     BODY_TO_OPENCV,
     FLIP_Y,
+    VERSION,
     carla_matrix,
     transforms3d_sxyz,
 )
@@ -100,6 +105,39 @@ def test_uav3d_loads_in_our_frames(tiny_dataset: Path, uav3d: Path) -> None:
             _assert_projects_as_carla(view, c, [raw_of[b.token] for b in boxes])
 
 
+def test_uav3d_categories_read_as_the_detection_classes(tiny_dataset: Path, uav3d: Path) -> None:
+    """Every CARLA ``vehicle.*`` blueprint reads as ``vehicle.car``, as UAV3D's converter maps
+    them all to its one class; the boxes stay those of the source."""
+    raw = {c["name"] for c in json.loads((uav3d / VERSION / "category.json").read_text())}
+    assert raw == set(BLUEPRINTS.values())
+    ds, source = CoUAVs(uav3d), CoUAVs(tiny_dataset)
+    for token in ds.samples("scene_0000"):
+        assert {b.name for b in ds.boxes(token)} == {"vehicle.car"}
+        assert [b.token for b in ds.boxes(token)] == [b.token for b in source.boxes(token)]
+
+
+def test_an_unknown_uav3d_category_is_dropped_with_a_warning_that_counts_its_boxes(
+    uav3d: Path, tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    copy = tmp_path / "uav3d"
+    shutil.copytree(uav3d, copy)
+    categories = json.loads((copy / VERSION / "category.json").read_text())
+    categories[0]["name"] = "static.prop.streetbarrier"
+    (copy / VERSION / "category.json").write_text(json.dumps(categories))
+    instances = json.loads((copy / VERSION / "instance.json").read_text())
+    mine = {i["token"] for i in instances if i["category_token"] == categories[0]["token"]}
+    anns = json.loads((copy / VERSION / "sample_annotation.json").read_text())
+    dropped = {a["token"] for a in anns if a["instance_token"] in mine}
+    assert dropped
+    with caplog.at_level(logging.WARNING, logger="devkit.layouts"):
+        ds = CoUAVs(copy)
+    (warning,) = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
+    assert warning.startswith(f"{len(dropped)} UAV3D boxes dropped")
+    assert f"static.prop.streetbarrier ({len(dropped)})" in warning
+    kept = [b.token for s in ds.nusc.sample for b in ds.boxes(s["token"])]
+    assert len(kept) == len(anns) - len(dropped) and not dropped & set(kept)
+
+
 def _assert_boxes_equal_in_place(expected, actual) -> None:
     assert [b.token for b in actual] == [b.token for b in expected]
     for a, b in zip(expected, actual, strict=True):
@@ -168,8 +206,8 @@ def test_a_wrong_layout_name_stops_train_and_evaluate_in_one_line(
 @pytest.mark.parametrize(
     ("dataset", "named", "detected", "why"),
     [
-        ("tiny_dataset", "uav3d", "couavs", "uav.json"),
-        ("tiny_dataset", "cop-uavs", "couavs", "uav.json"),
+        ("tiny_dataset", "uav3d", "couavs", "our extension table"),
+        ("tiny_dataset", "cop-uavs", "couavs", "our extension table"),
         ("cop_uavs_copy", "couavs", "cop-uavs", "export.json"),
         ("cop_uavs_copy", "uav3d", "cop-uavs", "export.json"),
         ("uav3d_copy", "cop-uavs", "uav3d", "CAMERA_*"),

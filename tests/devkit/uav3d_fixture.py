@@ -10,8 +10,9 @@ conventions (github.com/huiyegit/UAV3D: Dataset.md, ``tools/data_converter/uav_c
 - ``ego_pose``: one per sample_data, rotation the identity (the converter composes it with the
   camera's and overwrites its translation);
 - ``sample_annotation``: boxes in the CARLA world, quaternions as above, ``visibility_token``
-  empty (the converter lists ``''`` among the visibilities); categories ``vehicle.*``, which
-  the converter maps to its one class ``car``; no splits.json and none of our extension tables.
+  empty (the converter lists ``''`` among the visibilities); categories named as CARLA's
+  blueprints, ``vehicle.<make>.<model>``: the converter reads the part before the first dot and
+  maps ``vehicle`` to its one class ``car``; no splits.json and none of our extension tables.
 """
 
 from __future__ import annotations
@@ -32,6 +33,12 @@ FLIP_Y = np.diag([1.0, -1.0, 1.0])
 #: CARLA camera body (forward, right, up) -> OpenCV: (right, -up, forward).
 BODY_TO_OPENCV = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
 VERSION = "v1.0-trainval"
+#: Our categories -> the CARLA blueprint names the fixture gives them.
+BLUEPRINTS = {
+    "vehicle.car": "vehicle.tesla.model3",
+    "vehicle.truck": "vehicle.carlamotors.carlacola",
+    "vehicle.bus.rigid": "vehicle.mitsubishi.fusorosa",
+}
 TOWN = "town03_row1"
 
 
@@ -74,6 +81,8 @@ def write_uav3d(source: Path, out: Path) -> None:
     """Write the dataset at ``source`` into ``out`` in UAV3D's layout (module docstring)."""
     ds = CoUAVs(source)
     tables = {n: json.loads((ds.table_root / f"{n}.json").read_text()) for n in NUSCENES_TABLES}
+    for category in tables["category"]:
+        category["name"] = BLUEPRINTS[category["name"]]
     for sensor in tables["sensor"]:
         sensor["channel"] = sensor["channel"].replace("CAM_", "CAMERA_")
     views = {
