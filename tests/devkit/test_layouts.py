@@ -234,6 +234,17 @@ def test_a_layout_the_data_contradict_stops_train_before_any_file_is_written(
     assert [p for p in tmp_path.rglob("*") if p.is_file()] == []  # nothing written in the run
 
 
+def test_a_layout_the_data_contradict_stops_evaluate_before_the_checkpoint_is_read(
+    uav3d_copy: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    argv = ["evaluate", "--data", str(uav3d_copy), "--layout", "cop-uavs"]
+    argv += ["--checkpoint", str(tmp_path / "none.pt"), "--out", str(tmp_path / "eval")]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "detected uav3d" in err and "CAMERA_*" in err
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_the_library_checks_a_named_layout_too(tiny_dataset: Path, uav3d_copy: Path) -> None:
     with pytest.raises(DatasetError, match="detected couavs"):
         CoUAVs(tiny_dataset, layout="uav3d")
