@@ -98,8 +98,8 @@ class Report:
         """Human-readable report: a verdict line, the counts, then up to 200 problem lines."""
         verdict = "OK" if self.ok else f"{len(self.problems)} problem(s)"
         counts = ", ".join(f"{n} {name}" for name, n in self.summary.items())
-        where = f"{self.version}, layout {self.layout}"
-        lines = [f"validate {self.dataroot} ({where}): {verdict}", f"  {counts}"]
+        first = f"validate {self.dataroot} ({self.version}): {verdict} (layout {self.layout})"
+        lines = [first, f"  {counts}"]
         lines += [f"  - {p}" for p in self.problems[:_MAX_LISTED]]
         if len(self.problems) > _MAX_LISTED:
             lines.append(f"  ... and {len(self.problems) - _MAX_LISTED} more")

@@ -24,7 +24,7 @@ def test_validate_passes_on_every_layout_the_project_writes(
     root = request.getfixturevalue(SOURCES[layout])
     assert main(["validate", str(root)]) == 0
     out = capsys.readouterr().out
-    assert f"layout {layout}): OK" in out.splitlines()[0]
+    assert out.splitlines()[0].endswith(f"): OK (layout {layout})")
     assert "not checked" not in out  # no check skipped for a table the layout has not
     assert main(["validate", str(root), "--layout", layout]) == 0
 
