@@ -270,8 +270,9 @@ def tables_in_our_frames(ds: CoUAVs) -> dict[str, list[dict[str, Any]]]:
 
 def _check_seg_sidecars(ds: CoUAVs) -> None:
     """Refuse, before writing anything, a dataset without the ``_seg.png`` beside each image
-    (the loader keeps a box only where its seg image shows a vehicle)."""
-    for sd in ds.nusc.sample_data:
+    (the loader keeps a box only where its seg image shows a vehicle); sweeps have none and are
+    not exported."""
+    for sd in (sd for sd in ds.nusc.sample_data if sd["is_key_frame"]):
         seg = ds.resolve(_sidecar(str(sd["filename"]), "seg"))
         if not seg.is_file():
             raise DatasetError(

@@ -108,7 +108,7 @@ def _plausible(hint: Any, default: Any) -> st.SearchStrategy:
     if hint is int:
         return st.integers(default, default + 2)
     if hint is float:
-        return st.floats(0.8 * default, 1.2 * default) if default else st.just(0.0)
+        return st.floats(*sorted((0.8 * default, 1.2 * default))) if default else st.just(0.0)
     if origin is tuple and typing.get_args(hint)[-1] is Ellipsis:
         if not default:  # an empty default (e.g. "the preset's range"): stay empty
             return st.just([])

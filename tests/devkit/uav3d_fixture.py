@@ -1,5 +1,5 @@
 """A copy of the tiny dataset written in UAV3D's own layout, by its published converter's
-conventions (github.com/huiyegit/UAV3D: Dataset.md, ``tools/data_converter/uav_converter.py``):
+conventions (github.com/huiyegit/UAV3D: its dataset page, ``tools/data_converter/uav_converter.py``):
 
 - the tree: ``DATAROOT/{maps, samples, sweeps/<town>_row<k>/..., v1.0-trainval/}``;
 - channels ``CAMERA_<DIR>_id_<k>``, scenes ``scene_<NNNN>`` (split by index mod 20);

@@ -9,7 +9,8 @@ from pathlib import Path
 import matplotlib
 import numpy as np
 import pytest
-from conftest import TINY_SEED, tiny_config
+
+from tests.conftest import TINY_SEED, tiny_config
 
 matplotlib.use("Agg")
 

@@ -13,12 +13,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import TINY_SEED, tiny_config
 
 from coperception_uavs.core import config, schema
 from coperception_uavs.core.tokens import make_token
 from generator.scene.flight import FlightScene, prepare_flight
 from generator.scene.traffic import STOPPED_MPS
+from tests.conftest import TINY_SEED, tiny_config
 
 ATOL = 2e-9  # the writer rounds to 1e-9
 

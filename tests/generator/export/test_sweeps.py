@@ -13,8 +13,9 @@ from pathlib import Path
 import matplotlib
 import numpy as np
 import pytest
-from conftest import TINY_OVERRIDES, TINY_SEED
 from PIL import Image
+
+from tests.conftest import TINY_OVERRIDES, TINY_SEED
 
 matplotlib.use("Agg")
 

@@ -10,13 +10,13 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
-from conftest import TINY_SEED, tiny_config
 from test_pipeline import tree_digest
 
 from coperception_uavs.core.config import FlightSpec, GenerationConfig
 from coperception_uavs.core.errors import ConfigError, FlightError
 from generator.run import backends, pipeline
 from generator.run.capture import capture_flight
+from tests.conftest import TINY_SEED, tiny_config
 
 FAKE_FLIGHTS = [FlightSpec(i, "downtown", 40.0, "discipline", "wedge") for i in range(10)]
 

@@ -15,7 +15,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import TINY_OVERRIDES, TINY_SEED, tiny_config
 from test_pipeline import tree_digest
 
 import coperception_uavs
@@ -24,6 +23,7 @@ from coperception_uavs.core import config, io
 from coperception_uavs.core.errors import DatasetError, DiskFullError
 from generator.export import layout
 from generator.run import identity, pipeline
+from tests.conftest import TINY_OVERRIDES, TINY_SEED, tiny_config
 
 #: A smaller run for the many-kills test: 2 flights x 2 samples of the reduced tiny preset.
 SMALL_OVERRIDES = (*TINY_OVERRIDES, "dataset.samples_per_flight=2", "dataset.max_flights=2")

@@ -16,13 +16,13 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import TINY_OVERRIDES, TINY_SEED, tiny_config
 
 from coperception_uavs.core import threads
 from coperception_uavs.core.errors import DatasetError
 from generator.export import layout
 from generator.export import nuscenes_writer as writer
 from generator.run import capture, identity, pipeline
+from tests.conftest import TINY_OVERRIDES, TINY_SEED, tiny_config
 
 
 def tree_digest(root: Path) -> dict[str, str]:

@@ -9,11 +9,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import TINY_SEED, tiny_config
 
 from coperception_uavs.core import config, schema
 from coperception_uavs.core.tokens import make_token
 from generator.scene.flight import prepare_flight
+from tests.conftest import TINY_SEED, tiny_config
 
 
 @pytest.fixture(scope="module")
