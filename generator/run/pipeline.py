@@ -219,7 +219,7 @@ def _fragment_owners(parts: Sequence[Path], plan: Sequence[FlightSpec]) -> dict[
 
 def _copy_files(part: Path, out: Path) -> None:
     """Copy pictures, maps and fragments (not the tables, which merge writes anew)."""
-    for sub in ("samples", "bev", "maps", f"{layout.WORK_DIR}/flights"):
+    for sub in ("samples", "sweeps", "bev", "maps", f"{layout.WORK_DIR}/flights"):
         src = part / sub
         if src.is_dir():
             shutil.copytree(src, out / sub, dirs_exist_ok=True)

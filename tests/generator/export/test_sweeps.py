@@ -144,6 +144,16 @@ def test_the_cop_uavs_export_holds_the_keyframes_alone(roots: dict[int, Path], t
     assert not (exported[SWEEPS] / "sweeps").exists()
 
 
+def test_a_merge_carries_the_sweeps(roots: dict[int, Path], tmp_path) -> None:
+    merged = tmp_path / "merged"
+    pipeline.merge([roots[SWEEPS]], merged)
+    assert _tree(merged) == _tree(roots[SWEEPS])
+
+
+def _tree(root: Path) -> dict[str, str]:
+    return {str(p.relative_to(root)): _digest(p) for p in sorted(root.rglob("*")) if p.is_file()}
+
+
 def test_a_dataset_with_sweeps_validates(roots: dict[int, Path]) -> None:
     report = validate(roots[SWEEPS])
     assert report.ok, report.format()
