@@ -192,7 +192,11 @@ def compute(
         ),
         "boxes_per_image": None
         if image_records is None
-        else _drop_n(summarise(boxes_per_image.get(sd["token"], 0) for sd in nusc.sample_data)),
+        else _drop_n(
+            summarise(
+                boxes_per_image.get(sd["token"], 0) for sd in nusc.sample_data if sd["is_key_frame"]
+            )
+        ),
         "box_size": box_size_stats((a["category_name"], a["size"]) for a in annotations),
     }
     tables = (flight_of_scene.values(), flight_of_sample, nusc.sample_data, annotations)

@@ -21,7 +21,7 @@ matplotlib.use("Agg")
 from nuscenes.nuscenes import NuScenes  # noqa: E402
 
 from coperception_uavs.core import config  # noqa: E402
-from devkit import export_layout  # noqa: E402
+from devkit import export_layout, stats  # noqa: E402
 from devkit.validate import validate  # noqa: E402
 from generator.run import pipeline  # noqa: E402
 from generator.scene.flight import plan_swarm  # noqa: E402
@@ -142,6 +142,14 @@ def test_the_cop_uavs_export_holds_the_keyframes_alone(roots: dict[int, Path], t
         twin = exported[SWEEPS] / version / table.name
         assert json.loads(twin.read_text()) == json.loads(table.read_text()), table.name
     assert not (exported[SWEEPS] / "sweeps").exists()
+
+
+def test_stats_count_the_sweeps_as_images_without_boxes(roots: dict[int, Path]) -> None:
+    plain, with_sweeps = stats.compute(roots[0]), stats.compute(roots[SWEEPS])
+    sweeps = (SAMPLES - 1) * SWEEPS * 5 * _config(SWEEPS).swarm.num_uavs
+    assert with_sweeps["images"] == plain["images"] + sweeps
+    assert with_sweeps["boxes_per_image"] == plain["boxes_per_image"]
+    assert with_sweeps["boxes"] == plain["boxes"]
 
 
 def test_a_merge_carries_the_sweeps(roots: dict[int, Path], tmp_path) -> None:
