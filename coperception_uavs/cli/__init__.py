@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 from collections.abc import Callable, Sequence
 
@@ -15,6 +16,12 @@ from coperception_uavs import __version__
 from coperception_uavs.cli import dataset_commands, demo, model_commands
 from coperception_uavs.cli.args import Parser
 from coperception_uavs.core.errors import UserError
+
+#: What idle OpenMP threads do: sleep (GNU OpenMP, torch's, spins first). On a busy 2-core
+#: machine a spinning thread takes the cores from the working ones; sleeping, a default training
+#: step took about half the wall and CPU time (docs/benchmark.md, "Training step profile"). Set
+#: before torch is loaded; a value in the environment wins.
+OMP_WAIT_POLICY = "PASSIVE"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -35,6 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    os.environ.setdefault("OMP_WAIT_POLICY", OMP_WAIT_POLICY)
     try:
         args = build_parser().parse_args(argv)
         logging.basicConfig(
