@@ -3,7 +3,7 @@
     python benchmarks/model_speed.py DATAROOT [--steps 4] [--warmup 1] [--passes 2] [--threads 2]
                                      [--device cpu] [--set model.grid.width_m=352 ...]
                                      [--only no_collab:1:0 ...] [--loader-workers 0 2]
-                                     [--json OUT.json]
+                                     [--omp-wait-policy inherit] [--json OUT.json]
 
 For ``no_collab`` and Where2comm at 1, 2 and 3 rounds (the full budget and a 1 % budget; or the
 ``--only METHOD:ROUNDS:BUDGET`` ones), each configuration of the run config that the ``--set``
@@ -21,6 +21,10 @@ configurations), so that its peak RSS is its own:
   allocated GPU memory as well);
 - DataLoader throughput (samples/s with 0 and 2 workers, steady state over a sampler that
   repeats the split, and the time to the first batch) against the step throughput.
+
+``--omp-wait-policy`` sets ``OMP_WAIT_POLICY`` for every measuring process (``passive``, as
+``cpuav`` sets it; ``active``; ``unset``, GNU OpenMP's own spin-then-sleep; ``inherit``, the
+default: this process's environment), so that runs in turn compare the policies.
 
 The step time is measured as wall time (``time.perf_counter``) and CPU time of the process
 (``time.process_time``); the load average during the run is printed, because on a shared
@@ -65,6 +69,8 @@ LOADER_WORKERS = (0, 2)
 #: Decoded samples kept in memory for the training steps (cycled).
 PRELOADED = 4
 STEP_GOAL = 1.3
+#: ``--omp-wait-policy`` values: this environment's, GNU OpenMP's own default, or one policy.
+OMP_POLICIES = ("inherit", "unset", "passive", "active")
 LOADER_GOAL = 1.5
 
 
@@ -84,6 +90,7 @@ class Spec:
     workers: int = 0
     loader_samples: int = 24
     overrides: tuple[str, ...] = ()
+    omp_wait_policy: str = "inherit"
 
 
 # --------------------------------------------------------------------------- measurements
@@ -197,9 +204,15 @@ MEASURES = {"train": measure_train, "infer": measure_infer, "loader": measure_lo
 
 def run_isolated(spec: Spec) -> dict[str, Any]:
     """``spec`` measured in a fresh Python process (its result is the last stdout line)."""
+    env = dict(os.environ)
+    if spec.omp_wait_policy == "unset":
+        env.pop("OMP_WAIT_POLICY", None)
+    elif spec.omp_wait_policy != "inherit":
+        env["OMP_WAIT_POLICY"] = spec.omp_wait_policy.upper()
     out = subprocess.run(
         [sys.executable, __file__, "--worker", json.dumps(asdict(spec))],
         check=True,
+        env=env,
         capture_output=True,
         text=True,
     )
@@ -313,6 +326,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--loader-samples", type=int, default=24, help="samples per loader run")
     parser.add_argument("--json", type=Path, default=None, help="also write the results here")
     parser.add_argument(
+        "--omp-wait-policy",
+        choices=OMP_POLICIES,
+        default="inherit",
+        help="OMP_WAIT_POLICY of the measuring processes (default: this environment's)",
+    )
+    parser.add_argument(
         "--set",
         dest="overrides",
         action="append",
@@ -351,6 +370,7 @@ def main(argv: list[str] | None = None) -> int:
         "threads": args.threads,
         "device": args.device,
         "overrides": tuple(args.overrides),
+        "omp_wait_policy": args.omp_wait_policy,
     }
     configs = args.only or CONFIGS
     specs = [Spec("train", method=m, rounds=r, budget=b, **common) for m, r, b in configs]
@@ -375,6 +395,7 @@ def main(argv: list[str] | None = None) -> int:
         f"{args.threads} threads, device {args.device}; {args.passes} passes × {args.steps} "
         f"steps after {args.warmup} warm-up; 1-min load average {min(loads):.1f}–{max(loads):.1f}"
         + (f"; overrides {' '.join(args.overrides)}" if args.overrides else "")
+        + f"; OMP_WAIT_POLICY {args.omp_wait_policy}"
     )
     print(f"{machine}\n")
     print(markdown(rows, loaders))
