@@ -27,7 +27,7 @@ import os
 import statistics
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import replace
 from typing import Any
@@ -65,8 +65,8 @@ STAGES = (*(name for name, _ in MODULE_STAGES), LOSS, OPTIMISER)
 
 
 # --------------------------------------------------------------------------- labels
-def _label_module(module: nn.Module, label: str) -> None:
-    """A ``record_function`` range named ``label`` around every call of ``module``."""
+def _range_hooks(label: str) -> tuple[Callable[..., None], Callable[..., None]]:
+    """(enter, leave) hooks that open and close a ``record_function`` range named ``label``."""
     ranges: list[record_function] = []
 
     def enter(*_: Any) -> None:
@@ -76,28 +76,25 @@ def _label_module(module: nn.Module, label: str) -> None:
     def leave(*_: Any) -> None:
         ranges.pop().__exit__(None, None, None)
 
+    return enter, leave
+
+
+def _label_module(module: nn.Module, label: str) -> None:
+    """A ``record_function`` range named ``label`` around every call of ``module``."""
+    enter, leave = _range_hooks(label)
     module.register_forward_pre_hook(enter)
     module.register_forward_hook(leave)
 
 
 def label_stages(state: TrainState) -> None:
     """Forward hooks on the detector's stage modules and the loss, step hooks on the optimiser."""
-    detector = state.objective.detector
-    present = dict(detector.named_modules())
+    present = dict(state.objective.detector.named_modules())
     for label, paths in MODULE_STAGES:
         for path in paths:
             if path in present:
                 _label_module(present[path], label)
     _label_module(state.objective.criterion, LOSS)
-    ranges: list[record_function] = []
-
-    def enter(*_: Any) -> None:
-        ranges.append(record_function(OPTIMISER))
-        ranges[-1].__enter__()
-
-    def leave(*_: Any) -> None:
-        ranges.pop().__exit__(None, None, None)
-
+    enter, leave = _range_hooks(OPTIMISER)
     state.optimizer.register_step_pre_hook(enter)
     state.optimizer.register_step_post_hook(leave)
 
