@@ -119,8 +119,8 @@ def test_non_finite_loss_stops_and_keeps_the_last_good_checkpoint(
     forward = objective.TrainingObjective.forward
     calls = {"n": 0}
 
-    def poisoned(self, batch, plans):
-        loss, parts = forward(self, batch, plans)
+    def poisoned(self, batch, plans, blind=None):
+        loss, parts = forward(self, batch, plans, blind)
         calls["n"] += 1
         return (loss * float("nan") if calls["n"] == 3 else loss), parts
 
