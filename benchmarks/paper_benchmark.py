@@ -270,7 +270,7 @@ def recall_by_sight(predictions, visible, iou: float = 0.5) -> dict[str, float]:
     """Recall at IoU ``iou`` (every kept detection) of three groups of GT: seen by the ego's own
     cameras; seen only by a neighbour's (another agent of the sample); seen by no camera of the
     sample's agents. And the shares of the last two among all GT."""
-    hit = {"own": [0, 0], "neighbours": [0, 0], "unseen": [0, 0]}
+    hit = {key: np.zeros(2, np.int64) for key in ("own", "neighbour_only", "unseen")}  # found, all
     for p in predictions:
         swarm = set().union(*(visible[(p.sample_token, uav)] for uav in p.agent_ids))
         for uav, det, gt, tokens in zip(
@@ -282,18 +282,12 @@ def recall_by_sight(predictions, visible, iou: float = 0.5) -> dict[str, float]:
             if len(det.boxes):
                 found = (bev_iou(det.boxes.double().numpy(), gt) >= iou).any(axis=0)
             for token, ok in zip(tokens, found, strict=True):
-                group = "unseen" if token not in swarm else "neighbours"
-                if token in visible[(p.sample_token, uav)]:
-                    group = "own"
-                hit[group][0] += int(ok)
-                hit[group][1] += 1
-    total = sum(count for _, count in hit.values())
-    return {
-        "recall_own": hit["own"][0] / max(1, hit["own"][1]),
-        "recall_neighbour_only": hit["neighbours"][0] / max(1, hit["neighbours"][1]),
-        "recall_unseen": hit["unseen"][0] / max(1, hit["unseen"][1]),
-        "neighbour_only_share": hit["neighbours"][1] / max(1, total),
-        "unseen_share": hit["unseen"][1] / max(1, total),
+                group = "neighbour_only" if token in swarm else "unseen"
+                hit["own" if token in visible[(p.sample_token, uav)] else group] += (ok, 1)
+    total = max(1, int(sum(count for _, count in hit.values())))
+    out = {f"recall_{key}": float(found / max(1, count)) for key, (found, count) in hit.items()}
+    return out | {
+        f"{key}_share": float(hit[key][1] / total) for key in ("neighbour_only", "unseen")
     }
 
 
