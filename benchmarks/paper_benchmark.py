@@ -14,7 +14,7 @@
 4. Every intermediate method starts from the whole backbone (``train.frozen_encoder``), its
    neighbour path initialised so that at step 0 it equals ``no_collab`` (the fair start), and
    trains the same number of steps on the cache at the same fine-tuning rate
-   (``Plan.collab_lr``; ``Plan.collab_agents`` agents per sample, a CPU-budget choice):
+   (``Plan.collab_lr``; ``Plan.collab_agents``: every agent of a sample, as scored):
    ``no_collab`` and Where2comm with every seed of the plan, When2com, V2VNet, DiscoNet,
    V2X-ViT (and the fusion ablation, where the plan has it) with the first.
    Late fusion exchanges the backbone's boxes; the ceiling, early fusion, starts from the
@@ -97,7 +97,7 @@ class Plan:
     rounds: tuple[int, ...]
     loc_noise: tuple[float, ...]
     resamples: int
-    collab_agents: int = 3  # agents per training sample after the backbone (0: every agent)
+    collab_agents: int = 0  # agents per training sample after the backbone (0: every agent)
     #: every run after the backbone fine-tunes it: a quarter of the backbone's peak rate, a short
     #: warm-up (at the backbone's 2e-3 the carried head's loss rose from 5 to 14 and its AP fell)
     collab_lr: float = 5e-4

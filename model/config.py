@@ -214,10 +214,10 @@ class TrainConfig:
 
     Curriculum (paper Sec. 4.4): for the first ``curriculum_fraction`` of the steps the budget
     grows linearly from 0 to all cells and the number of rounds from 1 to ``max_rounds``; after
-    that every step draws rounds uniformly from 1..``max_rounds`` and the budget from the
-    evaluated settings' mix (``model.training.objective.curriculum``): exactly 1 on a quarter of the
-    steps, else log-uniform in [0.001, 1] (the smallest evaluated budget), so that one model
-    serves every bandwidth of the log-spaced sweep.
+    that the steps cycle through the evaluated settings (``model.training.objective.SLOTS``):
+    half of them 1 round at the full budget, a quarter 1 round at <= 1/100 of it, the rest the
+    other budgets and more rounds, so that one model serves every bandwidth of the sweep and
+    the headline settings get the most steps.
 
     ``frozen_encoder``: a checkpoint whose encoder and head start the run and whose encoder stays
     fixed ("" = train end to end); ``init_from``: a checkpoint whose weights start the run in the

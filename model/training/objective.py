@@ -23,11 +23,18 @@ from model.runtime.data import FeatureSource, blinded
 #: Seed salts of the run's random streams: the epoch's sample order, the curriculum's draws,
 #: the blind agents.
 EPOCH_SALT, CURRICULUM_SALT, BLIND_SALT = 7919, 104729, 1299709
-#: After the warm phase: the share of steps at exactly the full budget (the evaluated default
-#: setting and Table 3's top row); the others draw a log-uniform budget.
-FULL_BUDGET_SHARE = 0.25
+#: After the warm phase the steps cycle through these slots, one a step, so that each setting
+#: gets an exact share of them: ``full`` = 1 round at the full budget (the evaluated default
+#: and Table 3's top row), ``low`` = 1 round at a budget log-uniform in
+#: [:data:`MIN_TRAINED_BUDGET`, :data:`LOW_BUDGET`] (the headline's <= 1/100 budgets),
+#: ``any`` = 1 round at a budget log-uniform in [:data:`LOW_BUDGET`, 1] (the rest of the sweep),
+#: ``rounds`` = 2..``max_rounds`` rounds (drawn) at the full budget or a log-uniform one
+#: (an ``any`` slot when ``max_rounds`` is 1).
+SLOTS = ("full", "low", "full", "any", "full", "low", "full", "rounds")
 #: The smallest budget a log-uniform draw reaches: the smallest evaluated one.
 MIN_TRAINED_BUDGET = DEFAULT_BUDGETS[0]
+#: The largest budget of a ``low`` slot: 1/100 of the full map.
+LOW_BUDGET = 0.01
 
 
 def epoch_order(size: int, seed: int, epoch: int) -> np.ndarray:
@@ -39,23 +46,45 @@ def epoch_order(size: int, seed: int, epoch: int) -> np.ndarray:
 def curriculum(step: int, cfg: TrainConfig) -> tuple[int, float]:
     """(rounds, budget fraction) of a training step.
 
-    Warm phase (the first ``curriculum_fraction`` of the steps): both grow linearly, the budget
-    from 0 to 1 and the rounds from 1 to ``max_rounds``. Then rounds ~ U{1..max_rounds} and the
-    budget is the evaluated settings' mix: exactly 1 with probability
-    :data:`FULL_BUDGET_SHARE`, else log-uniform in [:data:`MIN_TRAINED_BUDGET`, 1] (each decade
-    of the log-spaced sweep ``DEFAULT_BUDGETS`` gets the same share; the paper's random-K
-    proxy U(0, 1) put 90 % of the steps above 0.1). Drawn from a generator seeded by (seed,
-    step) so that a resumed run draws the same.
+    Warm phase (the first ``curriculum_fraction`` of the steps, paper Sec. 4.6): both grow
+    linearly, the budget from 0 to 1 and the rounds from 1 to ``max_rounds``. Then step
+    ``warm + k`` trains slot ``SLOTS[k % len(SLOTS)]`` (:data:`SLOTS`: half of these steps
+    are 1 round at the full budget, a quarter 1 round at <= 1/100 of it); the budgets and rounds
+    a slot leaves open are drawn from a generator seeded by (seed, step), so that a resumed run
+    draws the same.
     """
     warm = int(cfg.curriculum_fraction * cfg.steps)
     if step < warm:
         progress = (step + 1) / warm
         return 1 + min(cfg.max_rounds - 1, int(progress * cfg.max_rounds)), progress
     rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, CURRICULUM_SALT, step]))
-    rounds = int(rng.integers(1, cfg.max_rounds + 1))
-    if rng.random() < FULL_BUDGET_SHARE:
-        return rounds, 1.0
-    return rounds, float(MIN_TRAINED_BUDGET ** rng.uniform(0.0, 1.0))
+    slot = SLOTS[(step - warm) % len(SLOTS)]
+    if slot == "full":
+        return 1, 1.0
+    if slot == "low":
+        return 1, _log_uniform(rng, MIN_TRAINED_BUDGET, LOW_BUDGET)
+    if slot == "rounds" and cfg.max_rounds > 1:
+        rounds = int(rng.integers(2, cfg.max_rounds + 1))
+        return rounds, 1.0 if rng.random() < 0.5 else _log_uniform(rng, MIN_TRAINED_BUDGET, 1.0)
+    return 1, _log_uniform(rng, LOW_BUDGET, 1.0)
+
+
+def _log_uniform(rng: np.random.Generator, low: float, high: float) -> float:
+    """A budget log-uniform in [``low``, ``high``)."""
+    return float(math.exp(rng.uniform(math.log(low), math.log(high))))
+
+
+def step_shares(cfg: TrainConfig) -> dict[str, float]:
+    """The shares of ``cfg.steps`` that :func:`curriculum` spends on the evaluated settings:
+    ``full`` (1 round, the full budget), ``low`` (1 round, <= :data:`LOW_BUDGET`) and
+    ``rounds`` (more than 1 round)."""
+    draws = [curriculum(step, cfg) for step in range(cfg.steps)]
+    counts = {
+        "full": sum(r == 1 and b == 1.0 for r, b in draws),
+        "low": sum(r == 1 and b <= LOW_BUDGET for r, b in draws),
+        "rounds": sum(r > 1 for r, _ in draws),
+    }
+    return {name: count / cfg.steps for name, count in counts.items()}
 
 
 def blind_agents(step: int, cfg: TrainConfig, agents: Sequence[int]) -> list[int | None]:

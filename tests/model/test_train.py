@@ -64,20 +64,30 @@ def test_curriculum_grows_then_samples() -> None:
     assert later == [objective.curriculum(s, cfg) for s in range(30, 100)]
 
 
+def test_the_headline_settings_get_their_exact_share_of_the_steps() -> None:
+    # The benchmark's fine-tuning: 100 steps, 3 rounds, a 30-step warm phase (9 of its steps
+    # at 1 round, none at the full budget or <= 1/100 of it). The 70 later steps are 8 whole
+    # cycles of the 8 slots and 6 more: 4 * 8 + 3 full-budget slots, 2 * 8 + 2 low ones,
+    # 8 multi-round ones. Before the slots it was 8 / 9 / 67 %.
+    cfg = TrainConfig(steps=100, curriculum_fraction=0.3, max_rounds=3)
+    assert objective.step_shares(cfg) == {"full": 0.35, "low": 0.18, "rounds": 0.29}
+    one_round = TrainConfig(steps=100, curriculum_fraction=0.3, max_rounds=1)
+    # warm: 30 steps at 1 round, the last at the full budget; the rounds slots train 1 round
+    assert objective.step_shares(one_round) == {"full": 0.36, "low": 0.18, "rounds": 0.0}
+
+
 def test_the_training_mix_covers_every_evaluated_budget() -> None:
     cfg = TrainConfig(steps=4000, curriculum_fraction=0.0, max_rounds=3, seed=3)
     draws = [objective.curriculum(s, cfg) for s in range(cfg.steps)]
     budgets = np.array([b for _, b in draws])
-    full = budgets == 1.0
-    assert abs(full.mean() - objective.FULL_BUDGET_SHARE) < 0.03  # 4 sigma of 4000 draws
-    low = min(DEFAULT_BUDGETS)
-    logs = np.log10(budgets[~full]) / np.log10(low)  # U(0, 1) if the draw is log-uniform
-    assert logs.min() >= 0.0 and logs.max() <= 1.0
-    for decade in range(3):  # 0.001-0.01, 0.01-0.1, 0.1-1: a third each
-        share = ((logs >= decade / 3) & (logs < (decade + 1) / 3)).mean()
-        assert abs(share - 1 / 3) < 0.04
     rounds = np.array([r for r, _ in draws])
-    assert {1, 2, 3} == set(rounds.tolist()) and abs((rounds == 1).mean() - 1 / 3) < 0.04
+    low = min(DEFAULT_BUDGETS)
+    assert budgets.min() >= low and budgets.max() == 1.0
+    decades = np.floor(np.log10(budgets[budgets < 1.0]) - np.log10(low)).astype(int)
+    assert set(decades.tolist()) == {0, 1, 2}  # 0.001-0.01, 0.01-0.1, 0.1-1 all trained
+    one = rounds == 1
+    assert (one & (budgets == 1.0)).mean() == 0.5 and (one & (budgets <= 0.01)).mean() == 0.25
+    assert set(rounds.tolist()) == {1, 2, 3} and (rounds > 1).mean() == 1 / 8
 
 
 def test_lr_warms_up_then_decays() -> None:
