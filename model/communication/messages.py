@@ -214,18 +214,23 @@ def communication_graph(masks: Tensor, round_index: int) -> Tensor:
 @dataclass(frozen=True)
 class Message:
     """P_i→j as it travels at one round: the flat row-major cell ``indices`` int64 [K]
-    (ascending) with the float32 feature ``values`` [K, D] at those cells (Z_i→j = M_i→j ⊙ F_i),
-    and the sender's confidence map ``confidence`` float32 [S·S] (the paper's R_i = 1 − C_i: the
-    receiver weighs the sender's features by it in the fusion, Eq. 3, and selects what to send
-    back next round with it). K = 0 is a request alone. Its bytes are counted from these tensors.
+    (ascending) of the sender's grid of ``total_cells`` cells, with the float32 feature
+    ``values`` [K, D] at those cells (Z_i→j = M_i→j ⊙ F_i) and the sender's confidence there,
+    ``cell_confidence`` float32 [K] (the receiver weighs the features by it, Eq. 3). The
+    sender's dense confidence map ``confidence_map`` float32 [S·S] travels only where the
+    receiver selects what to send back with it (a next round that selects: the paper's
+    R_i = 1 − C_i), else None; K = 0 is that map alone. Its bytes are counted from these tensors
+    (the cells' confidence within the map where it travels).
     """
 
     sender: int
     receiver: int
     round: int
+    total_cells: int
     indices: Tensor
     values: Tensor
-    confidence: Tensor
+    cell_confidence: Tensor
+    confidence_map: Tensor | None
 
     @property
     def num_cells(self) -> int:
@@ -234,19 +239,26 @@ class Message:
     def stats(self) -> CommStats:
         """What this message costs (:class:`CommStats`), from its own tensors."""
         values = self.values.numel() * self.values.element_size()
-        confidence = self.confidence.numel() * self.confidence.element_size()
-        index = index_bytes(self.num_cells, self.confidence.numel())
+        carried = self.cell_confidence if self.confidence_map is None else self.confidence_map
+        confidence = carried.numel() * carried.element_size()
+        index = index_bytes(self.num_cells, self.total_cells)
         honest = values + index + confidence
         return CommStats(self.round, self.sender, self.receiver, self.num_cells, values, honest)
 
 
 def pack_messages(
-    sent: Tensor, features: Tensor, confidence: Tensor, round_index: int, pairs: Tensor
+    sent: Tensor,
+    features: Tensor,
+    confidence: Tensor,
+    round_index: int,
+    pairs: Tensor,
+    with_map: bool,
 ) -> list[Message]:
     """One :class:`Message` per directed edge of ``pairs`` bool [A(i), A(j)] (diagonal False):
     the cells of ``sent`` [A(i), A(j), 1, S, S] > 0 of sender i's ``features`` [A, D, S, S] and
-    its ``confidence`` [A, 1, S, S]. A selected cell whose features happen to be zero is still
-    sent: the mask decides, not the values. Gradients flow to the features and the confidence.
+    its ``confidence`` [A, 1, S, S] at them, and its whole confidence map where ``with_map``.
+    A selected cell whose features happen to be zero is still sent: the mask decides, not the
+    values. Gradients flow to the features and the confidence.
     """
     d, cells_per_map = features.shape[1], features[0, 0].numel()
     # cells-last and contiguous, so that a message's values are whole rows (a fast gather)
@@ -254,12 +266,15 @@ def pack_messages(
     conf = confidence.flatten(1).to(torch.float32)  # [A, S·S]
     selected = (sent[:, :, 0].flatten(2) > 0) & pairs[:, :, None]  # [A, A, S·S]
     sender, _, cell = torch.nonzero(selected, as_tuple=True)  # [T], sender-major
-    values = rows.index_select(0, sender * cells_per_map + cell)  # [T, D]
+    at = sender * cells_per_map + cell
+    values, cell_conf = rows.index_select(0, at), conf.view(-1).index_select(0, at)  # [T, D], [T]
     counts = selected.sum(dim=2)[pairs].tolist()  # per edge, sender-major
     edges = torch.nonzero(pairs).tolist()
     return [
-        Message(i, j, round_index, idx, val, conf[i])
-        for (i, j), idx, val in zip(edges, cell.split(counts), values.split(counts), strict=True)
+        Message(i, j, round_index, cells_per_map, idx, val, c, conf[i] if with_map else None)
+        for (i, j), idx, val, c in zip(
+            edges, cell.split(counts), values.split(counts), cell_conf.split(counts), strict=True
+        )
     ]
 
 
@@ -271,7 +286,8 @@ def _slots(messages: list[Message], agents: int, device: torch.device) -> Tensor
 def unpack_messages(messages: list[Message], features: Tensor, confidence: Tensor) -> Tensor:
     """What every receiver holds after a round, receiver-major [A(j), A(i), D + 2, S, S] in
     ``features``' dtype: channels :D the features that arrived from i (zeros at the cells that
-    did not), channel D the received mask, channel D+1 i's confidence map; the diagonal holds
+    did not), channel D the received mask, channel D+1 i's confidence at those cells (zeros
+    elsewhere); the diagonal holds
     j's own ``features`` [A, D, S, S], ones and its ``confidence`` [A, 1, S, S]; pairs without
     a message are zeros."""
     a, d, (h, w) = features.shape[0], features.shape[1], features.shape[-2:]
@@ -292,20 +308,21 @@ def unpack_messages(messages: list[Message], features: Tensor, confidence: Tenso
         values = torch.cat([m.values for m in messages]).to(held.dtype)
         held = held.view(-1, d).index_copy(0, where, values).view(a * a, cells, d)
         mask = mask.view(-1).index_fill(0, where, 1.0).view(a * a, cells)
-        stacked = torch.stack([m.confidence for m in messages]).to(conf.dtype)
-        conf = conf.index_copy(0, slot, stacked)
+        at_cells = torch.cat([m.cell_confidence for m in messages]).to(conf.dtype)
+        conf = conf.view(-1).index_copy(0, where, at_cells).view(a * a, cells)
     payload = torch.cat([held.transpose(1, 2), mask[:, None], conf[:, None]], dim=1)
     return payload.reshape(a, a, d + 2, h, w)
 
 
 def received_confidence(messages: list[Message], confidence: Tensor) -> Tensor:
     """Receiver-major [A(j), A(i), 1, S, S]: the confidence map each sender i attached to its
-    message to j (zeros where none came), j's own ``confidence`` [A, 1, S, S] on the diagonal."""
+    message to j (zeros where none came), j's own ``confidence`` [A, 1, S, S] on the diagonal.
+    Every message must carry its map (packed ``with_map``)."""
     a, (h, w) = confidence.shape[0], confidence.shape[-2:]
     held = confidence.new_zeros(a * a, h * w)
     held[torch.arange(a, device=confidence.device) * (a + 1)] = confidence.flatten(1)
     if messages:
-        stacked = torch.stack([m.confidence for m in messages]).to(held.dtype)
+        stacked = torch.stack([m.confidence_map for m in messages]).to(held.dtype)
         held[_slots(messages, a, confidence.device)] = stacked
     return held.reshape(a, a, 1, h, w)
 
@@ -372,7 +389,8 @@ class CommStats:
 
     ``paper_bytes``: the feature values, |M| × D × 4, whose per-frame sum the paper reports as
     log2 (:func:`log2_bytes`). ``honest_bytes``: everything that travelled — values, indices
-    (:func:`index_bytes`), the sender's confidence map and any control traffic.
+    (:func:`index_bytes`), the sender's confidence at the sent cells, its confidence map where
+    it travels and any control traffic.
     """
 
     round: int

@@ -5,7 +5,7 @@ then, per round k, the decoder's class head gives the spatial confidence C_i (th
 parameters shared), the previous round's request maps R_j = 1 − C_j are warped into each
 sender's grid, each sender selects its top cells (``communication.select_messages``) and packs
 a :class:`~model.communication.messages.Message` per edge (Z_i→j = M_i→j ⊙ F_i at those cells, with its
-confidence map; only cells that land inside the receiver's square are selected, round 0
+confidence there, and its whole confidence map only where a next round selects by it; only cells that land inside the receiver's square are selected, round 0
 included: receiver-aware selection); the receiver unpacks what arrived, carries it into its grid (by the relative
 pose from the *noisy* poses; each sent cell with its value intact: ``encoding.warp.transport_pairs``) and fuses it with confidence-aware attention into
 F_i⁽ᵏ⁺¹⁾, which the decoder turns into that round's detections. ``no_collab`` is the same
@@ -71,14 +71,16 @@ class Where2comm(CollaborativeDetector):
             graph = communication_graph(masks, k)
             sent = masks * graph[:, :, None, None, None].to(masks.dtype)
             edges = off_diagonal & (sent.flatten(2).amax(dim=2) > 0)  # [A(i), A(j)]
-            messages = pack_messages(sent, features, confidence, k, edges)
+            # The dense confidence map travels only where a next round selects by it.
+            requested = k + 1 < plan.rounds and plan.cells_per_round[k + 1] > 0
+            messages = pack_messages(sent, features, confidence, k, edges, requested)
             fused, attention = self._fuse(features, confidence, messages, transforms, distance)
-            if k + 1 < plan.rounds and plan.cells_per_round[k + 1] > 0:
+            if requested:
                 # Next round every sender selects by its receivers' requests: a receiver that
                 # sent it no message this round sends its confidence map alone.
                 missing = off_diagonal & ~edges  # j → i carried nothing
                 silent = torch.zeros_like(sent)
-                messages += pack_messages(silent, features, confidence.detach(), k, missing)
+                messages += pack_messages(silent, features, confidence.detach(), k, missing, True)
                 requests = self._requests(messages, confidence.detach(), transforms)
             output.rounds.append(
                 RoundOutput(

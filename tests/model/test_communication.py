@@ -215,17 +215,21 @@ def test_pack_unpack_round_trip():
     for r, c in [(0, 3), (1, 1), (4, 0), (2, 2)]:
         sent[1, 0, 0, r, c] = 1.0
     pairs = torch.tensor([[False, False], [True, False]])
-    (message,) = pack_messages(sent, features, confidence, 2, pairs)
+    (message,) = pack_messages(sent, features, confidence, 2, pairs, with_map=True)
     assert (message.sender, message.receiver, message.round) == (1, 0, 2)
     assert message.indices.dtype == torch.int64 and message.values.dtype == torch.float32
     assert message.indices.tolist() == [3, 6, 12, 20]  # row-major, ascending
     assert message.values.shape == (4, 8) and message.num_cells == 4
     assert torch.equal(message.values[0], features[1, :, 0, 3])
-    assert torch.equal(message.confidence, confidence[1].flatten())
-    held = unpack_messages([message], features, confidence)  # [A(receiver), A(sender), D + 2]
+    assert torch.equal(message.confidence_map, confidence[1].flatten())
+    assert torch.equal(message.cell_confidence, confidence[1].flatten()[[3, 6, 12, 20]])
+    (no_map,) = pack_messages(sent, features, confidence, 2, pairs, with_map=False)
+    assert no_map.confidence_map is None and torch.equal(no_map.values, message.values)
+    held = unpack_messages([no_map], features, confidence)  # [A(receiver), A(sender), D + 2]
+    assert torch.equal(held, unpack_messages([message], features, confidence))
     assert torch.equal(held[0, 1, :8], features[1] * sent[1, 0])
     assert torch.equal(held[0, 1, 8:9], sent[1, 0])
-    assert torch.equal(held[0, 1, 9:], confidence[1])
+    assert torch.equal(held[0, 1, 9:], confidence[1] * sent[1, 0])  # read at the sent cells
     assert torch.equal(held[1, 0], torch.zeros(10, 5, 5))  # nothing went 0 -> 1
     for i in range(2):
         assert torch.equal(held[i, i], torch.cat([features[i], torch.ones(1, 5, 5), confidence[i]]))
@@ -234,15 +238,23 @@ def test_pack_unpack_round_trip():
 
 
 def test_message_bytes_by_hand():
-    def message(cells: int, channels: int = 64, size: int = 96) -> Message:
-        return Message(
-            0, 1, 0, torch.arange(cells), torch.zeros(cells, channels), torch.zeros(size * size)
-        )
+    def message(cells: int, with_map: bool, channels: int = 64, size: int = 96 * 96) -> Message:
+        dense = torch.zeros(size) if with_map else None
+        values, at_cells = torch.zeros(cells, channels), torch.zeros(cells)
+        return Message(0, 1, 0, size, torch.arange(cells), values, at_cells, dense)
 
-    confidence = 9216 * 4
-    assert message(10).stats() == CommStats(0, 0, 1, 10, 2560, 2560 + 40 + confidence)
-    assert message(1000).stats().honest_bytes == 256000 + 1152 + confidence  # bitmask cheaper
-    assert message(0).stats() == CommStats(0, 0, 1, 0, 0, confidence)  # a request alone
+    dense = 9216 * 4  # the whole confidence map, where a next round selects by it
+    assert message(10, True).stats() == CommStats(0, 0, 1, 10, 2560, 2560 + 40 + dense)
+    assert message(10, False).stats() == CommStats(0, 0, 1, 10, 2560, 2560 + 40 + 40)
+    # bitmask cheaper than 1000 int32 indices
+    assert message(1000, True).stats().honest_bytes == 256000 + 1152 + dense
+    assert message(0, True).stats() == CommStats(0, 0, 1, 0, 0, dense)  # a request alone
+    # budget 0.001 of the default 96 x 176 grid at 64 channels: 16 cells. The dense map was
+    # 94 % of such a message's 71,744 bytes; without it the message takes 4,224.
+    cells = budget_to_cells(0.001, 96 * 176)
+    small, with_map = message(cells, False, size=96 * 176), message(cells, True, size=96 * 176)
+    assert cells == 16 and small.stats().honest_bytes == 16 * 64 * 4 + 64 + 64 == 4224
+    assert with_map.stats().honest_bytes == 4160 + 96 * 176 * 4 == 71744
     assert index_bytes(0, 9216) == 0 and index_bytes(3, 16) == 2
 
 

@@ -112,6 +112,8 @@ def test_bytes_are_those_of_the_packed_messages(budget: float, rounds: int, thre
         _, dense = dense_collaborate(det, det.encode(inputs), inputs.ego2global, plan)
     d, cells = det.channels, det.num_cells
     for k, (round_out, (_, masks, graph, _)) in enumerate(zip(out.rounds, dense, strict=True)):
+        # the dense confidence map travels only where the next round selects by it
+        dense_map = k + 1 < rounds and plan.cells_per_round[k + 1] > 0
         sent = (masks * graph[:, :, None, None, None]).flatten(2).sum(2).long()  # [A, A]
         sent.fill_diagonal_(0)
         by_edge = {(s.sender, s.receiver): s for s in round_out.comm}
@@ -122,9 +124,11 @@ def test_bytes_are_those_of_the_packed_messages(budget: float, rounds: int, thre
                 stats = by_edge[i, j]
                 index = min(4 * count, -(-cells // 8))
                 assert (stats.num_cells, stats.round) == (count, k)
-                assert stats.honest_bytes == count * d * 4 + index + cells * 4
+                # values, indices, the map if it travels, else the confidence at the sent cells
+                confidence = cells * 4 if dense_map else count * 4
+                assert stats.honest_bytes == count * d * 4 + index + confidence
             elif (i, j) in by_edge:  # a request alone: j selects for i next round
-                assert k + 1 < rounds and by_edge[i, j].honest_bytes == cells * 4
+                assert dense_map and by_edge[i, j].honest_bytes == cells * 4
 
 
 def test_receiver_holds_exactly_what_was_packed() -> None:
@@ -157,5 +161,11 @@ def test_receiver_holds_exactly_what_was_packed() -> None:
         assert torch.equal(slot[d].flatten(), mask)
         assert torch.equal(slot[:d].flatten(1), features[m.sender].flatten(1) * mask)
         assert m.stats().paper_bytes == m.values.numel() * 4
+        # 1 round: the receiver reads the sender's confidence at the sent cells only (Eq. 3)
+        conf = captured["confidence"][m.sender].flatten()
+        assert m.confidence_map is None and torch.equal(m.cell_confidence, conf[m.indices])
+        assert torch.equal(slot[d + 1].flatten(), conf * mask)
+        k = m.num_cells
+        assert m.stats().honest_bytes == k * d * 4 + min(4 * k, -(-s * s // 8)) + k * 4
     for i in range(3):
         assert torch.equal(held[i, i, :d], features[i])

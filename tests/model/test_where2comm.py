@@ -88,7 +88,9 @@ def test_rounds_spend_their_share_of_the_budget(inputs: AgentInputs, rounds: int
             assert stat.num_cells == planned and stat.round == k
             assert stat.paper_bytes == planned * d * 4
             index_bytes = min(4 * planned, -(-cells // 8))
-            confidence = cells * 4  # the sender's dense confidence map (its request R = 1 - C)
+            # the sender's dense confidence map (the request R = 1 - C) where the next round
+            # selects by it, else its confidence at the sent cells only (Eq. 3's C_j)
+            confidence = cells * 4 if k + 1 < rounds else planned * 4
             assert stat.honest_bytes == planned * d * 4 + index_bytes + confidence
         # the ego's own map is never masked; neighbours get exactly the planned cells
         eye = torch.eye(a, dtype=torch.bool)
@@ -172,6 +174,7 @@ def test_only_cells_that_land_in_the_receivers_square_are_sent() -> None:
     for stats in first:
         assert stats.num_cells == landed
         assert stats.paper_bytes == landed * channels * 4
-        assert stats.honest_bytes == landed * channels * 4 + size * size // 8 + size * size * 4
+        # values, a bitmask, the confidence at the sent cells (no map: no next round)
+        assert stats.honest_bytes == landed * channels * 4 + size * size // 8 + landed * 4
     # 2 rounds: 20 % then 80 % of 256 cells, 51 then 205 > 192: the second round is capped too
     assert sorted(c.num_cells for c in later.comm if c.round == 1) == [landed, landed]
