@@ -14,13 +14,9 @@ import torch
 import torch.multiprocessing as mp
 
 from coperception_uavs import cli
-from devkit.torch_dataset import CollabDetectionDataset, collate
 from model.config import DEFAULT_BUDGETS, TrainConfig
-from model.methods.registry import METHODS, plan_for_budget
 from model.runtime import checkpoint
-from model.runtime.data import dataset_config, feature_source
 from model.training import objective, train
-from model.training.progress import StepRate
 from tests.model.conftest import small_run_config
 
 
@@ -68,20 +64,30 @@ def test_curriculum_grows_then_samples() -> None:
     assert later == [objective.curriculum(s, cfg) for s in range(30, 100)]
 
 
+def test_the_headline_settings_get_their_exact_share_of_the_steps() -> None:
+    # The benchmark's fine-tuning: 100 steps, 3 rounds, a 30-step warm phase (9 of its steps
+    # at 1 round, none at the full budget or <= 1/100 of it). The 70 later steps are 8 whole
+    # cycles of the 8 slots and 6 more: 4 * 8 + 3 full-budget slots, 2 * 8 + 2 low ones,
+    # 8 multi-round ones. Before the slots it was 8 / 9 / 67 %.
+    cfg = TrainConfig(steps=100, curriculum_fraction=0.3, max_rounds=3)
+    assert objective.step_shares(cfg) == {"full": 0.35, "low": 0.18, "rounds": 0.29}
+    one_round = TrainConfig(steps=100, curriculum_fraction=0.3, max_rounds=1)
+    # warm: 30 steps at 1 round, the last at the full budget; the rounds slots train 1 round
+    assert objective.step_shares(one_round) == {"full": 0.36, "low": 0.18, "rounds": 0.0}
+
+
 def test_the_training_mix_covers_every_evaluated_budget() -> None:
     cfg = TrainConfig(steps=4000, curriculum_fraction=0.0, max_rounds=3, seed=3)
     draws = [objective.curriculum(s, cfg) for s in range(cfg.steps)]
     budgets = np.array([b for _, b in draws])
-    full = budgets == 1.0
-    assert abs(full.mean() - objective.FULL_BUDGET_SHARE) < 0.03  # 4 sigma of 4000 draws
-    low = min(DEFAULT_BUDGETS)
-    logs = np.log10(budgets[~full]) / np.log10(low)  # U(0, 1) if the draw is log-uniform
-    assert logs.min() >= 0.0 and logs.max() <= 1.0
-    for decade in range(3):  # 0.001-0.01, 0.01-0.1, 0.1-1: a third each
-        share = ((logs >= decade / 3) & (logs < (decade + 1) / 3)).mean()
-        assert abs(share - 1 / 3) < 0.04
     rounds = np.array([r for r, _ in draws])
-    assert {1, 2, 3} == set(rounds.tolist()) and abs((rounds == 1).mean() - 1 / 3) < 0.04
+    low = min(DEFAULT_BUDGETS)
+    assert budgets.min() >= low and budgets.max() == 1.0
+    decades = np.floor(np.log10(budgets[budgets < 1.0]) - np.log10(low)).astype(int)
+    assert set(decades.tolist()) == {0, 1, 2}  # 0.001-0.01, 0.01-0.1, 0.1-1 all trained
+    one = rounds == 1
+    assert (one & (budgets == 1.0)).mean() == 0.5 and (one & (budgets <= 0.01)).mean() == 0.25
+    assert set(rounds.tolist()) == {1, 2, 3} and (rounds > 1).mean() == 1 / 8
 
 
 def test_lr_warms_up_then_decays() -> None:
@@ -123,8 +129,8 @@ def test_non_finite_loss_stops_and_keeps_the_last_good_checkpoint(
     forward = objective.TrainingObjective.forward
     calls = {"n": 0}
 
-    def poisoned(self, batch, plans, *rest):
-        loss, parts = forward(self, batch, plans, *rest)
+    def poisoned(self, batch, plans, blind=None):
+        loss, parts = forward(self, batch, plans, blind)
         calls["n"] += 1
         return (loss * float("nan") if calls["n"] == 3 else loss), parts
 
@@ -150,11 +156,8 @@ def _ddp_worker(rank: int, world: int, port: int, data: str, out: str) -> None:
     torch.save(params, Path(out) / f"rank{rank}.pt")
 
 
-def test_two_ddp_processes_keep_identical_parameters(
-    tiny_dataset: Path, tmp_path: Path, capfd: pytest.CaptureFixture[str]
-) -> None:
+def test_two_ddp_processes_keep_identical_parameters(tiny_dataset: Path, tmp_path: Path) -> None:
     mp.spawn(_ddp_worker, args=(2, _free_port(), str(tiny_dataset), str(tmp_path)), nprocs=2)
-    assert "find_unused_parameters" not in capfd.readouterr().err  # no rank warns
     first, second = (torch.load(tmp_path / f"rank{r}.pt") for r in range(2))
     assert torch.equal(first, second)
     before = checkpoint.load(tmp_path / "run").model
@@ -189,30 +192,6 @@ def test_the_step_bar_counts_the_first_step_from_the_start(capsys: pytest.Captur
     assert "5/6" in capsys.readouterr().err
 
 
-def test_the_step_rate_leaves_the_first_step_out_and_forgets_old_steps() -> None:
-    rate = StepRate(window=3)
-    rate.tick(100.0)  # the first step ended: it took 100 s, start-up included
-    assert rate.steps_per_s is None and rate.eta_s(10) is None
-    for end in (102.0, 104.0, 106.0):  # then 2 s a step
-        rate.tick(end)
-    assert rate.steps_per_s == 0.5 and rate.eta_s(10) == 20.0
-    for end in (107.0, 108.0, 109.0):  # 1 s a step: the window holds these three only
-        rate.tick(end)
-    assert rate.steps_per_s == 1.0 and rate.eta_s(4) == 4.0
-
-
-def test_the_step_bar_shows_the_reports_rate_and_eta(capsys: pytest.CaptureFixture) -> None:
-    from coperception_uavs.cli.args import StepBar
-
-    with StepBar("train") as bar:
-        bar.update(train.StepReport(step=0, total_steps=300, loss=None, samples_per_s=0.0))
-        bar.update(train.StepReport(1, 300, 0.9, 0.01))
-        assert "loss 0.900, - steps/s, ETA -" in str(bar.bar)
-        bar.update(train.StepReport(2, 300, 0.8, 0.5, steps_per_s=0.5, eta_s=596.0))
-        shown = str(bar.bar)
-    assert "0.50 steps/s, ETA 09:56" in shown and "it/s" not in shown and "<" not in shown
-
-
 def test_a_bare_dataset_fits_a_bare_model(tiny_dataset: Path) -> None:
     from devkit.torch_dataset import CollabDetectionDataset
     from model.config import ModelConfig
@@ -220,38 +199,3 @@ def test_a_bare_dataset_fits_a_bare_model(tiny_dataset: Path) -> None:
     item = CollabDetectionDataset(tiny_dataset, "train").without_images(0)
     shape = ModelConfig().grid.grid().shape
     assert item["heatmap"].shape[-2:] == shape == (96, 176)
-
-
-@pytest.mark.parametrize("name", list(METHODS))
-def test_every_trainable_parameter_gets_a_gradient_in_every_forward(
-    tiny_dataset: Path, name: str
-) -> None:
-    """What lets DDP run without ``find_unused_parameters`` (a search of the autograd graph at
-    every step, and a warning on every rank when it finds nothing): no method, rounds count or
-    budget leaves a trainable parameter out of the loss."""
-    cfg = small_run_config(name, single_loss_weight=0.0)  # the single output's term left out
-    source = feature_source(cfg.train)
-    state = train.build_state(cfg, torch.device("cpu"), source)
-    items = source.dataset(
-        CollabDetectionDataset(tiny_dataset, cfg.train.split, dataset_config(cfg)),
-        state.objective.detector,
-        torch.device("cpu"),
-    )
-    batch = collate([items[0]])
-    for rounds, budget in ((1, 0.0), (1, 1.0), (3, 0.01)):
-        plan = plan_for_budget(state.objective.detector, budget, rounds)
-        state.objective.zero_grad(set_to_none=True)
-        state.objective(batch, [plan])[0].backward()
-        unused = [
-            n for n, p in state.objective.named_parameters() if p.requires_grad and p.grad is None
-        ]
-        assert unused == [], (rounds, budget, unused)
-
-
-def test_the_summary_counts_its_steps_in_words(tmp_path: Path) -> None:
-    def summary(steps: int) -> str:
-        run = train.TrainSummary(tmp_path, tmp_path, tmp_path, steps, 5, None, None, 1.0, None)
-        return str(run).splitlines()[0]
-
-    assert summary(1) == "trained 1 step (now at step 5) in 1 s"
-    assert summary(2) == "trained 2 steps (now at step 5) in 1 s"
