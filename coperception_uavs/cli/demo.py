@@ -130,7 +130,7 @@ def _demo_model(dataroot: Path, out: Path, steps: int, stage: _Stages) -> int:
     val = evaluate([run_dir], dataroot, out / "eval", "val", sweep, "cpu", None)
     stage("evaluate on the training split")
     full = evaluation.Sweep(budgets=(1.0,), rounds=(1,), loc_noise=(0.0,), smoothing_off=False)
-    with progress_bar("evaluate train", "sample", leave=False) as on_progress:
+    with progress_bar("evaluate train", "frame", leave=False) as on_progress:
         rows = evaluation.evaluate_checkpoints(
             [run_dir],
             dataroot,
