@@ -34,6 +34,9 @@ from model.results.rows import ResultRow
 
 CLAIMS = "claims.json"
 FULL_MAP = tuple(name for name, m in METHODS.items() if m.sends == "full maps")
+#: The byte conventions a bandwidth claim is graded in, each a claim of its own: the honest
+#: bytes (everything that travels) first, the paper's (feature values only) beside them.
+CONVENTIONS = ("honest", "paper")
 #: The issue's targets.
 TARGET_GAIN, TARGET_GAIN_FLOOR, TARGET_NO_COLLAB, TARGET_CEILING_SHARE = 0.08, 0.05, 0.50, 0.80
 
@@ -179,40 +182,56 @@ def _target_no_collab(s, rng, rs) -> list[Claim]:
     ]
 
 
-def cheap_budget(s: Sequence[Scored]) -> tuple[Scored | None, list[Scored]]:
+def log2_bytes_in(row: ResultRow, convention: str) -> float:
+    """A row's log2 bytes per frame in a byte ``convention`` of :data:`CONVENTIONS`."""
+    return row.honest_log2_bytes if convention == "honest" else row.paper_log2_bytes
+
+
+def cheap_budget(
+    s: Sequence[Scored], convention: str = "honest"
+) -> tuple[Scored | None, list[Scored]]:
     """The best full-map baseline (by its point estimate) and Where2comm's rows at the largest
-    budget whose paper bytes are ≤ 1/100 of that baseline's."""
+    budget whose bytes are ≤ 1/100 of that baseline's, in the byte ``convention``."""
     baselines = [b for m in FULL_MAP for b in pick(s, m)]
     if not baselines:
         return None, []
     best = max(baselines, key=lambda b: b.row.ap50)
-    limit = best.row.paper_log2_bytes - math.log2(100)
+    limit = log2_bytes_in(best.row, convention) - math.log2(100)
     budgets = sorted(
         {
             r.row.budget
             for r in pick(s, "where2comm")
-            if r.row.budget > 0 and r.row.paper_log2_bytes <= limit
+            if r.row.budget > 0 and log2_bytes_in(r.row, convention) <= limit
         }
     )
     return best, (pick(s, "where2comm", budget=budgets[-1]) if budgets else [])
 
 
+def _in(convention: str) -> str:
+    return "honest bytes" if convention == "honest" else "bytes (the paper's convention)"
+
+
 def _cheap_vs_full_map(s, rng, rs) -> list[Claim]:
-    best, cheap = cheap_budget(s)
-    if best is None or not cheap:
-        return []
-    interval = paired([cheap, [best]], lambda m: m[0] - m[1], rng, rs)
-    return [
-        _claim(
-            "Where2comm at ≤ 1/100 of the full-map bytes ≥ the best full-map baseline",
-            interval,
-            "greater",
-            0.0,
-            f"Where2comm at budget {cheap[0].row.budget:g} "
-            f"({cheap[0].row.paper_log2_bytes:.2f} log2 bytes) − {best.row.title} "
-            f"({best.row.paper_log2_bytes:.2f}); the baseline chosen by its estimate",
+    out = []
+    for convention in CONVENTIONS:
+        best, cheap = cheap_budget(s, convention)
+        if best is None or not cheap:
+            continue
+        interval = paired([cheap, [best]], lambda m: m[0] - m[1], rng, rs)
+        row, unit = cheap[0].row, f"{convention} log2 bytes"
+        out.append(
+            _claim(
+                f"Where2comm at ≤ 1/100 of the full-map {_in(convention)} ≥ the best "
+                "full-map baseline",
+                interval,
+                "greater",
+                0.0,
+                f"Where2comm at budget {row.budget:g} ({log2_bytes_in(row, convention):.2f} "
+                f"{unit}) − {best.row.title} ({log2_bytes_in(best.row, convention):.2f}); "
+                "the baseline chosen by its estimate",
+            )
         )
-    ]
+    return out
 
 
 def _full_vs_late(s, rng, rs) -> list[Claim]:
@@ -232,54 +251,68 @@ def _full_vs_late(s, rng, rs) -> list[Claim]:
 
 
 def _rounds(s, rng, rs) -> list[Claim]:
-    """Extra rounds at equal total budget, net of the same rounds at zero budget."""
+    """Extra rounds against 1 round at no fewer honest bytes: the 1-round row at the smallest
+    budget that sends at least as much (the largest one where none does, said so); the raw
+    difference decides, the difference net of the same rounds at zero budget is evidence."""
     out = []
+    one_round = [r for r in pick(s, "where2comm") if r.row.budget > 0]
     for rounds in sorted({r.row.rounds for r in pick(s, "where2comm", rounds=None)} - {1}):
         zero_r, zero_1 = (
             pick(s, "where2comm", budget=0.0, rounds=rounds),
             pick(s, "where2comm", budget=0.0),
         )
         for budget in (1.0, 0.01):
-            more, one = (
-                pick(s, "where2comm", budget=budget, rounds=rounds),
-                pick(s, "where2comm", budget=budget),
-            )
-            if not (more and one and zero_r and zero_1):
+            more = pick(s, "where2comm", budget=budget, rounds=rounds)
+            if not (more and one_round):
                 continue
-            interval = paired(
-                [more, one, zero_r, zero_1], lambda m: (m[0] - m[1]) - (m[2] - m[3]), rng, rs
+            sends = more[0].row.honest_bytes
+            richer = [r for r in one_round if r.row.honest_bytes >= sends]
+            by_bytes = sorted(richer or one_round, key=lambda r: r.row.honest_bytes)
+            match = by_bytes[0] if richer else by_bytes[-1]
+            one = pick(s, "where2comm", budget=match.row.budget)
+            interval = paired([more, one], lambda m: m[0] - m[1], rng, rs)
+            ratio = one[0].row.honest_bytes / sends if sends else math.inf
+            evidence = (
+                f"AP({rounds} r, budget {budget:g}) − AP(1 r, budget {one[0].row.budget:g}); "
+                f"honest bytes {sends:,.0f} vs {one[0].row.honest_bytes:,.0f} "
+                f"({ratio:.2f}×{'' if richer else ': no 1-round row sends as much'})"
             )
-            bytes_ = (
-                f"honest bytes {more[0].row.honest_bytes:,.0f} vs {one[0].row.honest_bytes:,.0f}"
-            )
+            if zero_r and zero_1:
+                net = paired(
+                    [more, one, zero_r, zero_1], lambda m: (m[0] - m[1]) - (m[2] - m[3]), rng, rs
+                )
+                evidence += f"; net of the zero-budget control {_pct(net.estimate)}"
             out.append(
                 _claim(
-                    f"{rounds} rounds ≥ 1 round at budget {budget:g}, net of the zero-budget control",
+                    f"{rounds} rounds at budget {budget:g} ≥ 1 round at no fewer honest bytes",
                     interval,
                     "greater",
                     0.0,
-                    f"[AP({rounds} r) − AP(1 r)] − the same at budget 0; {bytes_}",
+                    evidence,
                 )
             )
     return out
 
 
 def _ceiling_share(s, rng, rs) -> list[Claim]:
-    _, cheap = cheap_budget(s)
     none, ceiling = pick(s, "no_collab"), pick(s, "early_fusion")
-    if not (cheap and none and ceiling):
-        return []
-    interval = paired([cheap, none, ceiling], lambda m: gain_share(*m), rng, rs)
-    return [
-        _claim(
-            "Where2comm at ≤ 1/100 of the full-map bytes reaches ≥ 80 % of the "
-            "early-fusion ceiling's gain",
-            interval,
-            "greater",
-            TARGET_CEILING_SHARE,
-            f"share of the gain at budget {cheap[0].row.budget:g} (a share, not AP)",
+    out = []
+    for convention in CONVENTIONS:
+        _, cheap = cheap_budget(s, convention)
+        if not (cheap and none and ceiling):
+            continue
+        interval = paired([cheap, none, ceiling], lambda m: gain_share(*m), rng, rs)
+        out.append(
+            _claim(
+                f"Where2comm at ≤ 1/100 of the full-map {_in(convention)} reaches ≥ 80 % of "
+                "the early-fusion ceiling's gain",
+                interval,
+                "greater",
+                TARGET_CEILING_SHARE,
+                f"share of the gain at budget {cheap[0].row.budget:g} (a share, not AP)",
+            )
         )
-    ]
+    return out
 
 
 def _every_budget(s, rng, rs) -> list[Claim]:

@@ -20,11 +20,17 @@ FRAMES, GT_PER_FRAME = 30, 10
 RESAMPLING = Resampling(resamples=200)
 TARGET = "Target: Where2comm (full budget, 1 round) − no_collab ≥ +8 AP@0.5, CI excluding +5"
 EVERY = "Where2comm is above no collaboration at every budget > 0"
-CHEAP = "Where2comm at ≤ 1/100 of the full-map bytes ≥ the best full-map baseline"
+CHEAP = "Where2comm at ≤ 1/100 of the full-map honest bytes ≥ the best full-map baseline"
+CHEAP_PAPER = (
+    "Where2comm at ≤ 1/100 of the full-map bytes (the paper's convention) ≥ the best full-map "
+    "baseline"
+)
 LATE = "Where2comm at full budget > late fusion"
-ROUNDS = "2 rounds ≥ 1 round at budget 1, net of the zero-budget control"
+ROUNDS = "2 rounds at budget 1 ≥ 1 round at no fewer honest bytes"
+ROUNDS_CHEAP = "2 rounds at budget 0.01 ≥ 1 round at no fewer honest bytes"
 CEILING = (
-    "Where2comm at ≤ 1/100 of the full-map bytes reaches ≥ 80 % of the early-fusion ceiling's gain"
+    "Where2comm at ≤ 1/100 of the full-map honest bytes reaches ≥ 80 % of the early-fusion "
+    "ceiling's gain"
 )
 
 
@@ -60,10 +66,13 @@ def scored(
     budget: float = 1.0,
     rounds: int = 1,
     log2: float = 0.0,
+    honest: float | None = None,
     run: str = "seed0",
     seed: int = 0,
 ) -> pc.Scored:
+    """A row of ``log2`` paper bytes and ``honest`` log2 honest bytes (default: the same)."""
     f = frames(found, seed)
+    honest = log2 if honest is None else honest
     ap = evaluate_frames(f)["ap50"]
     row = ResultRow(
         method=method,
@@ -74,7 +83,8 @@ def scored(
         threshold=None,
         loc_noise_m=0.0,
         paper_log2_bytes=log2,
-        honest_bytes=2.0**log2 if log2 else 0.0,
+        honest_bytes=2.0**honest if honest else 0.0,
+        honest_log2_bytes=honest,
         ap30=ap,
         ap50=ap,
         ap70=ap,
@@ -94,23 +104,26 @@ def scored(
 
 
 def world(gain: float, rounds_gain: float = 0.0) -> list[pc.Scored]:
-    """no_collab finds 40 %; Where2comm 40 % + gain at full budget and + gain / 2 at 1 %;
-    DiscoNet 45 % on full maps (25 log2 bytes); late fusion 60 %; early fusion 90 %; Where2comm
-    with 2 rounds adds ``rounds_gain`` at budgets > 0, nothing at budget 0 (the control)."""
+    """no_collab finds 40 %; Where2comm 40 % + gain at full budget, + gain / 2 at 1 % and
+    + gain / 3 at 0.1 %; DiscoNet 45 % on full maps (25 log2 bytes); late fusion 60 %; early
+    fusion 90 %; Where2comm with 2 rounds adds ``rounds_gain`` at budgets > 0, nothing at
+    budget 0 (the control). In honest bytes only 0.1 % is within 1/100 of DiscoNet's (paper
+    bytes: 1 % too), and 2 rounds send more than 1 round at the same budget."""
     out = []
     for s, run in enumerate(("seed0", "seed1")):
-        w2c = [
-            (0.0, 1, 0.4, 0.0),
-            (0.0, 2, 0.4, 0.0),
-            (0.01, 1, 0.4 + gain / 2, 18.0),
-            (1.0, 1, 0.4 + gain, 25.0),
-            (0.01, 2, 0.4 + gain / 2 + rounds_gain, 18.0),
-            (1.0, 2, 0.4 + gain + rounds_gain, 25.0),
+        w2c = [  # budget, rounds, found, paper log2 bytes, honest log2 bytes
+            (0.0, 1, 0.4, 0.0, 0.0),
+            (0.0, 2, 0.4, 0.0, 0.0),
+            (0.001, 1, 0.4 + gain / 3, 14.7, 16.0),
+            (0.01, 1, 0.4 + gain / 2, 18.0, 19.5),
+            (1.0, 1, 0.4 + gain, 25.0, 25.0),
+            (0.01, 2, 0.4 + gain / 2 + rounds_gain, 18.0, 19.8),
+            (1.0, 2, 0.4 + gain + rounds_gain, 25.0, 25.3),
         ]
         out.append(scored("no_collab", 0.4, run=run, seed=s))
         out += [
-            scored("where2comm", found, budget=b, rounds=r, log2=log2, run=run, seed=s)
-            for b, r, found, log2 in w2c
+            scored("where2comm", found, budget=b, rounds=r, log2=log2, honest=h, run=run, seed=s)
+            for b, r, found, log2, h in w2c
         ]
     out += [
         scored("disconet", 0.45, log2=25.0),
@@ -128,7 +141,8 @@ def test_a_large_gain_holds_and_a_missing_one_does_not() -> None:
     big = decided(world(gain=0.5, rounds_gain=0.1))
     assert big[TARGET].decision == HOLDS and big[TARGET].low > 0.05
     assert big[LATE].decision == HOLDS and big[EVERY].decision == HOLDS
-    assert big[CHEAP].decision == HOLDS and "budget 0.01" in big[CHEAP].evidence
+    assert big[CHEAP].decision == HOLDS and "budget 0.001 (16.00 honest" in big[CHEAP].evidence
+    assert "budget 0.01 (18.00 paper" in big[CHEAP_PAPER].evidence
     assert big[ROUNDS].decision == HOLDS
     assert big["Target: no_collab ≥ 50 AP@0.5"].decision == DOES_NOT_HOLD
     none = decided(world(gain=0.0))
@@ -156,11 +170,32 @@ def test_the_ceiling_share_and_the_rounds_control() -> None:
     rows = world(gain=0.5, rounds_gain=0.0)
     claims = decided(rows)
     none = np.mean([s.row.ap50 for s in pc.pick(rows, "no_collab")])
-    cheap = np.mean([s.row.ap50 for s in pc.pick(rows, "where2comm", budget=0.01)])
+    cheap = np.mean([s.row.ap50 for s in pc.pick(rows, "where2comm", budget=0.001)])
     ceiling = pc.pick(rows, "early_fusion")[0].row.ap50
     assert claims[CEILING].estimate == pytest.approx((cheap - none) / (ceiling - none))
-    assert claims[CEILING].decision == DOES_NOT_HOLD  # about half of the ceiling's gain
+    assert claims[CEILING].decision == DOES_NOT_HOLD  # about a third of the ceiling's gain
     assert abs(claims[ROUNDS].estimate) < 0.05 and claims[ROUNDS].decision != HOLDS
+
+
+def test_rounds_are_compared_at_no_fewer_honest_bytes() -> None:
+    rows = world(gain=0.5, rounds_gain=0.1)
+    claims = decided(rows)
+
+    def ap(budget: float, rounds: int) -> float:
+        return float(
+            np.mean([s.row.ap50 for s in pc.pick(rows, "where2comm", budget=budget, rounds=rounds)])
+        )
+
+    # 2 rounds at 1 % send more than 1 round at 1 % (19.8 vs 19.5 log2): the fair 1-round row
+    # is the full budget's, which finds more (0.9 vs 0.75), so the claim fails though
+    # 2 rounds beat 1 round at the same budget
+    cheap = claims[ROUNDS_CHEAP]
+    assert cheap.decision == DOES_NOT_HOLD and "AP(1 r, budget 1)" in cheap.evidence
+    assert cheap.estimate == pytest.approx(ap(0.01, 2) - ap(1.0, 1)) and cheap.estimate < -0.1
+    # at the full budget no 1-round row sends as much: said so, and the largest one compared
+    full = claims[ROUNDS]
+    assert "no 1-round row sends as much" in full.evidence and "net of" in full.evidence
+    assert full.estimate == pytest.approx(ap(1.0, 2) - ap(1.0, 1)) and full.estimate > 0.05
 
 
 def test_claims_round_trip_through_json(tmp_path) -> None:
