@@ -122,12 +122,14 @@ def _cells(row: ResultRow) -> list[str]:
         _percent(row.ap30),
         _percent(row.ap50),
         _percent(row.ap70),
+        _percent(row.extras.get("ap50_seen")),
     ]
 
 
 TABLE_HEADER = (
     "| Method | Budget (share of cells) | Rounds | Gaussian filter | Selection | Loc. noise (m) "
-    "| Comm (log2 bytes) | Honest bytes | AP@0.3 (%) | AP@0.5 (%) | AP@0.7 (%) |"
+    "| Comm (log2 bytes) | Honest bytes | AP@0.3 (%) | AP@0.5 (%) | AP@0.7 (%) "
+    "| AP@0.5, seen GT (%) |"
 )
 
 
@@ -135,8 +137,9 @@ def format_table(rows: Sequence[ResultRow]) -> str:
     """Markdown table, one line per row in the given order: every row says its budget, rounds,
     filter, selection and noise; communication per frame in the paper's log2 bytes and in
     honest bytes ("–" where nothing is sent or a setting does not apply); AP in percent
-    (results.json keeps fractions)."""
-    lines = [TABLE_HEADER, "|---|" + "---:|" * 10]
+    (results.json keeps fractions), last over the GT that some camera of the swarm shows ("–"
+    where the data cannot say)."""
+    lines = [TABLE_HEADER, "|---|" + "---:|" * 11]
     lines += ["| " + " | ".join(_cells(row)) + " |" for row in rows]
     return "\n".join(lines) + "\n"
 

@@ -155,6 +155,44 @@ def shared_features(
     return CachedFeatures() if size <= FEATURE_CACHE_BYTES else None
 
 
+#: The minimum visible pixels of a box in one camera for that camera to see it.
+MIN_SEEN_PIXELS = 1
+
+
+def swarm_seen(
+    data: str | Path, split: str, version: str | None, layout: str | None = None
+) -> dict[str, set[str]] | None:
+    """sample token → the annotation tokens that some camera of the sample's agents shows
+    (at least :data:`MIN_SEEN_PIXELS` visible pixels, image_annotations.json); None where no
+    image of the split has a 2D annotation (a dataset without them: nothing can be said)."""
+    db = CoUAVs(data, version=version, layout=layout)
+    out = {
+        token: {
+            rec["sample_annotation_token"]
+            for agent in db.agents(token)
+            for view in agent.cameras.values()
+            for rec in db.image_annotations(view.sample_data_token)
+            if rec["visible_pixels"] >= MIN_SEEN_PIXELS
+        }
+        for scene in db.split(split)
+        for token in db.samples(scene)
+    }
+    return out if any(out.values()) else None
+
+
+def seen_only(frame: FrameDetections, tokens: Sequence[str], seen: set[str]) -> FrameDetections:
+    """``frame`` with only the GT whose annotation token (``tokens``, in GT order) is in
+    ``seen``; the predictions unchanged (a detection of a box that no camera shows is a false
+    positive there)."""
+    keep = np.array([t in seen for t in tokens], dtype=bool).reshape(-1)
+    return replace(
+        frame,
+        gt_boxes=frame.gt_boxes[keep],
+        gt_classes=frame.gt_classes[keep],
+        gt_visibility=frame.gt_visibility[keep],
+    )
+
+
 def frames_of(prediction: SamplePrediction, tags: FlightTags) -> list[FrameDetections]:
     """One :class:`FrameDetections` per ego of a sample."""
     return [
@@ -237,19 +275,36 @@ def score(
     variant: str = "",
     run: str = "",
     on_sample: Callable[[], None] | None = None,
+    seen: Mapping[str, set[str]] | None = None,
 ) -> tuple[ResultRow, list[SamplePrediction]]:
     """The one scorer: the row of a stream of predictions made at ``setting``, and the
-    predictions themselves (for the predictions file and further measurements)."""
+    predictions themselves (for the predictions file and further measurements). AP is over
+    every GT box; with ``seen`` (:func:`swarm_seen`) the row's extras add AP over the boxes
+    that some camera of the sample's agents shows (``ap30_seen``, ``ap50_seen``,
+    ``ap70_seen``, ``num_gt_seen``)."""
     frames: list[FrameDetections] = []
+    visible: list[FrameDetections] = []
     comm: list[tuple[int, int]] = []
     kept: list[SamplePrediction] = []
     for prediction in predictions:
-        frames += frames_of(prediction, tags[prediction.sample_token])
+        own = frames_of(prediction, tags[prediction.sample_token])
+        frames += own
+        if seen is not None:
+            shown = seen[prediction.sample_token]
+            visible += [
+                seen_only(f, t, shown) for f, t in zip(own, prediction.gt_tokens, strict=True)
+            ]
         comm.append(frame_bytes(prediction))
         kept.append(prediction)
         if on_sample is not None:
             on_sample()
-    row = make_row(method_name, setting, evaluate_frames(frames), comm, variant=variant, run=run)
+    extras = {}
+    if seen is not None:
+        metrics = evaluate_frames(visible)
+        extras = {f"{k}_seen": metrics[k] for k in ("ap30", "ap50", "ap70", "num_gt")}
+    row = make_row(
+        method_name, setting, evaluate_frames(frames), comm, variant=variant, run=run, extras=extras
+    )
     return row, kept
 
 
@@ -337,7 +392,9 @@ def evaluate_checkpoints(
     on_progress: Callable[[int, int], None] | None = None,
 ) -> list[ResultRow]:
     """Evaluate every checkpoint over its sweep; write results.json, table.md, the plots and
-    ``predictions/<run>/<setting>.json`` (``model.config.PREDICTIONS``) into ``out_dir``.
+    ``predictions/<run>/<setting>.json`` (``model.config.PREDICTIONS``) into ``out_dir``. Each
+    row has AP over every GT box and, where the dataset has 2D annotations, over the boxes some
+    camera of the sample's agents shows (:func:`score`).
 
     ``layout`` names the dataset's layout (None: detected); ``on_progress(samples_done,
     samples_total)`` is called after each sample.
@@ -348,6 +405,7 @@ def evaluate_checkpoints(
     torch_device = resolve_device(device)
     out = Path(out_dir)
     tags = flight_tags(data, version, layout)
+    seen = swarm_seen(data, split, version, layout)
     loaded = [load_detector(path, torch_device) for path in checkpoints]
     plan = [
         (label, detector, cfg, s)
@@ -380,7 +438,9 @@ def evaluate_checkpoints(
             layout=layout,
             features=caches[label],
         )
-        row, predictions = score(stream, tags, cfg.model.method, setting, run=label, on_sample=tick)
+        row, predictions = score(
+            stream, tags, cfg.model.method, setting, run=label, on_sample=tick, seen=seen
+        )
         rows.append(row)
         default = _base_setting(method(cfg.model.method), sweep, cfg.model.comm)
         if sweep.predictions == "all" or (sweep.predictions == "default" and setting == default):

@@ -146,7 +146,7 @@ def test_table_labels_every_row_and_results_round_trip(tmp_path: Path) -> None:
     assert "Budget (share of cells)" in table[0] and "AP@0.3 (%)" in table[0]
     assert "Gaussian filter" in table[0] and "Rounds" in table[0]
     assert len(table) == 2 + len(ROWS)
-    assert table[2] == "| No Collaboration | – | 1 | – | – | 0 | – | – | 80.00 | 57.67 | – |"
+    assert table[2] == "| No Collaboration | – | 1 | – | – | 0 | – | – | 80.00 | 57.67 | – | – |"
     assert table[4].startswith("| V2VNet | – | 1 | – | – | 0 | 29.95 |")
     assert "| Where2comm | 0.01 | 1 | off | top-k | 0 | 11.70 |" in "\n".join(table)
     assert [r.budget for r in table3_rows(ROWS) if r.method == "where2comm"] == [0.01, 1.0]
@@ -263,6 +263,11 @@ def test_a_checkpoint_evaluated_end_to_end(tiny_dataset: Path, checkpoint: Path,
         assert (tmp_path / name).stat().st_size > 0
     budgets = {r.budget: r for r in rows if r.rounds == 1 and r.smoothing and r.loc_noise_m == 0}
     assert budgets[1.0].paper_log2_bytes > budgets[0.1].paper_log2_bytes > 0
+    # the generator annotates what some camera of the swarm shows: AP over seen GT is AP
+    for r in rows:
+        assert r.extras["num_gt_seen"] == r.num_gt
+        assert r.extras["ap50_seen"] == pytest.approx(r.ap50, nan_ok=True)
+    assert "AP@0.5, seen GT (%)" in (tmp_path / "table.md").read_text()
     (file,) = (tmp_path / "predictions").rglob("*.json")
     assert file.parent.name == "w2c" and file.stem == Setting(1.0, 1).slug
     payload = io.read_json(file)
