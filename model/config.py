@@ -254,6 +254,11 @@ class TrainConfig:
     #: visible pixel): a box nobody sees cannot be detected, only hallucinated. Evaluation
     #: keeps every box (``devkit.torch_dataset.CollabDatasetConfig.min_seen_pixels``).
     seen_targets_only: bool = True
+    #: A run (or checkpoint) of ``early_fusion`` whose fused F⁽⁰⁾ teaches the run's fused maps
+    #: (DiscoNet's knowledge distillation: ``model.training.distill``), weighted by
+    #: ``distill_weight``; "" = none.
+    distill_from: str = ""
+    distill_weight: float = 1.0
 
     def __post_init__(self) -> None:
         _require(self.steps >= 1, "train.steps", "must be >= 1")
@@ -277,6 +282,12 @@ class TrainConfig:
             bool(self.frozen_encoder) or not self.cache_features,
             "train.cache_features",
             "needs train.frozen_encoder (features of a trained encoder can be cached)",
+        )
+        _require(self.distill_weight >= 0, "train.distill_weight", "must be >= 0")
+        _require(
+            not (self.distill_from and self.cache_features),
+            "train.distill_from",
+            "the teacher reads the images: not with train.cache_features",
         )
         _require(
             not (self.frozen_encoder and self.init_from),

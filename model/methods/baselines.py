@@ -121,7 +121,13 @@ class FullMapDetector(CollaborativeDetector):
         )
         output.rounds.append(
             RoundOutput(
-                self.head(mixed), confidence.detach(), masks, fused.graph, fused.attention, comm
+                self.head(mixed),
+                confidence.detach(),
+                masks,
+                fused.graph,
+                fused.attention,
+                comm,
+                features=mixed,
             )
         )
         return output

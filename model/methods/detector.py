@@ -24,7 +24,8 @@ class RoundOutput:
     ``maps``: detections from F⁽ᵏ⁺¹⁾; ``confidence`` [A, 1, S, S] C_i⁽ᵏ⁾ in each agent's own grid;
     ``masks`` [A(sender), A(receiver), 1, S, S] M_i→j (diagonal ones: the ego is never masked);
     ``graph`` bool [A, A] A_ij; ``attention`` [A, heads, A, S, S] (index 0 = the ego itself);
-    ``comm`` the bytes on every directed edge.
+    ``comm`` the bytes on every directed edge; ``features`` [A, D, S, S] the fused map the head
+    decoded, where a method keeps it (the full-map baselines: what distillation teaches).
     """
 
     maps: DetectionMaps
@@ -33,6 +34,7 @@ class RoundOutput:
     graph: Tensor
     attention: Tensor
     comm: list[CommStats]
+    features: Tensor | None = None
 
 
 @dataclass

@@ -19,6 +19,7 @@ from model.encoding.inputs import CommPlan, batch_targets
 from model.heads.losses import DetectionLoss
 from model.methods.detector import CollaborativeDetector, CollabOutput
 from model.runtime.data import FeatureSource, blinded
+from model.training.distill import Distillation
 
 #: Seed salts of the run's random streams: the epoch's sample order, the curriculum's draws,
 #: the blind agents.
@@ -112,17 +113,24 @@ class TrainingObjective(nn.Module):
     ``single_loss_weight`` (it trains the confidence generator on un-fused features).
 
     ``source`` gives each sample's F⁽⁰⁾ (the encoder on the images, or cached features); with a
-    frozen source the encoder stays in eval mode and out of the gradients.
+    frozen source the encoder stays in eval mode and out of the gradients. ``distillation``
+    (``train.distill_from``) adds its teacher's KD loss (part ``distill``); the teacher is no
+    submodule: it is neither trained nor saved.
     """
 
     def __init__(
-        self, detector: CollaborativeDetector, single_loss_weight: float, source: FeatureSource
+        self,
+        detector: CollaborativeDetector,
+        single_loss_weight: float,
+        source: FeatureSource,
+        distillation: Distillation | None = None,
     ):
         super().__init__()
         self.detector = detector
         self.criterion = DetectionLoss()
         self.single_loss_weight = single_loss_weight
         self.source = source
+        self.distillation = distillation
         if source.frozen:
             detector.encoder.requires_grad_(False)
 
@@ -166,6 +174,10 @@ class TrainingObjective(nn.Module):
             poses = batch["ego2global"][index].to(device)
             output = self.detector.collaborate(features, poses, plan)
             loss, sample_parts = self.sample_loss(output, target)
+            if self.distillation is not None:
+                taught = self.distillation.loss(output, batch, index, device)
+                loss = loss + taught
+                sample_parts["distill"] = float(taught.detach())
             total = total + loss
             for name, value in sample_parts.items():
                 parts[name] = parts.get(name, 0.0) + value

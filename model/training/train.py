@@ -43,6 +43,7 @@ from model.encoding.inputs import CommPlan
 from model.methods.registry import build_detector, plan_for_budget
 from model.runtime import checkpoint
 from model.runtime.data import FeatureSource, dataset_config, feature_source, resolve_device
+from model.training.distill import load_distillation
 from model.training.objective import (
     TrainingObjective,
     blind_agents,
@@ -143,8 +144,10 @@ def _set_rng_states(states: dict[str, Any]) -> None:
 def build_state(cfg: RunConfig, device: torch.device, source: FeatureSource) -> TrainState:
     """A fresh detector of ``cfg`` with its objective, AdamW (over what trains) and schedule."""
     torch.manual_seed(cfg.train.seed)
+    taught = cfg.train.distill_from
+    distillation = load_distillation(taught, cfg, device) if taught else None
     objective = TrainingObjective(
-        build_detector(cfg.model), cfg.train.single_loss_weight, source
+        build_detector(cfg.model), cfg.train.single_loss_weight, source, distillation
     ).to(device)
     trainable = [p for p in objective.parameters() if p.requires_grad]
     optimizer = torch.optim.AdamW(trainable, lr=cfg.train.lr, weight_decay=cfg.train.weight_decay)
