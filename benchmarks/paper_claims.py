@@ -250,6 +250,30 @@ def _full_vs_late(s, rng, rs) -> list[Claim]:
     ]
 
 
+def _within_late_fusion_bytes(s, rng, rs) -> list[Claim]:
+    """Where2comm (1 round) at the largest budget that sends no more honest bytes than late
+    fusion's boxes, against late fusion."""
+    late = pick(s, "late_fusion")
+    if not late:
+        return []
+    limit = late[0].row.honest_bytes
+    statement = "Target: Where2comm at no more honest bytes than late fusion ≥ late fusion"
+    budgets = sorted(
+        {r.row.budget for r in pick(s, "where2comm") if 0 < r.row.honest_bytes <= limit}
+    )
+    if not budgets:
+        nan = math.nan
+        evidence = f"no Where2comm budget sends ≤ late fusion's {limit:,.0f} honest bytes"
+        return [Claim(statement, NOT_ESTABLISHED, nan, nan, nan, evidence)]
+    cheap = pick(s, "where2comm", budget=budgets[-1])
+    interval = paired([cheap, late], lambda m: m[0] - m[1], rng, rs)
+    evidence = (
+        f"Where2comm at budget {budgets[-1]:g} ({cheap[0].row.honest_bytes:,.0f} honest bytes) "
+        f"− late fusion ({limit:,.0f})"
+    )
+    return [_claim(statement, interval, "greater", 0.0, evidence)]
+
+
 def _rounds(s, rng, rs) -> list[Claim]:
     """Extra rounds against 1 round at no fewer honest bytes: the 1-round row at the smallest
     budget that sends at least as much (the largest one where none does, said so); the raw
@@ -364,6 +388,7 @@ CLAIM_MAKERS = (
     _target_no_collab,
     _cheap_vs_full_map,
     _full_vs_late,
+    _within_late_fusion_bytes,
     _rounds,
     _ceiling_share,
     _every_budget,

@@ -26,6 +26,7 @@ CHEAP_PAPER = (
     "baseline"
 )
 LATE = "Where2comm at full budget > late fusion"
+WITHIN_LATE = "Target: Where2comm at no more honest bytes than late fusion ≥ late fusion"
 ROUNDS = "2 rounds at budget 1 ≥ 1 round at no fewer honest bytes"
 ROUNDS_CHEAP = "2 rounds at budget 0.01 ≥ 1 round at no fewer honest bytes"
 CEILING = (
@@ -196,6 +197,20 @@ def test_rounds_are_compared_at_no_fewer_honest_bytes() -> None:
     full = claims[ROUNDS]
     assert "no 1-round row sends as much" in full.evidence and "net of" in full.evidence
     assert full.estimate == pytest.approx(ap(1.0, 2) - ap(1.0, 1)) and full.estimate > 0.05
+
+
+def test_late_fusion_is_compared_at_no_more_honest_bytes() -> None:
+    rows = world(gain=0.5)
+    # late fusion sends 2^12 honest bytes, every Where2comm budget more: nothing to compare
+    alone = decided(rows)[WITHIN_LATE]
+    assert alone.decision == NOT_ESTABLISHED and "no Where2comm budget sends" in alone.evidence
+    # a budget that sends 2^11 honest bytes (2^10 in paper bytes) and finds 70 % beats it (60 %)
+    cheap = [
+        scored("where2comm", 0.7, budget=1e-4, log2=10.0, honest=11.0, run=run, seed=s)
+        for s, run in enumerate(("seed0", "seed1"))
+    ]
+    claim = decided(rows + cheap)[WITHIN_LATE]
+    assert claim.decision == HOLDS and "budget 0.0001 (2,048 honest bytes)" in claim.evidence
 
 
 def test_claims_round_trip_through_json(tmp_path) -> None:
