@@ -117,6 +117,8 @@ EVALUATE_COLUMNS = (
     Column("AP@0.3 (%)", "---:", AP30.cell),
     Column("AP@0.5 (%)", "---:", AP50.cell),
     Column("AP@0.7 (%)", "---:", AP70.cell),
+    # Over the GT that some camera of the swarm shows ("–" where the data cannot say).
+    Column("AP@0.5, seen GT (%)", "---:", lambda r: percent(r.extras.get("ap50_seen"))),
 )
 #: The paper benchmark's report.md: the run (seed) and the AP@0.5 interval of every row.
 REPORT_COLUMNS = (
