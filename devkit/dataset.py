@@ -31,6 +31,8 @@ from devkit.index import SPLITS_FILE, DatasetIndex, project_split
 
 Frame = Literal["global", "ego", "camera"]
 _DESCRIPTION_KEYS = ("town", "formation", "shape", "altitude")
+#: How far a frame's timestamp may lie from the time asked of :meth:`CoUAVs.agent_before`, in ms.
+FRAME_TOLERANCE_MS = 5.0
 
 
 # --------------------------------------------------------------------------- records
@@ -189,6 +191,39 @@ class CoUAVs(DatasetIndex):
             if a.uav == uav:
                 return a
         raise DatasetError(f"sample {sample_token} has no UAV {uav}")
+
+    def agent_before(
+        self,
+        sample_token: str,
+        uav: int,
+        latency_ms: float,
+        tolerance_ms: float = FRAME_TOLERANCE_MS,
+    ) -> Agent | None:
+        """UAV ``uav`` as it was ``latency_ms`` before a sample: each camera's frame (sweep or
+        keyframe) whose timestamp lies within ``tolerance_ms`` of t − Δ, found along its
+        ``prev`` chain, and the UAV's pose at that frame; None where a camera has no such frame
+        (before a flight's first keyframe, or between frames)."""
+        cameras = {}
+        for direction, view in self.agent(sample_token, uav).cameras.items():
+            sd = self._get("sample_data", view.sample_data_token)
+            target_us = sd["timestamp"] - latency_ms * 1000.0
+            while sd["prev"] and sd["timestamp"] > target_us + tolerance_ms * 1000.0:
+                sd = self._get("sample_data", sd["prev"])
+            if abs(sd["timestamp"] - target_us) > tolerance_ms * 1000.0:
+                return None
+            cameras[direction] = self._camera_view(direction, view.channel, sd["token"])
+        first = self._get("sample_data", next(iter(cameras.values())).sample_data_token)
+        ego_to_global = pose_matrix(self._get("ego_pose", first["ego_pose_token"]))
+        return Agent(uav=uav, ego_to_global=ego_to_global, cameras=cameras)
+
+    def frame_period_ms(self) -> float | None:
+        """The time between consecutive frames of one camera (keyframes and sweeps), in ms,
+        measured on the first flight's first camera; None for a flight of a single frame."""
+        first = self._get("sample", self.nusc.scene[0]["first_sample_token"])
+        sd = self._get("sample_data", next(iter(first["data"].values())))
+        if not sd["next"]:
+            return None
+        return (self._get("sample_data", sd["next"])["timestamp"] - sd["timestamp"]) / 1000.0
 
     def _camera_view(self, direction: str, channel: str, sd_token: str) -> CameraView:
         sd = self._get("sample_data", sd_token)

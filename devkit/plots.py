@@ -46,6 +46,7 @@ class PlotRow(Protocol):
     rounds: int
     smoothing: bool
     loc_noise_m: float
+    latency_ms: float
     paper_log2_bytes: float
     honest_log2_bytes: float
     ap50: float
@@ -108,6 +109,7 @@ def _curve(rows: Sequence[PlotRow], rounds: int = 1, smoothing: bool = True) -> 
         if r.budgeted
         and not r.variant
         and r.loc_noise_m == 0
+        and r.latency_ms == 0
         and r.rounds == rounds
         and r.smoothing == smoothing
         and r.budget > 0  # a zero-budget control sends nothing
@@ -215,6 +217,7 @@ def locnoise(rows: Sequence[PlotRow], path: Path, name: Name = _title) -> None:
     """AP@0.5 against the localisation-noise std, per series (one round, filter on, its
     largest budget)."""
     plt, fig, ax = _figure()
+    rows = [r for r in rows if r.latency_ms == 0]
     chosen = _series([r for r in rows if not r.variant and r.rounds == 1 and r.smoothing], name)
     colour = series_colours(chosen)
     for title, own in chosen.items():
@@ -226,13 +229,43 @@ def locnoise(rows: Sequence[PlotRow], path: Path, name: Name = _title) -> None:
     _save(plt, fig, ax, path, "localisation noise std (m)")
 
 
+def latency(rows: Sequence[PlotRow], path: Path, name: Name = _title) -> None:
+    """AP@0.5 against the age of the neighbours' messages, per series (one round, filter on
+    where it applies, no localisation noise, its largest budget; late fusion included)."""
+    plt, fig, ax = _figure()
+    chosen = _series(
+        [
+            r
+            for r in rows
+            if not r.variant
+            and r.rounds == 1
+            and (r.smoothing or not r.budgeted)
+            and r.loc_noise_m == 0
+        ],
+        name,
+    )
+    colour = series_colours(chosen)
+    for title, own in chosen.items():
+        budget = max(r.budget for r in own)
+        own = sorted((r for r in own if r.budget == budget), key=lambda r: r.latency_ms)
+        if len(own) > 1:
+            x, y = [r.latency_ms for r in own], [_ap(r) for r in own]
+            ax.plot(x, y, "-", marker=own[0].style.marker, color=colour[title], label=title)
+    _save(plt, fig, ax, path, "age of the neighbours' messages (ms)")
+
+
 PLOTS = {"tradeoff.png": tradeoff, "multiround.png": multiround, "locnoise.png": locnoise}
+#: Drawn only where some row has a latency.
+LATENCY_PLOT = "latency.png"
 
 
 def write_plots(rows: Sequence[PlotRow], out_dir: str | Path, name: Name = _title) -> list[Path]:
-    """Every plot of :data:`PLOTS` into ``out_dir``, its series named by ``name`` (default: the
-    row's title); returns their paths."""
+    """Every plot of :data:`PLOTS` into ``out_dir`` (and :data:`LATENCY_PLOT` where a row has a
+    latency), its series named by ``name`` (default: the row's title); returns their paths."""
     out = Path(out_dir)
-    for file_name, draw in PLOTS.items():
+    plots = dict(PLOTS)
+    if any(r.latency_ms > 0 for r in rows):
+        plots[LATENCY_PLOT] = latency
+    for file_name, draw in plots.items():
         draw(rows, out / file_name, name)
-    return [out / file_name for file_name in PLOTS]
+    return [out / file_name for file_name in plots]

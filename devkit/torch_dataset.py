@@ -57,6 +57,9 @@ class CollabDatasetConfig:
     that many visible pixels (0 keeps every box: a box no camera of those agents sees cannot be
     detected, and training on it teaches hallucination). The Gaussian radius of a box is
     CenterNet's ``gaussian_radius`` of its footprint in cells, at least ``gaussian_min_radius``.
+    ``latency_ms`` > 0 adds each agent as it was Δ ms earlier (:meth:`CoUAVs.agent_before`:
+    its frames and pose at t − Δ) beside it as it is at t, for the neighbours' stale messages;
+    samples without a frame at t − Δ (a flight's first keyframes) are skipped, and counted.
     """
 
     image_size: tuple[int, int] | None = None
@@ -74,6 +77,7 @@ class CollabDatasetConfig:
     min_seen_pixels: int = 0
     gaussian_min_overlap: float = 0.7
     gaussian_min_radius: int = 2
+    latency_ms: float = 0.0
 
     def __post_init__(self) -> None:
         checks = {
@@ -93,6 +97,7 @@ class CollabDatasetConfig:
             "min_seen_pixels": self.min_seen_pixels >= 0,
             "gaussian_min_overlap": 0 < self.gaussian_min_overlap < 1,
             "gaussian_min_radius": self.gaussian_min_radius >= 0,
+            "latency_ms": self.latency_ms >= 0,
         }
         for key, ok in checks.items():
             if not ok:
@@ -128,6 +133,9 @@ class SampleEntry:
     box_pixels: (
         np.ndarray
     )  # <int64: A, n> most visible pixels of each box in one camera of each agent
+    stale_image_paths: tuple[tuple[str, ...], ...] = ()  # [A][V] at t − latency_ms, if any
+    stale_ego2global: np.ndarray | None = None  # <float64: A, 4, 4> at t − latency_ms
+    stale_tokens: tuple[tuple[str, ...], ...] = ()  # [A][V] sample_data tokens at t − latency_ms
 
 
 def _sample_entry(db: CoUAVs, token: str, cfg: CollabDatasetConfig) -> SampleEntry:
@@ -161,6 +169,21 @@ def _sample_entry(db: CoUAVs, token: str, cfg: CollabDatasetConfig) -> SampleEnt
         box_visibility=np.array([int(b.visibility_token) for b in boxes], dtype=np.int64),
         box_tokens=np.array([b.token for b in boxes], dtype=str),
         box_pixels=pixels,
+    )
+
+
+def _stale_entry(db: CoUAVs, entry: SampleEntry, latency_ms: float) -> SampleEntry | None:
+    """``entry`` with its agents as they were ``latency_ms`` before, None where one has no
+    frame then."""
+    agents = [db.agent_before(entry.sample_token, int(uav), latency_ms) for uav in entry.agent_ids]
+    if any(a is None for a in agents):
+        return None
+    views = [list(a.cameras.values()) for a in agents]
+    return replace(
+        entry,
+        stale_image_paths=tuple(tuple(str(v.image_path) for v in vs) for vs in views),
+        stale_ego2global=np.array([a.ego_to_global for a in agents]),
+        stale_tokens=tuple(tuple(v.sample_data_token for v in vs) for vs in views),
     )
 
 
@@ -230,7 +253,11 @@ class CollabDetectionDataset(Dataset):
       BEV frame (every kept annotation with its centre on the grid), ``gt_classes`` list of <int64: n>,
       ``gt_visibility`` list of <int64: n> (nuScenes visibility tokens 1..4), ``gt_tokens``
       list of lists of their sample_annotation tokens;
-    - ``sample_token``.
+    - ``sample_token``;
+    - with ``latency_ms`` > 0, each agent Δ ms earlier: ``stale_images`` (as ``images``),
+      ``stale_ego2global`` (noisy by the same draw as ``ego2global``) and
+      ``stale_ego2global_true``; ``skipped_samples`` counts the samples left out for lack of
+      a frame at t − Δ.
 
     Agent shuffling and localisation noise are drawn from
     ``np.random.default_rng(np.random.SeedSequence([seed, index]))`` (independent child streams),
@@ -270,6 +297,16 @@ class CollabDetectionDataset(Dataset):
             )
             self.config = replace(self.config, min_seen_pixels=0)
         self.entries = [_sample_entry(db, t, self.config) for t in tokens]
+        self.skipped_samples = 0
+        if self.config.latency_ms > 0:
+            stale = [_stale_entry(db, e, self.config.latency_ms) for e in self.entries]
+            self.entries = [e for e in stale if e is not None]
+            self.skipped_samples = len(stale) - len(self.entries)
+            if not self.entries:
+                raise DatasetError(
+                    f"{db.table_root}: no sample of split {split!r} has frames "
+                    f"{self.config.latency_ms:g} ms before it"
+                )
         self._target_cfg = TargetConfig(
             num_classes=len(self.config.classes),
             max_objects=self.config.max_objects,
@@ -293,13 +330,17 @@ class CollabDetectionDataset(Dataset):
         noise = rng.normal(size=(len(poses), 3)) * std  # [A, 3]
         return np.array([perturb_pose(p, *d) for p, d in zip(poses, noise, strict=True)])
 
-    def _images(self, entry: SampleEntry, order: np.ndarray) -> torch.Tensor:
-        """<float32: A, V, 3, H, W> RGB in [0, 1] of the agents in ``order``."""
+    def _images(self, entry: SampleEntry, order: np.ndarray) -> dict[str, torch.Tensor]:
+        """``images`` (and ``stale_images`` with a latency) of the agents in ``order``."""
+        out = {"images": self._decoded(entry.image_paths, order)}
+        if entry.stale_image_paths:
+            out["stale_images"] = self._decoded(entry.stale_image_paths, order)
+        return out
+
+    def _decoded(self, paths: tuple[tuple[str, ...], ...], order: np.ndarray) -> torch.Tensor:
+        """<float32: A, V, 3, H, W> RGB in [0, 1] of ``paths`` [A][V] of the agents in ``order``."""
         pictures = np.array(
-            [
-                [read_resized(p, self._decode_flag, self.image_size) for p in entry.image_paths[a]]
-                for a in order
-            ]
+            [[read_resized(p, self._decode_flag, self.image_size) for p in paths[a]] for a in order]
         )  # [A, V, H, W, 3] uint8
         channels_first = torch.from_numpy(pictures).permute(0, 1, 4, 2, 3).contiguous()
         return channels_first.float().div_(255.0)
@@ -331,7 +372,7 @@ class CollabDetectionDataset(Dataset):
 
     def __getitem__(self, index: int) -> dict[str, Any]:
         item, order = self._item(index)
-        return {"images": self._images(self.entries[index], order), **item}
+        return {**self._images(self.entries[index], order), **item}
 
     def without_images(self, index: int) -> dict[str, Any]:
         """Item ``index`` without its ``images`` (no file is decoded): the same agents, poses,
@@ -342,7 +383,7 @@ class CollabDetectionDataset(Dataset):
         """Item ``index`` with every agent in the sample's order (``shuffle_agents`` and
         ``max_agents`` ignored): what a per-agent feature cache encodes."""
         item, order = self._item(index, every_agent=True)
-        return {"images": self._images(self.entries[index], order), **item}
+        return {**self._images(self.entries[index], order), **item}
 
     def _item(self, index: int, every_agent: bool = False) -> tuple[dict[str, Any], np.ndarray]:
         """Every field of item ``index`` but the images, and the agents' order."""
@@ -368,6 +409,11 @@ class CollabDetectionDataset(Dataset):
             "agent_ids": torch.from_numpy(entry.agent_ids[order]),
             "sample_token": entry.sample_token,
         }
+        if entry.stale_ego2global is not None:
+            stale = entry.stale_ego2global[order]
+            noisy = self._noisy_poses(stale, np.random.default_rng(noise_seq))  # the same draw
+            item["stale_ego2global"] = torch.from_numpy(noisy.astype(np.float32))
+            item["stale_ego2global_true"] = torch.from_numpy(stale.astype(np.float32))
         item.update(self._targets(entry, order))
         return item, order
 

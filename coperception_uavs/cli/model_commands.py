@@ -169,9 +169,15 @@ def evaluate(checkpoints, data, out, split, sweep, device, version, layout=None)
             on_progress=on_progress,
         )
     print(evaluation.summary_table(rows))
+    if sweep.latency_ms:
+        from model.scoring.latency import latency_report
+
+        print(latency_report(rows))
+    plots = "tradeoff.png, multiround.png, locnoise.png"
+    plots += ", latency.png" if sweep.latency_ms and max(sweep.latency_ms) > 0 else ""
     print(
-        f"results: {Path(out) / 'results.json'} (table.md, tradeoff.png, multiround.png, "
-        f"locnoise.png beside it; predictions under {Path(out) / 'predictions'})"
+        f"results: {Path(out) / 'results.json'} (table.md, {plots} beside it; "
+        f"predictions under {Path(out) / 'predictions'})"
     )
     return rows
 
@@ -188,10 +194,12 @@ def _selection(args: argparse.Namespace) -> tuple[str | None, float | None]:
 def cmd_evaluate(args: argparse.Namespace) -> int:
     check_output_folder(args.out)
     from model.scoring import evaluation
+    from model.scoring.latency import check_latencies
 
     defaults = evaluation.Sweep()
     selection, threshold = _selection(args)
     layout = dataset_layout(args.data, args.version, args.layout)
+    check_latencies(args.latency_ms or (), args.data, args.version, layout)
     sweep = evaluation.Sweep(
         budgets=args.budgets or defaults.budgets,
         rounds=args.rounds or defaults.rounds,
@@ -201,6 +209,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         threshold=threshold,
         predictions=args.predictions,
         blind_ego=args.blind_ego,
+        latency_ms=args.latency_ms or (),
     )
     evaluate(
         args.checkpoint, args.data, args.out, args.split, sweep, args.device, args.version, layout
@@ -251,6 +260,15 @@ def add_evaluate(sub) -> None:
         action="store_true",
         help="every setting with each ego's own cameras dropped (its features 0): what it "
         "detects came through its neighbours' messages; rows carry blind_ego",
+    )
+    p.add_argument(
+        "--latency-ms",
+        type=number_list(float, 0.0),
+        default=None,
+        metavar="MS",
+        help="ages of the neighbours' messages to sweep, e.g. 0,100,200,400: each neighbour "
+        "sends from its frame and pose MS ms before the ego's (needs sweeps or a sample "
+        "interval that MS is a multiple of); rows carry latency_ms, latency.png plots them",
     )
     p.add_argument(
         "--no-smoothing-sweep",

@@ -40,7 +40,9 @@ class ResultRow:
     fractions in [0, 1] (NaN without GT). ``blind_ego``: every ego detected with its own cameras
     dropped (only its neighbours' messages could find a box). ``extras``: further per-row measurements (the paper
     benchmark's recall split); ``test_set``: which of several test sets the row was scored on
-    (empty: the only one).
+    (empty: the only one). ``latency_ms``: the age of every neighbour's message (its frame and
+    pose Δ ms before the ego's; 0: none), the samples without a frame then left out and counted
+    in ``extras["latency_skipped_samples"]``.
     """
 
     method: str
@@ -64,6 +66,7 @@ class ResultRow:
     test_set: str = ""
     honest_log2_bytes: float = 0.0
     blind_ego: bool = False
+    latency_ms: float = 0.0
 
     @property
     def title(self) -> str:
@@ -123,6 +126,7 @@ def row_order(row: ResultRow, *, by_noise: bool = True) -> tuple:
         row.variant,
         row.run,
         row.loc_noise_m if by_noise else 0.0,
+        row.latency_ms,
         row.rounds,
         not row.smoothing,
         row.budget,
@@ -141,11 +145,12 @@ def headline(row: ResultRow) -> bool:
 
 
 def table3_setting(row: ResultRow) -> bool:
-    """The paper's Table 3 setting: one round, no localisation noise, the Gaussian filter on
-    where it applies, on the headline test set (ablation variants included)."""
+    """The paper's Table 3 setting: one round, no localisation noise, no latency, the Gaussian
+    filter on where it applies, on the headline test set (ablation variants included)."""
     return (
         row.rounds == 1
         and row.loc_noise_m == 0
+        and row.latency_ms == 0
         and (row.smoothing or not row.budgeted)
         and headline(row)
     )

@@ -98,6 +98,7 @@ AP30 = Column("AP@0.3", "---:", lambda r: percent(r.ap30))
 AP50 = Column("AP@0.5", "---:", lambda r: percent(r.ap50))
 AP50_CI = Column("95 % CI", "---", ap_interval)
 AP70 = Column("AP@0.7", "---:", lambda r: percent(r.ap70))
+LATENCY = Column("Latency (ms)", "---:", lambda r: f"{r.latency_ms:g}")
 
 #: ``cpuav evaluate``'s table.md and printed table: every setting spelled out, honest bytes
 #: in bytes.
@@ -150,11 +151,15 @@ DOC_COLUMNS = (
 
 def format_table(rows: Sequence[ResultRow]) -> str:
     """``cpuav evaluate``'s Markdown table, one line per row in the given order: every row says
-    its budget, rounds, filter, selection and noise; communication per frame in the paper's
-    log2 bytes and in honest bytes; AP in percent (results.json keeps fractions). A method
-    evaluated from several runs is named with its run (:func:`model.results.rows.naming`)."""
+    its budget, rounds, filter, selection and noise (and the age of the neighbours' messages
+    where a row has one); communication per frame in the paper's log2 bytes and in honest
+    bytes; AP in percent (results.json keeps fractions). A method evaluated from several runs
+    is named with its run (:func:`model.results.rows.naming`)."""
     method = Column("Method", "---", naming(rows))
-    return rows_table((method, *EVALUATE_COLUMNS[1:]), rows)
+    columns = [method, *EVALUATE_COLUMNS[1:]]
+    if any(r.latency_ms > 0 for r in rows):  # after the noise: the age of the messages
+        columns.insert(columns.index(EVALUATE_COLUMNS[5]) + 1, LATENCY)
+    return rows_table(columns, rows)
 
 
 def breakdown_table(rows: Sequence[ResultRow], group: str, *, titles: bool, gt: bool) -> str:

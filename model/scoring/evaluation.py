@@ -45,6 +45,7 @@ from model.results.tables import format_table
 from model.runtime.checkpoint import LATEST
 from model.runtime.data import CachedFeatures
 from model.scoring.infer import SamplePrediction, Setting, load_detector, predict
+from model.scoring.latency import check_latencies
 
 DEFAULT_ROUNDS = (1, 2, 3)
 DEFAULT_LOC_NOISE = (0.0, 0.2, 0.4, 0.6)
@@ -55,7 +56,9 @@ DEFAULT_LOC_NOISE = (0.0, 0.2, 0.4, 0.6)
 class Sweep:
     """What to sweep. ``selection``/``threshold`` None: each checkpoint's ``model.comm``. The
     default setting (the one predictions file by default) is the largest budget, one round,
-    no noise. ``blind_ego``: every setting with each ego's own cameras dropped."""
+    no noise. ``blind_ego``: every setting with each ego's own cameras dropped.
+    ``latency_ms``: the default setting again at each age of the neighbours' messages
+    (:mod:`model.scoring.latency`)."""
 
     budgets: tuple[float, ...] = DEFAULT_BUDGETS
     rounds: tuple[int, ...] = DEFAULT_ROUNDS
@@ -65,6 +68,7 @@ class Sweep:
     threshold: float | None = None
     predictions: str = "default"
     blind_ego: bool = False
+    latency_ms: tuple[float, ...] = ()
 
 
 def _base_setting(spec: MethodSpec, sweep: Sweep, comm: CommConfig) -> Setting:
@@ -95,6 +99,7 @@ def settings(spec: MethodSpec, sweep: Sweep, comm: CommConfig) -> list[Setting]:
         if sweep.smoothing_off and comm.smoothing:
             out += [replace(base, budget=b, smoothing=False) for b in sweep.budgets]
     out += [replace(base, loc_noise_m=n) for n in sweep.loc_noise]
+    out += [replace(base, latency_ms=d) for d in sweep.latency_ms]
     if spec.budgeted:
         out += [replace(base, budget=0.0, rounds=r) for r in sweep.rounds]
     elif spec.sends == "nothing":
@@ -216,6 +221,7 @@ def make_row(
         threshold=setting.threshold,
         loc_noise_m=setting.loc_noise_m,
         blind_ego=setting.blind_ego,
+        latency_ms=setting.latency_ms,
         paper_log2_bytes=log2_bytes(paper),
         honest_bytes=honest,
         honest_log2_bytes=log2_bytes(honest),
@@ -364,6 +370,7 @@ def evaluate_checkpoints(
     torch_device = resolve_device(device)
     out = Path(out_dir)
     layout = layouts.of_dataset(data, version, layout)[0]
+    check_latencies(sweep.latency_ms, data, version, layout)
     tags = flight_tags(data, version, layout)
     loaded = [load_detector(path, torch_device) for path in checkpoints]
     plan = [
@@ -371,7 +378,8 @@ def evaluate_checkpoints(
         for label, (detector, cfg) in zip(run_labels(checkpoints), loaded, strict=True)
         for s in settings(method(cfg.model.method), sweep, cfg.model.comm)
     ]
-    total, done = len(plan) * split_size(data, split, version, layout), [0]
+    size = split_size(data, split, version, layout)
+    total, done = len(plan) * size, [0]
 
     def tick() -> None:
         done[0] += 1
@@ -398,6 +406,10 @@ def evaluate_checkpoints(
             features=caches[label],
         )
         row, predictions = score(stream, tags, cfg.model.method, setting, run=label, on_sample=tick)
+        if setting.latency_ms:
+            row = replace(
+                row, extras={**row.extras, "latency_skipped_samples": size - len(predictions)}
+            )
         rows.append(row)
         default = _base_setting(method(cfg.model.method), sweep, cfg.model.comm)
         if sweep.predictions == "all" or (sweep.predictions == "default" and setting == default):

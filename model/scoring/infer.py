@@ -23,7 +23,7 @@ from devkit.targets import Detections
 from devkit.torch_dataset import CollabDetectionDataset, collate
 from model.communication.messages import CommStats
 from model.config import HeadConfig, RunConfig
-from model.encoding.inputs import CommPlan
+from model.encoding.inputs import INPUT_KEYS, AgentInputs, CommPlan, batch_inputs
 from model.heads.decoder import postprocess
 from model.methods.detector import CollaborativeDetector
 from model.methods.late_fusion import BoxMessage
@@ -38,7 +38,9 @@ class Setting:
     off, the selection rule (``topk``, or ``threshold`` with its ``threshold``: see
     :func:`model.methods.registry.plan_for_budget`), localisation-noise std (metres on x and y;
     ``loc_noise_deg`` on yaw), and ``blind_ego``: each ego detects with its own cameras dropped
-    (:func:`model.runtime.data.blinded`), so only what its neighbours sent can find a box."""
+    (:func:`model.runtime.data.blinded`), so only what its neighbours sent can find a box.
+    ``latency_ms``: every neighbour's message is made from its frame and pose Δ ms before the
+    sample, while each ego and its GT stay at t (:func:`detect_stale`)."""
 
     budget: float = 1.0
     rounds: int = 1
@@ -48,6 +50,7 @@ class Setting:
     selection: str = "topk"
     threshold: float | None = None
     blind_ego: bool = False
+    latency_ms: float = 0.0
 
     @property
     def slug(self) -> str:
@@ -55,7 +58,9 @@ class Setting:
         rule = "topk" if self.selection == "topk" else f"thr{self.threshold:g}"
         filter_ = "filter" if self.smoothing else "nofilter"
         blind = "-blind" if self.blind_ego else ""
-        return f"b{self.budget:g}-r{self.rounds}-{filter_}-{rule}-n{self.loc_noise_m:g}{blind}"
+        late = f"-l{self.latency_ms:g}" if self.latency_ms else ""
+        slug = f"b{self.budget:g}-r{self.rounds}-{filter_}-{rule}-n{self.loc_noise_m:g}"
+        return f"{slug}{blind}{late}"
 
 
 @dataclass
@@ -100,7 +105,9 @@ def predict(
     on_sample: Callable[[], None] | None = None,
 ) -> Iterator[SamplePrediction]:
     """Detections of every sample of ``split`` under ``setting`` (in dataset order); F⁽⁰⁾ from
-    ``features`` (default: the detector's encoder on the images)."""
+    ``features`` (default: the detector's encoder on the images; always the encoder with a
+    latency, whose stale frames no cache holds). With a latency, the samples without frames
+    Δ before them are left out (:class:`CollabDetectionDataset`'s ``skipped_samples``)."""
     if setting.blind_ego and not spec_of(detector).shareable_features:
         raise UserError(
             f"--blind-ego: {detector.cfg.method} lifts every agent's images into each ego's "
@@ -113,8 +120,10 @@ def predict(
         min_seen_pixels=0,  # every box is scored, seen by a camera or not
         loc_noise_std_m=setting.loc_noise_m,
         loc_noise_std_deg=setting.loc_noise_deg,
+        latency_ms=setting.latency_ms,
     )
-    source = features if features is not None else EncoderFeatures()
+    stale = setting.latency_ms > 0
+    source = features if features is not None and not stale else EncoderFeatures()
     dataset = CollabDetectionDataset(data, split, data_cfg, version=version, layout=layout)
     items = source.dataset(dataset, detector, device)
     loader = DataLoader(items, batch_size=1, collate_fn=collate, num_workers=workers)
@@ -127,11 +136,15 @@ def predict(
     with torch.inference_mode():
         for batch in loader:
             poses = batch["ego2global"][0].to(device)
-            features = source.features(detector, batch, 0, device)
-            if setting.blind_ego:
-                detections, comm = detect_blind(detector, features, poses, plan, head)
+            if stale:
+                fresh, before = (i.to(device) for i in stale_inputs(batch))
+                detections, comm = detect_stale(
+                    detector, fresh, before, plan, head, setting.blind_ego
+                )
             else:
-                detections, comm = detect(detector, features, poses, plan, head)
+                features = source.features(detector, batch, 0, device)
+                detect_all = detect_blind if setting.blind_ego else detect
+                detections, comm = detect_all(detector, features, poses, plan, head)
             yield SamplePrediction(
                 sample_token=batch["sample_token"][0],
                 agent_ids=batch["agent_ids"][0].tolist(),
@@ -178,6 +191,50 @@ def detect_blind(
     comm: list[CommStats | BoxMessage] = []
     for agent in range(len(features)):
         boxes, sent = detect(detector, blinded(features, agent), ego2global, plan, head)
+        detections.append(boxes[agent])
+        comm += [message for message in sent if message.receiver == agent]
+    return detections, comm
+
+
+def stale_inputs(batch: dict) -> tuple[AgentInputs, AgentInputs]:
+    """The agents of the first sample of a collated batch at t and at t − Δ (``stale_images``
+    and ``stale_ego2global``; the same cameras and calibration)."""
+    (fresh,) = batch_inputs({k: batch[k][:1] for k in INPUT_KEYS})
+    stale = replace(fresh, images=batch["stale_images"][0], ego2global=batch["stale_ego2global"][0])
+    return fresh, stale
+
+
+def detect_stale(
+    detector: CollaborativeDetector,
+    fresh: AgentInputs,
+    stale: AgentInputs,
+    plan: CommPlan,
+    head: HeadConfig,
+    blind_ego: bool = False,
+) -> tuple[list[Detections], list[CommStats | BoxMessage]]:
+    """Every ego's boxes when its neighbours' messages are Δ old: ego a's pass has its own
+    images and pose at t (``fresh``) and every other agent's at t − Δ (``stale``): their
+    features encoded from their earlier images, warped with their earlier poses (late fusion:
+    their boxes detected then). Ego a's boxes, and the messages it received in that pass;
+    ``blind_ego``: its own features 0 in its pass."""
+    shareable = spec_of(detector).shareable_features
+    if shareable:
+        now, before = detector.encode(fresh), detector.encode(stale)
+    detections: list[Detections] = []
+    comm: list[CommStats | BoxMessage] = []
+    for agent in range(fresh.num_agents):
+        poses = stale.ego2global.clone()
+        poses[agent] = fresh.ego2global[agent]
+        if shareable:
+            features = before.clone()
+            features[agent] = now[agent]
+        else:  # early fusion lifts every agent's images into the ego's grid: encode per ego
+            images = stale.images.clone()
+            images[agent] = fresh.images[agent]
+            features = detector.encode(replace(fresh, images=images, ego2global=poses))
+        if blind_ego:
+            features = blinded(features, agent)
+        boxes, sent = detect(detector, features, poses, plan, head)
         detections.append(boxes[agent])
         comm += [message for message in sent if message.receiver == agent]
     return detections, comm

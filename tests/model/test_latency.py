@@ -1,0 +1,231 @@
+"""The latency axis (``cpuav evaluate --latency-ms``): each neighbour's message made from its
+frame and pose Δ before the sample, the ego and its GT at t; on a tiny dataset with sweeps."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from coperception_uavs.core import config
+from coperception_uavs.core.errors import UserError
+from devkit.dataset import CoUAVs
+from devkit.torch_dataset import CollabDatasetConfig, CollabDetectionDataset, read_resized
+from model.config import GridConfig, HeadConfig
+from model.encoding.inputs import AgentInputs
+from model.methods.registry import build_detector, plan_for_budget
+from model.results.rows import read_results
+from model.scoring.infer import detect, detect_stale
+from model.scoring.latency import check_latencies
+from model.training import train
+from tests.conftest import TINY_OVERRIDES, TINY_SEED
+from tests.model.conftest import random_inputs, small_model_config, small_run_config
+
+#: Frames 100 ms apart at the tiny preset's 0.5 s sample interval.
+SWEEPS = 4
+FRAME_MS = 100
+
+
+@pytest.fixture(scope="module")
+def sweeps_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from generator.run import pipeline
+
+    cfg = config.resolve("tiny", overrides=(*TINY_OVERRIDES, f"dataset.sweeps_per_sample={SWEEPS}"))
+    root = tmp_path_factory.mktemp("sweeps") / "dataroot"
+    pipeline.generate(cfg, seed=TINY_SEED, out=root, workers=1)
+    return root
+
+
+def _tables(root: Path) -> dict[str, dict[str, dict]]:
+    """sample_data and ego_pose records by token, read from the JSON files themselves."""
+    (folder,) = [p for p in root.iterdir() if (p / "sample_data.json").is_file()]
+    return {
+        name: {r["token"]: r for r in json.loads((folder / f"{name}.json").read_text())}
+        for name in ("sample_data", "ego_pose")
+    }
+
+
+def _earlier(tables: dict, sd_token: str, steps: int) -> dict | None:
+    """The sample_data ``steps`` frames before ``sd_token`` along its prev chain."""
+    sd = tables["sample_data"][sd_token]
+    for _ in range(steps):
+        if not sd["prev"]:
+            return None
+        sd = tables["sample_data"][sd["prev"]]
+    return sd
+
+
+def test_agent_before_is_the_frame_and_pose_latency_ms_earlier(sweeps_root: Path) -> None:
+    db = CoUAVs(sweeps_root)
+    tables = _tables(sweeps_root)
+    assert db.frame_period_ms() == FRAME_MS
+    checked = 0
+    for scene in db.split("val"):
+        first, *later = db.samples(scene)
+        assert db.agent_before(first, 0, FRAME_MS) is None  # no sweep before a flight
+        for token in later:
+            for agent in db.agents(token):
+                now = db.agent_before(token, agent.uav, 0)
+                assert {d: v.sample_data_token for d, v in now.cameras.items()} == {
+                    d: v.sample_data_token for d, v in agent.cameras.items()
+                }
+                assert db.agent_before(token, agent.uav, 150) is None  # between frames
+                for steps in (1, 2, 4, 5):  # the sweeps, then the keyframe before
+                    then = db.agent_before(token, agent.uav, steps * FRAME_MS)
+                    for direction, view in agent.cameras.items():
+                        want = _earlier(tables, view.sample_data_token, steps)
+                        got = tables["sample_data"][then.cameras[direction].sample_data_token]
+                        assert got["token"] == want["token"]
+                        now_us = tables["sample_data"][view.sample_data_token]["timestamp"]
+                        assert now_us - got["timestamp"] == steps * FRAME_MS * 1000
+                        assert then.cameras[direction].image_path.name == Path(got["filename"]).name
+                    pose = tables["ego_pose"][want["ego_pose_token"]]
+                    np.testing.assert_allclose(then.ego_to_global[:3, 3], pose["translation"])
+                    checked += 1
+    assert checked > 0
+
+
+def test_the_dataset_gives_each_agent_at_t_and_at_t_minus_latency(sweeps_root: Path) -> None:
+    cfg = CollabDatasetConfig(image_size=(48, 96), grid_range_m=64.0, grid_m_per_cell=4.0)
+    plain = CollabDetectionDataset(sweeps_root, "val", cfg)
+    late = CollabDetectionDataset(sweeps_root, "val", replace(cfg, latency_ms=2 * FRAME_MS))
+    flights = len(CoUAVs(sweeps_root).split("val"))
+    assert late.skipped_samples == flights and len(late) == len(plain) - flights
+    assert plain.skipped_samples == 0 and "stale_images" not in plain[0]
+    tables = _tables(sweeps_root)
+    db = CoUAVs(sweeps_root)
+    by_token = {e.sample_token: i for i, e in enumerate(plain.entries)}
+    for index, entry in enumerate(late.entries):
+        item, fresh = late[index], plain[by_token[entry.sample_token]]
+        for key in ("images", "ego2global", "ego2global_true", "heatmap"):
+            assert torch.equal(item[key], fresh[key]), key  # the ego and its GT stay at t
+        keyframes = [list(a.cameras.values()) for a in db.agents(entry.sample_token)]
+        for agent, views in enumerate(entry.stale_tokens):
+            for view, token in enumerate(views):
+                sd = tables["sample_data"][token]
+                now = tables["sample_data"][keyframes[agent][view].sample_data_token]
+                assert now["timestamp"] - sd["timestamp"] == 2 * FRAME_MS * 1000
+                assert sd["filename"].startswith("sweeps/") and not sd["is_key_frame"]
+                path = entry.stale_image_paths[agent][view]
+                assert Path(path).name == Path(sd["filename"]).name
+                picture = read_resized(path, late._decode_flag, late.image_size)
+                expected = torch.from_numpy(picture).permute(2, 0, 1).float() / 255.0
+                assert torch.equal(item["stale_images"][agent, view], expected)
+            pose = tables["ego_pose"][tables["sample_data"][views[0]]["ego_pose_token"]]
+            stale = item["stale_ego2global_true"][agent].double().numpy()
+            np.testing.assert_allclose(stale[:3, 3], pose["translation"], atol=1e-3)
+            assert not np.allclose(stale, item["ego2global_true"][agent].double().numpy())
+            assert torch.equal(
+                item["stale_ego2global"][agent], item["stale_ego2global_true"][agent]
+            )
+
+
+@pytest.mark.parametrize(
+    "name", ["no_collab", "where2comm", "late_fusion", "v2xvit", "early_fusion"]
+)
+def test_stale_neighbours_equal_to_fresh_ones_change_nothing(name: str) -> None:
+    torch.manual_seed(0)
+    detector = build_detector(small_model_config(name)).eval()
+    inputs = random_inputs(agents=3)
+    head = replace(detector.cfg.head, score_threshold=0.0, max_detections=20)
+    plan = plan_for_budget(detector, 1.0, 1)
+    with torch.no_grad():
+        want, want_comm = detect(detector, detector.encode(inputs), inputs.ego2global, plan, head)
+        got, got_comm = detect_stale(detector, inputs, inputs, plan, head)
+    for a, b in zip(want, got, strict=True):
+        for field, value in a._asdict().items():
+            assert torch.equal(getattr(b, field), value), field
+    assert sorted((c.sender, c.receiver) for c in got_comm) == sorted(
+        (c.sender, c.receiver) for c in want_comm
+    )
+
+
+@pytest.mark.parametrize("name", ["where2comm", "late_fusion"])
+def test_an_ego_hears_its_neighbours_stale_frames_and_sees_its_own_fresh(name: str) -> None:
+    torch.manual_seed(0)
+    detector = build_detector(small_model_config(name)).eval()
+    if name == "where2comm":
+        detector.fusion.neighbour_logit.data.zero_()  # the neighbours weigh in fully
+    fresh = random_inputs(agents=2, seed=1)
+    stale = random_inputs(agents=2, seed=2)
+    stale = replace(stale, ego2global=fresh.ego2global + 0.0)
+    head = replace(detector.cfg.head, score_threshold=0.0, max_detections=20)
+    plan = plan_for_budget(detector, 1.0, 1)
+
+    def ego0(old: AgentInputs) -> torch.Tensor:
+        return detect_stale(detector, fresh, old, plan, head)[0][0].scores
+
+    other_own = replace(
+        stale, images=torch.cat([torch.rand_like(stale.images[:1]), stale.images[1:]])
+    )
+    other_neighbour = replace(
+        stale, images=torch.cat([stale.images[:1], torch.rand_like(stale.images[1:])])
+    )
+    with torch.no_grad():
+        base = ego0(stale)
+        assert torch.equal(ego0(other_own), base)  # its own frame is the one at t
+        assert not torch.equal(ego0(other_neighbour), base)  # its neighbour's is the earlier one
+
+
+@pytest.fixture(scope="module")
+def checkpoint(sweeps_root: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    cfg = small_run_config("where2comm", steps=2)
+    head = HeadConfig(head_channels=16, max_detections=20, score_threshold=0.0)
+    grid = GridConfig(range_m=64.0, m_per_cell=4.0)
+    cfg = replace(cfg, model=replace(cfg.model, head=head, grid=grid))
+    run = tmp_path_factory.mktemp("run") / "w2c"
+    return train.train(sweeps_root, run, cfg, device="cpu").run_dir
+
+
+def _evaluate(root: Path, checkpoint: Path, out: Path, *extra: str) -> int:
+    from coperception_uavs import cli
+
+    args = ["evaluate", "--data", str(root), "--checkpoint", str(checkpoint), "--out", str(out)]
+    args += ["--split", "val", "--budgets", "1", "--rounds", "1", "--loc-noise", "0"]
+    return cli.main([*args, "--no-smoothing-sweep", "--device", "cpu", *extra])
+
+
+def test_cpuav_evaluate_sweeps_the_latency(
+    sweeps_root: Path, checkpoint: Path, tmp_path: Path, capsys
+) -> None:
+    assert _evaluate(sweeps_root, checkpoint, tmp_path / "plain") == 0
+    assert _evaluate(sweeps_root, checkpoint, tmp_path / "late", "--latency-ms", "0,100,400") == 0
+    printed = capsys.readouterr().out
+    assert "Latency (ms)" in printed
+    plain = read_results(tmp_path / "plain" / "results.json")  # budget 1 and the 0 control
+    rows = read_results(tmp_path / "late" / "results.json")
+    assert [r.to_dict() for r in rows if r.latency_ms == 0] == [r.to_dict() for r in plain]
+    (full,) = [r for r in plain if r.budget == 1.0]
+    late = [r for r in rows if r.latency_ms > 0]
+    assert [(r.latency_ms, r.budget) for r in late] == [(100.0, 1.0), (400.0, 1.0)]
+    flights = len(CoUAVs(sweeps_root).split("val"))
+    agents = 2
+    assert f"latency 400 ms: {flights} sample(s) left out" in printed
+    for row in late:
+        assert row.extras["latency_skipped_samples"] == flights
+        assert row.num_frames == full.num_frames - flights * agents
+    assert (tmp_path / "late" / "latency.png").stat().st_size > 0
+    assert not (tmp_path / "plain" / "latency.png").exists()
+
+
+@pytest.mark.parametrize("latency", ["150", "-100"])
+def test_a_latency_without_a_frame_then_is_refused_before_any_work(
+    sweeps_root: Path, tmp_path: Path, capsys, latency: str
+) -> None:
+    out = tmp_path / "out"
+    missing = tmp_path / "no-such-checkpoint"  # refused before any checkpoint is read
+    assert _evaluate(sweeps_root, missing, out, f"--latency-ms={latency}") == 2
+    line = capsys.readouterr().err.strip()
+    assert "\n" not in line and "latency-ms" in line and not out.exists()
+
+
+def test_a_dataset_without_sweeps_has_only_its_sample_interval(tiny_dataset: Path) -> None:
+    with pytest.raises(UserError, match="a frame every 500 ms"):
+        check_latencies((0.0, 100.0), tiny_dataset)
+    check_latencies((0.0, 500.0, 1000.0), tiny_dataset)  # keyframes: multiples of the interval
+    with pytest.raises(UserError, match=">= 0"):
+        check_latencies((-100.0,), tiny_dataset)
