@@ -45,7 +45,7 @@ from model.results.tables import format_table
 from model.runtime.checkpoint import LATEST
 from model.runtime.data import CachedFeatures
 from model.scoring.infer import SamplePrediction, Setting, load_detector, predict
-from model.scoring.latency import check_latencies
+from model.scoring.latency import check_latencies, moving_displacement
 
 DEFAULT_ROUNDS = (1, 2, 3)
 DEFAULT_LOC_NOISE = (0.0, 0.2, 0.4, 0.6)
@@ -407,9 +407,9 @@ def evaluate_checkpoints(
         )
         row, predictions = score(stream, tags, cfg.model.method, setting, run=label, on_sample=tick)
         if setting.latency_ms:
-            row = replace(
-                row, extras={**row.extras, "latency_skipped_samples": size - len(predictions)}
-            )
+            late = {"latency_skipped_samples": size - len(predictions)}
+            late |= moving_displacement(data, split, setting.latency_ms, version, layout)
+            row = replace(row, extras={**row.extras, **late})
         rows.append(row)
         default = _base_setting(method(cfg.model.method), sweep, cfg.model.comm)
         if sweep.predictions == "all" or (sweep.predictions == "default" and setting == default):

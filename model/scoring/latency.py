@@ -12,8 +12,11 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
+import numpy as np
+
 from coperception_uavs.core.errors import UserError
 from devkit.dataset import FRAME_TOLERANCE_MS, CoUAVs
+from devkit.latency import moving_displacements
 from model.results.rows import ResultRow, ordered
 from model.results.tables import format_table
 
@@ -50,6 +53,26 @@ def _multiple(latency_ms: float, period_ms: float) -> bool:
     return abs(latency_ms - round(latency_ms / period_ms) * period_ms) <= FRAME_TOLERANCE_MS
 
 
+def moving_displacement(
+    data: str | Path,
+    split: str,
+    latency_ms: float,
+    version: str | None = None,
+    layout: str | None = None,
+) -> dict[str, float]:
+    """What a latency costs in space on ``split``: the moving vehicles counted, and the mean and
+    the largest distance (m) each travelled in the Δ before a sample
+    (:func:`devkit.latency.moving_displacements`; NaN without any)."""
+    db = CoUAVs(data, version, layout=layout)
+    tokens = [t for scene in db.split(split) for t in db.samples(scene)]
+    metres = moving_displacements(db, tokens, latency_ms)
+    return {
+        "moving_vehicles": len(metres),
+        "moving_displacement_mean_m": float(np.mean(metres)) if len(metres) else float("nan"),
+        "moving_displacement_max_m": float(np.max(metres)) if len(metres) else float("nan"),
+    }
+
+
 def latency_rows(rows: Sequence[ResultRow]) -> list[ResultRow]:
     """Each run's rows at its default setting (its largest budget, one round, the filter on
     where it applies, no noise) at every latency, by method then latency."""
@@ -64,12 +87,19 @@ def latency_rows(rows: Sequence[ResultRow]) -> list[ResultRow]:
 
 def latency_report(rows: Sequence[ResultRow]) -> str:
     """What ``cpuav evaluate --latency-ms`` prints beside its table: AP against latency, and
-    how many samples each latency left out."""
+    for each latency the samples it left out and how far the moving vehicles travelled in it."""
     chosen = latency_rows(rows)
-    skipped = {r.latency_ms: r.extras.get("latency_skipped_samples", 0) for r in chosen}
+    extras = {r.latency_ms: r.extras for r in chosen if r.latency_ms > 0}
     lines = [
-        f"latency {ms:g} ms: {int(n)} sample(s) left out (no frame {ms:g} ms before them)"
-        for ms, n in sorted(skipped.items())
-        if ms > 0
+        f"latency {ms:g} ms: {int(e['latency_skipped_samples'])} sample(s) left out (no frame "
+        f"{ms:g} ms before them); {int(e['moving_vehicles'])} moving vehicles travelled "
+        f"{_metres(e['moving_displacement_mean_m'])} on average in it, at most "
+        f"{_metres(e['moving_displacement_max_m'])}"
+        for ms, e in sorted(extras.items())
     ]
     return "\n".join([format_table(chosen), *lines])
+
+
+def _metres(value: float | None) -> str:
+    """A distance of the extras (None where results.json stored a NaN)."""
+    return "–" if value is None or value != value else f"{value:.2f} m"

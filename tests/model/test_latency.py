@@ -14,6 +14,7 @@ import torch
 from coperception_uavs.core import config
 from coperception_uavs.core.errors import UserError
 from devkit.dataset import CoUAVs
+from devkit.latency import moving_displacements
 from devkit.torch_dataset import CollabDatasetConfig, CollabDetectionDataset, read_resized
 from model.config import GridConfig, HeadConfig
 from model.encoding.inputs import AgentInputs
@@ -45,7 +46,7 @@ def _tables(root: Path) -> dict[str, dict[str, dict]]:
     (folder,) = [p for p in root.iterdir() if (p / "sample_data.json").is_file()]
     return {
         name: {r["token"]: r for r in json.loads((folder / f"{name}.json").read_text())}
-        for name in ("sample_data", "ego_pose")
+        for name in ("sample_data", "ego_pose", "sample", "sample_annotation", "attribute")
     }
 
 
@@ -171,6 +172,41 @@ def test_an_ego_hears_its_neighbours_stale_frames_and_sees_its_own_fresh(name: s
         assert not torch.equal(ego0(other_neighbour), base)  # its neighbour's is the earlier one
 
 
+def _displacements_from_the_tables(tables: dict, samples: list[str], latency_ms: float) -> list:
+    """Each moving vehicle's distance from its centre latency_ms earlier, by np.interp over its
+    instance's annotations sorted by time."""
+    moving = {t for t, a in tables["attribute"].items() if a["name"] == "vehicle.moving"}
+    tracks: dict[str, list[tuple[int, list[float]]]] = {}
+    for ann in tables["sample_annotation"].values():
+        time = tables["sample"][ann["sample_token"]]["timestamp"]
+        tracks.setdefault(ann["instance_token"], []).append((time, ann["translation"]))
+    out = []
+    for token in samples:
+        now = tables["sample"][token]["timestamp"]
+        for ann in tables["sample_annotation"].values():
+            if ann["sample_token"] != token or not moving & set(ann["attribute_tokens"]):
+                continue
+            track = sorted(tracks[ann["instance_token"]])
+            times = np.array([t for t, _ in track], dtype=float)
+            then = now - latency_ms * 1000
+            if then < times[0]:
+                continue
+            centre = [np.interp(then, times, [c[k] for _, c in track]) for k in range(3)]
+            out.append(float(np.linalg.norm(np.subtract(ann["translation"], centre))))
+    return out
+
+
+@pytest.mark.parametrize("latency_ms", [100, 200, 500, 1000])
+def test_moving_vehicles_travel_what_their_tracks_say(sweeps_root: Path, latency_ms: int) -> None:
+    db = CoUAVs(sweeps_root)
+    tables = _tables(sweeps_root)
+    samples = [t for scene in db.split("train") for t in db.samples(scene)]
+    got = moving_displacements(db, samples, latency_ms)
+    want = _displacements_from_the_tables(tables, samples, latency_ms)
+    assert len(want) > 0 and max(want) > 0
+    np.testing.assert_allclose(np.sort(got), np.sort(want), rtol=0, atol=1e-9)
+
+
 @pytest.fixture(scope="module")
 def checkpoint(sweeps_root: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     cfg = small_run_config("where2comm", steps=2)
@@ -205,8 +241,16 @@ def test_cpuav_evaluate_sweeps_the_latency(
     flights = len(CoUAVs(sweeps_root).split("val"))
     agents = 2
     assert f"latency 400 ms: {flights} sample(s) left out" in printed
+    assert "moving vehicles travelled" in printed
+    samples = [
+        t for scene in CoUAVs(sweeps_root).split("val") for t in CoUAVs(sweeps_root).samples(scene)
+    ]
     for row in late:
         assert row.extras["latency_skipped_samples"] == flights
+        metres = moving_displacements(CoUAVs(sweeps_root), samples, row.latency_ms)
+        assert row.extras["moving_vehicles"] == len(metres) > 0
+        assert row.extras["moving_displacement_mean_m"] == pytest.approx(np.mean(metres))
+        assert row.extras["moving_displacement_max_m"] == pytest.approx(np.max(metres))
         assert row.num_frames == full.num_frames - flights * agents
     assert (tmp_path / "late" / "latency.png").stat().st_size > 0
     assert not (tmp_path / "plain" / "latency.png").exists()
