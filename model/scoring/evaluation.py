@@ -408,6 +408,8 @@ def evaluate_checkpoints(
         row, predictions = score(stream, tags, cfg.model.method, setting, run=label, on_sample=tick)
         if setting.latency_ms:
             late = {"latency_skipped_samples": size - len(predictions)}
+            for _ in range(size - len(predictions)):
+                tick()  # a sample without a frame Δ before it is done too
             late |= moving_displacement(data, split, setting.latency_ms, version, layout)
             row = replace(row, extras={**row.extras, **late})
         rows.append(row)

@@ -20,6 +20,7 @@ from model.config import GridConfig, HeadConfig
 from model.encoding.inputs import AgentInputs
 from model.methods.registry import build_detector, plan_for_budget
 from model.results.rows import read_results
+from model.scoring import evaluation
 from model.scoring.infer import detect, detect_stale
 from model.scoring.latency import check_latencies
 from model.training import train
@@ -254,6 +255,28 @@ def test_cpuav_evaluate_sweeps_the_latency(
         assert row.num_frames == full.num_frames - flights * agents
     assert (tmp_path / "late" / "latency.png").stat().st_size > 0
     assert not (tmp_path / "plain" / "latency.png").exists()
+
+
+def test_the_progress_counts_the_samples_a_latency_leaves_out(
+    sweeps_root: Path, checkpoint: Path, tmp_path: Path
+) -> None:
+    progress: list[tuple[int, int]] = []
+    sweep = evaluation.Sweep(
+        budgets=(1.0,), rounds=(1,), loc_noise=(), smoothing_off=False, latency_ms=(400.0,)
+    )
+    rows = evaluation.evaluate_checkpoints(
+        [checkpoint],
+        sweeps_root,
+        tmp_path,
+        split="val",
+        sweep=sweep,
+        device="cpu",
+        on_progress=lambda done, total: progress.append((done, total)),
+    )
+    assert sorted(r.latency_ms for r in rows) == [0.0] * (len(rows) - 1) + [400.0]
+    assert next(r for r in rows if r.latency_ms).extras["latency_skipped_samples"] > 0
+    total = len(rows) * evaluation.split_size(sweeps_root, "val", None)
+    assert progress == [(k, total) for k in range(1, total + 1)]
 
 
 @pytest.mark.parametrize("latency", ["150", "-100"])
