@@ -53,6 +53,12 @@ class Distillation:
         return self.weight * feature_kd_loss(student, teacher)
 
 
+def distillation_of(cfg: RunConfig, device: torch.device) -> Distillation | None:
+    """The run's teacher (``train.distill_from``), or None where it has none."""
+    path = cfg.train.distill_from
+    return load_distillation(path, cfg, device) if path else None
+
+
 def load_distillation(path: str | Path, cfg: RunConfig, device: torch.device) -> Distillation:
     """The teacher of ``train.distill_from`` = ``path``: an early-fusion checkpoint whose grid,
     encoder and classes are the run's (its maps must line up with the student's)."""

@@ -43,7 +43,7 @@ from model.encoding.inputs import CommPlan
 from model.methods.registry import build_detector, plan_for_budget
 from model.runtime import checkpoint
 from model.runtime.data import FeatureSource, dataset_config, feature_source, resolve_device
-from model.training.distill import load_distillation
+from model.training.distill import distillation_of
 from model.training.objective import (
     TrainingObjective,
     blind_agents,
@@ -146,8 +146,7 @@ def _set_rng_states(states: dict[str, Any]) -> None:
 def build_state(cfg: RunConfig, device: torch.device, source: FeatureSource) -> TrainState:
     """A fresh detector of ``cfg`` with its objective, AdamW (over what trains) and schedule."""
     torch.manual_seed(cfg.train.seed)
-    taught = cfg.train.distill_from
-    distillation = load_distillation(taught, cfg, device) if taught else None
+    distillation = distillation_of(cfg, device)
     objective = TrainingObjective(
         build_detector(cfg.model), cfg.train.single_loss_weight, source, distillation
     ).to(device)
