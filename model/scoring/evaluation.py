@@ -172,8 +172,10 @@ def swarm_seen(
 ) -> dict[str, set[str]] | None:
     """sample token → the annotation tokens that some camera of the sample's agents shows
     (at least :data:`MIN_SEEN_PIXELS` visible pixels, image_annotations.json); None where no
-    image of the split has a 2D annotation (a dataset without them: nothing can be said)."""
+    image of the split has a 2D annotation, or the dataset has none (UAV3D): nothing can be said."""
     db = CoUAVs(data, version=version, layout=layout)
+    if not db.has_image_annotations:
+        return None
     out = {
         token: {
             rec["sample_annotation_token"]
