@@ -172,6 +172,18 @@ def transport_pairs(
     bilinear warp, bar the normalised rim of the sender's square. The diagonal is copied.
     ``active`` as in :func:`warp_pairs`.
     """
+    if active is not None and not bool(active.any()):
+        # Nothing to resample (no collaboration, or nothing sent): the same arithmetic on the
+        # diagonal alone, the other pairs zero, without the dense per-pair copies.
+        own = torch.arange(maps.shape[0], device=maps.device)
+        sent = selected[own, own]
+        arrived = torch.zeros(selected.shape, dtype=torch.bool, device=selected.device)
+        arrived[own, own] = sent >= MIN_COVERAGE
+        values = maps.new_zeros(maps.shape)
+        values[own, own] = (
+            maps[own, own] * sent / sent.clamp(min=MIN_COVERAGE) * arrived[own, own].to(maps.dtype)
+        )
+        return values, arrived
     channels = maps.shape[2]
     warped = warp_pairs(torch.cat([maps * selected, selected], dim=2), transforms, grid, active)
     coverage = warped[:, :, channels:]

@@ -9,6 +9,7 @@ import torch
 from coperception_uavs.core import geometry
 from devkit.targets import TargetConfig, boxes_to_bev, build_targets
 from model.encoding.warp import (
+    MIN_COVERAGE,
     bev_relative_transforms,
     bev_to_global,
     normalised_to_bev,
@@ -213,3 +214,24 @@ def test_an_isolated_sent_cell_arrives_intact_at_a_non_integer_pose(seed: int) -
         assert np.abs(where.numpy() + 0.5 - target).max() <= 1.0 + 1e-6
         lost += float(warp_pairs(selected, transforms, GRID)[0, 1].max()) <= 0.5
     assert lost > 0  # what bilinear warping did to sparse messages
+
+
+def test_transport_without_an_active_pair_is_the_general_path_on_the_diagonal() -> None:
+    # No collaboration (nothing sent): the shortcut gives the general path's values, arrivals
+    # and gradients bit for bit.
+    torch.manual_seed(0)
+    agents, channels, size = 3, 4, 16
+    grid = geometry.Grid(32.0, 2.0)
+    maps = torch.randn(agents, agents, channels, size, size, requires_grad=True)
+    selected = (torch.rand(agents, agents, 1, size, size) > 0.5).float()
+    transforms = torch.eye(3, dtype=torch.float64).repeat(agents, agents, 1, 1)
+    idle = torch.zeros(agents, agents, dtype=torch.bool)
+    values, arrived = transport_pairs(maps, selected, transforms, grid, idle)
+    warped = warp_pairs(torch.cat([maps * selected, selected], dim=2), transforms, grid, idle)
+    coverage = warped[:, :, channels:]
+    expected_arrived = coverage >= MIN_COVERAGE
+    expected = warped[:, :, :channels] / coverage.clamp(min=MIN_COVERAGE) * expected_arrived
+    assert torch.equal(values, expected) and torch.equal(arrived, expected_arrived)
+    (grad,) = torch.autograd.grad(values.sum(), maps)
+    (expected_grad,) = torch.autograd.grad(expected.sum(), maps)
+    assert torch.equal(grad, expected_grad)
