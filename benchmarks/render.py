@@ -31,6 +31,7 @@ from coperception_uavs.core.geometry import make_transform
 from generator.export import annotate, bev, encode
 from generator.render.renderer import SceneRenderer
 from generator.render.world import build_world
+from generator.run import capture
 from generator.scene.flight import prepare_flight
 
 
@@ -258,7 +259,7 @@ def helper_work(preset: str, seed: int, samples: int) -> None:
                 cam = world.camera(channel)
                 timed(
                     "annotation (silhouette ids, 2D boxes)",
-                    _annotate,
+                    capture.camera_boxes,
                     frame,
                     silhouette,
                     make_transform(*raw.pose),
@@ -280,19 +281,6 @@ def helper_work(preset: str, seed: int, samples: int) -> None:
     helpers = sum(np.mean(ms) for name, ms in steps.items() if name != gl_name)
     print(f"| **helpers, all steps** | **{helpers:.2f}** | |")
     print(f"\nhelper work / render thread's GL work: {helpers / np.mean(steps[gl_name]):.3f}")
-
-
-def _annotate(frame, silhouette, camera_to_global, cam, corners) -> object:
-    """One camera's boxes, as the capture's ``_annotate_camera`` makes them."""
-    return annotate.annotate_camera(
-        frame.instance,
-        None if silhouette is None else silhouette.finish(),
-        camera_to_global,
-        cam.intrinsic,
-        cam.width,
-        cam.height,
-        corners,
-    )
 
 
 if __name__ == "__main__":

@@ -41,12 +41,12 @@ import numpy as np
 
 from coperception_uavs.core import geometry, io, schema
 from coperception_uavs.core.errors import DatasetError
+from coperception_uavs.core.schema import NUSCENES_TABLES
 from coperception_uavs.core.tokens import make_token
 from devkit import coco, layouts
 from devkit.dataset import CoUAVs, pose_matrix
 from devkit.index import SPLITS_FILE
 from devkit.layouts import ENU_TO_NED, EXPORT_FILE, FRD_TO_FLU, FRD_TO_OPENCV
-from devkit.version_folder import NUSCENES_TABLES
 
 log = logging.getLogger(__name__)
 

@@ -6,23 +6,7 @@ import os
 from pathlib import Path
 
 from coperception_uavs.core.errors import DatasetError
-
-#: The 13 tables of a nuScenes version folder.
-NUSCENES_TABLES = (
-    "attribute",
-    "calibrated_sensor",
-    "category",
-    "ego_pose",
-    "instance",
-    "log",
-    "map",
-    "sample",
-    "sample_annotation",
-    "sample_data",
-    "scene",
-    "sensor",
-    "visibility",
-)
+from coperception_uavs.core.schema import NUSCENES_TABLES
 
 
 def find_version_dir(dataroot: str | os.PathLike, version: str | None = None) -> Path:

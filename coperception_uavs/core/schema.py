@@ -55,6 +55,26 @@ def bev_channel(uav: int) -> str:
     return f"BEV_id_{uav}"
 
 
+# --------------------------------------------------------------------------- tables
+#: The 13 tables of a nuScenes version folder, in the devkit's loading order (the writer writes
+#: them, the readers and the validator read them).
+NUSCENES_TABLES: tuple[str, ...] = (
+    "category",
+    "attribute",
+    "visibility",
+    "instance",
+    "sensor",
+    "calibrated_sensor",
+    "ego_pose",
+    "log",
+    "scene",
+    "sample",
+    "sample_data",
+    "sample_annotation",
+    "map",
+)
+
+
 # --------------------------------------------------------------------------- vehicles
 @dataclass(frozen=True)
 class VehicleType:

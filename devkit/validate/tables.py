@@ -11,24 +11,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from coperception_uavs.core import schema
 from devkit import layouts
 
 #: The 13 nuScenes tables, in the devkit's loading order.
-TABLES: tuple[str, ...] = (
-    "category",
-    "attribute",
-    "visibility",
-    "instance",
-    "sensor",
-    "calibrated_sensor",
-    "ego_pose",
-    "log",
-    "scene",
-    "sample",
-    "sample_data",
-    "sample_annotation",
-    "map",
-)
+TABLES: tuple[str, ...] = schema.NUSCENES_TABLES
 #: Extension files of the format (docs/dataset_format.md) that the checks read.
 EXTENSIONS: tuple[str, ...] = ("splits", "image_annotations", "bev_map", "uav", "semantic")
 

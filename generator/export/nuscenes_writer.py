@@ -24,23 +24,6 @@ from generator.export.layout import MAP_M_PER_PX, channels, fragment_path, map_f
 from generator.export.records import FLIGHT_TABLES, json_floats
 from generator.scene.rig import Camera
 
-#: Table names of nuScenes, in the devkit's loading order.
-NUSCENES_TABLES: tuple[str, ...] = (
-    "category",
-    "attribute",
-    "visibility",
-    "instance",
-    "sensor",
-    "calibrated_sensor",
-    "ego_pose",
-    "log",
-    "scene",
-    "sample",
-    "sample_data",
-    "sample_annotation",
-    "map",
-)
-
 
 # --------------------------------------------------------------------------- global tables
 def static_tables(cfg: GenerationConfig, seed: int) -> dict[str, list[dict[str, Any]]]:
@@ -208,7 +191,7 @@ def write_tables(
     with contextlib.ExitStack() as stack:
         streams = {
             name: _TableStream(stack, version_dir / f"{name}.json")
-            for name in (*NUSCENES_TABLES, "image_annotations")
+            for name in (*schema.NUSCENES_TABLES, "image_annotations")
         }
         streams["bev_map"] = _TableStream(stack, version_dir / "bev_map.json", bev_header(cfg))
         for name, records in tables.items():

@@ -235,8 +235,15 @@ def _annotate_camera(
 ) -> list[annotate.CameraBox]:
     """One camera's boxes, once its frame is finished (a helper task submitted before this one:
     the pool takes tasks in order, so it is running or done and waiting on it cannot deadlock)."""
+    return camera_boxes(frame.result(), silhouette, camera_to_global, cam, corners)
+
+
+def camera_boxes(
+    frame: CameraFrame, silhouette: RawSilhouette | None, camera_to_global, cam, corners
+) -> list[annotate.CameraBox]:
+    """One camera's 2D boxes from its finished frame (instance ids) and silhouette."""
     return annotate.annotate_camera(
-        frame.result().instance,
+        frame.instance,
         None if silhouette is None else silhouette.finish(),
         camera_to_global,
         cam.intrinsic,

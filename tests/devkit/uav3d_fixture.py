@@ -25,8 +25,8 @@ import cv2
 import numpy as np
 
 from coperception_uavs.core import geometry
+from coperception_uavs.core.schema import NUSCENES_TABLES
 from devkit.dataset import CoUAVs
-from devkit.version_folder import NUSCENES_TABLES
 
 #: CARLA's world is ours with y negated.
 FLIP_Y = np.diag([1.0, -1.0, 1.0])

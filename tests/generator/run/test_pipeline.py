@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from coperception_uavs.core import threads
+from coperception_uavs.core import schema, threads
 from coperception_uavs.core.errors import DatasetError
 from generator.export import layout
 from generator.export import nuscenes_writer as writer
@@ -53,7 +53,7 @@ def test_dataset_layout(tiny_dataset: Path) -> None:
     cfg = tiny_config()
     version = tiny_dataset / cfg.dataset.version
     for table in (
-        *writer.NUSCENES_TABLES,
+        *schema.NUSCENES_TABLES,
         "image_annotations",
         "bev_map",
         "splits",
