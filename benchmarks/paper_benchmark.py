@@ -39,7 +39,7 @@ import math
 import os
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -54,7 +54,7 @@ from generator.run import pipeline
 from model.config import GridConfig, resolve_run_config
 from model.methods import registry as registry
 from model.methods.registry import build_detector
-from model.results import claims, plots
+from model.results import claims, evidence, plots
 from model.results.claims import FULL_MAP
 from model.results.outputs import write_results
 from model.results.report import report
@@ -99,6 +99,11 @@ class Plan:
     #: warm-up (at the backbone's 2e-3 the carried head's loss rose from 5 to 14 and its AP fell)
     collab_lr: float = 5e-4
     collab_warmup: int = 10
+    #: the share of the collaboration's training samples with one agent blind (``train.
+    #: blind_ego_share``) for every method that sends features: that agent's boxes can come
+    #: only through its neighbours' messages, so the neighbour path gets the gradient that the
+    #: fair start scales down
+    collab_blind_share: float = 0.25
     #: the budgets (besides 0) scored at more than one round: the ones the rounds claims compare
     multi_round_budgets: tuple[float, ...] = (0.01, 1.0)
     smoothing_off: bool = False  # also score Where2comm with the Gaussian filter off
@@ -184,11 +189,14 @@ def run_config(
     agents: int = 0,
     backbone: Path | None = None,
     init: Path | None = None,
+    teacher: Path | None = None,
     plan: Plan | None = None,
     **fusion: bool,
 ):
     """A run of the benchmark; ``plan``: a run after the backbone, at the plan's fine-tuning
-    rate and warm-up."""
+    rate and warm-up (and its blind-ego share where the method sends features); ``teacher``:
+    an early-fusion run to distil from (the encoder then runs on the images: the teacher
+    reads them, so no cache)."""
     sets = [
         f"model.method={method}",
         f"train.steps={steps}",
@@ -200,8 +208,11 @@ def run_config(
     ]
     if plan is not None:
         sets += [f"train.lr={plan.collab_lr}", f"train.warmup_steps={plan.collab_warmup}"]
+        if registry.method(method).fuses == "features":
+            sets += [f"train.blind_ego_share={plan.collab_blind_share}"]
     if backbone is not None:  # the collaboration trains on the backbone's cached features
-        sets += [f"train.frozen_encoder={backbone}", "train.cache_features=true"]
+        sets += [f"train.frozen_encoder={backbone}"]
+        sets += [f"train.distill_from={teacher}"] if teacher else ["train.cache_features=true"]
     if init is not None:  # starts from the backbone's weights, trains end to end
         sets += [f"train.init_from={init}"]
     sets += [f"model.fusion.{k}={str(v).lower()}" for k, v in fusion.items()]
@@ -293,6 +304,21 @@ def stage_methods(
     late.load_state_dict(backbone.state_dict(), strict=False)
     for test in tests:  # late fusion: the backbone's boxes, exchanged
         sweep(scorer, late, late_cfg, test, plan, run="seed0")
+    # and with every ego blind: what its neighbours' boxes alone find
+    scorer.score(late, late_cfg, headline, Setting(1.0, 1, blind_ego=True), run="seed0")
+    # the ceiling first: DiscoNet distils from it, as its paper does
+    cfg = run_config(
+        "early_fusion",
+        plan.ceiling_steps,
+        max_rounds=1,
+        agents=plan.collab_agents,
+        init=backbone_dir,
+        plan=plan,
+    )
+    ceiling_dir = out / "run-early_fusion"
+    ceiling = train_run("early_fusion", cfg, roots["train"], ceiling_dir, seconds)
+    for test in tests:
+        scorer.score(ceiling, cfg, test, Setting(1.0, 1), run="seed0", cached=False)
     trained = {}
     for name in ("no_collab", "where2comm", *FULL_MAP):
         for seed in plan.seeds if name in ("no_collab", "where2comm") else (first,):
@@ -302,33 +328,27 @@ def stage_methods(
                 seed=seed,
                 agents=plan.collab_agents,
                 backbone=backbone_dir,
+                teacher=ceiling_dir if name == "disconet" else None,
                 plan=plan,
             )
             label = f"{name} seed {seed}"
             detector = train_run(
-                label, cfg, roots["train"], out / f"run-{name}-s{seed}", seconds, source
+                label,
+                cfg,
+                roots["train"],
+                out / f"run-{name}-s{seed}",
+                seconds,
+                None if cfg.train.distill_from else source,
             )
             trained[(name, seed)] = (detector, cfg)
             sweep(scorer, detector, cfg, headline, plan, run=f"seed{seed}")
-            if name in ("no_collab", "where2comm"):
+            full_map = Setting(1.0, 1, cfg.model.comm.smoothing)
+            if seed == first:  # every ego blind: what its neighbours' messages alone find
                 scorer.score(
-                    detector,
-                    cfg,
-                    dynamic,
-                    Setting(1.0, 1, cfg.model.comm.smoothing),
-                    run=f"seed{seed}",
+                    detector, cfg, headline, replace(full_map, blind_ego=True), run="seed0"
                 )
-    cfg = run_config(
-        "early_fusion",
-        plan.ceiling_steps,
-        max_rounds=1,
-        agents=plan.collab_agents,
-        init=backbone_dir,
-        plan=plan,
-    )
-    ceiling = train_run("early_fusion", cfg, roots["train"], out / "run-early_fusion", seconds)
-    for test in tests:
-        scorer.score(ceiling, cfg, test, Setting(1.0, 1), run="seed0", cached=False)
+            if name in ("no_collab", "where2comm"):
+                scorer.score(detector, cfg, dynamic, full_map, run=f"seed{seed}")
     if not plan.ablation:
         return
     for label, mha, spe, scm in ABLATION:
@@ -393,7 +413,7 @@ def run(args, plan: Plan) -> None:
     timings["total"] = time.perf_counter() - start
 
     write_results([s.row for s in scorer.scored], results, plots=False)
-    claims.write_claims(decided, results)
+    evidence.write_claims(decided, results)
     io.write_text(results / "timings.json", json.dumps(timings, indent=1) + "\n")
     write_report(results, plan, args)
 
@@ -401,7 +421,7 @@ def run(args, plan: Plan) -> None:
 def write_report(out: Path, plan: Plan, args) -> None:
     """``out``/report.md and the plots, from results.json, claims.json and timings.json."""
     rows = read_results(out / "results.json")
-    decided = claims.read_claims(out / claims.CLAIMS)
+    decided = evidence.read_claims(out / evidence.CLAIMS)
     timings = json.loads((out / "timings.json").read_text())
     plots.write_plots(rows, out)
     command = f"python -m benchmarks.paper_benchmark --out {args.out} --size {args.size}"

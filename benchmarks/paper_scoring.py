@@ -3,6 +3,7 @@ for the paired intervals, with the recall of what only the ego's neighbours see.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -12,7 +13,7 @@ import torch
 from devkit.dataset import CoUAVs
 from devkit.evaluate import bev_iou
 from devkit.uncertainty import Resampling, bootstrap_ap
-from model.results import claims
+from model.results import evidence
 from model.results.rows import ResultRow
 from model.runtime.data import CachedFeatures
 from model.scoring import evaluation
@@ -83,7 +84,7 @@ class Scorer:
 
     def __init__(self, resamples: int):
         self.resampling = Resampling(resamples=resamples)
-        self.scored: list[claims.Scored] = []
+        self.scored: list[evidence.Scored] = []
 
     def score(
         self,
@@ -97,6 +98,7 @@ class Scorer:
         cached: bool = True,
     ) -> ResultRow:
         """The row of one setting with its AP@0.5 interval and the recall split as extras."""
+        start = time.perf_counter()
         features = test.source if cached else None
         stream = predict(detector, cfg, test.root, "test", setting, device=CPU, features=features)
         row, predictions = evaluation.score(
@@ -110,13 +112,14 @@ class Scorer:
         extras = recall_by_sight(predictions, test.visible)
         extras |= {"ap50_low": interval.low, "ap50_high": interval.high}
         row = replace(row, test_set=test.name, extras=extras)
-        self.scored.append(claims.Scored(row, frames))
+        self.scored.append(evidence.Scored(row, frames))
         print(
             f"  {test.name:<10} {row.title:<16} {run:<5} b={setting.budget:<6g} "
             f"r={setting.rounds} filter={'on' if setting.smoothing else 'off'} "
             f"noise={setting.loc_noise_m:g}: AP50 {100 * row.ap50:.2f} "
             f"[{100 * interval.low:.2f}, {100 * interval.high:.2f}] "
-            f"comm {row.paper_log2_bytes:.2f}",
+            f"comm {row.paper_log2_bytes:.2f}{' blind' if setting.blind_ego else ''} "
+            f"({time.perf_counter() - start:.0f} s)",
             flush=True,
         )
         return row

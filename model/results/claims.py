@@ -1,155 +1,41 @@
-"""The paper benchmark's claims and targets, decided on paired bootstrap intervals, and their table.
-
-A claim compares rows scored on the same test frames (:class:`Scored` keeps each row's
-frames). Every comparison is a paired interval (:func:`devkit.uncertainty.bootstrap`: both sides
-on the same resampled frames); where a method was trained with several seeds its AP is the mean
-over the seeds, resampled jointly. :func:`devkit.uncertainty.decide` turns an interval into
-"holds", "does not hold" or "not established" (the margin inside the interval).
-"""
+"""The paper benchmark's claims and targets, decided on paired bootstrap intervals
+(:mod:`model.results.evidence`), and their table."""
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass
-from pathlib import Path
-from typing import Any
+from collections.abc import Sequence
+from dataclasses import replace
 
 import numpy as np
 
-from coperception_uavs.core import io
-from devkit.evaluate import FrameDetections
 from devkit.uncertainty import (
     DOES_NOT_HOLD,
     HOLDS,
     NOT_ESTABLISHED,
-    Interval,
     Resampling,
     bootstrap,
     decide,
     gain_share,
 )
 from model.methods.registry import METHODS
-from model.results.rows import HEADLINE_TEST_SET, ResultRow
+from model.results.evidence import Claim, Scored, claim_of, mean_of, paired, pick
+from model.results.rows import ResultRow
 from model.results.tables import DASH, markdown_table, points
 
-CLAIMS = "claims.json"
 #: The intermediate baselines that send whole feature maps (the paper benchmark trains each once).
 FULL_MAP = tuple(name for name, m in METHODS.items() if m.sends == "full maps")
 #: The byte conventions a bandwidth claim is graded in, each a claim of its own: the honest
 #: bytes (everything that travels) first, the paper's (feature values only) beside them.
 CONVENTIONS = ("honest", "paper")
 #: The targets the benchmark holds the model to (docs/benchmark.md, "Claims and targets").
-TARGET_GAIN, TARGET_GAIN_FLOOR, TARGET_NO_COLLAB, TARGET_CEILING_SHARE = 0.08, 0.05, 0.50, 0.80
-
-
-@dataclass(frozen=True)
-class Scored:
-    """A result row and the test frames it was scored on (for paired intervals)."""
-
-    row: ResultRow
-    frames: list[FrameDetections]
-
-
-@dataclass(frozen=True)
-class Claim:
-    """One decided claim: the statistic's estimate and interval (AP fractions or a share)."""
-
-    statement: str
-    decision: str
-    estimate: float
-    low: float
-    high: float
-    evidence: str
-
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            k: (None if isinstance(v, float) and not math.isfinite(v) else v)
-            for k, v in asdict(self).items()
-        }
-
-
-def write_claims(decided: Sequence[Claim], out_dir: str | Path) -> Path:
-    """``out_dir/claims.json`` (``{"claims": [...]}``, non-finite values as null), atomically."""
-    path = Path(out_dir) / CLAIMS
-    io.write_json(path, {"claims": [c.to_dict() for c in decided]})
-    return path
-
-
-def read_claims(path: str | Path) -> list[Claim]:
-    """The claims of a ``claims.json`` written by :func:`write_claims` (null read back as NaN)."""
-
-    def value(v):
-        return math.nan if v is None else v
-
-    return [
-        Claim(**{k: value(v) for k, v in c.items()}) for c in io.read_json(Path(path))["claims"]
-    ]
-
-
-# --------------------------------------------------------------------------- row lookup
-def pick(
-    scored: Sequence[Scored],
-    method: str,
-    *,
-    budget: float | None = None,
-    rounds: int | None = 1,
-    smoothing: bool | None = True,
-    variant: str = "",
-    test_set: str = HEADLINE_TEST_SET,
-    noise: float = 0.0,
-) -> list[Scored]:
-    """The rows of ``method`` at a setting (None: any), one per seed (run), in run order."""
-    out = [
-        s
-        for s in scored
-        if s.row.method == method
-        and s.row.variant == variant
-        and s.row.test_set == test_set
-        and s.row.loc_noise_m == noise
-        and (rounds is None or s.row.rounds == rounds)
-        and (budget is None or s.row.budget == budget)
-        and (smoothing is None or not s.row.budgeted or s.row.smoothing == smoothing)
-    ]
-    return sorted(out, key=lambda s: s.row.run)
-
-
-def _mean(values: Sequence[float]) -> float:
-    return float(np.mean(values))
-
-
-def paired(
-    groups: Sequence[Sequence[Scored]],
-    combine: Callable[[list[float]], float],
-    rng: np.random.Generator,
-    resampling: Resampling,
-) -> Interval:
-    """Interval of ``combine([mean AP of each group])``: every row of every group on the same
-    resampled frames, a group's seeds averaged."""
-    flat = [s.frames for group in groups for s in group]
-    sizes = [len(g) for g in groups]
-
-    def grouped(aps: list[float]) -> float:
-        means, start = [], 0
-        for n in sizes:
-            means.append(_mean(aps[start : start + n]))
-            start += n
-        return combine(means)
-
-    return bootstrap(flat, grouped, rng, resampling)
-
-
-def _claim(
-    statement: str, interval: Interval, direction: str, margin: float, evidence: str
-) -> Claim:
-    return Claim(
-        statement,
-        decide(interval, direction, margin),
-        interval.estimate,
-        interval.low,
-        interval.high,
-        evidence,
-    )
+TARGET_GAIN, TARGET_GAIN_FLOOR, TARGET_CEILING_SHARE = 0.08, 0.05, 0.80
+#: The single-agent detector at the CPU default: AP@0.5 and AP@0.7 (fractions).
+TARGET_NO_COLLAB = {"ap50": 0.15, "ap70": 0.05}
+#: Blind ego, full map: Where2comm's AP@0.5 as a share of late fusion's.
+TARGET_BLIND_SHARE = 0.5
+#: The recall group (``ResultRow.extras``) of the GT that only a neighbour's cameras see.
+NEIGHBOUR_ONLY = "recall_neighbour_only"
 
 
 # --------------------------------------------------------------------------- the claims
@@ -179,14 +65,84 @@ def _target_no_collab(s, rng, rs) -> list[Claim]:
     none = pick(s, "no_collab")
     if not none:
         return []
-    interval = paired([none], lambda m: m[0], rng, rs)
+    out = []
+    for key, target in TARGET_NO_COLLAB.items():
+        at = replace(rs, iou_threshold=int(key[2:]) / 100)
+        interval = bootstrap([r.frames for r in none], mean_of, rng, at)
+        label = f"AP@0.{key[2]}"
+        estimate = interval.estimate
+        out.append(
+            Claim(
+                f"Target: no_collab ≥ {100 * target:.0f} {label}",
+                decide(interval, "greater", target),
+                estimate,
+                interval.low,
+                interval.high,
+                f"mean of {len(none)} seeds {100 * estimate:.2f}"
+                + (f"; missed by {points(target - estimate)}" if estimate < target else ""),
+            )
+        )
+    return out
+
+
+def _target_neighbour_recall(s, rng, rs) -> list[Claim]:
+    """Where2comm (full map, 1 round) recalls at least the share of the GT that only a
+    neighbour sees that late fusion does (recall at IoU 0.5, first seed; point estimates:
+    the recall split has no per-frame resampling)."""
+    full, late = pick(s, "where2comm", budget=1.0), pick(s, "late_fusion")
+    if not (full and late and NEIGHBOUR_ONLY in full[0].row.extras):
+        return []
+    ours, theirs = full[0].row.extras[NEIGHBOUR_ONLY], late[0].row.extras[NEIGHBOUR_ONLY]
+    nan = math.nan
     return [
-        _claim(
-            "Target: no_collab ≥ 50 AP@0.5",
+        Claim(
+            "Target: Where2comm (full map, 1 round) recalls ≥ late fusion's share of the GT "
+            "only a neighbour sees",
+            HOLDS if ours >= theirs else DOES_NOT_HOLD,
+            ours - theirs,
+            nan,
+            nan,
+            f"recall@0.5 {100 * ours:.1f} % vs {100 * theirs:.1f} % (first seed; a difference "
+            "of recalls, no interval)",
+        )
+    ]
+
+
+def _target_every_baseline(s, rng, rs) -> list[Claim]:
+    """Every intermediate (feature-sending) method at the full map > no_collab."""
+    none = pick(s, "no_collab")
+    out = []
+    for name in ("where2comm", *FULL_MAP):
+        rows = pick(s, name, budget=1.0 if METHODS[name].budgeted else None)
+        if not (rows and none):
+            continue
+        interval = paired([rows, none], lambda m: m[0] - m[1], rng, rs)
+        out.append(
+            claim_of(
+                f"Target: {METHODS[name].title} (full map) > no_collab",
+                interval,
+                "greater",
+                0.0,
+                f"{METHODS[name].title} − no_collab, {len(rows)} seed(s)",
+            )
+        )
+    return out
+
+
+def _target_blind(s, rng, rs) -> list[Claim]:
+    """With every ego blind, Where2comm (full map) reaches ≥ half of late fusion's AP@0.5."""
+    full, late = pick(s, "where2comm", budget=1.0, blind=True), pick(s, "late_fusion", blind=True)
+    if not (full and late):
+        return []
+    interval = paired([full, late], lambda m: m[0] / m[1] if m[1] > 0 else math.nan, rng, rs)
+    return [
+        claim_of(
+            "Target: blind ego, full map: Where2comm ≥ 50 % of late fusion's AP@0.5",
             interval,
             "greater",
-            TARGET_NO_COLLAB,
-            f"mean of {len(none)} seeds {100 * interval.estimate:.2f}",
+            TARGET_BLIND_SHARE,
+            f"AP@0.5 {100 * full[0].row.ap50:.2f} vs {100 * late[0].row.ap50:.2f} "
+            "(a share, not AP)",
         )
     ]
 
@@ -229,7 +185,7 @@ def _cheap_vs_full_map(s, rng, rs) -> list[Claim]:
         interval = paired([cheap, [best]], lambda m: m[0] - m[1], rng, rs)
         row, unit = cheap[0].row, f"{convention} log2 bytes"
         out.append(
-            _claim(
+            claim_of(
                 f"Where2comm at ≤ 1/100 of the full-map {_in(convention)} ≥ the best "
                 "full-map baseline",
                 interval,
@@ -249,7 +205,7 @@ def _full_vs_late(s, rng, rs) -> list[Claim]:
         return []
     interval = paired([full, late], lambda m: m[0] - m[1], rng, rs)
     return [
-        _claim(
+        claim_of(
             "Where2comm at full budget > late fusion",
             interval,
             "greater",
@@ -280,7 +236,7 @@ def _within_late_fusion_bytes(s, rng, rs) -> list[Claim]:
         f"Where2comm at budget {budgets[-1]:g} ({cheap[0].row.honest_bytes:,.0f} honest bytes) "
         f"− late fusion ({limit:,.0f})"
     )
-    return [_claim(statement, interval, "greater", 0.0, evidence)]
+    return [claim_of(statement, interval, "greater", 0.0, evidence)]
 
 
 def _rounds(s, rng, rs) -> list[Claim]:
@@ -316,7 +272,7 @@ def _rounds(s, rng, rs) -> list[Claim]:
                 )
                 evidence += f"; net of the zero-budget control {points(net.estimate)}"
             out.append(
-                _claim(
+                claim_of(
                     f"{rounds} rounds at budget {budget:g} ≥ 1 round at no fewer honest bytes",
                     interval,
                     "greater",
@@ -336,7 +292,7 @@ def _ceiling_share(s, rng, rs) -> list[Claim]:
             continue
         interval = paired([cheap, none, ceiling], lambda m: gain_share(*m), rng, rs)
         out.append(
-            _claim(
+            claim_of(
                 f"Where2comm at ≤ 1/100 of the full-map {_in(convention)} reaches ≥ 80 % of "
                 "the early-fusion ceiling's gain",
                 interval,
@@ -388,13 +344,16 @@ def _ablation(s, rng, rs) -> list[Claim]:
     out = []
     for statement, better, worse in (("SPE helps", "+SPE", "+MHA"), ("SCM helps", "+SCM", "+SPE")):
         interval = paired([variants[better], variants[worse]], lambda m: m[0] - m[1], rng, rs)
-        out.append(_claim(statement, interval, "greater", 0.0, f"{better} − {worse}, one seed"))
+        out.append(claim_of(statement, interval, "greater", 0.0, f"{better} − {worse}, one seed"))
     return out
 
 
 CLAIM_MAKERS = (
     _target_gain,
     _target_no_collab,
+    _target_neighbour_recall,
+    _target_every_baseline,
+    _target_blind,
     _cheap_vs_full_map,
     _full_vs_late,
     _within_late_fusion_bytes,
@@ -414,11 +373,12 @@ def claims(
 
 
 def claims_table(decided: Sequence[Claim], *, evidence: bool) -> str:
-    """The decided claims: AP differences in signed points, a share of the ceiling's gain as
-    a share; ``evidence``: a last column with what each was measured on."""
+    """The decided claims: AP differences in signed points, a share (of the ceiling's gain,
+    of late fusion's AP) as a share; ``evidence``: a last column with what each was measured
+    on."""
     lines = []
     for c in decided:
-        share = "ceiling" in c.statement  # a share of the ceiling's gain, not AP points
+        share = "(a share, not AP)" in c.evidence
 
         def number(value: float, share: bool = share) -> str:
             return (

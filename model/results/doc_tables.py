@@ -23,7 +23,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from model.results.claims import CLAIMS, Claim, claims_table, read_claims
+from model.results.claims import claims_table
+from model.results.evidence import CLAIMS, Claim, read_claims
 from model.results.rows import RESULTS, ResultRow, headline, ordered, read_results, table3_setting
 from model.results.tables import DOC_COLUMNS, breakdown_table, env_table, rows_table, timings_table
 
@@ -68,9 +69,14 @@ class Results:
 def table3(results: Results) -> str:
     """The paper's Table 3 setting (one round, no noise, filter on), ablation variants
     included: one line per method, variant, run and budget."""
-    return rows_table(
-        DOC_COLUMNS, ordered((r for r in results.rows if table3_setting(r)), by_noise=False)
-    )
+    chosen = (r for r in results.rows if table3_setting(r) and not r.blind_ego)
+    return rows_table(DOC_COLUMNS, ordered(chosen, by_noise=False))
+
+
+def blind(results: Results) -> str:
+    """Every row scored with each ego's own cameras dropped (full map, one round)."""
+    chosen = (r for r in results.rows if r.blind_ego and headline(r))
+    return rows_table(DOC_COLUMNS, ordered(chosen, by_noise=False))
 
 
 def rounds(results: Results) -> str:
@@ -82,6 +88,7 @@ def rounds(results: Results) -> str:
         and r.rounds > 1
         and r.loc_noise_m == 0
         and not r.variant
+        and not r.blind_ego
         and headline(r)
     ]
     return rows_table(DOC_COLUMNS, ordered(chosen, by_noise=False))
@@ -103,6 +110,7 @@ TABLES: dict[str, Callable[[Results], str]] = {
     "table3": table3,
     "rounds": rounds,
     "dynamic": dynamic,
+    "blind": blind,
     "claims": lambda results: claims_table(results.claims, evidence=False),
     "timings": lambda results: timings_table(results.timings),
     "env": lambda results: env_table(results.env),

@@ -6,13 +6,14 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from devkit import plots as drawing
-from model.results.rows import ResultRow, headline, naming
+from model.results.rows import ResultRow, headline, naming, sighted_rows
 
 
 def plotted_rows(rows: Sequence[ResultRow]) -> list[ResultRow]:
     """The rows of the headline test set, every run of every method (each run is its own curve
-    or point: a seeded benchmark's seeds, ``cpuav evaluate``'s checkpoints)."""
-    return [r for r in rows if headline(r)]
+    or point: a seeded benchmark's seeds, ``cpuav evaluate``'s checkpoints), the egos sighted
+    where any row is (:func:`~model.results.rows.sighted_rows`)."""
+    return [r for r in sighted_rows(rows) if headline(r)]
 
 
 def write_plots(rows: Sequence[ResultRow], out_dir: str | Path) -> list[Path]:

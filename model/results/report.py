@@ -6,7 +6,8 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from model.results.claims import Claim, claims_table
+from model.results.claims import claims_table
+from model.results.evidence import Claim
 from model.results.rows import HEADLINE_TEST_SET, ResultRow, ordered, table3_setting
 from model.results.tables import (
     REPORT_COLUMNS,
@@ -17,9 +18,11 @@ from model.results.tables import (
 )
 
 
-def _sections(rows: Sequence[ResultRow]) -> list[tuple[str, list[ResultRow]]]:
-    """(heading, rows) of every row table of the report (an empty ablation is left out)."""
-    headline = ordered(r for r in rows if r.test_set == HEADLINE_TEST_SET)
+def report_sections(rows: Sequence[ResultRow]) -> list[tuple[str, list[ResultRow]]]:
+    """(heading, rows) of every row table of the report (an empty ablation or blind-ego
+    section is left out)."""
+    on_headline = [r for r in rows if r.test_set == HEADLINE_TEST_SET]
+    headline = ordered(r for r in on_headline if not r.blind_ego)
     sections = [
         (
             "Table 3 layout (discipline test flights, one round, no noise)",
@@ -49,6 +52,11 @@ def _sections(rows: Sequence[ResultRow]) -> list[tuple[str, list[ResultRow]]]:
     ablation = [r for r in headline if r.variant]
     if ablation:
         sections.append(("Fusion ablation (Table 2 layout, full budget, first seed)", ablation))
+    blind = ordered(r for r in on_headline if r.blind_ego)
+    if blind:
+        sections.append(
+            ("Blind ego: each ego's own cameras dropped, full map, one round, first seed", blind)
+        )
     return sections
 
 
@@ -60,7 +68,7 @@ def report(
     command: str,
 ) -> str:
     """report.md: the command and plan, the timings, the tables and the decided claims."""
-    headline = [r for r in rows if r.test_set == HEADLINE_TEST_SET]
+    headline = [r for r in rows if r.test_set == HEADLINE_TEST_SET and not r.blind_ego]
     frames = headline[0].num_frames if headline else 0
     gt = headline[0].num_gt if headline else 0
     lines = [
@@ -79,7 +87,7 @@ def report(
         timings_table(timings).rstrip("\n"),
         "",
     ]
-    for heading, chosen in _sections(rows):
+    for heading, chosen in report_sections(rows):
         lines += [f"## {heading}", "", rows_table(REPORT_COLUMNS, chosen)]
     for group in ("by_town", "by_altitude", "by_visibility"):
         lines += [

@@ -168,11 +168,16 @@ def first_seed(row: ResultRow) -> bool:
 
 
 def full_budget_rows(rows: Sequence[ResultRow]) -> list[ResultRow]:
-    """Every method once at its full budget in the Table 3 setting (first seed, no variant):
-    the columns of the breakdown and recall tables."""
-    return ordered(
-        r for r in rows if table3_setting(r) and r.budget == 1.0 and not r.variant and first_seed(r)
-    )
+    """Every method once at its full budget in the Table 3 setting (first seed, no variant,
+    the egos sighted where any row is): the columns of the breakdown and recall tables."""
+    chosen = [sighted for sighted in sighted_rows(rows) if table3_setting(sighted)]
+    return ordered(r for r in chosen if r.budget == 1.0 and not r.variant and first_seed(r))
+
+
+def sighted_rows(rows: Sequence[ResultRow]) -> list[ResultRow]:
+    """The rows scored with the egos' own cameras on, or every row where all are blind (a
+    ``cpuav evaluate --blind-ego`` run)."""
+    return [r for r in rows if not r.blind_ego] or list(rows)
 
 
 def read_results(path: str | Path) -> list[ResultRow]:

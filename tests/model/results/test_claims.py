@@ -14,6 +14,7 @@ import pytest
 from devkit.evaluate import FrameDetections, evaluate_frames
 from devkit.uncertainty import DOES_NOT_HOLD, HOLDS, NOT_ESTABLISHED, Resampling
 from model.results import claims as pc
+from model.results import evidence as ev
 from tests.result_rows import result_row
 
 FRAMES, GT_PER_FRAME = 30, 10
@@ -29,6 +30,11 @@ LATE = "Where2comm at full budget > late fusion"
 WITHIN_LATE = "Target: Where2comm at no more honest bytes than late fusion ≥ late fusion"
 ROUNDS = "2 rounds at budget 1 ≥ 1 round at no fewer honest bytes"
 ROUNDS_CHEAP = "2 rounds at budget 0.01 ≥ 1 round at no fewer honest bytes"
+NEIGHBOUR_RECALL = (
+    "Target: Where2comm (full map, 1 round) recalls ≥ late fusion's share of the GT only a "
+    "neighbour sees"
+)
+BLIND = "Target: blind ego, full map: Where2comm ≥ 50 % of late fusion's AP@0.5"
 CEILING = (
     "Where2comm at ≤ 1/100 of the full-map honest bytes reaches ≥ 80 % of the early-fusion "
     "ceiling's gain"
@@ -70,7 +76,8 @@ def scored(
     honest: float | None = None,
     run: str = "seed0",
     seed: int = 0,
-) -> pc.Scored:
+    blind: bool = False,
+) -> ev.Scored:
     """A row of ``log2`` paper bytes and ``honest`` log2 honest bytes (default: the same)."""
     f = frames(found, seed)
     honest = log2 if honest is None else honest
@@ -89,6 +96,7 @@ def scored(
         num_gt=FRAMES * GT_PER_FRAME,
         run=run,
         test_set="discipline",
+        blind_ego=blind,
         extras={
             "recall_own": found,
             "recall_neighbour_only": found / 2,
@@ -97,10 +105,10 @@ def scored(
             "ap50_high": ap + 0.05,
         },
     )
-    return pc.Scored(row, f)
+    return ev.Scored(row, f)
 
 
-def world(gain: float, rounds_gain: float = 0.0) -> list[pc.Scored]:
+def world(gain: float, rounds_gain: float = 0.0) -> list[ev.Scored]:
     """no_collab finds 40 %; Where2comm 40 % + gain at full budget, + gain / 2 at 1 % and
     + gain / 3 at 0.1 %; DiscoNet 45 % on full maps (25 log2 bytes); late fusion 60 %; early
     fusion 90 %; Where2comm with 2 rounds adds ``rounds_gain`` at budgets > 0, nothing at
@@ -130,7 +138,7 @@ def world(gain: float, rounds_gain: float = 0.0) -> list[pc.Scored]:
     return out
 
 
-def decided(rows) -> dict[str, pc.Claim]:
+def decided(rows) -> dict[str, ev.Claim]:
     return {c.statement: c for c in pc.claims(rows, np.random.default_rng(0), RESAMPLING)}
 
 
@@ -141,7 +149,14 @@ def test_a_large_gain_holds_and_a_missing_one_does_not() -> None:
     assert big[CHEAP].decision == HOLDS and "budget 0.001 (16.00 honest" in big[CHEAP].evidence
     assert "budget 0.01 (18.00 paper" in big[CHEAP_PAPER].evidence
     assert big[ROUNDS].decision == HOLDS
-    assert big["Target: no_collab ≥ 50 AP@0.5"].decision == DOES_NOT_HOLD
+    # no_collab finds 40 % of the GT, its boxes exact: AP@0.5 = AP@0.7 ≈ 0.4, above both floors
+    assert big["Target: no_collab ≥ 15 AP@0.5"].decision == HOLDS
+    assert big["Target: no_collab ≥ 5 AP@0.7"].decision == HOLDS
+    assert big["Target: DiscoNet (full map) > no_collab"].decision == HOLDS  # 45 % vs 40 %
+    assert big["Target: Where2comm (full map) > no_collab"].decision == HOLDS
+    # the recall of neighbour-only GT: Where2comm 0.45 vs late fusion 0.30 (found / 2)
+    recall = big[NEIGHBOUR_RECALL]
+    assert recall.decision == HOLDS and recall.estimate == pytest.approx(0.45 - 0.30)
     none = decided(world(gain=0.0))
     assert none[TARGET].decision == DOES_NOT_HOLD and "missed by" in none[TARGET].evidence
     assert none[LATE].decision == DOES_NOT_HOLD
@@ -151,24 +166,24 @@ def test_equal_methods_are_not_established_and_seeds_are_averaged() -> None:
     rows = world(gain=0.0)
     every = decided(rows)[EVERY]
     assert every.decision == NOT_ESTABLISHED and "0.01: +0.00 [+0.00, +0.00]" in every.evidence
-    full = pc.pick(rows, "where2comm", budget=1.0)
+    full = ev.pick(rows, "where2comm", budget=1.0)
     assert [s.row.run for s in full] == ["seed0", "seed1"]
-    interval = pc.paired(
-        [full, pc.pick(rows, "disconet")],
+    interval = ev.paired(
+        [full, ev.pick(rows, "disconet")],
         lambda m: m[0] - m[1],
         np.random.default_rng(0),
         RESAMPLING,
     )
     mean = np.mean([s.row.ap50 for s in full])
-    assert interval.estimate == pytest.approx(mean - pc.pick(rows, "disconet")[0].row.ap50)
+    assert interval.estimate == pytest.approx(mean - ev.pick(rows, "disconet")[0].row.ap50)
 
 
 def test_the_ceiling_share_and_the_rounds_control() -> None:
     rows = world(gain=0.5, rounds_gain=0.0)
     claims = decided(rows)
-    none = np.mean([s.row.ap50 for s in pc.pick(rows, "no_collab")])
-    cheap = np.mean([s.row.ap50 for s in pc.pick(rows, "where2comm", budget=0.001)])
-    ceiling = pc.pick(rows, "early_fusion")[0].row.ap50
+    none = np.mean([s.row.ap50 for s in ev.pick(rows, "no_collab")])
+    cheap = np.mean([s.row.ap50 for s in ev.pick(rows, "where2comm", budget=0.001)])
+    ceiling = ev.pick(rows, "early_fusion")[0].row.ap50
     assert claims[CEILING].estimate == pytest.approx((cheap - none) / (ceiling - none))
     assert claims[CEILING].decision == DOES_NOT_HOLD  # about a third of the ceiling's gain
     assert abs(claims[ROUNDS].estimate) < 0.05 and claims[ROUNDS].decision != HOLDS
@@ -180,7 +195,7 @@ def test_rounds_are_compared_at_no_fewer_honest_bytes() -> None:
 
     def ap(budget: float, rounds: int) -> float:
         return float(
-            np.mean([s.row.ap50 for s in pc.pick(rows, "where2comm", budget=budget, rounds=rounds)])
+            np.mean([s.row.ap50 for s in ev.pick(rows, "where2comm", budget=budget, rounds=rounds)])
         )
 
     # 2 rounds at 1 % send more than 1 round at 1 % (19.8 vs 19.5 log2): the fair 1-round row
@@ -211,7 +226,7 @@ def test_late_fusion_is_compared_at_no_more_honest_bytes() -> None:
 
 def test_claims_round_trip_through_json(tmp_path) -> None:
     claims = pc.claims(world(gain=0.3), np.random.default_rng(0), RESAMPLING)
-    back = pc.read_claims(pc.write_claims(claims, tmp_path))
+    back = ev.read_claims(ev.write_claims(claims, tmp_path))
     assert [c.statement for c in back] == [c.statement for c in claims]
     assert all(
         math.isnan(b.low) if math.isnan(a.low) else b == a
@@ -234,3 +249,22 @@ def test_the_claims_table_gives_points_and_the_ceiling_as_a_share() -> None:
     assert every.startswith(f"| {EVERY} | holds | n/a | – | gain by budget: ")
     short = pc.claims_table(claims, evidence=False).splitlines()
     assert short[0] == "| claim | decision | estimate | 95 % CI |" and len(short) == len(lines)
+
+
+def test_blind_rows_are_their_own_setting_and_decide_the_blind_target() -> None:
+    rows = world(gain=0.5)
+    assert BLIND not in decided(rows)  # no blind rows, no blind claim
+    # blind: Where2comm finds 20 % (both seeds), late fusion 60 %: a third, under a half
+    blind = [
+        scored("where2comm", 0.2, run=run, seed=s, blind=True)
+        for s, run in enumerate(("seed0", "seed1"))
+    ] + [scored("late_fusion", 0.6, blind=True)]
+    claims = decided(rows + blind)
+    assert claims[BLIND].decision == DOES_NOT_HOLD
+    assert claims[BLIND].estimate == pytest.approx(
+        np.mean([b.row.ap50 for b in blind[:2]]) / blind[2].row.ap50
+    )
+    # the sighted claims ignore the blind rows
+    assert claims[TARGET] == decided(rows)[TARGET]
+    assert [s.row.blind_ego for s in ev.pick(rows + blind, "late_fusion", blind=True)] == [True]
+    assert [s.row.blind_ego for s in ev.pick(rows + blind, "late_fusion")] == [False]

@@ -132,7 +132,7 @@ def test_rounds_dynamic_and_claims_tables(repo: Path) -> None:
                         "estimate": 0.5,
                         "low": None,
                         "high": None,
-                        "evidence": "a share",
+                        "evidence": "of the gain (a share, not AP)",
                     },
                 ]
             }
