@@ -39,6 +39,7 @@ import math
 import os
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -145,8 +146,9 @@ def annotation_reach_m(grid: GridConfig) -> float:
     return 10.0 * math.ceil(math.hypot(grid.range_m, width) / 2 / 10.0)
 
 
-def data_config(plan: Plan, split: str) -> gen_config.GenerationConfig:
-    """``split``: "train", or one of :data:`TEST_SETS` (their own held-out seed)."""
+def data_config(plan: Plan, split: str, extra: Sequence[str] = ()) -> gen_config.GenerationConfig:
+    """``split``: "train", or one of :data:`TEST_SETS` (their own held-out seed); ``extra``:
+    further ``--set`` overrides (another swarm size, sweeps)."""
     if split == "train":
         discipline, dynamic = plan.train_flights_per_cell
         samples, fractions = plan.train_samples, (1.0, 0.0, 0.0)
@@ -169,6 +171,7 @@ def data_config(plan: Plan, split: str) -> gen_config.GenerationConfig:
             f"annotation.range_m={annotation_reach_m(GridConfig())}",
             "rig.width=400",
             "rig.height=225",
+            *extra,
         ],
     )
 
@@ -396,7 +399,7 @@ def run(args, plan: Plan) -> None:
     for split, root in roots.items():
         dataset = CollabDetectionDataset(root, "train" if split == "train" else "test", data_cfg)
         source.dataset(dataset, backbone, CPU)
-    tests = tuple(make_test_set(s, roots[s], source, args.min_pixels) for s in TEST_SETS)
+    tests = tuple(make_test_set(s, roots[s], source, args.min_pixels, seen=True) for s in TEST_SETS)
     timings["cache features"] = time.perf_counter() - t
 
     print("[4/5] train every method from the backbone, [5/5] score", flush=True)

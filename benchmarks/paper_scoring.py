@@ -68,15 +68,26 @@ def recall_by_sight(predictions, visible, iou: float = 0.5) -> dict[str, float]:
     }
 
 
+def edges(predictions) -> float:
+    """Directed edges sender → receiver that carried bytes, per sample (every round counted
+    once: an edge is a pair that talked)."""
+    pairs = [
+        len({(c.sender, c.receiver) for c in p.comm if c.honest_bytes > 0}) for p in predictions
+    ]
+    return float(np.mean(pairs)) if pairs else 0.0
+
+
 @dataclass(frozen=True)
 class TestSet:
-    """One test set: its DATAROOT, the feature cache, the flight tags and ego-visible GT."""
+    """One test set: its DATAROOT, the feature cache, the flight tags, ego-visible GT and
+    (``seen``) the GT some camera of each sample's swarm shows (:func:`evaluation.swarm_seen`)."""
 
     name: str
     root: Path
     source: CachedFeatures
     tags: dict
     visible: dict
+    seen: dict | None = None
 
 
 class Scorer:
@@ -85,6 +96,7 @@ class Scorer:
     def __init__(self, resamples: int):
         self.resampling = Resampling(resamples=resamples)
         self.scored: list[evidence.Scored] = []
+        self.samples: list[list[str]] = []  # the sample tokens of each scored row
 
     def score(
         self,
@@ -96,13 +108,18 @@ class Scorer:
         run: str,
         variant: str = "",
         cached: bool = True,
+        keep: set[str] | None = None,
     ) -> ResultRow:
-        """The row of one setting with its AP@0.5 interval and the recall split as extras."""
+        """The row of one setting with its AP@0.5 interval, the recall split and the directed
+        edges that carried bytes per sample (``edges``) as extras; ``keep``: the sample tokens
+        scored (default every sample of the test set)."""
         start = time.perf_counter()
         features = test.source if cached else None
         stream = predict(detector, cfg, test.root, "test", setting, device=CPU, features=features)
+        if keep is not None:
+            stream = (p for p in stream if p.sample_token in keep)
         row, predictions = evaluation.score(
-            stream, test.tags, cfg.model.method, setting, variant=variant, run=run
+            stream, test.tags, cfg.model.method, setting, variant=variant, run=run, seen=test.seen
         )
         frames = [
             f for p in predictions for f in evaluation.frames_of(p, test.tags[p.sample_token])
@@ -110,9 +127,14 @@ class Scorer:
         rng = np.random.default_rng([len(self.scored), 2022])
         interval = bootstrap_ap(frames, rng, self.resampling)
         extras = recall_by_sight(predictions, test.visible)
-        extras |= {"ap50_low": interval.low, "ap50_high": interval.high}
+        extras |= {
+            "ap50_low": interval.low,
+            "ap50_high": interval.high,
+            "edges": edges(predictions),
+        }
         row = replace(row, test_set=test.name, extras=extras)
         self.scored.append(evidence.Scored(row, frames))
+        self.samples.append([p.sample_token for p in predictions])
         print(
             f"  {test.name:<10} {row.title:<16} {run:<5} b={setting.budget:<6g} "
             f"r={setting.rounds} filter={'on' if setting.smoothing else 'off'} "
@@ -125,11 +147,16 @@ class Scorer:
         return row
 
 
-def make_test_set(name: str, root: Path, source: CachedFeatures | None, min_pixels: int) -> TestSet:
+def make_test_set(
+    name: str, root: Path, source: CachedFeatures | None, min_pixels: int, *, seen: bool = False
+) -> TestSet:
+    """``seen``: also score every row on the GT some camera of the swarm shows
+    (``ap50_seen`` ... in its extras)."""
     return TestSet(
         name,
         root,
         source,
         evaluation.flight_tags(root, None),
         ego_only_visible(root, "test", min_pixels),
+        evaluation.swarm_seen(root, "test", None) if seen else None,
     )

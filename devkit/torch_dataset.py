@@ -60,6 +60,10 @@ class CollabDatasetConfig:
     ``latency_ms`` > 0 adds each agent as it was Δ ms earlier (:meth:`CoUAVs.agent_before`:
     its frames and pose at t − Δ) beside it as it is at t, for the neighbours' stale messages;
     samples without a frame at t − Δ (a flight's first keyframes) are skipped, and counted.
+    ``latency_choices_ms`` (for latency-robust training; not with ``latency_ms``) gives each
+    agent as it was Δ_j earlier instead, Δ_j drawn per agent and item (seeded by the item)
+    from these (0: its frame at t), ``stale_latency_ms`` saying which; the samples without a
+    frame at every Δ are skipped.
     """
 
     image_size: tuple[int, int] | None = None
@@ -78,6 +82,7 @@ class CollabDatasetConfig:
     gaussian_min_overlap: float = 0.7
     gaussian_min_radius: int = 2
     latency_ms: float = 0.0
+    latency_choices_ms: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         checks = {
@@ -98,6 +103,8 @@ class CollabDatasetConfig:
             "gaussian_min_overlap": 0 < self.gaussian_min_overlap < 1,
             "gaussian_min_radius": self.gaussian_min_radius >= 0,
             "latency_ms": self.latency_ms >= 0,
+            "latency_choices_ms": all(d >= 0 for d in self.latency_choices_ms)
+            and not (self.latency_choices_ms and self.latency_ms > 0),
         }
         for key, ok in checks.items():
             if not ok:
@@ -136,6 +143,9 @@ class SampleEntry:
     stale_image_paths: tuple[tuple[str, ...], ...] = ()  # [A][V] at t − latency_ms, if any
     stale_ego2global: np.ndarray | None = None  # <float64: A, 4, 4> at t − latency_ms
     stale_tokens: tuple[tuple[str, ...], ...] = ()  # [A][V] sample_data tokens at t − latency_ms
+    #: per Δ of ``latency_choices_ms``: the agents then, as ``stale_*`` ((): no choices)
+    earlier: tuple[SampleEntry, ...] = ()
+    stale_latency_ms: np.ndarray | None = None  # <float64: A> each agent's Δ in a drawn entry
 
 
 def _sample_entry(db: CoUAVs, token: str, cfg: CollabDatasetConfig) -> SampleEntry:
@@ -298,20 +308,56 @@ class CollabDetectionDataset(Dataset):
             self.config = replace(self.config, min_seen_pixels=0)
         self.entries = [_sample_entry(db, t, self.config) for t in tokens]
         self.skipped_samples = 0
-        if self.config.latency_ms > 0:
-            stale = [_stale_entry(db, e, self.config.latency_ms) for e in self.entries]
-            self.entries = [e for e in stale if e is not None]
-            self.skipped_samples = len(stale) - len(self.entries)
-            if not self.entries:
-                raise DatasetError(
-                    f"{db.table_root}: no sample of split {split!r} has frames "
-                    f"{self.config.latency_ms:g} ms before it"
-                )
+        if self.config.latency_ms > 0 or self.config.latency_choices_ms:
+            self.entries = self._with_history(db, split)
         self._target_cfg = TargetConfig(
             num_classes=len(self.config.classes),
             max_objects=self.config.max_objects,
             gaussian_min_overlap=self.config.gaussian_min_overlap,
             gaussian_min_radius=self.config.gaussian_min_radius,
+        )
+
+    def _with_history(self, db: CoUAVs, split: str) -> list[SampleEntry]:
+        """The entries with their agents' earlier frames (``latency_ms``, or every Δ of
+        ``latency_choices_ms``), the samples without them counted in ``skipped_samples``."""
+        cfg = self.config
+        out = []
+        for entry in self.entries:
+            if cfg.latency_ms > 0:
+                out.append(_stale_entry(db, entry, cfg.latency_ms))
+                continue
+            earlier = [
+                entry if d == 0 else _stale_entry(db, entry, d) for d in cfg.latency_choices_ms
+            ]
+            out.append(None if None in earlier else replace(entry, earlier=tuple(earlier)))
+        kept = [e for e in out if e is not None]
+        self.skipped_samples = len(out) - len(kept)
+        if not kept:
+            longest = max(cfg.latency_choices_ms, default=cfg.latency_ms)
+            raise DatasetError(
+                f"{db.table_root}: no sample of split {split!r} has frames {longest:g} ms before it"
+            )
+        return kept
+
+    def _drawn(self, index: int) -> SampleEntry:
+        """Entry ``index``, with ``latency_choices_ms`` each agent's Δ drawn (seeded by the
+        item) and its frames and pose then as the entry's ``stale_*``."""
+        entry = self.entries[index]
+        if not entry.earlier:
+            return entry
+        seq = np.random.SeedSequence([self.config.seed, index]).spawn(3)[2]
+        pick = np.random.default_rng(seq).integers(len(entry.earlier), size=len(entry.agent_ids))
+        frames = [
+            (entry.image_paths, entry.ego2global)
+            if d == 0
+            else (e.stale_image_paths, e.stale_ego2global)
+            for d, e in zip(self.config.latency_choices_ms, entry.earlier, strict=True)
+        ]
+        return replace(
+            entry,
+            stale_image_paths=tuple(frames[k][0][a] for a, k in enumerate(pick)),
+            stale_ego2global=np.array([frames[k][1][a] for a, k in enumerate(pick)]),
+            stale_latency_ms=np.array([self.config.latency_choices_ms[k] for k in pick]),
         )
 
     def __len__(self) -> int:
@@ -372,7 +418,7 @@ class CollabDetectionDataset(Dataset):
 
     def __getitem__(self, index: int) -> dict[str, Any]:
         item, order = self._item(index)
-        return {**self._images(self.entries[index], order), **item}
+        return {**self._images(self._drawn(index), order), **item}
 
     def without_images(self, index: int) -> dict[str, Any]:
         """Item ``index`` without its ``images`` (no file is decoded): the same agents, poses,
@@ -383,11 +429,11 @@ class CollabDetectionDataset(Dataset):
         """Item ``index`` with every agent in the sample's order (``shuffle_agents`` and
         ``max_agents`` ignored): what a per-agent feature cache encodes."""
         item, order = self._item(index, every_agent=True)
-        return {**self._images(self.entries[index], order), **item}
+        return {**self._images(self._drawn(index), order), **item}
 
     def _item(self, index: int, every_agent: bool = False) -> tuple[dict[str, Any], np.ndarray]:
         """Every field of item ``index`` but the images, and the agents' order."""
-        entry = self.entries[index]
+        entry = self._drawn(index)
         order_seq, noise_seq = np.random.SeedSequence([self.config.seed, index]).spawn(2)
         order = self._agent_order(len(entry.agent_ids), np.random.default_rng(order_seq))
         if every_agent:
@@ -414,6 +460,8 @@ class CollabDetectionDataset(Dataset):
             noisy = self._noisy_poses(stale, np.random.default_rng(noise_seq))  # the same draw
             item["stale_ego2global"] = torch.from_numpy(noisy.astype(np.float32))
             item["stale_ego2global_true"] = torch.from_numpy(stale.astype(np.float32))
+        if entry.stale_latency_ms is not None:
+            item["stale_latency_ms"] = torch.from_numpy(entry.stale_latency_ms[order])
         item.update(self._targets(entry, order))
         return item, order
 

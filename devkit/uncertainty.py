@@ -149,15 +149,21 @@ def _bootstrap(
     statistic: Statistic, num_frames: int, rng: np.random.Generator, resamples: int, level: float
 ) -> Interval:
     """The percentile interval of ``statistic(counts)`` over frame resamples."""
-    if not 0 < level < 1:
-        raise ValueError(f"level must be in (0, 1), got {level}")
     counts = resample_counts(num_frames, resamples, rng)
     values = np.array([statistic(c) for c in counts], dtype=np.float64)
+    return _percentile_interval(statistic(None), values, level)
+
+
+def _percentile_interval(estimate: float, values: np.ndarray, level: float) -> Interval:
+    """The percentile interval of the resampled ``values`` (the non-finite ones counted as
+    undefined) around ``estimate``."""
+    if not 0 < level < 1:
+        raise ValueError(f"level must be in (0, 1), got {level}")
     defined = values[np.isfinite(values)]
     tail = 100 * (1 - level) / 2
     low, high = np.percentile(defined, [tail, 100 - tail]) if len(defined) else (math.nan,) * 2
     return Interval(
-        statistic(None), float(low), float(high), level, resamples, len(values) - len(defined)
+        estimate, float(low), float(high), level, len(values), len(values) - len(defined)
     )
 
 
@@ -190,6 +196,28 @@ def bootstrap(
         return combine([s.ap(counts) for s in scored])
 
     return _bootstrap(statistic, scored[0].num_frames, rng, resampling.resamples, resampling.level)
+
+
+def bootstrap_independent(
+    methods: Sequence[Sequence[FrameDetections]],
+    combine: Callable[[list[float]], float],
+    rng: np.random.Generator,
+    resampling: Resampling = Resampling(),
+) -> Interval:
+    """Interval of ``combine([AP of each method])`` where each method was scored on frames of
+    its own (test sets that share no frame, such as swarms of 5 and of 10 UAVs): every resample
+    draws each method's frames independently of the others'. Wider than :func:`bootstrap`'s
+    paired interval wherever the methods' errors go together."""
+    scored = [score_frames(frames, resampling.iou_threshold) for frames in methods]
+    counts = [resample_counts(s.num_frames, resampling.resamples, rng) for s in scored]
+    values = np.array(
+        [
+            combine([s.ap(c[i]) for s, c in zip(scored, counts, strict=True)])
+            for i in range(resampling.resamples)
+        ],
+        dtype=np.float64,
+    )
+    return _percentile_interval(combine([s.ap() for s in scored]), values, resampling.level)
 
 
 def bootstrap_ap(

@@ -252,6 +252,12 @@ class TrainConfig:
     #: ``distill_weight``; "" = none.
     distill_from: str = ""
     distill_weight: float = 1.0
+    #: Latency-robust training, as V2X-ViT trains: in every training sample one ego, drawn at
+    #: random, detects from its own frame at t while each other agent's message is made from
+    #: its frame and pose Δ_j before, Δ_j drawn per agent from these (ms; 0 = fresh); () = off.
+    #: The data needs frames Δ apart (sweeps, or a sample interval equal to Δ): the samples
+    #: without a frame at every Δ are left out (``CollabDatasetConfig.latency_choices_ms``).
+    latency_ms: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         require(self.steps >= 1, "train.steps", "must be >= 1")
@@ -277,6 +283,12 @@ class TrainConfig:
             "needs train.frozen_encoder (features of a trained encoder can be cached)",
         )
         require(self.distill_weight >= 0, "train.distill_weight", "must be >= 0")
+        require(all(d >= 0 for d in self.latency_ms), "train.latency_ms", "every Δ must be >= 0")
+        require(
+            not (self.latency_ms and self.cache_features),
+            "train.latency_ms",
+            "the neighbours' earlier frames need the encoder: not with train.cache_features",
+        )
         require(
             not (self.distill_from and self.cache_features),
             "train.distill_from",

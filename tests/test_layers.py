@@ -61,6 +61,7 @@ _TREE = (
     "model/results/rows.py",
     "model/results/tables.py",
     "model/results/claims.py",
+    "model/results/evidence.py",
     "model/results/plots.py",
     "model/results/outputs.py",
     "model/results/report.py",

@@ -62,6 +62,7 @@ def dataset_config(cfg: RunConfig) -> CollabDatasetConfig:
         loc_noise_std_deg=t.loc_noise_std_deg,
         seed=t.seed,
         min_seen_pixels=1 if t.seen_targets_only else 0,
+        latency_choices_ms=tuple(t.latency_ms),
     )
 
 

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 import torch
-from torch import nn
+from torch import Tensor, nn
 
 from model.config import DEFAULT_BUDGETS, TrainConfig
 from model.encoding.inputs import CommPlan, batch_targets
@@ -23,7 +23,7 @@ from model.training.distill import Distillation
 
 #: Seed salts of the run's random streams: the epoch's sample order, the curriculum's draws,
 #: the blind agents.
-EPOCH_SALT, CURRICULUM_SALT, BLIND_SALT = 7919, 104729, 1299709
+EPOCH_SALT, CURRICULUM_SALT, BLIND_SALT, LATENCY_SALT = 7919, 104729, 1299709, 15485863
 #: After the warm phase the steps cycle through these slots, one a step, so that each setting
 #: gets an exact share of them: ``full`` = 1 round at the full budget (the evaluated default
 #: and Table 3's top row), ``low`` = 1 round at a budget log-uniform in
@@ -99,6 +99,15 @@ def blind_agents(step: int, cfg: TrainConfig, agents: Sequence[int]) -> list[int
     return [agent if draw < cfg.blind_ego_share else None for draw, agent in draws]
 
 
+def latency_egos(step: int, cfg: TrainConfig, agents: Sequence[int]) -> list[int | None]:
+    """Per sample of a step's batch, the ego trained with late messages (``cfg.latency_ms``),
+    drawn from a generator seeded by (seed, step); None for every sample without them."""
+    if not cfg.latency_ms:
+        return [None] * len(agents)
+    rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, LATENCY_SALT, step]))
+    return [int(rng.integers(count)) for count in agents]
+
+
 def lr_factor(step: int, cfg: TrainConfig) -> float:
     """Linear warm-up to 1, then cosine decay to 0 at ``cfg.steps``."""
     if step < cfg.warmup_steps:
@@ -141,12 +150,16 @@ class TrainingObjective(nn.Module):
         return self
 
     def sample_loss(
-        self, output: CollabOutput, target: dict[str, torch.Tensor]
+        self, output: CollabOutput, target: dict[str, torch.Tensor], ego: int | None = None
     ) -> tuple[torch.Tensor, dict[str, float]]:
-        """The loss of one sample's output against its targets (every agent as ego)."""
+        """The loss of one sample's output against its targets (every agent as ego, or only
+        ``ego``)."""
         total = torch.zeros((), device=target["heatmap"].device)
         parts: dict[str, float] = {}
+        only = slice(None) if ego is None else slice(ego, ego + 1)
+        target = {k: v[only] for k, v in target.items()}
         for maps, weight in output.loss_terms(self.single_loss_weight):
+            maps = type(maps)(*(m[only] for m in maps))
             loss = self.criterion(maps, target)
             total = total + weight * loss.total
             for name, value in loss.as_floats().items():
@@ -159,21 +172,29 @@ class TrainingObjective(nn.Module):
         batch: dict[str, Any],
         plans: Sequence[CommPlan],
         blind: Sequence[int | None] | None = None,
+        late: Sequence[int | None] | None = None,
     ) -> tuple[torch.Tensor, dict[str, float]]:
         """The batch's mean loss; ``blind``: per sample, the agent whose own features are 0
-        (:func:`blind_agents`), or None."""
+        (:func:`blind_agents`), or None; ``late``: the ego that alone is trained, from its
+        frame at t, while every other agent sends from its earlier frame (the batch's
+        ``stale_images``, :func:`latency_egos`), or None."""
         device = next(self.detector.head.parameters()).device
         targets = batch_targets(batch, device)
         blind = [None] * len(targets) if blind is None else blind
+        late = [None] * len(targets) if late is None else late
         total = torch.zeros((), device=device)
         parts: dict[str, float] = {}
-        for index, (target, plan, agent) in enumerate(zip(targets, plans, blind, strict=True)):
+        for index, (target, plan, agent, ego) in enumerate(
+            zip(targets, plans, blind, late, strict=True)
+        ):
             features = self.source.features(self.detector, batch, index, device)
+            poses = batch["ego2global"][index].to(device)
+            if ego is not None:
+                features, poses = self._with_late_messages(batch, index, ego, features, poses)
             if agent is not None:
                 features = blinded(features, agent)
-            poses = batch["ego2global"][index].to(device)
             output = self.detector.collaborate(features, poses, plan)
-            loss, sample_parts = self.sample_loss(output, target)
+            loss, sample_parts = self.sample_loss(output, target, ego)
             if self.distillation is not None:
                 taught = self.distillation.loss(output, batch, index, device)
                 loss = loss + taught
@@ -183,3 +204,21 @@ class TrainingObjective(nn.Module):
                 parts[name] = parts.get(name, 0.0) + value
         scale = 1.0 / len(targets)
         return total * scale, {k: v * scale for k, v in parts.items()}
+
+    def _with_late_messages(
+        self, batch: dict[str, Any], index: int, ego: int, features: Tensor, poses: Tensor
+    ) -> tuple[Tensor, Tensor]:
+        """F⁽⁰⁾ and poses of sample ``index`` with every agent but ``ego`` as it was Δ_j before
+        (its features encoded from its earlier frames, its pose then)."""
+        earlier = {
+            **batch,
+            "images": batch["stale_images"],
+            "ego2global": batch["stale_ego2global"],
+        }
+        stale = self.source.features(self.detector, earlier, index, poses.device)
+        stale_poses = batch["stale_ego2global"][index].to(poses.device)
+        own = slice(ego, ego + 1)
+        return (
+            torch.cat([stale[:ego], features[own], stale[ego + 1 :]]),
+            torch.cat([stale_poses[:ego], poses[own], stale_poses[ego + 1 :]]),
+        )

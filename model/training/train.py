@@ -10,9 +10,8 @@ checkpoint, so a resumed CPU run equals an uninterrupted one bit for bit.
 
 With ``train.frozen_encoder`` the run starts from that checkpoint's encoder and head and keeps
 the encoder fixed; ``train.cache_features`` then computes its features once per sample (a
-feature source of ``model.runtime.data``, the same step function and losses). With
-``train.init_from`` it starts from that checkpoint's weights in the same way and trains end to
-end (the paper benchmark's early-fusion ceiling, started from the single-agent backbone).
+feature source of ``model.runtime.data``, the same step and losses); ``train.init_from`` starts
+from those weights end to end; ``train.latency_ms`` trains with late messages (``latency_egos``).
 
 Multi-process: under ``torchrun`` each rank takes every WORLD_SIZE-th sample of the epoch's
 permutation (gloo on CPU, NCCL on CUDA); gradients are averaged by DDP, only rank 0 writes.
@@ -49,6 +48,7 @@ from model.training.objective import (
     blind_agents,
     curriculum,
     epoch_order,
+    latency_egos,
     lr_factor,
 )
 from model.training.progress import StepRate
@@ -347,11 +347,11 @@ def train_step(
     if plan is None:
         rounds, budget = curriculum(state.step, cfg.train)
         plan = plan_for_budget(state.objective.detector, budget, rounds)
-    plans = [plan] * len(batch["sample_token"])
-    blind = blind_agents(state.step, cfg.train, [len(poses) for poses in batch["ego2global"]])
+    plans, agents = [plan] * len(batch["sample_token"]), [len(p) for p in batch["ego2global"]]
+    blind, late = (draw(state.step, cfg.train, agents) for draw in (blind_agents, latency_egos))
     state.optimizer.zero_grad(set_to_none=True)
     with torch.autocast(device.type, dtype=torch.bfloat16, enabled=device.type == "cuda"):
-        loss, parts = model(batch, plans, blind)
+        loss, parts = model(batch, plans, blind, late)
     if not torch.isfinite(loss):
         raise TrainingError(
             f"loss became non-finite at step {state.step + 1}; the last good checkpoint is kept"

@@ -19,6 +19,7 @@ from devkit.uncertainty import (
     bootstrap_ap,
     bootstrap_difference,
     bootstrap_gain_share,
+    bootstrap_independent,
     decide,
     resample_counts,
     score_frames,
@@ -121,6 +122,28 @@ def test_paired_differences_resample_the_same_frames_for_both_methods() -> None:
         bootstrap_difference(a[:-1], b, _rng())
     with pytest.raises(ValueError, match="same frames"):  # same count, other ground truth
         bootstrap_difference(a, [_frame(3, found=3)] + b[1:], _rng())
+
+
+def test_independent_resamples_of_test_sets_that_share_no_frame() -> None:
+    a = [_frame(4, found=k % 5) for k in range(100)]
+    b = [_frame(4, found=min(4, k % 5 + 1)) for k in range(100)]
+    # one test set alone: exactly the AP's own interval (the same draws from the same seed)
+    assert bootstrap_independent([a], lambda ap: ap[0], _rng(3), Resampling(resamples=400)) == (
+        bootstrap_ap(a, _rng(3), Resampling(resamples=400))
+    )
+    # two: the estimate is the difference of the APs, and the interval wider than the paired
+    # one, which shares each frame's difficulty between the two methods
+    apart = bootstrap_independent(
+        [b, a], lambda ap: ap[0] - ap[1], _rng(3), Resampling(resamples=1000)
+    )
+    paired = bootstrap_difference(b, a, _rng(3), Resampling(resamples=1000))
+    assert apart.estimate == pytest.approx(paired.estimate)
+    assert apart.width > 2 * paired.width and apart.low < paired.low
+    # frames of different counts and ground truth are allowed: no pairing is assumed
+    fewer = bootstrap_independent(
+        [b[:50], a], lambda ap: ap[0] - ap[1], _rng(), Resampling(resamples=50)
+    )
+    assert math.isfinite(fewer.low) and fewer.resamples == 50
 
 
 def test_gain_share_of_the_ceiling_on_known_frames() -> None:

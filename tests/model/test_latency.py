@@ -296,3 +296,87 @@ def test_a_dataset_without_sweeps_has_only_its_sample_interval(tiny_dataset: Pat
     check_latencies((0.0, 500.0, 1000.0), tiny_dataset)  # keyframes: multiples of the interval
     with pytest.raises(UserError, match=">= 0"):
         check_latencies((-100.0,), tiny_dataset)
+
+
+# --------------------------------------------------------------------------- latency-robust training
+def test_latency_robust_training_draws_each_agents_age_from_the_choices(sweeps_root: Path) -> None:
+    cfg = CollabDatasetConfig(image_size=(48, 96), grid_range_m=64.0, grid_m_per_cell=4.0)
+    choices = (0.0, FRAME_MS, 4.0 * FRAME_MS)
+    drawn = CollabDetectionDataset(sweeps_root, "val", replace(cfg, latency_choices_ms=choices))
+    plain = CollabDetectionDataset(sweeps_root, "val", cfg)
+    assert drawn.skipped_samples == len(CoUAVs(sweeps_root).split("val"))  # first samples
+    by_token = {e.sample_token: i for i, e in enumerate(plain.entries)}
+    db = CoUAVs(sweeps_root)
+    ages = []
+    for index, entry in enumerate(drawn.entries):
+        item = drawn[index]
+        assert torch.equal(item["stale_latency_ms"], drawn[index]["stale_latency_ms"])  # seeded
+        fresh = plain[by_token[entry.sample_token]]
+        for key in ("images", "ego2global_true", "heatmap"):
+            assert torch.equal(item[key], fresh[key]), key  # every ego and its GT at t
+        for agent, (uav, age) in enumerate(
+            zip(item["agent_ids"].tolist(), item["stale_latency_ms"].tolist(), strict=True)
+        ):
+            ages.append(age)
+            then = db.agent_before(entry.sample_token, uav, age)
+            stale = item["stale_ego2global_true"][agent].double().numpy()
+            np.testing.assert_allclose(stale, then.ego_to_global, atol=1e-3)
+            view = next(iter(then.cameras.values()))
+            picture = read_resized(str(view.image_path), drawn._decode_flag, drawn.image_size)
+            expected = torch.from_numpy(picture).permute(2, 0, 1).float() / 255.0
+            assert torch.equal(item["stale_images"][agent, 0], expected)
+    assert set(ages) <= set(choices) and len(set(ages)) >= 2  # drawn per agent
+    # Δ = 0 is the agent's own frame and pose at t
+    now = CollabDetectionDataset(sweeps_root, "val", replace(cfg, latency_choices_ms=(0.0,)))
+    item = now[0]
+    assert torch.equal(item["stale_images"], item["images"])
+    assert torch.equal(item["stale_ego2global_true"], item["ego2global_true"])
+    assert now.skipped_samples == 0 and not item["stale_latency_ms"].any()
+
+
+def test_latency_robust_training_refuses_what_it_cannot_do() -> None:
+    from coperception_uavs.core.errors import ConfigError
+    from model.config import TrainConfig
+
+    with pytest.raises(ConfigError, match="train.latency_ms"):
+        TrainConfig(latency_ms=(-100.0,))
+    with pytest.raises(ConfigError, match="train.latency_ms"):
+        TrainConfig(latency_ms=(100.0,), frozen_encoder="run", cache_features=True)
+    with pytest.raises(ConfigError, match="latency_choices_ms"):
+        CollabDatasetConfig(latency_ms=100.0, latency_choices_ms=(0.0, 100.0))
+
+
+def test_latency_robust_training_trains_one_ego_on_its_neighbours_earlier_frames(
+    sweeps_root: Path, tmp_path: Path
+) -> None:
+    from devkit.torch_dataset import collate
+    from model.encoding.inputs import batch_inputs, batch_targets
+    from model.runtime.data import EncoderFeatures, dataset_config
+    from model.training.objective import TrainingObjective, latency_egos
+
+    cfg = small_run_config("where2comm", steps=2, latency_ms=(0.0, FRAME_MS), seed=1)
+    grid = GridConfig(range_m=64.0, m_per_cell=4.0)
+    cfg = replace(cfg, model=replace(cfg.model, grid=grid))
+    summary = train.train(sweeps_root, tmp_path / "late", cfg, device="cpu")
+    losses = [json.loads(line)["loss"] for line in (summary.run_dir / "metrics.jsonl").open()]
+    assert losses and all(np.isfinite(losses))
+    assert latency_egos(3, cfg.train, [5, 4]) == latency_egos(3, cfg.train, [5, 4])
+    assert latency_egos(3, replace(cfg.train, latency_ms=()), [5]) == [None]
+    # with every neighbour fresh (the one choice 0) the late ego's loss is its share of the
+    # plain loss: the same features, the same fusion, the loss of that ego alone
+    fresh_cfg = replace(cfg, train=replace(cfg.train, latency_ms=(0.0,)))
+    data = CollabDetectionDataset(sweeps_root, "train", dataset_config(fresh_cfg))
+    batch = collate([data[0]])
+    detector = build_detector(cfg.model).eval()
+    objective = TrainingObjective(detector, 1.0, EncoderFeatures())
+    plan = plan_for_budget(detector, 1.0, 1)
+    with torch.no_grad():
+        ego = len(batch["agent_ids"][0]) - 1  # the last agent: not the first in any order
+        late, _ = objective(batch, [plan], None, [ego])
+        features = detector.encode(batch_inputs(batch)[0])
+        output = detector.collaborate(features, batch["ego2global"][0], plan)
+        (target,) = batch_targets(batch, "cpu")
+        alone, _ = objective.sample_loss(output, target, ego)
+        every, _ = objective.sample_loss(output, target)
+    torch.testing.assert_close(late, alone)
+    assert not torch.isclose(alone, every)

@@ -11,13 +11,12 @@ import math
 import numpy as np
 import pytest
 
-from devkit.evaluate import FrameDetections, evaluate_frames
+from devkit.evaluate import evaluate_frames
 from devkit.uncertainty import DOES_NOT_HOLD, HOLDS, NOT_ESTABLISHED, Resampling
 from model.results import claims as pc
 from model.results import evidence as ev
-from tests.result_rows import result_row
+from tests.result_rows import FRAMES, GT_PER_FRAME, frames, result_row
 
-FRAMES, GT_PER_FRAME = 30, 10
 RESAMPLING = Resampling(resamples=200)
 TARGET = "Target: Where2comm (full budget, 1 round) − no_collab ≥ +8 AP@0.5, CI excluding +5"
 EVERY = "Where2comm is above no collaboration at every budget > 0"
@@ -39,31 +38,6 @@ CEILING = (
     "Where2comm at ≤ 1/100 of the full-map honest bytes reaches ≥ 80 % of the early-fusion "
     "ceiling's gain"
 )
-
-
-def frames(found: float, seed: int = 0) -> list[FrameDetections]:
-    """Frames whose predictions are exactly ``found`` of each frame's GT (± one box at random)."""
-    rng = np.random.default_rng(seed)
-    out = []
-    for f in range(FRAMES):
-        gt = np.zeros((GT_PER_FRAME, 7))
-        gt[:, 0] = 10.0 * np.arange(GT_PER_FRAME) + f  # far apart: no box overlaps another
-        gt[:, 3:6] = (4.5, 1.8, 1.5)
-        n = int(np.clip(round(found * GT_PER_FRAME + rng.integers(-1, 2)), 0, GT_PER_FRAME))
-        out.append(
-            FrameDetections(
-                pred_boxes=gt[:n].copy(),
-                pred_scores=np.linspace(0.9, 0.5, n),
-                pred_classes=np.zeros(n, np.int64),
-                gt_boxes=gt,
-                gt_classes=np.zeros(GT_PER_FRAME, np.int64),
-                gt_visibility=np.full(GT_PER_FRAME, "4"),
-                altitude_m=40.0,
-                formation="discipline",
-                town="downtown",
-            )
-        )
-    return out
 
 
 def scored(
