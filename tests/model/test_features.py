@@ -129,8 +129,8 @@ def test_a_non_finite_loss_on_cached_features_is_the_training_error(
 
     forward = objective.TrainingObjective.forward
 
-    def poisoned(self, batch, plans, blind=None):
-        loss, parts = forward(self, batch, plans, blind)
+    def poisoned(self, batch, plans, blind=None, late=None):
+        loss, parts = forward(self, batch, plans, blind, late)
         return loss * float("nan"), parts
 
     monkeypatch.setattr(objective.TrainingObjective, "forward", poisoned)

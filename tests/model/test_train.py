@@ -129,8 +129,8 @@ def test_non_finite_loss_stops_and_keeps_the_last_good_checkpoint(
     forward = objective.TrainingObjective.forward
     calls = {"n": 0}
 
-    def poisoned(self, batch, plans, blind=None):
-        loss, parts = forward(self, batch, plans, blind)
+    def poisoned(self, batch, plans, blind=None, late=None):
+        loss, parts = forward(self, batch, plans, blind, late)
         calls["n"] += 1
         return (loss * float("nan") if calls["n"] == 3 else loss), parts
 
