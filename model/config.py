@@ -222,6 +222,11 @@ class TrainConfig:
     steps: int = 300
     batch_size: int = 1
     lr: float = 2e-3
+    #: The peak rate of the fair start's trust offsets (``CollaborativeDetector.
+    #: trust_parameters``, on the same warm-up and cosine, no weight decay): AdamW moves a
+    #: parameter by about its rate per step, so at ``lr`` a logit at -8 cannot reach the ego's
+    #: weight in a fine-tuning's hundred steps (at 5e-4 it moved by 0.02: docs/model.md).
+    trust_lr: float = 0.3
     weight_decay: float = 1e-4
     warmup_steps: int = 20
     grad_clip: float = 10.0
@@ -264,6 +269,7 @@ class TrainConfig:
         require(0 <= self.blind_ego_share <= 1, "train.blind_ego_share", "must be in [0, 1]")
         require(1 <= self.batch_size <= 64, "train.batch_size", "must be in [1, 64]")
         require(0 < self.lr <= 1, "train.lr", "must be in (0, 1]")
+        require(0 < self.trust_lr <= 1, "train.trust_lr", "must be in (0, 1]")
         require(self.weight_decay >= 0, "train.weight_decay", "must be >= 0")
         require(self.warmup_steps >= 0, "train.warmup_steps", "must be >= 0")
         require(self.grad_clip > 0, "train.grad_clip", "must be > 0")

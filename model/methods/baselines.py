@@ -93,6 +93,9 @@ class FullMapDetector(CollaborativeDetector):
         self.collab_share = nn.Conv2d(2 * self.channels, 1, 1)
         nn.init.constant_(self.collab_share.bias, cfg.fusion.neighbour_logit_init)
 
+    def trust_parameters(self) -> list[nn.Parameter]:
+        return [self.collab_share.bias]
+
     def blend(self, own: Tensor, collaborative: Tensor) -> Tensor:
         """[A, D, H, W]: (1 − s) · own + s · P(collaborative) per cell, the share
         s = σ(β + u · [own, P(collaborative)]) from the 1×1 convs ``collab_share`` (u, β) and

@@ -102,6 +102,12 @@ class CollaborativeDetector(nn.Module):
         """H·W of one BEV map."""
         return self.grid.num_cells
 
+    def trust_parameters(self) -> list[nn.Parameter]:
+        """The fair start's trust offsets: the learnable logits that hold a neighbour's weight
+        at about e^-8 of the ego's at step 0 (none where no neighbour's features are fused).
+        They train at their own rate ``train.trust_lr`` (docs/model.md)."""
+        return []
+
     def encode(self, inputs: AgentInputs) -> Tensor:
         """F⁽⁰⁾ [A, D, S, S]: every agent's cameras in its own BEV grid."""
         return self.encoder(inputs.images, inputs.intrinsics, inputs.cam2ego, inputs.ego2global)

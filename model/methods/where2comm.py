@@ -15,7 +15,7 @@ network that never sends anything.
 from __future__ import annotations
 
 import torch
-from torch import Tensor
+from torch import Tensor, nn
 
 from model.communication.messages import (
     GaussianSmoothing,
@@ -50,6 +50,9 @@ class Where2comm(CollaborativeDetector):
         comm = cfg.comm
         self.smoothing = GaussianSmoothing(comm.kernel_size, comm.sigma, comm.smoothing)
         self.fusion: ConfidenceAwareFusion = build_fusion(cfg)
+
+    def trust_parameters(self) -> list[nn.Parameter]:
+        return [self.fusion.neighbour_logit] if self.collaborative else []
 
     def collaborate(self, features: Tensor, ego2global: Tensor, plan: CommPlan) -> CollabOutput:
         """Algorithm 1 on F⁽⁰⁾ [A, D, S, S] with the (noisy) poses ego2global [A, 4, 4]."""

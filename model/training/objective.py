@@ -143,6 +143,15 @@ class TrainingObjective(nn.Module):
         if source.frozen:
             detector.encoder.requires_grad_(False)
 
+    def param_groups(self, trust_lr: float) -> list[dict[str, Any]]:
+        """What trains, as optimiser groups: every trainable parameter at the run's rate, then
+        (where the detector has any) its trust offsets
+        (:meth:`CollaborativeDetector.trust_parameters`) at ``trust_lr`` without weight decay."""
+        trust = self.detector.trust_parameters()
+        rest = [p for p in self.parameters() if p.requires_grad and all(p is not t for t in trust)]
+        groups: list[dict[str, Any]] = [{"params": rest}]
+        return groups + [{"params": trust, "lr": trust_lr, "weight_decay": 0.0}] * bool(trust)
+
     def train(self, mode: bool = True) -> TrainingObjective:
         super().train(mode)
         if self.source.frozen:

@@ -150,8 +150,8 @@ def build_state(cfg: RunConfig, device: torch.device, source: FeatureSource) -> 
     objective = TrainingObjective(
         build_detector(cfg.model), cfg.train.single_loss_weight, source, distillation
     ).to(device)
-    trainable = [p for p in objective.parameters() if p.requires_grad]
-    optimizer = torch.optim.AdamW(trainable, lr=cfg.train.lr, weight_decay=cfg.train.weight_decay)
+    groups = objective.param_groups(cfg.train.trust_lr)
+    optimizer = torch.optim.AdamW(groups, lr=cfg.train.lr, weight_decay=cfg.train.weight_decay)
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: lr_factor(s, cfg.train))
     return TrainState(objective, optimizer, scheduler)
 

@@ -81,10 +81,32 @@ def test_every_neighbour_path_parameter_gets_a_gradient_at_step_0(
 
 
 def test_the_neighbour_trust_starts_low_in_every_method() -> None:
+    assert build_detector(small_model_config("no_collab")).trust_parameters() == []
     for name in INTERMEDIATE:
-        detector = build_detector(small_model_config(name))
-        if name == "where2comm":
-            trust = detector.fusion.neighbour_logit
-        else:
-            trust = detector.collab_share.bias
-        assert bool((trust == detector.cfg.fusion.neighbour_logit_init).all()), name
+        trust = build_detector(small_model_config(name)).trust_parameters()
+        assert trust, name
+        for param in trust:
+            assert bool((param == small_model_config(name).fusion.neighbour_logit_init).all())
+
+
+@pytest.mark.parametrize("name", ["no_collab", *INTERMEDIATE])
+def test_the_trust_trains_at_its_own_rate_and_every_other_parameter_at_lr(name: str) -> None:
+    """AdamW steps a parameter by about its rate: the trust group's rate is ``train.trust_lr``,
+    without weight decay; every trainable parameter is in exactly one group."""
+    cfg = small_run_config(name, lr=1e-3, trust_lr=0.25, warmup_steps=0)
+    state = train.build_state(cfg, torch.device("cpu"), train.feature_source(cfg.train))
+    rest, *trust = state.optimizer.param_groups
+    want = state.objective.detector.trust_parameters()
+    assert len(trust) == bool(want) and rest["lr"] == 1e-3  # no_collab: one group, as before
+    for group in trust:
+        assert [id(p) for p in group["params"]] == [id(p) for p in want]
+        assert (group["lr"], group["weight_decay"]) == (0.25, 0.0)
+    grouped = sorted(id(p) for g in state.optimizer.param_groups for p in g["params"])
+    assert grouped == sorted(id(p) for p in state.objective.parameters() if p.requires_grad)
+    if want:  # one step with every gradient 1 moves the trust by its rate
+        for param in state.objective.parameters():
+            param.grad = torch.ones_like(param)
+        before = [p.detach().clone() for p in want]
+        state.optimizer.step()
+        for old, param in zip(before, want, strict=True):
+            assert torch.allclose(old - param, torch.full_like(param, 0.25), atol=1e-4)
