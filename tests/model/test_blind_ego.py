@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from benchmarks import paper_benchmark
 from devkit.evaluate import evaluate_frames
 from model.config import GridConfig, HeadConfig, TrainConfig
 from model.methods.registry import build_detector, plan_for_budget
@@ -20,8 +21,8 @@ from model.training.objective import blind_agents
 from tests.model.conftest import random_inputs, small_model_config, small_run_config
 
 A = 3
-#: The slow test's steps: the single-agent network's, then Where2comm's fine-tuning.
-BLIND_SINGLE_STEPS, BLIND_COLLAB_STEPS = 200, 150
+#: The slow test's single-agent network's steps (Where2comm's fine-tuning: the benchmark's).
+BLIND_SINGLE_STEPS = 200
 
 
 def _every_peak(detector: torch.nn.Module) -> HeadConfig:
@@ -115,24 +116,31 @@ def _blind_recall(run_dir: Path, data: Path) -> tuple[float, int]:
 @pytest.mark.slow
 def test_a_blind_where2comm_ego_recalls_what_its_neighbour_sees(tiny_dataset: Path, tmp_path: Path):
     """The test that cannot pass without collaboration: a single-agent network, then Where2comm
-    fine-tuned from it with one blind agent per sample; both evaluated with every ego blind."""
+    fine-tuned from it at the paper benchmark's steps, rate and warm-up (a fair start that
+    cannot learn in them fails here), every sample with one agent blind; both evaluated with
+    every ego blind."""
     head = HeadConfig(head_channels=16, score_threshold=0.05)
     grid = GridConfig(range_m=64.0, m_per_cell=4.0)  # the discipline UAVs' squares overlap
-    options = {"lr": 3e-3, "shuffle_agents": False, "checkpoint_every": 1000}
-    single = small_run_config("no_collab", steps=BLIND_SINGLE_STEPS, **options)
+    options = {"shuffle_agents": False, "checkpoint_every": 1000}
+    single = small_run_config("no_collab", steps=BLIND_SINGLE_STEPS, lr=3e-3, **options)
     single = replace(single, model=replace(single.model, head=head, grid=grid))
     single_dir = train.train(tiny_dataset, tmp_path / "single", single, device="cpu").run_dir
+    plan = paper_benchmark.FULL
     collab = small_run_config(
         "where2comm",
-        steps=BLIND_COLLAB_STEPS,
+        steps=plan.collab_steps,
+        lr=plan.collab_lr,
+        warmup_steps=plan.collab_warmup,
         blind_ego_share=1.0,
         frozen_encoder=str(single_dir),
         **options,
     )
     collab = replace(collab, model=replace(single.model, method="where2comm"))
-    collab_dir = train.train(tiny_dataset, tmp_path / "w2c", collab, device="cpu").run_dir
+    summary = train.train(tiny_dataset, tmp_path / "w2c", collab, device="cpu")
     alone, num_gt = _blind_recall(single_dir, tiny_dataset)
-    together, _ = _blind_recall(collab_dir, tiny_dataset)
+    together, _ = _blind_recall(summary.run_dir, tiny_dataset)
     assert num_gt > 20
     assert alone == 0.0, alone
     assert together >= 0.1, together
+    (trust,) = summary.detector.trust_parameters()  # it moved most of its way from -8
+    assert bool((trust > -4).all()), trust
