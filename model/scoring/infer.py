@@ -121,6 +121,7 @@ def predict(
         loc_noise_std_m=setting.loc_noise_m,
         loc_noise_std_deg=setting.loc_noise_deg,
         latency_ms=setting.latency_ms,
+        latency_choices_ms=(),  # a latency-robust run's training draws: its scoring has one Δ
     )
     stale = setting.latency_ms > 0
     source = features if features is not None and not stale else EncoderFeatures()

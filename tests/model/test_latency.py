@@ -346,6 +346,26 @@ def test_latency_robust_training_refuses_what_it_cannot_do() -> None:
         CollabDatasetConfig(latency_ms=100.0, latency_choices_ms=(0.0, 100.0))
 
 
+def test_a_latency_robust_checkpoint_is_scored_at_the_latency_asked_alone(
+    sweeps_root: Path, tmp_path: Path
+) -> None:
+    """Its training's Δ choices stay out of its scoring: at Δ = 0 it scores as the same weights
+    trained without them (every message fresh), and a latency sweep runs."""
+    cfg = small_run_config("where2comm", steps=1, latency_ms=(0.0, FRAME_MS))
+    cfg = replace(cfg, model=replace(cfg.model, grid=GridConfig(range_m=64.0, m_per_cell=4.0)))
+    robust = train.train(sweeps_root, tmp_path / "robust", cfg, device="cpu").run_dir
+    state = torch.load(robust / "checkpoint.pt", weights_only=False)
+    state["config"]["train"]["latency_ms"] = []
+    (tmp_path / "plain").mkdir()
+    torch.save(state, tmp_path / "plain" / "checkpoint.pt")
+    assert _evaluate(sweeps_root, tmp_path / "plain", tmp_path / "fresh_scored") == 0
+    assert _evaluate(sweeps_root, robust, tmp_path / "scored", "--latency-ms", "0,100") == 0
+    fresh = read_results(tmp_path / "fresh_scored" / "results.json")
+    rows = read_results(tmp_path / "scored" / "results.json")
+    assert [r.ap50 for r in rows if r.latency_ms == 0] == [r.ap50 for r in fresh]
+    assert [r.latency_ms for r in rows if r.latency_ms > 0] == [100.0]
+
+
 def test_latency_robust_training_trains_one_ego_on_its_neighbours_earlier_frames(
     sweeps_root: Path, tmp_path: Path
 ) -> None:
