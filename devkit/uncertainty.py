@@ -263,14 +263,18 @@ def decide(interval: Interval, direction: str, margin: float = 0.0) -> str:
     """Whether a claim holds: "the statistic is ``direction`` than ``margin``".
 
     ``holds`` when the whole interval lies beyond the margin in the claimed direction,
-    ``does not hold`` when it lies wholly on the other side, ``not established`` otherwise
-    (the margin inside the interval, or an undefined interval). With ``margin = 0`` and a
-    difference, a claimed gain holds only when its interval excludes zero.
+    ``does not hold`` when it lies wholly on the other side, ``not established`` otherwise:
+    the margin inside the interval, an undefined estimate or interval, or more resamples
+    undefined than the interval leaves out (1 − ``level``), whose percentiles then describe
+    too few of them (a gain share whose gain is ≤ 0 in most resamples). With ``margin = 0``
+    and a difference, a claimed gain holds only when its interval excludes zero.
     """
     if direction not in DIRECTIONS:
         raise ValueError(f"direction must be one of {DIRECTIONS}, got {direction!r}")
     low, high = interval.low, interval.high
-    if not (math.isfinite(low) and math.isfinite(high)):
+    if not all(math.isfinite(v) for v in (interval.estimate, low, high)):
+        return NOT_ESTABLISHED
+    if interval.undefined > (1 - interval.level) * interval.resamples:
         return NOT_ESTABLISHED
     above, below = low > margin, high < margin
     if direction == "greater":

@@ -181,6 +181,11 @@ def test_decide_checks_its_direction_and_undefined_intervals() -> None:
     assert decide(inside, "greater") == decide(inside, "less") == NOT_ESTABLISHED
     assert decide(inside, "less", margin=0.06) == HOLDS
     assert decide(Interval(math.nan, math.nan, math.nan, 0.95, 10, 10), "less") == NOT_ESTABLISHED
+    # a share whose gain is ≤ 0 on the frames as given, or in more resamples than the 5 % the
+    # interval leaves out: the percentiles of the few defined ones decide nothing
+    assert decide(Interval(math.nan, 1.0, 1.0, 0.95, 100, 90), "greater", 0.8) == NOT_ESTABLISHED
+    assert decide(Interval(0.9, 0.85, 1.0, 0.95, 100, 6), "greater", 0.8) == NOT_ESTABLISHED
+    assert decide(Interval(0.9, 0.85, 1.0, 0.95, 100, 5), "greater", 0.8) == HOLDS
     with pytest.raises(ValueError, match="direction"):
         decide(inside, "above")
 
