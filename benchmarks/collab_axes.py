@@ -21,10 +21,11 @@ town × altitude (``--flights``):
    Δ is scored on the same frames; the moving vehicles' displacement at each Δ; Where2comm's
    gain over no_collab at each Δ as a share of its gain at Δ = 0 (a paired interval).
 
-Writes results.json and table.md (every row) and axes.md (the two tables and the targets) into
-``--results``; the data stays in ``--out`` (``--data-only`` generates it and stops, say while
-the paper benchmark trains; a later run skips what is there). Measurement only: nothing is
-asserted.
+Writes results.json and table.md (every row), latency.png (AP against Δ) and axes.md (the two
+tables and the targets) into ``--results``; the data stays in ``--out`` (``--data-only``
+generates it and stops, say while the paper benchmark trains; a later run skips what is
+there). Measurement only: nothing is asserted. Latency-robust training has its own benchmark,
+:mod:`benchmarks.latency_training`.
 """
 
 from __future__ import annotations
@@ -39,8 +40,9 @@ import numpy as np
 
 from benchmarks.environment import write_env
 from benchmarks.paper_benchmark import PLANS, data_config, generate, run_config
-from benchmarks.paper_scoring import CPU, Scorer, make_test_set
+from benchmarks.paper_scoring import CPU, Scorer, TestSet, make_test_set
 from coperception_uavs.core import io
+from devkit import plots
 from devkit.dataset import CoUAVs
 from devkit.latency import moving_displacements
 from devkit.torch_dataset import CollabDetectionDataset
@@ -141,13 +143,22 @@ def latency_axis(args, models, scorer: Scorer) -> list[str]:
     root = latency_data(args)
     start = time.perf_counter()
     test = make_test_set("latency", root, None, args.min_pixels)
-    keep: set[str] | None = None
-    for latency in sorted(args.latencies, reverse=True):  # the largest Δ fixes the samples
-        for detector, cfg in models.values():
-            setting = Setting(1.0, 1, cfg.model.comm.smoothing, latency_ms=latency)
-            scorer.score(detector, cfg, test, setting, run="seed0", cached=False, keep=keep)
-            keep = set(scorer.samples[-1]) if keep is None else keep
+    runs = [(detector, cfg, "seed0") for detector, cfg in models.values()]
+    samples = score_at_latencies(scorer, runs, test, args.latencies)
     args.timings["score latency"] = time.perf_counter() - start
+    return samples
+
+
+def score_at_latencies(scorer: Scorer, runs, test: TestSet, latencies) -> list[str]:
+    """Every (detector, config, run) of ``runs`` at its full map at each Δ of ``latencies``, all
+    on the samples that have a frame Δ_max before them (the largest Δ, scored first, fixes
+    them); returns those samples' tokens."""
+    keep: set[str] | None = None
+    for latency in sorted(latencies, reverse=True):
+        for detector, cfg, run in runs:
+            setting = Setting(1.0, 1, cfg.model.comm.smoothing, latency_ms=latency)
+            scorer.score(detector, cfg, test, setting, run=run, cached=False, keep=keep)
+            keep = set(scorer.samples[-1]) if keep is None else keep
     return sorted(keep or ())
 
 
@@ -163,12 +174,14 @@ def displacements(root: Path, samples: list[str], latencies: list[float]) -> dic
 
 
 # --------------------------------------------------------------------------- tables
-def _ap(row) -> str:
+def ap_cell(row) -> str:
+    """A row's AP@0.5 with its bootstrap interval, in %."""
     low, high = row.extras["ap50_low"], row.extras["ap50_high"]
     return f"{100 * row.ap50:.2f} [{100 * low:.2f}, {100 * high:.2f}]"
 
 
-def _bytes(row) -> str:
+def bytes_cell(row) -> str:
+    """A row's honest log2 bytes per sample ("–" where it sends nothing)."""
     return f"{row.honest_log2_bytes:.2f}" if row.honest_bytes else "–"
 
 
@@ -179,9 +192,9 @@ def swarm_table(scored: list[Scored], sizes: list[int]) -> str:
             str(n),
             s.row.title,
             f"{s.row.budget:g}" if s.row.budgeted else "–",
-            _ap(s.row),
+            ap_cell(s.row),
             percent(s.row.extras.get("ap50_seen")),
-            _bytes(s.row),
+            bytes_cell(s.row),
             f"{s.row.extras['edges']:.1f}",
             percent(s.row.extras["recall_neighbour_only"]),
             percent(s.row.extras["neighbour_only_share"]),
@@ -206,8 +219,8 @@ def latency_table(scored: list[Scored], moved: dict[float, list]) -> str:
             [
                 r.title,
                 f"{r.latency_ms:g}",
-                _ap(r),
-                _bytes(r),
+                ap_cell(r),
+                bytes_cell(r),
                 f"{mean:.2f} / {top:.2f} ({count})",
                 str(r.num_frames),
             ]
@@ -354,6 +367,8 @@ def main(argv: list[str] | None = None) -> int:
         scorer.scored, args.sizes, args.latencies, rng, Resampling(resamples=args.resamples)
     )
     write_results([s.row for s in scorer.scored], args.results, plots=False)
+    late = [s.row for s in scorer.scored if s.row.test_set == "latency"]
+    plots.latency(late, args.results / plots.LATENCY_PLOT)
     io.write_json(args.results / "axes.json", {"displacement": moved, "targets": targets})
     io.write_text(args.results / "timings.json", json.dumps(timings, indent=1) + "\n")
     text = report(args, scorer, moved, targets, timings)

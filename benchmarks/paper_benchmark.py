@@ -194,12 +194,13 @@ def run_config(
     init: Path | None = None,
     teacher: Path | None = None,
     plan: Plan | None = None,
+    extra: Sequence[str] = (),
     **fusion: bool,
 ):
     """A run of the benchmark; ``plan``: a run after the backbone, at the plan's fine-tuning
     rate and warm-up (and its blind-ego share where the method sends features); ``teacher``:
     an early-fusion run to distil from (the encoder then runs on the images: the teacher
-    reads them, so no cache)."""
+    reads them, so no cache); ``extra``: further ``--set`` overrides, applied last."""
     sets = [
         f"model.method={method}",
         f"train.steps={steps}",
@@ -219,7 +220,7 @@ def run_config(
     if init is not None:  # starts from the backbone's weights, trains end to end
         sets += [f"train.init_from={init}"]
     sets += [f"model.fusion.{k}={str(v).lower()}" for k, v in fusion.items()]
-    return resolve_run_config(overrides=sets)
+    return resolve_run_config(overrides=[*sets, *extra])
 
 
 def _progress(name: str, every: int):
