@@ -126,7 +126,7 @@ class Scorer:
         ]
         rng = np.random.default_rng([len(self.scored), 2022])
         interval = bootstrap_ap(frames, rng, self.resampling)
-        extras = recall_by_sight(predictions, test.visible)
+        extras = row.extras | recall_by_sight(predictions, test.visible)  # AP over seen GT
         extras |= {
             "ap50_low": interval.low,
             "ap50_high": interval.high,
