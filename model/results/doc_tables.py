@@ -25,8 +25,29 @@ from typing import Any
 
 from model.results.claims import claims_table
 from model.results.evidence import CLAIMS, Claim, read_claims
-from model.results.rows import RESULTS, ResultRow, headline, ordered, read_results, table3_setting
-from model.results.tables import DOC_COLUMNS, breakdown_table, env_table, rows_table, timings_table
+from model.results.rows import (
+    RESULTS,
+    ResultRow,
+    headline,
+    naming,
+    ordered,
+    read_results,
+    row_order,
+    table3_setting,
+)
+from model.results.tables import (
+    AP50,
+    AP50_CI,
+    BUDGET,
+    DOC_COLUMNS,
+    HONEST_LOG2,
+    Column,
+    breakdown_table,
+    env_table,
+    percent,
+    rows_table,
+    timings_table,
+)
 
 TIMINGS, ENV = "timings.json", "env.json"
 BLOCK = re.compile(
@@ -101,6 +122,47 @@ def dynamic(results: Results) -> str:
     )
 
 
+def swarm(results: Results) -> str:
+    """The swarm-size axis (``benchmarks.collab_axes``): every row of the test sets ``N=n``, by
+    N, with the directed edges that carried bytes and the recall of the GT only a neighbour
+    sees (per sample, from the extras)."""
+    chosen = [r for r in results.rows if r.test_set.startswith("N=")]
+    columns = (
+        Column("N", "---:", lambda r: r.test_set.removeprefix("N=")),
+        Column("method", "---", lambda r: r.title),
+        BUDGET,
+        AP50,
+        AP50_CI,
+        HONEST_LOG2,
+        Column("edges", "---:", lambda r: f"{r.extras['edges']:.1f}"),
+        Column("recall, neighbour-only GT", "---:", _extra("recall_neighbour_only")),
+        Column("neighbour-only share of GT", "---:", _extra("neighbour_only_share")),
+        Column("frames", "---:", lambda r: str(r.num_frames)),
+    )
+    ordered_rows = sorted(chosen, key=lambda r: (int(r.test_set[2:]), row_order(r)))
+    return rows_table(columns, ordered_rows)
+
+
+def latency(results: Results) -> str:
+    """AP@0.5 against the age of the neighbours' messages: every row of the latency test set, a
+    run named beside its method where several runs share one."""
+    chosen = [r for r in results.rows if r.test_set == "latency"]
+    name = naming(chosen)
+    columns = (
+        Column("method", "---", name),
+        Column("Δ (ms)", "---:", lambda r: f"{r.latency_ms:g}"),
+        AP50,
+        AP50_CI,
+        HONEST_LOG2,
+        Column("frames", "---:", lambda r: str(r.num_frames)),
+    )
+    return rows_table(columns, sorted(chosen, key=row_order))
+
+
+def _extra(key: str) -> Callable[[ResultRow], str]:
+    return lambda row: percent(row.extras.get(key))
+
+
 def by_group(group: str) -> Callable[[Results], str]:
     """AP@0.5 per value of a breakdown (``by_town`` ...) at full budget, one round, no noise."""
     return lambda results: breakdown_table(results.rows, group, titles=False, gt=False)
@@ -114,6 +176,8 @@ TABLES: dict[str, Callable[[Results], str]] = {
     "claims": lambda results: claims_table(results.claims, evidence=False),
     "timings": lambda results: timings_table(results.timings),
     "env": lambda results: env_table(results.env),
+    "swarm": swarm,
+    "latency": latency,
     **{g: by_group(g) for g in ("by_town", "by_altitude", "by_formation", "by_visibility")},
 }
 

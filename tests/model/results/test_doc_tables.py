@@ -174,3 +174,33 @@ def test_breakdown_and_environment_tables(repo: Path) -> None:
 def test_broken_blocks_are_errors(repo: Path, block: str, message: str) -> None:
     with pytest.raises(dt.TablesError, match=message):
         dt.stale_blocks(block, repo)
+
+
+def test_swarm_and_latency_tables() -> None:
+    """The swarm table orders by N as a number (10 after 5); the latency table names each run
+    of a method that has several, and leaves out every other test set."""
+
+    def row(method: str, **values) -> dt.ResultRow:
+        extras = {"ap50_low": 0.1, "ap50_high": 0.3, "edges": 20.0}
+        extras |= {"recall_neighbour_only": 0.5, "neighbour_only_share": 0.25}
+        return result_row(method, ap50=0.2, num_frames=40, extras=extras, **values)
+
+    rows = [
+        row("where2comm", test_set="N=10", honest_bytes=2.0**27),
+        row("no_collab", test_set="N=5"),
+        row("where2comm", test_set="latency", run="fresh", latency_ms=400.0),
+        row("where2comm", test_set="latency", run="latency-robust", latency_ms=0.0),
+        row("no_collab", test_set="latency", run="benchmark", latency_ms=100.0),
+        row("no_collab", test_set="discipline"),
+    ]
+    results = dt.Results(Path("."), rows, {}, {}, [])
+    swarm = dt.swarm(results).splitlines()
+    assert swarm[2].startswith("| 5 | No Collaboration | – | 20.00 | [10.00, 30.00] | – | 20.0 |")
+    assert swarm[3].startswith("| 10 | Where2comm | 1 | 20.00 | [10.00, 30.00] | 27.00 |")
+    assert swarm[3].endswith("| 50.00 | 25.00 | 40 |") and len(swarm) == 4
+    latency = dt.latency(results).splitlines()
+    assert [line.split(" | ")[:2] for line in latency[2:]] == [
+        ["| No Collaboration", "100"],
+        ["| Where2comm (fresh)", "400"],
+        ["| Where2comm (latency-robust)", "0"],
+    ]
