@@ -3,6 +3,8 @@
     python -m benchmarks.collab_axes --bench bench_paper --out bench_axes \\
         --results docs/results/axes [--size full] [--sizes 3 5 10] [--latencies 0 100 200 400]
 
+An empty ``--sizes`` or ``--latencies`` leaves that axis out.
+
 The models are the paper benchmark's (``--bench``: its OUT, after ``make bench-paper``), all
 trained on 5-UAV swarms: no_collab and Where2comm (its first seed), late fusion (the backbone's
 boxes, exchanged) and early fusion. Two axes, each on test flights made as the paper
@@ -244,7 +246,7 @@ def decided_targets(scored, sizes, latencies, rng, resampling) -> list[list[str]
     the largest N ≥ at N = 5; its honest bytes (smallest budget) grow more slowly in N than
     its full map's; at the largest Δ it keeps ≥ 80 % of its Δ = 0 gain over no_collab."""
     out = []
-    largest = max(sizes)
+    largest = max(sizes, default=0)
     if 5 in sizes and largest > 5:
         big, five = (_row(scored, f"N={n}", "where2comm") for n in (largest, 5))
         gap = bootstrap_independent(
@@ -275,7 +277,7 @@ def decided_targets(scored, sizes, latencies, rng, resampling) -> list[list[str]
                 DASH,
             ]
         )
-    longest = max(latencies)
+    longest = max(latencies, default=0.0)
     if 0 in latencies and longest > 0:
         groups = [
             _row(scored, "latency", m, latency=d).frames
@@ -303,17 +305,19 @@ def report(args, scorer: Scorer, moved, targets, timings) -> str:
         "# Larger swarms and latency, with the paper benchmark's checkpoints",
         "",
         f"Command: `python -m benchmarks.collab_axes --bench {args.bench} --out {args.out} "
-        f"--results {args.results} --size {args.size}`",
+        f"--results {args.results} --size {args.size} --sizes {' '.join(map(str, args.sizes))} "
+        f"--latencies {' '.join(f'{d:g}' for d in args.latencies)} --flights {args.flights} "
+        f"--samples {args.samples}`",
         "",
         "Every model was trained on 5-UAV swarms (the paper benchmark). AP in %, 95 % bootstrap "
         "intervals over frames; honest log2 bytes and edges per sample.",
         "",
-        "## Swarm size",
-        "",
-        swarm_table(scorer.scored, args.sizes),
-        "## Latency",
-        "",
-        latency_table(scorer.scored, moved),
+    ]
+    if args.sizes:
+        lines += ["## Swarm size", "", swarm_table(scorer.scored, args.sizes)]
+    if args.latencies:
+        lines += ["## Latency", "", latency_table(scorer.scored, moved)]
+    lines += [
         "## Targets",
         "",
         markdown_table(header, ["---", "---", "---:", "---"], targets),
@@ -330,8 +334,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, required=True, help="where the test data goes")
     parser.add_argument("--results", type=Path, required=True)
     parser.add_argument("--size", choices=sorted(PLANS), default="full", help="the benchmark's")
-    parser.add_argument("--sizes", type=int, nargs="+", default=[3, 5, 10])
-    parser.add_argument("--latencies", type=float, nargs="+", default=[0.0, 100.0, 200.0, 400.0])
+    parser.add_argument(
+        "--sizes", type=int, nargs="*", default=[3, 5, 10], help="none: no swarm axis"
+    )
+    parser.add_argument(
+        "--latencies",
+        type=float,
+        nargs="*",
+        default=[0.0, 100.0, 200.0, 400.0],
+        help="none: no latency axis",
+    )
     parser.add_argument("--workers", type=int, default=2, help="generation processes")
     parser.add_argument("--min-pixels", type=int, default=5)
     parser.add_argument("--test-seed", type=int, default=2000, help="the paper benchmark's")
@@ -348,7 +360,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.data_only:
         for n in args.sizes:
             swarm_data(args, n)
-        latency_data(args)
+        if args.latencies:
+            latency_data(args)
         return 0
     missing = [r for r in RUNS.values() if not (args.bench / r).is_dir()]
     if missing:
@@ -359,16 +372,19 @@ def main(argv: list[str] | None = None) -> int:
     models = load_models(args.bench)
     scorer = Scorer(args.resamples)
     swarm_axis(args, models, scorer)
-    samples = latency_axis(args, models, scorer)
+    moved = {}
+    if args.latencies:
+        samples = latency_axis(args, models, scorer)
+        moved = displacements(args.out / "data-latency", samples, args.latencies)
     timings = args.timings
-    moved = displacements(args.out / "data-latency", samples, args.latencies)
     rng = np.random.default_rng(2022)
     targets = decided_targets(
         scorer.scored, args.sizes, args.latencies, rng, Resampling(resamples=args.resamples)
     )
     write_results([s.row for s in scorer.scored], args.results, plots=False)
     late = [s.row for s in scorer.scored if s.row.test_set == "latency"]
-    plots.latency(late, args.results / plots.LATENCY_PLOT)
+    if late:
+        plots.latency(late, args.results / plots.LATENCY_PLOT)
     io.write_json(args.results / "axes.json", {"displacement": moved, "targets": targets})
     io.write_text(args.results / "timings.json", json.dumps(timings, indent=1) + "\n")
     text = report(args, scorer, moved, targets, timings)
