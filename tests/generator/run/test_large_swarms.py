@@ -1,5 +1,6 @@
 """Swarms of 10 and 16 UAVs end to end: the swarm10 preset generates, validates, loads in the
-nuscenes-devkit and in the torch dataset, with no two vehicles intersecting."""
+nuscenes-devkit and in the torch dataset, with no two vehicles intersecting, and Where2comm
+trains and detects on it with every UAV as an agent."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ from pathlib import Path
 import matplotlib
 import numpy as np
 import pytest
+import torch
 from shapely.geometry import Polygon
 
 matplotlib.use("Agg")
@@ -19,6 +21,11 @@ from devkit.dataset import CoUAVs  # noqa: E402
 from devkit.torch_dataset import CollabDetectionDataset  # noqa: E402
 from devkit.validate import validate  # noqa: E402
 from generator.run import pipeline  # noqa: E402
+from model.scoring.infer import Setting, load_detector, predict  # noqa: E402
+from model.training import train  # noqa: E402
+from tests.model.conftest import small_run_config  # noqa: E402
+
+CPU = torch.device("cpu")
 
 #: The swarm10 preset cut to a tiny run: one town and altitude, a discipline and a dynamic
 #: flight of 2 keyframes with one sweep between them, small pictures.
@@ -72,6 +79,11 @@ def test_large_swarm_generates_validates_and_loads(num_uavs, flights, tmp_path: 
     assert item["images"].shape[:2] == (num_uavs, 5)
     assert item["ego2global"].shape == (num_uavs, 4, 4)
     assert np.isfinite(item["ego2global"].numpy()).all()
+
+    run = train.train(root, tmp_path / "w2c", small_run_config("where2comm", steps=1), device="cpu")
+    detector, run_cfg = load_detector(run.run_dir, CPU)
+    first = next(predict(detector, run_cfg, root, "train", Setting(), device=CPU))
+    assert first.agent_ids == list(range(num_uavs)) and len(first.detections) == num_uavs
 
 
 @pytest.mark.slow
