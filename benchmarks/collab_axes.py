@@ -300,7 +300,6 @@ def decided_targets(scored, sizes, latencies, rng, resampling) -> list[list[str]
 
 
 def report(args, scorer: Scorer, moved, targets, timings) -> str:
-    header = ["target", "decision", "estimate", "95 % CI"]
     lines = [
         "# Larger swarms and latency, with the paper benchmark's checkpoints",
         "",
@@ -317,7 +316,13 @@ def report(args, scorer: Scorer, moved, targets, timings) -> str:
         lines += ["## Swarm size", "", swarm_table(scorer.scored, args.sizes)]
     if args.latencies:
         lines += ["## Latency", "", latency_table(scorer.scored, moved)]
-    lines += [
+    return "\n".join([*lines, *targets_and_timings(targets, timings)])
+
+
+def targets_and_timings(targets: list[list[str]], timings: dict[str, float]) -> list[str]:
+    """The lines of a report's last two sections: the decided targets and the timings."""
+    header = ["target", "decision", "estimate", "95 % CI"]
+    return [
         "## Targets",
         "",
         markdown_table(header, ["---", "---", "---:", "---"], targets),
@@ -325,7 +330,6 @@ def report(args, scorer: Scorer, moved, targets, timings) -> str:
         "",
         timings_table(timings),
     ]
-    return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:

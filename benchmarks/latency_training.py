@@ -48,6 +48,7 @@ from benchmarks.collab_axes import (
     displacements,
     latency_data,
     score_at_latencies,
+    targets_and_timings,
 )
 from benchmarks.environment import write_env
 from benchmarks.paper_benchmark import PLANS, data_config, generate, run_config, train_run
@@ -59,7 +60,7 @@ from devkit.uncertainty import Resampling, bootstrap, decide, gain_share
 from model.results.evidence import Scored
 from model.results.outputs import write_results
 from model.results.rows import naming, row_order
-from model.results.tables import markdown_table, points, timings_table
+from model.results.tables import markdown_table, points
 from model.runtime.data import CachedFeatures
 from model.scoring.infer import load_detector
 
@@ -205,14 +206,7 @@ def report(args, rows, moved, targets, timings) -> str:
         "## How far the moving vehicles travelled in Δ",
         "",
         displacement_table(moved),
-        "## Targets",
-        "",
-        markdown_table(
-            ["target", "decision", "estimate", "95 % CI"], ["---", "---", "---:", "---"], targets
-        ),
-        "## Timings (s)",
-        "",
-        timings_table(timings),
+        *targets_and_timings(targets, timings),
     ]
     return "\n".join(lines)
 

@@ -3,6 +3,8 @@ frames are known beforehand (the run itself needs the paper benchmark's checkpoi
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 
 from benchmarks import latency_training as lt
@@ -72,3 +74,23 @@ def test_the_table_names_each_where2comm_by_its_run() -> None:
         "No Collaboration",
         *(f"Where2comm ({run})" for run in (lt.FRESH, lt.ROBUST)),
     }
+
+
+def test_the_report_holds_the_command_the_tables_and_the_targets() -> None:
+    args = SimpleNamespace(
+        bench="bench_paper",
+        out="bench_latency",
+        results="docs/results/latency-training",
+        size="full",
+        latencies=[0.0, 400.0],
+        train_flights=1,
+        train_samples=5,
+    )
+    scored = world(0.6)
+    targets = decided(scored)
+    moved = {400.0: [2.34, 4.56, 747]}
+    text = lt.report(args, [s.row for s in scored], moved, targets, {"score latency": 12.0})
+    assert "--latencies 0 400 --train-flights 1 --train-samples 5`" in text
+    assert "| 400 | 2.34 | 4.56 | 747 |" in text
+    assert all(f"| {t[0]} | {t[1]} |" in text for t in targets)
+    assert text.endswith("| score latency | 12 |\n")
