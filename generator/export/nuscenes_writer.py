@@ -73,17 +73,21 @@ def map_records(
 
 def assign_splits(cfg: GenerationConfig, seed: int) -> dict[str, str]:
     """Flight name -> split (``train``, ``val``, ``test``) over the FULL flight plan (so shards
-    agree); all non-empty if ≥ 3."""
+    agree): ``round(fraction × flights)`` each; with ≥ 3 flights every split of a fraction > 0
+    holds at least one (val, then test, giving way to train), and a split of fraction 0 none."""
     plan = config.flight_plan(cfg)
     n = len(plan)
     rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(2,)))
     order = rng.permutation(n)
-    fractions = cfg.dataset.split_fractions
-    n_val = round(fractions[1] * n)
-    n_test = round(fractions[2] * n)
-    if n >= 3:
-        n_val, n_test = max(1, n_val), max(1, n_test)
-        n_val = min(n_val, n - n_test - 1)
+    train, val, test = cfg.dataset.split_fractions
+    n_val, n_test = round(val * n), round(test * n)
+    if n >= 3:  # every split of a fraction > 0 holds a flight
+        n_val, n_test = max(int(val > 0), n_val), max(int(test > 0), n_test)
+    spare = int(train > 0 and n >= 3)  # the flight kept for train
+    n_test = min(n_test, n - spare)
+    n_val = min(n_val, n - n_test - spare)
+    if train == 0:
+        n_test = n - n_val  # no flight is left to a split of fraction 0
     names = {}
     for rank, i in enumerate(order):
         split = "val" if rank < n_val else "test" if rank < n_val + n_test else "train"
