@@ -12,7 +12,8 @@ benchmark's headline set (discipline flights from its test seed, so the same tow
 town × altitude (``--flights``):
 
 1. **Swarm size.** The flights flown by N UAVs for each of ``--sizes`` (``--samples`` each); every method at the full
-   map, Where2comm also at budgets 0.01 and 0.001. Per row: AP@0.5 with its bootstrap interval,
+   map, Where2comm also at budgets 0.01 and 0.001 and with its confidence-aware sparse graph
+   (its threshold, uncapped). Per row: AP@0.5 with its bootstrap interval,
    honest bytes and the directed edges that carried bytes, per sample, and the recall of the
    GT that only a neighbour sees. Where2comm at the largest N against N = 5: an interval from
    independent resamples of the two test sets, which share no frame
@@ -61,7 +62,7 @@ from model.methods.registry import build_detector
 from model.results.evidence import Scored
 from model.results.outputs import write_results
 from model.results.rows import row_order
-from model.results.tables import DASH, markdown_table, percent, points, timings_table
+from model.results.tables import DASH, SELECTION, markdown_table, percent, points, timings_table
 from model.runtime.data import CachedFeatures, dataset_config
 from model.scoring.infer import Setting, load_detector
 
@@ -94,10 +95,14 @@ def load_models(bench: Path) -> dict[str, tuple]:
 
 
 def settings_of(name: str, cfg) -> list[Setting]:
-    """The full map; Where2comm also at :data:`CHEAP_BUDGETS`."""
+    """The full map; Where2comm also at :data:`CHEAP_BUDGETS` and with its confidence-aware
+    sparse graph (every cell whose confidence exceeds its ``model.comm.threshold``, no cap: an
+    edge whose sender is confident of nothing in the receiver's square carries nothing)."""
     if name != "where2comm":
         return [Setting(1.0, 1)]
-    return [Setting(b, 1, cfg.model.comm.smoothing) for b in (1.0, *CHEAP_BUDGETS)]
+    comm = cfg.model.comm
+    sparse = Setting(1.0, 1, comm.smoothing, selection="threshold", threshold=comm.threshold)
+    return [*(Setting(b, 1, comm.smoothing) for b in (1.0, *CHEAP_BUDGETS)), sparse]
 
 
 def swarm_data(args, n: int) -> Path:
@@ -194,6 +199,7 @@ def swarm_table(scored: list[Scored], sizes: list[int]) -> str:
             str(n),
             s.row.title,
             f"{s.row.budget:g}" if s.row.budgeted else "–",
+            SELECTION.cell(s.row),
             ap_cell(s.row),
             percent(s.row.extras.get("ap50_seen")),
             bytes_cell(s.row),
@@ -206,9 +212,10 @@ def swarm_table(scored: list[Scored], sizes: list[int]) -> str:
         for s in scored
         if s.row.test_set == f"N={n}"
     ]
-    header = ["N", "method", "budget", "AP@0.5 [95 % CI]", "AP@0.5, seen GT", "honest log2 B"]
-    header += ["edges", "recall, neighbour-only GT", "neighbour-only share of GT", "frames"]
-    return markdown_table(header, ["---:", "---", "---:", "---"] + ["---:"] * 6, lines)
+    header = ["N", "method", "budget", "selection", "AP@0.5 [95 % CI]", "AP@0.5, seen GT"]
+    header += ["honest log2 B", "edges", "recall, neighbour-only GT"]
+    header += ["neighbour-only share of GT", "frames"]
+    return markdown_table(header, ["---:", "---", "---:", "---", "---"] + ["---:"] * 6, lines)
 
 
 def latency_table(scored: list[Scored], moved: dict[float, list]) -> str:
@@ -232,19 +239,27 @@ def latency_table(scored: list[Scored], moved: dict[float, list]) -> str:
     return markdown_table(header, ["---", "---:", "---", "---:", "---", "---:"], lines)
 
 
-def _row(scored, test_set: str, method: str, budget: float = 1.0, latency: float = 0.0) -> Scored:
+def _row(
+    scored,
+    test_set: str,
+    method: str,
+    budget: float = 1.0,
+    latency: float = 0.0,
+    selection: str = "topk",
+) -> Scored:
     return next(
         s
         for s in scored
-        if (s.row.test_set, s.row.method, s.row.budget, s.row.latency_ms)
-        == (test_set, method, budget, latency)
+        if (s.row.test_set, s.row.method, s.row.budget, s.row.latency_ms, s.row.selection)
+        == (test_set, method, budget, latency, selection)
     )
 
 
 def decided_targets(scored, sizes, latencies, rng, resampling) -> list[list[str]]:
     """[statement, decision, estimate, interval] of each target the rows allow: Where2comm at
-    the largest N ≥ at N = 5; its honest bytes (smallest budget) grow more slowly in N than
-    its full map's; at the largest Δ it keeps ≥ 80 % of its Δ = 0 gain over no_collab."""
+    the largest N ≥ at N = 5; its honest bytes (smallest budget, and its confidence-aware
+    sparse graph) grow more slowly in N than its full map's; at the largest Δ it keeps ≥ 80 %
+    of its Δ = 0 gain over no_collab."""
     out = []
     largest = max(sizes, default=0)
     if 5 in sizes and largest > 5:
@@ -260,23 +275,32 @@ def decided_targets(scored, sizes, latencies, rng, resampling) -> list[list[str]
                 f"[{points(gap.low)}, {points(gap.high)}]",
             ]
         )
-        cheap = min(CHEAP_BUDGETS)
 
-        def growth(budget: float) -> float:
-            return (
-                _row(scored, f"N={largest}", "where2comm", budget).row.honest_bytes
-                / _row(scored, "N=5", "where2comm", budget).row.honest_bytes
+        def growth(budget: float, selection: str = "topk") -> float:
+            at = (
+                _row(scored, f"N={n}", "where2comm", budget, selection=selection)
+                for n in (largest, 5)
             )
+            big_row, five_row = (s.row for s in at)
+            return big_row.honest_bytes / five_row.honest_bytes
 
-        out.append(
-            [
-                f"Where2comm's honest bytes at budget {cheap:g} grow more slowly from N = 5 to "
-                f"{largest} than the full graph's (its full map)",
-                HOLDS if growth(cheap) < growth(1.0) else DOES_NOT_HOLD,
-                f"{growth(cheap):.2f}× vs {growth(1.0):.2f}×",
-                DASH,
-            ]
-        )
+        cheap = min(CHEAP_BUDGETS)
+        sparse = [s.row for s in scored if s.row.selection == "threshold"]
+        graphs = [(f"at budget {cheap:g}", growth(cheap))]
+        if sparse:
+            graphs.append(
+                (f"with its sparse graph (> {sparse[0].threshold:g})", growth(1.0, "threshold"))
+            )
+        for words, grown in graphs:
+            out.append(
+                [
+                    f"Where2comm's honest bytes {words} grow more slowly from N = 5 to "
+                    f"{largest} than the full graph's (its full map)",
+                    HOLDS if grown < growth(1.0) else DOES_NOT_HOLD,
+                    f"{grown:.2f}× vs {growth(1.0):.2f}×",
+                    DASH,
+                ]
+            )
     longest = max(latencies, default=0.0)
     if 0 in latencies and longest > 0:
         groups = [

@@ -89,6 +89,7 @@ def _selection(row: ResultRow) -> str:
 TITLE = Column("method", "---", lambda r: r.title)
 RUN = Column("run", "---", lambda r: r.run or DASH)
 BUDGET = Column("budget", "---:", _budgeted(lambda r: f"{r.budget:g}"))
+SELECTION = Column("selection", "---", _budgeted(_selection))
 ROUNDS = Column("rounds", "---:", lambda r: str(r.rounds))
 FILTER = Column("filter", "---", _budgeted(lambda r: "on" if r.smoothing else "off"))
 NOISE = Column("noise (m)", "---:", lambda r: f"{r.loc_noise_m:g}")
@@ -107,7 +108,7 @@ EVALUATE_COLUMNS = (
     Column("Budget (share of cells)", "---:", BUDGET.cell),
     Column("Rounds", "---:", ROUNDS.cell),
     Column("Gaussian filter", "---:", FILTER.cell),
-    Column("Selection", "---:", _budgeted(_selection)),
+    Column("Selection", "---:", SELECTION.cell),
     Column("Loc. noise (m)", "---:", NOISE.cell),
     Column("Comm (log2 bytes)", "---:", _paper_log2),
     Column(

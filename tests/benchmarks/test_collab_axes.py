@@ -15,7 +15,17 @@ from tests.result_rows import frames, result_row
 RESAMPLING = Resampling(resamples=200)
 
 
-def row(test_set: str, method: str, found: float, *, budget=1.0, latency=0.0, honest=0.0, seed=0):
+def row(
+    test_set: str,
+    method: str,
+    found: float,
+    *,
+    budget=1.0,
+    latency=0.0,
+    honest=0.0,
+    seed=0,
+    threshold=None,
+):
     f = frames(found, seed)
     ap = evaluate_frames(f)["ap50"]
     extras = {
@@ -36,6 +46,8 @@ def row(test_set: str, method: str, found: float, *, budget=1.0, latency=0.0, ho
             num_frames=len(f),
             test_set=test_set,
             extras=extras,
+            selection="threshold" if threshold else "topk",
+            threshold=threshold,
         ),
         f,
     )
@@ -43,7 +55,7 @@ def row(test_set: str, method: str, found: float, *, budget=1.0, latency=0.0, ho
 
 def world(w2c_at_10: float, late_gain_at_400: float) -> list[Scored]:
     """Where2comm finds 60 % at N = 5 and ``w2c_at_10`` at N = 10; its full map's bytes grow
-    2× from 5 to 10 UAVs and budget 0.001's 1.5×. With latency, no_collab finds 40 % at every
+    2× from 5 to 10 UAVs, budget 0.001's 1.5× and its sparse graph's (> 0.01) 3×. With latency, no_collab finds 40 % at every
     Δ and Where2comm 60 % at Δ = 0, 40 % + ``late_gain_at_400`` at 400 ms."""
     out = []
     for n, w2c, full, cheap in (
@@ -55,6 +67,7 @@ def world(w2c_at_10: float, late_gain_at_400: float) -> list[Scored]:
             row(f"N={n}", "where2comm", w2c, honest=full, seed=n + 1),
             row(f"N={n}", "where2comm", 0.5, budget=0.01, honest=cheap * 8, seed=n + 2),
             row(f"N={n}", "where2comm", 0.45, budget=0.001, honest=cheap, seed=n + 3),
+            row(f"N={n}", "where2comm", 0.5, honest=cheap * (1 if n == 5 else 2), threshold=0.01),
         ]
     for latency, w2c in ((0.0, 0.6), (400.0, 0.4 + late_gain_at_400)):
         out += [
@@ -74,6 +87,10 @@ BYTES = (
     "Where2comm's honest bytes at budget 0.001 grow more slowly from N = 5 to 10 than the full "
     "graph's (its full map)"
 )
+SPARSE = (
+    "Where2comm's honest bytes with its sparse graph (> 0.01) grow more slowly from N = 5 to 10 "
+    "than the full graph's (its full map)"
+)
 KEEPS = (
     "Where2comm at Δ = 400 ms keeps ≥ 80 % of its Δ = 0 gain over no_collab (trained without "
     "latency)"
@@ -84,6 +101,7 @@ def test_more_uavs_that_find_more_hold_and_fewer_do_not() -> None:
     better, worse = decided(world(0.9, 0.2)), decided(world(0.3, 0.2))
     assert better[GROWS][1] == HOLDS and worse[GROWS][1] == DOES_NOT_HOLD
     assert better[BYTES][1] == HOLDS and better[BYTES][2] == "1.50× vs 2.00×"
+    assert better[SPARSE][1] == DOES_NOT_HOLD and better[SPARSE][2] == "3.00× vs 2.00×"
 
 
 def test_the_latency_share_of_the_gain() -> None:
@@ -95,7 +113,7 @@ def test_the_latency_share_of_the_gain() -> None:
 def test_the_tables_hold_every_row_with_its_setting() -> None:
     rows = world(0.9, 0.2)
     swarm = axes.swarm_table(rows, [5, 10]).splitlines()
-    assert len(swarm) == 2 + 8 and swarm[3].startswith("| 5 | Where2comm | 1 | ")
+    assert len(swarm) == 2 + 10 and swarm[3].startswith("| 5 | Where2comm | 1 | top-k | ")
     assert "| 25.00 | 20.0 |" in swarm[3]
     moved = {400.0: [1.5, 3.0, 12]}
     latency = axes.latency_table(rows, moved).splitlines()

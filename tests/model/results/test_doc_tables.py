@@ -195,8 +195,8 @@ def test_swarm_and_latency_tables() -> None:
     ]
     results = dt.Results(Path("."), rows, {}, {}, [])
     swarm = dt.swarm(results).splitlines()
-    assert swarm[2].startswith("| 5 | No Collaboration | – | 20.00 | [10.00, 30.00] | – | 20.0 |")
-    assert swarm[3].startswith("| 10 | Where2comm | 1 | 20.00 | [10.00, 30.00] | 27.00 |")
+    assert swarm[2].startswith("| 5 | No Collaboration | – | – | 20.00 | [10.00, 30.00] | – |")
+    assert swarm[3].startswith("| 10 | Where2comm | 1 | top-k | 20.00 | [10.00, 30.00] | 27.00 |")
     assert swarm[3].endswith("| 50.00 | 25.00 | 40 |") and len(swarm) == 4
     latency = dt.latency(results).splitlines()
     assert [line.split(" | ")[:2] for line in latency[2:]] == [
