@@ -410,9 +410,9 @@ def main(argv: list[str] | None = None) -> int:
         scorer.scored, args.sizes, args.latencies, rng, Resampling(resamples=args.resamples)
     )
     write_results([s.row for s in scorer.scored], args.results, plots=False)
-    late = [s.row for s in scorer.scored if s.row.test_set == "latency"]
-    if late:
-        plots.latency(late, args.results / plots.LATENCY_PLOT)
+    latency_rows = [s.row for s in scorer.scored if s.row.test_set == "latency"]
+    if latency_rows:
+        plots.latency(latency_rows, args.results / plots.LATENCY_PLOT)
     io.write_json(args.results / "axes.json", {"displacement": moved, "targets": targets})
     io.write_text(args.results / "timings.json", json.dumps(timings, indent=1) + "\n")
     text = report(args, scorer, moved, targets, timings)

@@ -43,8 +43,6 @@ import numpy as np
 from benchmarks.collab_axes import (
     LATENCY_SET,
     RUNS,
-    ap_cell,
-    bytes_cell,
     displacements,
     latency_data,
     score_at_latencies,
@@ -57,9 +55,10 @@ from coperception_uavs.core import io
 from coperception_uavs.core.errors import UserError
 from devkit import plots
 from devkit.uncertainty import Resampling, bootstrap, decide, gain_share
+from model.results.doc_tables import latency_table
 from model.results.evidence import Scored
 from model.results.outputs import write_results
-from model.results.rows import naming, row_order
+from model.results.rows import naming
 from model.results.tables import markdown_table, points
 from model.runtime.data import CachedFeatures
 from model.scoring.infer import load_detector
@@ -169,17 +168,6 @@ def decided_targets(scored: list[Scored], latencies, rng, resampling) -> list[li
 
 
 # --------------------------------------------------------------------------- report
-def latency_table(rows) -> str:
-    """AP@0.5 and honest bytes of every run against Δ."""
-    name = naming(rows)
-    lines = [
-        [name(r), f"{r.latency_ms:g}", ap_cell(r), bytes_cell(r), str(r.num_frames)]
-        for r in sorted(rows, key=row_order)
-    ]
-    header = ["method", "Δ (ms)", "AP@0.5 [95 % CI]", "honest log2 B", "frames"]
-    return markdown_table(header, ["---", "---:", "---", "---:", "---:"], lines)
-
-
 def displacement_table(moved: dict[float, list]) -> str:
     lines = [[f"{d:g}", f"{m:.2f}", f"{top:.2f}", str(n)] for d, (m, top, n) in moved.items()]
     header = ["Δ (ms)", "mean m", "max m", "moving vehicles"]
@@ -202,7 +190,7 @@ def report(args, rows, moved, targets, timings) -> str:
         "",
         "## AP against the age of the neighbours' messages",
         "",
-        latency_table(rows),
+        latency_table([r for r in rows if r.test_set == "latency"]),
         "## How far the moving vehicles travelled in Δ",
         "",
         displacement_table(moved),

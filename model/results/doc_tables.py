@@ -146,9 +146,13 @@ def swarm(results: Results) -> str:
 
 
 def latency(results: Results) -> str:
-    """AP@0.5 against the age of the neighbours' messages: every row of the latency test set, a
-    run named beside its method where several runs share one."""
-    chosen = [r for r in results.rows if r.test_set == "latency"]
+    """:func:`latency_table` of every row of the latency test set."""
+    return latency_table([r for r in results.rows if r.test_set == "latency"])
+
+
+def latency_table(chosen: list[ResultRow]) -> str:
+    """AP@0.5 and honest bytes against the age of the neighbours' messages, a run named beside
+    its method where several runs share one (``benchmarks.latency_training``'s report too)."""
     name = naming(chosen)
     columns = (
         Column("method", "---", name),

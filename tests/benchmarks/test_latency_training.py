@@ -10,6 +10,7 @@ import numpy as np
 from benchmarks import latency_training as lt
 from devkit.evaluate import evaluate_frames
 from devkit.uncertainty import DOES_NOT_HOLD, HOLDS, NOT_ESTABLISHED, Resampling
+from model.results.doc_tables import latency_table
 from model.results.evidence import Scored
 from tests.result_rows import frames, result_row
 
@@ -67,7 +68,7 @@ def test_a_share_of_a_gain_that_is_not_there_is_not_established() -> None:
 
 
 def test_the_table_names_each_where2comm_by_its_run() -> None:
-    table = lt.latency_table([s.row for s in world(0.6)]).splitlines()
+    table = latency_table([s.row for s in world(0.6)]).splitlines()
     assert len(table) == 2 + 6
     names = {line.split(" | ")[0].lstrip("| ") for line in table[2:]}
     assert names == {
