@@ -19,12 +19,18 @@ outside a neighbour's square count as not received. ``docs/baselines.md`` has th
 
 Fair start (:class:`FullMapDetector`): every baseline also holds the single-agent fusion block
 of ``no_collab`` (``fusion``, the same :class:`~model.fusion.attention.ConfidenceAwareFusion` on the ego
-alone) and takes over each cell from it by a learnt per-cell share s (:meth:`FullMapDetector.blend`):
-fused = (1 − s) · single_agent_fusion(F_i) + s · P(baseline(F)), s = σ(β + u · [own, P(baseline)]),
-P a 1×1 conv, β starting at :data:`~model.config.NEIGHBOUR_LOGIT_INIT` (−8, as Where2comm's neighbour
-logits). Loaded from a trained ``no_collab`` (:func:`model.runtime.checkpoint.load_backbone`) it
-starts at ``no_collab``'s outputs to about e^-8, the head sees what it was trained on, and, s being
-small but never 0, every parameter of the collaboration path gets a gradient from the first step.
+alone) and reads its collaboration module's map through that same block, as ``no_collab`` reads
+its own map: fused = (1 − s) · fusion(F_i) + s · fusion(baseline(F)) per cell, the share
+s = σ(β + u · [own, fusion(baseline(F))]) with β starting at
+:data:`~model.config.NEIGHBOUR_LOGIT_INIT` (−8, as Where2comm's neighbour logits). Every
+collaboration module starts as a per-cell convex combination of the warped maps of the agents
+covering the cell (When2com's and DiscoNet's weights renormalised over them; V2VNet's messages
+and GRU candidate and V2X-ViT's residual the maps themselves, their learnt corrections starting
+at :data:`CORRECTION_INIT` of their default scale), so what s lets in is already a feature map
+the carried head reads. Loaded from a trained ``no_collab``
+(:func:`model.runtime.checkpoint.load_backbone`) a baseline starts at ``no_collab``'s outputs to
+about e^-8, and, s being small but never 0 and no factor exactly 0, every parameter of the
+collaboration path gets a gradient from the first step.
 """
 
 from __future__ import annotations
@@ -57,11 +63,24 @@ V2VNET_ITERATIONS = 2
 DISCONET_HIDDEN = (128, 32, 8)
 #: V2X-ViT's encoder layers (the original stacks 3 blocks of 256 channels).
 V2XVIT_LAYERS = 2
+#: The fair start's scale of a collaboration module's learnt corrections: their last layer's
+#: default initial weights times this, so the module starts close to a convex combination of the
+#: warped maps and no weight is exactly 0 (every earlier layer still gets a gradient).
+CORRECTION_INIT = 0.01
 
 
 # --------------------------------------------------------------------------- shared parts
 def _eye(count: int, device: torch.device) -> Tensor:
     return torch.eye(count, dtype=torch.bool, device=device)
+
+
+def _small_correction(layer: nn.Conv2d | nn.Linear) -> nn.Conv2d | nn.Linear:
+    """``layer`` with its default initial weights scaled by :data:`CORRECTION_INIT`, bias 0."""
+    with torch.no_grad():
+        layer.weight.mul_(CORRECTION_INIT)
+        if layer.bias is not None:
+            layer.bias.zero_()
+    return layer
 
 
 class Fused(NamedTuple):
@@ -82,14 +101,13 @@ class FullMapDetector(CollaborativeDetector):
     """A baseline that exchanges whole BEV maps once: the shared encoder and head, the
     single-agent fusion block ``fusion`` (``no_collab``'s, on the ego alone) and one
     collaboration module ``collab`` (``collab(features [A, D, H, W], transforms [A, A, 3, 3])
-    → Fused``, transforms from :func:`model.encoding.warp.bev_relative_transforms`) whose output
-    takes over cells by :meth:`blend` (the fair start)."""
+    → Fused``, transforms from :func:`model.encoding.warp.bev_relative_transforms`) whose map,
+    read by ``fusion``, takes over cells by :meth:`blend` (the fair start)."""
 
     def __init__(self, cfg: ModelConfig, collab: nn.Module):
         super().__init__(cfg)
         self.fusion: ConfidenceAwareFusion = build_fusion(cfg)
         self.collab = collab
-        self.collab_projection = nn.Conv2d(self.channels, self.channels, 1)
         self.collab_share = nn.Conv2d(2 * self.channels, 1, 1)
         nn.init.constant_(self.collab_share.bias, cfg.fusion.neighbour_logit_init)
 
@@ -97,26 +115,35 @@ class FullMapDetector(CollaborativeDetector):
         return [self.collab_share.bias]
 
     def blend(self, own: Tensor, collaborative: Tensor) -> Tensor:
-        """[A, D, H, W]: (1 − s) · own + s · P(collaborative) per cell, the share
-        s = σ(β + u · [own, P(collaborative)]) from the 1×1 convs ``collab_share`` (u, β) and
-        ``collab_projection`` (P)."""
-        projected = self.collab_projection(collaborative)
-        share = torch.sigmoid(self.collab_share(torch.cat([own, projected], dim=1)))
-        return own + share * (projected - own)
+        """[A, D, H, W]: (1 − s) · own + s · collaborative per cell, the share
+        s = σ(β + u · [own, collaborative]) from the 1×1 conv ``collab_share`` (u, β); both maps
+        come out of the single-agent block."""
+        share = torch.sigmoid(self.collab_share(torch.cat([own, collaborative], dim=1)))
+        return own + share * (collaborative - own)
 
     def single_agent(self, features: Tensor, confidence: Tensor, ego2global: Tensor) -> Tensor:
-        """``no_collab``'s fused map [A, D, H, W]: its fusion block on each ego alone."""
+        """``no_collab``'s fused map [M·A, D, H, W] of maps ``features`` [M·A, D, H, W] in the
+        A agents' grids (M maps per agent, stacked agent-major blocks): its fusion block on each
+        map alone, with the agent's confidence [A, 1, H, W] and sensor distances."""
+        repeats = len(features) // len(confidence)
         distance = ego_first(sensor_distances(ego2global, self.grid)).to(features.dtype)
         received = features.new_ones(features.shape[0], 1, 1, *features.shape[-2:])
-        return self.fusion(features[:, None], received, confidence[:, None], distance[:, :1]).fused
+        return self.fusion(
+            features[:, None],
+            received,
+            confidence.repeat(repeats, 1, 1, 1)[:, None],
+            distance[:, :1].repeat(repeats, 1, 1, 1),
+        ).fused
 
     def collaborate(self, features: Tensor, ego2global: Tensor, plan: CommPlan) -> CollabOutput:
         """Single-agent maps from F⁽⁰⁾ and one round of full-map fusion (``plan`` is ignored)."""
         output = CollabOutput(self.head(features))
         confidence = confidence_map(output.single.heatmap)  # [A, 1, H, W]
-        own = self.single_agent(features, confidence, ego2global)
         fused = self.collab(features, bev_relative_transforms(ego2global))
-        mixed = self.blend(own, fused.features)
+        own, collaborative = self.single_agent(
+            torch.cat([features, fused.features]), confidence, ego2global
+        ).chunk(2)
+        mixed = self.blend(own, collaborative)
         a, (h, w) = features.shape[0], self.grid.shape
         masks = fused.graph.to(features.dtype)[:, :, None, None, None].expand(a, a, 1, h, w)
         comm = full_map_stats(
@@ -144,10 +171,12 @@ class When2comFusion(nn.Module):
     a key k (kept). Receiver i broadcasts q_i; every agent j answers with its matching score
     s_ij = (W q_i)·k_j / sqrt(key_dim) (general attention); a_ij = softmax_j(s_ij) over all
     agents, i included. Training uses every a_ij (dense, as the original); in eval mode an edge
-    j → i is kept only when a_ij > ``threshold`` (default 1/A, "activated"), the ego always, and
-    the kept weights are renormalised to sum 1 (the paper's activated graph selects whom to
-    fuse, it does not shrink the ego's map): F_i' = Σ_kept a_ij · warp(F_j → i) / Σ_kept a_ij.
-    With no neighbour kept F_i' = F_i, the single-agent path.
+    j → i is kept only when a_ij > ``threshold`` (default 1/A, "activated"), the ego always (the
+    paper's activated graph selects whom to fuse, it does not shrink the ego's map). The kept
+    weights are renormalised per cell over the agents whose square covers it (as DiscoNet's
+    softmax; the original sums warped zeros there): F_i' = Σ_kept a_ij c_ij warp(F_j → i) /
+    Σ_kept a_ij c_ij, c_ij = 1 where j covers the cell. With no neighbour kept F_i' = F_i, the
+    single-agent path.
     """
 
     def __init__(
@@ -185,46 +214,55 @@ class When2comFusion(nn.Module):
         return torch.softmax(scores / math.sqrt(self.key_dim), dim=1)
 
     def forward(self, features: Tensor, transforms: Tensor) -> Fused:
-        a, (h, w) = features.shape[0], features.shape[-2:]
+        a = features.shape[0]
         weights = self.matching(features)  # [A, A]
         kept = torch.ones_like(weights, dtype=torch.bool)
         if not self.training:
             threshold = 1.0 / a if self.threshold is None else self.threshold
             kept = (weights > threshold) | _eye(a, features.device)
-        coef = weights * kept  # [A(i), A(j)]
-        if not self.training:
-            coef = coef / coef.sum(dim=1, keepdim=True)
+        covered = received_cells(transforms, self.grid, features)  # [A(i), A(j), 1, S, S]
+        coef = (weights * kept)[:, :, None, None, None] * covered.to(weights.dtype)
+        coef = coef / coef.sum(dim=1, keepdim=True)  # the ego covers every cell of its grid
         warped = warp_to_ego(features, transforms, self.grid)  # [A(i), A(j), D, S, S]
-        fused = (coef[:, :, None, None, None] * warped).sum(dim=1)  # [A, D, S, S]
-        attention = ego_first(coef)[:, None, :, None, None].expand(a, 1, a, h, w)
+        fused = (coef * warped).sum(dim=1)  # [A, D, S, S]
+        attention = ego_first(coef).transpose(1, 2)  # [A, 1, A, S, S]
         # q_j to every agent, its score back: query_dim + 1 floats on each directed edge
         return Fused(fused, attention, kept.T, self.query_dim + 1)
 
 
 # --------------------------------------------------------------------------- V2VNet
 class ConvGRUCell(nn.Module):
-    """Convolutional GRU: ``forward(inputs [N, C, S, S], state [N, C, S, S]) → new state``."""
+    """Convolutional GRU whose candidate is its input plus a learnt correction:
+    z, r = σ(conv([x, h])); ĥ = x + tanh(conv([x, r ⊙ h])); h' = (1 − z) ⊙ h + z ⊙ ĥ
+    (``forward(inputs [N, C, S, S], state [N, C, S, S]) → h'``). The standard cell's candidate
+    is tanh(conv(·)) alone; with the correction starting at :data:`CORRECTION_INIT` this one
+    starts as a per-channel convex mix of its state and its input (the fair start)."""
 
     def __init__(self, channels: int, kernel_size: int = 3):
         super().__init__()
         pad = kernel_size // 2
         self.gates = nn.Conv2d(2 * channels, 2 * channels, kernel_size, padding=pad)
-        self.candidate = nn.Conv2d(2 * channels, channels, kernel_size, padding=pad)
+        self.candidate = _small_correction(
+            nn.Conv2d(2 * channels, channels, kernel_size, padding=pad)
+        )
 
     def forward(self, inputs: Tensor, state: Tensor) -> Tensor:
         update, reset = torch.sigmoid(self.gates(torch.cat([inputs, state], 1))).chunk(2, dim=1)
-        candidate = torch.tanh(self.candidate(torch.cat([inputs, reset * state], 1)))
-        return (1 - update) * state + update * candidate
+        candidate = inputs + torch.tanh(self.candidate(torch.cat([inputs, reset * state], 1)))
+        return state + update * (candidate - state)
 
 
 class V2VNetFusion(nn.Module):
     """V2VNet's spatially aware graph message passing over whole maps.
 
     Node states h_i⁽⁰⁾ = F_i, each in its own grid. Per iteration, every directed edge j → i
-    computes m_j→i = CNN([warp(h_j → i), h_i]); node i averages its messages per cell over the
-    neighbours whose square covers the cell (0 where none) and updates h_i by a ConvGRU. The
-    output is a conv of the final state. Every agent receives every F_j once and can run the
-    whole graph itself, so all agents' states are computed once and shared here.
+    computes m_j→i = warp(h_j → i) + CNN([warp(h_j → i), h_i]) (the warped state and a learnt
+    correction, which starts small: the fair start); node i averages its messages per cell over
+    the neighbours whose square covers the cell and updates h_i by a ConvGRU there (where no
+    neighbour covers a cell, nothing arrived and h_i stays). The final state is the fused map:
+    the carried single-agent block and the shared head are the output network. Every agent
+    receives every F_j once and can run the whole graph itself, so all agents' states are
+    computed once and shared here.
     """
 
     def __init__(self, channels: int, grid: Grid, iterations: int = V2VNET_ITERATIONS):
@@ -233,28 +271,27 @@ class V2VNetFusion(nn.Module):
             raise ValueError(f"iterations must be >= 1, got {iterations}")
         self.grid = grid
         self.iterations = iterations
-        self.message = nn.Sequential(
-            nn.Conv2d(2 * channels, channels, 3, padding=1), nn.ReLU(inplace=True)
-        )
+        self.message = _small_correction(nn.Conv2d(2 * channels, channels, 3, padding=1))
         self.update = ConvGRUCell(channels)
-        self.output = nn.Sequential(nn.Conv2d(channels, channels, 3, padding=1), nn.ReLU())
 
     def forward(self, features: Tensor, transforms: Tensor) -> Fused:
         a = features.shape[0]
         eye = _eye(a, features.device)
         covered = received_cells(transforms, self.grid, features) & ~eye[:, :, None, None, None]
         neighbour = covered.to(features.dtype)  # [A(ego), A(source), 1, S, S]
-        share = neighbour / neighbour.sum(dim=1, keepdim=True).clamp(min=1)
+        count = neighbour.sum(dim=1, keepdim=True)  # [A, 1, 1, S, S]
+        share = neighbour / count.clamp(min=1)
+        reached = (count[:, 0] > 0).to(features.dtype)  # [A, 1, S, S]
         ego, source = torch.nonzero(~eye, as_tuple=True)  # [P] directed edges source → ego
         state = features
         for _ in range(self.iterations):
             warped = warp_to_ego(state, transforms, self.grid)[ego, source]  # [P, D, S, S]
-            messages = self.message(torch.cat([warped, state[ego]], 1)) * share[ego, source]
-            mean = torch.zeros_like(state).index_add(0, ego, messages)  # [A, D, S, S]
-            state = self.update(mean, state)
+            messages = warped + self.message(torch.cat([warped, state[ego]], 1))
+            mean = torch.zeros_like(state).index_add(0, ego, messages * share[ego, source])
+            state = state + reached * (self.update(mean, state) - state)
         weights = torch.where(eye[:, :, None, None, None], 1.0, share).to(features.dtype)
         attention = ego_first(weights).transpose(1, 2)  # [A, 1, A, S, S]
-        return Fused(self.output(state), attention, torch.ones_like(eye), 0, self.iterations)
+        return Fused(state, attention, torch.ones_like(eye), 0, self.iterations)
 
 
 # --------------------------------------------------------------------------- DiscoNet
@@ -291,18 +328,28 @@ class DiscoNetFusion(nn.Module):
 
 # --------------------------------------------------------------------------- V2X-ViT
 class AgentAttentionLayer(nn.Module):
-    """One pre-norm transformer layer over the agent tokens of each cell: x + MHA(LN(x)), then
-    x + FFN(LN(x)). ``forward(x [L, N, D], padding bool [L, N]) → (x, weights [L, h, N, N])``."""
+    """One pre-norm transformer layer over the agent tokens of each cell, whose residual is the
+    attention-weighted sum of the tokens (Eq. 3's per-cell sum over the agents, as in
+    Where2comm's block): a_ij = softmax_j(q(LN x_i)·k(LN x_j)) per head over the unpadded
+    tokens, x_i ← Σ_j a_ij ⊙ x_j + W_o Σ_j a_ij v(LN x_j) (head h's weights scale head h's
+    channel slice of the tokens), then x + FFN(LN(x)). The original's residual is x_i itself.
+    W_o and the FFN's last layer start at :data:`CORRECTION_INIT` of their default scale (the
+    fair start), so the layer starts as a convex combination of the tokens.
+    ``forward(x [L, N, D], padding bool [L, N]) → (x, weights [L, h, N, N])``."""
 
     def __init__(self, channels: int, heads: int, ffn_dim: int):
         super().__init__()
         if heads < 1 or channels % heads:
             raise ValueError(f"heads ({heads}) must divide channels ({channels})")
+        self.heads = heads
         self.norm_attention = nn.LayerNorm(channels)
         self.attention = nn.MultiheadAttention(channels, heads, batch_first=True)
+        _small_correction(self.attention.out_proj)
         self.norm_ffn = nn.LayerNorm(channels)
         self.ffn = nn.Sequential(
-            nn.Linear(channels, ffn_dim), nn.GELU(), nn.Linear(ffn_dim, channels)
+            nn.Linear(channels, ffn_dim),
+            nn.GELU(),
+            _small_correction(nn.Linear(ffn_dim, channels)),
         )
 
     def forward(self, x: Tensor, padding: Tensor) -> tuple[Tensor, Tensor]:
@@ -310,15 +357,19 @@ class AgentAttentionLayer(nn.Module):
         attended, weights = self.attention(
             y, y, y, key_padding_mask=padding, need_weights=True, average_attn_weights=False
         )
-        x = x + attended
+        length, count, channels = x.shape
+        by_head = x.reshape(length, count, self.heads, channels // self.heads)
+        tokens = torch.einsum("lhij,ljhc->lihc", weights, by_head).reshape_as(x)
+        x = tokens + attended
         return x + self.ffn(self.norm_ffn(x)), weights
 
 
 class V2XViTFusion(nn.Module):
     """V2X-ViT's per-cell multi-agent self-attention over whole maps: at every cell of the ego's
     grid, the tokens of the ego and of the neighbours covering the cell attend to each other
-    through ``layers`` transformer layers; the ego's token, layer-normed, is the fused feature.
-    All agents are UAVs, so the original's agent-type-specific projections are one set."""
+    through ``layers`` transformer layers; the ego's token is the fused feature (the original
+    layer-norms it; here the carried single-agent block reads it, as it reads the ego's own
+    map). All agents are UAVs, so the original's agent-type-specific projections are one set."""
 
     def __init__(
         self,
@@ -337,7 +388,6 @@ class V2XViTFusion(nn.Module):
         self.layers = nn.ModuleList(
             AgentAttentionLayer(channels, heads, ffn_dim) for _ in range(layers)
         )
-        self.norm = nn.LayerNorm(channels)
 
     def forward(self, features: Tensor, transforms: Tensor) -> Fused:
         a, d, (h, w) = features.shape[0], features.shape[1], features.shape[-2:]
@@ -347,7 +397,7 @@ class V2XViTFusion(nn.Module):
         padding = ~covered[:, :, 0].permute(0, 2, 3, 1).reshape(a * h * w, a)  # [L, N]
         for layer in self.layers:
             x, weights = layer(x, padding)
-        fused = self.norm(x[:, 0]).reshape(a, h, w, d).permute(0, 3, 1, 2)  # [A, D, S, S]
+        fused = x[:, 0].reshape(a, h, w, d).permute(0, 3, 1, 2)  # [A, D, S, S]
         attention = weights[:, :, 0].reshape(a, h, w, self.heads, a).permute(0, 3, 4, 1, 2)
         graph = torch.ones(a, a, dtype=torch.bool, device=features.device)
         return Fused(fused.contiguous(), attention, graph)

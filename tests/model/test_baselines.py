@@ -159,6 +159,28 @@ def test_a_single_agent_is_well_defined(method: str) -> None:
         torch.testing.assert_close(fused.features, features)
 
 
+#: How far from the ego's map a fresh module may start where every agent sends that map: its
+#: learnt corrections' initial scale (measured: 2e-2 for V2VNet and V2X-ViT, 5e-7 for the others,
+#: with map values in [0, 1]).
+START_SPREAD = 0.05
+
+
+@pytest.mark.parametrize("method", sorted(FULL_MAP_BASELINES))
+def test_every_collaboration_module_starts_as_a_weighted_mean_of_the_maps(method: str) -> None:
+    """The fair start's second half: a fresh module's map is a per-cell convex combination of
+    the warped maps (up to its learnt corrections, which start small), a map the carried
+    single-agent block reads. Where every agent sends the ego's own map (UAVs at one pose), any
+    such combination gives that map back. (A module read through a fresh projection, a final
+    layer norm or a GRU's tanh candidate does not.)"""
+    detector = build(method, train=True)
+    gen = torch.Generator().manual_seed(2)
+    one_map = torch.rand(1, D, S, S, generator=gen).expand(3, -1, -1, -1).contiguous()
+    same_pose = bev_relative_transforms(agent_inputs((PLACES[0],) * 3).ego2global)
+    with torch.no_grad():
+        fused = detector.collab(one_map, same_pose).features
+    assert float((fused - one_map).abs().max()) <= START_SPREAD
+
+
 @pytest.mark.parametrize("method", ["v2vnet", "disconet", "v2xvit"])
 def test_a_neighbour_whose_square_does_not_overlap_changes_nothing(method: str) -> None:
     detector = build(method)
@@ -233,11 +255,14 @@ def _check_when2com_graph(detector: FullMapDetector, inputs: AgentInputs, thresh
         assert stats.paper_bytes == (FULL_MAP_BYTES if used else 0)
         handshake = (32 + 1) * 4  # the receiver's query, the sender's score back
         assert stats.honest_bytes == stats.paper_bytes + (BITMASK_BYTES if used else 0) + handshake
-    ego_weights = round_.attention[:, 0, :, 0, 0]  # ego first
+    transforms = bev_relative_transforms(inputs.ego2global)
+    covered = received_cells(transforms, geometry.Grid(32.0, 2.0), torch.zeros(3, 1, S, S))
     for i in range(3):
         order = [i, *(j for j in range(3) if j != i)]
-        activated = weights[i, order] * kept[i, order]
-        torch.testing.assert_close(ego_weights[i], activated / activated.sum())  # renormalised
+        # renormalised per cell over the kept agents whose square covers it
+        activated = (weights[i, order] * kept[i, order])[:, None, None] * covered[i, order, 0]
+        want = activated / activated.sum(dim=0)  # [A, S, S]
+        torch.testing.assert_close(round_.attention[i, 0], want)
     return kept
 
 
@@ -257,8 +282,9 @@ def test_when2com_keeps_edges_above_the_threshold_and_counts_handshake_bytes() -
 
 def test_when2com_with_no_neighbour_kept_is_the_single_agent_path() -> None:
     """Every score 0: a_ij = 1/3, none strictly above 1/A. The ego's own map is not scaled by
-    a_ii (the activated graph is renormalised), so the fused map is F_i exactly and the detector
-    gives no_collab's outputs but for the blend with it."""
+    a_ii (the activated graph is renormalised), so the fused map is F_i exactly, the single-agent
+    block reads it as the ego's own, and the detector gives no_collab's outputs whatever the
+    share."""
     detector, inputs = build("when2com"), agent_inputs()
     with torch.no_grad():
         detector.collab.match.weight.zero_()
@@ -268,12 +294,12 @@ def test_when2com_with_no_neighbour_kept_is_the_single_agent_path() -> None:
         single = detector.single_agent(
             features, confidence_map(output.single.heatmap), inputs.ego2global
         )
-        expected = detector.head(detector.blend(single, features))
+        expected = detector.head(single)
     assert torch.equal(fused.features, features)
     assert torch.equal(output.rounds[0].graph, torch.eye(3, dtype=torch.bool))
     assert sum(s.paper_bytes for s in output.comm) == 0
     assert sum(s.honest_bytes for s in output.comm) == 6 * 33 * 4
-    assert torch.equal(output.final.heatmap, expected.heatmap)
+    torch.testing.assert_close(output.final.heatmap, expected.heatmap, atol=1e-5, rtol=0)
 
 
 def test_when2com_trains_on_the_dense_graph() -> None:
