@@ -84,16 +84,21 @@ def normalised_to_bev(grid: Grid) -> torch.Tensor:
     return out
 
 
-def warp_to_ego(features: torch.Tensor, transforms: torch.Tensor, grid: Grid) -> torch.Tensor:
+def warp_to_ego(
+    features: torch.Tensor,
+    transforms: torch.Tensor,
+    grid: Grid,
+    active: torch.Tensor | None = None,
+) -> torch.Tensor:
     """Every agent's map resampled into every agent's grid: <A, A, D, H, W> from <A, D, H, W>.
 
     ``out[i, j]`` is agent j's map seen in agent i's grid (bilinear, zeros outside j's grid,
     ``align_corners=False``), for ``transforms`` <A, A, 3, 3> from :func:`bev_relative_transforms`.
     The diagonal ``out[i, i]`` is ``features[i]`` itself, not resampled. Works for any channel
-    count D (features, masks, confidence maps).
+    count D (features, masks, confidence maps). ``active`` as in :func:`warp_pairs`.
     """
     count = features.shape[0]
-    return warp_pairs(features[None].expand(count, *features.shape), transforms, grid)
+    return warp_pairs(features[None].expand(count, *features.shape), transforms, grid, active)
 
 
 @record_function(WARP_LABEL)

@@ -45,21 +45,26 @@ def _spe_channels_last(distance: Tensor, channels: int) -> Tensor:
     return torch.stack([torch.sin(angle), torch.cos(angle)], dim=-1).flatten(-2)  # [..., D]
 
 
-def ego_first(stacked: Tensor) -> Tensor:
-    """Reorder warped maps [A(ego i), A(source j), ...] so that index 0 of every ego's row is
-    the ego itself, then the other agents in ascending order: the layout fusion expects."""
-    a = stacked.shape[0]
-    order = [i * a + j for i in range(a) for j in (i, *(j for j in range(a) if j != i))]
-    index = torch.tensor(order, dtype=torch.int64, device=stacked.device)  # [A·A]
+def ego_first(stacked: Tensor, egos: Tensor | None = None) -> Tensor:
+    """Reorder warped maps [R(ego), A(source j), ...] so that index 0 of every ego's row is
+    the ego itself, then the other agents in ascending order: the layout fusion expects.
+    ``egos`` [R] names each row's ego (default: row i is agent i, R = A)."""
+    a = stacked.shape[1]
+    egos = range(a) if egos is None else egos.tolist()
+    order = [r * a + j for r, i in enumerate(egos) for j in (i, *(j for j in range(a) if j != i))]
+    index = torch.tensor(order, dtype=torch.int64, device=stacked.device)  # [R·A]
     # index_select on the flat pair axis: its backward is an index_add, not a scatter.
-    return stacked.flatten(0, 1).index_select(0, index).unflatten(0, (a, a))
+    return stacked.flatten(0, 1).index_select(0, index).unflatten(0, stacked.shape[:2])
 
 
-def received_cells(transforms: Tensor, grid: Grid, like: Tensor) -> Tensor:
+def received_cells(
+    transforms: Tensor, grid: Grid, like: Tensor, active: Tensor | None = None
+) -> Tensor:
     """bool [A(ego i), A(source j), 1, S, S]: cells of i's grid that j's square covers (the
-    diagonal is all True), for ``transforms`` [A, A, 3, 3] and maps ``like`` [A, D, S, S]."""
+    diagonal is all True), for ``transforms`` [A, A, 3, 3] and maps ``like`` [A, D, S, S];
+    ``active`` as in :func:`~model.encoding.warp.warp_pairs` (the other pairs: False)."""
     ones = like.new_ones(like.shape[0], 1, *like.shape[-2:])
-    return warp_to_ego(ones, transforms, grid) > 0.5
+    return warp_to_ego(ones, transforms, grid, active) > 0.5
 
 
 class FusionOutput(NamedTuple):

@@ -49,7 +49,12 @@ from model.encoding.encoder import conv_bn_relu
 from model.encoding.inputs import CommPlan
 from model.encoding.warp import bev_relative_transforms, sensor_distances, warp_to_ego
 from model.fusion.attention import ConfidenceAwareFusion, build_fusion, ego_first, received_cells
-from model.methods.detector import CollaborativeDetector, CollabOutput, RoundOutput
+from model.methods.detector import (
+    CollaborativeDetector,
+    CollabOutput,
+    RoundOutput,
+    receiving_pairs,
+)
 
 #: When2com's handshake sizes (its code's query_size / key_size): the query travels, the key
 #: stays with its agent, so only the query is compact.
@@ -102,7 +107,10 @@ class FullMapDetector(CollaborativeDetector):
     single-agent fusion block ``fusion`` (``no_collab``'s, on the ego alone) and one
     collaboration module ``collab`` (``collab(features [A, D, H, W], transforms [A, A, 3, 3])
     → Fused``, transforms from :func:`model.encoding.warp.bev_relative_transforms`) whose map,
-    read by ``fusion``, takes over cells by :meth:`blend` (the fair start)."""
+    read by ``fusion``, takes over cells by :meth:`blend` (the fair start). A module's
+    ``forward(features, transforms, receivers=None)`` fuses for the egos ``receivers`` [R]
+    alone where given (its ``features`` and ``attention`` then have R rows; ``graph`` stays
+    [A, A], the edges each agent would use)."""
 
     def __init__(self, cfg: ModelConfig, collab: nn.Module):
         super().__init__(cfg)
@@ -121,27 +129,44 @@ class FullMapDetector(CollaborativeDetector):
         share = torch.sigmoid(self.collab_share(torch.cat([own, collaborative], dim=1)))
         return own + share * (collaborative - own)
 
-    def single_agent(self, features: Tensor, confidence: Tensor, ego2global: Tensor) -> Tensor:
-        """``no_collab``'s fused map [M·A, D, H, W] of maps ``features`` [M·A, D, H, W] in the
-        A agents' grids (M maps per agent, stacked agent-major blocks): its fusion block on each
-        map alone, with the agent's confidence [A, 1, H, W] and sensor distances."""
-        repeats = len(features) // len(confidence)
-        distance = ego_first(sensor_distances(ego2global, self.grid)).to(features.dtype)
-        received = features.new_ones(features.shape[0], 1, 1, *features.shape[-2:])
+    def single_agent(
+        self,
+        maps: Tensor,
+        confidence: Tensor,
+        ego2global: Tensor,
+        egos: Tensor | None = None,
+    ) -> Tensor:
+        """``no_collab``'s fused map of each of ``maps`` [M·R, D, H, W] in the grids of the R
+        ``egos`` (default all A; M maps per ego, stacked ego-major blocks): its fusion block on
+        each map alone, with the ego's confidence (of ``confidence`` [A, 1, H, W]) and sensor
+        distances."""
+        distance = ego_first(sensor_distances(ego2global, self.grid)).to(maps.dtype)[:, :1]
+        if egos is not None:
+            confidence, distance = confidence[egos], distance[egos]
+        repeats = len(maps) // len(confidence)
+        received = maps.new_ones(maps.shape[0], 1, 1, *maps.shape[-2:])
         return self.fusion(
-            features[:, None],
+            maps[:, None],
             received,
             confidence.repeat(repeats, 1, 1, 1)[:, None],
-            distance[:, :1].repeat(repeats, 1, 1, 1),
+            distance.repeat(repeats, 1, 1, 1),
         ).fused
 
-    def collaborate(self, features: Tensor, ego2global: Tensor, plan: CommPlan) -> CollabOutput:
-        """Single-agent maps from F⁽⁰⁾ and one round of full-map fusion (``plan`` is ignored)."""
-        output = CollabOutput(self.head(features))
+    def collaborate(
+        self,
+        features: Tensor,
+        ego2global: Tensor,
+        plan: CommPlan,
+        receivers: Tensor | None = None,
+    ) -> CollabOutput:
+        """Single-agent maps from F⁽⁰⁾ and one round of full-map fusion (``plan`` is ignored),
+        for ``receivers`` only where given (:meth:`CollaborativeDetector.collaborate`)."""
+        output = CollabOutput(self.head(features), receivers=receivers)
         confidence = confidence_map(output.single.heatmap)  # [A, 1, H, W]
-        fused = self.collab(features, bev_relative_transforms(ego2global))
+        fused = self.collab(features, bev_relative_transforms(ego2global), receivers)
+        own_maps = features if receivers is None else features[receivers]
         own, collaborative = self.single_agent(
-            torch.cat([features, fused.features]), confidence, ego2global
+            torch.cat([own_maps, fused.features]), confidence, ego2global, receivers
         ).chunk(2)
         mixed = self.blend(own, collaborative)
         a, (h, w) = features.shape[0], self.grid.shape
@@ -161,6 +186,23 @@ class FullMapDetector(CollaborativeDetector):
             )
         )
         return output
+
+
+def _rows(receivers: Tensor | None, count: int, device: torch.device) -> Tensor:
+    """The egos [R] a module fuses for: ``receivers``, or every agent."""
+    return torch.arange(count, device=device) if receivers is None else receivers
+
+
+def _warped_rows(
+    features: Tensor, transforms: Tensor, grid: Grid, receivers: Tensor | None
+) -> tuple[Tensor, Tensor]:
+    """Every agent's map in each receiver's grid, ego first: (warped [R, A, D, S, S], covered
+    bool [R, A, 1, S, S]), for every agent where ``receivers`` is None."""
+    only = receiving_pairs(receivers, features.shape[0], features.device)
+    rows = _rows(receivers, features.shape[0], features.device)
+    warped = warp_to_ego(features, transforms, grid, only)[rows]
+    covered = received_cells(transforms, grid, features, only)[rows]
+    return ego_first(warped, receivers), ego_first(covered, receivers)
 
 
 # --------------------------------------------------------------------------- When2com
@@ -213,19 +255,25 @@ class When2comFusion(nn.Module):
         scores = self.match(self.query(code)) @ self.key(code).T  # [A, A]
         return torch.softmax(scores / math.sqrt(self.key_dim), dim=1)
 
-    def forward(self, features: Tensor, transforms: Tensor) -> Fused:
+    def forward(
+        self, features: Tensor, transforms: Tensor, receivers: Tensor | None = None
+    ) -> Fused:
         a = features.shape[0]
+        rows, only = (
+            _rows(receivers, a, features.device),
+            receiving_pairs(receivers, a, features.device),
+        )
         weights = self.matching(features)  # [A, A]
         kept = torch.ones_like(weights, dtype=torch.bool)
         if not self.training:
             threshold = 1.0 / a if self.threshold is None else self.threshold
             kept = (weights > threshold) | _eye(a, features.device)
-        covered = received_cells(transforms, self.grid, features)  # [A(i), A(j), 1, S, S]
-        coef = (weights * kept)[:, :, None, None, None] * covered.to(weights.dtype)
+        covered = received_cells(transforms, self.grid, features, only)[rows]  # [R, A, 1, S, S]
+        coef = (weights * kept)[rows][:, :, None, None, None] * covered.to(weights.dtype)
         coef = coef / coef.sum(dim=1, keepdim=True)  # the ego covers every cell of its grid
-        warped = warp_to_ego(features, transforms, self.grid)  # [A(i), A(j), D, S, S]
-        fused = (coef * warped).sum(dim=1)  # [A, D, S, S]
-        attention = ego_first(coef).transpose(1, 2)  # [A, 1, A, S, S]
+        warped = warp_to_ego(features, transforms, self.grid, only)[rows]  # [R, A, D, S, S]
+        fused = (coef * warped).sum(dim=1)  # [R, D, S, S]
+        attention = ego_first(coef, receivers).transpose(1, 2)  # [R, 1, A, S, S]
         # q_j to every agent, its score back: query_dim + 1 floats on each directed edge
         return Fused(fused, attention, kept.T, self.query_dim + 1)
 
@@ -274,7 +322,9 @@ class V2VNetFusion(nn.Module):
         self.message = _small_correction(nn.Conv2d(2 * channels, channels, 3, padding=1))
         self.update = ConvGRUCell(channels)
 
-    def forward(self, features: Tensor, transforms: Tensor) -> Fused:
+    def forward(
+        self, features: Tensor, transforms: Tensor, receivers: Tensor | None = None
+    ) -> Fused:
         a = features.shape[0]
         eye = _eye(a, features.device)
         covered = received_cells(transforms, self.grid, features) & ~eye[:, :, None, None, None]
@@ -282,15 +332,23 @@ class V2VNetFusion(nn.Module):
         count = neighbour.sum(dim=1, keepdim=True)  # [A, 1, 1, S, S]
         share = neighbour / count.clamp(min=1)
         reached = (count[:, 0] > 0).to(features.dtype)  # [A, 1, S, S]
-        ego, source = torch.nonzero(~eye, as_tuple=True)  # [P] directed edges source → ego
+        only = receiving_pairs(receivers, a, features.device)
         state = features
-        for _ in range(self.iterations):
-            warped = warp_to_ego(state, transforms, self.grid)[ego, source]  # [P, D, S, S]
+        for iteration in range(self.iterations):
+            # the last iteration updates the receivers alone: nothing reads the others' states
+            last = iteration + 1 == self.iterations and only is not None
+            edges = ~eye & only if last else ~eye
+            ego, source = torch.nonzero(edges, as_tuple=True)  # [P] directed edges source → ego
+            warped = warp_to_ego(state, transforms, self.grid, edges if last else None)
+            warped = warped[ego, source]  # [P, D, S, S]
             messages = warped + self.message(torch.cat([warped, state[ego]], 1))
             mean = torch.zeros_like(state).index_add(0, ego, messages * share[ego, source])
-            state = state + reached * (self.update(mean, state) - state)
+            rows = receivers if last else slice(None)
+            old = state[rows]
+            state = old + reached[rows] * (self.update(mean[rows], old) - old)
+        rows = _rows(receivers, a, features.device)
         weights = torch.where(eye[:, :, None, None, None], 1.0, share).to(features.dtype)
-        attention = ego_first(weights).transpose(1, 2)  # [A, 1, A, S, S]
+        attention = ego_first(weights[rows], receivers).transpose(1, 2)  # [R, 1, A, S, S]
         return Fused(state, attention, torch.ones_like(eye), 0, self.iterations)
 
 
@@ -314,14 +372,16 @@ class DiscoNetFusion(nn.Module):
             nn.Conv2d(hidden[-1], 1, 1, bias=False),  # a bias cancels in the softmax
         )
 
-    def forward(self, features: Tensor, transforms: Tensor) -> Fused:
+    def forward(
+        self, features: Tensor, transforms: Tensor, receivers: Tensor | None = None
+    ) -> Fused:
         a = features.shape[0]
-        warped = ego_first(warp_to_ego(features, transforms, self.grid))  # [A, A, D, S, S]
-        covered = ego_first(received_cells(transforms, self.grid, features))  # [A, A, 1, S, S]
-        pairs = torch.cat([features[:, None].expand_as(warped), warped], dim=2)
-        logits = self.edge(pairs.flatten(0, 1)).unflatten(0, (a, a))  # [A, A, 1, S, S]
+        warped, covered = _warped_rows(features, transforms, self.grid, receivers)
+        own = features if receivers is None else features[receivers]
+        pairs = torch.cat([own[:, None].expand_as(warped), warped], dim=2)
+        logits = self.edge(pairs.flatten(0, 1)).unflatten(0, warped.shape[:2])  # [R, A, 1, S, S]
         weights = torch.softmax(logits.masked_fill(~covered, float("-inf")), dim=1)
-        fused = (weights * warped).sum(dim=1)  # [A, D, S, S]
+        fused = (weights * warped).sum(dim=1)  # [R, D, S, S]
         graph = torch.ones(a, a, dtype=torch.bool, device=features.device)
         return Fused(fused, weights.transpose(1, 2), graph)
 
@@ -389,16 +449,18 @@ class V2XViTFusion(nn.Module):
             AgentAttentionLayer(channels, heads, ffn_dim) for _ in range(layers)
         )
 
-    def forward(self, features: Tensor, transforms: Tensor) -> Fused:
+    def forward(
+        self, features: Tensor, transforms: Tensor, receivers: Tensor | None = None
+    ) -> Fused:
         a, d, (h, w) = features.shape[0], features.shape[1], features.shape[-2:]
-        warped = ego_first(warp_to_ego(features, transforms, self.grid))  # [A, A, D, S, S]
-        covered = ego_first(received_cells(transforms, self.grid, features))  # [A, A, 1, S, S]
-        x = warped.permute(0, 3, 4, 1, 2).reshape(a * h * w, a, d)  # [L, N, D] per cell
-        padding = ~covered[:, :, 0].permute(0, 2, 3, 1).reshape(a * h * w, a)  # [L, N]
+        warped, covered = _warped_rows(features, transforms, self.grid, receivers)
+        r = len(warped)
+        x = warped.permute(0, 3, 4, 1, 2).reshape(r * h * w, a, d)  # [L, N, D] per cell
+        padding = ~covered[:, :, 0].permute(0, 2, 3, 1).reshape(r * h * w, a)  # [L, N]
         for layer in self.layers:
             x, weights = layer(x, padding)
-        fused = x[:, 0].reshape(a, h, w, d).permute(0, 3, 1, 2)  # [A, D, S, S]
-        attention = weights[:, :, 0].reshape(a, h, w, self.heads, a).permute(0, 3, 4, 1, 2)
+        fused = x[:, 0].reshape(r, h, w, d).permute(0, 3, 1, 2)  # [R, D, S, S]
+        attention = weights[:, :, 0].reshape(r, h, w, self.heads, a).permute(0, 3, 4, 1, 2)
         graph = torch.ones(a, a, dtype=torch.bool, device=features.device)
         return Fused(fused.contiguous(), attention, graph)
 

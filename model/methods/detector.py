@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import torch
 from torch import Tensor, nn
 
 from model.communication.messages import CommStats
@@ -44,11 +45,18 @@ class CollabOutput:
 
     single: DetectionMaps
     rounds: list[RoundOutput] = field(default_factory=list)
+    #: The egos [R] whose last round was computed (``collaborate(..., receivers=)``); None: all.
+    receivers: Tensor | None = None
 
     @property
     def final(self) -> DetectionMaps:
-        """The detections after the last round (the single-agent ones if none ran)."""
-        return self.rounds[-1].maps if self.rounds else self.single
+        """The detections after the last round (the single-agent ones if none ran), of the
+        ``receivers`` only where they are named."""
+        if self.rounds:
+            return self.rounds[-1].maps
+        if self.receivers is None:
+            return self.single
+        return DetectionMaps(*(maps[self.receivers] for maps in self.single))
 
     @property
     def comm(self) -> list[CommStats]:
@@ -112,9 +120,30 @@ class CollaborativeDetector(nn.Module):
         """F⁽⁰⁾ [A, D, S, S]: every agent's cameras in its own BEV grid."""
         return self.encoder(inputs.images, inputs.intrinsics, inputs.cam2ego, inputs.ego2global)
 
-    def collaborate(self, features: Tensor, ego2global: Tensor, plan: CommPlan) -> CollabOutput:
-        """Detections of every agent as ego from F⁽⁰⁾ [A, D, S, S] and the (noisy) poses."""
+    def collaborate(
+        self,
+        features: Tensor,
+        ego2global: Tensor,
+        plan: CommPlan,
+        receivers: Tensor | None = None,
+    ) -> CollabOutput:
+        """Detections of every agent as ego from F⁽⁰⁾ [A, D, S, S] and the (noisy) poses.
+
+        ``receivers`` [R] (int64 agent indices), if given, are the only egos whose last round
+        is fused and decoded (its maps, attention and fused features have R rows, in that
+        order): a pass in which one ego is blind or hears stale messages needs that ego alone.
+        Every agent still selects and sends as it would; earlier rounds are computed for all."""
         raise NotImplementedError
 
     def forward(self, inputs: AgentInputs, plan: CommPlan) -> CollabOutput:
         return self.collaborate(self.encode(inputs), inputs.ego2global, plan)
+
+
+def receiving_pairs(receivers: Tensor | None, count: int, device: torch.device) -> Tensor | None:
+    """bool [A(receiver), A(sender)]: the pairs whose receiver is one of ``receivers`` (None
+    when every agent receives), for ``active`` of :func:`model.encoding.warp.warp_pairs`."""
+    if receivers is None:
+        return None
+    rows = torch.zeros(count, dtype=torch.bool, device=device)
+    rows[receivers] = True
+    return rows[:, None].expand(count, count)

@@ -162,10 +162,16 @@ class EarlyFusion(CollaborativeDetector):
         )
         return encoder.bev_backbone(torch.cat([bev, coverage], 1))  # [A, D, S, S]
 
-    def collaborate(self, features: Tensor, ego2global: Tensor, plan: CommPlan) -> CollabOutput:
+    def collaborate(
+        self,
+        features: Tensor,
+        ego2global: Tensor,
+        plan: CommPlan,
+        receivers: Tensor | None = None,
+    ) -> CollabOutput:
         """Detections of the fused F⁽⁰⁾ [A, D, S, S]; every agent's images counted as sent to
         every other agent (``ego2global`` and ``plan`` are not needed after the encoder)."""
         messages = image_messages(
             int(features.shape[0]), len(schema.DIRECTIONS), self.cfg.encoder.image_size
         )
-        return EarlyFusionOutput(self.head(features), images=messages)
+        return EarlyFusionOutput(self.head(features), receivers=receivers, images=messages)

@@ -119,9 +119,15 @@ class LateFusion(CollaborativeDetector):
     :meth:`detect` at inference, which returns the merged boxes per ego and the boxes sent.
     """
 
-    def collaborate(self, features: Tensor, ego2global: Tensor, plan: CommPlan) -> CollabOutput:
+    def collaborate(
+        self,
+        features: Tensor,
+        ego2global: Tensor,
+        plan: CommPlan,
+        receivers: Tensor | None = None,
+    ) -> CollabOutput:
         """Each agent's own maps, no round (``plan`` is ignored)."""
-        return CollabOutput(self.head(features))
+        return CollabOutput(self.head(features), receivers=receivers)
 
     def fuse_detections(
         self, detections: Sequence[Detections], ego2global: Tensor, nms_iou: float

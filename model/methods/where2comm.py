@@ -37,7 +37,12 @@ from model.encoding.warp import (
     warp_pairs,
 )
 from model.fusion.attention import ConfidenceAwareFusion, build_fusion, ego_first, received_cells
-from model.methods.detector import CollaborativeDetector, CollabOutput, RoundOutput
+from model.methods.detector import (
+    CollaborativeDetector,
+    CollabOutput,
+    RoundOutput,
+    receiving_pairs,
+)
 
 
 class Where2comm(CollaborativeDetector):
@@ -54,11 +59,18 @@ class Where2comm(CollaborativeDetector):
     def trust_parameters(self) -> list[nn.Parameter]:
         return [self.fusion.neighbour_logit] if self.collaborative else []
 
-    def collaborate(self, features: Tensor, ego2global: Tensor, plan: CommPlan) -> CollabOutput:
-        """Algorithm 1 on F⁽⁰⁾ [A, D, S, S] with the (noisy) poses ego2global [A, 4, 4]."""
+    def collaborate(
+        self,
+        features: Tensor,
+        ego2global: Tensor,
+        plan: CommPlan,
+        receivers: Tensor | None = None,
+    ) -> CollabOutput:
+        """Algorithm 1 on F⁽⁰⁾ [A, D, S, S] with the (noisy) poses ego2global [A, 4, 4]; the
+        last round fused for ``receivers`` only where given (:meth:`CollaborativeDetector.collaborate`)."""
         if not self.collaborative:
             plan = CommPlan.silent(plan.rounds)
-        output = CollabOutput(self.head(features))
+        output = CollabOutput(self.head(features), receivers=receivers)
         transforms = bev_relative_transforms(ego2global)  # [A, A, 3, 3] j's BEV → i's
         distance = ego_first(sensor_distances(ego2global, self.grid)).to(features.dtype)
         off_diagonal = ~torch.eye(len(features), dtype=torch.bool, device=features.device)
@@ -77,7 +89,10 @@ class Where2comm(CollaborativeDetector):
             # The dense confidence map travels only where a next round selects by it.
             requested = k + 1 < plan.rounds and plan.cells_per_round[k + 1] > 0
             messages = pack_messages(sent, features, confidence, k, edges, requested)
-            fused, attention = self._fuse(features, confidence, messages, transforms, distance)
+            egos = receivers if k + 1 == plan.rounds else None
+            fused, attention = self._fuse(
+                features, confidence, messages, transforms, distance, egos
+            )
             if requested:
                 # Next round every sender selects by its receivers' requests: a receiver that
                 # sent it no message this round sends its confidence map alone.
@@ -111,19 +126,27 @@ class Where2comm(CollaborativeDetector):
         messages: list[Message],
         transforms: Tensor,
         distance: Tensor,
+        egos: Tensor | None = None,
     ) -> tuple[Tensor, Tensor]:
-        """Unpack, warp and fuse one round: F⁽ᵏ⁺¹⁾ [A, D, S, S] and the attention weights."""
-        d = self.channels
-        arrived = [m for m in messages if m.num_cells > 0]
+        """Unpack, warp and fuse one round: F⁽ᵏ⁺¹⁾ [A, D, S, S] and the attention weights
+        (of the ``egos`` [R] alone where given: [R, D, S, S])."""
+        d, count = self.channels, len(features)
+        only = receiving_pairs(egos, count, features.device)
+        arrived = [
+            m for m in messages if m.num_cells > 0 and (only is None or bool(only[m.receiver, 0]))
+        ]
         payload = unpack_messages(arrived, features, confidence)  # [A(j), A(i), D + 2, S, S]
         # Only the pairs that sent something are resampled (none at all without collaboration).
-        active = torch.zeros(len(features), len(features), dtype=torch.bool, device=features.device)
+        active = torch.zeros(count, count, dtype=torch.bool, device=features.device)
         active[[m.receiver for m in arrived], [m.sender for m in arrived]] = True
         # Sparse transport: each sent cell arrives with its own feature and confidence.
         carried = torch.cat([payload[:, :, :d], payload[:, :, d + 1 :]], dim=2)
         values, arrived = transport_pairs(
             carried, payload[:, :, d : d + 1], transforms, self.grid, active
         )
-        values, received = ego_first(values), ego_first(arrived.to(features.dtype))
+        if egos is not None:
+            values, arrived, distance = values[egos], arrived[egos], distance[egos]
+        values = ego_first(values, egos)
+        received = ego_first(arrived.to(features.dtype), egos)
         fused = self.fusion(values[:, :, :d], received, values[:, :, d:], distance)
         return fused.fused, fused.attention

@@ -167,16 +167,34 @@ def detect(
     ego2global: torch.Tensor,
     plan: CommPlan,
     head: HeadConfig,
+    receivers: torch.Tensor | None = None,
 ) -> tuple[list[Detections], list[CommStats | BoxMessage]]:
     """Every ego's boxes for one sample from F⁽⁰⁾ [A, D, S, S], and what was sent: late fusion
-    exchanges boxes after decoding; every other method decodes its final fused maps."""
+    exchanges boxes after decoding; every other method decodes its final fused maps.
+    ``receivers`` [R]: the boxes of those egos alone, in that order, each fused and decoded
+    only for them (what was sent: on every edge)."""
     if spec_of(detector).fuses == "boxes":
-        return detector.detect(features, ego2global, head)
-    output = detector.collaborate(features, ego2global, plan)
+        boxes, sent = detector.detect(features, ego2global, head)
+        return (boxes if receivers is None else [boxes[i] for i in receivers.tolist()]), sent
+    output = detector.collaborate(features, ego2global, plan, receivers)
     boxes = postprocess(
         output.final, detector.grid, head.max_detections, head.score_threshold, head.nms_iou
     )
     return boxes, output.comm
+
+
+def _one_ego(
+    detector: CollaborativeDetector,
+    features: torch.Tensor,
+    ego2global: torch.Tensor,
+    plan: CommPlan,
+    head: HeadConfig,
+    agent: int,
+) -> tuple[Detections, list[CommStats | BoxMessage]]:
+    """Ego ``agent``'s boxes from a pass fused for it alone, and the messages it received."""
+    ego = torch.tensor([agent], device=features.device)
+    (boxes,), sent = detect(detector, features, ego2global, plan, head, ego)
+    return boxes, [message for message in sent if message.receiver == agent]
 
 
 def detect_blind(
@@ -187,13 +205,16 @@ def detect_blind(
     head: HeadConfig,
 ) -> tuple[list[Detections], list[CommStats | BoxMessage]]:
     """:func:`detect` with each ego blind in turn: ego a's boxes from a pass in which its own
-    F⁽⁰⁾ is 0, and the messages it received in that pass (so every edge counts once)."""
+    F⁽⁰⁾ is 0 (fused and decoded for a alone), and the messages it received in that pass (so
+    every edge counts once)."""
     detections: list[Detections] = []
     comm: list[CommStats | BoxMessage] = []
     for agent in range(len(features)):
-        boxes, sent = detect(detector, blinded(features, agent), ego2global, plan, head)
-        detections.append(boxes[agent])
-        comm += [message for message in sent if message.receiver == agent]
+        boxes, received = _one_ego(
+            detector, blinded(features, agent), ego2global, plan, head, agent
+        )
+        detections.append(boxes)
+        comm += received
     return detections, comm
 
 
@@ -235,7 +256,7 @@ def detect_stale(
             features = detector.encode(replace(fresh, images=images, ego2global=poses))
         if blind_ego:
             features = blinded(features, agent)
-        boxes, sent = detect(detector, features, poses, plan, head)
-        detections.append(boxes[agent])
-        comm += [message for message in sent if message.receiver == agent]
+        boxes, received = _one_ego(detector, features, poses, plan, head, agent)
+        detections.append(boxes)
+        comm += received
     return detections, comm

@@ -61,8 +61,9 @@ def test_a_blind_ego_sees_nothing_of_its_own(name: str) -> None:
         (sighted, sighted_comm) = detect(detector, features, poses, plan, head)
         own, _ = detect(detector, blinded(features, 0), poses, plan, head)
     for field, want in own[0]._asdict().items():
-        assert torch.equal(getattr(boxes[0], field), want), field
-        assert torch.equal(getattr(again[0], field), want), field
+        # fused for the blind ego alone: its boxes to float rounding of the whole pass's
+        torch.testing.assert_close(getattr(boxes[0], field), want, atol=1e-5, rtol=0, msg=field)
+        assert torch.equal(getattr(again[0], field), getattr(boxes[0], field)), field
     assert sorted((c.sender, c.receiver) for c in comm) == sorted(
         (c.sender, c.receiver) for c in sighted_comm
     )

@@ -138,9 +138,9 @@ def test_stale_neighbours_equal_to_fresh_ones_change_nothing(name: str) -> None:
     with torch.no_grad():
         want, want_comm = detect(detector, detector.encode(inputs), inputs.ego2global, plan, head)
         got, got_comm = detect_stale(detector, inputs, inputs, plan, head)
-    for a, b in zip(want, got, strict=True):
+    for a, b in zip(want, got, strict=True):  # each ego's pass fused for it alone: to rounding
         for field, value in a._asdict().items():
-            assert torch.equal(getattr(b, field), value), field
+            torch.testing.assert_close(getattr(b, field), value, atol=1e-5, rtol=0, msg=field)
     assert sorted((c.sender, c.receiver) for c in got_comm) == sorted(
         (c.sender, c.receiver) for c in want_comm
     )
