@@ -241,7 +241,7 @@ def pooled(passes: list[dict[str, Any]]) -> dict[str, Any]:
 
 # --------------------------------------------------------------------------- report
 def _label(method: str, budget: float) -> str:
-    return "no_collab" if method == "no_collab" else f"where2comm, budget {budget:.0%}"
+    return "no_collab" if method == "no_collab" else f"{method}, budget {budget:.0%}"
 
 
 def _worst_ratio(rows: list[dict[str, Any]], key: str) -> tuple[float, int, float]:
