@@ -259,21 +259,17 @@ class When2comFusion(nn.Module):
         self, features: Tensor, transforms: Tensor, receivers: Tensor | None = None
     ) -> Fused:
         a = features.shape[0]
-        rows, only = (
-            _rows(receivers, a, features.device),
-            receiving_pairs(receivers, a, features.device),
-        )
         weights = self.matching(features)  # [A, A]
         kept = torch.ones_like(weights, dtype=torch.bool)
         if not self.training:
             threshold = 1.0 / a if self.threshold is None else self.threshold
             kept = (weights > threshold) | _eye(a, features.device)
-        covered = received_cells(transforms, self.grid, features, only)[rows]  # [R, A, 1, S, S]
-        coef = (weights * kept)[rows][:, :, None, None, None] * covered.to(weights.dtype)
+        warped, covered = _warped_rows(features, transforms, self.grid, receivers)
+        activated = (weights * kept)[_rows(receivers, a, features.device)]  # [R, A]
+        coef = ego_first(activated, receivers)[:, :, None, None, None] * covered.to(weights.dtype)
         coef = coef / coef.sum(dim=1, keepdim=True)  # the ego covers every cell of its grid
-        warped = warp_to_ego(features, transforms, self.grid, only)[rows]  # [R, A, D, S, S]
         fused = (coef * warped).sum(dim=1)  # [R, D, S, S]
-        attention = ego_first(coef, receivers).transpose(1, 2)  # [R, 1, A, S, S]
+        attention = coef.transpose(1, 2)  # [R, 1, A, S, S]
         # q_j to every agent, its score back: query_dim + 1 floats on each directed edge
         return Fused(fused, attention, kept.T, self.query_dim + 1)
 
