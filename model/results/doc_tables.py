@@ -28,16 +28,19 @@ from model.results.evidence import CLAIMS, Claim, read_claims
 from model.results.rows import (
     RESULTS,
     ResultRow,
+    first_seed,
     headline,
     naming,
     ordered,
     read_results,
     row_order,
+    table3_rows,
     table3_setting,
 )
 from model.results.tables import (
     AP50,
     AP50_CI,
+    AP70,
     BUDGET,
     DOC_COLUMNS,
     HONEST_LOG2,
@@ -165,6 +168,42 @@ def latency_table(chosen: list[ResultRow]) -> str:
     return rows_table(columns, sorted(chosen, key=row_order))
 
 
+#: the budget, besides the full map, at which the README's summary shows each budgeted method
+SUMMARY_SMALL_BUDGET = 0.01
+
+
+def summary(results: Results) -> str:
+    """The README's figures: each method once at its full map in the Table 3 setting (first
+    seed), every budgeted one also at :data:`SUMMARY_SMALL_BUDGET`; beside its AP, the AP@0.5
+    of the same checkpoint with each ego's own cameras dropped, the recall of the GT that only
+    a neighbour sees, and its honest bytes."""
+    chosen = [
+        r
+        for r in table3_rows(results.rows)
+        if first_seed(r)
+        and not r.blind_ego
+        and (r.budget == 1.0 or (r.budgeted and r.budget == SUMMARY_SMALL_BUDGET))
+    ]
+    blind_ap = {
+        (r.method, r.run, r.budget): r.ap50 for r in results.rows if r.blind_ego and headline(r)
+    }
+    columns = (
+        Column("method", "---", lambda r: r.title),
+        BUDGET,
+        AP50,
+        AP50_CI,
+        AP70,
+        Column(
+            "AP@0.5, ego blind",
+            "---:",
+            lambda r: percent(blind_ap.get((r.method, r.run, r.budget))),
+        ),
+        Column("recall, GT only a neighbour sees", "---:", _extra("recall_neighbour_only")),
+        HONEST_LOG2,
+    )
+    return rows_table(columns, chosen)
+
+
 def _extra(key: str) -> Callable[[ResultRow], str]:
     return lambda row: percent(row.extras.get(key))
 
@@ -184,6 +223,7 @@ TABLES: dict[str, Callable[[Results], str]] = {
     "env": lambda results: env_table(results.env),
     "swarm": swarm,
     "latency": latency,
+    "summary": summary,
     **{g: by_group(g) for g in ("by_town", "by_altitude", "by_formation", "by_visibility")},
 }
 

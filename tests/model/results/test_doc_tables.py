@@ -88,6 +88,31 @@ def test_the_docs_tables_agree_with_the_committed_results() -> None:
         for p in (ROOT / "docs" / "results").glob(f"**/{dt.RESULTS}")
     }
     assert committed <= dt.sources(text), "committed results that no table of benchmark.md shows"
+    readme = (ROOT / "README.md").read_text()
+    assert "<!-- generated:begin summary from=docs/results/paper -->" in readme
+    assert dt.stale_blocks(readme, ROOT) == []
+
+
+def test_the_summary_shows_each_method_once_with_its_blind_ego_ap_and_recall() -> None:
+    """One line per method at its full map (first seed, Table 3 setting), the budgeted ones at
+    1/100 too; the blind-ego AP comes from the same checkpoint's blind row."""
+    extras = {"ap50_low": 0.1, "ap50_high": 0.3, "recall_neighbour_only": 0.125}
+    rows = [
+        result_row("where2comm", run="seed0", log2=25.0, ap50=0.2, extras=extras),
+        result_row("where2comm", run="seed0", log2=19.0, budget=0.01, ap50=0.15),
+        result_row("where2comm", run="seed0", log2=21.0, budget=0.1),  # not a summary budget
+        result_row("where2comm", run="seed1", log2=25.0, ap50=0.9),  # the second seed
+        result_row("where2comm", run="seed0", log2=26.0, rounds=2),  # not the Table 3 setting
+        result_row("where2comm", run="seed0", log2=25.0, ap50=0.05, blind_ego=True),
+        result_row("no_collab", run="seed0", ap50=0.1, ap70=0.02),
+        result_row("late_fusion", log2=15.0, ap50=0.12, test_set="dynamic"),  # not the headline
+    ]
+    lines = dt.summary(dt.Results(Path("."), rows, {}, {}, [])).splitlines()
+    assert lines[2:] == [
+        "| No Collaboration | – | 10.00 | – | 2.00 | – | – | – |",
+        "| Where2comm | 0.01 | 15.00 | – | 12.50 | – | – | 19.00 |",
+        "| Where2comm | 1 | 20.00 | [10.00, 30.00] | 12.50 | 5.00 | 12.50 | 25.00 |",
+    ]
 
 
 def test_stale_blocks_are_found_and_regenerated_in_place(repo: Path) -> None:
