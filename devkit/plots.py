@@ -127,17 +127,25 @@ def _series(rows: Sequence[PlotRow], name: Name) -> dict[str, list[PlotRow]]:
 
 def series_colours(series: dict[str, list[PlotRow]]) -> dict[str, tuple[float, float, float]]:
     """An RGB colour per series: its method's registry colour, shaded (:data:`SHADES`) for each
-    further series of that colour."""
+    further series of that colour; where a shade would repeat a colour (black cannot darken),
+    the next one that does not."""
     from matplotlib.colors import to_rgb
 
-    colours, seen = {}, {}
+    colours: dict[str, tuple[float, float, float]] = {}
+    seen: dict[tuple[float, float, float], int] = {}
     for title, own in series.items():
         base = to_rgb(own[0].style.color)
         k = seen[base] = seen.get(base, -1) + 1
-        shade = SHADES[k % len(SHADES)]
-        target = 0.0 if shade < 0 else 1.0
-        colours[title] = tuple(float(c + abs(shade) * (target - c)) for c in base)
+        shades = [SHADES[(k + i) % len(SHADES)] for i in range(len(SHADES))]
+        tried = [_shaded(base, sign * shade) for shade in shades for sign in (1, -1)]
+        colours[title] = next((c for c in tried if c not in colours.values()), tried[0])
     return colours
+
+
+def _shaded(base: tuple[float, float, float], shade: float) -> tuple[float, float, float]:
+    """``base`` moved ``|shade|`` of the way to black (``shade`` < 0) or to white."""
+    target = 0.0 if shade < 0 else 1.0
+    return tuple(float(c + abs(shade) * (target - c)) for c in base)
 
 
 def _draw(ax, rows: Sequence[PlotRow], bytes_field: str, style: str, **kwargs) -> None:

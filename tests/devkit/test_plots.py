@@ -87,3 +87,16 @@ def test_each_method_has_its_own_colour(drawn: dict) -> None:
         colours[label.split(",")[0].split(" (")[0]] = to_rgb(np.asarray(colour).ravel()[:3])
     assert set(colours) == {"Where2comm", "Late Fusion", "No Collaboration"}
     assert len(set(colours.values())) == 3
+
+
+def test_every_series_of_one_method_has_its_own_colour_black_included() -> None:
+    """Two seeds of a method get two shades, also for no collaboration's black (which a darker
+    shade would leave black)."""
+    series = {
+        f"{title} ({run})": [_row(method, run, 0.2, 0.0)]
+        for method, title in (("no_collab", "No Collaboration"), ("where2comm", "Where2comm"))
+        for run in ("seed0", "seed1", "seed2")
+    }
+    colours = plots.series_colours(series)
+    assert len(set(colours.values())) == len(series)
+    assert colours["No Collaboration (seed0)"] == (0.0, 0.0, 0.0)
