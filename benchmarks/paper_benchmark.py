@@ -112,7 +112,8 @@ class Plan:
     altitudes: tuple[float, ...] = (40.0, 60.0, 80.0)
 
 
-#: Sized to finish within two hours on 2 idle cores (docs/benchmark.md gives the measured time);
+#: Sized for about two hours on 2 idle cores (the measured time, 2 h 25 min at 91fd19a, is in
+#: docs/benchmark.md, "The run");
 #: the backbone's 800 steps from its learning curve (docs/results/backbone-curve/).
 FULL = Plan(
     (2, 0), 4, (2, 1), 2, 800, 100, 100, (0, 1), (0.001, 0.01, 0.1, 1.0), (1, 2), (0.0, 0.4), 1000
