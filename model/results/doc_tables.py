@@ -29,11 +29,13 @@ from model.results.rows import (
     RESULTS,
     ResultRow,
     first_seed,
+    full_budget_rows,
     headline,
     naming,
     ordered,
     read_results,
     row_order,
+    sighted_rows,
     table3_rows,
     table3_setting,
 )
@@ -177,15 +179,16 @@ def summary(results: Results) -> str:
     seed), every budgeted one also at :data:`SUMMARY_SMALL_BUDGET`; beside its AP, the AP@0.5
     of the same checkpoint with each ego's own cameras dropped, the recall of the GT that only
     a neighbour sees, and its honest bytes."""
-    chosen = [
+    small = [
         r
-        for r in table3_rows(results.rows)
-        if first_seed(r)
-        and not r.blind_ego
-        and (r.budget == 1.0 or (r.budgeted and r.budget == SUMMARY_SMALL_BUDGET))
+        for r in sighted_rows(table3_rows(results.rows))
+        if first_seed(r) and r.budgeted and r.budget == SUMMARY_SMALL_BUDGET
     ]
+    chosen = ordered([*full_budget_rows(results.rows), *small])
     blind_ap = {
-        (r.method, r.run, r.budget): r.ap50 for r in results.rows if r.blind_ego and headline(r)
+        (r.method, r.run, r.budget): r.ap50
+        for r in results.rows
+        if r.blind_ego and table3_setting(r)
     }
     columns = (
         Column("method", "---", lambda r: r.title),
