@@ -78,7 +78,9 @@ class Where2comm(CollaborativeDetector):
         landing = received_cells(transforms, self.grid, features) if self.collaborative else None
         requests = None  # R_j⁽ᵏ⁻¹⁾ warped into each sender i's grid [A(i), A(j), 1, S, S]
         for k, cells in enumerate(plan.cells_per_round):
-            logits = output.single.heatmap if k == 0 else self.head.heatmap_logits(features)
+            # C_i from the class logits the decoder gave F⁽ᵏ⁾ (the single maps, then the
+            # previous round's): the class branch runs once per feature map.
+            logits = output.rounds[-1].maps.heatmap if output.rounds else output.single.heatmap
             confidence = confidence_map(logits)  # [A, 1, S, S]
             masks = select_messages(
                 confidence.detach(), requests, self.smoothing, cells, plan.threshold, landing

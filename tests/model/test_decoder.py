@@ -26,7 +26,6 @@ def test_head_maps_have_the_documented_shapes_and_prior() -> None:
         "z": (2, 1, 12, 12),
         "rot": (2, 2, 12, 12),
     }
-    torch.testing.assert_close(head.heatmap_logits(features), maps.heatmap)
     # the heatmap's bias is the prior's logit, log(0.01 / 0.99)
     bias = head.heatmap[-1].bias
     torch.testing.assert_close(bias, torch.full((3,), -np.log(99.0), dtype=torch.float32))
@@ -37,7 +36,7 @@ def test_head_rejects_malformed_features_and_arguments() -> None:
     with pytest.raises(ValueError, match="features"):
         head(torch.zeros(1, 7, 4, 4))
     with pytest.raises(ValueError, match="features"):
-        head.heatmap_logits(torch.zeros(8, 4, 4))
+        head(torch.zeros(8, 4, 4))
     with pytest.raises(ValueError, match="prior_prob"):
         CenterNetHead(in_channels=8, num_classes=2, prior_prob=1.0)
 

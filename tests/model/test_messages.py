@@ -35,7 +35,7 @@ def dense_collaborate(det, features: torch.Tensor, ego2global: torch.Tensor, pla
     request, rounds, d = None, [], det.channels
     landing = received_cells(transforms, det.grid, features)  # receiver-aware selection
     for k, cells in enumerate(plan.cells_per_round):
-        logits = output.single.heatmap if k == 0 else det.head.heatmap_logits(features)
+        logits = output.single.heatmap if k == 0 else det.head(features).heatmap
         confidence = confidence_map(logits)
         requests = None if request is None else warp_to_ego(request, transforms, det.grid)
         masks = select_messages(
@@ -76,16 +76,20 @@ def _case(budget: float, rounds: int, threshold: float | None):
 def test_messages_equal_the_dense_path(budget: float, rounds: int, threshold) -> None:
     det, inputs, plan = _case(budget, rounds, threshold)
     det.train()
-    features = det.encode(inputs).detach()
+    # in float64: the two paths sum the same gradients in another order (the round's class
+    # logits serve both its confidence and its maps), which float32 resolves only to ~1e-5
+    features = det.encode(inputs).detach().double()
+    det = det.double()
+    ego2global = inputs.ego2global.double()
     grads = []
     outputs = []
     for run in (dense_collaborate, None):
         x = features.clone().requires_grad_(True)
         if run is None:
-            out = det.collaborate(x, inputs.ego2global, plan)
+            out = det.collaborate(x, ego2global, plan)
             per_round = [(r.maps, r.masks, r.graph, r.attention) for r in out.rounds]
         else:
-            _, per_round = run(det, x, inputs.ego2global, plan)
+            _, per_round = run(det, x, ego2global, plan)
         loss = sum(m.heatmap.square().sum() + m.offset.sum() for m, *_ in per_round)
         det.zero_grad()
         loss.backward()
