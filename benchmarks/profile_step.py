@@ -40,6 +40,7 @@ from devkit.torch_dataset import CollabDetectionDataset, collate
 from model.communication.messages import PACKING_LABEL
 from model.config import resolve_run_config
 from model.encoding.warp import WARP_LABEL
+from model.heads.decoder import REGRESSION_CHANNELS
 from model.methods.registry import plan_for_budget
 from model.runtime.data import EncoderFeatures, dataset_config
 from model.training.train import TrainState, build_state, train_step
@@ -58,7 +59,7 @@ MODULE_STAGES = (
     (PACKING_LABEL, ("smoothing",)),
     (WARP_LABEL, ()),
     ("fusion", ("fusion",)),
-    ("decoder", ("head", "head.heatmap")),
+    ("decoder", ("head", "head.heatmap", *(f"head.regression.{r}" for r in REGRESSION_CHANNELS))),
 )
 LOSS = "loss"
 STAGES = (*(name for name, _ in MODULE_STAGES), LOSS, OPTIMISER)

@@ -1,8 +1,8 @@
 """The detection decoder: a CenterNet head on the (fused) BEV features, rotated-box NMS, and the
 post-processing that turns the head's maps into boxes in the ego's BEV frame.
 
-The class branch doubles as Where2comm's spatial-confidence generator (its logits
-``DetectionMaps.heatmap``, shared parameters as in the paper). Decoding proper (peaks →
+The class branch doubles as Where2comm's spatial-confidence generator
+(:meth:`CenterNetHead.class_logits`, shared parameters as in the paper). Decoding proper (peaks →
 boxes) lives beside the target encoding in :mod:`devkit.targets`.
 """
 
@@ -82,13 +82,19 @@ class CenterNetHead(nn.Module):
                 f"features must be [N, {self.in_channels}, S, S], got {tuple(features.shape)}"
             )
 
+    def class_logits(self, features: torch.Tensor) -> torch.Tensor:
+        """The class branch alone: logits <N, C, S, S> of features <N, D, S, S>."""
+        self._check(features)
+        return self.heatmap(features)
+
+    def regression_maps(self, features: torch.Tensor) -> dict[str, torch.Tensor]:
+        """The regression branches alone: :class:`DetectionMaps`' other fields, by name."""
+        self._check(features)
+        return {name: branch(features) for name, branch in self.regression.items()}
+
     def forward(self, features: torch.Tensor) -> DetectionMaps:
         """All maps of features <N, D, S, S>."""
-        self._check(features)
-        return DetectionMaps(
-            heatmap=self.heatmap(features),  # [N, C, S, S] logits
-            **{name: branch(features) for name, branch in self.regression.items()},
-        )
+        return DetectionMaps(self.class_logits(features), **self.regression_maps(features))
 
 
 def rotated_nms(

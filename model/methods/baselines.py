@@ -161,8 +161,8 @@ class FullMapDetector(CollaborativeDetector):
     ) -> CollabOutput:
         """Single-agent maps from F⁽⁰⁾ and one round of full-map fusion (``plan`` is ignored),
         for ``receivers`` only where given (:meth:`CollaborativeDetector.collaborate`)."""
-        output = CollabOutput(self.head(features), receivers=receivers)
-        confidence = confidence_map(output.single.heatmap)  # [A, 1, H, W]
+        output = CollabOutput(self.head, features, receivers=receivers)
+        confidence = confidence_map(output.single_logits)  # [A, 1, H, W]
         fused = self.collab(features, bev_relative_transforms(ego2global), receivers)
         own_maps = features if receivers is None else features[receivers]
         own, collaborative = self.single_agent(

@@ -6,6 +6,7 @@ features can be cached and only the collaboration trained (``model.runtime.data.
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass, field
 
 import torch
@@ -41,12 +42,44 @@ class RoundOutput:
 @dataclass
 class CollabOutput:
     """What a collaborative detector returns for one sample: the single-agent detections from
-    F⁽⁰⁾ and one :class:`RoundOutput` per communication round."""
+    F⁽⁰⁾ (``features``, decoded by ``head`` when first read) and one :class:`RoundOutput` per
+    communication round."""
 
-    single: DetectionMaps
+    head: CenterNetHead
+    features: Tensor  # F⁽⁰⁾ [A, D, S, S]
     rounds: list[RoundOutput] = field(default_factory=list)
     #: The egos [R] whose last round was computed (``collaborate(..., receivers=)``); None: all.
     receivers: Tensor | None = None
+    _logits: Tensor | None = field(default=None, repr=False)
+    _single: DetectionMaps | None = field(default=None, repr=False)
+    # the autograd modes at construction, in which a later read decodes F⁽⁰⁾
+    _grad_enabled: bool = field(default_factory=torch.is_grad_enabled, repr=False)
+    _inference: bool = field(default_factory=torch.is_inference_mode_enabled, repr=False)
+
+    @property
+    def single_logits(self) -> Tensor:
+        """[A, C, S, S] the class logits of F⁽⁰⁾ (the confidence of a first round), computed
+        once; the regression branches run only if :attr:`single` is read."""
+        if self._logits is None:
+            with self._construction_modes():
+                self._logits = self.head.class_logits(self.features)
+        return self._logits
+
+    @property
+    def single(self) -> DetectionMaps:
+        """The single-agent maps from F⁽⁰⁾ (the training loss reads them; scoring, only the
+        class logits), computed once on first use, as if at construction."""
+        if self._single is None:
+            logits = self.single_logits
+            with self._construction_modes():
+                self._single = DetectionMaps(logits, **self.head.regression_maps(self.features))
+        return self._single
+
+    def _construction_modes(self) -> contextlib.ExitStack:
+        stack = contextlib.ExitStack()
+        stack.enter_context(torch.inference_mode(self._inference))
+        stack.enter_context(torch.set_grad_enabled(self._grad_enabled))
+        return stack
 
     @property
     def final(self) -> DetectionMaps:

@@ -174,4 +174,4 @@ class EarlyFusion(CollaborativeDetector):
         messages = image_messages(
             int(features.shape[0]), len(schema.DIRECTIONS), self.cfg.encoder.image_size
         )
-        return EarlyFusionOutput(self.head(features), receivers=receivers, images=messages)
+        return EarlyFusionOutput(self.head, features, receivers=receivers, images=messages)

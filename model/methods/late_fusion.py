@@ -127,7 +127,7 @@ class LateFusion(CollaborativeDetector):
         receivers: Tensor | None = None,
     ) -> CollabOutput:
         """Each agent's own maps, no round (``plan`` is ignored)."""
-        return CollabOutput(self.head(features), receivers=receivers)
+        return CollabOutput(self.head, features, receivers=receivers)
 
     def fuse_detections(
         self, detections: Sequence[Detections], ego2global: Tensor, nms_iou: float

@@ -70,7 +70,7 @@ class Where2comm(CollaborativeDetector):
         last round fused for ``receivers`` only where given (:meth:`CollaborativeDetector.collaborate`)."""
         if not self.collaborative:
             plan = CommPlan.silent(plan.rounds)
-        output = CollabOutput(self.head(features), receivers=receivers)
+        output = CollabOutput(self.head, features, receivers=receivers)
         transforms = bev_relative_transforms(ego2global)  # [A, A, 3, 3] j's BEV → i's
         distance = ego_first(sensor_distances(ego2global, self.grid)).to(features.dtype)
         off_diagonal = ~torch.eye(len(features), dtype=torch.bool, device=features.device)
@@ -80,7 +80,7 @@ class Where2comm(CollaborativeDetector):
         for k, cells in enumerate(plan.cells_per_round):
             # C_i from the class logits the decoder gave F⁽ᵏ⁾ (the single maps, then the
             # previous round's): the class branch runs once per feature map.
-            logits = output.rounds[-1].maps.heatmap if output.rounds else output.single.heatmap
+            logits = output.rounds[-1].maps.heatmap if output.rounds else output.single_logits
             confidence = confidence_map(logits)  # [A, 1, S, S]
             masks = select_messages(
                 confidence.detach(), requests, self.smoothing, cells, plan.threshold, landing

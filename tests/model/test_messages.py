@@ -29,7 +29,7 @@ from tests.model.conftest import random_inputs, small_model_config
 def dense_collaborate(det, features: torch.Tensor, ego2global: torch.Tensor, plan: CommPlan):
     """The dense path Where2comm ran before messages (at 1e0ad54): masked maps carried whole.
     Returns the CollabOutput's single maps, and (maps, masks, graph, attention) per round."""
-    output = CollabOutput(det.head(features))
+    output = CollabOutput(det.head, features)
     transforms = bev_relative_transforms(ego2global)
     distance = ego_first(sensor_distances(ego2global, det.grid)).to(features.dtype)
     request, rounds, d = None, [], det.channels

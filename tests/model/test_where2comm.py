@@ -178,3 +178,43 @@ def test_only_cells_that_land_in_the_receivers_square_are_sent() -> None:
         assert stats.honest_bytes == landed * channels * 4 + size * size // 8 + landed * 4
     # 2 rounds: 20 % then 80 % of 256 cells, 51 then 205 > 192: the second round is capped too
     assert sorted(c.num_cells for c in later.comm if c.round == 1) == [landed, landed]
+
+
+@pytest.mark.parametrize("method", ["where2comm", "no_collab", "v2vnet"])
+def test_scoring_decodes_the_single_maps_only_for_their_class_logits(
+    inputs: AgentInputs, method: str
+) -> None:
+    """A pass that reads only the final maps runs the regression branches once per round (none
+    for the single-agent maps, whose class logits alone feed the confidence); the single maps,
+    read later, equal the head's on F⁽⁰⁾."""
+    torch.manual_seed(0)
+    det = build_detector(small_model_config(method)).eval()
+    calls = []
+    det.head.regression["offset"].register_forward_hook(lambda *_: calls.append(1))
+    with torch.no_grad():
+        features = det.encode(inputs)
+        output = det.collaborate(features, inputs.ego2global, plan_for_budget(det, 1.0, 1))
+        assert output.final is output.rounds[-1].maps
+        assert len(calls) == len(output.rounds)
+        expected = det.head(features)
+        for a, b in zip(output.single, expected, strict=True):
+            torch.testing.assert_close(a, b, rtol=0, atol=0)
+
+
+def test_single_maps_read_later_decode_in_the_autograd_mode_of_their_pass(
+    inputs: AgentInputs,
+) -> None:
+    """Single maps first read outside the pass's ``inference_mode`` (or inside one, for a
+    training pass) come out as the pass would have made them."""
+    torch.manual_seed(0)
+    det = build_detector(small_model_config("where2comm"))
+    plan = plan_for_budget(det, 1.0, 1)
+    with torch.inference_mode():
+        scored = det(inputs, plan)
+    assert scored.single.heatmap.is_inference() and not scored.single.offset.requires_grad
+    trained = det(inputs, plan)
+    with torch.inference_mode():
+        maps = trained.single
+    assert maps.offset.requires_grad and not maps.offset.is_inference()
+    maps.offset.sum().backward()
+    assert det.head.regression["offset"][0].weight.grad is not None
