@@ -68,6 +68,9 @@ from model.scoring.infer import Setting, load_detector
 
 #: The budgets Where2comm is scored at besides the full map on the swarm-size axis.
 CHEAP_BUDGETS = (0.01, 0.001)
+#: Its budgets with a cap per receiver over all its senders (``receiver_topk``): 0.04 costs at
+#: N = 5 what the per-message 0.01 costs (4 senders × 0.01), and stays that as N grows.
+RECEIVER_BUDGETS = (0.04, 0.01)
 #: The latency test flights: samples 0.4 s apart, a sweep every 100 ms between them.
 LATENCY_SET = ("dataset.sample_interval_s=0.4", "dataset.sweeps_per_sample=3")
 LATENCY_SAMPLES = 3
@@ -95,14 +98,16 @@ def load_models(bench: Path) -> dict[str, tuple]:
 
 
 def settings_of(name: str, cfg) -> list[Setting]:
-    """The full map; Where2comm also at :data:`CHEAP_BUDGETS` and with its confidence-aware
+    """The full map; Where2comm also at :data:`CHEAP_BUDGETS`, with its confidence-aware
     sparse graph (every cell whose confidence exceeds its ``model.comm.threshold``, no cap: an
-    edge whose sender is confident of nothing in the receiver's square carries nothing)."""
+    edge whose sender is confident of nothing in the receiver's square carries nothing), and
+    capped per receiver at :data:`RECEIVER_BUDGETS`."""
     if name != "where2comm":
         return [Setting(1.0, 1)]
     comm = cfg.model.comm
     sparse = Setting(1.0, 1, comm.smoothing, selection="threshold", threshold=comm.threshold)
-    return [*(Setting(b, 1, comm.smoothing) for b in (1.0, *CHEAP_BUDGETS)), sparse]
+    capped = [Setting(b, 1, comm.smoothing, selection="receiver_topk") for b in RECEIVER_BUDGETS]
+    return [*(Setting(b, 1, comm.smoothing) for b in (1.0, *CHEAP_BUDGETS)), sparse, *capped]
 
 
 def swarm_data(args, n: int) -> Path:
@@ -257,24 +262,32 @@ def _row(
 
 def decided_targets(scored, sizes, latencies, rng, resampling) -> list[list[str]]:
     """[statement, decision, estimate, interval] of each target the rows allow: Where2comm at
-    the largest N ≥ at N = 5; its honest bytes (smallest budget, and its confidence-aware
-    sparse graph) grow more slowly in N than its full map's; at the largest Δ it keeps ≥ 80 %
-    of its Δ = 0 gain over no_collab."""
+    the largest N ≥ at N = 5 (its full map, and capped per receiver where scored); its honest
+    bytes (smallest budget, its confidence-aware sparse graph, capped per receiver) grow more
+    slowly in N than its full map's; at the largest Δ it keeps ≥ 80 % of its Δ = 0 gain over
+    no_collab."""
     out = []
     largest = max(sizes, default=0)
+    capped = sorted({s.row.budget for s in scored if s.row.selection == "receiver_topk"})
     if 5 in sizes and largest > 5:
-        big, five = (_row(scored, f"N={n}", "where2comm") for n in (largest, 5))
-        gap = bootstrap_independent(
-            [big.frames, five.frames], lambda m: m[0] - m[1], rng, resampling
-        )
-        out.append(
-            [
-                f"Where2comm (full map) at N = {largest} ≥ at N = 5",
-                decide(gap, "greater"),
-                points(gap.estimate),
-                f"[{points(gap.low)}, {points(gap.high)}]",
-            ]
-        )
+        kinds = [("full map", 1.0, "topk")]
+        kinds += [(f"top-k per receiver, budget {b:g}", b, "receiver_topk") for b in capped[-1:]]
+        for words, budget, selection in kinds:
+            big, five = (
+                _row(scored, f"N={n}", "where2comm", budget, selection=selection)
+                for n in (largest, 5)
+            )
+            gap = bootstrap_independent(
+                [big.frames, five.frames], lambda m: m[0] - m[1], rng, resampling
+            )
+            out.append(
+                [
+                    f"Where2comm ({words}) at N = {largest} ≥ at N = 5",
+                    decide(gap, "greater"),
+                    points(gap.estimate),
+                    f"[{points(gap.low)}, {points(gap.high)}]",
+                ]
+            )
 
         def growth(budget: float, selection: str = "topk") -> float:
             at = (
@@ -291,6 +304,9 @@ def decided_targets(scored, sizes, latencies, rng, resampling) -> list[list[str]
             graphs.append(
                 (f"with its sparse graph (> {sparse[0].threshold:g})", growth(1.0, "threshold"))
             )
+        graphs += [
+            (f"capped per receiver at budget {b:g}", growth(b, "receiver_topk")) for b in capped
+        ]
         for words, grown in graphs:
             out.append(
                 [

@@ -24,7 +24,9 @@ from coperception_uavs.core.config_io import (
 from coperception_uavs.core.geometry import Grid
 
 LIFTINGS = ("ground", "depth")
-SELECTIONS = ("topk", "threshold")
+#: Selection rules (``model.comm.selection``): a budget per message, a score threshold capped by
+#: it, or a budget per receiver over all its senders (``communication.select_messages``).
+SELECTIONS = ("topk", "threshold", "receiver_topk")
 #: Budgets (fractions of the H·W cells per message) of the default sweep, log-spaced from
 #: 0.1 % to all (``model.scoring.evaluation``), and what the training mix covers (``model.training.objective``).
 DEFAULT_BUDGETS = (0.001, 0.003, 0.01, 0.03, 0.1, 0.2, 0.5, 1.0)
@@ -105,8 +107,10 @@ class EncoderConfig:
 @dataclass(frozen=True)
 class CommConfig:
     """How Where2comm selects what it sends: the Gaussian filter on the score map before
-    selection, and the selection rule, ``topk`` (the budget's best cells) or ``threshold``
-    (cells whose score exceeds ``threshold``, capped by the budget's cells). Training and
+    selection, and the selection rule, ``topk`` (the budget's best cells in each message),
+    ``threshold`` (cells whose score exceeds ``threshold``, capped by the budget's cells) or
+    ``receiver_topk`` (the budget's cells per receiver, the best over all its senders, so a
+    receiver's bytes stay the same as the swarm grows). Training and
     evaluation both select by it (``cpuav evaluate --selection/--threshold`` override it).
 
     Budgets and rounds are not model settings: training draws them from its curriculum

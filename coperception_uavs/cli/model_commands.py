@@ -184,8 +184,8 @@ def evaluate(checkpoints, data, out, split, sweep, device, version, layout=None)
 
 def _selection(args: argparse.Namespace) -> tuple[str | None, float | None]:
     """(--selection, --threshold): --threshold alone means threshold selection."""
-    if args.threshold is not None and args.selection == "topk":
-        raise UserError("--threshold applies to --selection threshold, not topk")
+    if args.threshold is not None and args.selection not in (None, "threshold"):
+        raise UserError(f"--threshold applies to --selection threshold, not {args.selection}")
     if args.threshold is not None:
         return "threshold", args.threshold
     return args.selection, None
@@ -279,8 +279,9 @@ def add_evaluate(sub) -> None:
         "--selection",
         choices=SELECTIONS,
         default=None,
-        help="topk (the budget's best cells) or threshold (cells scoring above "
-        "--threshold, capped by the budget); default: each checkpoint's "
+        help="topk (the budget's best cells per message), threshold (cells scoring above "
+        "--threshold, capped by the budget) or receiver_topk (the budget's cells per "
+        "receiver, the best of all its senders); default: each checkpoint's "
         "model.comm.selection",
     )
     p.add_argument(

@@ -167,6 +167,7 @@ def select_messages(
     num_cells: int | Tensor,
     threshold: float | None = None,
     landing: Tensor | None = None,
+    per_receiver: bool = False,
 ) -> Tensor:
     """Selection matrices M_i→j (Eq. 2) of one collaborative sample.
 
@@ -178,9 +179,12 @@ def select_messages(
     selection, capped by the budget). ``landing`` bool [A(i), A(j), 1, H, W], if given: the cells
     of sender i's grid that lie inside receiver j's square (receiver-aware selection): the top
     cells are chosen among them and no other cell is sent, at every round (round 0 included,
-    whose score is otherwise the same for every receiver). Returns a float {0, 1} mask
-    [A(i), A(j), 1, H, W] whose diagonal is all ones: the ego's own features are never masked.
-    No gradient flows through it.
+    whose score is otherwise the same for every receiver). ``per_receiver``: ``num_cells`` (an
+    int, or int [A] per receiver) caps what each receiver j takes from all its senders
+    together, the best cells of the joint pool over i ≠ j (ties: the lower sender, then the
+    lower cell), so a receiver's bytes do not grow with the swarm; with two agents it is the
+    per-edge selection. Returns a float {0, 1} mask [A(i), A(j), 1, H, W] whose diagonal is
+    all ones: the ego's own features are never masked. No gradient flows through it.
     """
     a, _, h, w = conf_sender.shape
     with torch.no_grad():
@@ -192,17 +196,33 @@ def select_messages(
             score = smoothing(joint.reshape(a * a, 1, h, w)).reshape(a, a, 1, h, w)
         if landing is not None:  # scores lie in [0, 1]: the cells that land come first
             score = torch.where(landing, score, -1.0)
-        receivers = score.shape[1]
-        cells = torch.as_tensor(num_cells, dtype=torch.int64, device=conf_sender.device)
-        per_pair = cells.repeat_interleave(receivers) if cells.dim() else cells  # [A·R]
-        flat = score.reshape(a * receivers, 1, h, w)
-        masks = select_cells(flat, per_pair).reshape(a, receivers, 1, h, w)
+        eye = torch.eye(a, dtype=torch.bool, device=conf_sender.device)
+        if per_receiver:
+            masks = _select_per_receiver(score.expand(a, a, 1, h, w), num_cells, eye)
+        else:
+            receivers = score.shape[1]
+            cells = torch.as_tensor(num_cells, dtype=torch.int64, device=conf_sender.device)
+            per_pair = cells.repeat_interleave(receivers) if cells.dim() else cells  # [A·R]
+            flat = score.reshape(a * receivers, 1, h, w)
+            masks = select_cells(flat, per_pair).reshape(a, receivers, 1, h, w)
         if threshold is not None:
             masks = masks * select_threshold(score, threshold)
         if landing is not None:
             masks = masks * landing.to(masks.dtype)
-        eye = torch.eye(a, dtype=torch.bool, device=conf_sender.device)
         return masks.expand(a, a, 1, h, w).masked_fill(eye[:, :, None, None, None], 1.0)
+
+
+def _select_per_receiver(score: Tensor, num_cells: int | Tensor, eye: Tensor) -> Tensor:
+    """Receiver-capped top-k on ``score`` [A(i), A(j), 1, H, W]: for each receiver j, the
+    ``num_cells`` best (sender, cell) pairs of its senders i ≠ j, stacked sender by sender into
+    one [A·H, W] map so that :func:`select_cells` breaks ties by the lower sender first. The
+    receiver's own cells rank below every sender's (scores lie in [−1, 1], −1 for a cell that
+    does not land); the caller sets the diagonal."""
+    a, _, _, h, w = score.shape
+    ranked = score.masked_fill(eye[:, :, None, None, None], -2.0)
+    by_receiver = ranked.transpose(0, 1).reshape(a, 1, a * h, w)  # [A(j), 1, A(i)·H, W]
+    chosen = select_cells(by_receiver, num_cells)
+    return chosen.reshape(a, a, 1, h, w).transpose(0, 1)
 
 
 def communication_graph(masks: Tensor, round_index: int) -> Tensor:

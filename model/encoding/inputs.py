@@ -56,11 +56,14 @@ class CommPlan:
 
     ``cells_per_round[k]`` is the number of BEV cells each sender may put in one message of
     round k (the same for every edge). ``threshold`` switches selection to the threshold mode
-    (cells whose smoothed score exceeds it, capped by the round's cells).
+    (cells whose smoothed score exceeds it, capped by the round's cells). ``per_receiver``
+    makes ``cells_per_round[k]`` a cap on what each receiver takes from all its senders
+    together in round k (receiver-capped top-k) instead of a size per message.
     """
 
     cells_per_round: tuple[int, ...]
     threshold: float | None = None
+    per_receiver: bool = False
 
     @property
     def rounds(self) -> int:

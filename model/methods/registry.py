@@ -16,7 +16,7 @@ from torch import nn
 
 from coperception_uavs.core.errors import ConfigError
 from model.communication.messages import budget_to_cells, round_shares, split_cells
-from model.config import ModelConfig
+from model.config import SELECTIONS, ModelConfig
 from model.encoding.inputs import CommPlan
 from model.methods.baselines import FULL_MAP_BASELINES
 from model.methods.early_fusion import EarlyFusion
@@ -182,17 +182,19 @@ def plan_for_budget(
     """Cells per message in each round for a total ``budget`` (a fraction of the H·W cells),
     split over the rounds by the paper's shares (20/80 %, 20/60/20 %, ...).
 
-    ``selection`` ``"topk"`` or ``"threshold"`` (cells whose smoothed score exceeds
-    ``threshold``, capped by those cells); None takes the detector's ``model.comm.selection``
-    and ``model.comm.threshold`` (so training selects as its config says).
+    ``selection`` ``"topk"``, ``"threshold"`` (cells whose smoothed score exceeds
+    ``threshold``, capped by those cells) or ``"receiver_topk"`` (the cells are each receiver's,
+    over all its senders); None takes the detector's ``model.comm.selection`` and
+    ``model.comm.threshold`` (so training selects as its config says).
     """
     comm = detector.cfg.comm
     selection = comm.selection if selection is None else selection
+    if selection not in SELECTIONS:
+        raise ConfigError("model.comm.selection", f"unknown value {selection!r}")
     if selection == "threshold":
         threshold = comm.threshold if threshold is None else threshold
-    elif selection == "topk":
-        threshold = None
     else:
-        raise ConfigError("model.comm.selection", f"unknown value {selection!r}")
+        threshold = None
     total = budget_to_cells(budget, detector.num_cells)
-    return CommPlan(split_cells(total, round_shares(rounds)), threshold)
+    cells = split_cells(total, round_shares(rounds))
+    return CommPlan(cells, threshold, per_receiver=selection == "receiver_topk")

@@ -83,7 +83,13 @@ class Where2comm(CollaborativeDetector):
             logits = output.rounds[-1].maps.heatmap if output.rounds else output.single_logits
             confidence = confidence_map(logits)  # [A, 1, S, S]
             masks = select_messages(
-                confidence.detach(), requests, self.smoothing, cells, plan.threshold, landing
+                confidence.detach(),
+                requests,
+                self.smoothing,
+                cells,
+                plan.threshold,
+                landing,
+                plan.per_receiver,
             )  # [A(i), A(j), 1, H, W]
             graph = communication_graph(masks, k)
             sent = masks * graph[:, :, None, None, None].to(masks.dtype)

@@ -83,7 +83,8 @@ def _paper_log2(row: ResultRow) -> str:
 
 
 def _selection(row: ResultRow) -> str:
-    return "top-k" if row.selection == "topk" else f"> {row.threshold:g}"
+    names = {"topk": "top-k", "receiver_topk": "top-k per receiver"}
+    return names.get(row.selection) or f"> {row.threshold:g}"
 
 
 TITLE = Column("method", "---", lambda r: r.title)

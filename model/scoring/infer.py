@@ -35,7 +35,7 @@ from model.runtime.data import EncoderFeatures, FeatureSource, blinded, dataset_
 @dataclass(frozen=True)
 class Setting:
     """One evaluation setting: total budget (fraction of cells), rounds, Gaussian filter on or
-    off, the selection rule (``topk``, or ``threshold`` with its ``threshold``: see
+    off, the selection rule (``topk``, ``receiver_topk``, or ``threshold`` with its ``threshold``: see
     :func:`model.methods.registry.plan_for_budget`), localisation-noise std (metres on x and y;
     ``loc_noise_deg`` on yaw), and ``blind_ego``: each ego detects with its own cameras dropped
     (:func:`model.runtime.data.blinded`), so only what its neighbours sent can find a box.
@@ -55,7 +55,8 @@ class Setting:
     @property
     def slug(self) -> str:
         """A file-name-safe label, e.g. ``b0.01-r2-filter-topk-n0``."""
-        rule = "topk" if self.selection == "topk" else f"thr{self.threshold:g}"
+        rules = {"topk": "topk", "receiver_topk": "rtopk"}
+        rule = rules.get(self.selection) or f"thr{self.threshold:g}"
         filter_ = "filter" if self.smoothing else "nofilter"
         blind = "-blind" if self.blind_ego else ""
         late = f"-l{self.latency_ms:g}" if self.latency_ms else ""

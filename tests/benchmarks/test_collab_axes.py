@@ -25,6 +25,7 @@ def row(
     honest=0.0,
     seed=0,
     threshold=None,
+    selection="topk",
 ):
     f = frames(found, seed)
     ap = evaluate_frames(f)["ap50"]
@@ -46,7 +47,7 @@ def row(
             num_frames=len(f),
             test_set=test_set,
             extras=extras,
-            selection="threshold" if threshold else "topk",
+            selection="threshold" if threshold else selection,
             threshold=threshold,
         ),
         f,
@@ -55,8 +56,9 @@ def row(
 
 def world(w2c_at_10: float, late_gain_at_400: float) -> list[Scored]:
     """Where2comm finds 60 % at N = 5 and ``w2c_at_10`` at N = 10; its full map's bytes grow
-    2× from 5 to 10 UAVs, budget 0.001's 1.5× and its sparse graph's (> 0.01) 3×. With latency, no_collab finds 40 % at every
-    Δ and Where2comm 60 % at Δ = 0, 40 % + ``late_gain_at_400`` at 400 ms."""
+    2× from 5 to 10 UAVs, budget 0.001's 1.5×, its sparse graph's (> 0.01) 3× and its receiver
+    cap's (0.04, finding 50 % then 70 %) 1.1×. With latency, no_collab finds 40 % at every Δ and
+    Where2comm 60 % at Δ = 0, 40 % + ``late_gain_at_400`` at 400 ms."""
     out = []
     for n, w2c, full, cheap in (
         (5, 0.6, 2.0**25, 2.0**16),
@@ -68,6 +70,15 @@ def world(w2c_at_10: float, late_gain_at_400: float) -> list[Scored]:
             row(f"N={n}", "where2comm", 0.5, budget=0.01, honest=cheap * 8, seed=n + 2),
             row(f"N={n}", "where2comm", 0.45, budget=0.001, honest=cheap, seed=n + 3),
             row(f"N={n}", "where2comm", 0.5, honest=cheap * (1 if n == 5 else 2), threshold=0.01),
+            row(
+                f"N={n}",
+                "where2comm",
+                0.5 if n == 5 else 0.7,
+                budget=0.04,
+                honest=2.0**19 * (1 if n == 5 else 1.1),
+                selection="receiver_topk",
+                seed=n + 4,
+            ),
         ]
     for latency, w2c in ((0.0, 0.6), (400.0, 0.4 + late_gain_at_400)):
         out += [
@@ -91,6 +102,11 @@ SPARSE = (
     "Where2comm's honest bytes with its sparse graph (> 0.01) grow more slowly from N = 5 to 10 "
     "than the full graph's (its full map)"
 )
+CAPPED_GROWS = "Where2comm (top-k per receiver, budget 0.04) at N = 10 ≥ at N = 5"
+CAPPED = (
+    "Where2comm's honest bytes capped per receiver at budget 0.04 grow more slowly from N = 5 "
+    "to 10 than the full graph's (its full map)"
+)
 KEEPS = (
     "Where2comm at Δ = 400 ms keeps ≥ 80 % of its Δ = 0 gain over no_collab (trained without "
     "latency)"
@@ -102,6 +118,8 @@ def test_more_uavs_that_find_more_hold_and_fewer_do_not() -> None:
     assert better[GROWS][1] == HOLDS and worse[GROWS][1] == DOES_NOT_HOLD
     assert better[BYTES][1] == HOLDS and better[BYTES][2] == "1.50× vs 2.00×"
     assert better[SPARSE][1] == DOES_NOT_HOLD and better[SPARSE][2] == "3.00× vs 2.00×"
+    assert better[CAPPED][1] == HOLDS and better[CAPPED][2] == "1.10× vs 2.00×"
+    assert better[CAPPED_GROWS][1] == HOLDS and worse[CAPPED_GROWS][1] == HOLDS
 
 
 def test_the_latency_share_of_the_gain() -> None:
@@ -113,7 +131,8 @@ def test_the_latency_share_of_the_gain() -> None:
 def test_the_tables_hold_every_row_with_its_setting() -> None:
     rows = world(0.9, 0.2)
     swarm = axes.swarm_table(rows, [5, 10]).splitlines()
-    assert len(swarm) == 2 + 10 and swarm[3].startswith("| 5 | Where2comm | 1 | top-k | ")
+    assert len(swarm) == 2 + 12 and swarm[3].startswith("| 5 | Where2comm | 1 | top-k | ")
+    assert swarm[7].startswith("| 5 | Where2comm | 0.04 | top-k per receiver | ")
     assert "| 25.00 | 20.0 |" in swarm[3]
     moved = {400.0: [1.5, 3.0, 12]}
     latency = axes.latency_table(rows, moved).splitlines()

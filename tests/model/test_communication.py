@@ -177,6 +177,71 @@ def test_select_messages_per_sender_budgets_and_threshold_mode():
     assert torch.equal(by_threshold[~off_diagonal], torch.ones(3, 1, 6, 6))
 
 
+def _joint_top_cells(score: torch.Tensor, receiver: int, cells: int) -> set[tuple[int, int]]:
+    """(sender, flat cell) of the ``cells`` best scores in [A(i), A(j), 1, H, W] that reach
+    ``receiver`` from its senders, by a plain Python sort (ties: lower sender, lower cell)."""
+    pool = [
+        (-float(value), sender, cell)
+        for sender in range(score.shape[0])
+        if sender != receiver
+        for cell, value in enumerate(score[sender, receiver].reshape(-1).tolist())
+    ]
+    return {(sender, cell) for _, sender, cell in sorted(pool)[:cells]}
+
+
+@pytest.mark.parametrize("with_requests", [False, True])
+def test_receiver_cap_takes_the_best_cells_over_all_senders(with_requests: bool):
+    gen = torch.Generator().manual_seed(11)
+    a, side, cells = 4, 6, 7
+    conf = torch.rand(a, 1, side, side, generator=gen)
+    requests = torch.rand(a, a, 1, side, side, generator=gen) if with_requests else None
+    masks = select_messages(conf, requests, IDENTITY, cells, per_receiver=True)
+    score = conf[:, None] * requests if with_requests else conf[:, None].expand(a, a, 1, side, side)
+    for j in range(a):
+        assert torch.equal(masks[j, j], torch.ones(1, side, side))
+        taken = {
+            (i, int(c)) for i in range(a) if i != j for c in torch.nonzero(masks[i, j].reshape(-1))
+        }
+        assert taken == _joint_top_cells(score, j, cells)  # exactly `cells`, over all senders
+    per_receiver = select_messages(
+        conf, requests, IDENTITY, torch.tensor([0, 3, 5, 36]), per_receiver=True
+    )
+    received = per_receiver.reshape(a, a, -1).sum(dim=2).long()
+    off_diagonal = ~torch.eye(a, dtype=torch.bool)
+    assert (received * off_diagonal).sum(dim=0).tolist() == [0, 3, 5, 36]
+
+
+def test_receiver_cap_of_two_agents_is_the_per_message_selection():
+    gen = torch.Generator().manual_seed(12)
+    conf = torch.rand(2, 1, 8, 8, generator=gen)
+    requests = torch.rand(2, 2, 1, 8, 8, generator=gen)
+    landing = torch.rand(2, 2, 1, 8, 8, generator=gen) > 0.3
+    for reqs in (None, requests):
+        for cells in (0, 5, 64):
+            for lands in (None, landing):
+                capped = select_messages(
+                    conf, reqs, IDENTITY, cells, None, lands, per_receiver=True
+                )
+                assert torch.equal(
+                    capped, select_messages(conf, reqs, IDENTITY, cells, None, lands)
+                )
+
+
+def test_receiver_cap_sends_only_landing_cells_and_those_first():
+    conf = torch.rand(3, 1, 4, 4, generator=torch.Generator().manual_seed(13))
+    conf[1, 0, 2, 2] = conf[2, 0, 0, 0] = 1.0  # each sender's best cell lies outside
+    landing = torch.zeros(3, 3, 1, 4, 4, dtype=torch.bool)
+    landing[1, 0, 0, 0, :2] = True  # sender 1 has 2 cells in receiver 0's square, sender 2 one
+    landing[2, 0, 0, 3, 3] = True
+    masks = select_messages(conf, None, IDENTITY, 5, landing=landing, per_receiver=True)
+    assert torch.equal(masks[1:, 0], landing[1:, 0].float())  # all 3 that land, nothing else
+    one = select_messages(conf, None, IDENTITY, 1, landing=landing, per_receiver=True)
+    landed = {(1, 0): conf[1, 0, 0, 0], (1, 1): conf[1, 0, 0, 1], (2, 15): conf[2, 0, 3, 3]}
+    best = max(landed, key=lambda key: float(landed[key]))
+    sent = {(i, int(c)) for i in (1, 2) for c in torch.nonzero(one[i, 0].reshape(-1))}
+    assert sent == {best}  # the best cell that lands, not the best cell
+
+
 def test_threshold_selection_is_capped_by_the_budget():
     gen = torch.Generator().manual_seed(7)
     conf = torch.rand(2, 1, 6, 6, generator=gen)

@@ -20,7 +20,7 @@ from devkit.dataset import CoUAVs
 from devkit.evaluate import FrameDetections, evaluate_frames
 from devkit.targets import boxes_to_bev
 from devkit.visualize import load_predictions
-from model.config import CommConfig, GridConfig, HeadConfig
+from model.config import SELECTIONS, CommConfig, GridConfig, HeadConfig
 from model.methods.registry import METHODS
 from model.results.outputs import write_results
 from model.results.rows import ResultRow, read_results, table3_rows
@@ -140,6 +140,20 @@ def test_table_labels_every_row_and_results_round_trip(tmp_path: Path) -> None:
     assert "| Where2comm | 0.01 | 1 | off | top-k | 0 | 11.70 |" in "\n".join(table)
     assert [r.budget for r in table3_rows(ROWS) if r.method == "where2comm"] == [0.01, 1.0]
     assert format_table(table3_rows(ROWS)).count("\n") == 2 + 4
+
+
+def test_every_selection_rule_has_its_own_table_cell_and_file_name(tmp_path: Path) -> None:
+    thresholds = {rule: 0.01 if rule == "threshold" else None for rule in SELECTIONS}
+    rows = [result_row("where2comm", selection=r, threshold=t) for r, t in thresholds.items()]
+    write_results(rows, tmp_path)
+    cells = [line.split(" | ")[4] for line in (tmp_path / "table.md").read_text().splitlines()[2:]]
+    assert cells == ["top-k", "> 0.01", "top-k per receiver"]
+    slugs = [Setting(0.01, 1, selection=r, threshold=t).slug for r, t in thresholds.items()]
+    assert slugs == [
+        "b0.01-r1-filter-topk-n0",
+        "b0.01-r1-filter-thr0.01-n0",
+        "b0.01-r1-filter-rtopk-n0",
+    ]
 
 
 def test_plots_are_written_with_the_ap_axis_from_zero(tmp_path: Path, monkeypatch) -> None:

@@ -218,3 +218,36 @@ def test_single_maps_read_later_decode_in_the_autograd_mode_of_their_pass(
     assert maps.offset.requires_grad and not maps.offset.is_inference()
     maps.offset.sum().backward()
     assert det.head.regression["offset"][0].weight.grad is not None
+
+
+@pytest.mark.parametrize("rounds", [1, 2])
+def test_a_receiver_cap_keeps_each_receivers_cells_and_bytes_as_the_swarm_grows(rounds: int):
+    """UAVs stacked over one point (every cell lands everywhere): with ``receiver_topk`` each
+    receiver gets exactly its round's cells from all its senders together, at N = 2, 3 and 5,
+    while the per-message top-k gives it N − 1 times as many."""
+    cfg = small_model_config("where2comm")
+    capped_cfg = dataclasses.replace(
+        cfg, comm=dataclasses.replace(cfg.comm, selection="receiver_topk")
+    )
+    detector = build_detector(capped_cfg).eval()
+    plan = plan_for_budget(detector, 0.1, rounds)
+    assert plan.per_receiver and plan.cells_per_round == split_cells(25, round_shares(rounds))
+    assert not plan_for_budget(detector, 0.1, rounds, selection="topk").per_receiver
+    size, channels = detector.grid.size, detector.channels
+    gen = torch.Generator().manual_seed(3)
+    for agents in (2, 3, 5):
+        poses = torch.eye(4).repeat(agents, 1, 1)
+        poses[:, 2, 3] = 40.0
+        features = torch.randn(agents, channels, size, size, generator=gen)
+        with torch.no_grad():
+            output = detector.collaborate(features, poses, plan)
+            per_message = detector.collaborate(
+                features, poses, plan_for_budget(detector, 0.1, rounds, selection="topk")
+            )
+        for k, cells in enumerate(plan.cells_per_round):
+            for receiver in range(agents):
+                into = [c for c in output.comm if c.round == k and c.receiver == receiver]
+                assert sum(c.num_cells for c in into) == cells
+                assert sum(c.paper_bytes for c in into) == cells * channels * 4
+                uncapped = [c for c in per_message.comm if c.round == k and c.receiver == receiver]
+                assert sum(c.num_cells for c in uncapped) == cells * (agents - 1)
