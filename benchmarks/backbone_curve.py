@@ -27,7 +27,6 @@ import json
 import os
 import sys
 import time
-from dataclasses import asdict
 from pathlib import Path
 
 import torch
@@ -127,7 +126,8 @@ def main(argv: list[str] | None = None) -> int:
         t = time.perf_counter()
         label = f"{steps}steps{tag}"
         row = scorer.score(detector, cfg, test, Setting(1.0, 1), run=label, cached=False)
-        timings[f"train {name}"] = seconds[name]
+        if not finished_before:  # a finished run's time is its own run's, not this loading
+            timings[f"train {name}"] = seconds[name]
         timings[f"score {name}"] = time.perf_counter() - t
         curve.append(
             {
@@ -135,7 +135,7 @@ def main(argv: list[str] | None = None) -> int:
                 "overrides": args.overrides,
                 "train_s": None if finished_before else seconds[name],
                 "final_loss": final_loss(run_dir),
-                "row": asdict(row),
+                "row": row.to_dict(),
             }
         )
     write_results([s.row for s in scorer.scored], results, plots=False)
@@ -144,14 +144,14 @@ def main(argv: list[str] | None = None) -> int:
         {"plan": args.size, "data_code_revisions": data_revisions, "points": curve},
     )
     io.write_text(results / "timings.json", json.dumps(timings, indent=1) + "\n")
-    for point in curve:
-        row = point["row"]
+    for point, scored in zip(curve, scorer.scored, strict=True):
+        row = scored.row
         trained = "trained earlier" if point["train_s"] is None else f"{point['train_s']:.0f} s"
         print(
             f"{point['steps']:>5} steps{tag} ({trained}, final loss "
-            f"{point['final_loss']:.2f}): AP@0.5 {100 * row['ap50']:.2f} "
-            f"[{100 * row['extras']['ap50_low']:.2f}, {100 * row['extras']['ap50_high']:.2f}], "
-            f"AP@0.3 {100 * row['ap30']:.2f}"
+            f"{point['final_loss']:.2f}): AP@0.5 {100 * row.ap50:.2f} "
+            f"[{100 * row.extras['ap50_low']:.2f}, {100 * row.extras['ap50_high']:.2f}], "
+            f"AP@0.3 {100 * row.ap30:.2f}"
         )
     return 0
 
