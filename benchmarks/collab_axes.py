@@ -84,6 +84,9 @@ RUNS = {
 }
 #: Where2comm at the largest Δ keeps at least this share of its Δ = 0 gain (the target).
 TARGET_LATENCY_SHARE = 0.8
+#: Bytes grow "more slowly" than the full graph's only below this share of its growth: bytes are
+#: exact counts, but a sparse graph that sends nearly every cell grows within a rounding of it.
+SLOWER_GROWTH_SHARE = 0.95
 
 
 def load_models(bench: Path) -> dict[str, tuple]:
@@ -264,8 +267,8 @@ def decided_targets(scored, sizes, latencies, rng, resampling) -> list[list[str]
     """[statement, decision, estimate, interval] of each target the rows allow: Where2comm at
     the largest N ≥ at N = 5 (its full map, and capped per receiver where scored); its honest
     bytes (smallest budget, its confidence-aware sparse graph, capped per receiver) grow more
-    slowly in N than its full map's; at the largest Δ it keeps ≥ 80 % of its Δ = 0 gain over
-    no_collab."""
+    slowly in N than its full map's (below :data:`SLOWER_GROWTH_SHARE` of its growth); at the
+    largest Δ it keeps ≥ 80 % of its Δ = 0 gain over no_collab."""
     out = []
     largest = max(sizes, default=0)
     capped = sorted({s.row.budget for s in scored if s.row.selection == "receiver_topk"})
@@ -312,7 +315,7 @@ def decided_targets(scored, sizes, latencies, rng, resampling) -> list[list[str]
                 [
                     f"Where2comm's honest bytes {words} grow more slowly from N = 5 to "
                     f"{largest} than the full graph's (its full map)",
-                    HOLDS if grown < growth(1.0) else DOES_NOT_HOLD,
+                    HOLDS if grown < SLOWER_GROWTH_SHARE * growth(1.0) else DOES_NOT_HOLD,
                     f"{grown:.2f}× vs {growth(1.0):.2f}×",
                     DASH,
                 ]

@@ -54,10 +54,10 @@ def row(
     )
 
 
-def world(w2c_at_10: float, late_gain_at_400: float) -> list[Scored]:
+def world(w2c_at_10: float, late_gain_at_400: float, sparse_growth: float = 3.0) -> list[Scored]:
     """Where2comm finds 60 % at N = 5 and ``w2c_at_10`` at N = 10; its full map's bytes grow
-    2× from 5 to 10 UAVs, budget 0.001's 1.5×, its sparse graph's (> 0.01) 3× and its receiver
-    cap's (0.04, finding 50 % then 70 %) 1.1×. With latency, no_collab finds 40 % at every Δ and
+    2× from 5 to 10 UAVs, budget 0.001's 1.5×, its sparse graph's (> 0.01) ``sparse_growth``×
+    and its receiver cap's (0.04, finding 50 % then 70 %) 1.1×. With latency, no_collab finds 40 % at every Δ and
     Where2comm 60 % at Δ = 0, 40 % + ``late_gain_at_400`` at 400 ms."""
     out = []
     for n, w2c, full, cheap in (
@@ -69,7 +69,13 @@ def world(w2c_at_10: float, late_gain_at_400: float) -> list[Scored]:
             row(f"N={n}", "where2comm", w2c, honest=full, seed=n + 1),
             row(f"N={n}", "where2comm", 0.5, budget=0.01, honest=cheap * 8, seed=n + 2),
             row(f"N={n}", "where2comm", 0.45, budget=0.001, honest=cheap, seed=n + 3),
-            row(f"N={n}", "where2comm", 0.5, honest=cheap * (1 if n == 5 else 2), threshold=0.01),
+            row(
+                f"N={n}",
+                "where2comm",
+                0.5,
+                honest=2.0**16 * (1 if n == 5 else sparse_growth),
+                threshold=0.01,
+            ),
             row(
                 f"N={n}",
                 "where2comm",
@@ -118,6 +124,8 @@ def test_more_uavs_that_find_more_hold_and_fewer_do_not() -> None:
     assert better[GROWS][1] == HOLDS and worse[GROWS][1] == DOES_NOT_HOLD
     assert better[BYTES][1] == HOLDS and better[BYTES][2] == "1.50× vs 2.00×"
     assert better[SPARSE][1] == DOES_NOT_HOLD and better[SPARSE][2] == "3.00× vs 2.00×"
+    almost = decided(world(0.9, 0.2, sparse_growth=1.99))  # within rounding of the full graph
+    assert almost[SPARSE][1] == DOES_NOT_HOLD and almost[SPARSE][2] == "1.99× vs 2.00×"
     assert better[CAPPED][1] == HOLDS and better[CAPPED][2] == "1.10× vs 2.00×"
     assert better[CAPPED_GROWS][1] == HOLDS and worse[CAPPED_GROWS][1] == HOLDS
 
